@@ -1,0 +1,29 @@
+"""ament_python package setup for uav_tracking (also pip-installable for the CLI)."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "uav_tracking"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", glob("config/*.yaml")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="uav_tracking developers",
+    maintainer_email="uav-tracking@example.org",
+    description="Observation-driven MPC standoff tracking with multiple UAVs (ROS 2 Jazzy).",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [
+            "uav-tracking = uav_tracking.cli:main",
+        ],
+    },
+)

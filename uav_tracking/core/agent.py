@@ -1,0 +1,284 @@
+"""One UAV's whole decision for one time step, as a pure object.
+
+The in-process simulator and the ROS node both drive a :class:`UavAgent` the same way, so the
+two runners produce the same numbers. Per step k (the paper's data dependencies):
+
+1. ``estimate(t_k, z_ik, x_ik)``: the local EKF, on this UAV's own measurement only;
+2. ``decide(t_k, x_ik, reports)``: fuse the local estimates at t_k of this UAV and its neighbours
+   (eqs. 5-6), extrapolate the neighbours from their states at t_k and the control sequences they
+   published at t_{k-1}, and plan (Algorithm 1, or LVFG). The returned sequence starts with the
+   command applied over [t_k, t_{k+1}).
+
+Bad input (non-finite, wrong shape, non-positive-definite covariance, stale stamp, unknown id) is
+rejected and counted, never raised: the agent goes on from what it has.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+import time
+
+import numpy as np
+
+from . import lvfg
+from .estimation import TargetEkf, TargetEstimate, fuse, is_valid_estimate
+from .kinematics import STATE_SIZE, UavLimits, rollout
+from .lvfg import LvfgSettings
+from .motion_models import LinearMotionModel
+from .planner import (ObservationPlanner, PlannerSettings, PlanningProblem, initial_sequence,
+                      shift_sequence)
+from .radar import RadarNoise
+
+DIRECTIONS = {"auto": 0, "ccw": 1, "cw": -1}
+
+
+@dataclass(frozen=True)
+class UavProfile:
+    """What every team member knows of a UAV: its id, airframe limits and radar noise."""
+
+    uav_id: int
+    limits: UavLimits
+    noise: RadarNoise
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    model: LinearMotionModel
+    initial_velocity_std: float = 10.0
+    initial_acceleration_std: float = 1.0
+    initial_covariance_diagonal: tuple[float, ...] | None = None
+
+
+@dataclass(frozen=True)
+class AgentSettings:
+    method: str                      # "mpc" or "lvfg"
+    time_step: float
+    standoff_radius: float
+    estimator: EstimatorSettings
+    planner: PlannerSettings = PlannerSettings()
+    lvfg: LvfgSettings = LvfgSettings()
+
+
+@dataclass
+class NeighbourReport:
+    """What UAV i holds of neighbour j at step k (any part may be missing)."""
+
+    uav_id: int
+    state: np.ndarray | None = None               # x_j at t_k
+    estimate: TargetEstimate | None = None        # j's local estimate at t_k
+    sequence: np.ndarray | None = None            # j's control sequence published at t_{k-1}
+    orbit_direction: int = 0                      # j's team direction, published at t_{k-1}
+
+
+@dataclass
+class Decision:
+    stamp: float
+    sequence: np.ndarray              # (N_r, 2), within the limits; row 0 is applied now
+    predicted_path: np.ndarray        # (N_r + 1, 2) own positions under the sequence
+    fused: TargetEstimate | None
+    orbit_direction: int              # the team direction this UAV holds (0: none yet)
+    mode: str                         # "mpc", "direction" (section 4.4 fallback), "lvfg", "idle"
+    iterations: int = 0
+    solve_time_s: float = 0.0
+
+    @property
+    def command(self) -> np.ndarray:
+        return self.sequence[0]
+
+
+@dataclass
+class RejectionCounts:
+    measurements: int = 0
+    reports: int = 0
+    by_reason: dict = field(default_factory=dict)
+
+    def count(self, kind: str, reason: str) -> None:
+        setattr(self, kind, getattr(self, kind) + 1)
+        self.by_reason[reason] = self.by_reason.get(reason, 0) + 1
+
+
+class UavAgent:
+    """Local EKF, fusion and planner of one UAV."""
+
+    def __init__(self, profile: UavProfile, team: list[UavProfile], settings: AgentSettings):
+        if settings.method not in ("mpc", "lvfg"):
+            raise ValueError(f"method must be mpc or lvfg, not {settings.method!r}")
+        self.profile = profile
+        self.settings = settings
+        self.team = {member.uav_id: member for member in team}
+        self.team[profile.uav_id] = profile
+        self.team_ids = sorted(self.team)
+        estimator = settings.estimator
+        diagonal = estimator.initial_covariance_diagonal
+        self.ekf = TargetEkf(estimator.model, profile.noise, estimator.initial_velocity_std,
+                             estimator.initial_acceleration_std,
+                             None if diagonal is None else np.diag(diagonal))
+        self.planner = ObservationPlanner(profile.limits, profile.noise, settings.planner,
+                                          settings.time_step, settings.standoff_radius)
+        self.rejected = RejectionCounts()
+        self.local_estimate: TargetEstimate | None = None
+        self.last_sequence: np.ndarray | None = None
+        fixed = DIRECTIONS.get(settings.planner.orbit_direction)
+        if fixed is None:
+            raise ValueError("planner.orbit_direction must be auto, ccw or cw")
+        self.team_direction = fixed
+        self._fixed_direction = fixed != 0
+        self._last_stamp = -math.inf
+
+    @property
+    def uav_id(self) -> int:
+        return self.profile.uav_id
+
+    @property
+    def horizon(self) -> int:
+        return self.settings.planner.horizon
+
+    # -- step 1: local estimation --------------------------------------------------------------
+    def estimate(self, stamp: float, measurement, own_state) -> TargetEstimate | None:
+        """Local EKF step on this UAV's own measurement ``[range, bearing]`` (or None)."""
+        if not math.isfinite(stamp) or stamp < self._last_stamp:
+            self.rejected.count("measurements", "stale_stamp")
+            return self.local_estimate
+        self._last_stamp = stamp
+        own_state = np.asarray(own_state, dtype=float)
+        if measurement is not None:
+            measurement = np.asarray(measurement, dtype=float) if _is_numeric(measurement) else None
+            if (measurement is None or measurement.shape != (2,) or not np.all(np.isfinite(measurement))
+                    or measurement[0] <= 0.0):
+                self.rejected.count("measurements", "malformed_measurement")
+                measurement = None
+        self.local_estimate = self.ekf.step(stamp, measurement, own_state[:2])
+        return self.local_estimate
+
+    # -- step 2: fusion and planning -----------------------------------------------------------
+    def valid_reports(self, stamp: float, reports) -> list[NeighbourReport]:
+        """Reports with their invalid parts removed (each removal counted)."""
+        out = []
+        dim = self.settings.estimator.model.dim
+        for report in reports:
+            if report.uav_id not in self.team or report.uav_id == self.uav_id:
+                self.rejected.count("reports", "unknown_uav")
+                continue
+            clean = NeighbourReport(report.uav_id)
+            if report.state is not None:
+                state = np.asarray(report.state, dtype=float) if _is_numeric(report.state) else None
+                if state is not None and state.shape == (STATE_SIZE,) and np.all(np.isfinite(state)):
+                    clean.state = state
+                else:
+                    self.rejected.count("reports", "malformed_state")
+            if report.estimate is not None:
+                if report.estimate.stamp == stamp and is_valid_estimate(report.estimate, dim):
+                    clean.estimate = report.estimate
+                else:
+                    self.rejected.count("reports", "malformed_estimate")
+            if report.sequence is not None:
+                sequence = np.asarray(report.sequence, dtype=float) if _is_numeric(report.sequence) else None
+                if sequence is not None and sequence.shape == (self.horizon, 2) and np.all(np.isfinite(sequence)):
+                    clean.sequence = sequence
+                else:
+                    self.rejected.count("reports", "malformed_sequence")
+            if report.orbit_direction in (-1, 0, 1):
+                clean.orbit_direction = int(report.orbit_direction)
+            else:
+                self.rejected.count("reports", "malformed_direction")
+            out.append(clean)
+        return out
+
+    def decide(self, stamp: float, own_state, reports=()) -> Decision:
+        """Fuse, then plan this UAV's control sequence for step k."""
+        own_state = np.asarray(own_state, dtype=float)
+        reports = self.valid_reports(stamp, reports)
+        estimates = [r.estimate for r in reports if r.estimate is not None]
+        if self.local_estimate is not None and self.local_estimate.stamp == stamp:
+            estimates.insert(0, self.local_estimate)
+        fused = fuse(estimates) if estimates else None
+        if not self._fixed_direction and self.settings.planner.consistent_direction:
+            self._adopt_team_direction(reports)
+        started = time.perf_counter()
+        if fused is None:
+            sequence, mode, iterations = initial_sequence(self.profile.limits, self.horizon), "idle", 0
+        elif self.settings.method == "lvfg":
+            sequence, mode, iterations = self._lvfg(own_state, fused, reports), "lvfg", 0
+        else:
+            sequence, mode, iterations = self._mpc(own_state, fused, reports)
+        elapsed = time.perf_counter() - started
+        self.last_sequence = sequence
+        path = rollout(own_state, sequence, self.profile.limits, self.settings.time_step)[:, :2]
+        return Decision(stamp, sequence, path, fused, self.team_direction, mode, iterations, elapsed)
+
+    # -- helpers ------------------------------------------------------------------------------
+    def _target(self, fused: TargetEstimate):
+        model = self.settings.estimator.model
+        return fused.mean[list(model.position_index)], fused.mean[list(model.velocity_index)]
+
+    def _adopt_team_direction(self, reports) -> None:
+        """The team direction is the claim of the lowest UAV id that holds one (section 4.4)."""
+        claims = {r.uav_id: r.orbit_direction for r in reports if r.orbit_direction != 0}
+        if self.team_direction != 0:
+            claims[self.uav_id] = self.team_direction
+        if claims:
+            self.team_direction = claims[min(claims)]
+
+    def _lvfg(self, own_state, fused, reports) -> np.ndarray:
+        limits = self.profile.limits
+        settings = self.settings.lvfg
+        target_position, target_velocity = self._target(fused)
+        direction = settings.orbit_direction
+        speed = limits.cruise_speed
+        position = self.team_ids.index(self.uav_id)
+        if position + 1 < len(self.team_ids):
+            partner_id = self.team_ids[position + 1]
+            partner = next((r.state for r in reports if r.uav_id == partner_id and r.state is not None), None)
+            if partner is not None:
+                spacing = lvfg.phase_spacing(settings, len(self.team_ids))
+                speed = lvfg.relative_speed(own_state[:2], partner[:2], target_position, direction,
+                                            spacing, limits, settings.phase_gain)
+        command = lvfg.guidance_command(own_state, target_position, target_velocity,
+                                        self.settings.standoff_radius, direction, limits,
+                                        settings.heading_gain, speed)
+        return np.tile(command, (self.horizon, 1))
+
+    def _mpc(self, own_state, fused, reports):
+        limits = self.profile.limits
+        settings = self.settings
+        target_position, target_velocity = self._target(fused)
+        warm = (initial_sequence(limits, self.horizon) if self.last_sequence is None
+                else shift_sequence(self.last_sequence))
+        # Section 4.4 / Step 1: consistent circular direction.
+        distance = float(np.hypot(*(target_position - own_state[:2])))
+        threshold = settings.standoff_radius + limits.turning_radius(own_state[3])
+        if settings.planner.consistent_direction and distance <= threshold:
+            own_direction = lvfg.orbit_direction(own_state, target_position, target_velocity)
+            if self.team_direction == 0:
+                self.team_direction = own_direction
+            elif own_direction != self.team_direction:
+                sequence = warm.copy()
+                sequence[:, 1] = 0.0
+                sequence[0, 1] = lvfg.guidance_command(
+                    own_state, target_position, target_velocity, settings.standoff_radius,
+                    self.team_direction, limits, settings.lvfg.heading_gain)[1]
+                return limits.clip(sequence), "direction", 0
+        # Steps 2-7.
+        target_positions = settings.estimator.model.extrapolate_positions(
+            fused.mean, settings.time_step, self.horizon)
+        neighbour_positions, neighbour_noises = [], []
+        for report in reports:
+            if report.state is None:
+                continue
+            member = self.team[report.uav_id]
+            neighbour_sequence = (initial_sequence(member.limits, self.horizon) if report.sequence is None
+                                  else shift_sequence(report.sequence))
+            neighbour_positions.append(
+                rollout(report.state, neighbour_sequence, member.limits, settings.time_step)[:, :2])
+            neighbour_noises.append(member.noise)
+        problem = PlanningProblem.build(target_positions, neighbour_positions, neighbour_noises)
+        result = self.planner.solve(own_state, warm, problem)
+        return result.sequence, "mpc", result.iterations
+
+
+def _is_numeric(value) -> bool:
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return False
+    return array.dtype.kind == "f"

@@ -1,0 +1,150 @@
+"""Target state estimation: the local EKF of each UAV and information fusion, eqs. (5)-(6)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from .motion_models import LinearMotionModel
+from .radar import RadarNoise, measure, measurement_jacobian
+
+
+@dataclass
+class TargetEstimate:
+    """A Gaussian estimate of the target state at time ``stamp`` (s)."""
+
+    stamp: float
+    mean: np.ndarray
+    covariance: np.ndarray
+
+    def position(self, model: LinearMotionModel) -> np.ndarray:
+        return self.mean[list(model.position_index)]
+
+    def copy(self) -> "TargetEstimate":
+        return TargetEstimate(self.stamp, self.mean.copy(), self.covariance.copy())
+
+
+def is_valid_estimate(estimate: TargetEstimate, dim: int) -> bool:
+    """Finite mean and a symmetric positive-definite covariance of the right size."""
+    mean = np.asarray(estimate.mean)
+    cov = np.asarray(estimate.covariance)
+    if mean.shape != (dim,) or cov.shape != (dim, dim):
+        return False
+    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov)) and math.isfinite(estimate.stamp)):
+        return False
+    if not np.allclose(cov, cov.T, rtol=1e-9, atol=1e-9 * max(1.0, float(np.max(np.abs(cov))))):
+        return False
+    try:
+        np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+class TargetEkf:
+    """EKF on range-bearing measurements for a linear target motion model.
+
+    Started from the first valid measurement (polar to Cartesian, with the converted covariance
+    for the position and ``initial_velocity_std`` / ``initial_acceleration_std`` for the rest, or
+    an explicit ``initial_covariance``). The bearing innovation is wrapped to (-pi, pi] and the
+    covariance update uses the Joseph form.
+    """
+
+    def __init__(self, model: LinearMotionModel, noise: RadarNoise,
+                 initial_velocity_std: float = 10.0, initial_acceleration_std: float = 1.0,
+                 initial_covariance: np.ndarray | None = None):
+        self.model = model
+        self.noise = noise
+        self.initial_velocity_std = initial_velocity_std
+        self.initial_acceleration_std = initial_acceleration_std
+        self.initial_covariance = None if initial_covariance is None else np.asarray(initial_covariance, float)
+        self.estimate: TargetEstimate | None = None
+        self._position_index = list(model.position_index)
+
+    @property
+    def started(self) -> bool:
+        return self.estimate is not None
+
+    def initialise(self, stamp: float, measurement: np.ndarray, uav_position) -> TargetEstimate:
+        rho, beta = measurement
+        position = np.array([uav_position[0] + rho * math.cos(beta),
+                             uav_position[1] + rho * math.sin(beta)])
+        mean = np.zeros(self.model.dim)
+        mean[self._position_index] = position
+        if self.initial_covariance is not None:
+            cov = self.initial_covariance.copy()
+        else:
+            jac = np.array([[math.cos(beta), -rho * math.sin(beta)],
+                            [math.sin(beta), rho * math.cos(beta)]])
+            position_cov = jac @ self.noise.covariance @ jac.T
+            cov = np.zeros((self.model.dim, self.model.dim))
+            axis = self.model.axis_size
+            for i_axis in range(2):
+                base = i_axis * axis
+                cov[base + 1, base + 1] = self.initial_velocity_std ** 2
+                if axis == 3:
+                    cov[base + 2, base + 2] = self.initial_acceleration_std ** 2
+            cov[np.ix_(self._position_index, self._position_index)] = position_cov
+        self.estimate = TargetEstimate(stamp, mean, cov)
+        return self.estimate
+
+    def predict(self, stamp: float) -> TargetEstimate | None:
+        """Propagate the estimate to ``stamp`` (no-op before the first measurement)."""
+        if self.estimate is None:
+            return None
+        dt = stamp - self.estimate.stamp
+        if dt > 0.0:
+            transition = self.model.transition(dt)
+            mean = transition @ self.estimate.mean
+            cov = transition @ self.estimate.covariance @ transition.T + self.model.process_noise(dt)
+            self.estimate = TargetEstimate(stamp, mean, 0.5 * (cov + cov.T))
+        return self.estimate
+
+    def update(self, measurement: np.ndarray, uav_position) -> TargetEstimate:
+        """Measurement update with a wrapped bearing innovation and the Joseph form."""
+        estimate = self.estimate
+        position = estimate.mean[self._position_index]
+        jac_pos = measurement_jacobian(position, uav_position)
+        jac = np.zeros((2, self.model.dim))
+        jac[:, self._position_index] = jac_pos
+        innovation = np.asarray(measurement, dtype=float) - measure(position, uav_position)
+        innovation[1] = math.atan2(math.sin(innovation[1]), math.cos(innovation[1]))
+        cov = estimate.covariance
+        r = self.noise.covariance
+        s = jac @ cov @ jac.T + r
+        gain = np.linalg.solve(s, jac @ cov).T
+        mean = estimate.mean + gain @ innovation
+        i_kh = np.eye(self.model.dim) - gain @ jac
+        cov = i_kh @ cov @ i_kh.T + gain @ r @ gain.T
+        self.estimate = TargetEstimate(estimate.stamp, mean, 0.5 * (cov + cov.T))
+        return self.estimate
+
+    def step(self, stamp: float, measurement, uav_position) -> TargetEstimate | None:
+        """Predict to ``stamp`` and update with ``measurement`` if given (start on the first one)."""
+        if self.estimate is None:
+            if measurement is None:
+                return None
+            return self.initialise(stamp, measurement, uav_position).copy()
+        self.predict(stamp)
+        if measurement is not None:
+            self.update(measurement, uav_position)
+        return self.estimate.copy()
+
+
+def fuse(estimates: list[TargetEstimate]) -> TargetEstimate:
+    """Information fusion of eqs. (5)-(6): P_F = (sum P_j^-1)^-1, x_F = P_F sum P_j^-1 x_j.
+
+    All estimates must share a stamp; a single estimate is returned unchanged (copied).
+    """
+    if len(estimates) == 1:
+        return estimates[0].copy()
+    information = np.zeros_like(estimates[0].covariance)
+    information_vector = np.zeros_like(estimates[0].mean)
+    for estimate in estimates:
+        inverse = np.linalg.inv(estimate.covariance)
+        information += inverse
+        information_vector += inverse @ estimate.mean
+    cov = np.linalg.inv(information)
+    cov = 0.5 * (cov + cov.T)
+    return TargetEstimate(estimates[0].stamp, cov @ information_vector, cov)

@@ -1,0 +1,106 @@
+"""Fixed-wing UAV kinematics, eq. (1), with the command limits of eqs. (2)-(3).
+
+State ``x = [x, y, heading, speed, turn_rate]`` in an ENU plane (metres, radians, m/s, rad/s);
+command ``u = [speed_command, turn_rate_command]``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+STATE_SIZE = 5
+X, Y, HEADING, SPEED, TURN_RATE = range(STATE_SIZE)
+
+
+@dataclass(frozen=True)
+class UavLimits:
+    """Airframe parameters and command limits of one UAV.
+
+    ``cruise_speed`` is v_c (the nominal speed v_0 of eq. 2), ``max_speed_change`` is
+    Delta v_max, ``max_turn_rate`` is omega_max (rad/s); the time constants tau_v and tau_omega
+    model actuator lag in eq. (1).
+    """
+
+    cruise_speed: float = 20.0
+    max_speed_change: float = 5.0
+    max_turn_rate: float = math.radians(30.0)
+    speed_time_constant: float = 1.0
+    turn_rate_time_constant: float = 0.5
+
+    def clip(self, command: np.ndarray) -> np.ndarray:
+        """Project commands (shape ``(..., 2)``) onto the box of eqs. (2)-(3)."""
+        command = np.asarray(command, dtype=float)
+        out = np.empty_like(command)
+        out[..., 0] = np.clip(command[..., 0], self.cruise_speed - self.max_speed_change,
+                              self.cruise_speed + self.max_speed_change)
+        out[..., 1] = np.clip(command[..., 1], -self.max_turn_rate, self.max_turn_rate)
+        return out
+
+    def within(self, command: np.ndarray, tolerance: float = 1e-9) -> bool:
+        """True when every command satisfies eqs. (2) and (3)."""
+        command = np.asarray(command, dtype=float)
+        return bool(np.all(np.abs(command[..., 0] - self.cruise_speed)
+                           <= self.max_speed_change + tolerance)
+                    and np.all(np.abs(command[..., 1]) <= self.max_turn_rate + tolerance))
+
+    def turning_radius(self, speed: float) -> float:
+        """r_turn = v / omega_max (section 4.4)."""
+        return speed / self.max_turn_rate
+
+
+def step(state: np.ndarray, command: np.ndarray, limits: UavLimits, time_step: float) -> np.ndarray:
+    """One Euler step x_{k+1} = x_k + Ts f_d(x_k, u_k) of eq. (1)."""
+    return rollout(state, np.reshape(command, (1, 2)), limits, time_step)[1]
+
+
+def rollout(state: np.ndarray, commands: np.ndarray, limits: UavLimits,
+            time_step: float) -> np.ndarray:
+    """States x_k .. x_{k+N} (shape ``(N+1, 5)``) under the commands u_k .. u_{k+N-1}, eq. (1).
+
+    Plain float arithmetic: the horizon is short and this runs in the planner's inner loop.
+    """
+    x, y, heading, speed, turn_rate = (float(v) for v in state)
+    speed_gain = time_step / limits.speed_time_constant
+    turn_gain = time_step / limits.turn_rate_time_constant
+    rows = [(x, y, heading, speed, turn_rate)]
+    for speed_command, turn_command in np.asarray(commands, dtype=float).tolist():
+        x, y, heading, speed, turn_rate = (
+            x + time_step * speed * math.cos(heading),
+            y + time_step * speed * math.sin(heading),
+            heading + time_step * turn_rate,
+            speed + speed_gain * (speed_command - speed),
+            turn_rate + turn_gain * (turn_command - turn_rate),
+        )
+        rows.append((x, y, heading, speed, turn_rate))
+    return np.array(rows)
+
+
+def state_jacobian(state: np.ndarray, limits: UavLimits, time_step: float) -> np.ndarray:
+    """df/dx of the discrete model, eq. (23)."""
+    _, _, heading, speed, _ = state
+    jac = np.eye(STATE_SIZE)
+    jac[X, HEADING] = -speed * math.sin(heading) * time_step
+    jac[X, SPEED] = math.cos(heading) * time_step
+    jac[Y, HEADING] = speed * math.cos(heading) * time_step
+    jac[Y, SPEED] = math.sin(heading) * time_step
+    jac[HEADING, TURN_RATE] = time_step
+    jac[SPEED, SPEED] = 1.0 - time_step / limits.speed_time_constant
+    jac[TURN_RATE, TURN_RATE] = 1.0 - time_step / limits.turn_rate_time_constant
+    return jac
+
+
+def command_jacobian(limits: UavLimits, time_step: float) -> np.ndarray:
+    """df/du of the discrete model (constant): only speed and turn rate respond."""
+    jac = np.zeros((STATE_SIZE, 2))
+    jac[SPEED, 0] = time_step / limits.speed_time_constant
+    jac[TURN_RATE, 1] = time_step / limits.turn_rate_time_constant
+    return jac
+
+
+def wrap_angle(angle):
+    """Wrap angles to (-pi, pi]."""
+    wrapped = np.mod(np.asarray(angle, dtype=float) + math.pi, 2.0 * math.pi) - math.pi
+    wrapped = np.where(wrapped == -math.pi, math.pi, wrapped)
+    return wrapped if np.ndim(wrapped) else float(wrapped)

@@ -1,0 +1,1 @@
+"""In-process engine: scenarios, the lockstep simulator, metrics, figures."""

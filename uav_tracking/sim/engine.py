@@ -1,0 +1,75 @@
+"""The in-process lockstep simulator: N agents, the target and the radars wired directly.
+
+It follows the data dependencies of the ROS graph step by step (see :mod:`uav_tracking.core.agent`):
+at t_k every UAV measures and updates its local EKF, then every UAV fuses and plans from its
+neighbours' states and local estimates at t_k and their control sequences from t_{k-1}; then all
+airframes and the target advance to t_{k+1}.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.agent import NeighbourReport, UavAgent
+from ..core.kinematics import step as uav_step
+from ..core.radar import measure, measurement_stream, noisy_measurement
+from .record import MissionRecord
+from .scenario import Scenario
+from .target import make_target
+
+
+def build_agents(scenario: Scenario) -> list[UavAgent]:
+    team = scenario.team
+    return [UavAgent(uav.profile, team, scenario.agent) for uav in scenario.uavs]
+
+
+def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) -> MissionRecord:
+    """Run one mission; ``progress(k, n_steps)`` is called every step if given.
+
+    With ``measurement_noise=False`` the radars return exact range and bearing (used to check
+    that trajectories depend on the sensors only through their FIM).
+    """
+    agents = build_agents(scenario)
+    target = make_target(scenario)
+    n_uavs, n_steps, ts = len(agents), scenario.n_steps, scenario.time_step
+    streams = [measurement_stream(scenario.seed, uav.profile.uav_id) for uav in scenario.uavs]
+    states = [uav.initial_state.astype(float).copy() for uav in scenario.uavs]
+    ids = [uav.profile.uav_id for uav in scenario.uavs]
+    record = MissionRecord(
+        scenario.method, scenario.seed, ids, np.arange(n_steps) * ts,
+        np.empty((n_steps, n_uavs, 5)), np.empty((n_steps, n_uavs, 2)), np.empty((n_steps, 2)),
+        np.full((n_steps, n_uavs, 2), np.nan), np.zeros((n_steps, n_uavs)),
+        np.zeros((n_steps, n_uavs), dtype=int), np.empty((n_steps, n_uavs), dtype=object))
+    last_sequences = [None] * n_uavs
+    last_directions = [0] * n_uavs
+    for k in range(n_steps):
+        t = k * ts
+        truth = target.position
+        local = []
+        for i, agent in enumerate(agents):
+            if measurement_noise:
+                z = noisy_measurement(truth, states[i][:2], agent.profile.noise, streams[i])
+            else:
+                z = measure(truth, states[i][:2])
+            local.append(agent.estimate(t, z, states[i]))
+        decisions = []
+        for i, agent in enumerate(agents):
+            reports = [NeighbourReport(ids[j], states[j], local[j], last_sequences[j], last_directions[j])
+                       for j in range(n_uavs) if j != i]
+            decisions.append(agent.decide(t, states[i], reports))
+        record.target[k] = truth
+        for i, decision in enumerate(decisions):
+            record.states[k, i] = states[i]
+            record.commands[k, i] = decision.command
+            if decision.fused is not None:
+                record.estimates[k, i] = decision.fused.position(scenario.agent.estimator.model)
+            record.solve_times[k, i] = decision.solve_time_s
+            record.iterations[k, i] = decision.iterations
+            record.modes[k, i] = decision.mode
+            last_sequences[i] = decision.sequence
+            last_directions[i] = decision.orbit_direction
+            states[i] = uav_step(states[i], decision.command, agents[i].profile.limits, ts)
+        target.advance()
+        if progress is not None:
+            progress(k + 1, n_steps)
+    record.rejected_measurements = {agent.uav_id: agent.rejected.measurements for agent in agents}
+    return record

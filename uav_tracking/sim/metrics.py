@@ -1,0 +1,101 @@
+"""Mission metrics of the paper's section 5.1, computed from a :class:`MissionRecord`.
+
+- arrival: the first time |rho - r_d| < 5% r_d (rho: true UAV-target distance);
+- distance error: mean |rho - r_d| after that UAV's arrival;
+- speed / turn consumption: time integrals of |u_v - v_c| and |u_omega| over the mission;
+- phase error (two UAVs): mean ||beta_1 - beta_2| - 90 deg| after both arrived;
+- geometry residual: mean of |sum_i exp(2j beta_i)| / N after all arrived;
+- CRLB: trace of (sum_i M_i)^-1 at the true target, averaged over the mission;
+- RMSE: root mean square over UAVs of the fused position error, averaged over time.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..core.observability import fim_terms
+from .record import MissionRecord
+
+
+def _first_true(mask: np.ndarray):
+    index = np.flatnonzero(mask)
+    return int(index[0]) if index.size else None
+
+
+def crlb_series(record: MissionRecord, team) -> np.ndarray:
+    """trace((sum_i M_i)^-1) at the true target for every step (m^2)."""
+    profiles = {p.uav_id: p for p in team}
+    c_sum = np.zeros(len(record.times))
+    x_sum = np.zeros_like(c_sum)
+    y_sum = np.zeros_like(c_sum)
+    for i, uav_id in enumerate(record.uav_ids):
+        noise = profiles[uav_id].noise
+        c, x, y = fim_terms(record.target, record.states[:, i, :2], noise.range_information,
+                            noise.bearing_information)
+        c_sum += c
+        x_sum += x
+        y_sum += y
+    return 2.0 * c_sum / (c_sum ** 2 - x_sum ** 2 - y_sum ** 2)
+
+
+def bearings(record: MissionRecord) -> np.ndarray:
+    """Phase of each UAV around the true target, (K, N) radians."""
+    d = record.states[:, :, :2] - record.target[:, None, :]
+    return np.arctan2(d[..., 1], d[..., 0])
+
+
+def compute_metrics(record: MissionRecord, scenario) -> dict:
+    ts = scenario.time_step
+    rd = scenario.standoff_radius
+    distances = np.linalg.norm(record.states[:, :, :2] - record.target[:, None, :], axis=2)
+    errors = np.abs(distances - rd)
+    arrived_mask = errors < scenario.arrival_tolerance * rd
+    profiles = {p.uav_id: p for p in scenario.team}
+    uavs = []
+    arrivals = []
+    for i, uav_id in enumerate(record.uav_ids):
+        arrival = _first_true(arrived_mask[:, i])
+        arrivals.append(arrival)
+        limits = profiles[uav_id].limits
+        uavs.append({
+            "id": uav_id,
+            "arrival_time_s": None if arrival is None else float(record.times[arrival]),
+            "mean_distance_error_m": None if arrival is None else float(errors[arrival:, i].mean()),
+            "speed_consumption": float(np.abs(record.commands[:, i, 0] - limits.cruise_speed).sum() * ts),
+            "turn_consumption": float(np.abs(record.commands[:, i, 1]).sum() * ts),
+        })
+    all_arrived = None if any(a is None for a in arrivals) else max(arrivals)
+    phases = bearings(record)
+    phase_error = None
+    residual = None
+    if all_arrived is not None:
+        if len(record.uav_ids) == 2:
+            difference = np.abs(np.angle(np.exp(1j * (phases[all_arrived:, 0] - phases[all_arrived:, 1]))))
+            phase_error = float(np.degrees(np.abs(difference - math.pi / 2)).mean())
+        residual = float((np.abs(np.exp(2j * phases[all_arrived:]).sum(axis=1)) / len(record.uav_ids)).mean())
+    crlb = crlb_series(record, scenario.team)
+    estimate_error2 = np.sum((record.estimates - record.target[:, None, :]) ** 2, axis=2)   # (K, N)
+    valid = np.all(np.isfinite(estimate_error2), axis=1)
+    rmse = np.sqrt(estimate_error2[valid].mean(axis=1)) if valid.any() else np.array([np.nan])
+    planned = np.array([[m == "mpc" for m in row] for row in record.modes])
+    solve_ms = record.solve_times * 1e3
+    iterations = record.iterations[planned] if planned.any() else np.zeros(0, dtype=int)
+    histogram = np.bincount(iterations).tolist() if iterations.size else []
+    return {
+        "method": record.method,
+        "seed": record.seed,
+        "n_uavs": len(record.uav_ids),
+        "duration_s": float(len(record.times) * ts),
+        "uavs": uavs,
+        "all_arrived_time_s": None if all_arrived is None else float(record.times[all_arrived]),
+        "mean_phase_error_deg": phase_error,
+        "geometry_residual": residual,
+        "crlb_mean_m2": float(crlb.mean()),
+        "rmse_mean_m": float(rmse.mean()),
+        "solve_time_ms": {"mean": float(solve_ms.mean()), "p99": float(np.percentile(solve_ms, 99)),
+                          "max": float(solve_ms.max())},
+        "iterations": {"mean": float(iterations.mean()) if iterations.size else 0.0,
+                       "histogram": histogram},
+        "rejected_measurements": int(sum(record.rejected_measurements.values())),
+    }
