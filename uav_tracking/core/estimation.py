@@ -42,6 +42,18 @@ def is_valid_estimate(estimate: TargetEstimate, dim: int) -> bool:
     return True
 
 
+def kalman_update(mean, covariance, innovation, jacobian, noise_covariance):
+    """Kalman measurement update with the Joseph-form covariance (symmetrised).
+
+    K = P H^T (H P H^T + R)^-1, x+ = x + K nu, P+ = (I - K H) P (I - K H)^T + K R K^T.
+    """
+    s = jacobian @ covariance @ jacobian.T + noise_covariance
+    gain = np.linalg.solve(s, jacobian @ covariance).T
+    i_kh = np.eye(len(mean)) - gain @ jacobian
+    cov = i_kh @ covariance @ i_kh.T + gain @ noise_covariance @ gain.T
+    return mean + gain @ innovation, 0.5 * (cov + cov.T)
+
+
 class TargetEkf:
     """EKF on range-bearing measurements for a linear target motion model.
 
@@ -110,14 +122,9 @@ class TargetEkf:
         jac[:, self._position_index] = jac_pos
         innovation = np.asarray(measurement, dtype=float) - measure(position, uav_position)
         innovation[1] = math.atan2(math.sin(innovation[1]), math.cos(innovation[1]))
-        cov = estimate.covariance
-        r = self.noise.covariance
-        s = jac @ cov @ jac.T + r
-        gain = np.linalg.solve(s, jac @ cov).T
-        mean = estimate.mean + gain @ innovation
-        i_kh = np.eye(self.model.dim) - gain @ jac
-        cov = i_kh @ cov @ i_kh.T + gain @ r @ gain.T
-        self.estimate = TargetEstimate(estimate.stamp, mean, 0.5 * (cov + cov.T))
+        mean, cov = kalman_update(estimate.mean, estimate.covariance, innovation, jac,
+                                  self.noise.covariance)
+        self.estimate = TargetEstimate(estimate.stamp, mean, cov)
         return self.estimate
 
     def step(self, stamp: float, measurement, uav_position) -> TargetEstimate | None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -234,9 +235,13 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
     """Validate a parameters mapping (the ``ros__parameters`` of a scenario file)."""
     if not isinstance(parameters, dict):
         raise ConfigError(f"{source}: /**.ros__parameters: expected a mapping")
-    ids = parameters.get("uav_ids")
-    uav_sections = [f"uav{i}" for i in ids] if isinstance(ids, list) else []
-    values = _validate(parameters, SCHEMA, "", source, uav_sections)
+    if "uav_ids" not in parameters:
+        raise ConfigError(f"{source}: uav_ids: missing")
+    ids = _check(parameters["uav_ids"], list, "ids", "uav_ids", source)
+    for key in parameters:
+        if re.fullmatch(r"uav\d+", key) and int(key[3:]) not in ids:
+            raise ConfigError(f"{source}: {key}: not listed in uav_ids")
+    values = _validate(parameters, SCHEMA, "", source, [f"uav{i}" for i in ids])
     uavs = []
     for uav_id in values["uav_ids"]:
         key = f"uav{uav_id}"

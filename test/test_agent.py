@@ -1,0 +1,109 @@
+"""The agent: rejection of bad input, limits, fusion use, consistent circular direction."""
+import math
+
+from hypothesis import HealthCheck, given, settings, strategies as st
+import numpy as np
+import pytest
+
+from uav_tracking.core.agent import NeighbourReport, UavAgent
+from uav_tracking.core.estimation import TargetEstimate
+from uav_tracking.sim.scenario import load_scenario
+
+
+@pytest.fixture
+def scenario(paper_config):
+    return load_scenario(paper_config)
+
+
+def make_agent(scenario, index=0, **agent_overrides):
+    from dataclasses import replace
+
+    settings = replace(scenario.agent, **agent_overrides) if agent_overrides else scenario.agent
+    return UavAgent(scenario.uavs[index].profile, scenario.team, settings)
+
+
+@pytest.mark.parametrize("bad", [[np.nan, 0.1], [np.inf, 0.0], [100.0], [[1.0, 2.0]], [-5.0, 0.2],
+                                 "text", [None, 1.0]])
+def test_bad_measurements_are_rejected_counted_and_the_agent_goes_on(scenario, bad):
+    agent = make_agent(scenario)
+    state = scenario.uavs[0].initial_state
+    first = agent.estimate(0.0, [2000.0, 0.2], state).copy()
+    predicted = agent.estimate(0.5, bad, state)
+    assert agent.rejected.measurements == 1
+    np.testing.assert_allclose(predicted.mean, agent.ekf.model.transition(0.5) @ first.mean)
+    decision = agent.decide(0.5, state, [])
+    assert np.all(np.isfinite(decision.sequence))
+    assert agent.profile.limits.within(decision.sequence)
+
+
+def test_stale_measurement_is_rejected(scenario):
+    agent = make_agent(scenario)
+    state = scenario.uavs[0].initial_state
+    agent.estimate(1.0, [2000.0, 0.2], state)
+    agent.estimate(0.5, [2000.0, 0.2], state)
+    assert agent.rejected.by_reason["stale_stamp"] == 1
+
+
+def test_bad_reports_are_dropped_and_counted(scenario):
+    agent = make_agent(scenario)
+    state = scenario.uavs[0].initial_state
+    agent.estimate(0.0, [2000.0, 0.2], state)
+    bad_cov = TargetEstimate(0.0, np.zeros(4), -np.eye(4))
+    reports = [NeighbourReport(99, state),                               # unknown id
+               NeighbourReport(2, [np.nan] * 5, bad_cov, np.zeros((3, 2)), 7)]
+    decision = agent.decide(0.0, state, reports)
+    assert agent.rejected.reports == 5
+    assert agent.profile.limits.within(decision.sequence)
+
+
+def test_fusion_uses_neighbour_estimates_at_the_same_stamp(scenario):
+    agent = make_agent(scenario)
+    state = scenario.uavs[0].initial_state
+    own = agent.estimate(0.0, [2000.0, 0.2], state)
+    same = NeighbourReport(2, scenario.uavs[1].initial_state, own.copy())
+    decision = agent.decide(0.0, state, [same])
+    np.testing.assert_allclose(decision.fused.covariance, own.covariance / 2)
+    older = TargetEstimate(-0.5, own.mean, own.covariance)
+    decision = make_agent(scenario).decide(0.0, state, [NeighbourReport(2, state, older)])
+    assert decision.fused is None         # a stale neighbour estimate is not fused
+
+
+def test_without_any_estimate_the_uav_cruises(scenario):
+    agent = make_agent(scenario)
+    decision = agent.decide(0.0, scenario.uavs[0].initial_state, [])
+    assert decision.mode == "idle"
+    np.testing.assert_allclose(decision.sequence, [[20.0, 0.0]] * 9)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.sampled_from(["mpc", "lvfg"]), st.floats(-4000, 4000), st.floats(-4000, 4000),
+       st.floats(-10, 10), st.floats(0.0, 60.0), st.floats(-3, 3),
+       st.floats(1.0, 6000.0), st.floats(-10, 10))
+def test_commands_always_within_limits(scenario, method, x, y, heading, speed, turn, rho, beta):
+    agent = make_agent(scenario, method=method)
+    state = np.array([x, y, heading, speed, turn])
+    agent.estimate(0.0, [rho, beta], state)
+    decision = agent.decide(0.0, state, [NeighbourReport(2, scenario.uavs[1].initial_state)])
+    assert agent.profile.limits.within(decision.sequence)
+    assert np.all(np.isfinite(decision.predicted_path))
+
+
+def test_team_direction_lowest_id_claim_wins(scenario):
+    agent = make_agent(scenario, index=1)          # UAV 2
+    state = scenario.uavs[1].initial_state
+    agent.estimate(0.0, [2000.0, 0.2], state)
+    decision = agent.decide(0.0, state, [NeighbourReport(1, scenario.uavs[0].initial_state,
+                                                         orbit_direction=-1)])
+    assert decision.orbit_direction == -1
+
+
+def test_inconsistent_direction_falls_back_to_lvfg(scenario):
+    # UAV 2 within r_d + r_turn circling counter-clockwise while the team holds clockwise.
+    agent = make_agent(scenario, index=1)
+    state = np.array([2000.0 + 520.0, 400.0, math.pi / 4, 20.0, 0.0])   # north-east-bound east of it: CCW
+    agent.estimate(0.0, [520.0, math.pi], state)
+    decision = agent.decide(0.0, state, [NeighbourReport(1, scenario.uavs[0].initial_state,
+                                                         orbit_direction=-1)])
+    assert decision.mode == "direction"
+    assert decision.sequence[0, 1] < 0.0          # turning toward the clockwise field
+    np.testing.assert_array_equal(decision.sequence[1:, 1], 0.0)

@@ -1,0 +1,81 @@
+"""Scenario-level checks of the in-process simulator against the paper (Table 2, Figs. 12-13)."""
+from functools import lru_cache
+
+import numpy as np
+import pytest
+
+from uav_tracking.sim.engine import simulate
+from uav_tracking.sim.metrics import compute_metrics
+from uav_tracking.sim.record import read_trace
+from uav_tracking.sim.scenario import load_scenario
+
+from conftest import CONFIG
+
+PAPER_TABLE2_MPC = {1: (944.5, 36.5), 2: (887.0, 37.6)}   # speed, turn consumption per UAV
+
+
+@lru_cache(maxsize=None)
+def mission(n_uavs=2, method="mpc", seed=1, duration=None):
+    scenario = load_scenario(CONFIG / f"paper_{n_uavs}uav.yaml").with_overrides(method, seed, duration)
+    record = simulate(scenario)
+    return scenario, record, compute_metrics(record, scenario)
+
+
+def test_mpc_paper_scenario_matches_table2():
+    _, _, metrics = mission()
+    for uav in metrics["uavs"]:
+        assert 70.0 <= uav["arrival_time_s"] <= 100.0
+        speed, turn = PAPER_TABLE2_MPC[uav["id"]]
+        assert abs(uav["speed_consumption"] - speed) <= 0.3 * speed
+        assert abs(uav["turn_consumption"] - turn) <= 0.3 * turn
+        assert uav["mean_distance_error_m"] < 5.0
+
+
+def test_applied_commands_respect_eqs_2_and_3_in_the_trace(tmp_path):
+    scenario, record, _ = mission()
+    path = tmp_path / "trace.csv"
+    record.write_trace(path)
+    for uav_id, rows in read_trace(path).items():
+        limits = next(u.profile.limits for u in scenario.uavs if u.profile.uav_id == uav_id)
+        assert np.all(np.abs(rows[:, 7] - limits.cruise_speed) <= limits.max_speed_change + 1e-12)
+        assert np.all(np.abs(rows[:, 8]) <= limits.max_turn_rate + 1e-12)
+
+
+def test_lvfg_arrives_later_and_keeps_phase():
+    _, _, mpc = mission()
+    _, _, lvfg = mission(method="lvfg")
+    for fast, slow in zip(mpc["uavs"], lvfg["uavs"]):
+        assert slow["arrival_time_s"] >= fast["arrival_time_s"] + 60.0
+    assert lvfg["mean_phase_error_deg"] <= 2.0
+
+
+def test_larger_teams_arrive_and_improve_the_crlb():
+    crlb = []
+    for n in (2, 3, 4, 5):
+        _, _, metrics = mission(n)
+        assert all(u["arrival_time_s"] is not None and u["arrival_time_s"] <= 120.0
+                   for u in metrics["uavs"]), metrics["uavs"]
+        assert metrics["geometry_residual"] is not None
+        crlb.append(metrics["crlb_mean_m2"])
+    assert all(b < a for a, b in zip(crlb, crlb[1:])), crlb
+
+
+def test_same_seed_same_numbers_other_seed_other_numbers():
+    scenario = load_scenario(CONFIG / "paper_2uav.yaml").with_overrides(seed=5, duration=60.0)
+    first, second = simulate(scenario), simulate(scenario)
+    np.testing.assert_array_equal(first.states, second.states)
+    np.testing.assert_array_equal(first.estimates, second.estimates)
+    other = simulate(scenario.with_overrides(seed=6))
+    assert not np.array_equal(first.estimates, other.estimates)
+
+
+def test_metrics_json_fields():
+    _, _, metrics = mission()
+    for key in ("method", "seed", "n_uavs", "duration_s", "uavs", "mean_phase_error_deg",
+                "geometry_residual", "crlb_mean_m2", "rmse_mean_m", "solve_time_ms", "iterations",
+                "rejected_measurements"):
+        assert key in metrics
+    assert set(metrics["solve_time_ms"]) == {"mean", "p99", "max"}
+    assert sum(metrics["iterations"]["histogram"]) > 0
+    assert metrics["duration_s"] == pytest.approx(1000.0)
+    assert metrics["rmse_mean_m"] < 20.0

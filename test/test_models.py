@@ -1,0 +1,120 @@
+"""UAV kinematics (eqs. 1-3, 23) and target motion models (CV, Singer closed forms)."""
+import math
+
+from hypothesis import given, settings, strategies as st
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from uav_tracking.core.kinematics import (UavLimits, command_jacobian, rollout, state_jacobian, step,
+                                          wrap_angle)
+from uav_tracking.core.motion_models import ConstantVelocity, Singer
+
+LIMITS = UavLimits()
+
+
+def numeric_jacobian(function, point, h=1e-6):
+    point = np.asarray(point, dtype=float)
+    columns = []
+    for index in range(len(point)):
+        delta = np.zeros_like(point)
+        delta[index] = h
+        columns.append((function(point + delta) - function(point - delta)) / (2 * h))
+    return np.column_stack(columns)
+
+
+def test_step_is_the_euler_step_of_eq1():
+    state = np.array([10.0, -5.0, 0.3, 18.0, 0.1])
+    command = np.array([22.0, -0.2])
+    ts = 0.5
+    expected = state + ts * np.array([18.0 * math.cos(0.3), 18.0 * math.sin(0.3), 0.1,
+                                      (22.0 - 18.0) / LIMITS.speed_time_constant,
+                                      (-0.2 - 0.1) / LIMITS.turn_rate_time_constant])
+    np.testing.assert_allclose(step(state, command, LIMITS, ts), expected, rtol=1e-14)
+
+
+def test_rollout_chains_steps():
+    state = np.array([0.0, 0.0, 0.0, 20.0, 0.0])
+    commands = np.array([[25.0, 0.3], [15.0, -0.5], [20.0, 0.0]])
+    states = rollout(state, commands, LIMITS, 0.5)
+    manual = state
+    for k, command in enumerate(commands):
+        manual = step(manual, command, LIMITS, 0.5)
+        np.testing.assert_allclose(states[k + 1], manual, rtol=1e-14)
+
+
+@pytest.mark.parametrize("state", [[0.0, 0.0, 0.0, 20.0, 0.0], [100.0, -40.0, 2.5, 17.0, -0.3]])
+def test_state_jacobian_eq23_matches_finite_differences(state):
+    command = np.array([21.0, 0.1])
+    numeric = numeric_jacobian(lambda x: step(x, command, LIMITS, 0.5), state)
+    np.testing.assert_allclose(state_jacobian(np.array(state), LIMITS, 0.5), numeric, atol=1e-7)
+
+
+def test_command_jacobian_matches_finite_differences():
+    state = np.array([3.0, 4.0, 1.0, 19.0, 0.05])
+    numeric = numeric_jacobian(lambda u: step(state, u, LIMITS, 0.5), [20.0, 0.0])
+    np.testing.assert_allclose(command_jacobian(LIMITS, 0.5), numeric, atol=1e-8)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3))
+def test_clip_keeps_commands_within_eqs_2_and_3(speed, turn):
+    clipped = LIMITS.clip(np.array([speed, turn]))
+    assert LIMITS.within(clipped)
+    if LIMITS.within(np.array([speed, turn])):
+        np.testing.assert_array_equal(clipped, [speed, turn])
+
+
+def test_wrap_angle_range():
+    angles = np.linspace(-20, 20, 2001)
+    wrapped = wrap_angle(angles)
+    assert np.all(wrapped > -math.pi) and np.all(wrapped <= math.pi)
+    np.testing.assert_allclose(np.cos(wrapped), np.cos(angles), atol=1e-12)
+    assert wrap_angle(-math.pi) == math.pi
+
+
+def van_loan(a, g_q_gt, dt):
+    """Discretise dx = A x dt + noise (G q G^T) by Van Loan's method: (F, Q)."""
+    n = a.shape[0]
+    block = np.zeros((2 * n, 2 * n))
+    block[:n, :n] = -a
+    block[:n, n:] = g_q_gt
+    block[n:, n:] = a.T
+    e = expm(block * dt)
+    f = e[n:, n:].T
+    return f, f @ e[:n, n:]
+
+
+@pytest.mark.parametrize("tau,variance,dt", [(20.0, 1.0, 0.5), (0.9, 4.0, 0.5), (5.0, 0.3, 2.0)])
+def test_singer_f_and_q_match_the_continuous_model(tau, variance, dt):
+    alpha = 1.0 / tau
+    a = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -alpha]])
+    noise = np.zeros((3, 3))
+    noise[2, 2] = 2.0 * alpha * variance          # white-noise PSD of the Singer acceleration
+    f, q = van_loan(a, noise, dt)
+    model = Singer(tau, variance)
+    np.testing.assert_allclose(model.axis_transition(dt), f, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(model.axis_process_noise(dt), q, rtol=1e-6, atol=1e-12)
+
+
+def test_singer_stationary_acceleration_variance():
+    # With a long step the acceleration forgets its past: Q_33 -> sigma_m^2.
+    model = Singer(1.0, 2.5)
+    assert model.axis_process_noise(50.0)[2, 2] == pytest.approx(2.5, rel=1e-9)
+
+
+def test_constant_velocity_q_matches_the_continuous_model():
+    a = np.array([[0.0, 1.0], [0.0, 0.0]])
+    noise = np.array([[0.0, 0.0], [0.0, 0.7]])
+    f, q = van_loan(a, noise, 0.5)
+    model = ConstantVelocity(0.7)
+    np.testing.assert_allclose(model.axis_transition(0.5), f, atol=1e-14)
+    np.testing.assert_allclose(model.axis_process_noise(0.5), q, rtol=1e-10)
+
+
+def test_extrapolation_of_a_constant_velocity_target():
+    model = ConstantVelocity()
+    state = model.state_from_position_velocity([2000.0, 400.0], [4.0, 3.0])
+    positions = model.extrapolate_positions(state, 0.5, 9)
+    expected = np.array([[2000.0 + 2.0 * k, 400.0 + 1.5 * k] for k in range(10)])
+    np.testing.assert_allclose(positions, expected, rtol=1e-14)

@@ -1,0 +1,105 @@
+"""Algorithm 1: costate gradient (eqs. 19-23, 29) against finite differences for every control of
+the horizon, the sign switch (31)-(33), the normalised step (34), termination and warm start."""
+import math
+
+from hypothesis import given, settings, strategies as st
+import numpy as np
+import pytest
+
+from uav_tracking.core.kinematics import UavLimits
+from uav_tracking.core.motion_models import ConstantVelocity
+from uav_tracking.core.planner import (ObservationPlanner, PlannerSettings, PlanningProblem,
+                                       initial_sequence, shift_sequence)
+from uav_tracking.core.radar import RadarNoise
+
+LIMITS = UavLimits()
+NOISE = RadarNoise(60.0, math.radians(1.0))
+TS = 0.5
+RD = 500.0
+
+
+def make_problem(target=(2000.0, 400.0), neighbours=((-100.0, 0.0),), horizon=9):
+    model = ConstantVelocity()
+    target_positions = model.extrapolate_positions(
+        model.state_from_position_velocity(target, [4.0, 3.0]), TS, horizon)
+    paths = [np.array(n) + np.outer(np.arange(horizon + 1), [10.0, 0.0]) for n in neighbours]
+    return PlanningProblem.build(target_positions, paths, [NOISE] * len(paths))
+
+
+def planner(**overrides):
+    return ObservationPlanner(LIMITS, NOISE, PlannerSettings(**overrides), TS, RD)
+
+
+CASES = {
+    "outside": (np.array([0.0, 0.0, 0.3, 20.0, 0.05]), (2000.0, 400.0)),
+    "inside": (np.array([1850.0, 420.0, 2.0, 18.0, -0.1]), (2000.0, 400.0)),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_costate_gradient_matches_finite_differences_for_every_control(case):
+    state, target = CASES[case]
+    problem = make_problem(target)
+    plan = planner()
+    rng = np.random.default_rng(3)
+    sequence = initial_sequence(LIMITS, 9) + rng.normal(0, [1.0, 0.1], (9, 2))
+    _, gradient = plan.cost_and_gradient(state, sequence, problem)
+    h = 1e-5
+    numeric = np.zeros_like(sequence)
+    for l in range(9):
+        for j in range(2):
+            delta = np.zeros_like(sequence)
+            delta[l, j] = h
+            numeric[l, j] = (plan.cost(state, sequence + delta, problem)
+                             - plan.cost(state, sequence - delta, problem)) / (2 * h)
+    assert np.abs(numeric).max() > 0
+    np.testing.assert_allclose(gradient, numeric, rtol=1e-4, atol=1e-6 * np.abs(numeric).max())
+
+
+def test_sign_switch_reverses_direction_outside_the_box():
+    plan = planner()
+    sequence = np.array([[26.0, 0.0], [20.0, 0.6], [25.0, 0.5235987755982988]])
+    gradient = np.array([[1.0, 1.0], [1.0, -1.0], [-2.0, 3.0]])
+    direction = plan.search_direction(sequence, gradient)
+    eta = LIMITS.max_speed_change / LIMITS.max_turn_rate
+    np.testing.assert_allclose(direction, [[-eta, 1.0], [eta, 1.0], [-eta, 1.0]])
+
+
+def test_unnormalised_direction_follows_the_gradient():
+    plan = planner(gradient_normalization=False)
+    sequence = np.array([[20.0, 0.0], [20.0, 0.0]])
+    gradient = np.array([[2.0, -4.0], [1.0, 0.5]])
+    np.testing.assert_allclose(plan.search_direction(sequence, gradient), gradient / 4.0)
+
+
+def test_solve_decreases_cost_and_terminates_on_step_length():
+    state, target = CASES["outside"]
+    problem = make_problem(target)
+    plan = planner()
+    warm = initial_sequence(LIMITS, 9)
+    result = plan.solve(state, warm, problem)
+    assert result.cost < plan.cost(state, warm, problem)
+    # Terminates after the step was halved below epsilon: at least 5 rejections from 0.02.
+    assert result.iterations - result.accepted >= 5
+    assert result.iterations < plan.settings.max_iterations
+    assert LIMITS.within(result.sequence)
+
+
+def test_warm_start_shift():
+    sequence = np.arange(18.0).reshape(9, 2)
+    shifted = shift_sequence(sequence)
+    np.testing.assert_array_equal(shifted[:-1], sequence[1:])
+    np.testing.assert_array_equal(shifted[-1], sequence[-1])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(-3000, 3000), st.floats(-3000, 3000), st.floats(-math.pi, math.pi),
+       st.floats(15.0, 25.0), st.floats(-0.5, 0.5))
+def test_solution_always_within_command_limits(x, y, heading, speed, turn):
+    state = np.array([x, y, heading, speed, turn])
+    problem = make_problem()
+    if np.min(np.linalg.norm(problem.target_positions - state[:2], axis=1)) < 1.0:
+        return
+    result = planner().solve(state, initial_sequence(LIMITS, 9), problem)
+    assert LIMITS.within(result.sequence)
+    assert np.all(np.isfinite(result.sequence))

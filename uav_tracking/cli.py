@@ -1,0 +1,122 @@
+"""The ``uav-tracking`` command line.
+
+Exit status: 0 on success, 2 on a bad scenario file or bad arguments (one line naming the file
+and the key, no traceback), 1 on an unexpected error.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from .sim.scenario import ConfigError, load_scenario
+
+
+def _progress_bar(total: int, description: str):
+    """A tqdm bar on stderr that shows itself only for runs longer than two seconds."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=description, unit="step", file=sys.stderr, delay=2.0,
+               leave=False, mininterval=0.5)
+    last = [0]
+
+    def update(done: int, _total: int) -> None:
+        bar.update(done - last[0])
+        last[0] = done
+        if done >= total:
+            bar.close()
+
+    return update
+
+
+def _json_ready(value):
+    """Replace non-finite floats by None so the JSON is strict."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_ready(v) for v in value]
+    return value
+
+
+def write_outputs(record, scenario, metrics, json_path=None, trace_path=None, plots_dir=None) -> None:
+    if json_path:
+        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(json_path).write_text(json.dumps(_json_ready(metrics), indent=2) + "\n")
+    if trace_path:
+        Path(trace_path).parent.mkdir(parents=True, exist_ok=True)
+        record.write_trace(trace_path)
+    if plots_dir:
+        from .sim.plots import plot_mission
+
+        plot_mission(record, scenario, plots_dir)
+
+
+def format_metrics(metrics: dict) -> str:
+    """A short table of a mission's metrics for the terminal."""
+    def number(value, digits=1):
+        return "never" if value is None else f"{value:.{digits}f}"
+
+    lines = [f"method {metrics['method']}  seed {metrics['seed']}  UAVs {metrics['n_uavs']}  "
+             f"duration {metrics['duration_s']:.0f} s",
+             f"{'UAV':>4} {'arrival (s)':>12} {'dist. err (m)':>14} {'speed cons.':>12} {'turn cons. (rad)':>17}"]
+    for uav in metrics["uavs"]:
+        lines.append(f"{uav['id']:>4} {number(uav['arrival_time_s']):>12} "
+                     f"{number(uav['mean_distance_error_m'], 2):>14} {uav['speed_consumption']:>12.1f} "
+                     f"{uav['turn_consumption']:>17.1f}")
+    lines.append(f"phase error {number(metrics['mean_phase_error_deg'], 2)} deg   geometry residual "
+                 f"{number(metrics['geometry_residual'], 3)}   CRLB mean {metrics['crlb_mean_m2']:.1f} m^2   "
+                 f"RMSE mean {number(metrics['rmse_mean_m'], 2)} m")
+    solve = metrics["solve_time_ms"]
+    lines.append(f"planner: {solve['mean']:.3f} ms mean, {solve['p99']:.3f} ms p99, {solve['max']:.3f} ms max, "
+                 f"{metrics['iterations']['mean']:.2f} iterations mean; rejected measurements "
+                 f"{metrics['rejected_measurements']}")
+    return "\n".join(lines)
+
+
+def cmd_simulate(args) -> int:
+    from .sim.engine import simulate
+    from .sim.metrics import compute_metrics
+
+    scenario = load_scenario(args.config).with_overrides(args.method, args.seed, args.duration)
+    record = simulate(scenario, progress=_progress_bar(scenario.n_steps, f"simulate {scenario.name}"))
+    metrics = compute_metrics(record, scenario)
+    write_outputs(record, scenario, metrics, args.json, args.trace, args.plots)
+    print(format_metrics(metrics))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="uav-tracking", description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    sim = commands.add_parser("simulate", help="run a mission in-process (no ROS)")
+    sim.add_argument("--config", required=True, help="scenario file (config/*.yaml)")
+    sim.add_argument("--method", choices=("mpc", "lvfg"), help="override the scenario's method")
+    sim.add_argument("--seed", type=int, help="override the scenario's seed")
+    sim.add_argument("--duration", type=float, help="override the mission length (s)")
+    sim.add_argument("--json", help="write the metrics here")
+    sim.add_argument("--trace", help="write the per-step trace CSV here")
+    sim.add_argument("--plots", help="write PNG figures into this folder")
+    sim.set_defaults(handler=cmd_simulate)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.handler(args)
+    except ConfigError as error:
+        print(f"uav-tracking: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("uav-tracking: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
