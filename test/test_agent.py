@@ -63,9 +63,15 @@ def test_fusion_uses_neighbour_estimates_at_the_same_stamp(scenario):
     same = NeighbourReport(2, scenario.uavs[1].initial_state, own.copy())
     decision = agent.decide(0.0, state, [same])
     np.testing.assert_allclose(decision.fused.covariance, own.covariance / 2)
+    # An older neighbour estimate is predicted to the stamp before fusion; a too old one is dropped.
     older = TargetEstimate(-0.5, own.mean, own.covariance)
-    decision = make_agent(scenario).decide(0.0, state, [NeighbourReport(2, state, older)])
-    assert decision.fused is None         # a stale neighbour estimate is not fused
+    fresh = make_agent(scenario)
+    decision = fresh.decide(0.0, state, [NeighbourReport(2, state, older)])
+    model = scenario.agent.estimator.model
+    np.testing.assert_allclose(decision.fused.mean, model.transition(0.5) @ own.mean)
+    ancient = TargetEstimate(-10.0, own.mean, own.covariance)
+    assert fresh.decide(0.0, state, [NeighbourReport(2, state, ancient)]).fused is None
+    assert fresh.rejected.by_reason["stale_estimate"] == 1
 
 
 def test_without_any_estimate_the_uav_cruises(scenario):

@@ -52,6 +52,7 @@ BAD = [
     (_set("planner.horizn", 9), "planner.horizn: unknown key"),
     (_set("time_step", "fast"), "time_step: expected a number"),
     (_set("time_step", 0.0), "time_step: must be positive"),
+    (_set("time_step", 1), "time_step: write 1.0, not 1"),
     (_set("standoff_radius", -500.0), "standoff_radius: must be positive"),
     (_set("uav.sigma_bearing", 0.0), "uav.sigma_bearing: must be positive"),
     (_set("uav2", {"initial_state": [0.0, 0.0, 0.0, 20.0, 0.0], "sigma_range": -1.0}),

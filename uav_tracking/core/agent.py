@@ -55,6 +55,7 @@ class AgentSettings:
     time_step: float
     standoff_radius: float
     estimator: EstimatorSettings
+    neighbour_max_age: float = 2.0   # s: an older neighbour estimate is not fused
     planner: PlannerSettings = PlannerSettings()
     lvfg: LvfgSettings = LvfgSettings()
 
@@ -167,10 +168,7 @@ class UavAgent:
                 else:
                     self.rejected.count("reports", "malformed_state")
             if report.estimate is not None:
-                if report.estimate.stamp == stamp and is_valid_estimate(report.estimate, dim):
-                    clean.estimate = report.estimate
-                else:
-                    self.rejected.count("reports", "malformed_estimate")
+                clean.estimate = self._neighbour_estimate(stamp, report.estimate, dim)
             if report.sequence is not None:
                 sequence = np.asarray(report.sequence, dtype=float) if _is_numeric(report.sequence) else None
                 if sequence is not None and sequence.shape == (self.horizon, 2) and np.all(np.isfinite(sequence)):
@@ -182,15 +180,40 @@ class UavAgent:
             else:
                 self.rejected.count("reports", "malformed_direction")
             out.append(clean)
-        return out
+        return sorted(out, key=lambda r: r.uav_id)
+
+    def _neighbour_estimate(self, stamp, estimate, dim):
+        """A neighbour's estimate brought to ``stamp``, or None (counted) if unusable."""
+        if not is_valid_estimate(estimate, dim):
+            self.rejected.count("reports", "malformed_estimate")
+            return None
+        brought, reason = self._estimate_at(stamp, estimate)
+        if brought is None:
+            self.rejected.count("reports", reason)
+        return brought
+
+    def _estimate_at(self, stamp, estimate):
+        """(estimate predicted to ``stamp``, None) or (None, reason) if from the future or too old."""
+        age = stamp - estimate.stamp
+        if age < 0.0:
+            return None, "future_estimate"
+        if age > self.settings.neighbour_max_age:
+            return None, "stale_estimate"
+        if age == 0.0:
+            return estimate, None
+        model = self.settings.estimator.model
+        transition = model.transition(age)
+        covariance = transition @ estimate.covariance @ transition.T + model.process_noise(age)
+        return TargetEstimate(stamp, transition @ estimate.mean, 0.5 * (covariance + covariance.T)), None
 
     def decide(self, stamp: float, own_state, reports=()) -> Decision:
         """Fuse, then plan this UAV's control sequence for step k."""
         own_state = np.asarray(own_state, dtype=float)
         reports = self.valid_reports(stamp, reports)
         estimates = [r.estimate for r in reports if r.estimate is not None]
-        if self.local_estimate is not None and self.local_estimate.stamp == stamp:
-            estimates.insert(0, self.local_estimate)
+        own = None if self.local_estimate is None else self._estimate_at(stamp, self.local_estimate)[0]
+        if own is not None:
+            estimates.insert(0, own)
         fused = fuse(estimates) if estimates else None
         if not self._fixed_direction and self.settings.planner.consistent_direction:
             self._adopt_team_direction(reports)

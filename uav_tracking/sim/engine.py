@@ -12,6 +12,7 @@ import numpy as np
 from ..core.agent import NeighbourReport, UavAgent
 from ..core.kinematics import step as uav_step
 from ..core.radar import measure, measurement_stream, noisy_measurement
+from ..core.wire import seconds, step_stamp_ns, transmitted_state
 from .record import MissionRecord
 from .scenario import Scenario
 from .target import make_target
@@ -28,21 +29,21 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
     With ``measurement_noise=False`` the radars return exact range and bearing (used to check
     that trajectories depend on the sensors only through their FIM).
     """
-    agents = build_agents(scenario)
+    agents = build_agents(scenario)   # in id order, like the ROS node's reports
     target = make_target(scenario)
     n_uavs, n_steps, ts = len(agents), scenario.n_steps, scenario.time_step
     streams = [measurement_stream(scenario.seed, uav.profile.uav_id) for uav in scenario.uavs]
     states = [uav.initial_state.astype(float).copy() for uav in scenario.uavs]
     ids = [uav.profile.uav_id for uav in scenario.uavs]
     record = MissionRecord(
-        scenario.method, scenario.seed, ids, np.arange(n_steps) * ts,
+        scenario.method, scenario.seed, ids, np.array([seconds(step_stamp_ns(k, ts)) for k in range(n_steps)]),
         np.empty((n_steps, n_uavs, 5)), np.empty((n_steps, n_uavs, 2)), np.empty((n_steps, 2)),
         np.full((n_steps, n_uavs, 2), np.nan), np.zeros((n_steps, n_uavs)),
         np.zeros((n_steps, n_uavs), dtype=int), np.empty((n_steps, n_uavs), dtype=object))
     last_sequences = [None] * n_uavs
     last_directions = [0] * n_uavs
     for k in range(n_steps):
-        t = k * ts
+        t = seconds(step_stamp_ns(k, ts))
         truth = target.position
         local = []
         for i, agent in enumerate(agents):
@@ -51,9 +52,10 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
             else:
                 z = measure(truth, states[i][:2])
             local.append(agent.estimate(t, z, states[i]))
+        sent_states = [transmitted_state(state) for state in states]
         decisions = []
         for i, agent in enumerate(agents):
-            reports = [NeighbourReport(ids[j], states[j], local[j], last_sequences[j], last_directions[j])
+            reports = [NeighbourReport(ids[j], sent_states[j], local[j], last_sequences[j], last_directions[j])
                        for j in range(n_uavs) if j != i]
             decisions.append(agent.decide(t, states[i], reports))
         record.target[k] = truth

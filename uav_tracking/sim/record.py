@@ -6,6 +6,8 @@ import csv
 
 import numpy as np
 
+from ..core.wire import transmitted_heading
+
 TRACE_COLUMNS = ("t", "uav", "x", "y", "heading", "speed", "turn_rate", "cmd_speed",
                  "cmd_turn_rate", "target_x", "target_y", "est_x", "est_y")
 
@@ -33,7 +35,8 @@ class MissionRecord:
             writer.writerow(TRACE_COLUMNS)
             for k, t in enumerate(self.times):
                 for i, uav_id in enumerate(self.uav_ids):
-                    s, c, e = self.states[k, i], self.commands[k, i], self.estimates[k, i]
+                    s, c, e = self.states[k, i].copy(), self.commands[k, i], self.estimates[k, i]
+                    s[2] = transmitted_heading(float(s[2]))     # as a bag holds it: in [-pi, pi]
                     writer.writerow([repr(float(t)), uav_id, *(repr(float(v)) for v in s),
                                      *(repr(float(v)) for v in c),
                                      repr(float(self.target[k, 0])), repr(float(self.target[k, 1])),

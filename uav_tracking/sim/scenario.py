@@ -49,6 +49,7 @@ SCHEMA = {
     "standoff_radius": (float, POSITIVE, REQUIRED),
     "arrival_tolerance": (float, POSITIVE, 0.05),
     "uav_ids": (list, "ids", REQUIRED),
+    "neighbour_max_age": (float, POSITIVE, 2.0),
     "target": {
         "model": (str, ("constant_velocity", "singer"), REQUIRED),
         "initial_position": (list, 2, REQUIRED),
@@ -169,7 +170,9 @@ def _check(value, kind, rule, key, source):
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where}: expected a number, got {value!r}")
-        value = float(value)
+        if isinstance(value, int):
+            raise ConfigError(f"{where}: write {value}.0, not {value} (ROS parameters are typed: "
+                              "a float must be written as a float)")
         if not math.isfinite(value):
             raise ConfigError(f"{where}: must be finite")
     elif kind is int:
@@ -192,9 +195,8 @@ def _check(value, kind, rule, key, source):
             if len(set(value)) != len(value):
                 raise ConfigError(f"{where}: UAV ids must be unique")
             return list(value)
-        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                   for v in value):
-            raise ConfigError(f"{where}: expected finite numbers, got {value!r}")
+        if not all(isinstance(v, float) and math.isfinite(v) for v in value):
+            raise ConfigError(f"{where}: expected finite floats (written like 1.0), got {value!r}")
         value = [float(v) for v in value]
         if isinstance(rule, int) and len(value) != rule:
             raise ConfigError(f"{where}: expected {rule} numbers, got {len(value)}")
@@ -274,6 +276,7 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
     agent = AgentSettings(
         method=values["method"], time_step=values["time_step"],
         standoff_radius=values["standoff_radius"],
+        neighbour_max_age=values["neighbour_max_age"],
         estimator=EstimatorSettings(model, est["initial_velocity_std"], est["initial_acceleration_std"],
                                     None if diagonal is None else tuple(diagonal)),
         planner=planner, lvfg=LvfgSettings(**lvfg_values))

@@ -1,0 +1,45 @@
+"""What crosses the wire between UAVs, as pure functions shared by both runners.
+
+The ROS messages carry every float64 exactly, except the heading of a UAV state, which travels
+as a yaw quaternion (nav_msgs/Odometry, REP 103). The in-process simulator passes neighbour states
+through :func:`transmitted_state` so that both runners feed the agents bit-identical numbers.
+Stamps are integer nanoseconds on the wire; :func:`step_stamp_ns` and :func:`seconds` give both
+runners the same float times.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .kinematics import HEADING
+
+
+def heading_to_quaternion(heading: float) -> tuple[float, float]:
+    """(z, w) of the yaw-only unit quaternion for ``heading`` (rad, ENU, counter-clockwise from east)."""
+    return math.sin(0.5 * heading), math.cos(0.5 * heading)
+
+
+def quaternion_to_heading(z: float, w: float) -> float:
+    """Heading in [-pi, pi] of a yaw-only quaternion (x = y = 0)."""
+    return 2.0 * math.atan2(z, w) if w >= 0.0 else 2.0 * math.atan2(-z, -w)
+
+
+def transmitted_heading(heading: float) -> float:
+    return quaternion_to_heading(*heading_to_quaternion(heading))
+
+
+def transmitted_state(state: np.ndarray) -> np.ndarray:
+    """A UAV state as a neighbour receives it (heading through the quaternion)."""
+    out = np.array(state, dtype=float)
+    out[HEADING] = transmitted_heading(float(out[HEADING]))
+    return out
+
+
+def step_stamp_ns(step: int, time_step: float) -> int:
+    """t_k in integer nanoseconds."""
+    return int(step) * int(round(time_step * 1e9))
+
+
+def seconds(stamp_ns: int) -> float:
+    return stamp_ns * 1e-9

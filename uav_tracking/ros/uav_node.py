@@ -1,0 +1,307 @@
+"""uav_node: one UAV (its simulated airframe and its :class:`UavAgent`), one process per UAV.
+
+Lockstep mode (default): on ``/clock`` t_k it publishes its state x_k; on its radar measurement at
+t_k it runs its local EKF and publishes the local estimate; once it holds every neighbour's state
+and local estimate at t_k and control sequence from t_{k-1} (or after ``barrier_timeout`` s of
+wall time) it fuses, plans, publishes its control sequence stamped t_k, and steps its airframe.
+
+Real-time mode: a timer every Ts on the node clock (wall time, or a replayed ``/clock`` with
+``use_sim_time``) does the same with the newest data it has, never waiting.
+
+Estimate-only mode (open-loop replay): no airframe and no planner; the UAV's recorded state and
+measurements drive its local EKF, which publishes ``estimate/local``.
+
+Usage: ``uav_node --ros-args -r __ns:=/uav1 --params-file config/paper_2uav.yaml``
+"""
+from __future__ import annotations
+
+import re
+import time
+
+import numpy as np
+from nav_msgs.msg import Odometry, Path
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+from diagnostic_msgs.msg import DiagnosticArray
+from visualization_msgs.msg import MarkerArray
+
+from ..core.agent import NeighbourReport, UavAgent
+from ..core.kinematics import step as airframe_step
+from ..core.wire import seconds, step_stamp_ns
+from ..sim.scenario import ConfigError
+from . import convert, qos, topics
+from .common import DropCounter, ReadyAnnouncer, run_node
+
+MODES = ("lockstep", "realtime", "estimate_only")
+
+
+class UavNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("uav_node", **kwargs)
+        namespace_id = re.fullmatch(r"/uav(\d+)", self.get_namespace())
+        self.declare_parameter("uav_id", int(namespace_id.group(1)) if namespace_id else 0)
+        self.declare_parameter("mode", "lockstep")
+        self.declare_parameter("barrier_timeout", 5.0)
+        from .params import scenario_from_node
+
+        self.scenario, _ = scenario_from_node(self)
+        self.uav_id = self.get_parameter("uav_id").value
+        self.mode = self.get_parameter("mode").value
+        self.barrier_timeout = float(self.get_parameter("barrier_timeout").value)
+        if self.mode not in MODES:
+            raise ConfigError(f"parameter mode: must be one of {', '.join(MODES)}, not {self.mode!r}")
+        setup = next((u for u in self.scenario.uavs if u.profile.uav_id == self.uav_id), None)
+        if setup is None:
+            raise ConfigError(f"{self.scenario.source}: uav_id: {self.uav_id} is not in uav_ids "
+                              f"{[u.profile.uav_id for u in self.scenario.uavs]} (set -p uav_id:=N or "
+                              "the namespace /uavN)")
+        self.agent = UavAgent(setup.profile, self.scenario.team, self.scenario.agent)
+        self.model = self.scenario.agent.estimator.model
+        self.state = setup.initial_state.astype(float).copy()
+        self.time_step_ns = step_stamp_ns(1, self.scenario.time_step)
+        self.neighbours = [u.profile.uav_id for u in self.scenario.uavs if u.profile.uav_id != self.uav_id]
+        self.drops = DropCounter(self)
+        self.finished = False
+
+        own = lambda name: topics.uav_topic(self.uav_id, name)  # noqa: E731
+        self.pub_state = self.create_publisher(Odometry, own("state"), qos.MISSION_DATA)
+        self.pub_local = self.create_publisher(JointState, own("estimate/local"), qos.MISSION_DATA)
+        self.pub_fused = self.create_publisher(JointState, own("estimate/fused"), qos.MISSION_DATA)
+        self.pub_sequence = self.create_publisher(JointTrajectory, own("control_sequence"), qos.MISSION_DATA)
+        self.pub_path = self.create_publisher(Path, own("predicted_path"), qos.VISUALISATION)
+        self.pub_markers = self.create_publisher(MarkerArray, own("markers"), qos.VISUALISATION)
+        self.pub_diagnostics = self.create_publisher(DiagnosticArray, own("diagnostics"), qos.VISUALISATION)
+
+        # Buffers keyed by stamp (ns): neighbour data and own measurements.
+        self.measurements: dict[int, np.ndarray] = {}
+        self.neighbour_states = {j: {} for j in self.neighbours}
+        self.neighbour_estimates = {j: {} for j in self.neighbours}
+        self.neighbour_sequences = {j: {} for j in self.neighbours}
+        self.latest_sequence = {j: None for j in self.neighbours}   # (stamp, sequence, direction)
+        self.pending_ns: int | None = None       # lockstep: step being worked on
+        self.pending_since = 0.0
+        self.estimated = False
+        self.last_clock_ns = -1
+        self.planned_steps = 0
+        self.latencies: list[float] = []
+
+        self.create_subscription(JointState, own("measurement"), self.on_measurement, qos.MISSION_DATA)
+        for j in self.neighbours:
+            self.create_subscription(Odometry, topics.uav_topic(j, "state"),
+                                     lambda msg, j=j: self.on_neighbour_state(j, msg), qos.MISSION_DATA)
+            self.create_subscription(JointState, topics.uav_topic(j, "estimate/local"),
+                                     lambda msg, j=j: self.on_neighbour_estimate(j, msg), qos.MISSION_DATA)
+            self.create_subscription(JointTrajectory, topics.uav_topic(j, "control_sequence"),
+                                     lambda msg, j=j: self.on_neighbour_sequence(j, msg), qos.MISSION_DATA)
+        if self.mode == "lockstep":
+            self.create_subscription(ClockMsg, topics.CLOCK, self.on_clock, qos.CLOCK)
+            self.create_timer(0.05, self.check_timeout, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            needs = topics.expected_subscribers(len(self.scenario.uavs))
+            self.ready = ReadyAnnouncer(self, [
+                (self.pub_state, needs["state"]), (self.pub_local, needs["estimate/local"]),
+                (self.pub_sequence, needs["control_sequence"]), (self.pub_fused, needs["estimate/fused"]),
+                (self.pub_path, needs["predicted_path"]), (self.pub_markers, needs["markers"]),
+                (self.pub_diagnostics, needs["diagnostics"])])
+        elif self.mode == "realtime":
+            self.create_timer(self.scenario.time_step, self.on_tick)
+        else:
+            self.create_subscription(Odometry, own("state"), self.on_own_recorded_state, qos.MISSION_DATA)
+            self.recorded_states: dict[int, np.ndarray] = {}
+        self.get_logger().info(f"UAV {self.uav_id} ready: {self.scenario.method}, {self.mode}, "
+                               f"neighbours {self.neighbours}")
+
+    # -- incoming messages ----------------------------------------------------------------------
+    def _convert(self, topic, function, msg):
+        try:
+            return function(msg)
+        except convert.Malformed as error:
+            self.drops.drop(topic, str(error))
+            return None
+
+    def on_measurement(self, msg):
+        out = self._convert("measurement", convert.msg_to_measurement, msg)
+        if out is None:
+            return
+        stamp_ns, measurement = out
+        if self.mode == "estimate_only":
+            self.measurements[stamp_ns] = measurement
+            self._estimate_from_recording()
+            return
+        if self.pending_ns is not None and stamp_ns < self.pending_ns or stamp_ns <= self.last_estimated_ns():
+            self.drops.drop("measurement", "stamp older than the last one processed")
+            return
+        self.measurements[stamp_ns] = measurement
+        self.try_lockstep()
+
+    def last_estimated_ns(self) -> int:
+        stamp = self.agent.local_estimate.stamp if self.agent.local_estimate is not None else None
+        return -1 if stamp is None else int(round(stamp * 1e9))
+
+    def on_neighbour_state(self, j, msg):
+        out = self._convert(f"uav{j}/state", convert.odometry_to_state, msg)
+        if out is not None:
+            self.neighbour_states[j][out[0]] = out[1]
+            self._trim(self.neighbour_states[j])
+            self.try_lockstep()
+
+    def on_neighbour_estimate(self, j, msg):
+        stamp_ns = convert.to_ns(msg.header.stamp)
+        estimate = self._convert(f"uav{j}/estimate/local", lambda m: convert.msg_to_estimate(m, self.model), msg)
+        if estimate is not None:
+            self.neighbour_estimates[j][stamp_ns] = estimate
+            self._trim(self.neighbour_estimates[j])
+            self.try_lockstep()
+
+    def on_neighbour_sequence(self, j, msg):
+        out = self._convert(f"uav{j}/control_sequence", convert.msg_to_sequence, msg)
+        if out is None:
+            return
+        stamp_ns, sequence, direction = out
+        if sequence.shape != (self.agent.horizon, 2):
+            self.drops.drop(f"uav{j}/control_sequence", f"expected {self.agent.horizon} points")
+            return
+        self.neighbour_sequences[j][stamp_ns] = (sequence, direction)
+        self._trim(self.neighbour_sequences[j])
+        latest = self.latest_sequence[j]
+        if latest is None or stamp_ns > latest[0]:
+            self.latest_sequence[j] = (stamp_ns, sequence, direction)
+        self.try_lockstep()
+
+    @staticmethod
+    def _trim(buffer: dict, keep: int = 50) -> None:
+        while len(buffer) > keep:
+            del buffer[min(buffer)]
+
+    # -- lockstep -----------------------------------------------------------------------------
+    def on_clock(self, msg):
+        stamp_ns = convert.to_ns(msg.clock)
+        if stamp_ns <= self.last_clock_ns:
+            return
+        if stamp_ns % self.time_step_ns:
+            self.drops.drop("/clock", "not a multiple of the time step")
+            return
+        self.last_clock_ns = stamp_ns
+        if self.pending_ns is not None:           # the orchestrator moved on: finish with what we have
+            self.get_logger().warning(f"step {seconds(self.pending_ns):.1f} s not complete at the next "
+                                      "clock; planning with the data at hand")
+            self.finish_step(force=True)
+        self.pending_ns = stamp_ns
+        self.pending_since = time.monotonic()
+        self.estimated = False
+        self.pub_state.publish(convert.state_to_odometry(self.state, stamp_ns, self.uav_id))
+        self.try_lockstep()
+
+    def check_timeout(self):
+        if self.pending_ns is not None and time.monotonic() - self.pending_since > self.barrier_timeout:
+            missing = self.missing_inputs()
+            self.get_logger().warning(f"step {seconds(self.pending_ns):.1f} s: no {', '.join(missing)} after "
+                                      f"{self.barrier_timeout:.1f} s; going on without",
+                                      throttle_duration_sec=5.0)
+            self.finish_step(force=True)
+
+    def missing_inputs(self) -> list[str]:
+        k_ns = self.pending_ns
+        missing = [] if self.estimated or k_ns in self.measurements else ["own measurement"]
+        for j in self.neighbours:
+            if k_ns not in self.neighbour_states[j]:
+                missing.append(f"uav{j} state")
+            if k_ns not in self.neighbour_estimates[j]:
+                missing.append(f"uav{j} estimate")
+            if k_ns > 0 and k_ns - self.time_step_ns not in self.neighbour_sequences[j]:
+                missing.append(f"uav{j} control sequence")
+        return missing
+
+    def try_lockstep(self):
+        if self.mode != "lockstep" or self.pending_ns is None:
+            return
+        if not self.estimated and self.pending_ns in self.measurements:
+            self.run_estimate(self.pending_ns, self.measurements.pop(self.pending_ns))
+        if self.estimated and not self.missing_inputs():
+            self.finish_step()
+
+    def run_estimate(self, stamp_ns, measurement):
+        estimate = self.agent.estimate(seconds(stamp_ns), measurement, self.state)
+        self.estimated = True
+        if estimate is not None and estimate.stamp == seconds(stamp_ns):
+            self.pub_local.publish(convert.estimate_to_msg(estimate, self.model, stamp_ns))
+
+    def finish_step(self, force=False):
+        k_ns = self.pending_ns
+        if not self.estimated:
+            self.run_estimate(k_ns, None)
+        previous = k_ns - self.time_step_ns
+        reports = []
+        for j in self.neighbours:
+            sequence = self.neighbour_sequences[j].get(previous)
+            reports.append(NeighbourReport(
+                j, self.neighbour_states[j].get(k_ns), self.neighbour_estimates[j].get(k_ns),
+                None if sequence is None else sequence[0], 0 if sequence is None else sequence[1]))
+        self.pending_ns = None
+        self.plan_and_publish(k_ns, reports)
+
+    # -- real time ----------------------------------------------------------------------------
+    def on_tick(self):
+        stamp_ns = self.get_clock().now().nanoseconds
+        if stamp_ns <= self.last_clock_ns:
+            return
+        self.last_clock_ns = stamp_ns
+        self.pub_state.publish(convert.state_to_odometry(self.state, stamp_ns, self.uav_id))
+        for measured_ns in sorted(self.measurements):
+            if measured_ns <= stamp_ns:
+                self.agent.estimate(seconds(measured_ns), self.measurements.pop(measured_ns), self.state)
+        if self.agent.local_estimate is not None:
+            self.pub_local.publish(convert.estimate_to_msg(self.agent.local_estimate, self.model,
+                                                           int(round(self.agent.local_estimate.stamp * 1e9))))
+        reports = []
+        for j in self.neighbours:
+            state = self.neighbour_states[j][max(self.neighbour_states[j])] if self.neighbour_states[j] else None
+            estimate = (self.neighbour_estimates[j][max(self.neighbour_estimates[j])]
+                        if self.neighbour_estimates[j] else None)
+            latest = self.latest_sequence[j]
+            reports.append(NeighbourReport(j, state, estimate, None if latest is None else latest[1],
+                                           0 if latest is None else latest[2]))
+        self.plan_and_publish(stamp_ns, reports)
+
+    # -- estimate only (open-loop replay) -----------------------------------------------------
+    def on_own_recorded_state(self, msg):
+        out = self._convert("state", convert.odometry_to_state, msg)
+        if out is not None:
+            self.recorded_states[out[0]] = out[1]
+            self._trim(self.recorded_states)
+            self._estimate_from_recording()
+
+    def _estimate_from_recording(self):
+        for stamp_ns in sorted(set(self.measurements) & set(self.recorded_states)):
+            estimate = self.agent.estimate(seconds(stamp_ns), self.measurements.pop(stamp_ns),
+                                           self.recorded_states[stamp_ns])
+            if estimate is not None:
+                self.pub_local.publish(convert.estimate_to_msg(estimate, self.model, stamp_ns))
+
+    # -- output -------------------------------------------------------------------------------
+    def plan_and_publish(self, stamp_ns, reports):
+        started = time.perf_counter()
+        decision = self.agent.decide(seconds(stamp_ns), self.state, reports)
+        self.latencies.append(time.perf_counter() - started)
+        if decision.fused is not None:
+            self.pub_fused.publish(convert.estimate_to_msg(decision.fused, self.model, stamp_ns))
+            self.pub_markers.publish(convert.markers_msg(
+                self.uav_id, decision.fused.position(self.model), self.scenario.standoff_radius, stamp_ns))
+        self.pub_path.publish(convert.path_msg(decision.predicted_path, stamp_ns, self.time_step_ns))
+        self.pub_diagnostics.publish(convert.diagnostics_msg(self.uav_id, decision, self.agent.rejected,
+                                                             self.drops.total, stamp_ns))
+        self.pub_sequence.publish(convert.sequence_to_msg(decision.sequence, decision.orbit_direction,
+                                                          stamp_ns, self.time_step_ns, self.uav_id))
+        self.state = airframe_step(self.state, decision.command, self.agent.profile.limits,
+                                   self.scenario.time_step)
+        self.planned_steps += 1
+
+
+def main(args=None):
+    return run_node(UavNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
