@@ -24,6 +24,10 @@ setup(
     entry_points={
         "console_scripts": [
             "uav-tracking = uav_tracking.cli:main",
+            "uav_node = uav_tracking.ros.uav_node:main",
+            "target_sim = uav_tracking.ros.target_sim:main",
+            "radar_node = uav_tracking.ros.radar_node:main",
+            "orchestrator = uav_tracking.ros.orchestrator:main",
         ],
     },
 )

@@ -89,6 +89,71 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_system(args) -> int:
+    from .ros.bag import read_mission
+    from .ros.system import run_system
+    from .sim.metrics import compute_metrics
+
+    try:
+        bag = run_system(args.config, args.method, args.seed, args.duration, args.bag)
+    except RuntimeError as error:
+        print(f"uav-tracking: error: {error}", file=sys.stderr)
+        return 1
+    scenario, record = read_mission(bag)
+    metrics = compute_metrics(record, scenario)
+    write_outputs(record, scenario, metrics, args.json, args.trace, args.plots)
+    print(format_metrics(metrics))
+    print(f"bag: {bag}")
+    return 0
+
+
+def cmd_analyze(args) -> int:
+    from .ros.bag import BagError, read_mission
+    from .sim.metrics import compute_metrics
+
+    try:
+        scenario, record = read_mission(args.bag)
+    except BagError as error:
+        print(f"uav-tracking: error: {error}", file=sys.stderr)
+        return 2
+    metrics = compute_metrics(record, scenario)
+    write_outputs(record, scenario, metrics, args.json, args.trace, args.plots)
+    print(format_metrics(metrics))
+    return 0
+
+
+def cmd_replay(args) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from .ros.replay import ReplayNode
+
+    if not (Path(args.bag) / "metadata.yaml").exists():
+        print(f"uav-tracking: error: {args.bag}: not a rosbag2 bag (no metadata.yaml)", file=sys.stderr)
+        return 2
+    rclpy.init()
+    node = None
+    try:
+        node = ReplayNode(args.bag, args.rate, args.topics)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        bar = _progress_bar(len(node.messages), f"replay {Path(args.bag).name}")
+        while rclpy.ok() and not node.finished:
+            executor.spin_once(timeout_sec=0.05)
+            bar(node.index, len(node.messages))
+        print(f"replayed {node.index} messages from {args.bag}")
+    except ValueError as error:
+        print(f"uav-tracking: error: {error}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uav-tracking", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -102,6 +167,30 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--trace", help="write the per-step trace CSV here")
     sim.add_argument("--plots", help="write PNG figures into this folder")
     sim.set_defaults(handler=cmd_simulate)
+
+    system = commands.add_parser("system", help="run a mission through the ROS graph (one process per node)")
+    system.add_argument("--config", required=True, help="scenario file (config/*.yaml)")
+    system.add_argument("--method", choices=("mpc", "lvfg"))
+    system.add_argument("--seed", type=int)
+    system.add_argument("--duration", type=float)
+    system.add_argument("--bag", help="bag folder to create (default bags/<scenario>_<method>_seed<N>_<time>)")
+    system.add_argument("--json", help="write the metrics here")
+    system.add_argument("--trace", help="write the per-step trace CSV here")
+    system.add_argument("--plots", help="write PNG figures into this folder")
+    system.set_defaults(handler=cmd_system)
+
+    analyze = commands.add_parser("analyze", help="metrics, trace and figures from a recorded bag")
+    analyze.add_argument("bag", help="bag folder")
+    analyze.add_argument("--json")
+    analyze.add_argument("--trace")
+    analyze.add_argument("--plots")
+    analyze.set_defaults(handler=cmd_analyze)
+
+    replay = commands.add_parser("replay", help="play a bag's messages on a /clock taken from the bag")
+    replay.add_argument("bag", help="bag folder")
+    replay.add_argument("--rate", type=float, default=1.0, help="speed relative to real time (default 1)")
+    replay.add_argument("--topics", nargs="+", help="only these topics (default: all but /clock)")
+    replay.set_defaults(handler=cmd_replay)
     return parser
 
 

@@ -93,6 +93,7 @@ class OrchestratorNode(Node):
                                      lambda msg, i=uav_id: self.on_diagnostics(i, msg), qos.VISUALISATION)
         self.phase = "discovery" if self.mode == "lockstep" else "recording"
         self.started = time.monotonic()
+        self.record_start_ns = None
         self.step = 0
         self.step_started = 0.0
         self.skipped: dict[int, int] = {i: 0 for i in self.ids}
@@ -173,9 +174,13 @@ class OrchestratorNode(Node):
             if all(v >= last_ns for v in self.last_diagnostics.values()) or now - self.step_started > self.drain_timeout:
                 self.finished = True
         elif self.phase == "recording":
+            # The node clock: wall time, or a replayed /clock with use_sim_time.
             self.log_ns = self.get_clock().now().nanoseconds
-            if now - self.started >= self.scenario.duration:
-                self.finished = True
+            if self.log_ns > 0:
+                if self.record_start_ns is None:
+                    self.record_start_ns = self.log_ns
+                elif self.log_ns - self.record_start_ns >= self.scenario.duration * 1e9:
+                    self.finished = True
 
     def close(self):
         if self.progress is not None:

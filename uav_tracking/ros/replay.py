@@ -1,0 +1,84 @@
+"""``uav-tracking replay BAG``: plays a bag's messages on a /clock taken from the bag.
+
+Messages go out raw (the recorded bytes), in log-time order, with /clock set to each message's
+log time (the simulation time at which it was recorded), paced at ``rate`` times real time.
+Nodes started with ``use_sim_time`` run on that clock. Two uses (both tested):
+
+- closed loop: replay ``/target/truth`` (and /clock); a radar_node and new uav_nodes in real-time
+  mode sense the recorded target afresh and fly a new mission;
+- open loop: replay ``/uavN/state`` and ``/uavN/measurement``; uav_nodes in ``estimate_only`` mode
+  run their EKF on the recorded measurements, to compare estimator settings on the same data.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+import time
+
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosbags.highlevel import AnyReader
+from rosgraph_msgs.msg import Clock as ClockMsg
+
+from . import convert, qos, topics
+from .bag import TYPESTORE
+from .orchestrator import topic_qos
+
+
+def bag_messages(path, wanted=None):
+    """[(log time ns, topic, type, raw bytes)] of a bag, sorted by log time."""
+    out = []
+    with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
+        connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        for connection, timestamp, raw in reader.messages(connections=connections):
+            out.append((timestamp, connection.topic, connection.msgtype, bytes(raw)))
+    out.sort(key=lambda item: item[0])
+    return out
+
+
+class ReplayNode(Node):
+    """Publishes a bag's messages; ``finished`` once the last one is out."""
+
+    def __init__(self, bag, rate=1.0, topic_names=None, wait_for_subscribers=5.0, **kwargs):
+        super().__init__("replay", **kwargs)
+        if rate <= 0:
+            raise ValueError("rate must be positive")
+        wanted = None if not topic_names else set(topic_names) - {topics.CLOCK}
+        self.messages = [m for m in bag_messages(bag, wanted) if m[1] != topics.CLOCK]
+        if not self.messages:
+            raise ValueError(f"{bag}: no messages on the selected topics")
+        self.rate = rate
+        self.publishers_ = {}
+        for _, name, kind, _ in self.messages:
+            if name not in self.publishers_:
+                self.publishers_[name] = self.create_publisher(topics.message_class(kind), name, topic_qos(name))
+        self.pub_clock = self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
+        self.index = 0
+        self.finished = False
+        self.wait_until = time.monotonic() + wait_for_subscribers
+        self.started_wall = None
+        self.first_log = self.messages[0][0]
+        self.last_clock = -1
+        self.timer = self.create_timer(0.001, self.on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def subscribers_ready(self) -> bool:
+        return all(p.get_subscription_count() > 0 for p in self.publishers_.values())
+
+    def on_timer(self):
+        if self.started_wall is None:
+            if not self.subscribers_ready() and time.monotonic() < self.wait_until:
+                return
+            self.started_wall = time.monotonic()
+        elapsed_log = (time.monotonic() - self.started_wall) * self.rate * 1e9 + self.first_log
+        while self.index < len(self.messages) and self.messages[self.index][0] <= elapsed_log:
+            log_ns, name, _, raw = self.messages[self.index]
+            if log_ns > self.last_clock:
+                self.pub_clock.publish(ClockMsg(clock=convert.to_time(log_ns)))
+                self.last_clock = log_ns
+            self.publishers_[name].publish(raw)
+            self.index += 1
+        if self.index >= len(self.messages):
+            self.finished = True
+            self.timer.cancel()
+
+
+
