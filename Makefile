@@ -18,9 +18,13 @@ $(STAMP): requirements.txt constraints.txt setup.py
 test: $(STAMP)
 	$(BIN)/python -m pytest -q test
 
+DEMO := bags/demo_$(shell date +%Y%m%d-%H%M%S)
+
+# The full ROS graph on the paper scenario (2 UAVs, 1000 s), one process per node.
 demo: $(STAMP)
-	$(BIN)/uav-tracking simulate --config config/paper_2uav.yaml --seed 1 \
-	    --json bags/demo/metrics.json --trace bags/demo/trace.csv --plots bags/demo/plots
+	$(BIN)/uav-tracking system --config config/paper_2uav.yaml --seed 1 --bag $(DEMO) \
+	    --json $(DEMO).metrics.json --trace $(DEMO).trace.csv --plots $(DEMO).plots
+	@echo "bag: $(DEMO)  metrics: $(DEMO).metrics.json  figures: $(DEMO).plots/"
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info

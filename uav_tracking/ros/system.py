@@ -42,7 +42,7 @@ def resolved_scenario_file(config, out_path, method=None, seed=None, duration=No
 
 def ros_environment(domain_id=None, localhost_only=True) -> dict:
     env = dict(os.environ)
-    env["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None else random.randint(30, 99))
+    env["ROS_DOMAIN_ID"] = str(domain_id if domain_id is not None else random.randint(100, 230))
     if localhost_only:
         env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
@@ -50,40 +50,52 @@ def ros_environment(domain_id=None, localhost_only=True) -> dict:
     return env
 
 
-class Graph:
-    """The child processes of one mission."""
+def mission_nodes(scenario_file, uav_ids, bag_path, mode="lockstep", progress=True, use_sim_time=None,
+                  uav_args=(), include=("target_sim", "radar_node", "uavs", "orchestrator")) -> dict:
+    """name -> (module, ROS arguments) for the nodes of a mission."""
+    if use_sim_time is None:
+        use_sim_time = mode == "lockstep"
+    common = ["--params-file", str(scenario_file), "-p", f"mode:={mode}"]
+    sim_time = ["-p", "use_sim_time:=true"] if use_sim_time else []
+    nodes = {}
+    if "target_sim" in include:
+        nodes["target_sim"] = (NODE_MODULES["target_sim"], [*common, *sim_time])
+    if "radar_node" in include:
+        nodes["radar_node"] = (NODE_MODULES["radar_node"], [*common, *sim_time])
+    if "uavs" in include:
+        for uav_id in uav_ids:
+            nodes[f"uav{uav_id}"] = (NODE_MODULES["uav_node"],
+                                     ["-r", f"__ns:=/uav{uav_id}", *common, *sim_time, *uav_args])
+    if "orchestrator" in include:
+        nodes["orchestrator"] = (NODE_MODULES["orchestrator"],
+                                 [*common, *sim_time, "-p", f"bag_path:={bag_path}",
+                                  "-p", f"progress:={'true' if progress else 'false'}"])
+    return nodes
 
-    def __init__(self, scenario_file, uav_ids, bag_path, log_dir, env, mode="lockstep",
-                 extra_args=(), progress=True):
+
+class Graph:
+    """Child processes, one per node, each in its own session with its log in ``log_dir``."""
+
+    def __init__(self, log_dir, env):
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.env = env
         self.processes: dict[str, subprocess.Popen] = {}
-        params = ["--params-file", str(scenario_file), "-p", f"mode:={mode}"]
-        sim_time = ["-p", "use_sim_time:=true"] if mode == "lockstep" else []
-        self.commands = {
-            "target_sim": [NODE_MODULES["target_sim"], "--ros-args", *params, *sim_time],
-            "radar_node": [NODE_MODULES["radar_node"], "--ros-args", *params, *sim_time],
-        }
-        for uav_id in uav_ids:
-            self.commands[f"uav{uav_id}"] = [NODE_MODULES["uav_node"], "--ros-args", "-r", f"__ns:=/uav{uav_id}",
-                                             *params, *sim_time, *extra_args]
-        self.commands["orchestrator"] = [NODE_MODULES["orchestrator"], "--ros-args", *params,
-                                         "-p", f"bag_path:={bag_path}",
-                                         "-p", f"progress:={'true' if progress else 'false'}"]
 
-    def start(self, names=None):
-        for name in names or self.commands:
-            log = open(self.log_dir / f"{name}.log", "w")
-            env = dict(self.env)
-            if name == "orchestrator":         # logs to its file, its progress bar to the terminal
-                env["RCUTILS_LOGGING_USE_STDOUT"] = "1"
-                stderr = None
-            else:
-                stderr = subprocess.STDOUT
-            self.processes[name] = subprocess.Popen(
-                [sys.executable, "-m", *self.commands[name]], stdout=log, stderr=stderr,
-                env=env, start_new_session=True)
+    def start(self, nodes: dict):
+        for name, (module, ros_args) in nodes.items():
+            self.start_command(name, [sys.executable, "-m", module, "--ros-args", *ros_args])
+
+    def start_command(self, name, command):
+        log = open(self.log_dir / f"{name}.log", "w")
+        env = dict(self.env)
+        if name == "orchestrator":         # logs to its file, its progress bar to the terminal
+            env["RCUTILS_LOGGING_USE_STDOUT"] = "1"
+            stderr = None
+        else:
+            stderr = subprocess.STDOUT
+        self.processes[name] = subprocess.Popen(command, stdout=log, stderr=stderr, env=env,
+                                                start_new_session=True)
 
     def failed_early(self):
         """(name, code) of a child that exited with an error, if any."""
@@ -99,21 +111,17 @@ class Graph:
 
     def stop(self, names=None, timeout=10.0):
         """SIGINT once, then SIGKILL whatever is left after ``timeout`` seconds."""
-        targets = [(n, p) for n, p in self.processes.items() if names is None or n in names]
-        for _, process in targets:
+        targets = [p for n, p in self.processes.items() if names is None or n in names]
+        for process in targets:
             if process.poll() is None:
                 process.send_signal(signal.SIGINT)
         deadline = time.monotonic() + timeout
-        for _, process in targets:
+        for process in targets:
             try:
                 process.wait(max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
-
-    def kill(self, name):
-        self.processes[name].kill()
-        self.processes[name].wait()
 
 
 def run_system(config, method=None, seed=None, duration=None, bag=None, progress=True,
@@ -131,9 +139,9 @@ def run_system(config, method=None, seed=None, duration=None, bag=None, progress
     log_dir = bag.parent / f"{bag.name}.logs"
     log_dir.mkdir(parents=True, exist_ok=True)
     scenario_file = resolved_scenario_file(config, log_dir / "scenario.yaml", method, seed, duration)
-    graph = Graph(scenario_file, [u.profile.uav_id for u in scenario.uavs], bag, log_dir,
-                  ros_environment(domain_id), progress=progress)
-    graph.start()
+    graph = Graph(log_dir, ros_environment(domain_id))
+    graph.start(mission_nodes(scenario_file, [u.profile.uav_id for u in scenario.uavs], bag,
+                              progress=progress))
     try:
         orchestrator = graph.processes["orchestrator"]
         while orchestrator.poll() is None:

@@ -140,7 +140,16 @@ class UavNode(Node):
         stamp = self.agent.local_estimate.stamp if self.agent.local_estimate is not None else None
         return -1 if stamp is None else int(round(stamp * 1e9))
 
+    def _from(self, j, frame_id, topic) -> bool:
+        """Messages name their sender in the frame id; another UAV's id on j's topic is dropped."""
+        if frame_id != f"uav{j}/base_link":
+            self.drops.drop(topic, f"unknown UAV id in frame {frame_id!r}")
+            return False
+        return True
+
     def on_neighbour_state(self, j, msg):
+        if not self._from(j, msg.child_frame_id, f"uav{j}/state"):
+            return
         out = self._convert(f"uav{j}/state", convert.odometry_to_state, msg)
         if out is not None:
             self.neighbour_states[j][out[0]] = out[1]
@@ -156,6 +165,8 @@ class UavNode(Node):
             self.try_lockstep()
 
     def on_neighbour_sequence(self, j, msg):
+        if not self._from(j, msg.header.frame_id, f"uav{j}/control_sequence"):
+            return
         out = self._convert(f"uav{j}/control_sequence", convert.msg_to_sequence, msg)
         if out is None:
             return
@@ -297,6 +308,15 @@ class UavNode(Node):
         self.state = airframe_step(self.state, decision.command, self.agent.profile.limits,
                                    self.scenario.time_step)
         self.planned_steps += 1
+
+
+    def close(self):
+        if self.latencies:
+            ms = 1e3 * np.array(self.latencies)
+            self.get_logger().info(f"planner latency over {len(ms)} steps: median {np.median(ms):.3f} ms, "
+                                   f"p99 {np.percentile(ms, 99):.3f} ms, max {ms.max():.3f} ms")
+        if self.drops.total:
+            self.get_logger().warning(f"dropped messages: {self.drops.by_reason}")
 
 
 def main(args=None):

@@ -1,0 +1,57 @@
+"""Launch-free helpers for the ROS tests: a private Context, in-process nodes, waits with deadlines."""
+from __future__ import annotations
+
+import contextlib
+import time
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+import yaml
+
+
+def short_scenario(source, path, **changes):
+    """A copy of a scenario file with some ros__parameters changed."""
+    document = yaml.safe_load(open(source))
+    document["/**"]["ros__parameters"].update(changes)
+    with open(path, "w") as handle:
+        yaml.safe_dump(document, handle)
+    return path
+
+
+def node_args(scenario_file, *extra):
+    return ["--ros-args", "--params-file", str(scenario_file), *extra]
+
+
+@contextlib.contextmanager
+def ros_context(domain_id: int):
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    executor = SingleThreadedExecutor(context=context)
+    nodes = []
+    try:
+        yield context, executor, nodes
+    finally:
+        for node in nodes:
+            closer = getattr(node, "close", None)
+            if closer is not None:
+                closer()
+            executor.remove_node(node)
+            node.destroy_node()
+        executor.shutdown()
+        rclpy.shutdown(context=context)
+
+
+def add(executor, nodes, node):
+    executor.add_node(node)
+    nodes.append(node)
+    return node
+
+
+def spin_until(executor, condition, timeout: float, what: str):
+    """Spin until ``condition()`` holds; fail with ``what`` after ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+        executor.spin_once(timeout_sec=0.05)

@@ -1,0 +1,124 @@
+"""Replay: a bag's messages on a /clock taken from the bag, closed loop and open loop."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from uav_tracking.ros import convert, qos
+from uav_tracking.ros.bag import TYPESTORE, read_mission
+from uav_tracking.ros.orchestrator import OrchestratorNode
+from uav_tracking.ros.radar_node import RadarNode
+from uav_tracking.ros.replay import ReplayNode, bag_messages
+from uav_tracking.ros.target_sim import TargetSimNode
+from uav_tracking.ros.uav_node import UavNode
+from uav_tracking.sim.scenario import load_scenario
+
+from conftest import CONFIG, ROOT
+from ros_helpers import add, node_args, ros_context, short_scenario, spin_until
+
+DOMAIN = 43
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """A 20 s lockstep mission (the bag to replay)."""
+    folder = tmp_path_factory.mktemp("replay")
+    scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", folder / "s.yaml", duration=20.0, seed=3)
+    bag = folder / "recorded"
+    with ros_context(DOMAIN) as (context, executor, nodes):
+        args = lambda *extra: node_args(scenario_file, *extra)  # noqa: E731
+        add(executor, nodes, TargetSimNode(context=context, cli_args=args()))
+        add(executor, nodes, RadarNode(context=context, cli_args=args()))
+        for uav_id in (1, 2):
+            add(executor, nodes, UavNode(context=context, cli_args=args("-r", f"__ns:=/uav{uav_id}")))
+        orchestrator = add(executor, nodes, OrchestratorNode(
+            context=context, cli_args=args("-p", f"bag_path:={bag}", "-p", "progress:=false")))
+        spin_until(executor, lambda: orchestrator.finished, 120, "the recorded mission")
+    return folder, scenario_file, bag
+
+
+def test_closed_loop_recorded_truth_drives_a_new_mission(recorded):
+    folder, scenario_file, bag = recorded
+    new_bag = folder / "closed_loop"
+    with ros_context(DOMAIN + 10) as (context, executor, nodes):
+        realtime = lambda *extra: node_args(scenario_file, "-p", "mode:=realtime",  # noqa: E731
+                                            "-p", "use_sim_time:=true", *extra)
+        add(executor, nodes, RadarNode(context=context, cli_args=realtime()))
+        for uav_id in (1, 2):
+            add(executor, nodes, UavNode(context=context, cli_args=realtime("-r", f"__ns:=/uav{uav_id}")))
+        recorder = add(executor, nodes, OrchestratorNode(context=context, cli_args=realtime(
+            "-p", f"bag_path:={new_bag}", "-p", "progress:=false")))
+        replay = add(executor, nodes, ReplayNode(bag, rate=5.0, topic_names=["/target/truth"], context=context))
+        spin_until(executor, lambda: replay.finished, 60, "the replay")
+        spin_until(executor, lambda: recorder.recorder.count > 100, 10, "the new recording")
+    def by_stamp(messages):
+        return {convert.to_ns(TYPESTORE.deserialize_cdr(m, "nav_msgs/msg/Odometry").header.stamp): m
+                for _, name, _, m in messages if name == "/target/truth"}
+
+    recorded_truth = by_stamp(bag_messages(bag, {"/target/truth"}))
+    new = bag_messages(new_bag)
+    new_truth = by_stamp(new)
+    assert set(new_truth) <= set(recorded_truth) and len(new_truth) > 20
+    assert all(new_truth[t] == recorded_truth[t] for t in new_truth)     # the same bytes
+    measurements = [m for _, name, _, m in new if name == "/uav1/measurement"]
+    states = [TYPESTORE.deserialize_cdr(m, "nav_msgs/msg/Odometry") for _, name, _, m in new if name == "/uav1/state"]
+    assert len(measurements) > 20 and len(states) > 20                  # sensed afresh, flown anew
+    x = [s.pose.pose.position.x for s in states]
+    assert x[-1] > x[0] + 100.0                                          # flying toward the target
+
+
+class EstimateCollector(Node):
+    def __init__(self, context, model):
+        super().__init__("estimate_collector", context=context)
+        self.model = model
+        self.estimates = {}
+        self.create_subscription(JointState, "/uav1/estimate/local",
+                                 lambda msg: self.estimates.__setitem__(convert.to_ns(msg.header.stamp),
+                                                                        convert.msg_to_estimate(msg, model)),
+                                 qos.MISSION_DATA)
+
+
+def run_open_loop(recorded, domain, *overrides):
+    folder, scenario_file, bag = recorded
+    scenario = load_scenario(scenario_file)
+    with ros_context(domain) as (context, executor, nodes):
+        add(executor, nodes, UavNode(context=context, cli_args=node_args(
+            scenario_file, "-r", "__ns:=/uav1", "-p", "mode:=estimate_only", "-p", "use_sim_time:=true",
+            *overrides)))
+        collector = add(executor, nodes, EstimateCollector(context, scenario.agent.estimator.model))
+        spin_until(executor, lambda: collector.count_publishers("/uav1/estimate/local") > 0, 20, "discovery")
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+        replay = subprocess.Popen([sys.executable, "-m", "uav_tracking.cli", "replay", str(bag), "--rate", "20",
+                                   "--topics", "/uav1/state", "/uav1/measurement"], cwd=ROOT, env=env,
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        spin_until(executor, lambda: replay.poll() is not None, 60, "the replay command")
+        spin_until(executor, lambda: len(collector.estimates) >= 40, 10, "40 estimates")
+        out, err = replay.communicate()
+        assert replay.returncode == 0, err
+        assert "replayed" in out
+    return collector.estimates
+
+
+def test_open_loop_recorded_measurements_drive_the_estimator(recorded):
+    _, scenario_file, bag = recorded
+    model = load_scenario(scenario_file).agent.estimator.model
+    original = {t: TYPESTORE.deserialize_cdr(m, "sensor_msgs/msg/JointState")
+                for t, _, _, m in bag_messages(bag, {"/uav1/estimate/local"})}
+    same = run_open_loop(recorded, DOMAIN + 20)
+    # Same settings, same measurements: the estimator reproduces the recorded estimates exactly.
+    assert set(same) == set(original)
+    for stamp, estimate in same.items():
+        np.testing.assert_array_equal(estimate.mean, np.asarray(original[stamp].position))
+    # Other settings on the same data: other estimates, still tracking the truth.
+    other = run_open_loop(recorded, DOMAIN + 21, "-p", "estimator.noise_density:=2.0")
+    _, record = read_mission(bag)
+    truth = {int(round(t * 1e9)): p for t, p in zip(record.times, record.target)}
+    errors = [np.linalg.norm(other[s].position(model) - truth[s]) for s in sorted(other)[10:]]
+    assert max(abs(other[s].mean[0] - same[s].mean[0]) for s in other) > 1e-3
+    assert np.mean(errors) < 60.0

@@ -1,0 +1,111 @@
+"""Multi-process runs: `uav-tracking system` and its equivalence with `simulate`, Ctrl-C, and a
+short real-time run. Each test uses its own ROS domain."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from rclpy.node import Node
+from trajectory_msgs.msg import JointTrajectory
+
+from uav_tracking.ros import convert, qos
+from uav_tracking.ros.bag import read_mission
+from uav_tracking.ros.system import Graph, mission_nodes, ros_environment
+from uav_tracking.sim.record import read_trace
+
+from conftest import CONFIG, ROOT
+from ros_helpers import add, ros_context, short_scenario, spin_until
+
+CLI = [sys.executable, "-m", "uav_tracking.cli"]
+
+
+def run_cli(*args, domain=None, **kwargs):
+    env = dict(os.environ)
+    if domain is not None:
+        env["ROS_DOMAIN_ID"] = str(domain)
+    return subprocess.run([*CLI, *args], capture_output=True, text=True, cwd=ROOT, env=env, **kwargs)
+
+
+def test_system_equals_simulate_within_a_micrometre(tmp_path):
+    config = str(CONFIG / "paper_2uav.yaml")
+    bag = tmp_path / "bag"
+    system = run_cli("system", "--config", config, "--seed", "2", "--duration", "30", "--bag", str(bag),
+                     "--json", str(tmp_path / "system.json"), timeout=300)
+    assert system.returncode == 0, system.stderr[-2000:]
+    assert "arrival" in system.stdout
+    analyze = run_cli("analyze", str(bag), "--trace", str(tmp_path / "b.csv"), timeout=120)
+    assert analyze.returncode == 0, analyze.stderr[-2000:]
+    simulate = run_cli("simulate", "--config", config, "--seed", "2", "--duration", "30",
+                       "--trace", str(tmp_path / "a.csv"), timeout=120)
+    assert simulate.returncode == 0, simulate.stderr[-2000:]
+    a, b = read_trace(tmp_path / "a.csv"), read_trace(tmp_path / "b.csv")
+    assert sorted(a) == sorted(b) == [1, 2]
+    for uav in a:
+        assert a[uav].shape == b[uav].shape == (60, 13)
+        np.testing.assert_allclose(b[uav][:, 2:4], a[uav][:, 2:4], atol=1e-6, rtol=0)
+    # The metrics printed from the bag are those of simulate (planner times aside).
+    assert analyze.stdout.splitlines()[:4] == simulate.stdout.splitlines()[:4]
+
+
+def test_ctrl_c_stops_every_child_and_leaves_a_readable_bag(tmp_path):
+    bag = tmp_path / "bag"
+    env = dict(os.environ)
+    process = subprocess.Popen([*CLI, "system", "--config", str(CONFIG / "paper_2uav.yaml"),
+                                "--duration", "1000", "--bag", str(bag)], cwd=ROOT, env=env,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    log = tmp_path / "bag.logs" / "orchestrator.log"
+    while not (log.exists() and "starting" in log.read_text()):
+        assert time.monotonic() < deadline and process.poll() is None, "the mission did not start"
+        time.sleep(0.2)
+    time.sleep(2.0)          # let the mission run a little before the interrupt
+    process.send_signal(signal.SIGINT)
+    process.communicate(timeout=60)
+    children = subprocess.run(["pgrep", "-f", str(bag)], capture_output=True, text=True).stdout.split()
+    assert children == [], "children survived the Ctrl-C"
+    scenario, record = read_mission(bag)
+    assert 1 <= len(record.times) < 2000
+    assert scenario.name == "paper_2uav"
+
+
+class SequenceCounter(Node):
+    def __init__(self, context, uav_ids):
+        super().__init__("sequence_counter", context=context)
+        self.arrivals = {i: [] for i in uav_ids}
+        for i in uav_ids:
+            self.create_subscription(JointTrajectory, f"/uav{i}/control_sequence",
+                                     lambda msg, i=i: self.arrivals[i].append(
+                                         (time.monotonic(), convert.msg_to_sequence(msg)[1])),
+                                     qos.MISSION_DATA)
+
+
+def test_real_time_run_publishes_a_sequence_every_time_step(tmp_path):
+    domain = 47
+    scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", tmp_path / "s.yaml", duration=6.0)
+    graph = Graph(tmp_path / "logs", ros_environment(domain))
+    graph.start(mission_nodes(scenario_file, [1, 2], tmp_path / "bag", mode="realtime", progress=False))
+    try:
+        with ros_context(domain) as (context, executor, nodes):
+            counter = add(executor, nodes, SequenceCounter(context, [1, 2]))
+            spin_until(executor, lambda: all(len(v) >= 10 for v in counter.arrivals.values()), 60,
+                       "ten control sequences from every UAV")
+            start = {i: len(v) for i, v in counter.arrivals.items()}
+            started = time.monotonic()
+            spin_until(executor, lambda: time.monotonic() - started > 3.0, 10, "three seconds")
+    finally:
+        graph.stop()
+    for uav_id, arrivals in counter.arrivals.items():
+        recent = arrivals[start[uav_id]:]
+        assert len(recent) >= 5                     # Ts = 0.5 s: about 6 in 3 s
+        gaps = np.diff([t for t, _ in arrivals])
+        assert np.median(gaps) == pytest.approx(0.5, abs=0.1)
+        limits_ok = [np.all(np.abs(seq[:, 0] - 20.0) <= 5.0 + 1e-9) for _, seq in arrivals]
+        assert all(limits_ok)
+    log = (tmp_path / "logs" / "uav1.log").read_text()
+    assert "planner latency over" in log
+    print([line for line in log.splitlines() if "planner latency" in line][0])
