@@ -67,7 +67,8 @@ def format_metrics(metrics: dict) -> str:
         lines.append(f"{uav['id']:>4} {number(uav['arrival_time_s']):>12} "
                      f"{number(uav['mean_distance_error_m'], 2):>14} {uav['speed_consumption']:>12.1f} "
                      f"{uav['turn_consumption']:>17.1f}")
-    lines.append(f"phase error {number(metrics['mean_phase_error_deg'], 2)} deg   geometry residual "
+    phase = metrics["mean_phase_error_deg"]
+    lines.append(f"phase error {'n/a' if phase is None else f'{phase:.2f} deg'}   geometry residual "
                  f"{number(metrics['geometry_residual'], 3)}   CRLB mean {metrics['crlb_mean_m2']:.1f} m^2   "
                  f"RMSE mean {number(metrics['rmse_mean_m'], 2)} m")
     solve = metrics["solve_time_ms"]

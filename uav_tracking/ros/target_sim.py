@@ -1,9 +1,9 @@
 """target_sim: publishes the target truth on /target/truth.
 
 Lockstep: on /clock t_k it publishes the truth at t_k (advancing its model one step per clock).
-Real time: a timer every Ts on the node clock. The source is the scenario's motion model
-(constant velocity or Singer, with its own seeded stream), or a recorded trajectory
-(``trajectory_file``: a GeoLife ``.plt`` file converted to local ENU metres and interpolated to Ts).
+Real time: a timer every Ts on the node clock. The source is the scenario's ``target``: a motion
+model (constant velocity or Singer, with its own seeded stream), or ``model: recorded`` with a
+``trajectory_file`` (a GeoLife ``.plt`` file converted to local ENU metres, interpolated to Ts).
 """
 from __future__ import annotations
 
@@ -22,20 +22,13 @@ class TargetSimNode(Node):
     def __init__(self, **kwargs):
         super().__init__("target_sim", **kwargs)
         self.declare_parameter("mode", "lockstep")
-        self.declare_parameter("trajectory_file", "")
         from .params import scenario_from_node
 
         self.scenario, _ = scenario_from_node(self)
         self.mode = self.get_parameter("mode").value
         if self.mode not in ("lockstep", "realtime"):
             raise ConfigError(f"parameter mode: must be lockstep or realtime, not {self.mode!r}")
-        trajectory = self.get_parameter("trajectory_file").value
-        if trajectory:
-            from ..sim.trajectory import RecordedTarget
-
-            self.target = RecordedTarget.from_file(trajectory, self.scenario.time_step)
-        else:
-            self.target = make_target(self.scenario)
+        self.target = make_target(self.scenario)     # a bad trajectory file raises a ConfigError
         self.time_step_ns = step_stamp_ns(1, self.scenario.time_step)
         self.step = 0
         self.publisher = self.create_publisher(Odometry, topics.TARGET_TRUTH, qos.MISSION_DATA)

@@ -51,9 +51,12 @@ SCHEMA = {
     "uav_ids": (list, "ids", REQUIRED),
     "neighbour_max_age": (float, POSITIVE, 2.0),
     "target": {
-        "model": (str, ("constant_velocity", "singer"), REQUIRED),
-        "initial_position": (list, 2, REQUIRED),
-        "initial_velocity": (list, 2, REQUIRED),
+        "model": (str, ("constant_velocity", "singer", "recorded"), REQUIRED),
+        "trajectory_file": (str, None, None),
+        "first_fix": (int, NONNEGATIVE, 0),
+        "last_fix": (int, None, -1),
+        "initial_position": (list, 2, [0.0, 0.0]),
+        "initial_velocity": (list, 2, [0.0, 0.0]),
         "maneuver_time_constant": (float, POSITIVE, 20.0),
         "acceleration_std": (float, NONNEGATIVE, 0.0),
     },
@@ -103,8 +106,9 @@ class Scenario:
     seed: int
     standoff_radius: float
     arrival_tolerance: float
-    target_model: LinearMotionModel         # truth model
-    target_initial_state: np.ndarray
+    target_model: LinearMotionModel | None  # truth model (None: a recorded trajectory)
+    target_initial_state: np.ndarray | None
+    target_trajectory: tuple | None
     agent: AgentSettings
     uavs: tuple[UavSetup, ...]
     source: str = "<dict>"
@@ -257,11 +261,19 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
         uavs.append(UavSetup(UavProfile(uav_id, limits, noise), np.array(own["initial_state"])))
 
     target = values["target"]
-    if target["model"] == "singer":
-        truth = Singer(target["maneuver_time_constant"], target["acceleration_std"] ** 2)
+    trajectory = None
+    if target["model"] == "recorded":
+        if not target["trajectory_file"]:
+            raise ConfigError(f"{source}: target.trajectory_file: missing (needed by model recorded)")
+        truth = target_state = None
+        trajectory = (target["trajectory_file"], target["first_fix"], target["last_fix"])
     else:
-        truth = ConstantVelocity(noise_density=1.0)   # the truth moves without noise
-    target_state = truth.state_from_position_velocity(target["initial_position"], target["initial_velocity"])
+        if target["model"] == "singer":
+            truth = Singer(target["maneuver_time_constant"], target["acceleration_std"] ** 2)
+        else:
+            truth = ConstantVelocity(noise_density=1.0)   # the truth moves without noise
+        target_state = truth.state_from_position_velocity(target["initial_position"],
+                                                          target["initial_velocity"])
 
     est = values["estimator"]
     model = (Singer(est["maneuver_time_constant"], est["acceleration_variance"])
@@ -282,4 +294,4 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
         planner=planner, lvfg=LvfgSettings(**lvfg_values))
     return Scenario(values["name"], values["time_step"], values["duration"], values["seed"],
                     values["standoff_radius"], values["arrival_tolerance"], truth, target_state,
-                    agent, tuple(uavs), source)
+                    trajectory, agent, tuple(uavs), source)

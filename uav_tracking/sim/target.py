@@ -36,6 +36,12 @@ class ModelTarget:
             self.state = self.state + self._noise_factor @ self._rng.standard_normal(self.model.dim)
 
 
-def make_target(scenario) -> ModelTarget:
+def make_target(scenario):
+    """The scenario's target truth: a motion model, or a recorded trajectory."""
+    if scenario.target_trajectory is not None:
+        from .trajectory import RecordedTarget
+
+        path, first_fix, last_fix = scenario.target_trajectory
+        return RecordedTarget.from_plt(path, scenario.time_step, first_fix, last_fix)
     return ModelTarget(scenario.target_model, scenario.target_initial_state, scenario.time_step,
                        scenario.seed)
