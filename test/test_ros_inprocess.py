@@ -143,3 +143,24 @@ def test_hostile_messages_are_dropped_and_the_node_keeps_planning(tmp_path):
             assert np.all(np.isfinite(sequence)) and limits.within(sequence)
         assert uav.agent.local_estimate is not None and np.all(np.isfinite(uav.agent.local_estimate.mean))
         assert not math.isnan(uav.state[0])
+
+
+def test_a_uav_missing_at_the_barrier_is_logged_and_skipped(tmp_path):
+    scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", tmp_path / "s.yaml", duration=6.0)
+    bag = tmp_path / "bag"
+    with ros_context(DOMAIN + 2) as (context, executor, nodes):
+        args = lambda *extra: node_args(scenario_file, *extra)  # noqa: E731
+        add(executor, nodes, TargetSimNode(context=context, cli_args=args()))
+        add(executor, nodes, RadarNode(context=context, cli_args=args()))
+        uav1 = add(executor, nodes, UavNode(context=context, cli_args=args(
+            "-r", "__ns:=/uav1", "-p", "barrier_timeout:=0.3")))
+        uav2 = add(executor, nodes, UavNode(context=context, cli_args=args("-r", "__ns:=/uav2")))
+        orchestrator = add(executor, nodes, OrchestratorNode(context=context, cli_args=args(
+            "-p", f"bag_path:={bag}", "-p", "progress:=false", "-p", "barrier_timeout:=0.5")))
+        spin_until(executor, lambda: orchestrator.step >= 3, 60, "three steps")
+        executor.remove_node(uav2)           # UAV 2 stops answering
+        nodes.remove(uav2)
+        uav2.destroy_node()
+        spin_until(executor, lambda: orchestrator.finished, 60, "the mission to go on and finish")
+        assert orchestrator.skipped[2] >= 5 and orchestrator.skipped[1] == 0
+        assert uav1.planned_steps == 12             # UAV 1 planned every step without its neighbour

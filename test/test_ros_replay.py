@@ -54,7 +54,8 @@ def test_closed_loop_recorded_truth_drives_a_new_mission(recorded):
             add(executor, nodes, UavNode(context=context, cli_args=realtime("-r", f"__ns:=/uav{uav_id}")))
         recorder = add(executor, nodes, OrchestratorNode(context=context, cli_args=realtime(
             "-p", f"bag_path:={new_bag}", "-p", "progress:=false")))
-        replay = add(executor, nodes, ReplayNode(bag, rate=5.0, topic_names=["/target/truth"], context=context))
+        replay = add(executor, nodes, ReplayNode(bag, rate=5.0, topic_names=["/target/truth"],
+                                                 wait_for_subscribers=60.0, context=context))
         spin_until(executor, lambda: replay.finished, 60, "the replay")
         spin_until(executor, lambda: recorder.recorder.count > 100, 10, "the new recording")
     def by_stamp(messages):
@@ -95,9 +96,9 @@ def run_open_loop(recorded, domain, *overrides):
         spin_until(executor, lambda: collector.count_publishers("/uav1/estimate/local") > 0, 20, "discovery")
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
         replay = subprocess.Popen([sys.executable, "-m", "uav_tracking.cli", "replay", str(bag), "--rate", "20",
-                                   "--topics", "/uav1/state", "/uav1/measurement"], cwd=ROOT, env=env,
+                                   "--topics", "/uav1/state", "/uav1/measurement", "--wait", "60"], cwd=ROOT, env=env,
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        spin_until(executor, lambda: replay.poll() is not None, 60, "the replay command")
+        spin_until(executor, lambda: replay.poll() is not None, 120, "the replay command")
         spin_until(executor, lambda: len(collector.estimates) >= 40, 10, "40 estimates")
         out, err = replay.communicate()
         assert replay.returncode == 0, err

@@ -135,7 +135,7 @@ def cmd_replay(args) -> int:
     rclpy.init()
     node = None
     try:
-        node = ReplayNode(args.bag, args.rate, args.topics)
+        node = ReplayNode(args.bag, args.rate, args.topics, args.wait)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         bar = _progress_bar(len(node.messages), f"replay {Path(args.bag).name}")
@@ -191,6 +191,8 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("bag", help="bag folder")
     replay.add_argument("--rate", type=float, default=1.0, help="speed relative to real time (default 1)")
     replay.add_argument("--topics", nargs="+", help="only these topics (default: all but /clock)")
+    replay.add_argument("--wait", type=float, default=10.0,
+                        help="seconds to wait for a subscriber on every topic before playing (default 10)")
     replay.set_defaults(handler=cmd_replay)
     return parser
 

@@ -38,7 +38,7 @@ def bag_messages(path, wanted=None):
 class ReplayNode(Node):
     """Publishes a bag's messages; ``finished`` once the last one is out."""
 
-    def __init__(self, bag, rate=1.0, topic_names=None, wait_for_subscribers=5.0, **kwargs):
+    def __init__(self, bag, rate=1.0, topic_names=None, wait_for_subscribers=10.0, **kwargs):
         super().__init__("replay", **kwargs)
         if rate <= 0:
             raise ValueError("rate must be positive")
