@@ -55,3 +55,21 @@ def spin_until(executor, condition, timeout: float, what: str):
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
         executor.spin_once(timeout_sec=0.05)
+
+
+def run_lockstep_mission(scenario_file, bag, domain_id: int, uav_ids=(1, 2), timeout=120.0):
+    """Record a lockstep mission with every node in this process; returns the orchestrator."""
+    from uav_tracking.ros.orchestrator import OrchestratorNode
+    from uav_tracking.ros.radar_node import RadarNode
+    from uav_tracking.ros.target_sim import TargetSimNode
+    from uav_tracking.ros.uav_node import UavNode
+
+    with ros_context(domain_id) as (context, executor, nodes):
+        add(executor, nodes, TargetSimNode(context=context, cli_args=node_args(scenario_file)))
+        add(executor, nodes, RadarNode(context=context, cli_args=node_args(scenario_file)))
+        for uav_id in uav_ids:
+            add(executor, nodes, UavNode(context=context, cli_args=node_args(scenario_file, "-r", f"__ns:=/uav{uav_id}")))
+        orchestrator = add(executor, nodes, OrchestratorNode(context=context, cli_args=node_args(
+            scenario_file, "-p", f"bag_path:={bag}", "-p", "progress:=false")))
+        spin_until(executor, lambda: orchestrator.finished, timeout, "the lockstep mission to finish")
+    return orchestrator

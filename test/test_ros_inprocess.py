@@ -24,7 +24,7 @@ from uav_tracking.sim.engine import simulate
 from uav_tracking.sim.scenario import load_scenario
 
 from conftest import CONFIG
-from ros_helpers import add, node_args, ros_context, short_scenario, spin_until
+from ros_helpers import add, node_args, ros_context, run_lockstep_mission, short_scenario, spin_until
 
 DOMAIN = 41
 
@@ -35,17 +35,9 @@ def lockstep_bag(tmp_path_factory):
     folder = tmp_path_factory.mktemp("inprocess")
     scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", folder / "s.yaml", duration=15.0, seed=4)
     bag = folder / "bag"
-    with ros_context(DOMAIN) as (context, executor, nodes):
-        args = lambda *extra: node_args(scenario_file, *extra)  # noqa: E731
-        add(executor, nodes, TargetSimNode(context=context, cli_args=args()))
-        add(executor, nodes, RadarNode(context=context, cli_args=args()))
-        for uav_id in (1, 2):
-            add(executor, nodes, UavNode(context=context, cli_args=args("-r", f"__ns:=/uav{uav_id}")))
-        orchestrator = add(executor, nodes, OrchestratorNode(
-            context=context, cli_args=args("-p", f"bag_path:={bag}", "-p", "progress:=false")))
-        spin_until(executor, lambda: orchestrator.finished, 120, "the mission to finish")
-        assert orchestrator.exit_code == 0
-        assert not any(orchestrator.skipped.values())
+    orchestrator = run_lockstep_mission(scenario_file, bag, DOMAIN)
+    assert orchestrator.exit_code == 0
+    assert not any(orchestrator.skipped.values())
     return scenario_file, bag
 
 

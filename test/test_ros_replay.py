@@ -20,7 +20,7 @@ from uav_tracking.ros.uav_node import UavNode
 from uav_tracking.sim.scenario import load_scenario
 
 from conftest import CONFIG, ROOT
-from ros_helpers import add, node_args, ros_context, short_scenario, spin_until
+from ros_helpers import add, node_args, ros_context, run_lockstep_mission, short_scenario, spin_until
 
 DOMAIN = 43
 
@@ -31,15 +31,7 @@ def recorded(tmp_path_factory):
     folder = tmp_path_factory.mktemp("replay")
     scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", folder / "s.yaml", duration=20.0, seed=3)
     bag = folder / "recorded"
-    with ros_context(DOMAIN) as (context, executor, nodes):
-        args = lambda *extra: node_args(scenario_file, *extra)  # noqa: E731
-        add(executor, nodes, TargetSimNode(context=context, cli_args=args()))
-        add(executor, nodes, RadarNode(context=context, cli_args=args()))
-        for uav_id in (1, 2):
-            add(executor, nodes, UavNode(context=context, cli_args=args("-r", f"__ns:=/uav{uav_id}")))
-        orchestrator = add(executor, nodes, OrchestratorNode(
-            context=context, cli_args=args("-p", f"bag_path:={bag}", "-p", "progress:=false")))
-        spin_until(executor, lambda: orchestrator.finished, 120, "the recorded mission")
+    run_lockstep_mission(scenario_file, bag, DOMAIN)
     return folder, scenario_file, bag
 
 

@@ -109,3 +109,18 @@ def test_real_time_run_publishes_a_sequence_every_time_step(tmp_path):
     log = (tmp_path / "logs" / "uav1.log").read_text()
     assert "planner latency over" in log
     print([line for line in log.splitlines() if "planner latency" in line][0])
+
+
+@pytest.mark.parametrize("extra,message", [
+    (["-p", "uav_id:=9"], "uav_id: 9 is not in uav_ids"),
+    (["-p", "standoff_radius:=-5.0"], "standoff_radius: must be positive"),
+    (["-p", "standoff_radius:=500"], "standoff_radius"),            # an integer for a double
+    (["-p", "mode:=fast"], "parameter mode: must be one of"),
+])
+def test_a_node_with_bad_parameters_exits_2_with_one_clear_line(extra, message):
+    result = subprocess.run([sys.executable, "-m", "uav_tracking.ros.uav_node", "--ros-args", "-r", "__ns:=/uav1",
+                             "--params-file", str(CONFIG / "paper_2uav.yaml"), *extra],
+                            capture_output=True, text=True, cwd=ROOT, timeout=60,
+                            env=dict(os.environ, ROS_DOMAIN_ID="48"))
+    assert result.returncode == 2, result.stderr
+    assert message in result.stderr and "Traceback" not in result.stderr

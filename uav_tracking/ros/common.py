@@ -25,6 +25,18 @@ class DropCounter:
                                        f"({self.total} dropped so far)", throttle_duration_sec=2.0)
 
 
+def declare_mission(node, modes=("lockstep", "realtime")):
+    """Declare ``mode`` and the scenario parameters; (scenario, parameters mapping, mode)."""
+    from .params import scenario_from_node
+
+    node.declare_parameter("mode", modes[0])
+    scenario, parameters = scenario_from_node(node)
+    mode = node.get_parameter("mode").value
+    if mode not in modes:
+        raise ConfigError(f"parameter mode: must be one of {', '.join(modes)}, not {mode!r}")
+    return scenario, parameters, mode
+
+
 class ReadyAnnouncer:
     """Publishes the node's name on /mission/ready once its publishers have matched the
     subscribers they need, so the orchestrator starts step 0 only when no message can be lost."""

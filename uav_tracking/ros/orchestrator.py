@@ -28,7 +28,7 @@ from ..core.wire import step_stamp_ns
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
 from .bag import BagRecorder
-from .common import run_node
+from .common import declare_mission, run_node
 
 VISUAL_TOPICS = ("predicted_path", "markers", "diagnostics")
 
@@ -44,18 +44,12 @@ def topic_qos(name: str):
 class OrchestratorNode(Node):
     def __init__(self, **kwargs):
         super().__init__("orchestrator", **kwargs)
-        self.declare_parameter("mode", "lockstep")
         self.declare_parameter("bag_path", "")
         self.declare_parameter("barrier_timeout", 10.0)
         self.declare_parameter("discovery_timeout", 60.0)
         self.declare_parameter("drain_timeout", 2.0)
         self.declare_parameter("progress", True)
-        from .params import scenario_from_node
-
-        self.scenario, parameters = scenario_from_node(self)
-        self.mode = self.get_parameter("mode").value
-        if self.mode not in ("lockstep", "realtime"):
-            raise ConfigError(f"parameter mode: must be lockstep or realtime, not {self.mode!r}")
+        self.scenario, parameters, self.mode = declare_mission(self)
         bag_path = self.get_parameter("bag_path").value
         if not bag_path:
             raise ConfigError("parameter bag_path: missing (the folder of the bag to record)")

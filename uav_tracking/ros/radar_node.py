@@ -12,21 +12,14 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from ..core.radar import measurement_stream, noisy_measurement
-from ..sim.scenario import ConfigError
 from . import convert, qos, topics
-from .common import DropCounter, ReadyAnnouncer, run_node
+from .common import DropCounter, ReadyAnnouncer, declare_mission, run_node
 
 
 class RadarNode(Node):
     def __init__(self, **kwargs):
         super().__init__("radar_node", **kwargs)
-        self.declare_parameter("mode", "lockstep")
-        from .params import scenario_from_node
-
-        self.scenario, _ = scenario_from_node(self)
-        self.mode = self.get_parameter("mode").value
-        if self.mode not in ("lockstep", "realtime"):
-            raise ConfigError(f"parameter mode: must be lockstep or realtime, not {self.mode!r}")
+        self.scenario, _, self.mode = declare_mission(self)
         self.drops = DropCounter(self)
         self.profiles = {u.profile.uav_id: u.profile for u in self.scenario.uavs}
         self.streams = {i: measurement_stream(self.scenario.seed, i) for i in self.profiles}

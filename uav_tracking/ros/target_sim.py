@@ -12,22 +12,15 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from ..core.wire import step_stamp_ns
-from ..sim.scenario import ConfigError
 from ..sim.target import make_target
 from . import convert, qos, topics
-from .common import ReadyAnnouncer, run_node
+from .common import ReadyAnnouncer, declare_mission, run_node
 
 
 class TargetSimNode(Node):
     def __init__(self, **kwargs):
         super().__init__("target_sim", **kwargs)
-        self.declare_parameter("mode", "lockstep")
-        from .params import scenario_from_node
-
-        self.scenario, _ = scenario_from_node(self)
-        self.mode = self.get_parameter("mode").value
-        if self.mode not in ("lockstep", "realtime"):
-            raise ConfigError(f"parameter mode: must be lockstep or realtime, not {self.mode!r}")
+        self.scenario, _, self.mode = declare_mission(self)
         self.target = make_target(self.scenario)     # a bad trajectory file raises a ConfigError
         self.time_step_ns = step_stamp_ns(1, self.scenario.time_step)
         self.step = 0

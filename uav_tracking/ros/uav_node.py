@@ -33,7 +33,7 @@ from ..core.kinematics import step as airframe_step
 from ..core.wire import seconds, step_stamp_ns
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
-from .common import DropCounter, ReadyAnnouncer, run_node
+from .common import DropCounter, ReadyAnnouncer, declare_mission, run_node
 
 MODES = ("lockstep", "realtime", "estimate_only")
 
@@ -43,16 +43,10 @@ class UavNode(Node):
         super().__init__("uav_node", **kwargs)
         namespace_id = re.fullmatch(r"/uav(\d+)", self.get_namespace())
         self.declare_parameter("uav_id", int(namespace_id.group(1)) if namespace_id else 0)
-        self.declare_parameter("mode", "lockstep")
         self.declare_parameter("barrier_timeout", 5.0)
-        from .params import scenario_from_node
-
-        self.scenario, _ = scenario_from_node(self)
+        self.scenario, _, self.mode = declare_mission(self, MODES)
         self.uav_id = self.get_parameter("uav_id").value
-        self.mode = self.get_parameter("mode").value
         self.barrier_timeout = float(self.get_parameter("barrier_timeout").value)
-        if self.mode not in MODES:
-            raise ConfigError(f"parameter mode: must be one of {', '.join(MODES)}, not {self.mode!r}")
         setup = next((u for u in self.scenario.uavs if u.profile.uav_id == self.uav_id), None)
         if setup is None:
             raise ConfigError(f"{self.scenario.source}: uav_id: {self.uav_id} is not in uav_ids "
