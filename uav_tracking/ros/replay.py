@@ -15,6 +15,7 @@ from pathlib import Path
 import time
 
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rosbags.highlevel import AnyReader
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -77,6 +78,9 @@ class ReplayNode(Node):
             self.publishers_[name].publish(raw)
             self.index += 1
         if self.index >= len(self.messages):
+            # Reliable samples still unacknowledged when the process exits would be lost.
+            for publisher in [*self.publishers_.values(), self.pub_clock]:
+                publisher.wait_for_all_acked(Duration(seconds=10))
             self.finished = True
             self.timer.cancel()
 
