@@ -26,5 +26,8 @@ demo: $(STAMP)
 	    --json $(DEMO).metrics.json --trace $(DEMO).trace.csv --plots $(DEMO).plots
 	@echo "bag: $(DEMO)  metrics: $(DEMO).metrics.json  figures: $(DEMO).plots/"
 
+bench: $(STAMP)
+	$(BIN)/uav-tracking bench --json bags/bench.json
+
 clean:
 	rm -rf $(VENV) build install log *.egg-info

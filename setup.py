@@ -15,12 +15,12 @@ setup(
         ("share/" + package_name + "/config", glob("config/*.yaml")),
     ],
     install_requires=["setuptools"],
+    extras_require={"casadi": ["casadi==3.8.2"]},   # optional (d) row of `uav-tracking bench`
     zip_safe=True,
     maintainer="uav_tracking developers",
     maintainer_email="uav-tracking@example.org",
     description="Observation-driven MPC standoff tracking with multiple UAVs (ROS 2 Jazzy).",
     license="Apache-2.0",
-    tests_require=["pytest"],
     entry_points={
         "console_scripts": [
             "uav-tracking = uav_tracking.cli:main",

@@ -72,10 +72,11 @@ def test_unnormalised_direction_follows_the_gradient():
     np.testing.assert_allclose(plan.search_direction(sequence, gradient), gradient / 4.0)
 
 
-def test_solve_decreases_cost_and_terminates_on_step_length():
+@pytest.mark.parametrize("kernel", ["numpy", "auto"])
+def test_solve_decreases_cost_and_terminates_on_step_length(kernel):
     state, target = CASES["outside"]
     problem = make_problem(target)
-    plan = planner()
+    plan = planner(kernel=kernel)
     warm = initial_sequence(LIMITS, 9)
     result = plan.solve(state, warm, problem)
     assert result.cost < plan.cost(state, warm, problem)

@@ -155,6 +155,21 @@ def cmd_replay(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from .benchmark import format_results, run_benchmarks, write_json
+
+    config_dir = Path(__file__).resolve().parent.parent / "config"
+    if not config_dir.exists():
+        from ament_index_python.packages import get_package_share_directory
+
+        config_dir = Path(get_package_share_directory("uav_tracking")) / "config"
+    results = run_benchmarks(config_dir, quick=args.quick, progress=lambda m: print(m, file=sys.stderr))
+    if args.json:
+        write_json(results, args.json)
+    print(format_results(results))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uav-tracking", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -194,6 +209,11 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--wait", type=float, default=10.0,
                         help="seconds to wait for a subscriber on every topic before playing (default 10)")
     replay.set_defaults(handler=cmd_replay)
+
+    bench = commands.add_parser("bench", help="time the planner beside a reference, scipy and CasADi")
+    bench.add_argument("--json", help="write the results here")
+    bench.add_argument("--quick", action="store_true", help="short missions, few instances (a smoke run)")
+    bench.set_defaults(handler=cmd_bench)
     return parser
 
 

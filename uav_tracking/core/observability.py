@@ -69,44 +69,43 @@ def performance_and_gradient(target_positions: np.ndarray, own_positions: np.nda
                              standoff_radius: float, with_gradient: bool = True):
     """Stage costs L_l of eqs. (8)-(9) and dL_l/d(own position) of eqs. (24) and (27).
 
-    ``target_positions`` and ``own_positions``: shape ``(n_steps, 2)``; ``others_*``: the summed
-    closed-form FIM terms of the other UAVs at each step (shape ``(n_steps,)``).
+    ``own_positions``: shape ``(..., n_steps, 2)`` (leading axes: a batch of candidate paths);
+    ``target_positions``: ``(n_steps, 2)``; ``others_*``: the summed closed-form FIM terms of the
+    other UAVs at each step, ``(n_steps,)``.
     Outside the standoff circle L = -det(sum_j M_j); inside, L = +det(M_i) = a b / rho^2.
-    Returns ``(costs, gradients)`` with gradients of shape ``(n_steps, 2)`` (or None).
+    Returns ``(costs (..., n_steps), gradients (..., n_steps, 2) or None)``.
     """
     a = own_range_information
     b = own_bearing_information
-    d = target_positions - own_positions            # target minus UAV
-    dx, dy = d[:, 0], d[:, 1]
-    rho2 = dx * dx + dy * dy
-    rho = np.sqrt(rho2)
+    dx = target_positions[:, 0] - own_positions[..., 0]            # target minus UAV
+    dy = target_positions[:, 1] - own_positions[..., 1]
+    dx2, dy2 = dx * dx, dy * dy
+    rho2 = dx2 + dy2
     inv_rho2 = 1.0 / rho2
-    cos2 = (dx * dx - dy * dy) * inv_rho2
+    cos2 = (dx2 - dy2) * inv_rho2
     sin2 = 2.0 * dx * dy * inv_rho2
-    c = 0.5 * (a + b * inv_rho2)
-    s = 0.5 * (a - b * inv_rho2)
-    big_c = others_c + c
+    bearing_term = b * inv_rho2
+    s = 0.5 * (a - bearing_term)
+    big_c = others_c + 0.5 * (a + bearing_term)
     big_x = others_x + s * cos2
     big_y = others_y + s * sin2
-    det_team = big_c * big_c - big_x * big_x - big_y * big_y
-    det_own = a * b * inv_rho2
-    outside = rho >= standoff_radius
-    costs = np.where(outside, -det_team, det_own)
+    outside = rho2 >= standoff_radius * standoff_radius
+    det_own = a * bearing_term
+    costs = np.where(outside, big_y * big_y + big_x * big_x - big_c * big_c, det_own)
     if not with_gradient:
         return costs, None
-    # Derivatives with respect to the UAV position p (d = p_t - p):
-    # d rho/dp = -d/rho; d beta/dp = -(-dy, dx)/rho^2; d(1/rho^2)/dp = 2 d / rho^4.
-    inv_rho4 = inv_rho2 * inv_rho2
-    d_inv_rho2 = 2.0 * d * inv_rho4[:, None]                           # (n, 2)
-    dc = 0.5 * b * d_inv_rho2
-    ds = -0.5 * b * d_inv_rho2
-    perp = np.stack([-dy, dx], axis=1) * inv_rho2[:, None]            # d beta / d(p_t - p)
-    dbeta = -perp
-    dcos2 = -2.0 * sin2[:, None] * dbeta
-    dsin2 = 2.0 * cos2[:, None] * dbeta
-    dx_term = ds * cos2[:, None] + s[:, None] * dcos2
-    dy_term = ds * sin2[:, None] + s[:, None] * dsin2
-    grad_team = 2.0 * (big_c[:, None] * dc - big_x[:, None] * dx_term - big_y[:, None] * dy_term)
-    grad_own = a * b * d_inv_rho2
-    gradients = np.where(outside[:, None], -grad_team, grad_own)
+    # With respect to the UAV position p (d = p_t - p): d(1/rho^2)/dp = 2 d / rho^4,
+    # d(2 beta)/dp = 2 (dy, -dx) / rho^2, so dc/dp = -ds/dp = b d / rho^4 and
+    # d(s cos 2beta)/dp = ds cos2 - s sin2 d(2beta), d(s sin 2beta)/dp = ds sin2 + s cos2 d(2beta).
+    k = b * inv_rho2 * inv_rho2                                     # b / rho^4
+    two_s = 2.0 * s * inv_rho2
+    # d(det_team)/dp = 2 (C dc - X dX - Y dY), with dc = k d and
+    # dX = -k d cos2 - two_s sin2 (dy, -dx), dY = -k d sin2 + two_s cos2 (dy, -dx)
+    radial = 2.0 * k * (big_c + big_x * cos2 + big_y * sin2)        # coefficient of d
+    tangential = 2.0 * two_s * (big_x * sin2 - big_y * cos2)        # coefficient of (dy, -dx)
+    grad_team_x = radial * dx + tangential * dy
+    grad_team_y = radial * dy - tangential * dx
+    grad_own = 2.0 * a * k
+    gradients = np.stack([np.where(outside, -grad_team_x, grad_own * dx),
+                          np.where(outside, -grad_team_y, grad_own * dy)], axis=-1)
     return costs, gradients

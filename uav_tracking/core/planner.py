@@ -13,6 +13,8 @@ neighbours are extrapolated once per solve (Step 3) and held fixed during the it
   ~1e-7, so Delta^0 = 0.02 would not move the commands at all).
 - Step length: halved when J does not decrease, terminated when below epsilon (section 4.2).
 - Warm start: the last sequence shifted by one with its last command repeated (section 4.3).
+
+Every piece runs on numpy arrays over the whole horizon; see :class:`ObservationPlanner`.
 """
 from __future__ import annotations
 
@@ -21,7 +23,8 @@ import math
 
 import numpy as np
 
-from .kinematics import UavLimits, rollout
+from . import compiled
+from .kinematics import UavLimits
 from .observability import fim_terms, performance_and_gradient
 from .radar import RadarNoise
 
@@ -37,6 +40,7 @@ class PlannerSettings:
     gradient_normalization: bool = True
     consistent_direction: bool = True
     orbit_direction: str = "auto"          # auto (first UAV to arrive decides), ccw or cw
+    kernel: str = "auto"                   # auto (compiled if numba is installed), compiled, numpy
 
 
 @dataclass
@@ -60,7 +64,19 @@ def shift_sequence(sequence: np.ndarray) -> np.ndarray:
 
 
 class ObservationPlanner:
-    """Algorithm 1 for one UAV with fixed airframe, sensor and settings."""
+    """Algorithm 1 for one UAV with fixed airframe, sensor and settings.
+
+    The horizon is evaluated in closed form (all of it at once, for a batch of candidates):
+    with a_v = 1 - Ts/tau_v, the speeds of eq. (1) are v_l = a_v^l v_k + sum_{m<l} (Ts/tau_v)
+    a_v^(l-1-m) u_v,m, a lower-triangular matrix times the speed commands; the turn rates likewise,
+    the headings their running sum, the positions the running sum of Ts v cos(heading). The
+    gradient is the costate recursion eqs. (19)-(23), (29) unrolled: with Lambda_m = sum_{l>m}
+    dL_l/dp_l, dJ/dv_m = Ts (cos, sin)(heading_m) . Lambda_m and dJ/dheading_m =
+    Ts v_m (-sin, cos)(heading_m) . Lambda_m, mapped to the commands by the same matrices.
+    The step-halving line search of section 4.2 evaluates its candidates Delta, Delta/2, ... in
+    one batch and takes the first that decreases J: the iterates are those of the sequential
+    algorithm (the benchmark checks this against a plain step-by-step implementation).
+    """
 
     def __init__(self, limits: UavLimits, noise: RadarNoise, settings: PlannerSettings,
                  time_step: float, standoff_radius: float):
@@ -72,53 +88,72 @@ class ObservationPlanner:
         self._eta = np.array([limits.max_speed_change / limits.max_turn_rate, 1.0])
         self._lower = np.array([limits.cruise_speed - limits.max_speed_change, -limits.max_turn_rate])
         self._upper = np.array([limits.cruise_speed + limits.max_speed_change, limits.max_turn_rate])
+        self._horizon_matrices(settings.horizon)
+        if settings.kernel not in ("auto", "compiled", "numpy"):
+            raise ValueError(f"planner kernel must be auto, compiled or numpy, not {settings.kernel!r}")
+        if settings.kernel == "compiled" and not compiled.AVAILABLE:
+            raise ValueError("planner kernel 'compiled' needs numba, which is not installed")
+        self.compiled = settings.kernel != "numpy" and compiled.AVAILABLE
 
-    # -- pieces of one iteration ---------------------------------------------------------------
-    def cost(self, state, sequence, problem) -> float:
-        """J_i of eq. (10) for a candidate sequence."""
-        positions = rollout(state, sequence, self.limits, self.time_step)[:, :2]
-        costs, _ = performance_and_gradient(
-            problem.target_positions, positions, self.noise.range_information,
-            self.noise.bearing_information, problem.others_c, problem.others_x, problem.others_y,
-            self.standoff_radius, with_gradient=False)
-        return float(costs.sum())
+    def _horizon_matrices(self, horizon: int) -> None:
+        ts = self.time_step
+        steps = np.arange(horizon + 1)
 
-    def cost_and_gradient(self, state, sequence, problem):
-        """J_i and dJ_i/du_l for every l, by the costate recursion of eqs. (19)-(23), (29)."""
-        states = rollout(state, sequence, self.limits, self.time_step)
-        positions = states[:, :2]
-        headings = states[:, 2].tolist()
-        speeds = states[:, 3].tolist()
+        def filter_matrices(time_constant):
+            gain = ts / time_constant
+            decay = 1.0 - gain
+            powers = decay ** steps                                         # a^l, l = 0..N
+            lag = steps[:, None] - 1 - np.arange(horizon)[None, :]          # l - 1 - m
+            matrix = np.where(lag >= 0, gain * decay ** np.maximum(lag, 0), 0.0)   # (N+1, N)
+            return powers, matrix
+
+        self._speed_powers, self._speed_matrix = filter_matrices(self.limits.speed_time_constant)
+        turn_powers, turn_matrix = filter_matrices(self.limits.turn_rate_time_constant)
+        running = ts * np.tril(np.ones((horizon + 1, horizon + 1)), -1)     # Ts sum_{m<l}
+        self._heading_from_turn_rate = running @ turn_powers                # (N+1,)
+        self._heading_matrix = running @ turn_matrix                        # (N+1, N)
+        self._position_sum = running[:, :horizon]                           # (N+1, N)
+        self._speed_matrix_t = self._speed_matrix.T.copy()
+        self._heading_matrix_t = self._heading_matrix.T.copy()
+        self._position_sum_t = self._position_sum.T.copy()
+        self._suffix_sum = np.triu(np.ones((horizon, horizon))).T.copy()    # Lambda_m = sum_{j>=m}
+        self._speed_grad = self._speed_matrix[:horizon].copy()              # dv_m/du_v,n, m < N
+        self._heading_grad = self._heading_matrix[:horizon].copy()
+
+    def evaluate(self, state, sequences: np.ndarray, problem, with_gradient: bool = True):
+        """J_i (shape ``batch``) and dJ_i/dU (``batch x N x 2``) for a batch of sequences ``(batch, N, 2)``."""
+        x0, y0, heading0, speed0, turn0 = (float(v) for v in state)
+        speeds = speed0 * self._speed_powers + sequences[..., 0] @ self._speed_matrix_t
+        headings = (heading0 + turn0 * self._heading_from_turn_rate
+                    + sequences[..., 1] @ self._heading_matrix_t)
+        cos_h = np.cos(headings[..., :-1])
+        sin_h = np.sin(headings[..., :-1])
+        moving = speeds[..., :-1]
+        positions = np.stack([x0 + (moving * cos_h) @ self._position_sum_t,
+                              y0 + (moving * sin_h) @ self._position_sum_t], axis=-1)
         costs, grads = performance_and_gradient(
             problem.target_positions, positions, self.noise.range_information,
             self.noise.bearing_information, problem.others_c, problem.others_x, problem.others_y,
-            self.standoff_radius)
+            self.standoff_radius, with_gradient)
+        total = costs.sum(axis=-1)
+        if not with_gradient:
+            return total, None
         ts = self.time_step
-        speed_decay = 1.0 - ts / self.limits.speed_time_constant
-        turn_decay = 1.0 - ts / self.limits.turn_rate_time_constant
-        speed_gain = ts / self.limits.speed_time_constant
-        turn_gain = ts / self.limits.turn_rate_time_constant
-        gx = grads[:, 0].tolist()
-        gy = grads[:, 1].tolist()
-        horizon = len(sequence)
-        # lambda_{k+N} = dL_{k+N}/dx (eq. 19): only the position part is non-zero.
-        lam_x, lam_y, lam_heading, lam_speed, lam_turn = gx[horizon], gy[horizon], 0.0, 0.0, 0.0
-        gradient = np.empty((horizon, 2))
-        for l in range(horizon - 1, -1, -1):
-            gradient[l, 0] = speed_gain * lam_speed     # lambda_{l+1}^T df/du (eq. 29)
-            gradient[l, 1] = turn_gain * lam_turn
-            if l == 0:
-                break
-            # lambda_l = dL_l/dx_l + (df/dx_l)^T lambda_{l+1} (eqs. 20, 22, 23)
-            heading, speed = headings[l], speeds[l]
-            cos_h, sin_h = math.cos(heading), math.sin(heading)
-            new_heading = lam_heading + ts * speed * (-sin_h * lam_x + cos_h * lam_y)
-            new_speed = speed_decay * lam_speed + ts * (cos_h * lam_x + sin_h * lam_y)
-            new_turn = turn_decay * lam_turn + ts * lam_heading
-            lam_x += gx[l]
-            lam_y += gy[l]
-            lam_heading, lam_speed, lam_turn = new_heading, new_speed, new_turn
-        return float(costs.sum()), gradient
+        suffix_x = grads[..., 1:, 0] @ self._suffix_sum                     # Lambda_m, m = 0..N-1
+        suffix_y = grads[..., 1:, 1] @ self._suffix_sum
+        d_speed = ts * (cos_h * suffix_x + sin_h * suffix_y)
+        d_heading = ts * moving * (cos_h * suffix_y - sin_h * suffix_x)
+        gradient = np.stack([d_speed @ self._speed_grad, d_heading @ self._heading_grad], axis=-1)
+        return total, gradient
+
+    def cost(self, state, sequence, problem) -> float:
+        """J_i of eq. (10) for one sequence."""
+        return float(self.evaluate(state, np.asarray(sequence, float)[None], problem, False)[0][0])
+
+    def cost_and_gradient(self, state, sequence, problem):
+        """J_i and dJ_i/du_l for every l of one sequence."""
+        total, gradient = self.evaluate(state, np.asarray(sequence, float)[None], problem)
+        return float(total[0]), gradient[0]
 
     def search_direction(self, sequence: np.ndarray, gradient: np.ndarray) -> np.ndarray:
         """The per-command step direction of eqs. (31)-(34) (before multiplying by Delta)."""
@@ -135,25 +170,57 @@ class ObservationPlanner:
     # -- the solve -----------------------------------------------------------------------------
     def solve(self, state: np.ndarray, warm_start: np.ndarray, problem) -> SolveResult:
         """Steps 3-7 of Algorithm 1 from the warm-start sequence."""
-        settings = self.settings
-        sequence = np.array(warm_start, dtype=float)
-        cost, gradient = self.cost_and_gradient(state, sequence, problem)
-        step_length = settings.initial_step
-        iterations = accepted = 0
-        while step_length >= settings.termination_step and iterations < settings.max_iterations:
-            candidate = sequence - step_length * self.search_direction(sequence, gradient)
-            candidate_cost = self.cost(state, candidate, problem)
-            iterations += 1
-            if candidate_cost < cost:
-                sequence = candidate
-                cost, gradient = self.cost_and_gradient(state, sequence, problem)
-                accepted += 1
-            else:
-                step_length *= 0.5
+        if self.compiled:
+            return self._solve_compiled(state, warm_start, problem)
+        return self.solve_numpy(state, warm_start, problem)
+
+    def _solve_compiled(self, state, warm_start, problem) -> SolveResult:
+        limits, settings = self.limits, self.settings
+        sequence, cost, iterations, accepted = compiled.solve_kernel(
+            np.asarray(state, dtype=float), np.array(warm_start, dtype=float), problem.target_positions,
+            problem.others_c, problem.others_x, problem.others_y, self.noise.range_information,
+            self.noise.bearing_information, self.standoff_radius ** 2, self.time_step,
+            self.time_step / limits.speed_time_constant, self.time_step / limits.turn_rate_time_constant,
+            limits.cruise_speed, limits.max_speed_change, limits.max_turn_rate,
+            settings.gradient_normalization, settings.initial_step, settings.termination_step,
+            settings.max_iterations)
+        return self._projected(state, sequence, cost, iterations, accepted, problem)
+
+    def _projected(self, state, sequence, cost, iterations, accepted, problem) -> SolveResult:
         projected = np.clip(sequence, self._lower, self._upper)
         if not np.array_equal(projected, sequence):
             cost = self.cost(state, projected, problem)
-        return SolveResult(projected, cost, iterations, accepted)
+        return SolveResult(projected, float(cost), int(iterations), int(accepted))
+
+    def solve_numpy(self, state: np.ndarray, warm_start: np.ndarray, problem) -> SolveResult:
+        """The numpy solve (the reference for the compiled kernel)."""
+        settings = self.settings
+        sequence = np.array(warm_start, dtype=float)
+        total, gradient = self.evaluate(state, sequence[None], problem)
+        cost, gradient = float(total[0]), gradient[0]
+        step_length = settings.initial_step
+        iterations = accepted = 0
+        while step_length >= settings.termination_step and iterations < settings.max_iterations:
+            # The sequential candidates Delta, Delta/2, ... down to epsilon (or the iteration cap).
+            count = 1
+            while (count < settings.max_iterations - iterations
+                   and step_length * 0.5 ** count >= settings.termination_step):
+                count += 1
+            lengths = step_length * 0.5 ** np.arange(count)
+            direction = self.search_direction(sequence, gradient)
+            candidates = sequence[None] - lengths[:, None, None] * direction[None]
+            costs, gradients = self.evaluate(state, candidates, problem)
+            better = np.flatnonzero(costs < cost)
+            if better.size == 0:
+                iterations += count
+                step_length = lengths[-1] * 0.5
+                continue
+            first = int(better[0])
+            iterations += first + 1
+            accepted += 1
+            step_length = float(lengths[first])
+            sequence, cost, gradient = candidates[first], float(costs[first]), gradients[first]
+        return self._projected(state, sequence, cost, iterations, accepted, problem)
 
 
 @dataclass

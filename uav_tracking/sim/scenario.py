@@ -77,6 +77,7 @@ SCHEMA = {
         "gradient_normalization": (bool, None, True),
         "consistent_direction": (bool, None, True),
         "orbit_direction": (str, ("auto", "ccw", "cw"), "auto"),
+        "kernel": (str, ("auto", "compiled", "numpy"), "auto"),
     },
     "lvfg": {
         "heading_gain": (float, POSITIVE, 0.5),
