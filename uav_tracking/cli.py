@@ -170,6 +170,35 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_experiment(args) -> int:
+    from .experiments import run_experiment
+
+    out = Path(args.out or f"out/experiments/{args.name}")
+    run_experiment(args.name, out, args.runs, args.workers, args.quick, args.plt)
+    print(f"{args.name}: results in {out}/{args.name.replace('-', '_')}.json, figures in {out}/")
+    return 0
+
+
+def cmd_montecarlo(args) -> int:
+    from .experiments import _bar, montecarlo
+
+    scenario = load_scenario(args.config).with_overrides(args.method)
+    summary, _ = montecarlo(scenario, args.runs, args.workers, _bar(args.runs, f"montecarlo {scenario.name}"))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(_json_ready(summary), indent=2) + "\n")
+    print(json.dumps(_json_ready(summary), indent=2))
+    return 0
+
+
+def cmd_report(args) -> int:
+    from .experiments import write_report
+
+    path = write_report(args.out, quick=args.quick, workers=args.workers, plt_path=args.plt)
+    print(f"report: {path}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uav-tracking", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -214,6 +243,32 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", help="write the results here")
     bench.add_argument("--quick", action="store_true", help="short missions, few instances (a smoke run)")
     bench.set_defaults(handler=cmd_bench)
+
+    from .experiments import EXPERIMENTS
+
+    experiment = commands.add_parser("experiment", help="one of the paper's experiments")
+    experiment.add_argument("name", choices=sorted(EXPERIMENTS))
+    experiment.add_argument("--runs", type=int, help="Monte Carlo runs (table2; default 100, 4 with --quick)")
+    experiment.add_argument("--workers", type=int, default=2, help="worker processes (table2)")
+    experiment.add_argument("--quick", action="store_true", help="few runs, short missions")
+    experiment.add_argument("--out", help="output folder (default out/experiments/NAME)")
+    experiment.add_argument("--plt", help="GeoLife .plt file (geolife; default ../shared/data/geolife/...)")
+    experiment.set_defaults(handler=cmd_experiment)
+
+    montecarlo = commands.add_parser("montecarlo", help="Monte Carlo runs of a scenario over seeds 1..N")
+    montecarlo.add_argument("--config", required=True)
+    montecarlo.add_argument("--method", choices=("mpc", "lvfg"))
+    montecarlo.add_argument("--runs", type=int, default=100)
+    montecarlo.add_argument("--workers", type=int, default=2)
+    montecarlo.add_argument("--json")
+    montecarlo.set_defaults(handler=cmd_montecarlo)
+
+    report = commands.add_parser("report", help="run every experiment and write OUT/REPORT.md")
+    report.add_argument("--out", required=True)
+    report.add_argument("--quick", action="store_true", help="few runs, short missions (under 10 minutes)")
+    report.add_argument("--workers", type=int, default=2)
+    report.add_argument("--plt", help="GeoLife .plt file")
+    report.set_defaults(handler=cmd_report)
     return parser
 
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from concurrent.futures import ProcessPoolExecutor
 import multiprocessing
+import time
 
 import numpy as np
 
@@ -13,11 +14,15 @@ from .metrics import compute_metrics, crlb_series
 def run_one(scenario, seed: int):
     """(metrics, per-step series) of one mission: the fused-estimate RMSE and the CRLB over time."""
     run = scenario.with_overrides(seed=seed)
+    started = time.perf_counter()
     record = simulate(run)
+    elapsed = time.perf_counter() - started
     errors = np.sum((record.estimates - record.target[:, None, :]) ** 2, axis=2)
     series = {"times": record.times, "rmse_m": np.sqrt(np.nanmean(errors, axis=1)),
               "crlb_m2": crlb_series(record, run.team)}
-    return compute_metrics(record, run), series
+    metrics = compute_metrics(record, run)
+    metrics["elapsed_s"] = elapsed
+    return metrics, series
 
 
 def _run(args):

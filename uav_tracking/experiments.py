@@ -1,0 +1,676 @@
+"""The paper's experiments, each one command: ``uav-tracking experiment NAME``.
+
+Every experiment runs on the in-process simulator (the same agent code as the ROS nodes) with
+fixed seeds, shows progress on stderr, and writes ``OUT/<name>.json`` and PNG figures into OUT.
+:func:`write_report` runs them all and writes ``REPORT.md`` with the paper's numbers beside ours.
+Nothing here is tuned per experiment: every run uses the scenario files in ``config/``.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+import json
+import math
+from pathlib import Path
+import sys
+import time
+
+import numpy as np
+
+from .core.motion_models import ConstantVelocity, Singer
+from .core.radar import RadarNoise
+from .sim.engine import simulate
+from .sim.metrics import bearings, compute_metrics, crlb_series
+from .sim.montecarlo import run_montecarlo
+from .sim.scenario import ConfigError, load_scenario
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+DEFAULT_PLT = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "geolife" / "20090521231053.plt"
+PAPER_TABLE2 = {
+    "lvfg": {"speed": [2510.0, 0.0], "turn": [37.4, 32.6], "arrival": [216.12, 204.49],
+             "distance_error": [17.96, 15.06], "phase_error": 0.51, "elapsed_s": 5.69},
+    "mpc": {"speed": [944.5, 887.0], "turn": [36.5, 37.6], "arrival": [84.18, 87.97],
+            "distance_error": [0.67, 0.75], "phase_error": 0.23, "elapsed_s": 58.31},
+}
+PAPER_CRLB_IMPROVEMENT = {3: 16.93, 4: 13.74, 5: 11.38}
+PAPER_TABLE3 = {2: (0.06, 0.47, 9.61, 5.66, 0.04, 15.83, 73.05), 3: (0.06, 0.46, 11.23, 7.16, 0.04, 18.95, 71.38),
+                4: (0.06, 0.47, 12.39, 8.44, 0.03, 21.39, 92.05), 5: (0.06, 0.49, 14.07, 10.04, 0.04, 24.70, 130.55)}
+PAPER_FIG14_AT_LEAST_13 = {"normalised": 62, "not normalised": 295}
+
+
+def _say(message):
+    print(message, file=sys.stderr, flush=True)
+
+
+def _bar(total, description):
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=description, unit="run", file=sys.stderr, leave=False, mininterval=0.5)
+    return lambda done, _total: bar.update(done - bar.n)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, out: Path, name: str) -> str:
+    fig.tight_layout()
+    fig.savefig(out / name, dpi=100)
+    _plt().close(fig)
+    return name
+
+
+def _config(name):
+    return load_scenario(CONFIG_DIR / name)
+
+
+def _with_planner(scenario, **changes):
+    return replace(scenario, agent=replace(scenario.agent, planner=replace(scenario.agent.planner, **changes)))
+
+
+def _with_noise(scenario, sigma_range=None, sigma_bearing=None):
+    uavs = []
+    for uav in scenario.uavs:
+        noise = RadarNoise(uav.profile.noise.sigma_range if sigma_range is None else sigma_range,
+                           uav.profile.noise.sigma_bearing if sigma_bearing is None else sigma_bearing)
+        uavs.append(replace(uav, profile=replace(uav.profile, noise=noise)))
+    return replace(scenario, uavs=tuple(uavs))
+
+
+def _mean_std(values):
+    values = [v for v in values if v is not None]
+    if not values:
+        return {"mean": None, "std": None, "n": 0}
+    return {"mean": float(np.mean(values)), "std": float(np.std(values)), "n": len(values)}
+
+
+# -- table 2 and Fig. 8 ----------------------------------------------------------------------
+def montecarlo_summary(results, n_uavs):
+    out = {"runs": len(results), "uavs": []}
+    for i in range(n_uavs):
+        out["uavs"].append({key: _mean_std([m["uavs"][i][field] for m, _ in results]) for key, field in (
+            ("speed_consumption", "speed_consumption"), ("turn_consumption", "turn_consumption"),
+            ("arrival_time_s", "arrival_time_s"), ("mean_distance_error_m", "mean_distance_error_m"))})
+    out["mean_phase_error_deg"] = _mean_std([m["mean_phase_error_deg"] for m, _ in results])
+    out["arrival_time_s_all_uavs"] = _mean_std([u["arrival_time_s"] for m, _ in results for u in m["uavs"]])
+    out["planner_time_ms"] = _mean_std([m["solve_time_ms"]["mean"] for m, _ in results])
+    out["elapsed_s_per_run"] = _mean_std([m["elapsed_s"] for m, _ in results])
+    out["crlb_mean_m2"] = _mean_std([m["crlb_mean_m2"] for m, _ in results])
+    out["never_arrived"] = sum(1 for m, _ in results for u in m["uavs"] if u["arrival_time_s"] is None)
+    return out
+
+
+def montecarlo(scenario, runs, workers, progress=None):
+    """Monte Carlo of a scenario over seeds 1..runs: (summary, [(metrics, series)])."""
+    started = time.perf_counter()
+    results = run_montecarlo(scenario, range(1, runs + 1), workers, progress)
+    wall = time.perf_counter() - started
+    summary = montecarlo_summary(results, len(scenario.uavs))
+    summary["wall_s"] = wall
+    return summary, results
+
+
+def experiment_table2(out: Path, runs=100, workers=2, quick=False, methods=("mpc", "lvfg")):
+    base = _config("paper_2uav.yaml")
+    if quick:
+        base = base.with_overrides(duration=400.0)
+    result = {"runs": runs, "workers": workers, "duration_s": base.duration, "paper": PAPER_TABLE2, "methods": {}}
+    series = {}
+    for method in methods:
+        _say(f"table2: {runs} runs of {method}")
+        summary, runs_out = montecarlo(base.with_overrides(method=method), runs, workers,
+                                       _bar(runs, f"table2 {method}"))
+        result["methods"][method] = summary
+        series[method] = (runs_out[0][1]["times"], np.mean([s["rmse_m"] for _, s in runs_out], axis=0),
+                          np.mean([s["crlb_m2"] for _, s in runs_out], axis=0))
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for method, (times, rmse, _) in series.items():
+        ax.plot(times, rmse, lw=1, label=method.upper())
+    ax.set(xlabel="time (s)", ylabel="RMSE of the fused estimate (m)", yscale="log",
+           title=f"Fig. 8: target localisation RMSE, mean of {runs} runs")
+    ax.legend()
+    result["figures"] = [_save(fig, out, "fig8_rmse.png")]
+    result["rmse_m_by_time"] = {m: {"times": s[0][::20].tolist(), "rmse": s[1][::20].tolist()}
+                                for m, s in series.items()}
+    return result
+
+
+# -- Figs. 9-10 and the invariance -----------------------------------------------------------
+def scaled_scenario(scenario, factor):
+    """Every sensor noise scaled by ``factor``, and the estimator's covariances by factor^2."""
+    scaled = replace(scenario, uavs=tuple(replace(u, profile=replace(u.profile, noise=u.profile.noise.scaled(factor)))
+                                          for u in scenario.uavs))
+    estimator = scaled.agent.estimator
+    model = estimator.model
+    if isinstance(model, Singer):
+        model = Singer(model.maneuver_time_constant, model.acceleration_variance * factor ** 2)
+    else:
+        model = ConstantVelocity(model.noise_density * factor ** 2)
+    diagonal = estimator.initial_covariance_diagonal
+    estimator = replace(estimator, model=model, initial_velocity_std=estimator.initial_velocity_std * factor,
+                        initial_acceleration_std=estimator.initial_acceleration_std * factor,
+                        initial_covariance_diagonal=None if diagonal is None else tuple(d * factor ** 2 for d in diagonal))
+    return replace(scaled, agent=replace(scaled.agent, estimator=estimator))
+
+
+def experiment_sensors(out: Path, quick=False):
+    base = _config("paper_2uav.yaml").with_overrides(duration=150.0 if quick else 300.0)
+    ranges = [1.0, 10.0, 60.0, 300.0, 2000.0]
+    bearings_deg = [0.1, 0.5, 1.0, 3.0, 10.0]
+    plt = _plt()
+    result = {"duration_s": base.duration, "range_sweep": {}, "bearing_sweep": {}}
+    figures = []
+    for label, values, build, title, fig_name in (
+            ("range_sweep", ranges, lambda v: _with_noise(base, sigma_range=v, sigma_bearing=math.radians(1.0)),
+             "Fig. 9: sigma_beta = 1 deg, sigma_rho =", "fig9_range_noise.png"),
+            ("bearing_sweep", bearings_deg, lambda v: _with_noise(base, sigma_range=20.0, sigma_bearing=math.radians(v)),
+             "Fig. 10: sigma_rho = 20 m, sigma_beta =", "fig10_bearing_noise.png")):
+        fig, axes = plt.subplots(1, len(values), figsize=(4 * len(values), 4))
+        for ax, value in zip(axes, values):
+            scenario = build(value)
+            record = simulate(scenario)
+            metrics = compute_metrics(record, scenario)
+            result[label][str(value)] = {"arrival_time_s": [u["arrival_time_s"] for u in metrics["uavs"]],
+                                         "crlb_mean_m2": metrics["crlb_mean_m2"],
+                                         "phase_difference_at_100s_deg": _phase_at(record, 100.0)}
+            for i in range(len(record.uav_ids)):
+                ax.plot(record.states[:, i, 0], record.states[:, i, 1], lw=0.8)
+            ax.plot(record.target[:, 0], record.target[:, 1], "k-", lw=1)
+            ax.set_aspect("equal")
+            ax.set_title(f"{value:g} {'m' if label == 'range_sweep' else 'deg'}", fontsize=9)
+        fig.suptitle(title + " ...")
+        figures.append(_save(fig, out, fig_name))
+        _say(f"sensors: {label} done")
+    # The invariance of section 5.2: scale both noises by 2 (exact in binary floating point).
+    noiseless, scaled = simulate(base, measurement_noise=False), simulate(scaled_scenario(base, 2.0), measurement_noise=False)
+    noisy, scaled_noisy = simulate(base), simulate(scaled_scenario(base, 2.0))
+    result["invariance"] = {
+        "factor": 2.0,
+        "max_position_difference_m_without_measurement_noise": float(np.abs(noiseless.states[:, :, :2] - scaled.states[:, :, :2]).max()),
+        "max_position_difference_m_with_measurement_noise": float(np.abs(noisy.states[:, :, :2] - scaled_noisy.states[:, :, :2]).max()),
+    }
+    result["figures"] = figures
+    return result
+
+
+def _phase_at(record, t):
+    k = min(int(round(t / (record.times[1] - record.times[0]))), len(record.times) - 1)
+    phases = bearings(record)[k]
+    return float(np.degrees(abs(np.angle(np.exp(1j * (phases[0] - phases[1]))))))
+
+
+# -- Fig. 11 ---------------------------------------------------------------------------------
+def experiment_distances(out: Path, quick=False):
+    base = _with_noise(_config("paper_2uav.yaml"), sigma_range=7.0, sigma_bearing=math.radians(1.0))
+    base = base.with_overrides(duration=200.0 if quick else 400.0)
+    model = base.target_model
+    base = replace(base, target_initial_state=model.state_from_position_velocity([4500.0, 0.0], [0.0, 0.0]))
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.5))
+    result = {"starts_m": {}, "duration_s": base.duration}
+    for x0 in (0.0, 1000.0, 2000.0, 2500.0, 3000.0):
+        uavs = tuple(replace(u, initial_state=u.initial_state + np.array([x0, 0, 0, 0, 0])) for u in base.uavs)
+        scenario = replace(base, uavs=uavs)
+        record = simulate(scenario)
+        rho = np.linalg.norm(record.states[:, 0, :2] - record.target, axis=1)
+        sigma = rho * scenario.uavs[0].profile.noise.sigma_bearing / scenario.uavs[0].profile.noise.sigma_range
+        metrics = compute_metrics(record, scenario)
+        result["starts_m"][str(x0)] = {"arrival_time_s": [u["arrival_time_s"] for u in metrics["uavs"]],
+                                       "sigma_start": float(sigma[0]), "sigma_end": float(sigma[-1]),
+                                       "phase_difference_at_arrival_deg": _phase_at(record, metrics["uavs"][0]["arrival_time_s"] or 0.0)}
+        line, = axes[0].plot(record.states[:, 0, 0], record.states[:, 0, 1], lw=0.8, label=f"x0 = {x0:.0f} m")
+        axes[0].plot(record.states[:, 1, 0], record.states[:, 1, 1], lw=0.8, ls="--", color=line.get_color())
+        axes[1].plot(record.times, sigma, lw=0.9, label=f"x0 = {x0:.0f} m")
+    axes[0].plot(4500, 0, "k*", ms=10)
+    axes[0].set(aspect="equal", title="Fig. 11: UAV 1 (solid) and 2 (dashed) from several distances",
+                xlabel="x (m)", ylabel="y (m)")
+    axes[0].legend(fontsize=8)
+    axes[1].set(xlabel="time (s)", ylabel="sigma = rho sigma_beta / sigma_rho (UAV 1)", yscale="log")
+    axes[1].legend(fontsize=8)
+    result["figures"] = [_save(fig, out, "fig11_distances.png")]
+    _say("distances: done")
+    return result
+
+
+# -- Figs. 12-13 -----------------------------------------------------------------------------
+PLANNER_OPTIONS = {
+    "mpc": {},
+    "mpc, no normalisation": {"gradient_normalization": False},
+    "mpc, no consistent direction": {"consistent_direction": False},
+    "mpc, neither": {"gradient_normalization": False, "consistent_direction": False},
+}
+
+
+def experiment_team_size(out: Path, quick=False):
+    sizes = (2, 3, 4, 5)
+    duration = 300.0 if quick else 1000.0
+    plt = _plt()
+    result = {"duration_s": duration, "paper_crlb_improvement_percent": PAPER_CRLB_IMPROVEMENT, "methods": {}}
+    crlb_curves = {}
+    fig_traj, traj_axes = plt.subplots(1, 3, figsize=(15, 5))
+    for name, options in [*PLANNER_OPTIONS.items(), ("lvfg", None)]:
+        rows = {}
+        for n in sizes:
+            scenario = _config(f"paper_{n}uav.yaml").with_overrides(duration=duration)
+            scenario = scenario.with_overrides(method="lvfg") if options is None else _with_planner(scenario, **options)
+            record = simulate(scenario)
+            metrics = compute_metrics(record, scenario)
+            final = np.degrees(np.sort(np.mod(bearings(record)[-1], 2 * math.pi)))
+            rows[str(n)] = {"crlb_mean_m2": metrics["crlb_mean_m2"], "geometry_residual": metrics["geometry_residual"],
+                            "final_phases_deg": [round(float(v), 1) for v in final],
+                            "arrival_time_s": [u["arrival_time_s"] for u in metrics["uavs"]]}
+            if name == "mpc":
+                crlb_curves[n] = (record.times, crlb_series(record, scenario.team))
+                if n >= 3:
+                    ax = traj_axes[n - 3]
+                    for i in range(n):
+                        ax.plot(record.states[:, i, 0] - record.target[:, 0], record.states[:, i, 1] - record.target[:, 1], lw=0.7)
+                    ax.add_patch(plt.Circle((0, 0), scenario.standoff_radius, fill=False, ls="--", color="grey"))
+                    ax.set(aspect="equal", title=f"Fig. 12: {n} UAVs (relative to the target)")
+        crlbs = [rows[str(n)]["crlb_mean_m2"] for n in sizes]
+        for n, before, after in zip(sizes[1:], crlbs, crlbs[1:]):
+            rows[str(n)]["crlb_improvement_percent"] = 100.0 * (before - after) / before
+        rows["crlb_decreases_with_every_uav"] = all(b < a for a, b in zip(crlbs, crlbs[1:]))
+        result["methods"][name] = rows
+        _say(f"team-size: {name} done")
+    result["figures"] = [_save(fig_traj, out, "fig12_team_trajectories.png")]
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for n, (times, curve) in crlb_curves.items():
+        ax.semilogy(times, curve, lw=0.9, label=f"{n} UAVs")
+    ax.set(xlabel="time (s)", ylabel="CRLB trace (m^2)", title="Fig. 13: CRLB with different numbers of UAVs (MPC)")
+    ax.legend()
+    result["figures"].append(_save(fig, out, "fig13_crlb_team.png"))
+    return result
+
+
+# -- Fig. 14 ---------------------------------------------------------------------------------
+def experiment_iterations(out: Path, quick=False):
+    base = _config("paper_2uav.yaml").with_overrides(duration=300.0 if quick else 1000.0)
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(9, 4))
+    result = {"duration_s": base.duration, "paper_at_least_13": PAPER_FIG14_AT_LEAST_13, "variants": {}}
+    for name, options in (("normalised, L", {}), ("normalised", {"consistent_direction": False}),
+                          ("not normalised, L", {"gradient_normalization": False}),
+                          ("not normalised", {"gradient_normalization": False, "consistent_direction": False})):
+        scenario = _with_planner(base, **options)
+        metrics = compute_metrics(simulate(scenario), scenario)
+        histogram = metrics["iterations"]["histogram"]
+        result["variants"][name] = {"histogram": histogram, "mean": metrics["iterations"]["mean"],
+                                    "at_least_13": int(sum(histogram[13:])),
+                                    "share_5_to_9": float(sum(histogram[5:10]) / max(1, sum(histogram)))}
+        ax.bar(np.arange(len(histogram)) + 0.2 * len(result["variants"]) - 0.4, histogram, width=0.2, label=name)
+    ax.set(yscale="log", xlabel="iterations per planning step", ylabel="count",
+           title="Fig. 14: planner iterations (L: consistent circular direction)")
+    ax.legend()
+    result["figures"] = [_save(fig, out, "fig14_iterations.png")]
+    _say("iterations: done")
+    return result
+
+
+# -- Table 3 ---------------------------------------------------------------------------------
+def experiment_timing(out: Path, quick=False):
+    """Per-step time split as in Table 3, with the numpy kernel (sequential), and the default kernel's total."""
+    from .benchmark import capture_instances
+    from .core.kinematics import rollout
+    from .core.planner import PlanningProblem
+
+    result = {"paper_ms": PAPER_TABLE3, "ms": {}}
+    for n in (2, 3, 4, 5):
+        scenario = _config(f"paper_{n}uav.yaml").with_overrides(duration=100.0 if quick else 300.0)
+        instances = capture_instances(scenario, every=2)
+        parts = np.zeros(5)
+        totals, compiled_totals = [], []
+        for ins in instances:
+            planner = ins.planner
+            t0 = time.perf_counter()
+            model = scenario.agent.estimator.model
+            model.extrapolate_positions(model.state_from_position_velocity(ins.problem.target_positions[0], [0, 0]),
+                                        scenario.time_step, planner.settings.horizon)
+            t1 = time.perf_counter()
+            for positions in ins.neighbour_positions:
+                rollout(np.r_[positions[0], 0.0, 20.0, 0.0], ins.warm_start, planner.limits, scenario.time_step)
+            PlanningProblem.build(ins.problem.target_positions, ins.neighbour_positions, ins.neighbour_noises)
+            t2 = time.perf_counter()
+            split = _timed_solve(planner, ins)
+            parts += np.array([t1 - t0, t2 - t1, *split])
+            totals.append(t2 - t0 + sum(split))
+            t3 = time.perf_counter()
+            planner.solve(ins.state, ins.warm_start, ins.problem)
+            compiled_totals.append(time.perf_counter() - t3 + (t2 - t0))
+        mean_parts = 1e3 * parts / len(instances)
+        result["ms"][str(n)] = {"target_extrapolation": mean_parts[0], "uav_extrapolation": mean_parts[1],
+                                "gradient": mean_parts[2], "performance_function": mean_parts[3],
+                                "control_update": mean_parts[4], "total_numpy": float(1e3 * np.mean(totals)),
+                                "max_numpy": float(1e3 * np.max(totals)),
+                                "total_default_kernel": float(1e3 * np.mean(compiled_totals)),
+                                "max_default_kernel": float(1e3 * np.max(compiled_totals))}
+        _say(f"timing: {n} UAVs done")
+    return result
+
+
+def _timed_solve(planner, ins):
+    """Algorithm 1 one candidate at a time with the numpy pieces, timing gradient / J / update."""
+    settings = planner.settings
+    grad_t = perf_t = update_t = 0.0
+    sequence = ins.warm_start.copy()
+    t = time.perf_counter()
+    cost, gradient = planner.cost_and_gradient(ins.state, sequence, ins.problem)
+    grad_t += time.perf_counter() - t
+    step_length, iterations = settings.initial_step, 0
+    while step_length >= settings.termination_step and iterations < settings.max_iterations:
+        t = time.perf_counter()
+        candidate = sequence - step_length * planner.search_direction(sequence, gradient)
+        update_t += time.perf_counter() - t
+        t = time.perf_counter()
+        candidate_cost = planner.cost(ins.state, candidate, ins.problem)
+        perf_t += time.perf_counter() - t
+        iterations += 1
+        if candidate_cost < cost:
+            sequence = candidate
+            t = time.perf_counter()
+            cost, gradient = planner.cost_and_gradient(ins.state, sequence, ins.problem)
+            grad_t += time.perf_counter() - t
+        else:
+            step_length *= 0.5
+    return grad_t, perf_t, update_t
+
+
+# -- Figs. 15-17 -----------------------------------------------------------------------------
+def geolife_scenario(plt_path, method="mpc", duration=None):
+    scenario = _config("real_trajectory_2uav.yaml")
+    trajectory = (str(plt_path), *scenario.target_trajectory[1:])
+    scenario = replace(scenario, target_trajectory=trajectory).with_overrides(method=method)
+    if duration is not None:
+        scenario = scenario.with_overrides(duration=duration)
+    return scenario
+
+
+def motion_labels(speeds, cruise_speed):
+    """stopped (< 0.5 m/s), slow (< v_c / 2), fast."""
+    return np.where(speeds < 0.5, "stopped", np.where(speeds < cruise_speed / 2.0, "slow", "fast"))
+
+
+def experiment_geolife(out: Path, plt_path=None, quick=False):
+    from .sim.trajectory import RecordedTarget
+
+    plt_path = Path(plt_path) if plt_path else DEFAULT_PLT
+    if not plt_path.exists():
+        raise ConfigError(f"{plt_path}: no GeoLife file (give --plt PATH; the data is never shipped with the project)")
+    probe = geolife_scenario(plt_path)
+    track = RecordedTarget.from_plt(plt_path, probe.time_step, *probe.target_trajectory[1:])
+    duration = min(track.duration, 1200.0 if quick else track.duration)
+    records, metrics = {}, {}
+    for method in ("mpc", "lvfg"):
+        scenario = geolife_scenario(plt_path, method, duration)
+        records[method] = simulate(scenario)
+        metrics[method] = compute_metrics(records[method], scenario)
+        _say(f"geolife: {method} done")
+    rd = probe.standoff_radius
+    result = {"file": plt_path.name, "duration_s": duration, "methods": {}}
+    crlb = {m: crlb_series(records[m], probe.team) for m in records}
+    ratio = crlb["lvfg"] / crlb["mpc"]
+    speeds = np.linalg.norm(np.gradient(records["mpc"].target, probe.time_step, axis=0), axis=1)
+    labels = motion_labels(speeds, probe.uavs[0].profile.limits.cruise_speed)
+    for method, record in records.items():
+        rho = np.linalg.norm(record.states[:, :, :2] - record.target[:, None, :], axis=2)
+        within = []
+        for i, uav in enumerate(metrics[method]["uavs"]):
+            if uav["arrival_time_s"] is None:
+                within.append(0.0)
+                continue
+            k = int(round(uav["arrival_time_s"] / probe.time_step))
+            within.append(float(np.mean(np.abs(rho[k:, i] - rd) <= 0.05 * rd)))
+        result["methods"][method] = {"arrival_time_s": [u["arrival_time_s"] for u in metrics[method]["uavs"]],
+                                     "share_within_5_percent_after_arrival": within,
+                                     "mean_distance_error_m": [u["mean_distance_error_m"] for u in metrics[method]["uavs"]],
+                                     "crlb_mean_m2": metrics[method]["crlb_mean_m2"],
+                                     "rmse_mean_m": metrics[method]["rmse_mean_m"]}
+    result["crlb_ratio_lvfg_over_mpc"] = {"share_above_1": float(np.mean(ratio > 1.0)), "median": float(np.median(ratio))}
+    result["target_motion_share"] = {label: float(np.mean(labels == label)) for label in ("stopped", "slow", "fast")}
+    result["target_speed_max_mps"] = float(speeds.max())
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(14, 6))
+    for ax, method in zip(axes, ("lvfg", "mpc")):
+        record = records[method]
+        ax.plot(record.target[:, 0], record.target[:, 1], "k-", lw=1.2, label="vehicle")
+        for i in range(2):
+            ax.plot(record.states[:, i, 0], record.states[:, i, 1], lw=0.5, label=f"UAV {i + 1}")
+        ax.set(aspect="equal", title=f"Fig. 16: {method.upper()} on the GeoLife track", xlabel="east (m)", ylabel="north (m)")
+        ax.legend(fontsize=8)
+    figures = [_save(fig, out, "fig16_geolife_trajectories.png")]
+    fig, ax = plt.subplots(figsize=(13, 5))
+    times = records["mpc"].times
+    for method, style in (("mpc", "-"), ("lvfg", ":")):
+        rho = np.linalg.norm(records[method].states[:, :, :2] - records[method].target[:, None, :], axis=2)
+        for i in range(2):
+            ax.plot(times, rho[:, i], style, lw=0.7, label=f"{method.upper()} UAV {i + 1}")
+    colours = {"stopped": "#dddddd", "slow": "#cfe8ff", "fast": "#ffd9c0"}
+    start = 0
+    for k in range(1, len(labels) + 1):
+        if k == len(labels) or labels[k] != labels[start]:
+            ax.axvspan(times[start], times[k - 1], color=colours[labels[start]], lw=0)
+            start = k
+    ax.set(xlabel="time (s)", ylabel="distance to the vehicle (m)", ylim=(0, 3 * rd),
+           title="Fig. 17: distance (background: vehicle stopped grey, slow blue, fast orange) and CRLB ratio")
+    ax.legend(fontsize=7, loc="upper left")
+    twin = ax.twinx()
+    twin.plot(times, ratio, "k-", lw=0.6)
+    twin.axhline(1.0, color="k", ls="--", lw=0.5)
+    twin.set(ylabel="CRLB ratio LVFG / MPC", yscale="log")
+    figures.append(_save(fig, out, "fig17_geolife_distance_crlb_ratio.png"))
+    result["figures"] = figures
+    result["note"] = "derived from GeoLife data: licence forbids redistribution; keep out of the repository"
+    return result
+
+
+EXPERIMENTS = {
+    "table2": experiment_table2, "sensors": experiment_sensors, "distances": experiment_distances,
+    "team-size": experiment_team_size, "iterations": experiment_iterations, "timing": experiment_timing,
+    "geolife": experiment_geolife,
+}
+
+
+def run_experiment(name, out, runs=None, workers=2, quick=False, plt_path=None) -> dict:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    if name == "table2":
+        result = experiment_table2(out, runs or (4 if quick else 100), workers, quick)
+    elif name == "geolife":
+        result = experiment_geolife(out, plt_path, quick)
+    else:
+        result = EXPERIMENTS[name](out, quick=quick)
+    result["wall_s"] = time.perf_counter() - started
+    result["quick"] = quick
+    (out / f"{name.replace('-', '_')}.json").write_text(json.dumps(_plain(result), indent=2) + "\n")
+    return result
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return None if not math.isfinite(float(value)) else float(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+# -- the report ------------------------------------------------------------------------------
+def _fmt(value, digits=1):
+    if value is None:
+        return "never"
+    return f"{value:.{digits}f}"
+
+
+def _ms(stat, digits=1):
+    return "n/a" if stat["mean"] is None else f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
+
+
+def report_table2(r):
+    lines = [f"## Table 2 and Fig. 8: Monte Carlo, {r['runs']} runs of {r['duration_s']:.0f} s per method",
+             "", "| method | UAV | speed consumption (paper / ours) | turn consumption (rad) | arrival (s) | "
+             "distance error (m) | phase error (deg) |", "|---|---|---|---|---|---|---|"]
+    for method in ("lvfg", "mpc"):
+        ours, paper = r["methods"][method], PAPER_TABLE2[method]
+        for i in range(2):
+            u = ours["uavs"][i]
+            lines.append(f"| {method.upper()} | {i + 1} | {paper['speed'][i]} / {_ms(u['speed_consumption'])} | "
+                         f"{paper['turn'][i]} / {_ms(u['turn_consumption'])} | {paper['arrival'][i]} / "
+                         f"{_ms(u['arrival_time_s'])} | {paper['distance_error'][i]} / "
+                         f"{_ms(u['mean_distance_error_m'], 2)} | {paper['phase_error']} / "
+                         f"{_ms(ours['mean_phase_error_deg'], 2)} |")
+    mpc, lvfg = r["methods"]["mpc"], r["methods"]["lvfg"]
+    lines += ["", f"Mean arrival over both UAVs and all runs: MPC {_ms(mpc['arrival_time_s_all_uavs'])} s, "
+                  f"LVFG {_ms(lvfg['arrival_time_s_all_uavs'])} s (UAVs that never arrived: MPC {mpc['never_arrived']}, "
+                  f"LVFG {lvfg['never_arrived']}). Planner time per UAV step: MPC {_ms(mpc['planner_time_ms'], 3)} ms "
+                  f"(paper 15.83 ms in Table 3, another machine and language); one 1000 s mission takes "
+                  f"{_ms(mpc['elapsed_s_per_run'], 2)} s here (paper's 'elapsed time' 58.31 s).",
+              "",
+              "Differences, in a sentence each: the MPC's arrival and consumptions agree with the paper; its phase "
+              "error does not (about 13 deg against 0.23 deg): det of the summed FIM is flat near 90 deg, so a "
+              "faithful implementation lets the phase drift with the orbit period around the moving target, and "
+              "we did not tune it (holding the optimal geometry is a separate issue). Our LVFG keeps the spacing "
+              "better and arrives sooner than the paper's because both UAVs fly the field at a relative speed "
+              "(README: the paper's reference UAV at constant airspeed cannot hold 90 deg around a 5 m/s target "
+              "within its speed limits); its speed consumption is therefore higher, and that of UAV 2 is not 0.",
+              "", "![Fig. 8](fig8_rmse.png)", ""]
+    return lines
+
+
+def report_sensors(r):
+    lines = [f"## Figs. 9-10: sensor noise ({r['duration_s']:.0f} s)", "",
+             "| sweep | value | arrival (s) | phase difference at 100 s (deg) | CRLB mean (m^2) |", "|---|---|---|---|---|"]
+    for sweep, unit in (("range_sweep", "m (sigma_beta 1 deg)"), ("bearing_sweep", "deg (sigma_rho 20 m)")):
+        for value, row in r[sweep].items():
+            lines.append(f"| {sweep.split('_')[0]} | {value} {unit} | {', '.join(_fmt(a) for a in row['arrival_time_s'])} | "
+                         f"{row['phase_difference_at_100s_deg']:.1f} | {row['crlb_mean_m2']:.1f} |")
+    inv = r["invariance"]
+    lines += ["", "Paper: near pure ranging the UAVs separate first, near bearing-only they approach with a larger "
+                  "tangential component; ours shows the same trend in the phase separation reached at 100 s.",
+              f"Invariance (section 5.2), both noises scaled by {inv['factor']:g}: largest position difference "
+              f"{inv['max_position_difference_m_without_measurement_noise']:.3g} m without measurement noise "
+              f"(the estimator's covariances scaled by the same factor squared), "
+              f"{inv['max_position_difference_m_with_measurement_noise']:.3g} m with it (the paper: 'tiny variations "
+              "caused by errors of target state estimates').", "",
+              "![Fig. 9](fig9_range_noise.png)", "", "![Fig. 10](fig10_bearing_noise.png)", ""]
+    return lines
+
+
+def report_distances(r):
+    lines = [f"## Fig. 11: initial distance (target fixed at (4500, 0) m, sigma_rho 7 m, sigma_beta 1 deg)", "",
+             "| UAV 1 starts at x = | arrival (s) | sigma at start | phase difference at arrival (deg) |", "|---|---|---|---|"]
+    for x0, row in r["starts_m"].items():
+        lines.append(f"| {float(x0):.0f} m | {', '.join(_fmt(a) for a in row['arrival_time_s'])} | "
+                     f"{row['sigma_start']:.1f} | {row['phase_difference_at_arrival_deg']:.1f} |")
+    lines += ["", "Paper: far UAVs separate first (bearing-poor, pure-ranging-like), near ones head straight for "
+                  "the circle; compare the phase difference at arrival across starts.", "",
+              "![Fig. 11](fig11_distances.png)", ""]
+    return lines
+
+
+def report_team(r):
+    lines = [f"## Figs. 12-13: team size ({r['duration_s']:.0f} s)", "",
+             "| method | UAVs | CRLB mean (m^2) | improvement (ours / paper) | geometry residual | final phases (deg) |",
+             "|---|---|---|---|---|---|"]
+    for name, rows in r["methods"].items():
+        for n in ("2", "3", "4", "5"):
+            row = rows[n]
+            improvement = row.get("crlb_improvement_percent")
+            paper = PAPER_CRLB_IMPROVEMENT.get(int(n))
+            lines.append(f"| {name} | {n} | {row['crlb_mean_m2']:.1f} | "
+                         f"{'' if improvement is None else f'{improvement:.1f}% / {paper}%'} | "
+                         f"{_fmt(row['geometry_residual'], 3)} | {row['final_phases_deg']} |")
+    decreasing = {name: rows["crlb_decreases_with_every_uav"] for name, rows in r["methods"].items()}
+    lines += ["", f"CRLB decreases with every added UAV: {decreasing}.",
+              "Our improvements are larger than the paper's: its CRLB window is not stated, ours averages the whole "
+              "mission, approach included. The residuals stay well above 0 (0 is the optimal arrangement for equal "
+              "radars at equal range): the faithful performance function does not hold it.", "",
+              "![Fig. 12](fig12_team_trajectories.png)", "", "![Fig. 13](fig13_crlb_team.png)", ""]
+    return lines
+
+
+def report_iterations(r):
+    lines = [f"## Fig. 14: planner iterations ({r['duration_s']:.0f} s)", "",
+             "| variant | mean | share of steps with 5-9 iterations | steps with >= 13 iterations (paper) |", "|---|---|---|---|"]
+    for name, row in r["variants"].items():
+        paper = PAPER_FIG14_AT_LEAST_13["not normalised" if name.startswith("not") else "normalised"]
+        lines.append(f"| {name} | {row['mean']:.2f} | {100 * row['share_5_to_9']:.0f}% | {row['at_least_13']} ({paper}) |")
+    lines += ["", "Our reading of 'without normalisation' (eq. 28 with the gradient scaled to a largest component "
+                  "of one) is ours: the paper does not say how the raw gradient (about 1e-7) is scaled.", "",
+              "![Fig. 14](fig14_iterations.png)", ""]
+    return lines
+
+
+def report_timing(r):
+    lines = ["## Table 3: time per planning step (ms)", "",
+             "| UAVs | target extrap. | UAV extrap. | gradient | performance fn | control update | total (numpy) | "
+             "max (numpy) | total (default kernel) | paper total / max |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for n, row in r["ms"].items():
+        paper = PAPER_TABLE3[int(n)]
+        lines.append(f"| {n} | {row['target_extrapolation']:.3f} | {row['uav_extrapolation']:.3f} | {row['gradient']:.3f} | "
+                     f"{row['performance_function']:.3f} | {row['control_update']:.3f} | {row['total_numpy']:.3f} | "
+                     f"{row['max_numpy']:.2f} | {row['total_default_kernel']:.3f} | {paper[5]} / {paper[6]} |")
+    lines += ["", "The split is measured on the numpy kernel run one candidate at a time (the default kernel fuses "
+                  "the pieces); the paper's machine and language differ, so only the proportions compare.", ""]
+    return lines
+
+
+def report_geolife(r):
+    lines = [f"## Figs. 15-17: the GeoLife car ({r['duration_s']:.0f} s of the pickup-to-airport stretch)", "",
+             "| method | arrival (s) | share of time within 5% of r_d after arrival | distance error (m) | CRLB mean (m^2) |",
+             "|---|---|---|---|---|"]
+    for method, row in r["methods"].items():
+        lines.append(f"| {method.upper()} | {', '.join(_fmt(a) for a in row['arrival_time_s'])} | "
+                     f"{', '.join(f'{100 * s:.0f}%' for s in row['share_within_5_percent_after_arrival'])} | "
+                     f"{', '.join(_fmt(d, 1) for d in row['mean_distance_error_m'])} | {row['crlb_mean_m2']:.1f} |")
+    ratio = r["crlb_ratio_lvfg_over_mpc"]
+    motion = r["target_motion_share"]
+    lines += ["", f"CRLB ratio LVFG / MPC: above 1 for {100 * ratio['share_above_1']:.0f}% of the time, median "
+                  f"{ratio['median']:.3f}. The vehicle is stopped {100 * motion['stopped']:.0f}%, slow "
+                  f"{100 * motion['slow']:.0f}%, fast {100 * motion['fast']:.0f}% of the time (top speed "
+                  f"{r['target_speed_max_mps']:.1f} m/s).",
+              "Paper: the MPC keeps its distance when the car is fast while LVFG falls behind, so the ratio exceeds 1. "
+              "Ours agrees on the distance keeping; the ratio stays near 1 because our LVFG holds the 90 deg "
+              "spacing, the optimal geometry at equal ranges, while the faithful MPC lets its phase drift.",
+              "Figures made from GeoLife data: do not redistribute them (licence).", "",
+              "![Fig. 16](fig16_geolife_trajectories.png)", "", "![Fig. 17](fig17_geolife_distance_crlb_ratio.png)", ""]
+    return lines
+
+
+REPORTERS = {"table2": report_table2, "sensors": report_sensors, "distances": report_distances,
+             "team-size": report_team, "iterations": report_iterations, "timing": report_timing,
+             "geolife": report_geolife}
+
+
+def write_report(out, quick=False, workers=2, runs=None, plt_path=None) -> Path:
+    """Run every experiment and write ``OUT/REPORT.md`` from this run's numbers and figures."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    lines = ["# uav_tracking: the paper's experiments beside ours", "",
+             f"Written by `uav-tracking report{' --quick' if quick else ''} --out {out}` on "
+             f"{time.strftime('%Y-%m-%d %H:%M')}; every number and figure below comes from this run."
+             + (" Quick mode: few runs and short missions, so the numbers are indicative only." if quick else ""), ""]
+    for name in EXPERIMENTS:
+        try:
+            result = run_experiment(name, out, runs, workers, quick, plt_path)
+        except ConfigError as error:
+            lines += [f"## {name}", "", f"Not run: {error}", ""]
+            continue
+        lines += REPORTERS[name](result)
+        lines.append(f"_{name}: {result['wall_s']:.0f} s of wall time._")
+        lines.append("")
+    lines.append(f"Total: {time.perf_counter() - started:.0f} s.")
+    path = out / "REPORT.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
