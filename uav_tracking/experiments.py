@@ -536,11 +536,13 @@ def report_table2(r):
                   f"(paper 15.83 ms in Table 3, another machine and language); one 1000 s mission takes "
                   f"{_ms(mpc['elapsed_s_per_run'], 2)} s here (paper's 'elapsed time' 58.31 s).",
               "",
-              "Differences, in a sentence each: the MPC's arrival and consumptions agree with the paper; its phase "
-              "error does not (about 13 deg against 0.23 deg): det of the summed FIM is flat near 90 deg, so a "
-              "faithful implementation lets the phase drift with the orbit period around the moving target, and "
-              "we did not tune it (holding the optimal geometry is a separate issue). Our LVFG keeps the spacing "
-              "better and arrives sooner than the paper's because both UAVs fly the field at a relative speed "
+              ("Consumptions are integrals over the mission: these missions are shorter than the paper's 1000 s, "
+               "so they are smaller. " if r["duration_s"] < 1000.0 else "")
+              + f"The MPC's phase error is {_ms(mpc['mean_phase_error_deg'], 2)} deg against the paper's 0.23 deg: "
+              "det of the summed FIM is flat near 90 deg, so a faithful implementation lets the phase drift with "
+              "the orbit period around the moving target; we did not tune it (holding the optimal geometry is a "
+              "separate issue). Our LVFG arrives sooner than the paper's and its phase error is "
+              f"{_ms(lvfg['mean_phase_error_deg'], 2)} deg because both UAVs fly the field at a relative speed "
               "(README: the paper's reference UAV at constant airspeed cannot hold 90 deg around a 5 m/s target "
               "within its speed limits); its speed consumption is therefore higher, and that of UAV 2 is not 0.",
               "", "![Fig. 8](fig8_rmse.png)", ""]
@@ -591,10 +593,15 @@ def report_team(r):
                          f"{'' if improvement is None else f'{improvement:.1f}% / {paper}%'} | "
                          f"{_fmt(row['geometry_residual'], 3)} | {row['final_phases_deg']} |")
     decreasing = {name: rows["crlb_decreases_with_every_uav"] for name, rows in r["methods"].items()}
+    mpc = r["methods"]["mpc"]
+    ours = [mpc[n]["crlb_improvement_percent"] for n in ("3", "4", "5")]
+    residuals = [mpc[n]["geometry_residual"] for n in ("2", "3", "4", "5")]
     lines += ["", f"CRLB decreases with every added UAV: {decreasing}.",
-              "Our improvements are larger than the paper's: its CRLB window is not stated, ours averages the whole "
-              "mission, approach included. The residuals stay well above 0 (0 is the optimal arrangement for equal "
-              "radars at equal range): the faithful performance function does not hold it.", "",
+              f"MPC improvements per added UAV: {', '.join(f'{v:.1f}%' for v in ours)} against the paper's 16.93, "
+              "13.74 and 11.38%; the paper does not state its CRLB averaging window, ours is the whole mission, "
+              f"approach included. MPC geometry residuals {', '.join(_fmt(v, 3) for v in residuals)} for 2-5 UAVs "
+              "(0 is the optimal arrangement for equal radars at equal range): the faithful performance function "
+              "does not hold it; compare LVFG's row.", "",
               "![Fig. 12](fig12_team_trajectories.png)", "", "![Fig. 13](fig13_crlb_team.png)", ""]
     return lines
 
