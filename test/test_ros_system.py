@@ -124,3 +124,22 @@ def test_a_node_with_bad_parameters_exits_2_with_one_clear_line(extra, message):
                             env=dict(os.environ, ROS_DOMAIN_ID="48"))
     assert result.returncode == 2, result.stderr
     assert message in result.stderr and "Traceback" not in result.stderr
+
+
+def test_system_with_link_loss_and_a_uav_killed_equals_simulate(tmp_path):
+    faults = tmp_path / "faults.yaml"
+    faults.write_text("faults:\n  link_drop_probability: 0.3\n  lost_uavs: [2]\n  loss_times: [20.0]\n")
+    config = str(CONFIG / "paper_3uav.yaml")
+    common = ["--config", config, "--duration", "40", "--faults", str(faults)]
+    system = run_cli("system", *common, "--bag", str(tmp_path / "bag"), "--trace", str(tmp_path / "b.csv"),
+                     timeout=300)
+    assert system.returncode == 0, system.stderr[-2000:]
+    log = (tmp_path / "bag.logs" / "uav2.log").read_text()
+    assert "SIGKILL" in log
+    simulate = run_cli("simulate", *common, "--trace", str(tmp_path / "a.csv"), timeout=120)
+    assert simulate.returncode == 0, simulate.stderr[-2000:]
+    a, b = read_trace(tmp_path / "a.csv"), read_trace(tmp_path / "b.csv")
+    for uav in (1, 2, 3):
+        np.testing.assert_array_equal(np.isnan(a[uav][:, 2]), np.isnan(b[uav][:, 2]))
+        np.testing.assert_allclose(b[uav][:, 2:4], a[uav][:, 2:4], atol=1e-6, rtol=0)
+    assert np.isnan(b[2][40:, 2]).all() and not np.isnan(b[2][:40, 2]).any()

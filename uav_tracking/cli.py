@@ -82,7 +82,7 @@ def cmd_simulate(args) -> int:
     from .sim.engine import simulate
     from .sim.metrics import compute_metrics
 
-    scenario = load_scenario(args.config).with_overrides(args.method, args.seed, args.duration)
+    scenario = load_scenario(args.config, args.faults).with_overrides(args.method, args.seed, args.duration)
     record = simulate(scenario, progress=_progress_bar(scenario.n_steps, f"simulate {scenario.name}"))
     metrics = compute_metrics(record, scenario)
     write_outputs(record, scenario, metrics, args.json, args.trace, args.plots)
@@ -96,7 +96,7 @@ def cmd_system(args) -> int:
     from .sim.metrics import compute_metrics
 
     try:
-        bag = run_system(args.config, args.method, args.seed, args.duration, args.bag)
+        bag = run_system(args.config, args.method, args.seed, args.duration, args.bag, faults=args.faults)
     except RuntimeError as error:
         print(f"uav-tracking: error: {error}", file=sys.stderr)
         return 1
@@ -211,6 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", help="write the metrics here")
     sim.add_argument("--trace", help="write the per-step trace CSV here")
     sim.add_argument("--plots", help="write PNG figures into this folder")
+    sim.add_argument("--faults", help="a YAML file with a 'faults:' mapping merged into the scenario")
     sim.set_defaults(handler=cmd_simulate)
 
     system = commands.add_parser("system", help="run a mission through the ROS graph (one process per node)")
@@ -222,6 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     system.add_argument("--json", help="write the metrics here")
     system.add_argument("--trace", help="write the per-step trace CSV here")
     system.add_argument("--plots", help="write PNG figures into this folder")
+    system.add_argument("--faults", help="a YAML file with a 'faults:' mapping merged into the scenario")
     system.set_defaults(handler=cmd_system)
 
     analyze = commands.add_parser("analyze", help="metrics, trace and figures from a recorded bag")

@@ -65,10 +65,12 @@ class NeighbourReport:
     """What UAV i holds of neighbour j at step k (any part may be missing)."""
 
     uav_id: int
-    state: np.ndarray | None = None               # x_j at t_k
-    estimate: TargetEstimate | None = None        # j's local estimate at t_k
-    sequence: np.ndarray | None = None            # j's control sequence published at t_{k-1}
-    orbit_direction: int = 0                      # j's team direction, published at t_{k-1}
+    state: np.ndarray | None = None               # x_j at t_k (or at state_stamp)
+    estimate: TargetEstimate | None = None        # j's local estimate (its own stamp)
+    sequence: np.ndarray | None = None            # j's control sequence published at t_{k-1} (or at sequence_stamp)
+    orbit_direction: int = 0                      # j's team direction, published with the sequence
+    state_stamp: float | None = None              # None: the decision's stamp t_k
+    sequence_stamp: float | None = None           # None: t_{k-1}
 
 
 @dataclass
@@ -160,8 +162,12 @@ class UavAgent:
             if report.uav_id not in self.team or report.uav_id == self.uav_id:
                 self.rejected.count("reports", "unknown_uav")
                 continue
-            clean = NeighbourReport(report.uav_id)
-            if report.state is not None:
+            clean = NeighbourReport(report.uav_id, state_stamp=report.state_stamp,
+                                    sequence_stamp=report.sequence_stamp)
+            if report.state is not None and report.state_stamp is not None and not (
+                    0.0 <= stamp - report.state_stamp <= self.settings.neighbour_max_age):
+                self.rejected.count("reports", "stale_state")
+            elif report.state is not None:
                 state = np.asarray(report.state, dtype=float) if _is_numeric(report.state) else None
                 if state is not None and state.shape == (STATE_SIZE,) and np.all(np.isfinite(state)):
                     clean.state = state
@@ -209,6 +215,7 @@ class UavAgent:
     def decide(self, stamp: float, own_state, reports=()) -> Decision:
         """Fuse, then plan this UAV's control sequence for step k."""
         own_state = np.asarray(own_state, dtype=float)
+        self._stamp = stamp
         reports = self.valid_reports(stamp, reports)
         estimates = [r.estimate for r in reports if r.estimate is not None]
         own = None if self.local_estimate is None else self._estimate_at(stamp, self.local_estimate)[0]
@@ -243,23 +250,42 @@ class UavAgent:
             self.team_direction = claims[min(claims)]
 
     def _lvfg(self, own_state, fused, reports) -> np.ndarray:
+        """LVFG with phase keeping over the current team: this UAV and the neighbours it hears from
+        (a neighbour silent for longer than ``neighbour_max_age`` has left the team)."""
         limits = self.profile.limits
         settings = self.settings.lvfg
         target_position, target_velocity = self._target(fused)
         direction = settings.orbit_direction
         speed = limits.cruise_speed
-        position = self.team_ids.index(self.uav_id)
-        if position + 1 < len(self.team_ids):
-            partner_id = self.team_ids[position + 1]
-            partner = next((r.state for r in reports if r.uav_id == partner_id and r.state is not None), None)
-            if partner is not None:
-                spacing = lvfg.phase_spacing(settings, len(self.team_ids))
-                speed = lvfg.relative_speed(own_state[:2], partner[:2], target_position, direction,
-                                            spacing, limits, settings.phase_gain)
+        heard = {r.uav_id: r.state for r in reports if r.state is not None}
+        team = sorted([self.uav_id, *heard])
+        position = team.index(self.uav_id)
+        if position + 1 < len(team):
+            spacing = lvfg.phase_spacing(settings, len(team))
+            speed = lvfg.relative_speed(own_state[:2], heard[team[position + 1]][:2], target_position,
+                                        direction, spacing, limits, settings.phase_gain)
         command = lvfg.guidance_command(own_state, target_position, target_velocity,
                                         self.settings.standoff_radius, direction, limits,
                                         settings.heading_gain, speed)
         return np.tile(command, (self.horizon, 1))
+
+    def _extrapolate(self, state_stamp, report, member) -> np.ndarray:
+        """Neighbour positions over the horizon from t_k, from its newest state and sequence.
+
+        Without faults (state at t_k, sequence from t_{k-1}) this is the warm start's shift of
+        section 4.3; an older state is rolled forward by the same commands first.
+        """
+        ts = self.settings.time_step
+        lag = int(round((self._stamp - state_stamp) / ts))
+        steps = lag + self.horizon
+        if report.sequence is None:
+            commands = initial_sequence(member.limits, steps)
+        else:
+            sent = stamp_of(report.sequence_stamp, self._stamp - ts)
+            first = int(round((state_stamp - sent) / ts))          # index of the command for the state's step
+            index = np.clip(np.arange(first, first + steps), 0, self.horizon - 1)
+            commands = report.sequence[index]
+        return rollout(report.state, commands, member.limits, ts)[lag:, :2]
 
     def _mpc(self, own_state, fused, reports):
         limits = self.profile.limits
@@ -289,14 +315,16 @@ class UavAgent:
             if report.state is None:
                 continue
             member = self.team[report.uav_id]
-            neighbour_sequence = (initial_sequence(member.limits, self.horizon) if report.sequence is None
-                                  else shift_sequence(report.sequence))
-            neighbour_positions.append(
-                rollout(report.state, neighbour_sequence, member.limits, settings.time_step)[:, :2])
+            neighbour_positions.append(self._extrapolate(stamp_of(report.state_stamp, self._stamp),
+                                                         report, member))
             neighbour_noises.append(member.noise)
         problem = PlanningProblem.build(target_positions, neighbour_positions, neighbour_noises)
         result = self.planner.solve(own_state, warm, problem)
         return result.sequence, "mpc", result.iterations
+
+
+def stamp_of(stamp, default):
+    return default if stamp is None else stamp
 
 
 def _is_numeric(value) -> bool:

@@ -137,3 +137,18 @@ if AVAILABLE:
     solve_kernel = njit(cache=True, fastmath=False)(_solve)
 else:                        # pragma: no cover
     solve_kernel = None
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) once per process, so no planning step pays for it."""
+    global _warm
+    if _warm or not AVAILABLE:
+        return
+    horizon = 2
+    targets = np.array([[1000.0, 0.0]] * (horizon + 1))
+    zeros = np.zeros(horizon + 1)
+    solve_kernel(np.array([0.0, 0.0, 0.0, 20.0, 0.0]), np.array([[20.0, 0.0]] * horizon), targets, zeros,
+                 zeros, zeros, 1.0, 1.0, 250000.0, 0.5, 0.5, 1.0, 20.0, 5.0, 0.5, True, 0.02, 0.001, 10)
+    _warm = True

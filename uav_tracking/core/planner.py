@@ -94,6 +94,8 @@ class ObservationPlanner:
         if settings.kernel == "compiled" and not compiled.AVAILABLE:
             raise ValueError("planner kernel 'compiled' needs numba, which is not installed")
         self.compiled = settings.kernel != "numpy" and compiled.AVAILABLE
+        if self.compiled:
+            compiled.warm_up()
 
     def _horizon_matrices(self, horizon: int) -> None:
         ts = self.time_step

@@ -93,10 +93,12 @@ def read_mission(path):
     except ConfigError as error:
         raise BagError(str(error)) from None
     ids = [u.profile.uav_id for u in scenario.uavs]
-    # The mission's steps: stamps at which every UAV has a state and a command and the truth exists.
-    stamps = sorted(set(truth).intersection(*(set(states.get(i, {})) & set(sequences.get(i, {})) for i in ids)))
+    # The mission's steps: stamps with the truth and at least one UAV's state and command
+    # (a lost UAV's rows are NaN from its loss on, as in the simulator).
+    flown = set().union(*(set(states.get(i, {})) & set(sequences.get(i, {})) for i in ids))
+    stamps = sorted(set(truth) & flown)
     if not stamps:
-        raise BagError(f"{path}: no complete step (truth, state and command of every UAV)")
+        raise BagError(f"{path}: no complete step (the truth and some UAV's state and command)")
     n, k = len(ids), len(stamps)
     record = MissionRecord(
         scenario.method, scenario.seed, ids, np.array([seconds(s) for s in stamps]),
@@ -105,6 +107,11 @@ def read_mission(path):
         np.empty((k, n), dtype=object))
     for i, uav_id in enumerate(ids):
         for row, stamp in enumerate(stamps):
+            if stamp not in states.get(uav_id, {}) or stamp not in sequences.get(uav_id, {}):
+                record.states[row, i] = np.nan
+                record.commands[row, i] = np.nan
+                record.modes[row, i] = "lost"
+                continue
             record.states[row, i] = states[uav_id][stamp]
             record.commands[row, i] = sequences[uav_id][stamp]
             if stamp in fused.get(uav_id, {}):

@@ -24,6 +24,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
+from ..core.faults import LinkModel
 from ..core.wire import step_stamp_ns
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
@@ -91,6 +92,8 @@ class OrchestratorNode(Node):
         self.step = 0
         self.step_started = 0.0
         self.skipped: dict[int, int] = {i: 0 for i in self.ids}
+        self.link = LinkModel(self.scenario.faults, self.scenario.seed, self.scenario.time_step)
+        self.silent: dict[int, int] = {i: 0 for i in self.ids}    # consecutive barrier timeouts
         self.progress = None
         if self.get_parameter("progress").value and self.mode == "lockstep":
             from tqdm import tqdm
@@ -118,7 +121,12 @@ class OrchestratorNode(Node):
     def on_sequence(self, uav_id, msg):
         stamp_ns = convert.to_ns(msg.header.stamp)
         self.received.setdefault(stamp_ns, set()).add(uav_id)
+        self.silent[uav_id] = 0
         self.try_advance()
+
+    def awaited(self) -> set:
+        """The UAVs the barrier waits for at this step: not lost (faults), not silent twice in a row."""
+        return {i for i in self.ids if self.link.alive(i, self.step) and self.silent[i] < 2}
 
     def on_diagnostics(self, uav_id, msg):
         self.last_diagnostics[uav_id] = max(self.last_diagnostics[uav_id], convert.to_ns(msg.header.stamp))
@@ -128,12 +136,14 @@ class OrchestratorNode(Node):
             return
         stamp_ns = self.step * self.time_step_ns
         got = self.received.get(stamp_ns, set())
-        if not force and not got.issuperset(self.ids):
+        awaited = self.awaited()
+        if not force and not got.issuperset(awaited):
             return
         if force:
-            missing = sorted(set(self.ids) - got)
+            missing = sorted(awaited - got)
             for i in missing:
                 self.skipped[i] += 1
+                self.silent[i] += 1
             self.get_logger().warning(f"t = {stamp_ns * 1e-9:.1f} s: no control sequence from UAV(s) "
                                       f"{missing} after {self.barrier_timeout:.1f} s; going on without",
                                       throttle_duration_sec=5.0)
@@ -165,7 +175,7 @@ class OrchestratorNode(Node):
                 self.try_advance(force=True)
         elif self.phase == "draining":
             last_ns = (self.n_steps - 1) * self.time_step_ns
-            if all(v >= last_ns for v in self.last_diagnostics.values()) or now - self.step_started > self.drain_timeout:
+            if all(self.last_diagnostics[i] >= last_ns for i in self.awaited()) or now - self.step_started > self.drain_timeout:
                 self.finished = True
         elif self.phase == "recording":
             # The node clock: wall time, or a replayed /clock with use_sim_time.

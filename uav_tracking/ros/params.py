@@ -18,7 +18,7 @@ _TYPES = {float: Parameter.Type.DOUBLE, int: Parameter.Type.INTEGER, bool: Param
 
 def _parameter_type(kind, rule):
     if kind is list:
-        return Parameter.Type.INTEGER_ARRAY if rule == "ids" else Parameter.Type.DOUBLE_ARRAY
+        return Parameter.Type.INTEGER_ARRAY if rule in ("ids", "int_list") else Parameter.Type.DOUBLE_ARRAY
     return _TYPES[kind]
 
 
@@ -60,7 +60,7 @@ def scenario_parameters(node) -> dict:
         if value is None:
             continue
         if kind is list:
-            value = [int(v) for v in value] if rule == "ids" else [float(v) for v in value]
+            value = [int(v) for v in value] if rule in ("ids", "int_list") else [float(v) for v in value]
         parent = nested
         *path, last = name.split(".")
         for part in path:

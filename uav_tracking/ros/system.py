@@ -25,10 +25,14 @@ NODE_MODULES = {
 }
 
 
-def resolved_scenario_file(config, out_path, method=None, seed=None, duration=None) -> Path:
+def resolved_scenario_file(config, out_path, method=None, seed=None, duration=None, faults=None) -> Path:
     """Write the scenario with the command line's overrides applied, as a parameters file."""
+    from ..sim.scenario import merge_faults
+
     document = yaml.safe_load(Path(config).read_text())
     parameters = document["/**"]["ros__parameters"]
+    if faults is not None:
+        parameters = merge_faults(parameters, faults)
     if method is not None:
         parameters["method"] = method
     if seed is not None:
@@ -97,9 +101,11 @@ class Graph:
         self.processes[name] = subprocess.Popen(command, stdout=log, stderr=stderr, env=env,
                                                 start_new_session=True)
 
-    def failed_early(self):
+    def failed_early(self, ignore=()):
         """(name, code) of a child that exited with an error, if any."""
         for name, process in self.processes.items():
+            if name in ignore:
+                continue
             code = process.poll()
             if code not in (None, 0):
                 return name, code
@@ -125,11 +131,11 @@ class Graph:
 
 
 def run_system(config, method=None, seed=None, duration=None, bag=None, progress=True,
-               domain_id=None) -> Path:
+               domain_id=None, faults=None) -> Path:
     """Run one mission through the ROS graph; returns the bag folder. Raises RuntimeError on failure."""
     from ..sim.scenario import load_scenario
 
-    scenario = load_scenario(config).with_overrides(method, seed, duration)
+    scenario = load_scenario(config, faults).with_overrides(method, seed, duration)
     if bag is None:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         bag = Path("bags") / f"{scenario.name}_{scenario.method}_seed{scenario.seed}_{stamp}"
@@ -138,14 +144,15 @@ def run_system(config, method=None, seed=None, duration=None, bag=None, progress
         raise RuntimeError(f"{bag} exists already: choose another --bag (bags are never overwritten)")
     log_dir = bag.parent / f"{bag.name}.logs"
     log_dir.mkdir(parents=True, exist_ok=True)
-    scenario_file = resolved_scenario_file(config, log_dir / "scenario.yaml", method, seed, duration)
+    scenario_file = resolved_scenario_file(config, log_dir / "scenario.yaml", method, seed, duration, faults)
     graph = Graph(log_dir, ros_environment(domain_id))
     graph.start(mission_nodes(scenario_file, [u.profile.uav_id for u in scenario.uavs], bag,
                               progress=progress))
     try:
         orchestrator = graph.processes["orchestrator"]
+        lost = {f"uav{i}" for i in scenario.faults.lost_uavs}      # they die by SIGKILL on purpose
         while orchestrator.poll() is None:
-            failure = graph.failed_early()
+            failure = graph.failed_early(ignore=lost)
             if failure is not None:
                 raise RuntimeError(f"{failure[0]} exited with status {failure[1]}:\n{graph.log_tail(failure[0])}")
             time.sleep(0.1)

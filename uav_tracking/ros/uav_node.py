@@ -15,7 +15,9 @@ Usage: ``uav_node --ros-args -r __ns:=/uav1 --params-file config/paper_2uav.yaml
 """
 from __future__ import annotations
 
+import os
 import re
+import signal
 import time
 
 import numpy as np
@@ -29,6 +31,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from visualization_msgs.msg import MarkerArray
 
 from ..core.agent import NeighbourReport, UavAgent
+from ..core.faults import KINDS, LinkModel
 from ..core.kinematics import step as airframe_step
 from ..core.wire import seconds, step_stamp_ns
 from ..sim.scenario import ConfigError
@@ -57,6 +60,11 @@ class UavNode(Node):
         self.state = setup.initial_state.astype(float).copy()
         self.time_step_ns = step_stamp_ns(1, self.scenario.time_step)
         self.neighbours = [u.profile.uav_id for u in self.scenario.uavs if u.profile.uav_id != self.uav_id]
+        self.link = LinkModel(self.scenario.faults, self.scenario.seed, self.scenario.time_step)
+        self.loss_step = self.link.loss_step(self.uav_id)
+        # What this UAV holds of each neighbour, as in the simulator's mailboxes: kind -> (step, payload).
+        self.held = {j: {kind: None for kind in KINDS} for j in self.neighbours}
+        self.silent_steps = {j: 0 for j in self.neighbours}   # consecutive steps a neighbour made us wait out
         self.drops = DropCounter(self)
         self.finished = False
 
@@ -176,7 +184,7 @@ class UavNode(Node):
         self.try_lockstep()
 
     @staticmethod
-    def _trim(buffer: dict, keep: int = 50) -> None:
+    def _trim(buffer: dict, keep: int = 200) -> None:
         while len(buffer) > keep:
             del buffer[min(buffer)]
 
@@ -189,6 +197,9 @@ class UavNode(Node):
             self.drops.drop("/clock", "not a multiple of the time step")
             return
         self.last_clock_ns = stamp_ns
+        if self.loss_step is not None and stamp_ns >= self.loss_step * self.time_step_ns:
+            self.get_logger().warning(f"UAV {self.uav_id} is lost at {seconds(stamp_ns):.1f} s (faults.lost_uavs): SIGKILL")
+            os.kill(os.getpid(), signal.SIGKILL)
         if self.pending_ns is not None:           # the orchestrator moved on: finish with what we have
             self.get_logger().warning(f"step {seconds(self.pending_ns):.1f} s not complete at the next "
                                       "clock; planning with the data at hand")
@@ -202,21 +213,38 @@ class UavNode(Node):
     def check_timeout(self):
         if self.pending_ns is not None and time.monotonic() - self.pending_since > self.barrier_timeout:
             missing = self.missing_inputs()
+            for j in {int(m.split()[0][3:]) for m in missing if m.startswith("uav")}:
+                self.silent_steps[j] += 1
             self.get_logger().warning(f"step {seconds(self.pending_ns):.1f} s: no {', '.join(missing)} after "
                                       f"{self.barrier_timeout:.1f} s; going on without",
                                       throttle_duration_sec=5.0)
             self.finish_step(force=True)
 
+    STEP_KINDS = {"state": "state", "estimate": "estimate", "sequence": "control sequence"}
+
+    def _buffer(self, j, kind):
+        return {"state": self.neighbour_states, "estimate": self.neighbour_estimates,
+                "sequence": self.neighbour_sequences}[kind][j]
+
+    def expected(self, k_ns):
+        """{(j, kind): sent stamp} this step should deliver under the link faults (none without news)."""
+        step = k_ns // self.time_step_ns
+        out = {}
+        for j in self.neighbours:
+            for kind in KINDS:
+                current = self.held[j][kind]
+                newest = self.link.newest_expected(j, self.uav_id, kind, step,
+                                                   not_before=0 if current is None else current[0] + 1)
+                if newest is not None:
+                    out[(j, kind)] = newest * self.time_step_ns
+        return out
+
     def missing_inputs(self) -> list[str]:
         k_ns = self.pending_ns
         missing = [] if self.estimated or k_ns in self.measurements else ["own measurement"]
-        for j in self.neighbours:
-            if k_ns not in self.neighbour_states[j]:
-                missing.append(f"uav{j} state")
-            if k_ns not in self.neighbour_estimates[j]:
-                missing.append(f"uav{j} estimate")
-            if k_ns > 0 and k_ns - self.time_step_ns not in self.neighbour_sequences[j]:
-                missing.append(f"uav{j} control sequence")
+        for (j, kind), sent_ns in self.expected(k_ns).items():
+            if sent_ns not in self._buffer(j, kind) and self.silent_steps[j] < 2:
+                missing.append(f"uav{j} {self.STEP_KINDS[kind]}")
         return missing
 
     def try_lockstep(self):
@@ -237,13 +265,19 @@ class UavNode(Node):
         k_ns = self.pending_ns
         if not self.estimated:
             self.run_estimate(k_ns, None)
-        previous = k_ns - self.time_step_ns
+        for (j, kind), sent_ns in self.expected(k_ns).items():
+            buffer = self._buffer(j, kind)
+            if sent_ns in buffer:
+                self.held[j][kind] = (sent_ns // self.time_step_ns, buffer[sent_ns])
+                self.silent_steps[j] = 0
         reports = []
         for j in self.neighbours:
-            sequence = self.neighbour_sequences[j].get(previous)
+            state, estimate, sequence = (self.held[j][kind] for kind in KINDS)
             reports.append(NeighbourReport(
-                j, self.neighbour_states[j].get(k_ns), self.neighbour_estimates[j].get(k_ns),
-                None if sequence is None else sequence[0], 0 if sequence is None else sequence[1]))
+                j, None if state is None else state[1], None if estimate is None else estimate[1],
+                None if sequence is None else sequence[1][0], 0 if sequence is None else sequence[1][1],
+                state_stamp=None if state is None else seconds(state[0] * self.time_step_ns),
+                sequence_stamp=None if sequence is None else seconds(sequence[0] * self.time_step_ns)))
         self.pending_ns = None
         self.plan_and_publish(k_ns, reports)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.agent import NeighbourReport, UavAgent
+from ..core.faults import KINDS, LinkModel
 from ..core.kinematics import step as uav_step
 from ..core.radar import measure, measurement_stream, noisy_measurement
 from ..core.wire import seconds, step_stamp_ns, transmitted_state
@@ -21,6 +22,29 @@ from .target import make_target
 def build_agents(scenario: Scenario) -> list[UavAgent]:
     team = scenario.team
     return [UavAgent(uav.profile, team, scenario.agent) for uav in scenario.uavs]
+
+
+class Mailboxes:
+    """What each UAV holds of its neighbours under the link faults (see :mod:`~uav_tracking.core.faults`)."""
+
+    def __init__(self, link: LinkModel, ids):
+        self.link = link
+        self.ids = ids
+        self.sent = {j: {kind: {} for kind in KINDS} for j in ids}          # sender -> kind -> step -> payload
+        self.held = {i: {j: {kind: None for kind in KINDS} for j in ids if j != i} for i in ids}
+
+    def send(self, sender, kind, step, payload):
+        self.sent[sender][kind][step] = payload
+
+    def deliver(self, receiver, step):
+        """Bring the receiver's holdings up to ``step``; returns {sender: {kind: (sent step, payload)}}."""
+        for sender, kinds in self.held[receiver].items():
+            for kind, current in kinds.items():
+                since = -1 if current is None else current[0]
+                newest = self.link.newest_expected(sender, receiver, kind, step, not_before=since + 1)
+                if newest is not None and newest in self.sent[sender][kind]:
+                    kinds[kind] = (newest, self.sent[sender][kind][newest])
+        return self.held[receiver]
 
 
 def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) -> MissionRecord:
@@ -40,26 +64,44 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
         np.empty((n_steps, n_uavs, 5)), np.empty((n_steps, n_uavs, 2)), np.empty((n_steps, 2)),
         np.full((n_steps, n_uavs, 2), np.nan), np.zeros((n_steps, n_uavs)),
         np.zeros((n_steps, n_uavs), dtype=int), np.empty((n_steps, n_uavs), dtype=object))
-    last_sequences = [None] * n_uavs
-    last_directions = [0] * n_uavs
+    link = LinkModel(scenario.faults, scenario.seed, ts)
+    mail = Mailboxes(link, ids)
+    stamps = {}
     for k in range(n_steps):
         t = seconds(step_stamp_ns(k, ts))
+        stamps[k] = t
         truth = target.position
-        local = []
+        alive = [link.alive(uav_id, k) for uav_id in ids]
         for i, agent in enumerate(agents):
+            if not alive[i]:
+                continue
             if measurement_noise:
                 z = noisy_measurement(truth, states[i][:2], agent.profile.noise, streams[i])
             else:
                 z = measure(truth, states[i][:2])
-            local.append(agent.estimate(t, z, states[i]))
-        sent_states = [transmitted_state(state) for state in states]
-        decisions = []
+            estimate = agent.estimate(t, z, states[i])
+            mail.send(ids[i], "state", k, transmitted_state(states[i]))
+            mail.send(ids[i], "estimate", k, estimate)
+        decisions = [None] * n_uavs
         for i, agent in enumerate(agents):
-            reports = [NeighbourReport(ids[j], sent_states[j], local[j], last_sequences[j], last_directions[j])
-                       for j in range(n_uavs) if j != i]
-            decisions.append(agent.decide(t, states[i], reports))
+            if not alive[i]:
+                continue
+            reports = []
+            for sender, held in mail.deliver(ids[i], k).items():
+                state, estimate, sequence = held["state"], held["estimate"], held["sequence"]
+                reports.append(NeighbourReport(
+                    sender, None if state is None else state[1], None if estimate is None else estimate[1],
+                    None if sequence is None else sequence[1][0], 0 if sequence is None else sequence[1][1],
+                    state_stamp=None if state is None else stamps[state[0]],
+                    sequence_stamp=None if sequence is None else stamps[sequence[0]]))
+            decisions[i] = agent.decide(t, states[i], reports)
         record.target[k] = truth
         for i, decision in enumerate(decisions):
+            if decision is None:
+                record.states[k, i] = np.nan
+                record.commands[k, i] = np.nan
+                record.modes[k, i] = "lost"
+                continue
             record.states[k, i] = states[i]
             record.commands[k, i] = decision.command
             if decision.fused is not None:
@@ -67,8 +109,7 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
             record.solve_times[k, i] = decision.solve_time_s
             record.iterations[k, i] = decision.iterations
             record.modes[k, i] = decision.mode
-            last_sequences[i] = decision.sequence
-            last_directions[i] = decision.orbit_direction
+            mail.send(ids[i], "sequence", k, (decision.sequence, decision.orbit_direction))
             states[i] = uav_step(states[i], decision.command, agents[i].profile.limits, ts)
         target.advance()
         if progress is not None:

@@ -33,9 +33,9 @@ def crlb_series(record: MissionRecord, team) -> np.ndarray:
         noise = profiles[uav_id].noise
         c, x, y = fim_terms(record.target, record.states[:, i, :2], noise.range_information,
                             noise.bearing_information)
-        c_sum += c
-        x_sum += x
-        y_sum += y
+        c_sum += np.nan_to_num(c)          # a lost UAV (NaN state) contributes nothing
+        x_sum += np.nan_to_num(x)
+        y_sum += np.nan_to_num(y)
     return 2.0 * c_sum / (c_sum ** 2 - x_sum ** 2 - y_sum ** 2)
 
 
@@ -61,9 +61,9 @@ def compute_metrics(record: MissionRecord, scenario) -> dict:
         uavs.append({
             "id": uav_id,
             "arrival_time_s": None if arrival is None else float(record.times[arrival]),
-            "mean_distance_error_m": None if arrival is None else float(errors[arrival:, i].mean()),
-            "speed_consumption": float(np.abs(record.commands[:, i, 0] - limits.cruise_speed).sum() * ts),
-            "turn_consumption": float(np.abs(record.commands[:, i, 1]).sum() * ts),
+            "mean_distance_error_m": None if arrival is None else float(np.nanmean(errors[arrival:, i])),
+            "speed_consumption": float(np.nansum(np.abs(record.commands[:, i, 0] - limits.cruise_speed)) * ts),
+            "turn_consumption": float(np.nansum(np.abs(record.commands[:, i, 1])) * ts),
         })
     all_arrived = None if any(a is None for a in arrivals) else max(arrivals)
     phases = bearings(record)
@@ -72,14 +72,17 @@ def compute_metrics(record: MissionRecord, scenario) -> dict:
     if all_arrived is not None:
         if len(record.uav_ids) == 2:
             difference = np.abs(np.angle(np.exp(1j * (phases[all_arrived:, 0] - phases[all_arrived:, 1]))))
-            phase_error = float(np.degrees(np.abs(difference - math.pi / 2)).mean())
-        residual = float((np.abs(np.exp(2j * phases[all_arrived:]).sum(axis=1)) / len(record.uav_ids)).mean())
+            phase_error = float(np.nanmean(np.degrees(np.abs(difference - math.pi / 2))))
+        after = phases[all_arrived:]
+        present = np.isfinite(after)                  # lost UAVs are left out of the arrangement
+        sums = np.abs(np.where(present, np.exp(2j * np.nan_to_num(after)), 0.0).sum(axis=1))
+        residual = float(np.mean(sums / np.maximum(present.sum(axis=1), 1)))
     crlb = crlb_series(record, scenario.team)
     estimate_error2 = np.sum((record.estimates - record.target[:, None, :]) ** 2, axis=2)   # (K, N)
-    valid = np.all(np.isfinite(estimate_error2), axis=1)
-    rmse = np.sqrt(estimate_error2[valid].mean(axis=1)) if valid.any() else np.array([np.nan])
+    valid = np.any(np.isfinite(estimate_error2), axis=1)
+    rmse = np.sqrt(np.nanmean(estimate_error2[valid], axis=1)) if valid.any() else np.array([np.nan])
     planned = np.array([[m == "mpc" for m in row] for row in record.modes])
-    solve_ms = record.solve_times * 1e3
+    solve_ms = record.solve_times[np.isfinite(record.states[:, :, 0])] * 1e3
     iterations = record.iterations[planned] if planned.any() else np.zeros(0, dtype=int)
     histogram = np.bincount(iterations).tolist() if iterations.size else []
     return {

@@ -15,6 +15,7 @@ import numpy as np
 import yaml
 
 from ..core.agent import AgentSettings, EstimatorSettings, UavProfile
+from ..core.faults import FaultSettings
 from ..core.kinematics import UavLimits
 from ..core.lvfg import LvfgSettings
 from ..core.motion_models import ConstantVelocity, LinearMotionModel, Singer
@@ -86,6 +87,14 @@ SCHEMA = {
         "orbit_direction": (str, ("ccw", "cw"), "ccw"),
     },
     "uav": UAV_KEYS,
+    "faults": {
+        "link_drop_probability": (float, "probability", 0.0),
+        "link_delay_steps": (int, NONNEGATIVE, 0),
+        "outage_start": (float, NONNEGATIVE, None),
+        "outage_end": (float, NONNEGATIVE, None),
+        "lost_uavs": (list, "int_list", None),
+        "loss_times": (list, "float_list", None),
+    },
 }
 PER_UAV_KEYS = {"initial_state": (list, 5, REQUIRED),
                 **{key: (kind, rule, None) for key, (kind, rule, _) in UAV_KEYS.items()}}
@@ -112,6 +121,7 @@ class Scenario:
     target_trajectory: tuple | None
     agent: AgentSettings
     uavs: tuple[UavSetup, ...]
+    faults: FaultSettings = FaultSettings()
     source: str = "<dict>"
 
     @property
@@ -155,8 +165,8 @@ def parameters_section(document, source: str) -> dict:
     return section["ros__parameters"]
 
 
-def load_scenario(path) -> Scenario:
-    """Read and validate a scenario file."""
+def load_scenario(path, faults=None) -> Scenario:
+    """Read and validate a scenario file (and a faults file merged into it, if given)."""
     path = Path(path)
     source = str(path)
     try:
@@ -167,7 +177,11 @@ def load_scenario(path) -> Scenario:
         document = yaml.safe_load(text)
     except yaml.YAMLError as error:
         raise ConfigError(f"{source}: not valid YAML: {error}".splitlines()[0]) from None
-    return scenario_from_parameters(parameters_section(document, source), source)
+    parameters = parameters_section(document, source)
+    if faults is not None:
+        parameters = merge_faults(parameters, faults)
+        source = f"{source} + {faults}"
+    return scenario_from_parameters(parameters, source)
 
 
 def _check(value, kind, rule, key, source):
@@ -192,6 +206,10 @@ def _check(value, kind, rule, key, source):
     elif kind is list:
         if not isinstance(value, list):
             raise ConfigError(f"{where}: expected a list, got {value!r}")
+        if rule == "int_list":
+            if not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+                raise ConfigError(f"{where}: expected integers, got {value!r}")
+            return list(value)
         if rule == "ids":
             if not value:
                 raise ConfigError(f"{where}: the team needs at least one UAV")
@@ -208,6 +226,8 @@ def _check(value, kind, rule, key, source):
         if rule == "positive_vector" and not all(v > 0 for v in value):
             raise ConfigError(f"{where}: every entry must be positive")
         return value
+    if rule == "probability" and not 0.0 <= value <= 1.0:
+        raise ConfigError(f"{where}: must be a probability in [0, 1], got {value!r}")
     if rule == POSITIVE and not value > 0:
         raise ConfigError(f"{where}: must be positive, got {value!r}")
     if rule == NONNEGATIVE and not value >= 0:
@@ -236,6 +256,36 @@ def _validate(mapping, schema, prefix, source, extra_sections=()):
             continue
         out[key] = _check(mapping[key], kind, rule, prefix + key, source)
     return out
+
+
+def _faults(values, ids, source) -> FaultSettings:
+    lost, times = values["lost_uavs"] or [], values["loss_times"] or []
+    if len(lost) != len(times):
+        raise ConfigError(f"{source}: faults.loss_times: needs one time per entry of faults.lost_uavs")
+    for uav_id in lost:
+        if uav_id not in ids:
+            raise ConfigError(f"{source}: faults.lost_uavs: {uav_id} is not in uav_ids")
+    start, end = values["outage_start"], values["outage_end"]
+    if (start is None) != (end is None) or (start is not None and end <= start):
+        raise ConfigError(f"{source}: faults.outage_end: give outage_start and a later outage_end, or neither")
+    return FaultSettings(values["link_drop_probability"], values["link_delay_steps"], start, end,
+                         tuple(lost), tuple(float(t) for t in times))
+
+
+def merge_faults(parameters: dict, faults_path) -> dict:
+    """The scenario parameters with the ``faults:`` mapping of a faults file merged in."""
+    faults_path = Path(faults_path)
+    try:
+        document = yaml.safe_load(faults_path.read_text())
+    except OSError as error:
+        raise ConfigError(f"{faults_path}: cannot read: {error.strerror}") from None
+    except yaml.YAMLError as error:
+        raise ConfigError(f"{faults_path}: not valid YAML: {error}".splitlines()[0]) from None
+    if not isinstance(document, dict) or not isinstance(document.get("faults"), dict):
+        raise ConfigError(f"{faults_path}: faults: missing (a faults file holds a 'faults:' mapping)")
+    merged = dict(parameters)
+    merged["faults"] = {**parameters.get("faults", {}), **document["faults"]}
+    return merged
 
 
 def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenario:
@@ -284,6 +334,7 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
         raise ConfigError(f"{source}: estimator.initial_covariance_diagonal: expected {model.dim} "
                           f"numbers for the {model.name} model, got {len(diagonal)}")
     planner = PlannerSettings(**values["planner"])
+    faults = _faults(values["faults"], values["uav_ids"], source)
     lvfg_values = dict(values["lvfg"])
     lvfg_values["orbit_direction"] = 1 if lvfg_values["orbit_direction"] == "ccw" else -1
     agent = AgentSettings(
@@ -295,4 +346,4 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
         planner=planner, lvfg=LvfgSettings(**lvfg_values))
     return Scenario(values["name"], values["time_step"], values["duration"], values["seed"],
                     values["standoff_radius"], values["arrival_tolerance"], truth, target_state,
-                    trajectory, agent, tuple(uavs), source)
+                    trajectory, agent, tuple(uavs), faults, source)

@@ -1,0 +1,83 @@
+"""Faults on the inter-UAV links, with the same meaning in the simulator and the ROS system.
+
+A message of kind ``state``, ``estimate`` or ``sequence`` sent by UAV j at step s reaches UAV i at
+step s + d (d = ``link_delay_steps``; a control sequence is used one step after it is sent, as
+without faults), unless it is dropped: during the burst outage [outage_start, outage_end), or
+with probability ``link_drop_probability``, decided by a draw that depends only on (scenario
+seed, receiver, sender, kind, step) so that both runners drop the same messages whatever the
+order in which they handle them. A lost UAV sends nothing from its loss time on.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+KINDS = ("state", "estimate", "sequence")
+FAULT_STREAM = 7_000_001        # keeps fault draws apart from the radar and target streams
+
+
+@dataclass(frozen=True)
+class FaultSettings:
+    link_drop_probability: float = 0.0
+    link_delay_steps: int = 0
+    outage_start: float | None = None      # s
+    outage_end: float | None = None        # s
+    lost_uavs: tuple[int, ...] = ()
+    loss_times: tuple[float, ...] = ()     # s, one per lost UAV
+
+    @property
+    def active(self) -> bool:
+        return (self.link_drop_probability > 0.0 or self.link_delay_steps > 0
+                or self.outage_start is not None or bool(self.lost_uavs))
+
+    def loss_time(self, uav_id: int) -> float | None:
+        for lost, when in zip(self.lost_uavs, self.loss_times):
+            if lost == uav_id:
+                return when
+        return None
+
+
+class LinkModel:
+    """Which inter-UAV messages arrive, and when (deterministic)."""
+
+    def __init__(self, settings: FaultSettings, seed: int, time_step: float):
+        self.settings = settings
+        self.seed = int(seed)
+        self.time_step = time_step
+
+    def alive(self, uav_id: int, step: int) -> bool:
+        """False from the first step at or after the UAV's loss time."""
+        when = self.settings.loss_time(uav_id)
+        return when is None or step * self.time_step < when - 1e-9
+
+    def loss_step(self, uav_id: int) -> int | None:
+        when = self.settings.loss_time(uav_id)
+        return None if when is None else int(math.ceil(when / self.time_step - 1e-9))
+
+    def dropped(self, sender: int, receiver: int, kind: str, sent_step: int) -> bool:
+        settings = self.settings
+        t = sent_step * self.time_step
+        if (settings.outage_start is not None and settings.outage_end is not None
+                and settings.outage_start <= t < settings.outage_end):
+            return True
+        if settings.link_drop_probability <= 0.0:
+            return False
+        draw = np.random.default_rng([self.seed, FAULT_STREAM, receiver, sender, KINDS.index(kind),
+                                      sent_step]).random()
+        return bool(draw < settings.link_drop_probability)
+
+    def usable_step(self, kind: str, sent_step: int) -> int:
+        """The step at which a message sent at ``sent_step`` is first used by its receiver."""
+        return sent_step + self.settings.link_delay_steps + (1 if kind == "sequence" else 0)
+
+    def newest_expected(self, sender: int, receiver: int, kind: str, step: int, not_before: int = 0):
+        """The newest sent step whose message UAV ``receiver`` holds at ``step`` (or None)."""
+        latest = step - self.settings.link_delay_steps - (1 if kind == "sequence" else 0)
+        for sent in range(latest, not_before - 1, -1):
+            if not self.alive(sender, sent):
+                continue
+            if not self.dropped(sender, receiver, kind, sent):
+                return sent
+        return None
