@@ -123,6 +123,18 @@ def cmd_analyze(args) -> int:
     return 0
 
 
+def cmd_bag_repair(args) -> int:
+    from .ros.bag import BagError, repair_bag
+
+    try:
+        path, count = repair_bag(args.bag)
+    except BagError as error:
+        print(f"uav-tracking: error: {error}", file=sys.stderr)
+        return 2
+    print(f"repaired {path}: {count} messages recovered; the damaged folder is {path}.damaged")
+    return 0
+
+
 def cmd_replay(args) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -232,6 +244,10 @@ def build_parser() -> argparse.ArgumentParser:
     analyze.add_argument("--trace")
     analyze.add_argument("--plots")
     analyze.set_defaults(handler=cmd_analyze)
+
+    repair = commands.add_parser("bag-repair", help="rebuild a bag whose recorder was killed")
+    repair.add_argument("bag", help="bag folder (an MCAP file without metadata.yaml)")
+    repair.set_defaults(handler=cmd_bag_repair)
 
     replay = commands.add_parser("replay", help="play a bag's messages on a /clock taken from the bag")
     replay.add_argument("bag", help="bag folder")

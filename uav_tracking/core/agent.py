@@ -30,6 +30,7 @@ from .planner import (ObservationPlanner, PlannerSettings, PlanningProblem, init
 from .radar import RadarNoise
 
 DIRECTIONS = {"auto": 0, "ccw": 1, "cw": -1}
+NUMERICAL_FAILURES = (ArithmeticError, ValueError, np.linalg.LinAlgError)
 
 
 @dataclass(frozen=True)
@@ -93,6 +94,7 @@ class Decision:
 class RejectionCounts:
     measurements: int = 0
     reports: int = 0
+    plans: int = 0
     by_reason: dict = field(default_factory=dict)
 
     def count(self, kind: str, reason: str) -> None:
@@ -150,7 +152,18 @@ class UavAgent:
                     or measurement[0] <= 0.0):
                 self.rejected.count("measurements", "malformed_measurement")
                 measurement = None
-        self.local_estimate = self.ekf.step(stamp, measurement, own_state[:2])
+        try:
+            with np.errstate(all="ignore"):
+                estimate = self.ekf.step(stamp, measurement, own_state[:2])
+        except NUMERICAL_FAILURES:
+            estimate = None
+        if estimate is not None and not (np.all(np.isfinite(estimate.mean))
+                                         and np.all(np.isfinite(estimate.covariance))):
+            estimate = None
+        if estimate is None and self.ekf.estimate is not None:
+            self.rejected.count("measurements", "numerical_failure")    # restart from the next measurement
+            self.ekf.estimate = None
+        self.local_estimate = estimate
         return self.local_estimate
 
     # -- step 2: fusion and planning -----------------------------------------------------------
@@ -221,19 +234,31 @@ class UavAgent:
         own = None if self.local_estimate is None else self._estimate_at(stamp, self.local_estimate)[0]
         if own is not None:
             estimates.insert(0, own)
-        fused = fuse(estimates) if estimates else None
         if not self._fixed_direction and self.settings.planner.consistent_direction:
             self._adopt_team_direction(reports)
         started = time.perf_counter()
-        if fused is None:
-            sequence, mode, iterations = initial_sequence(self.profile.limits, self.horizon), "idle", 0
-        elif self.settings.method == "lvfg":
-            sequence, mode, iterations = self._lvfg(own_state, fused, reports), "lvfg", 0
-        else:
-            sequence, mode, iterations = self._mpc(own_state, fused, reports)
+        try:
+            with np.errstate(all="ignore"):
+                fused = fuse(estimates) if estimates else None
+                if fused is not None and not np.all(np.isfinite(fused.mean)):
+                    fused = None
+                if fused is None:
+                    sequence, mode, iterations = initial_sequence(self.profile.limits, self.horizon), "idle", 0
+                elif self.settings.method == "lvfg":
+                    sequence, mode, iterations = self._lvfg(own_state, fused, reports), "lvfg", 0
+                else:
+                    sequence, mode, iterations = self._mpc(own_state, fused, reports)
+        except NUMERICAL_FAILURES:
+            fused, sequence, mode, iterations = None, np.full((self.horizon, 2), np.nan), "fallback", 0
         elapsed = time.perf_counter() - started
+        if not np.all(np.isfinite(sequence)):        # e.g. an absurd own state: never publish it
+            self.rejected.count("plans", "non_finite_plan")
+            sequence, mode = initial_sequence(self.profile.limits, self.horizon), "fallback"
         self.last_sequence = sequence
-        path = rollout(own_state, sequence, self.profile.limits, self.settings.time_step)[:, :2]
+        with np.errstate(all="ignore"):
+            path = rollout(own_state, sequence, self.profile.limits, self.settings.time_step)[:, :2]
+        if not np.all(np.isfinite(path)):
+            path = np.tile(np.nan_to_num(own_state[:2], nan=0.0, posinf=0.0, neginf=0.0), (self.horizon + 1, 1))
         return Decision(stamp, sequence, path, fused, self.team_direction, mode, iterations, elapsed)
 
     # -- helpers ------------------------------------------------------------------------------

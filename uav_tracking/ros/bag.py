@@ -39,10 +39,79 @@ class BagRecorder:
         self.writer.write(self.connections[topic], int(log_time_ns), bytes(data))
         self.count += 1
 
+    def flush(self) -> None:
+        """Close the pending MCAP chunk and flush it to disk, so a crash loses at most what came since.
+
+        rosbags buffers up to 1 MiB per chunk in memory; this reaches into its MCAP storage
+        writer (``storage.chunk``, ``close_chunk``, ``bio``), pinned with rosbags 0.11.9 and tested.
+        """
+        storage = getattr(self.writer, "storage", None)
+        if storage is None:
+            return
+        if storage.chunk.bio.tell():
+            storage.close_chunk()
+        storage.bio.flush()
+
     def close(self) -> None:
         if self.writer is not None:
             self.writer.close()
             self.writer = None
+
+
+def repair_bag(path) -> tuple[Path, int]:
+    """Rebuild a bag whose recorder died (no metadata.yaml, MCAP without its summary).
+
+    Every complete record of the MCAP file is read in order (the mcap library's stream reader,
+    stopping at the first truncated record) and written into a new, complete bag; the damaged
+    folder is kept beside it as ``<bag>.damaged``. Returns (bag path, messages recovered).
+    """
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    path = Path(path)
+    files = sorted(path.glob("*.mcap"))
+    if not files:
+        raise BagError(f"{path}: no MCAP file to repair")
+    schemas, channels, messages = {}, {}, []
+    with open(files[0], "rb") as handle:
+        try:
+            for record in StreamReader(handle, emit_chunks=False).records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record.name
+                elif isinstance(record, Channel):
+                    channels[record.id] = (record.topic, schemas.get(record.schema_id))
+                elif isinstance(record, Message):
+                    messages.append((record.channel_id, record.log_time, bytes(record.data)))
+        except Exception:          # a truncated record at the end of a killed recorder's file
+            pass
+    if not channels:
+        raise BagError(f"{path}: no readable channel in {files[0].name}")
+    rebuilt = path.parent / f"{path.name}.repairing"
+    writer = Writer(rebuilt, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    connections = {cid: writer.add_connection(topic, kind, typestore=TYPESTORE)
+                   for cid, (topic, kind) in channels.items() if kind}
+    count = 0
+    for cid, log_time, data in messages:
+        if cid in connections:
+            writer.write(connections[cid], log_time, data)
+            count += 1
+    writer.close()
+    damaged = path.parent / f"{path.name}.damaged"
+    path.rename(damaged)
+    rebuilt.rename(path)
+    _fix_relative_path(path)
+    return path, count
+
+
+def _fix_relative_path(path: Path) -> None:
+    """The rebuilt MCAP is named after the temporary folder: name it after the bag."""
+    metadata = path / "metadata.yaml"
+    text = metadata.read_text()
+    old = f"{path.name}.repairing.mcap"
+    if old in text:
+        (path / old).rename(path / f"{path.name}.mcap")
+        metadata.write_text(text.replace(old, f"{path.name}.mcap"))
 
 
 def _messages(path):

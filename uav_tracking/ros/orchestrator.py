@@ -50,6 +50,7 @@ class OrchestratorNode(Node):
         self.declare_parameter("discovery_timeout", 60.0)
         self.declare_parameter("drain_timeout", 2.0)
         self.declare_parameter("progress", True)
+        self.declare_parameter("flush_interval", 1.0)
         self.scenario, parameters, self.mode = declare_mission(self)
         bag_path = self.get_parameter("bag_path").value
         if not bag_path:
@@ -57,6 +58,8 @@ class OrchestratorNode(Node):
         self.barrier_timeout = float(self.get_parameter("barrier_timeout").value)
         self.discovery_timeout = float(self.get_parameter("discovery_timeout").value)
         self.drain_timeout = float(self.get_parameter("drain_timeout").value)
+        self.flush_interval = float(self.get_parameter("flush_interval").value)
+        self.last_flush = time.monotonic()
         self.ids = [u.profile.uav_id for u in self.scenario.uavs]
         self.n_steps = self.scenario.n_steps
         self.time_step_ns = step_stamp_ns(1, self.scenario.time_step)
@@ -159,6 +162,9 @@ class OrchestratorNode(Node):
 
     def on_timer(self):
         now = time.monotonic()
+        if now - self.last_flush >= self.flush_interval:
+            self.recorder.flush()          # a SIGKILL loses at most this much recording
+            self.last_flush = now
         if self.phase == "discovery":
             matched = self.pub_clock.get_subscription_count() >= len(self.ids) + 1
             if matched and self.ready >= self.expected_ready():

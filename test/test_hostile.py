@@ -1,0 +1,172 @@
+"""Hostile input, property-based (1000 examples per property): message conversions and the agent
+never let an exception escape, never produce a non-finite value, never a command off its limits;
+and a live node keeps planning through a stream of random well-typed messages."""
+from __future__ import annotations
+
+import math
+
+from hypothesis import HealthCheck, given, settings, strategies as st
+import numpy as np
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from uav_tracking.core.agent import NeighbourReport, UavAgent
+from uav_tracking.ros import convert, qos
+from uav_tracking.ros.uav_node import UavNode
+from uav_tracking.sim.scenario import load_scenario
+
+from conftest import CONFIG
+from ros_helpers import add, node_args, ros_context, spin_until
+
+SCENARIO = load_scenario(CONFIG / "paper_2uav.yaml")
+MODEL = SCENARIO.agent.estimator.model
+ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True, width=64)
+WILD = st.one_of(ANY_FLOAT, st.floats(-1e6, 1e6), st.sampled_from([0.0, -0.0, 1e-300, 1e300, -1e300]))
+MANY = settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+NAMES = st.lists(st.sampled_from(["x", "vx", "y", "vy", "range", "bearing", "speed", "turn_rate",
+                                  "orbit_direction", "?"]), max_size=7)
+
+
+def check_finite(*arrays):
+    for array in arrays:
+        assert np.all(np.isfinite(np.asarray(array, dtype=float)))
+
+
+@MANY
+@given(NAMES, st.lists(WILD, max_size=5), st.integers(0, 2 ** 31 - 1), st.integers(0, 999_999_999))
+def test_measurement_conversion(names, values, sec, nanosec):
+    msg = JointState(name=names, position=values)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+    try:
+        stamp, measurement = convert.msg_to_measurement(msg)
+    except convert.Malformed:
+        return
+    assert measurement.shape == (2,) and stamp == sec * 10 ** 9 + nanosec
+
+
+@MANY
+@given(st.lists(WILD, min_size=6, max_size=6))
+def test_state_conversion(values):
+    msg = Odometry()
+    (msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.orientation.z,
+     msg.pose.pose.orientation.w, msg.twist.twist.linear.x, msg.twist.twist.angular.z) = values
+    try:
+        _, state = convert.odometry_to_state(msg)
+    except convert.Malformed:
+        return
+    check_finite(state)
+
+
+@MANY
+@given(st.one_of(st.just(["x", "vx", "y", "vy"]), NAMES), st.lists(WILD, max_size=6), st.lists(WILD, max_size=20))
+def test_estimate_conversion(names, mean, covariance):
+    msg = JointState(name=names, position=mean, effort=covariance)
+    try:
+        estimate = convert.msg_to_estimate(msg, MODEL)
+    except convert.Malformed:
+        return
+    check_finite(estimate.mean, estimate.covariance)
+    np.linalg.cholesky(estimate.covariance)
+
+
+@MANY
+@given(st.one_of(st.just(convert.SEQUENCE_JOINTS), NAMES), st.lists(st.lists(WILD, max_size=4), max_size=10))
+def test_sequence_conversion(names, points):
+    msg = JointTrajectory(joint_names=names, points=[JointTrajectoryPoint(positions=p) for p in points])
+    try:
+        _, sequence, direction = convert.msg_to_sequence(msg)
+    except convert.Malformed:
+        return
+    check_finite(sequence)
+    assert direction in (-1, 0, 1)
+
+
+def _matrix(values, size):
+    values = (list(values) + [1.0] * size * size)[: size * size]
+    return np.array(values).reshape(size, size)
+
+
+@MANY
+@given(st.lists(WILD, min_size=2, max_size=3), st.lists(WILD, min_size=5, max_size=5),
+       st.lists(WILD, min_size=5, max_size=6), st.lists(WILD, min_size=4, max_size=4),
+       st.lists(WILD, max_size=16), st.lists(WILD, max_size=18), st.integers(-3, 3),
+       st.sampled_from(["mpc", "lvfg"]), st.floats(-5.0, 5.0))
+def test_agent_never_raises_never_leaves_its_limits(measurement, own, neighbour, mean, cov, sequence,
+                                                    direction, method, stamp_offset):
+    from dataclasses import replace
+
+    agent = UavAgent(SCENARIO.uavs[0].profile, SCENARIO.team, replace(SCENARIO.agent, method=method))
+    own_state = np.nan_to_num(np.array(own, dtype=float), nan=0.0, posinf=1e3, neginf=-1e3)  # its own airframe
+    agent.estimate(0.0, [2000.0, 0.2], own_state)
+    agent.estimate(0.5, measurement, own_state)
+    from uav_tracking.core.estimation import TargetEstimate
+
+    report = NeighbourReport(2, neighbour, TargetEstimate(0.5 + stamp_offset, np.array(mean), _matrix(cov, 4)),
+                             np.array((list(sequence) + [0.0] * 18)[:18]).reshape(9, 2), direction)
+    decision = agent.decide(0.5, own_state, [report, NeighbourReport(9, neighbour)])
+    check_finite(decision.sequence, decision.predicted_path)
+    assert agent.profile.limits.within(decision.sequence)
+    if decision.fused is not None:
+        check_finite(decision.fused.mean, decision.fused.covariance)
+
+
+class Fuzzer(Node):
+    def __init__(self, context, seed):
+        super().__init__("fuzzer", context=context)
+        self.rng = np.random.default_rng(seed)
+        self.publishers_ = [self.create_publisher(JointState, "/uav1/measurement", qos.MISSION_DATA),
+                            self.create_publisher(Odometry, "/uav2/state", qos.MISSION_DATA),
+                            self.create_publisher(JointState, "/uav2/estimate/local", qos.MISSION_DATA),
+                            self.create_publisher(JointTrajectory, "/uav2/control_sequence", qos.MISSION_DATA)]
+        self.sent = 0
+        self.sequences = []
+        self.create_subscription(JointTrajectory, "/uav1/control_sequence",
+                                 lambda m: self.sequences.append(convert.msg_to_sequence(m)[1]), qos.MISSION_DATA)
+
+    def value(self):
+        return float(self.rng.choice([np.nan, np.inf, -np.inf, 0.0, self.rng.normal(0, 1e4), self.rng.normal()]))
+
+    def stamp(self, msg, now):
+        msg.header.stamp = convert.to_time(max(0, now + int(self.rng.integers(-5e9, 5e9))))
+
+    def send(self, now):
+        kind = int(self.rng.integers(4))
+        if kind == 0:
+            msg = JointState(name=list(self.rng.choice(["range", "bearing", "x"], size=int(self.rng.integers(0, 3)))),
+                             position=[self.value() for _ in range(int(self.rng.integers(0, 4)))])
+        elif kind == 1:
+            msg = Odometry(child_frame_id=f"uav{int(self.rng.choice([2, 7]))}/base_link")
+            (msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.orientation.z,
+             msg.pose.pose.orientation.w, msg.twist.twist.linear.x) = [self.value() for _ in range(5)]
+        elif kind == 2:
+            msg = JointState(name=["x", "vx", "y", "vy"], position=[self.value() for _ in range(4)],
+                             effort=[self.value() for _ in range(int(self.rng.choice([16, 9])))])
+        else:
+            msg = convert.sequence_to_msg(np.array([[self.value(), self.value()] for _ in range(9)]), 1, 0,
+                                          500_000_000, int(self.rng.choice([2, 3])))
+        self.stamp(msg, now)
+        self.publishers_[kind].publish(msg)
+        self.sent += 1
+
+
+def test_a_live_node_keeps_planning_through_random_messages(tmp_path):
+    with ros_context(45) as (context, executor, nodes):
+        uav = add(executor, nodes, UavNode(context=context, cli_args=node_args(
+            CONFIG / "paper_2uav.yaml", "-r", "__ns:=/uav1", "-p", "mode:=realtime")))
+        fuzzer = add(executor, nodes, Fuzzer(context, seed=11))
+        spin_until(executor, lambda: all(p.get_subscription_count() > 0 for p in fuzzer.publishers_), 20, "discovery")
+        for _ in range(400):
+            fuzzer.send(uav.get_clock().now().nanoseconds)
+            executor.spin_once(timeout_sec=0.0)
+        spin_until(executor, lambda: uav.drops.total + uav.agent.rejected.measurements + uav.agent.rejected.reports > 100,
+                   30, "the bad messages to be dropped")
+        before = len(fuzzer.sequences)
+        good = convert.measurement_to_msg([2000.0, 0.2], uav.get_clock().now().nanoseconds, 1)
+        fuzzer.publishers_[0].publish(good)
+        spin_until(executor, lambda: len(fuzzer.sequences) >= before + 3, 20, "three more planned steps")
+    limits = uav.agent.profile.limits
+    for sequence in fuzzer.sequences:
+        assert np.all(np.isfinite(sequence)) and limits.within(sequence)
+    assert math.isfinite(uav.state[0])
