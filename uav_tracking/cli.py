@@ -186,7 +186,7 @@ def cmd_experiment(args) -> int:
     from .experiments import run_experiment
 
     out = Path(args.out or f"out/experiments/{args.name}")
-    run_experiment(args.name, out, args.runs, args.workers, args.quick, args.plt)
+    run_experiment(args.name, out, args.runs, args.workers, args.quick, args.plt, args.ros)
     print(f"{args.name}: results in {out}/{args.name.replace('-', '_')}.json, figures in {out}/")
     return 0
 
@@ -271,6 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
     experiment.add_argument("--quick", action="store_true", help="few runs, short missions")
     experiment.add_argument("--out", help="output folder (default out/experiments/NAME)")
     experiment.add_argument("--plt", help="GeoLife .plt file (geolife; default ../shared/data/geolife/...)")
+    experiment.add_argument("--ros", action="store_true", help="faults: also run each fault case through the ROS graph")
     experiment.set_defaults(handler=cmd_experiment)
 
     montecarlo = commands.add_parser("montecarlo", help="Monte Carlo runs of a scenario over seeds 1..N")

@@ -11,6 +11,7 @@ from dataclasses import replace
 import json
 import math
 from pathlib import Path
+import shutil
 import sys
 import time
 
@@ -468,14 +469,68 @@ def experiment_geolife(out: Path, plt_path=None, quick=False):
     return result
 
 
+# -- faults (not in the paper) ---------------------------------------------------------------
+FAULT_CASES = (("none", "paper_2uav.yaml", None), ("30% link loss", "paper_2uav.yaml", "link_loss_30.yaml"),
+               ("3-step delay", "paper_2uav.yaml", "link_delay_3_steps.yaml"),
+               ("outage 100-130 s", "paper_2uav.yaml", "outage_100_to_130s.yaml"),
+               ("UAV 2 of 3 lost at 300 s", "paper_3uav.yaml", "lose_uav2_at_300s.yaml"))
+
+
+def pair_phase_after(record, first_index, second_index, start_s):
+    """Mean and largest |phase difference - 90 deg| of two UAVs from ``start_s`` on, and their
+    largest distance error (m)."""
+    k = int(round(start_s / (record.times[1] - record.times[0])))
+    phases = bearings(record)[k:]
+    difference = np.degrees(np.abs(np.angle(np.exp(1j * (phases[:, first_index] - phases[:, second_index])))))
+    distance = np.linalg.norm(record.states[k:, :, :2] - record.target[k:, None, :], axis=2)
+    return {"mean_abs_error_deg": float(np.mean(np.abs(difference - 90.0))),
+            "max_abs_error_deg": float(np.max(np.abs(difference - 90.0))),
+            "mean_difference_deg": float(np.mean(difference)),
+            "max_distance_error_m": float(np.nanmax(np.abs(distance[:, [first_index, second_index]] - 500.0)))}
+
+
+def fault_row(record, scenario):
+    metrics = compute_metrics(record, scenario)
+    row = {"arrival_time_s": [u["arrival_time_s"] for u in metrics["uavs"]],
+           "mean_distance_error_m": [u["mean_distance_error_m"] for u in metrics["uavs"]],
+           "crlb_mean_m2": metrics["crlb_mean_m2"]}
+    if scenario.faults.lost_uavs:
+        row["remaining_pair_from_500s"] = pair_phase_after(record, 0, 2, 500.0)
+    return row
+
+
+def experiment_faults(out: Path, quick=False, ros=False):
+    result = {"cases": {}}
+    for label, config, faults in FAULT_CASES:
+        for method in ("mpc", "lvfg"):
+            path = None if faults is None else CONFIG_DIR / "faults" / faults
+            scenario = load_scenario(CONFIG_DIR / config, path).with_overrides(method=method)
+            result["cases"][f"{label} / {method}"] = fault_row(simulate(scenario), scenario)
+        _say(f"faults: {label} done")
+    if ros:
+        from .ros.bag import read_mission
+        from .ros.system import run_system
+
+        for label, config, faults in FAULT_CASES[1:]:
+            bag = out / f"ros_{faults.split('.')[0]}"
+            if bag.exists():
+                shutil.rmtree(bag)
+                shutil.rmtree(out / f"{bag.name}.logs", ignore_errors=True)
+            run_system(CONFIG_DIR / config, bag=bag, progress=False, faults=CONFIG_DIR / "faults" / faults)
+            scenario, record = read_mission(bag)
+            result["cases"][f"{label} / mpc / ROS"] = fault_row(record, scenario)
+            _say(f"faults: {label} through ROS done")
+    return result
+
+
 EXPERIMENTS = {
     "table2": experiment_table2, "sensors": experiment_sensors, "distances": experiment_distances,
     "team-size": experiment_team_size, "iterations": experiment_iterations, "timing": experiment_timing,
-    "geolife": experiment_geolife,
+    "geolife": experiment_geolife, "faults": experiment_faults,
 }
 
 
-def run_experiment(name, out, runs=None, workers=2, quick=False, plt_path=None) -> dict:
+def run_experiment(name, out, runs=None, workers=2, quick=False, plt_path=None, ros=False) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
@@ -483,6 +538,8 @@ def run_experiment(name, out, runs=None, workers=2, quick=False, plt_path=None) 
         result = experiment_table2(out, runs or (4 if quick else 100), workers, quick)
     elif name == "geolife":
         result = experiment_geolife(out, plt_path, quick)
+    elif name == "faults":
+        result = experiment_faults(out, quick, ros=ros)
     else:
         result = EXPERIMENTS[name](out, quick=quick)
     result["wall_s"] = time.perf_counter() - started
@@ -654,9 +711,22 @@ def report_geolife(r):
     return lines
 
 
+def report_faults(r):
+    lines = ["## Faults (beyond the paper): links and a lost UAV", "",
+             "| case / method | arrival (s) | distance error (m) | remaining pair from 500 s: mean / max abs(phase - 90) (deg), max distance error (m) |",
+             "|---|---|---|---|"]
+    for case, row in r["cases"].items():
+        pair = row.get("remaining_pair_from_500s")
+        lines.append(f"| {case} | {', '.join(_fmt(a) for a in row['arrival_time_s'])} | "
+                     f"{', '.join(_fmt(d, 2) for d in row['mean_distance_error_m'])} | "
+                     + ("" if pair is None else f"{pair['mean_abs_error_deg']:.1f} / {pair['max_abs_error_deg']:.1f}, "
+                        f"{pair['max_distance_error_m']:.1f}") + " |")
+    return lines + [""]
+
+
 REPORTERS = {"table2": report_table2, "sensors": report_sensors, "distances": report_distances,
              "team-size": report_team, "iterations": report_iterations, "timing": report_timing,
-             "geolife": report_geolife}
+             "geolife": report_geolife, "faults": report_faults}
 
 
 def write_report(out, quick=False, workers=2, runs=None, plt_path=None) -> Path:
