@@ -35,8 +35,8 @@ def test_bag_after_sigkill_of_the_orchestrator_is_repaired(tmp_path):
     try:
         with ros_context(DOMAIN) as (context, executor, nodes):
             watch = add(executor, nodes, ClockWatch(context))
-            spin_until(executor, lambda: watch.seen and watch.seen[-1][1] >= 150 * 10 ** 9, 120,
-                       "150 s of mission")
+            spin_until(executor, lambda: watch.seen and watch.seen[-1][1] >= 150 * 10 ** 9
+                       and time.monotonic() - watch.seen[0][0] > 5.0, 120, "150 s of mission and 5 s of wall time")
             graph.processes["orchestrator"].send_signal(signal.SIGKILL)
             killed_at = time.monotonic()
             graph.processes["orchestrator"].wait(10)

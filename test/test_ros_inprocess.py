@@ -154,5 +154,7 @@ def test_a_uav_missing_at_the_barrier_is_logged_and_skipped(tmp_path):
         nodes.remove(uav2)
         uav2.destroy_node()
         spin_until(executor, lambda: orchestrator.finished, 60, "the mission to go on and finish")
-        assert orchestrator.skipped[2] >= 5 and orchestrator.skipped[1] == 0
+        # Two timeouts in a row, then the barrier stops waiting for the silent UAV.
+        assert orchestrator.skipped[2] == 2 and orchestrator.skipped[1] == 0
+        assert orchestrator.silent[2] >= 2
         assert uav1.planned_steps == 12             # UAV 1 planned every step without its neighbour

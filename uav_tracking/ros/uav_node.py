@@ -295,13 +295,17 @@ class UavNode(Node):
             self.pub_local.publish(convert.estimate_to_msg(self.agent.local_estimate, self.model,
                                                            int(round(self.agent.local_estimate.stamp * 1e9))))
         reports = []
-        for j in self.neighbours:
-            state = self.neighbour_states[j][max(self.neighbour_states[j])] if self.neighbour_states[j] else None
+        for j in self.neighbours:              # the newest of everything, with its age
+            states = self.neighbour_states[j]
+            state_ns = max((t for t in states if t <= stamp_ns), default=None)
             estimate = (self.neighbour_estimates[j][max(self.neighbour_estimates[j])]
                         if self.neighbour_estimates[j] else None)
             latest = self.latest_sequence[j]
-            reports.append(NeighbourReport(j, state, estimate, None if latest is None else latest[1],
-                                           0 if latest is None else latest[2]))
+            reports.append(NeighbourReport(
+                j, None if state_ns is None else states[state_ns], estimate,
+                None if latest is None else latest[1], 0 if latest is None else latest[2],
+                state_stamp=None if state_ns is None else seconds(state_ns),
+                sequence_stamp=None if latest is None else seconds(latest[0])))
         self.plan_and_publish(stamp_ns, reports)
 
     # -- estimate only (open-loop replay) -----------------------------------------------------
