@@ -78,59 +78,48 @@ def format_metrics(metrics: dict) -> str:
     return "\n".join(lines)
 
 
-def cmd_simulate(args) -> int:
-    from .sim.engine import simulate
+def report_mission(record, scenario, args) -> int:
+    """Metrics, the requested files, and the table on stdout (simulate, system, analyze)."""
     from .sim.metrics import compute_metrics
 
-    scenario = load_scenario(args.config, args.faults).with_overrides(args.method, args.seed, args.duration)
-    record = simulate(scenario, progress=_progress_bar(scenario.n_steps, f"simulate {scenario.name}"))
     metrics = compute_metrics(record, scenario)
     write_outputs(record, scenario, metrics, args.json, args.trace, args.plots)
     print(format_metrics(metrics))
     return 0
 
 
+def cmd_simulate(args) -> int:
+    from .sim.engine import simulate
+
+    scenario = load_scenario(args.config, args.faults).with_overrides(args.method, args.seed, args.duration)
+    record = simulate(scenario, progress=_progress_bar(scenario.n_steps, f"simulate {scenario.name}"))
+    return report_mission(record, scenario, args)
+
+
 def cmd_system(args) -> int:
     from .ros.bag import read_mission
     from .ros.system import run_system
-    from .sim.metrics import compute_metrics
 
     try:
         bag = run_system(args.config, args.method, args.seed, args.duration, args.bag, faults=args.faults)
     except RuntimeError as error:
         print(f"uav-tracking: error: {error}", file=sys.stderr)
         return 1
-    scenario, record = read_mission(bag)
-    metrics = compute_metrics(record, scenario)
-    write_outputs(record, scenario, metrics, args.json, args.trace, args.plots)
-    print(format_metrics(metrics))
+    code = report_mission(*reversed(read_mission(bag)), args)
     print(f"bag: {bag}")
-    return 0
+    return code
 
 
 def cmd_analyze(args) -> int:
-    from .ros.bag import BagError, read_mission
-    from .sim.metrics import compute_metrics
+    from .ros.bag import read_mission
 
-    try:
-        scenario, record = read_mission(args.bag)
-    except BagError as error:
-        print(f"uav-tracking: error: {error}", file=sys.stderr)
-        return 2
-    metrics = compute_metrics(record, scenario)
-    write_outputs(record, scenario, metrics, args.json, args.trace, args.plots)
-    print(format_metrics(metrics))
-    return 0
+    return report_mission(*reversed(read_mission(args.bag)), args)
 
 
 def cmd_bag_repair(args) -> int:
-    from .ros.bag import BagError, repair_bag
+    from .ros.bag import repair_bag
 
-    try:
-        path, count = repair_bag(args.bag)
-    except BagError as error:
-        print(f"uav-tracking: error: {error}", file=sys.stderr)
-        return 2
+    path, count = repair_bag(args.bag)
     print(f"repaired {path}: {count} messages recovered; the damaged folder is {path}.damaged")
     return 0
 
@@ -211,6 +200,14 @@ def cmd_report(args) -> int:
     return 0
 
 
+def _add_outputs(parser, faults=False) -> None:
+    parser.add_argument("--json", help="write the metrics here")
+    parser.add_argument("--trace", help="write the per-step trace CSV here")
+    parser.add_argument("--plots", help="write PNG figures into this folder")
+    if faults:
+        parser.add_argument("--faults", help="a YAML file with a 'faults:' mapping merged into the scenario")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uav-tracking", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -220,10 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--method", choices=("mpc", "lvfg"), help="override the scenario's method")
     sim.add_argument("--seed", type=int, help="override the scenario's seed")
     sim.add_argument("--duration", type=float, help="override the mission length (s)")
-    sim.add_argument("--json", help="write the metrics here")
-    sim.add_argument("--trace", help="write the per-step trace CSV here")
-    sim.add_argument("--plots", help="write PNG figures into this folder")
-    sim.add_argument("--faults", help="a YAML file with a 'faults:' mapping merged into the scenario")
+    _add_outputs(sim, faults=True)
     sim.set_defaults(handler=cmd_simulate)
 
     system = commands.add_parser("system", help="run a mission through the ROS graph (one process per node)")
@@ -232,17 +226,12 @@ def build_parser() -> argparse.ArgumentParser:
     system.add_argument("--seed", type=int)
     system.add_argument("--duration", type=float)
     system.add_argument("--bag", help="bag folder to create (default bags/<scenario>_<method>_seed<N>_<time>)")
-    system.add_argument("--json", help="write the metrics here")
-    system.add_argument("--trace", help="write the per-step trace CSV here")
-    system.add_argument("--plots", help="write PNG figures into this folder")
-    system.add_argument("--faults", help="a YAML file with a 'faults:' mapping merged into the scenario")
+    _add_outputs(system, faults=True)
     system.set_defaults(handler=cmd_system)
 
     analyze = commands.add_parser("analyze", help="metrics, trace and figures from a recorded bag")
     analyze.add_argument("bag", help="bag folder")
-    analyze.add_argument("--json")
-    analyze.add_argument("--trace")
-    analyze.add_argument("--plots")
+    _add_outputs(analyze)
     analyze.set_defaults(handler=cmd_analyze)
 
     repair = commands.add_parser("bag-repair", help="rebuild a bag whose recorder was killed")
@@ -292,11 +281,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from .ros.errors import BagError
+
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.handler(args)
-    except ConfigError as error:
+    except (ConfigError, BagError) as error:
         print(f"uav-tracking: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -19,6 +19,7 @@ from ..core.wire import seconds
 from ..sim.record import MissionRecord
 from ..sim.scenario import ConfigError, parameters_section, scenario_from_parameters
 from . import convert, topics
+from .errors import BagError
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -118,10 +119,6 @@ def _messages(path):
     with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
         for connection, _, raw in reader.messages():
             yield connection.topic, reader.deserialize(raw, connection.msgtype)
-
-
-class BagError(ValueError):
-    """A bag that cannot be analysed (the reason is the message)."""
 
 
 def read_mission(path):
