@@ -126,7 +126,7 @@ def experiment_table2(out: Path, runs=100, workers=2, quick=False, methods=("mpc
         summary, runs_out = montecarlo(base.with_overrides(method=method), runs, workers,
                                        _bar(runs, f"table2 {method}"))
         result["methods"][method] = summary
-        series[method] = (runs_out[0][1]["times"], np.mean([s["rmse_m"] for _, s in runs_out], axis=0),
+        series[method] = (runs_out[0][1]["times"], np.sqrt(np.mean([s["squared_error_m2"] for _, s in runs_out], axis=0)),
                           np.mean([s["crlb_m2"] for _, s in runs_out], axis=0))
     plt = _plt()
     fig, ax = plt.subplots(figsize=(9, 4))

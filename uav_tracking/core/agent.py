@@ -199,7 +199,10 @@ class UavAgent:
             else:
                 self.rejected.count("reports", "malformed_direction")
             out.append(clean)
-        return sorted(out, key=lambda r: r.uav_id)
+        unique = {r.uav_id: r for r in out}       # a repeated id counts once (the last report)
+        if len(unique) < len(out):
+            self.rejected.count("reports", "duplicate_uav")
+        return sorted(unique.values(), key=lambda r: r.uav_id)
 
     def _neighbour_estimate(self, stamp, estimate, dim):
         """A neighbour's estimate brought to ``stamp``, or None (counted) if unusable."""

@@ -132,6 +132,19 @@ def estimate_to_msg(estimate: TargetEstimate, model, stamp_ns: int) -> JointStat
     return msg
 
 
+def no_estimate_msg(stamp_ns: int) -> JointState:
+    """"No estimate at this stamp" (before a first measurement, or after a numerical failure):
+    an empty JointState, so a neighbour knows not to wait for one and not to fuse an old one."""
+    msg = JointState()
+    msg.header.stamp = to_time(stamp_ns)
+    msg.header.frame_id = WORLD_FRAME
+    return msg
+
+
+def is_no_estimate(msg) -> bool:
+    return not msg.name and not msg.position and not msg.effort
+
+
 def msg_to_estimate(msg: JointState, model) -> TargetEstimate:
     dim = model.dim
     if list(msg.name) != state_names(model):

@@ -89,6 +89,7 @@ class UavNode(Node):
         self.last_clock_ns = -1
         self.planned_steps = 0
         self.latencies: list[float] = []
+        self.own_states: dict[int, np.ndarray] = {}     # real time: own state by published stamp
 
         self.create_subscription(JointState, own("measurement"), self.on_measurement, qos.MISSION_DATA)
         for j in self.neighbours:
@@ -160,6 +161,10 @@ class UavNode(Node):
 
     def on_neighbour_estimate(self, j, msg):
         stamp_ns = convert.to_ns(msg.header.stamp)
+        if convert.is_no_estimate(msg):        # j had no estimate at this stamp: hold none, as the simulator
+            self.neighbour_estimates[j][stamp_ns] = None
+            self.try_lockstep()
+            return
         estimate = self._convert(f"uav{j}/estimate/local", lambda m: convert.msg_to_estimate(m, self.model), msg)
         if estimate is not None:
             self.neighbour_estimates[j][stamp_ns] = estimate
@@ -260,6 +265,8 @@ class UavNode(Node):
         self.estimated = True
         if estimate is not None and estimate.stamp == seconds(stamp_ns):
             self.pub_local.publish(convert.estimate_to_msg(estimate, self.model, stamp_ns))
+        else:
+            self.pub_local.publish(convert.no_estimate_msg(stamp_ns))
 
     def finish_step(self, force=False):
         k_ns = self.pending_ns
@@ -288,9 +295,13 @@ class UavNode(Node):
             return
         self.last_clock_ns = stamp_ns
         self.pub_state.publish(convert.state_to_odometry(self.state, stamp_ns, self.uav_id))
+        self.own_states[stamp_ns] = self.state.copy()
+        self._trim(self.own_states)
         for measured_ns in sorted(self.measurements):
             if measured_ns <= stamp_ns:
-                self.agent.estimate(seconds(measured_ns), self.measurements.pop(measured_ns), self.state)
+                # The radar measured from the newest state this UAV had published by then.
+                at = max((t for t in self.own_states if t <= measured_ns), default=stamp_ns)
+                self.agent.estimate(seconds(measured_ns), self.measurements.pop(measured_ns), self.own_states[at])
         if self.agent.local_estimate is not None:
             self.pub_local.publish(convert.estimate_to_msg(self.agent.local_estimate, self.model,
                                                            int(round(self.agent.local_estimate.stamp * 1e9))))
@@ -298,8 +309,9 @@ class UavNode(Node):
         for j in self.neighbours:              # the newest of everything, with its age
             states = self.neighbour_states[j]
             state_ns = max((t for t in states if t <= stamp_ns), default=None)
-            estimate = (self.neighbour_estimates[j][max(self.neighbour_estimates[j])]
-                        if self.neighbour_estimates[j] else None)
+            estimates = self.neighbour_estimates[j]
+            estimate_ns = max((t for t in estimates if t <= stamp_ns), default=None)
+            estimate = None if estimate_ns is None else estimates[estimate_ns]
             latest = self.latest_sequence[j]
             reports.append(NeighbourReport(
                 j, None if state_ns is None else states[state_ns], estimate,

@@ -80,6 +80,8 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
             else:
                 z = measure(truth, states[i][:2])
             estimate = agent.estimate(t, z, states[i])
+            if estimate is not None and estimate.stamp != t:
+                estimate = None                  # as the ROS node: "no estimate at t_k"
             mail.send(ids[i], "state", k, transmitted_state(states[i]))
             mail.send(ids[i], "estimate", k, estimate)
         decisions = [None] * n_uavs

@@ -12,13 +12,14 @@ from .metrics import compute_metrics, crlb_series
 
 
 def run_one(scenario, seed: int):
-    """(metrics, per-step series) of one mission: the fused-estimate RMSE and the CRLB over time."""
+    """(metrics, per-step series) of one mission: the fused estimates' mean squared error (over
+    UAVs) and the CRLB over time; a Monte Carlo RMSE is the root of the mean over runs."""
     run = scenario.with_overrides(seed=seed)
     started = time.perf_counter()
     record = simulate(run)
     elapsed = time.perf_counter() - started
     errors = np.sum((record.estimates - record.target[:, None, :]) ** 2, axis=2)
-    series = {"times": record.times, "rmse_m": np.sqrt(np.nanmean(errors, axis=1)),
+    series = {"times": record.times, "squared_error_m2": np.nanmean(errors, axis=1),
               "crlb_m2": crlb_series(record, run.team)}
     metrics = compute_metrics(record, run)
     metrics["elapsed_s"] = elapsed
