@@ -14,7 +14,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from uav_tracking.core.wire import step_stamp_ns
-from uav_tracking.ros import convert, qos, topics
+from uav_tracking.ros import convert, qos
 from uav_tracking.ros.bag import TYPESTORE, read_mission
 from uav_tracking.ros.orchestrator import OrchestratorNode
 from uav_tracking.ros.radar_node import RadarNode

@@ -15,7 +15,6 @@ from uav_tracking.ros.bag import TYPESTORE, read_mission
 from uav_tracking.ros.orchestrator import OrchestratorNode
 from uav_tracking.ros.radar_node import RadarNode
 from uav_tracking.ros.replay import ReplayNode, bag_messages
-from uav_tracking.ros.target_sim import TargetSimNode
 from uav_tracking.ros.uav_node import UavNode
 from uav_tracking.sim.scenario import load_scenario
 

@@ -626,7 +626,7 @@ def report_sensors(r):
 
 
 def report_distances(r):
-    lines = [f"## Fig. 11: initial distance (target fixed at (4500, 0) m, sigma_rho 7 m, sigma_beta 1 deg)", "",
+    lines = ["## Fig. 11: initial distance (target fixed at (4500, 0) m, sigma_rho 7 m, sigma_beta 1 deg)", "",
              "| UAV 1 starts at x = | arrival (s) | sigma at start | phase difference at arrival (deg) |", "|---|---|---|---|"]
     for x0, row in r["starts_m"].items():
         lines.append(f"| {float(x0):.0f} m | {', '.join(_fmt(a) for a in row['arrival_time_s'])} | "

@@ -19,7 +19,6 @@ Every piece runs on numpy arrays over the whole horizon; see :class:`Observation
 from __future__ import annotations
 
 from dataclasses import dataclass
-import math
 
 import numpy as np
 
