@@ -435,6 +435,13 @@ def experiment_geolife(out: Path, plt_path=None, quick=False):
     result["target_motion_share"] = {label: float(np.mean(labels == label)) for label in ("stopped", "slow", "fast")}
     result["target_speed_max_mps"] = float(speeds.max())
     plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 6))                 # Fig. 15 without the satellite map
+    vehicle = records["mpc"].target
+    points = ax.scatter(vehicle[:, 0], vehicle[:, 1], c=speeds, s=2, cmap="viridis")
+    fig.colorbar(points, ax=ax, label="vehicle speed (m/s)")
+    ax.set(aspect="equal", xlabel="east (m)", ylabel="north (m)",
+           title=f"Fig. 15: the GeoLife car, pickup to airport ({duration:.0f} s, ENU about the pickup)")
+    figures_15 = _save(fig, out, "fig15_geolife_track.png")
     fig, axes = plt.subplots(1, 2, figsize=(14, 6))
     for ax, method in zip(axes, ("lvfg", "mpc")):
         record = records[method]
@@ -443,7 +450,7 @@ def experiment_geolife(out: Path, plt_path=None, quick=False):
             ax.plot(record.states[:, i, 0], record.states[:, i, 1], lw=0.5, label=f"UAV {i + 1}")
         ax.set(aspect="equal", title=f"Fig. 16: {method.upper()} on the GeoLife track", xlabel="east (m)", ylabel="north (m)")
         ax.legend(fontsize=8)
-    figures = [_save(fig, out, "fig16_geolife_trajectories.png")]
+    figures = [figures_15, _save(fig, out, "fig16_geolife_trajectories.png")]
     fig, ax = plt.subplots(figsize=(13, 5))
     times = records["mpc"].times
     for method, style in (("mpc", "-"), ("lvfg", ":")):
@@ -707,7 +714,8 @@ def report_geolife(r):
               "Ours agrees on the distance keeping; the ratio stays near 1 because our LVFG holds the 90 deg "
               "spacing, the optimal geometry at equal ranges, while the faithful MPC lets its phase drift.",
               "Figures made from GeoLife data: do not redistribute them (licence).", "",
-              "![Fig. 16](fig16_geolife_trajectories.png)", "", "![Fig. 17](fig17_geolife_distance_crlb_ratio.png)", ""]
+              "![Fig. 15](fig15_geolife_track.png)", "", "![Fig. 16](fig16_geolife_trajectories.png)", "",
+              "![Fig. 17](fig17_geolife_distance_crlb_ratio.png)", ""]
     return lines
 
 
