@@ -94,13 +94,25 @@ def test_commands_always_within_limits(scenario, method, x, y, heading, speed, t
     assert np.all(np.isfinite(decision.predicted_path))
 
 
-def test_team_direction_lowest_id_claim_wins(scenario):
-    agent = make_agent(scenario, index=1)          # UAV 2
+def test_team_direction_earliest_claim_wins_ties_to_the_lowest_id(scenario):
+    agent = make_agent(scenario, index=1)          # UAV 2, far away: adopts what it hears
     state = scenario.uavs[1].initial_state
     agent.estimate(0.0, [2000.0, 0.2], state)
     decision = agent.decide(0.0, state, [NeighbourReport(1, scenario.uavs[0].initial_state,
-                                                         orbit_direction=-1)])
-    assert decision.orbit_direction == -1
+                                                         orbit_direction=-1, orbit_claim_time=3.0)])
+    assert (decision.orbit_direction, decision.orbit_claim_time) == (-1, 3.0)
+    # A later claim from a lower id does not override it; an earlier one does.
+    agent.estimate(0.5, [2000.0, 0.2], state)
+    assert agent.decide(0.5, state, [NeighbourReport(1, state, orbit_direction=1, orbit_claim_time=4.0)]
+                        ).orbit_direction == -1
+    agent.estimate(1.0, [2000.0, 0.2], state)
+    assert agent.decide(1.0, state, [NeighbourReport(1, state, orbit_direction=1, orbit_claim_time=2.0)]
+                        ).orbit_direction == 1
+    # The same claim time: the lowest id wins (UAV 1 over UAV 2's own claim at 2.0).
+    agent.team_direction, agent.claim_time = -1, 2.0
+    agent.estimate(1.5, [2000.0, 0.2], state)
+    assert agent.decide(1.5, state, [NeighbourReport(1, state, orbit_direction=1, orbit_claim_time=2.0)]
+                        ).orbit_direction == 1
 
 
 def test_inconsistent_direction_falls_back_to_lvfg(scenario):
@@ -109,7 +121,7 @@ def test_inconsistent_direction_falls_back_to_lvfg(scenario):
     state = np.array([2000.0 + 520.0, 400.0, math.pi / 4, 20.0, 0.0])   # north-east-bound east of it: CCW
     agent.estimate(0.0, [520.0, math.pi], state)
     decision = agent.decide(0.0, state, [NeighbourReport(1, scenario.uavs[0].initial_state,
-                                                         orbit_direction=-1)])
+                                                         orbit_direction=-1, orbit_claim_time=0.0)])
     assert decision.mode == "direction"
     assert decision.sequence[0, 1] < 0.0          # turning toward the clockwise field
     np.testing.assert_array_equal(decision.sequence[1:, 1], 0.0)

@@ -26,7 +26,7 @@ ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True, width=64)
 WILD = st.one_of(ANY_FLOAT, st.floats(-1e6, 1e6), st.sampled_from([0.0, -0.0, 1e-300, 1e300, -1e300]))
 MANY = settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 NAMES = st.lists(st.sampled_from(["x", "vx", "y", "vy", "range", "bearing", "speed", "turn_rate",
-                                  "orbit_direction", "?"]), max_size=7)
+                                  "orbit_direction", "orbit_claim_time", "?"]), max_size=7)
 
 
 def check_finite(*arrays):
@@ -72,15 +72,16 @@ def test_estimate_conversion(names, mean, covariance):
 
 
 @MANY
-@given(st.one_of(st.just(convert.SEQUENCE_JOINTS), NAMES), st.lists(st.lists(WILD, max_size=4), max_size=10))
+@given(st.one_of(st.just(convert.SEQUENCE_JOINTS), NAMES), st.lists(st.lists(WILD, max_size=5), max_size=10))
 def test_sequence_conversion(names, points):
     msg = JointTrajectory(joint_names=names, points=[JointTrajectoryPoint(positions=p) for p in points])
     try:
-        _, sequence, direction = convert.msg_to_sequence(msg)
+        _, sequence, direction, claim = convert.msg_to_sequence(msg)
     except convert.Malformed:
         return
     check_finite(sequence)
     assert direction in (-1, 0, 1)
+    assert claim is None or (math.isfinite(claim) and claim >= 0.0)
 
 
 def _matrix(values, size):

@@ -131,7 +131,7 @@ def test_hostile_messages_are_dropped_and_the_node_keeps_planning(tmp_path):
             assert reason in reasons, (reason, uav.drops.by_reason)
         spin_until(executor, lambda: len(probe.sequences) >= 3, 20, "three planned steps after the bad input")
         limits = uav.agent.profile.limits
-        for _, sequence, _ in probe.sequences:
+        for _, sequence, *_ in probe.sequences:
             assert np.all(np.isfinite(sequence)) and limits.within(sequence)
         assert uav.agent.local_estimate is not None and np.all(np.isfinite(uav.agent.local_estimate.mean))
         assert not math.isnan(uav.state[0])

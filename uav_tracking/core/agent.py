@@ -70,6 +70,7 @@ class NeighbourReport:
     estimate: TargetEstimate | None = None        # j's local estimate (its own stamp)
     sequence: np.ndarray | None = None            # j's control sequence published at t_{k-1} (or at sequence_stamp)
     orbit_direction: int = 0                      # j's team direction, published with the sequence
+    orbit_claim_time: float | None = None         # when that direction was first claimed (s)
     state_stamp: float | None = None              # None: the decision's stamp t_k
     sequence_stamp: float | None = None           # None: t_{k-1}
 
@@ -81,6 +82,7 @@ class Decision:
     predicted_path: np.ndarray        # (N_r + 1, 2) own positions under the sequence
     fused: TargetEstimate | None
     orbit_direction: int              # the team direction this UAV holds (0: none yet)
+    orbit_claim_time: float | None    # when it was first claimed (s)
     mode: str                         # "mpc", "direction" (section 4.4 fallback), "lvfg", "idle"
     iterations: int = 0
     solve_time_s: float = 0.0
@@ -127,6 +129,7 @@ class UavAgent:
         if fixed is None:
             raise ValueError("planner.orbit_direction must be auto, ccw or cw")
         self.team_direction = fixed
+        self.claim_time = 0.0 if fixed else None
         self._fixed_direction = fixed != 0
         self._last_stamp = -math.inf
 
@@ -194,8 +197,11 @@ class UavAgent:
                     clean.sequence = sequence
                 else:
                     self.rejected.count("reports", "malformed_sequence")
-            if report.orbit_direction in (-1, 0, 1):
+            claim = report.orbit_claim_time
+            if report.orbit_direction in (-1, 0, 1) and (
+                    claim is None or (isinstance(claim, (int, float)) and math.isfinite(claim) and claim >= 0.0)):
                 clean.orbit_direction = int(report.orbit_direction)
+                clean.orbit_claim_time = None if clean.orbit_direction == 0 else claim
             else:
                 self.rejected.count("reports", "malformed_direction")
             out.append(clean)
@@ -262,7 +268,8 @@ class UavAgent:
             path = rollout(own_state, sequence, self.profile.limits, self.settings.time_step)[:, :2]
         if not np.all(np.isfinite(path)):
             path = np.tile(np.nan_to_num(own_state[:2], nan=0.0, posinf=0.0, neginf=0.0), (self.horizon + 1, 1))
-        return Decision(stamp, sequence, path, fused, self.team_direction, mode, iterations, elapsed)
+        return Decision(stamp, sequence, path, fused, self.team_direction, self.claim_time, mode,
+                        iterations, elapsed)
 
     # -- helpers ------------------------------------------------------------------------------
     def _target(self, fused: TargetEstimate):
@@ -270,12 +277,14 @@ class UavAgent:
         return fused.mean[list(model.position_index)], fused.mean[list(model.velocity_index)]
 
     def _adopt_team_direction(self, reports) -> None:
-        """The team direction is the claim of the lowest UAV id that holds one (section 4.4)."""
-        claims = {r.uav_id: r.orbit_direction for r in reports if r.orbit_direction != 0}
+        """The team direction is that of the first UAV to come within r_d + r_turn (section 4.4):
+        the earliest claim this UAV has heard of, ties going to the lowest UAV id."""
+        claims = [(r.orbit_claim_time, r.uav_id, r.orbit_direction) for r in reports
+                  if r.orbit_direction != 0 and r.orbit_claim_time is not None]
         if self.team_direction != 0:
-            claims[self.uav_id] = self.team_direction
+            claims.append((self.claim_time, self.uav_id, self.team_direction))
         if claims:
-            self.team_direction = claims[min(claims)]
+            self.claim_time, _, self.team_direction = min(claims)
 
     def _lvfg(self, own_state, fused, reports) -> np.ndarray:
         """LVFG with phase keeping over the current team: this UAV and the neighbours it hears from
@@ -327,7 +336,7 @@ class UavAgent:
         if settings.planner.consistent_direction and distance <= threshold:
             own_direction = lvfg.orbit_direction(own_state, target_position, target_velocity)
             if self.team_direction == 0:
-                self.team_direction = own_direction
+                self.team_direction, self.claim_time = own_direction, self._stamp
             elif own_direction != self.team_direction:
                 sequence = warm.copy()
                 sequence[:, 1] = 0.0

@@ -144,7 +144,7 @@ def read_mission(path):
             stamp, state = convert.odometry_to_state(msg)
             states.setdefault(uav_id, {})[stamp] = state
         elif name == "control_sequence":
-            stamp, sequence, _ = convert.msg_to_sequence(msg)
+            stamp, sequence, *_ = convert.msg_to_sequence(msg)
             sequences.setdefault(uav_id, {})[stamp] = sequence[0]
         elif name == "estimate/fused":
             fused.setdefault(uav_id, {})[convert.to_ns(msg.header.stamp)] = (msg.position[0], msg.position[len(msg.position) // 2])

@@ -10,8 +10,9 @@ Encodings (the README's topic contract):
   name = [range, bearing], position = [m, rad].
 - Target estimate, ``sensor_msgs/JointState``: name = the state components (x, vx, [ax,] y, vy, [ay]),
   position = mean, effort = covariance row-major (n*n). Lossless: fusion needs the full covariance.
-- Control sequence, ``trajectory_msgs/JointTrajectory``: joints speed, turn_rate, orbit_direction;
-  one point per step with time_from_start = l*Ts; orbit_direction is -1, 0 (none yet) or +1.
+- Control sequence, ``trajectory_msgs/JointTrajectory``: joints speed, turn_rate, orbit_direction,
+  orbit_claim_time; one point per step with time_from_start = l*Ts; orbit_direction is -1, 0 (none
+  yet) or +1, orbit_claim_time the time (s) it was first claimed, -1 with none.
 """
 from __future__ import annotations
 
@@ -31,7 +32,7 @@ from ..core.wire import heading_to_quaternion, quaternion_to_heading, seconds
 
 WORLD_FRAME = "map"
 MEASUREMENT_NAMES = ["range", "bearing"]
-SEQUENCE_JOINTS = ["speed", "turn_rate", "orbit_direction"]
+SEQUENCE_JOINTS = ["speed", "turn_rate", "orbit_direction", "orbit_claim_time"]
 
 
 class Malformed(ValueError):
@@ -160,7 +161,7 @@ def msg_to_estimate(msg: JointState, model) -> TargetEstimate:
 
 # -- control sequence -------------------------------------------------------------------------
 def sequence_to_msg(sequence, orbit_direction: int, stamp_ns: int, time_step_ns: int,
-                    uav_id: int) -> JointTrajectory:
+                    uav_id: int, claim_time: float | None = None) -> JointTrajectory:
     msg = JointTrajectory()
     msg.header.stamp = to_time(stamp_ns)
     msg.header.frame_id = f"uav{uav_id}/base_link"
@@ -168,22 +169,25 @@ def sequence_to_msg(sequence, orbit_direction: int, stamp_ns: int, time_step_ns:
     for index, (speed, turn) in enumerate(np.asarray(sequence, dtype=float).tolist()):
         offset = index * time_step_ns
         msg.points.append(JointTrajectoryPoint(
-            positions=[speed, turn, float(orbit_direction)],
+            positions=[speed, turn, float(orbit_direction), -1.0 if claim_time is None else float(claim_time)],
             time_from_start=Duration(sec=offset // 1_000_000_000, nanosec=offset % 1_000_000_000)))
     return msg
 
 
 def msg_to_sequence(msg: JointTrajectory):
-    """(stamp ns, sequence (N, 2), orbit direction)."""
+    """(stamp ns, sequence (N, 2), orbit direction, claim time or None)."""
     if list(msg.joint_names) != SEQUENCE_JOINTS:
         raise Malformed(f"control sequence joints {list(msg.joint_names)} are not {SEQUENCE_JOINTS}")
-    if not msg.points or any(len(p.positions) != 3 for p in msg.points):
-        raise Malformed("control sequence points need three positions each")
+    if not msg.points or any(len(p.positions) != 4 for p in msg.points):
+        raise Malformed("control sequence points need four positions each")
     values = _finite([list(p.positions) for p in msg.points], "control sequence")
     direction = values[0, 2]
     if direction not in (-1.0, 0.0, 1.0):
         raise Malformed("orbit_direction must be -1, 0 or 1")
-    return to_ns(msg.header.stamp), values[:, :2], int(direction)
+    claim = float(values[0, 3])
+    if claim != -1.0 and claim < 0.0:
+        raise Malformed("orbit_claim_time must be -1 (none) or a time >= 0")
+    return to_ns(msg.header.stamp), values[:, :2], int(direction), None if claim == -1.0 else claim
 
 
 # -- what a person looks at -------------------------------------------------------------------

@@ -177,15 +177,15 @@ class UavNode(Node):
         out = self._convert(f"uav{j}/control_sequence", convert.msg_to_sequence, msg)
         if out is None:
             return
-        stamp_ns, sequence, direction = out
+        stamp_ns, sequence, direction, claim = out
         if sequence.shape != (self.agent.horizon, 2):
             self.drops.drop(f"uav{j}/control_sequence", f"expected {self.agent.horizon} points")
             return
-        self.neighbour_sequences[j][stamp_ns] = (sequence, direction)
+        self.neighbour_sequences[j][stamp_ns] = (sequence, direction, claim)
         self._trim(self.neighbour_sequences[j])
         latest = self.latest_sequence[j]
         if latest is None or stamp_ns > latest[0]:
-            self.latest_sequence[j] = (stamp_ns, sequence, direction)
+            self.latest_sequence[j] = (stamp_ns, sequence, direction, claim)
         self.try_lockstep()
 
     @staticmethod
@@ -283,6 +283,7 @@ class UavNode(Node):
             reports.append(NeighbourReport(
                 j, None if state is None else state[1], None if estimate is None else estimate[1],
                 None if sequence is None else sequence[1][0], 0 if sequence is None else sequence[1][1],
+                None if sequence is None else sequence[1][2],
                 state_stamp=None if state is None else seconds(state[0] * self.time_step_ns),
                 sequence_stamp=None if sequence is None else seconds(sequence[0] * self.time_step_ns)))
         self.pending_ns = None
@@ -316,6 +317,7 @@ class UavNode(Node):
             reports.append(NeighbourReport(
                 j, None if state_ns is None else states[state_ns], estimate,
                 None if latest is None else latest[1], 0 if latest is None else latest[2],
+                None if latest is None else latest[3],
                 state_stamp=None if state_ns is None else seconds(state_ns),
                 sequence_stamp=None if latest is None else seconds(latest[0])))
         self.plan_and_publish(stamp_ns, reports)
@@ -348,7 +350,8 @@ class UavNode(Node):
         self.pub_diagnostics.publish(convert.diagnostics_msg(self.uav_id, decision, self.agent.rejected,
                                                              self.drops.total, stamp_ns))
         self.pub_sequence.publish(convert.sequence_to_msg(decision.sequence, decision.orbit_direction,
-                                                          stamp_ns, self.time_step_ns, self.uav_id))
+                                                          stamp_ns, self.time_step_ns, self.uav_id,
+                                                          decision.orbit_claim_time))
         self.state = airframe_step(self.state, decision.command, self.agent.profile.limits,
                                    self.scenario.time_step)
         self.planned_steps += 1

@@ -94,6 +94,7 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
                 reports.append(NeighbourReport(
                     sender, None if state is None else state[1], None if estimate is None else estimate[1],
                     None if sequence is None else sequence[1][0], 0 if sequence is None else sequence[1][1],
+                    None if sequence is None else sequence[1][2],
                     state_stamp=None if state is None else stamps[state[0]],
                     sequence_stamp=None if sequence is None else stamps[sequence[0]]))
             decisions[i] = agent.decide(t, states[i], reports)
@@ -111,7 +112,8 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
             record.solve_times[k, i] = decision.solve_time_s
             record.iterations[k, i] = decision.iterations
             record.modes[k, i] = decision.mode
-            mail.send(ids[i], "sequence", k, (decision.sequence, decision.orbit_direction))
+            mail.send(ids[i], "sequence", k, (decision.sequence, decision.orbit_direction,
+                                               decision.orbit_claim_time))
             states[i] = uav_step(states[i], decision.command, agents[i].profile.limits, ts)
         target.advance()
         if progress is not None:
