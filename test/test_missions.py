@@ -79,3 +79,17 @@ def test_metrics_json_fields():
     assert sum(metrics["iterations"]["histogram"]) > 0
     assert metrics["duration_s"] == pytest.approx(1000.0)
     assert metrics["rmse_mean_m"] < 20.0
+
+
+def test_standoff_geometry_option_holds_the_optimal_arrangement():
+    """Beyond the paper (issue 7, in progress): the option keeps the MPC's arrival and drives the
+    phases to sum_j s_j e^{2i beta_j} = 0."""
+    from dataclasses import replace
+
+    scenario = load_scenario(CONFIG / "paper_3uav.yaml").with_overrides(duration=300.0)
+    scenario = replace(scenario, agent=replace(scenario.agent, planner=replace(
+        scenario.agent.planner, objective="standoff_geometry")))
+    metrics = compute_metrics(simulate(scenario), scenario)
+    _, _, faithful = mission(3)
+    assert all(u["arrival_time_s"] <= 100.0 for u in metrics["uavs"])
+    assert metrics["geometry_residual"] < 0.1 < faithful["geometry_residual"]

@@ -107,3 +107,51 @@ def test_performance_function_and_gradient(own):
         minus = stage_costs(targets, own - delta, others, rd)
         np.testing.assert_allclose(grads[:, axis], (plus - minus) / (2 * h), rtol=1e-5,
                                    atol=1e-9 * np.abs(costs).max())
+
+
+def test_geometry_cost_gradient_matches_finite_differences():
+    from uav_tracking.core.observability import geometry_cost_and_gradient, standoff_terms
+
+    targets = np.array([[2000.0, 400.0], [2003.0, 402.0], [2006.0, 404.0]])
+    own = np.array([[2500.0, 380.0], [2480.0, 560.0], [1700.0, 10.0]])
+    weight = float(standoff_terms(NOISE.range_information, NOISE.bearing_information, 500.0))
+    others = np.array([0.3 + 0.1j, -0.2 + 0.4j, 0.05 - 0.3j]) * abs(weight)
+    costs, grads = geometry_cost_and_gradient(targets, own, weight, others)
+    h = 1e-3
+    for axis in range(2):
+        delta = np.zeros_like(own)
+        delta[:, axis] = h
+        plus, _ = geometry_cost_and_gradient(targets, own + delta, weight, others, False)
+        minus, _ = geometry_cost_and_gradient(targets, own - delta, weight, others, False)
+        np.testing.assert_allclose(grads[:, axis], (plus - minus) / (2 * h), rtol=1e-5,
+                                   atol=1e-9 * np.abs(costs).max())
+
+
+@pytest.mark.parametrize("sigmas", [[(60.0, 1.0)] * 3, [(60.0, 1.0)] * 5,
+                                    [(60.0, 0.7), (60.0, 1.0), (30.0, 1.5), (60.0, 2.0)],
+                                    [(10.0, 0.5), (60.0, 1.0), (60.0, 2.0)]])
+def test_the_optimal_geometry_satisfies_the_weighted_closure(sigmas):
+    """At equal ranges, det of the team FIM is largest where |sum_i s_i e^{2i beta_i}| is smallest:
+    0 (a closed polygon of sides |s_i|) when no |s_i| exceeds the sum of the others, else
+    2 max|s_i| - sum|s_i| (the dominant radar alone, the others opposite it)."""
+    from scipy.optimize import minimize
+
+    from uav_tracking.core.observability import standoff_terms
+
+    rd = 500.0
+    noises = [RadarNoise(r, math.radians(b)) for r, b in sigmas]
+    a = [n.range_information for n in noises]
+    b = [n.bearing_information for n in noises]
+
+    def minus_det(bearings):
+        uavs = rd * np.column_stack([np.cos(np.r_[0.0, bearings]), np.sin(np.r_[0.0, bearings])])
+        return -np.linalg.det(team_fim([0.0, 0.0], uavs, a, b))
+
+    best = min((minimize(minus_det, start, method="Nelder-Mead", options={"xatol": 1e-10, "fatol": 1e-30,
+                                                                          "maxiter": 20000})
+                for start in np.random.default_rng(0).uniform(0, math.pi, (8, len(sigmas) - 1))),
+               key=lambda r: r.fun)
+    weights = np.abs(standoff_terms(a, b, rd))
+    closure = abs(np.sum(weights * np.exp(2j * np.r_[0.0, best.x])))
+    bound = max(0.0, 2 * weights.max() - weights.sum())
+    assert closure == pytest.approx(bound, abs=1e-4 * weights.sum())

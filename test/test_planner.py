@@ -104,3 +104,38 @@ def test_solution_always_within_command_limits(x, y, heading, speed, turn):
     result = planner().solve(state, initial_sequence(LIMITS, 9), problem)
     assert LIMITS.within(result.sequence)
     assert np.all(np.isfinite(result.sequence))
+
+
+def test_geometry_gradient_matches_finite_differences_for_every_speed_command():
+    state, target = CASES["outside"]
+    problem = make_problem(target)
+    problem = PlanningProblem.build(problem.target_positions,
+                                    [np.array((-100.0, 0.0)) + np.outer(np.arange(10), [10.0, 0.0])],
+                                    [NOISE], standoff_radius=RD)
+    plan = planner(objective="standoff_geometry")
+    sequence = initial_sequence(LIMITS, 9) + np.random.default_rng(5).normal(0, [1.0, 0.1], (9, 2))
+    _, gradient = plan.evaluate_geometry(state, sequence[None], problem)
+    h = 1e-5
+    for l in range(9):
+        for j in range(2):
+            delta = np.zeros_like(sequence)
+            delta[l, j] = h
+            plus, _ = plan.evaluate_geometry(state, (sequence + delta)[None], problem, False)
+            minus, _ = plan.evaluate_geometry(state, (sequence - delta)[None], problem, False)
+            assert gradient[0, l, j] == pytest.approx((plus[0] - minus[0]) / (2 * h), rel=1e-4,
+                                                       abs=1e-4 * np.abs(gradient).max())
+
+
+def test_geometry_pass_lowers_its_cost_moves_only_speeds_and_stays_in_the_box():
+    state, target = CASES["outside"]
+    base = make_problem(target)
+    problem = PlanningProblem.build(base.target_positions,
+                                    [np.array((1900.0, 900.0)) + np.outer(np.arange(10), [0.0, 5.0])],
+                                    [NOISE], standoff_radius=RD)
+    plan = planner(objective="standoff_geometry")
+    start = initial_sequence(LIMITS, 9)
+    result = plan.geometry_pass(state, start, problem)
+    before, _ = plan.evaluate_geometry(state, start[None], problem, False)
+    assert result.cost < before[0]
+    np.testing.assert_array_equal(result.sequence[:, 1], start[:, 1])
+    assert LIMITS.within(result.sequence)

@@ -49,8 +49,8 @@ def capture_instances(scenario, every: int = 1) -> list[Instance]:
     original_solve = planner_module.ObservationPlanner.solve
     pending = {}
 
-    def build(target_positions, neighbour_positions, neighbour_noises):
-        problem = original_build(target_positions, neighbour_positions, neighbour_noises)
+    def build(target_positions, neighbour_positions, neighbour_noises, standoff_radius=None):
+        problem = original_build(target_positions, neighbour_positions, neighbour_noises, standoff_radius)
         pending[id(problem)] = ([np.array(p) for p in neighbour_positions], list(neighbour_noises))
         return problem
 

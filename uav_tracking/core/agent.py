@@ -355,8 +355,13 @@ class UavAgent:
             neighbour_positions.append(self._extrapolate(stamp_of(report.state_stamp, self._stamp),
                                                          report, member))
             neighbour_noises.append(member.noise)
-        problem = PlanningProblem.build(target_positions, neighbour_positions, neighbour_noises)
+        geometry = settings.planner.objective == "standoff_geometry"
+        problem = PlanningProblem.build(target_positions, neighbour_positions, neighbour_noises,
+                                        settings.standoff_radius if geometry else None)
         result = self.planner.solve(own_state, warm, problem)
+        if geometry and distance <= threshold:
+            extra = self.planner.geometry_pass(own_state, result.sequence, problem)
+            return extra.sequence, "mpc", result.iterations + extra.iterations
         return result.sequence, "mpc", result.iterations
 
 

@@ -109,3 +109,33 @@ def performance_and_gradient(target_positions: np.ndarray, own_positions: np.nda
     gradients = np.stack([np.where(outside, -grad_team_x, grad_own * dx),
                           np.where(outside, -grad_team_y, grad_own * dy)], axis=-1)
     return costs, gradients
+
+
+def standoff_terms(range_information, bearing_information, standoff_radius):
+    """s_j(r_d) = (a_j - b_j / r_d^2) / 2: the weight of a radar in the team FIM at the standoff range.
+
+    At fixed ranges r_d, det(sum_j M_j) = C^2 - |sum_j s_j e^{2i beta_j}|^2 with C constant, so the
+    information-optimal arrangement is any with sum_j s_j e^{2i beta_j} = 0: for equal radars the
+    bearings spread evenly over 180 deg; for unequal ones each UAV weighs by its own s_j.
+    """
+    return 0.5 * (np.asarray(range_information) - np.asarray(bearing_information) / standoff_radius ** 2)
+
+
+def geometry_cost_and_gradient(target_positions, own_positions, own_weight, others_z, with_gradient=True):
+    """L_l = |Z_l|^2, Z_l = others_z_l + s e^{2i beta_l}: minus det of the team FIM at the standoff
+    range, up to its constant C^2 (a function of the bearings only), and dL_l/d(own position).
+
+    With d = p_t - p: e^{2i beta} = d / conj(d), d(2 beta)/dp = 2 (dy, -dx) / rho^2, so
+    dL/dp = -4 s Im(conj(Z) e^{2i beta}) (dy, -dx) / rho^2. Batched over leading axes like
+    :func:`performance_and_gradient`.
+    """
+    dx = target_positions[:, 0] - own_positions[..., 0]
+    dy = target_positions[:, 1] - own_positions[..., 1]
+    rho2 = dx * dx + dy * dy
+    e2 = ((dx * dx - dy * dy) + 2j * dx * dy) / rho2
+    z = others_z + own_weight * e2
+    costs = (z.real * z.real + z.imag * z.imag)
+    if not with_gradient:
+        return costs, None
+    k = -4.0 * own_weight * (z.real * e2.imag - z.imag * e2.real) / rho2      # Im(conj(z) e2) = zr e2i - zi e2r
+    return costs, np.stack([k * dy, -k * dx], axis=-1)

@@ -24,7 +24,8 @@ import numpy as np
 
 from . import compiled
 from .kinematics import UavLimits
-from .observability import fim_terms, performance_and_gradient
+from .observability import (fim_terms, geometry_cost_and_gradient, performance_and_gradient,
+                            standoff_terms)
 from .radar import RadarNoise
 
 
@@ -40,6 +41,7 @@ class PlannerSettings:
     consistent_direction: bool = True
     orbit_direction: str = "auto"          # auto (first UAV to arrive decides), ccw or cw
     kernel: str = "auto"                   # auto (compiled if numba is installed), compiled, numpy
+    objective: str = "paper"               # paper, or standoff_geometry (beyond the paper, see geometry_pass)
 
 
 @dataclass
@@ -121,8 +123,8 @@ class ObservationPlanner:
         self._speed_grad = self._speed_matrix[:horizon].copy()              # dv_m/du_v,n, m < N
         self._heading_grad = self._heading_matrix[:horizon].copy()
 
-    def evaluate(self, state, sequences: np.ndarray, problem, with_gradient: bool = True):
-        """J_i (shape ``batch``) and dJ_i/dU (``batch x N x 2``) for a batch of sequences ``(batch, N, 2)``."""
+    def _positions(self, state, sequences):
+        """Own positions (batch, N+1, 2) over the horizon, with the pieces the gradient reuses."""
         x0, y0, heading0, speed0, turn0 = (float(v) for v in state)
         speeds = speed0 * self._speed_powers + sequences[..., 0] @ self._speed_matrix_t
         headings = (heading0 + turn0 * self._heading_from_turn_rate
@@ -132,6 +134,21 @@ class ObservationPlanner:
         moving = speeds[..., :-1]
         positions = np.stack([x0 + (moving * cos_h) @ self._position_sum_t,
                               y0 + (moving * sin_h) @ self._position_sum_t], axis=-1)
+        return positions, (cos_h, sin_h, moving)
+
+    def _command_gradient(self, grads, pieces):
+        """dJ/du (batch, N, 2) from dL_l/dp_l (batch, N+1, 2): the unrolled costate recursion."""
+        cos_h, sin_h, moving = pieces
+        ts = self.time_step
+        suffix_x = grads[..., 1:, 0] @ self._suffix_sum                     # Lambda_m, m = 0..N-1
+        suffix_y = grads[..., 1:, 1] @ self._suffix_sum
+        d_speed = ts * (cos_h * suffix_x + sin_h * suffix_y)
+        d_heading = ts * moving * (cos_h * suffix_y - sin_h * suffix_x)
+        return np.stack([d_speed @ self._speed_grad, d_heading @ self._heading_grad], axis=-1)
+
+    def evaluate(self, state, sequences: np.ndarray, problem, with_gradient: bool = True):
+        """J_i (shape ``batch``) and dJ_i/dU (``batch x N x 2``) for a batch of sequences ``(batch, N, 2)``."""
+        positions, pieces = self._positions(state, sequences)
         costs, grads = performance_and_gradient(
             problem.target_positions, positions, self.noise.range_information,
             self.noise.bearing_information, problem.others_c, problem.others_x, problem.others_y,
@@ -139,13 +156,43 @@ class ObservationPlanner:
         total = costs.sum(axis=-1)
         if not with_gradient:
             return total, None
-        ts = self.time_step
-        suffix_x = grads[..., 1:, 0] @ self._suffix_sum                     # Lambda_m, m = 0..N-1
-        suffix_y = grads[..., 1:, 1] @ self._suffix_sum
-        d_speed = ts * (cos_h * suffix_x + sin_h * suffix_y)
-        d_heading = ts * moving * (cos_h * suffix_y - sin_h * suffix_x)
-        gradient = np.stack([d_speed @ self._speed_grad, d_heading @ self._heading_grad], axis=-1)
-        return total, gradient
+        return total, self._command_gradient(grads, pieces)
+
+    def evaluate_geometry(self, state, sequences, problem, with_gradient: bool = True):
+        """Sum over the horizon of |Z_l|^2 (minus det of the team FIM at the standoff range, up to a
+        constant) and its gradient, for the ``standoff_geometry`` option."""
+        positions, pieces = self._positions(state, sequences)
+        weight = float(standoff_terms(self.noise.range_information, self.noise.bearing_information,
+                                      self.standoff_radius))
+        costs, grads = geometry_cost_and_gradient(problem.target_positions, positions, weight,
+                                                  problem.others_z, with_gradient)
+        total = costs.sum(axis=-1)
+        if not with_gradient:
+            return total, None
+        return total, self._command_gradient(grads, pieces)
+
+    def geometry_pass(self, state, sequence, problem) -> SolveResult:
+        """Beyond the paper (option ``objective: standoff_geometry``): on the circle, a second
+        Algorithm-1 pass on the speed commands only (turn rates kept), minimising minus det of the
+        team FIM with every range at r_d, so the phases go to sum_j s_j e^{2i beta_j} = 0. Same
+        normalised sign step, step halving and termination; candidates are kept in the box."""
+        settings = self.settings
+        sequence = np.array(sequence, dtype=float)
+        total, gradient = self.evaluate_geometry(state, sequence[None], problem)
+        cost, gradient = float(total[0]), gradient[0]
+        step_length, iterations, accepted = settings.initial_step, 0, 0
+        while step_length >= settings.termination_step and iterations < settings.max_iterations:
+            candidate = sequence.copy()
+            candidate[:, 0] -= step_length * self._eta[0] * np.sign(gradient[:, 0])
+            candidate = np.clip(candidate, self._lower, self._upper)
+            total, candidate_gradient = self.evaluate_geometry(state, candidate[None], problem)
+            iterations += 1
+            if total[0] < cost:
+                sequence, cost, gradient = candidate, float(total[0]), candidate_gradient[0]
+                accepted += 1
+            else:
+                step_length *= 0.5
+        return SolveResult(sequence, cost, iterations, accepted)
 
     def cost(self, state, sequence, problem) -> float:
         """J_i of eq. (10) for one sequence."""
@@ -232,15 +279,23 @@ class PlanningProblem:
     others_c: np.ndarray             # (N_r+1,)
     others_x: np.ndarray
     others_y: np.ndarray
+    others_z: np.ndarray | None = None   # sum_j s_j(r_d) e^{2i beta_j} (standoff_geometry only)
 
     @classmethod
     def build(cls, target_positions: np.ndarray, neighbour_positions: list[np.ndarray],
-              neighbour_noises: list[RadarNoise]) -> "PlanningProblem":
-        """Sum the neighbours' closed-form FIM terms at the extrapolated target (Step 3)."""
+              neighbour_noises: list[RadarNoise], standoff_radius: float | None = None) -> "PlanningProblem":
+        """Sum the neighbours' closed-form FIM terms at the extrapolated target (Step 3); with
+        ``standoff_radius``, also their bearing terms at that range (for ``standoff_geometry``)."""
         steps = len(target_positions)
         others = np.zeros((3, steps))
+        others_z = None if standoff_radius is None else np.zeros(steps, dtype=complex)
         for positions, noise in zip(neighbour_positions, neighbour_noises):
             c, x, y = fim_terms(target_positions, positions, noise.range_information,
                                 noise.bearing_information)
             others += (c, x, y)
-        return cls(np.asarray(target_positions, float), others[0], others[1], others[2])
+            if others_z is not None:
+                d = np.asarray(target_positions) - positions
+                e2 = ((d[:, 0] ** 2 - d[:, 1] ** 2) + 2j * d[:, 0] * d[:, 1]) / (d[:, 0] ** 2 + d[:, 1] ** 2)
+                others_z += standoff_terms(noise.range_information, noise.bearing_information,
+                                           standoff_radius) * e2
+        return cls(np.asarray(target_positions, float), others[0], others[1], others[2], others_z)

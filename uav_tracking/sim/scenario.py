@@ -79,6 +79,7 @@ SCHEMA = {
         "consistent_direction": (bool, None, True),
         "orbit_direction": (str, ("auto", "ccw", "cw"), "auto"),
         "kernel": (str, ("auto", "compiled", "numpy"), "auto"),
+        "objective": (str, ("paper", "standoff_geometry"), "paper"),
     },
     "lvfg": {
         "heading_gain": (float, POSITIVE, 0.5),
