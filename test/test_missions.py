@@ -93,3 +93,17 @@ def test_standoff_geometry_option_holds_the_optimal_arrangement():
     _, _, faithful = mission(3)
     assert all(u["arrival_time_s"] <= 100.0 for u in metrics["uavs"])
     assert metrics["geometry_residual"] < 0.1 < faithful["geometry_residual"]
+
+
+def test_mixed_sensors_weighted_residual():
+    """With different radars the optimal arrangement weighs each by s_j: the weighted residual,
+    not the plain one, is what the standoff_geometry option drives to 0."""
+    from dataclasses import replace
+
+    base = load_scenario(CONFIG / "mixed_sensors_3uav.yaml").with_overrides(duration=400.0)
+    option = replace(base, agent=replace(base.agent, planner=replace(base.agent.planner,
+                                                                      objective="standoff_geometry")))
+    faithful = compute_metrics(simulate(base), base)
+    geometry = compute_metrics(simulate(option), option)
+    assert geometry["weighted_geometry_residual"] < 0.1 < faithful["weighted_geometry_residual"]
+    assert geometry["weighted_geometry_residual"] < geometry["geometry_residual"]

@@ -4,7 +4,9 @@
 - distance error: mean |rho - r_d| after that UAV's arrival;
 - speed / turn consumption: time integrals of |u_v - v_c| and |u_omega| over the mission;
 - phase error (two UAVs): mean ||beta_1 - beta_2| - 90 deg| after both arrived;
-- geometry residual: mean of |sum_i exp(2j beta_i)| / N after all arrived;
+- geometry residual: mean of |sum_i exp(2j beta_i)| / N after all arrived (0: optimal for equal
+  radars); the weighted one, |sum_i s_i exp(2j beta_i)| / sum_i |s_i| with s_i the radar's weight at
+  the standoff range (0: optimal for any radars, where achievable);
 - CRLB: trace of (sum_i M_i)^-1 at the true target, averaged over the mission;
 - RMSE: root mean square over UAVs of the fused position error, averaged over time.
 """
@@ -14,7 +16,7 @@ import math
 
 import numpy as np
 
-from ..core.observability import fim_terms
+from ..core.observability import fim_terms, standoff_terms
 from .record import MissionRecord
 
 
@@ -68,7 +70,7 @@ def compute_metrics(record: MissionRecord, scenario) -> dict:
     all_arrived = None if any(a is None for a in arrivals) else max(arrivals)
     phases = bearings(record)
     phase_error = None
-    residual = None
+    residual = weighted_residual = None
     if all_arrived is not None:
         if len(record.uav_ids) == 2:
             difference = np.abs(np.angle(np.exp(1j * (phases[all_arrived:, 0] - phases[all_arrived:, 1]))))
@@ -77,6 +79,14 @@ def compute_metrics(record: MissionRecord, scenario) -> dict:
         present = np.isfinite(after)                  # lost UAVs are left out of the arrangement
         sums = np.abs(np.where(present, np.exp(2j * np.nan_to_num(after)), 0.0).sum(axis=1))
         residual = float(np.mean(sums / np.maximum(present.sum(axis=1), 1)))
+        # Weighted by each radar's s_j at the standoff range: 0 is optimal for any mix of sensors
+        # (when one |s_j| exceeds the others' sum, the optimum is 2 max|s_j| - sum|s_j| > 0).
+        weights = np.array([standoff_terms(profiles[i].noise.range_information,
+                                           profiles[i].noise.bearing_information, rd)
+                            for i in record.uav_ids])
+        terms = np.where(present, weights * np.exp(2j * np.nan_to_num(after)), 0.0)
+        weighted_residual = float(np.mean(np.abs(terms.sum(axis=1))
+                                          / np.maximum((np.abs(weights) * present).sum(axis=1), 1e-300)))
     crlb = crlb_series(record, scenario.team)
     estimate_error2 = np.sum((record.estimates - record.target[:, None, :]) ** 2, axis=2)   # (K, N)
     valid = np.any(np.isfinite(estimate_error2), axis=1)
@@ -94,6 +104,7 @@ def compute_metrics(record: MissionRecord, scenario) -> dict:
         "all_arrived_time_s": None if all_arrived is None else float(record.times[all_arrived]),
         "mean_phase_error_deg": phase_error,
         "geometry_residual": residual,
+        "weighted_geometry_residual": weighted_residual,
         "crlb_mean_m2": float(crlb.mean()),
         "rmse_mean_m": float(rmse.mean()),
         "solve_time_ms": {"mean": float(solve_ms.mean()), "p99": float(np.percentile(solve_ms, 99)),
