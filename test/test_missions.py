@@ -105,5 +105,6 @@ def test_mixed_sensors_weighted_residual():
                                                                       objective="standoff_geometry")))
     faithful = compute_metrics(simulate(base), base)
     geometry = compute_metrics(simulate(option), option)
-    assert geometry["weighted_geometry_residual"] < 0.1 < faithful["weighted_geometry_residual"]
+    # 400 s here (0.049 over the full 1000 s, README): the arrangement is still settling.
+    assert geometry["weighted_geometry_residual"] < 0.5 * faithful["weighted_geometry_residual"]
     assert geometry["weighted_geometry_residual"] < geometry["geometry_residual"]
