@@ -139,3 +139,22 @@ def test_geometry_pass_lowers_its_cost_moves_only_speeds_and_stays_in_the_box():
     assert result.cost < before[0]
     np.testing.assert_array_equal(result.sequence[:, 1], start[:, 1])
     assert LIMITS.within(result.sequence)
+
+
+@pytest.mark.skipif(not __import__("uav_tracking.core.compiled", fromlist=["AVAILABLE"]).AVAILABLE,
+                    reason="numba is not installed: no compiled geometry pass to check")
+def test_compiled_geometry_pass_gives_the_numbers_of_the_numpy_one():
+    rng = np.random.default_rng(8)
+    plan = planner(objective="standoff_geometry")
+    for _ in range(20):
+        state = np.array([2000.0 + 500.0 * np.cos(t := rng.uniform(0, 6.28)), 400.0 + 500.0 * np.sin(t),
+                          t + np.pi / 2, rng.uniform(17, 23), 0.04])
+        problem = PlanningProblem.build(make_problem().target_positions,
+                                        [np.array((2000.0, 900.0)) + np.outer(np.arange(10), [-8.0, 0.0])],
+                                        [NOISE], standoff_radius=RD)
+        start = initial_sequence(LIMITS, 9) + rng.normal(0, [1.0, 0.05], (9, 2))
+        fast = plan.geometry_pass(state, start, problem)
+        reference = plan.geometry_pass_numpy(state, start, problem)
+        assert fast.iterations == reference.iterations
+        assert fast.cost == pytest.approx(reference.cost, rel=1e-9)
+        np.testing.assert_allclose(fast.sequence, reference.sequence, atol=1e-9, rtol=0)

@@ -132,11 +132,92 @@ def _solve(state, warm, targets, others_c, others_x, others_y, a, b, rd2, ts, sp
     return sequence, cost, iterations, accepted
 
 
+def _geometry_evaluate(state, sequence, targets, others_re, others_im, weight, ts, speed_gain, turn_gain,
+                       want_gradient, gradient):
+    """sum_l |Z_l|^2 and its gradient with respect to the speed commands (geometry pass)."""
+    horizon = sequence.shape[0]
+    xs = np.empty(horizon + 1)
+    ys = np.empty(horizon + 1)
+    headings = np.empty(horizon + 1)
+    speeds = np.empty(horizon + 1)
+    x, y, heading, speed, turn = state[0], state[1], state[2], state[3], state[4]
+    for l in range(horizon + 1):
+        xs[l], ys[l], headings[l], speeds[l] = x, y, heading, speed
+        if l < horizon:
+            nx = x + ts * speed * math.cos(heading)
+            ny = y + ts * speed * math.sin(heading)
+            heading = heading + ts * turn
+            speed = speed + speed_gain * (sequence[l, 0] - speed)
+            turn = turn + turn_gain * (sequence[l, 1] - turn)
+            x, y = nx, ny
+    total = 0.0
+    gx = np.zeros(horizon + 1)
+    gy = np.zeros(horizon + 1)
+    for l in range(horizon + 1):
+        dx = targets[l, 0] - xs[l]
+        dy = targets[l, 1] - ys[l]
+        rho2 = dx * dx + dy * dy
+        e_re = (dx * dx - dy * dy) / rho2
+        e_im = 2.0 * dx * dy / rho2
+        z_re = others_re[l] + weight * e_re
+        z_im = others_im[l] + weight * e_im
+        total += z_re * z_re + z_im * z_im
+        if want_gradient:
+            k = -4.0 * weight * (z_re * e_im - z_im * e_re) / rho2
+            gx[l] = k * dy
+            gy[l] = -k * dx
+    if want_gradient:
+        lam_x, lam_y, lam_speed = gx[horizon], gy[horizon], 0.0
+        speed_decay = 1.0 - speed_gain
+        for l in range(horizon - 1, -1, -1):
+            gradient[l] = speed_gain * lam_speed
+            if l == 0:
+                break
+            cos_h = math.cos(headings[l])
+            sin_h = math.sin(headings[l])
+            lam_speed = speed_decay * lam_speed + ts * (cos_h * lam_x + sin_h * lam_y)
+            lam_x += gx[l]
+            lam_y += gy[l]
+    return total
+
+
+def _geometry_solve(state, start, targets, others_re, others_im, weight, ts, speed_gain, turn_gain,
+                    lower, upper, eta_speed, initial_step, termination_step, max_iterations):
+    horizon = start.shape[0]
+    sequence = start.copy()
+    gradient = np.empty(horizon)
+    candidate = np.empty((horizon, 2))
+    cost = _geometry_evaluate(state, sequence, targets, others_re, others_im, weight, ts, speed_gain,
+                              turn_gain, True, gradient)
+    step_length = initial_step
+    iterations = 0
+    accepted = 0
+    while step_length >= termination_step and iterations < max_iterations:
+        for l in range(horizon):
+            g = gradient[l]
+            direction = 1.0 if g > 0.0 else (-1.0 if g < 0.0 else 0.0)
+            candidate[l, 0] = min(max(sequence[l, 0] - step_length * eta_speed * direction, lower), upper)
+            candidate[l, 1] = sequence[l, 1]
+        candidate_cost = _geometry_evaluate(state, candidate, targets, others_re, others_im, weight, ts,
+                                            speed_gain, turn_gain, False, gradient)
+        iterations += 1
+        if candidate_cost < cost:
+            sequence[:, :] = candidate
+            cost = _geometry_evaluate(state, sequence, targets, others_re, others_im, weight, ts,
+                                      speed_gain, turn_gain, True, gradient)
+            accepted += 1
+        else:
+            step_length *= 0.5
+    return sequence, cost, iterations, accepted
+
+
 if AVAILABLE:
     _evaluate = njit(cache=True, fastmath=False)(_evaluate)
     solve_kernel = njit(cache=True, fastmath=False)(_solve)
+    _geometry_evaluate = njit(cache=True, fastmath=False)(_geometry_evaluate)
+    geometry_kernel = njit(cache=True, fastmath=False)(_geometry_solve)
 else:                        # pragma: no cover
-    solve_kernel = None
+    solve_kernel = geometry_kernel = None
 
 _warm = False
 

@@ -176,6 +176,22 @@ class ObservationPlanner:
         Algorithm-1 pass on the speed commands only (turn rates kept), minimising minus det of the
         team FIM with every range at r_d, so the phases go to sum_j s_j e^{2i beta_j} = 0. Same
         normalised sign step, step halving and termination; candidates are kept in the box."""
+        if self.compiled:
+            limits = self.limits
+            weight = float(standoff_terms(self.noise.range_information, self.noise.bearing_information,
+                                          self.standoff_radius))
+            out = compiled.geometry_kernel(
+                np.asarray(state, dtype=float), np.array(sequence, dtype=float), problem.target_positions,
+                np.ascontiguousarray(problem.others_z.real), np.ascontiguousarray(problem.others_z.imag),
+                weight, self.time_step, self.time_step / limits.speed_time_constant,
+                self.time_step / limits.turn_rate_time_constant, self._lower[0], self._upper[0],
+                self._eta[0], self.settings.initial_step, self.settings.termination_step,
+                self.settings.max_iterations)
+            return SolveResult(out[0], float(out[1]), int(out[2]), int(out[3]))
+        return self.geometry_pass_numpy(state, sequence, problem)
+
+    def geometry_pass_numpy(self, state, sequence, problem) -> SolveResult:
+        """The numpy geometry pass (the reference for the compiled one)."""
         settings = self.settings
         sequence = np.array(sequence, dtype=float)
         total, gradient = self.evaluate_geometry(state, sequence[None], problem)
