@@ -115,7 +115,17 @@ def montecarlo(scenario, runs, workers, progress=None):
     return summary, results
 
 
-def experiment_table2(out: Path, runs=100, workers=2, quick=False, methods=("mpc", "lvfg")):
+GEOMETRY = "mpc+geometry"      # the standoff_geometry option (beyond the paper), as a third method
+
+
+def method_scenario(scenario, method):
+    """The scenario for one of: mpc (faithful), lvfg, mpc+geometry."""
+    if method == GEOMETRY:
+        return _with_planner(scenario.with_overrides(method="mpc"), objective="standoff_geometry")
+    return scenario.with_overrides(method=method)
+
+
+def experiment_table2(out: Path, runs=100, workers=2, quick=False, methods=("mpc", "lvfg", GEOMETRY)):
     base = _config("paper_2uav.yaml")
     if quick:
         base = base.with_overrides(duration=400.0)
@@ -123,7 +133,7 @@ def experiment_table2(out: Path, runs=100, workers=2, quick=False, methods=("mpc
     series = {}
     for method in methods:
         _say(f"table2: {runs} runs of {method}")
-        summary, runs_out = montecarlo(base.with_overrides(method=method), runs, workers,
+        summary, runs_out = montecarlo(method_scenario(base, method), runs, workers,
                                        _bar(runs, f"table2 {method}"))
         result["methods"][method] = summary
         series[method] = (runs_out[0][1]["times"], np.sqrt(np.mean([s["squared_error_m2"] for _, s in runs_out], axis=0)),
@@ -244,6 +254,7 @@ PLANNER_OPTIONS = {
     "mpc, no normalisation": {"gradient_normalization": False},
     "mpc, no consistent direction": {"consistent_direction": False},
     "mpc, neither": {"gradient_normalization": False, "consistent_direction": False},
+    "mpc+geometry (beyond the paper)": {"objective": "standoff_geometry"},
 }
 
 
@@ -263,6 +274,7 @@ def experiment_team_size(out: Path, quick=False):
             metrics = compute_metrics(record, scenario)
             final = np.degrees(np.sort(np.mod(bearings(record)[-1], 2 * math.pi)))
             rows[str(n)] = {"crlb_mean_m2": metrics["crlb_mean_m2"], "geometry_residual": metrics["geometry_residual"],
+                            "weighted_geometry_residual": metrics["weighted_geometry_residual"],
                             "final_phases_deg": [round(float(v), 1) for v in final],
                             "arrival_time_s": [u["arrival_time_s"] for u in metrics["uavs"]]}
             if name == "mpc":
@@ -279,6 +291,15 @@ def experiment_team_size(out: Path, quick=False):
         rows["crlb_decreases_with_every_uav"] = all(b < a for a, b in zip(crlbs, crlbs[1:]))
         result["methods"][name] = rows
         _say(f"team-size: {name} done")
+    result["mixed_sensors"] = {}
+    for name, options in [*PLANNER_OPTIONS.items(), ("lvfg", None)]:   # 3 UAVs carrying different radars
+        scenario = _config("mixed_sensors_3uav.yaml").with_overrides(duration=duration)
+        scenario = scenario.with_overrides(method="lvfg") if options is None else _with_planner(scenario, **options)
+        metrics = compute_metrics(simulate(scenario), scenario)
+        result["mixed_sensors"][name] = {"weighted_geometry_residual": metrics["weighted_geometry_residual"],
+                                         "geometry_residual": metrics["geometry_residual"],
+                                         "crlb_mean_m2": metrics["crlb_mean_m2"]}
+    _say("team-size: mixed sensors done")
     result["figures"] = [_save(fig_traj, out, "fig12_team_trajectories.png")]
     fig, ax = plt.subplots(figsize=(9, 4))
     for n, (times, curve) in crlb_curves.items():
@@ -584,8 +605,12 @@ def report_table2(r):
     lines = [f"## Table 2 and Fig. 8: Monte Carlo, {r['runs']} runs of {r['duration_s']:.0f} s per method",
              "", "| method | UAV | speed consumption (paper / ours) | turn consumption (rad) | arrival (s) | "
              "distance error (m) | phase error (deg) |", "|---|---|---|---|---|---|---|"]
-    for method in ("lvfg", "mpc"):
-        ours, paper = r["methods"][method], PAPER_TABLE2[method]
+    for method in ("lvfg", "mpc", GEOMETRY):
+        if method not in r["methods"]:
+            continue
+        ours = r["methods"][method]
+        paper = PAPER_TABLE2.get(method, {k: ["-", "-"] for k in ("speed", "turn", "arrival", "distance_error")}
+                                 | {"phase_error": "-"})
         for i in range(2):
             u = ours["uavs"][i]
             lines.append(f"| {method.upper()} | {i + 1} | {paper['speed'][i]} / {_ms(u['speed_consumption'])} | "
@@ -609,6 +634,10 @@ def report_table2(r):
               f"{_ms(lvfg['mean_phase_error_deg'], 2)} deg because both UAVs fly the field at a relative speed "
               "(README: the paper's reference UAV at constant airspeed cannot hold 90 deg around a 5 m/s target "
               "within its speed limits); its speed consumption is therefore higher, and that of UAV 2 is not 0.",
+              "", ("MPC+GEOMETRY is the `planner.objective: standoff_geometry` option (beyond the paper, no paper "
+                   f"value): phase error {_ms(r['methods'][GEOMETRY]['mean_phase_error_deg'], 2)} deg, mean arrival "
+                   f"{_ms(r['methods'][GEOMETRY]['arrival_time_s_all_uavs'])} s."
+                   if GEOMETRY in r["methods"] else ""),
               "", "![Fig. 8](fig8_rmse.png)", ""]
     return lines
 
@@ -666,6 +695,11 @@ def report_team(r):
               f"approach included. MPC geometry residuals {', '.join(_fmt(v, 3) for v in residuals)} for 2-5 UAVs "
               "(0 is the optimal arrangement for equal radars at equal range): the faithful performance function "
               "does not hold it; compare LVFG's row.", "",
+              "Three UAVs with different radars (`config/mixed_sensors_3uav.yaml`): the optimum weighs each UAV "
+              "by s_j, so the weighted residual is the measure (0 optimal):", "",
+              "| method | weighted residual | plain residual | CRLB mean (m^2) |", "|---|---|---|---|",
+              *[f"| {name} | {_fmt(row['weighted_geometry_residual'], 3)} | {_fmt(row['geometry_residual'], 3)} | "
+                f"{row['crlb_mean_m2']:.1f} |" for name, row in r.get("mixed_sensors", {}).items()], "",
               "![Fig. 12](fig12_team_trajectories.png)", "", "![Fig. 13](fig13_crlb_team.png)", ""]
     return lines
 
