@@ -629,8 +629,8 @@ def report_table2(r):
                "so they are smaller. " if r["duration_s"] < 1000.0 else "")
               + f"The MPC's phase error is {_ms(mpc['mean_phase_error_deg'], 2)} deg against the paper's 0.23 deg: "
               "det of the summed FIM is flat near 90 deg, so a faithful implementation lets the phase drift with "
-              "the orbit period around the moving target; we did not tune it (holding the optimal geometry is a "
-              "separate issue). Our LVFG arrives sooner than the paper's and its phase error is "
+              "the orbit period around the moving target; we did not tune it (the MPC+GEOMETRY rows are "
+              "the option that holds it, beyond the paper). Our LVFG arrives sooner than the paper's and its phase error is "
               f"{_ms(lvfg['mean_phase_error_deg'], 2)} deg because both UAVs fly the field at a relative speed "
               "(README: the paper's reference UAV at constant airspeed cannot hold 90 deg around a 5 m/s target "
               "within its speed limits); its speed consumption is therefore higher, and that of UAV 2 is not 0.",
