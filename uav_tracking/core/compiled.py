@@ -21,8 +21,8 @@ except ImportError:          # pragma: no cover - exercised where numba is absen
 AVAILABLE = njit is not None
 
 
-def _evaluate(state, sequence, targets, others_c, others_x, others_y, a, b, rd2, ts,
-              speed_gain, turn_gain, want_gradient, gradient):
+def _rollout(state, sequence, ts, speed_gain, turn_gain):
+    """Positions, headings and speeds over the horizon under eq. (1)."""
     horizon = sequence.shape[0]
     xs = np.empty(horizon + 1)
     ys = np.empty(horizon + 1)
@@ -38,6 +38,13 @@ def _evaluate(state, sequence, targets, others_c, others_x, others_y, a, b, rd2,
             speed = speed + speed_gain * (sequence[l, 0] - speed)
             turn = turn + turn_gain * (sequence[l, 1] - turn)
             x, y = nx, ny
+    return xs, ys, headings, speeds
+
+
+def _evaluate(state, sequence, targets, others_c, others_x, others_y, a, b, rd2, ts,
+              speed_gain, turn_gain, want_gradient, gradient):
+    horizon = sequence.shape[0]
+    xs, ys, headings, speeds = _rollout(state, sequence, ts, speed_gain, turn_gain)
     total = 0.0
     gx = np.zeros(horizon + 1)
     gy = np.zeros(horizon + 1)
@@ -136,20 +143,7 @@ def _geometry_evaluate(state, sequence, targets, others_re, others_im, weight, t
                        want_gradient, gradient):
     """sum_l |Z_l|^2 and its gradient with respect to the speed commands (geometry pass)."""
     horizon = sequence.shape[0]
-    xs = np.empty(horizon + 1)
-    ys = np.empty(horizon + 1)
-    headings = np.empty(horizon + 1)
-    speeds = np.empty(horizon + 1)
-    x, y, heading, speed, turn = state[0], state[1], state[2], state[3], state[4]
-    for l in range(horizon + 1):
-        xs[l], ys[l], headings[l], speeds[l] = x, y, heading, speed
-        if l < horizon:
-            nx = x + ts * speed * math.cos(heading)
-            ny = y + ts * speed * math.sin(heading)
-            heading = heading + ts * turn
-            speed = speed + speed_gain * (sequence[l, 0] - speed)
-            turn = turn + turn_gain * (sequence[l, 1] - turn)
-            x, y = nx, ny
+    xs, ys, headings, speeds = _rollout(state, sequence, ts, speed_gain, turn_gain)
     total = 0.0
     gx = np.zeros(horizon + 1)
     gy = np.zeros(horizon + 1)
@@ -212,6 +206,7 @@ def _geometry_solve(state, start, targets, others_re, others_im, weight, ts, spe
 
 
 if AVAILABLE:
+    _rollout = njit(cache=True, fastmath=False)(_rollout)
     _evaluate = njit(cache=True, fastmath=False)(_evaluate)
     solve_kernel = njit(cache=True, fastmath=False)(_solve)
     _geometry_evaluate = njit(cache=True, fastmath=False)(_geometry_evaluate)
