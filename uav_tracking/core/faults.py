@@ -81,3 +81,49 @@ class LinkModel:
             if not self.dropped(sender, receiver, kind, sent):
                 return sent
         return None
+
+
+class Holdings:
+    """What one UAV holds of each neighbour under the link model: kind -> (sent step, payload).
+
+    Both runners use it: the simulator hands it the messages its senders produced, the ROS node
+    the messages it received; :meth:`due` says which message each step should bring, so a node
+    waits for exactly those and the two runners feed the agent the same reports.
+    """
+
+    def __init__(self, link: LinkModel, receiver: int, senders):
+        self.link = link
+        self.receiver = receiver
+        self.held = {j: {kind: None for kind in KINDS} for j in senders}
+
+    def due(self, step: int) -> dict:
+        """{(sender, kind): sent step} of the newer messages that reach this UAV at ``step``."""
+        out = {}
+        for sender, kinds in self.held.items():
+            for kind, current in kinds.items():
+                newest = self.link.newest_expected(sender, self.receiver, kind, step,
+                                                   not_before=0 if current is None else current[0] + 1)
+                if newest is not None:
+                    out[(sender, kind)] = newest
+        return out
+
+    def take(self, sender: int, kind: str, sent_step: int, payload) -> None:
+        self.held[sender][kind] = (sent_step, payload)
+
+    def reports(self, stamp_of) -> list:
+        """NeighbourReports of what is held; ``stamp_of(step)`` gives a step's time (s).
+
+        Payloads: a state array, a TargetEstimate (or None), a (sequence, direction, claim time).
+        """
+        from .agent import NeighbourReport
+
+        out = []
+        for sender, kinds in self.held.items():
+            state, estimate, sequence = (kinds[kind] for kind in KINDS)
+            out.append(NeighbourReport(
+                sender, None if state is None else state[1], None if estimate is None else estimate[1],
+                None if sequence is None else sequence[1][0], 0 if sequence is None else sequence[1][1],
+                None if sequence is None else sequence[1][2],
+                state_stamp=None if state is None else stamp_of(state[0]),
+                sequence_stamp=None if sequence is None else stamp_of(sequence[0])))
+        return out

@@ -31,7 +31,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from visualization_msgs.msg import MarkerArray
 
 from ..core.agent import NeighbourReport, UavAgent
-from ..core.faults import KINDS, LinkModel
+from ..core.faults import Holdings, LinkModel
 from ..core.kinematics import step as airframe_step
 from ..core.wire import seconds, step_stamp_ns
 from ..sim.scenario import ConfigError
@@ -62,8 +62,8 @@ class UavNode(Node):
         self.neighbours = [u.profile.uav_id for u in self.scenario.uavs if u.profile.uav_id != self.uav_id]
         self.link = LinkModel(self.scenario.faults, self.scenario.seed, self.scenario.time_step)
         self.loss_step = self.link.loss_step(self.uav_id)
-        # What this UAV holds of each neighbour, as in the simulator's mailboxes: kind -> (step, payload).
-        self.held = {j: {kind: None for kind in KINDS} for j in self.neighbours}
+        # What this UAV holds of each neighbour, by the same rule as the simulator.
+        self.holdings = Holdings(self.link, self.uav_id, self.neighbours)
         self.silent_steps = {j: 0 for j in self.neighbours}   # consecutive steps a neighbour made us wait out
         self.drops = DropCounter(self)
         self.finished = False
@@ -233,16 +233,8 @@ class UavNode(Node):
 
     def expected(self, k_ns):
         """{(j, kind): sent stamp} this step should deliver under the link faults (none without news)."""
-        step = k_ns // self.time_step_ns
-        out = {}
-        for j in self.neighbours:
-            for kind in KINDS:
-                current = self.held[j][kind]
-                newest = self.link.newest_expected(j, self.uav_id, kind, step,
-                                                   not_before=0 if current is None else current[0] + 1)
-                if newest is not None:
-                    out[(j, kind)] = newest * self.time_step_ns
-        return out
+        return {key: step * self.time_step_ns
+                for key, step in self.holdings.due(k_ns // self.time_step_ns).items()}
 
     def missing_inputs(self) -> list[str]:
         k_ns = self.pending_ns
@@ -275,17 +267,9 @@ class UavNode(Node):
         for (j, kind), sent_ns in self.expected(k_ns).items():
             buffer = self._buffer(j, kind)
             if sent_ns in buffer:
-                self.held[j][kind] = (sent_ns // self.time_step_ns, buffer[sent_ns])
+                self.holdings.take(j, kind, sent_ns // self.time_step_ns, buffer[sent_ns])
                 self.silent_steps[j] = 0
-        reports = []
-        for j in self.neighbours:
-            state, estimate, sequence = (self.held[j][kind] for kind in KINDS)
-            reports.append(NeighbourReport(
-                j, None if state is None else state[1], None if estimate is None else estimate[1],
-                None if sequence is None else sequence[1][0], 0 if sequence is None else sequence[1][1],
-                None if sequence is None else sequence[1][2],
-                state_stamp=None if state is None else seconds(state[0] * self.time_step_ns),
-                sequence_stamp=None if sequence is None else seconds(sequence[0] * self.time_step_ns)))
+        reports = self.holdings.reports(lambda step: seconds(step * self.time_step_ns))
         self.pending_ns = None
         self.plan_and_publish(k_ns, reports)
 

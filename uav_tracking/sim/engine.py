@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.agent import NeighbourReport, UavAgent
-from ..core.faults import KINDS, LinkModel
+from ..core.agent import UavAgent
+from ..core.faults import KINDS, Holdings, LinkModel
 from ..core.kinematics import step as uav_step
 from ..core.radar import measure, measurement_stream, noisy_measurement
 from ..core.wire import seconds, step_stamp_ns, transmitted_state
@@ -25,26 +25,22 @@ def build_agents(scenario: Scenario) -> list[UavAgent]:
 
 
 class Mailboxes:
-    """What each UAV holds of its neighbours under the link faults (see :mod:`~uav_tracking.core.faults`)."""
+    """The messages every UAV sent, and what each receiver holds of them (see :class:`Holdings`)."""
 
     def __init__(self, link: LinkModel, ids):
-        self.link = link
-        self.ids = ids
         self.sent = {j: {kind: {} for kind in KINDS} for j in ids}          # sender -> kind -> step -> payload
-        self.held = {i: {j: {kind: None for kind in KINDS} for j in ids if j != i} for i in ids}
+        self.holdings = {i: Holdings(link, i, [j for j in ids if j != i]) for i in ids}
 
     def send(self, sender, kind, step, payload):
         self.sent[sender][kind][step] = payload
 
-    def deliver(self, receiver, step):
-        """Bring the receiver's holdings up to ``step``; returns {sender: {kind: (sent step, payload)}}."""
-        for sender, kinds in self.held[receiver].items():
-            for kind, current in kinds.items():
-                since = -1 if current is None else current[0]
-                newest = self.link.newest_expected(sender, receiver, kind, step, not_before=since + 1)
-                if newest is not None and newest in self.sent[sender][kind]:
-                    kinds[kind] = (newest, self.sent[sender][kind][newest])
-        return self.held[receiver]
+    def deliver(self, receiver, step) -> Holdings:
+        """Bring the receiver's holdings up to ``step``."""
+        holdings = self.holdings[receiver]
+        for (sender, kind), sent_step in holdings.due(step).items():
+            if sent_step in self.sent[sender][kind]:
+                holdings.take(sender, kind, sent_step, self.sent[sender][kind][sent_step])
+        return holdings
 
 
 def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) -> MissionRecord:
@@ -88,15 +84,7 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
         for i, agent in enumerate(agents):
             if not alive[i]:
                 continue
-            reports = []
-            for sender, held in mail.deliver(ids[i], k).items():
-                state, estimate, sequence = held["state"], held["estimate"], held["sequence"]
-                reports.append(NeighbourReport(
-                    sender, None if state is None else state[1], None if estimate is None else estimate[1],
-                    None if sequence is None else sequence[1][0], 0 if sequence is None else sequence[1][1],
-                    None if sequence is None else sequence[1][2],
-                    state_stamp=None if state is None else stamps[state[0]],
-                    sequence_stamp=None if sequence is None else stamps[sequence[0]]))
+            reports = mail.deliver(ids[i], k).reports(stamps.__getitem__)
             decisions[i] = agent.decide(t, states[i], reports)
         record.target[k] = truth
         for i, decision in enumerate(decisions):
