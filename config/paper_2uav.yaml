@@ -16,7 +16,7 @@
       initial_velocity: [4.0, 3.0]
     estimator:
       model: constant_velocity
-      noise_density: 0.01          # white-acceleration PSD (m^2/s^3)
+      noise_density: 0.0           # white-acceleration PSD (m^2/s^3): 0, the truth moves at constant velocity
       initial_velocity_std: 10.0   # m/s
     planner:
       horizon: 9                   # N_r

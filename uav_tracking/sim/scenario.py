@@ -63,7 +63,7 @@ SCHEMA = {
     },
     "estimator": {
         "model": (str, ("constant_velocity", "singer"), REQUIRED),
-        "noise_density": (float, POSITIVE, 0.01),
+        "noise_density": (float, NONNEGATIVE, 0.01),
         "maneuver_time_constant": (float, POSITIVE, 20.0),
         "acceleration_variance": (float, POSITIVE, 1.0),
         "initial_velocity_std": (float, POSITIVE, 10.0),
