@@ -10,6 +10,8 @@ from uav_tracking.core.kinematics import UavLimits
 from uav_tracking.core.motion_models import ConstantVelocity
 from uav_tracking.core.planner import (ObservationPlanner, PlannerSettings, PlanningProblem,
                                        initial_sequence, shift_sequence)
+from uav_tracking.core import compiled
+from uav_tracking.core.observability import standoff_terms
 from uav_tracking.core.radar import RadarNoise
 
 LIMITS = UavLimits()
@@ -139,6 +141,34 @@ def test_geometry_pass_lowers_its_cost_moves_only_speeds_and_stays_in_the_box():
     assert result.cost < before[0]
     np.testing.assert_array_equal(result.sequence[:, 1], start[:, 1])
     assert LIMITS.within(result.sequence)
+
+
+def test_geometry_pass_stops_once_the_arrangement_is_within_its_tolerance():
+    state, target = CASES["outside"]
+    base = make_problem(target)
+    problem = PlanningProblem.build(base.target_positions,
+                                    [np.array((1900.0, 900.0)) + np.outer(np.arange(10), [0.0, 5.0])],
+                                    [NOISE], standoff_radius=RD)
+    start = initial_sequence(LIMITS, 9)
+    own = abs(standoff_terms(NOISE.range_information, NOISE.bearing_information, RD))
+
+    def residual(cost):                       # sqrt(mean_l |Z_l|^2) / sum_j |s_j|
+        return np.sqrt(cost / len(problem.target_positions)) / (own + problem.others_weight)
+
+    for kernel in ("numpy", "compiled") if compiled.AVAILABLE else ("numpy",):
+        tight = planner(objective="standoff_geometry", geometry_tolerance=1e-12, kernel=kernel)
+        start_residual = residual(tight.evaluate_geometry(state, start[None], problem, False)[0][0])
+        polished = tight.geometry_pass(state, start, problem)
+        halfway = (start_residual + residual(polished.cost)) / 2
+        loose = planner(objective="standoff_geometry", geometry_tolerance=halfway, kernel=kernel)
+        stopped = loose.geometry_pass(state, start, problem)
+        assert residual(stopped.cost) <= halfway
+        assert polished.cost <= stopped.cost          # the same iterates, carried on further
+        assert 0 < stopped.iterations < polished.iterations
+        met = planner(objective="standoff_geometry", geometry_tolerance=start_residual * 1.01, kernel=kernel)
+        untouched = met.geometry_pass(state, start, problem)
+        assert untouched.iterations == 0
+        np.testing.assert_array_equal(untouched.sequence, start)
 
 
 @pytest.mark.skipif(not __import__("uav_tracking.core.compiled", fromlist=["AVAILABLE"]).AVAILABLE,

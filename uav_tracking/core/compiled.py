@@ -176,7 +176,7 @@ def _geometry_evaluate(state, sequence, targets, others_re, others_im, weight, t
 
 
 def _geometry_solve(state, start, targets, others_re, others_im, weight, ts, speed_gain, turn_gain,
-                    lower, upper, eta_speed, initial_step, termination_step, max_iterations):
+                    lower, upper, eta_speed, initial_step, termination_step, max_iterations, good_enough):
     horizon = start.shape[0]
     sequence = start.copy()
     gradient = np.empty(horizon)
@@ -186,7 +186,7 @@ def _geometry_solve(state, start, targets, others_re, others_im, weight, ts, spe
     step_length = initial_step
     iterations = 0
     accepted = 0
-    while step_length >= termination_step and iterations < max_iterations:
+    while step_length >= termination_step and iterations < max_iterations and cost > good_enough:
         for l in range(horizon):
             g = gradient[l]
             direction = 1.0 if g > 0.0 else (-1.0 if g < 0.0 else 0.0)
@@ -227,4 +227,6 @@ def warm_up() -> None:
     zeros = np.zeros(horizon + 1)
     solve_kernel(np.array([0.0, 0.0, 0.0, 20.0, 0.0]), np.array([[20.0, 0.0]] * horizon), targets, zeros,
                  zeros, zeros, 1.0, 1.0, 250000.0, 0.5, 0.5, 1.0, 20.0, 5.0, 0.5, True, 0.02, 0.001, 10)
+    geometry_kernel(np.array([0.0, 0.0, 0.0, 20.0, 0.0]), np.array([[20.0, 0.0]] * horizon), targets, zeros,
+                    zeros, -0.005, 0.5, 0.5, 1.0, 15.0, 25.0, 10.0, 0.02, 0.001, 10, 0.0)
     _warm = True

@@ -42,6 +42,7 @@ class PlannerSettings:
     orbit_direction: str = "auto"          # auto (first UAV to arrive decides), ccw or cw
     kernel: str = "auto"                   # auto (compiled if numba is installed), compiled, numpy
     objective: str = "paper"               # paper, or standoff_geometry (beyond the paper, see geometry_pass)
+    geometry_tolerance: float = 0.001      # the geometry pass stops at this weighted residual (see geometry_pass)
 
 
 @dataclass
@@ -90,6 +91,8 @@ class ObservationPlanner:
         self._lower = np.array([limits.cruise_speed - limits.max_speed_change, -limits.max_turn_rate])
         self._upper = np.array([limits.cruise_speed + limits.max_speed_change, limits.max_turn_rate])
         self._horizon_matrices(settings.horizon)
+        self._geometry_weight = float(standoff_terms(noise.range_information, noise.bearing_information,
+                                                     standoff_radius))    # s_i(r_d), standoff_geometry
         if settings.kernel not in ("auto", "compiled", "numpy"):
             raise ValueError(f"planner kernel must be auto, compiled or numpy, not {settings.kernel!r}")
         if settings.kernel == "compiled" and not compiled.AVAILABLE:
@@ -162,9 +165,7 @@ class ObservationPlanner:
         """Sum over the horizon of |Z_l|^2 (minus det of the team FIM at the standoff range, up to a
         constant) and its gradient, for the ``standoff_geometry`` option."""
         positions, pieces = self._positions(state, sequences)
-        weight = float(standoff_terms(self.noise.range_information, self.noise.bearing_information,
-                                      self.standoff_radius))
-        costs, grads = geometry_cost_and_gradient(problem.target_positions, positions, weight,
+        costs, grads = geometry_cost_and_gradient(problem.target_positions, positions, self._geometry_weight,
                                                   problem.others_z, with_gradient)
         total = costs.sum(axis=-1)
         if not with_gradient:
@@ -175,20 +176,28 @@ class ObservationPlanner:
         """Beyond the paper (option ``objective: standoff_geometry``): on the circle, a second
         Algorithm-1 pass on the speed commands only (turn rates kept), minimising minus det of the
         team FIM with every range at r_d, so the phases go to sum_j s_j e^{2i beta_j} = 0. Same
-        normalised sign step, step halving and termination; candidates are kept in the box."""
+        normalised sign step, step halving and termination; candidates are kept in the box.
+
+        It also stops once the arrangement is optimal to within ``geometry_tolerance``: when the
+        weighted residual over the horizon, sqrt(mean_l |Z_l|^2) / sum_j |s_j|, is below it (0.001 is
+        about 0.06 deg of phase for two UAVs). Without this the step halving polishes an already
+        optimal geometry for a hundred iterations, each accepted step gaining almost nothing."""
         if self.compiled:
             limits = self.limits
-            weight = float(standoff_terms(self.noise.range_information, self.noise.bearing_information,
-                                          self.standoff_radius))
             out = compiled.geometry_kernel(
                 np.asarray(state, dtype=float), np.array(sequence, dtype=float), problem.target_positions,
                 np.ascontiguousarray(problem.others_z.real), np.ascontiguousarray(problem.others_z.imag),
-                weight, self.time_step, self.time_step / limits.speed_time_constant,
+                self._geometry_weight, self.time_step, self.time_step / limits.speed_time_constant,
                 self.time_step / limits.turn_rate_time_constant, self._lower[0], self._upper[0],
                 self._eta[0], self.settings.initial_step, self.settings.termination_step,
-                self.settings.max_iterations)
+                self.settings.max_iterations, self._geometry_good_enough(problem))
             return SolveResult(out[0], float(out[1]), int(out[2]), int(out[3]))
         return self.geometry_pass_numpy(state, sequence, problem)
+
+    def _geometry_good_enough(self, problem) -> float:
+        """The pass's cost sum_l |Z_l|^2 at which the weighted residual equals the tolerance."""
+        scale = abs(self._geometry_weight) + problem.others_weight
+        return len(problem.target_positions) * (self.settings.geometry_tolerance * scale) ** 2
 
     def geometry_pass_numpy(self, state, sequence, problem) -> SolveResult:
         """The numpy geometry pass (the reference for the compiled one)."""
@@ -196,8 +205,10 @@ class ObservationPlanner:
         sequence = np.array(sequence, dtype=float)
         total, gradient = self.evaluate_geometry(state, sequence[None], problem)
         cost, gradient = float(total[0]), gradient[0]
+        good_enough = self._geometry_good_enough(problem)
         step_length, iterations, accepted = settings.initial_step, 0, 0
-        while step_length >= settings.termination_step and iterations < settings.max_iterations:
+        while (step_length >= settings.termination_step and iterations < settings.max_iterations
+               and cost > good_enough):
             candidate = sequence.copy()
             candidate[:, 0] -= step_length * self._eta[0] * np.sign(gradient[:, 0])
             candidate = np.clip(candidate, self._lower, self._upper)
@@ -296,6 +307,7 @@ class PlanningProblem:
     others_x: np.ndarray
     others_y: np.ndarray
     others_z: np.ndarray | None = None   # sum_j s_j(r_d) e^{2i beta_j} (standoff_geometry only)
+    others_weight: float = 0.0           # sum_j |s_j(r_d)| (standoff_geometry only)
 
     @classmethod
     def build(cls, target_positions: np.ndarray, neighbour_positions: list[np.ndarray],
@@ -305,6 +317,7 @@ class PlanningProblem:
         steps = len(target_positions)
         others = np.zeros((3, steps))
         others_z = None if standoff_radius is None else np.zeros(steps, dtype=complex)
+        others_weight = 0.0
         for positions, noise in zip(neighbour_positions, neighbour_noises):
             c, x, y = fim_terms(target_positions, positions, noise.range_information,
                                 noise.bearing_information)
@@ -312,6 +325,9 @@ class PlanningProblem:
             if others_z is not None:
                 d = np.asarray(target_positions) - positions
                 e2 = ((d[:, 0] ** 2 - d[:, 1] ** 2) + 2j * d[:, 0] * d[:, 1]) / (d[:, 0] ** 2 + d[:, 1] ** 2)
-                others_z += standoff_terms(noise.range_information, noise.bearing_information,
-                                           standoff_radius) * e2
-        return cls(np.asarray(target_positions, float), others[0], others[1], others[2], others_z)
+                weight = float(standoff_terms(noise.range_information, noise.bearing_information,
+                                              standoff_radius))
+                others_z += weight * e2
+                others_weight += abs(weight)
+        return cls(np.asarray(target_positions, float), others[0], others[1], others[2], others_z,
+                   others_weight)

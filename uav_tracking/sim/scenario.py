@@ -80,6 +80,7 @@ SCHEMA = {
         "orbit_direction": (str, ("auto", "ccw", "cw"), "auto"),
         "kernel": (str, ("auto", "compiled", "numpy"), "auto"),
         "objective": (str, ("paper", "standoff_geometry"), "paper"),
+        "geometry_tolerance": (float, POSITIVE, 0.001),
     },
     "lvfg": {
         "heading_gain": (float, POSITIVE, 0.5),
