@@ -48,4 +48,9 @@ def test_geolife_run_keeps_the_standoff_distance(tmp_path):
     mpc = result["methods"]["mpc"]
     assert all(a is not None and a < 150.0 for a in mpc["arrival_time_s"])
     assert all(share >= 0.9 for share in mpc["share_within_5_percent_after_arrival"])
+    # The near-round radar FIM at r_d (sigma_rho 10 m, sigma_beta 1 deg) leaves the faithful phase
+    # free; the standoff-geometry option holds it, and is shown beside it.
+    assert result["fim_anisotropy_at_standoff"] < 0.2
+    geometry = result["methods"][experiments.GEOMETRY]
+    assert geometry["mean_phase_error_deg"] < mpc["mean_phase_error_deg"]
     assert Path(tmp_path / "fig17_geolife_distance_crlb_ratio.png").exists()

@@ -427,8 +427,8 @@ def experiment_geolife(out: Path, plt_path=None, quick=False):
     track = RecordedTarget.from_plt(plt_path, probe.time_step, *probe.target_trajectory[1:])
     duration = min(track.duration, 1200.0 if quick else track.duration)
     records, metrics = {}, {}
-    for method in ("mpc", "lvfg"):
-        scenario = geolife_scenario(plt_path, method, duration)
+    for method in ("mpc", "lvfg", GEOMETRY):
+        scenario = method_scenario(geolife_scenario(plt_path, duration=duration), method)
         records[method] = simulate(scenario)
         metrics[method] = compute_metrics(records[method], scenario)
         _say(f"geolife: {method} done")
@@ -436,6 +436,7 @@ def experiment_geolife(out: Path, plt_path=None, quick=False):
     result = {"file": plt_path.name, "duration_s": duration, "methods": {}}
     crlb = {m: crlb_series(records[m], probe.team) for m in records}
     ratio = crlb["lvfg"] / crlb["mpc"]
+    ratio_geometry = crlb["lvfg"] / crlb[GEOMETRY]
     speeds = np.linalg.norm(np.gradient(records["mpc"].target, probe.time_step, axis=0), axis=1)
     labels = motion_labels(speeds, probe.uavs[0].profile.limits.cruise_speed)
     for method, record in records.items():
@@ -450,9 +451,19 @@ def experiment_geolife(out: Path, plt_path=None, quick=False):
         result["methods"][method] = {"arrival_time_s": [u["arrival_time_s"] for u in metrics[method]["uavs"]],
                                      "share_within_5_percent_after_arrival": within,
                                      "mean_distance_error_m": [u["mean_distance_error_m"] for u in metrics[method]["uavs"]],
+                                     "mean_phase_error_deg": metrics[method]["mean_phase_error_deg"],
                                      "crlb_mean_m2": metrics[method]["crlb_mean_m2"],
                                      "rmse_mean_m": metrics[method]["rmse_mean_m"]}
     result["crlb_ratio_lvfg_over_mpc"] = {"share_above_1": float(np.mean(ratio > 1.0)), "median": float(np.median(ratio))}
+    result["crlb_ratio_lvfg_over_mpc_geometry"] = {"share_above_1": float(np.mean(ratio_geometry > 1.0)),
+                                                   "median": float(np.median(ratio_geometry))}
+    # Why the faithful ratio hovers at 1 (README): each radar's FIM at r_d has eigenvalues C_j +- |s_j|
+    # (range and bearing information); with sigma_rho 10 m and sigma_beta 1 deg it is nearly round,
+    # so det of the team FIM is almost flat in the phases: the faithful planner lets the UAVs bunch
+    # (at worst a CRLB 1 / (1 - anisotropy^2) times the optimum) and range differences weigh as much.
+    noise = probe.uavs[0].profile.noise
+    range_part, bearing_part = noise.range_information, noise.bearing_information / rd ** 2
+    result["fim_anisotropy_at_standoff"] = float(abs(range_part - bearing_part) / (range_part + bearing_part))
     result["target_motion_share"] = {label: float(np.mean(labels == label)) for label in ("stopped", "slow", "fast")}
     result["target_speed_max_mps"] = float(speeds.max())
     plt = _plt()
@@ -463,8 +474,8 @@ def experiment_geolife(out: Path, plt_path=None, quick=False):
     ax.set(aspect="equal", xlabel="east (m)", ylabel="north (m)",
            title=f"Fig. 15: the GeoLife car, pickup to airport ({duration:.0f} s, ENU about the pickup)")
     figures_15 = _save(fig, out, "fig15_geolife_track.png")
-    fig, axes = plt.subplots(1, 2, figsize=(14, 6))
-    for ax, method in zip(axes, ("lvfg", "mpc")):
+    fig, axes = plt.subplots(1, 3, figsize=(20, 6))
+    for ax, method in zip(axes, ("lvfg", "mpc", GEOMETRY)):
         record = records[method]
         ax.plot(record.target[:, 0], record.target[:, 1], "k-", lw=1.2, label="vehicle")
         for i in range(2):
@@ -488,9 +499,11 @@ def experiment_geolife(out: Path, plt_path=None, quick=False):
            title="Fig. 17: distance (background: vehicle stopped grey, slow blue, fast orange) and CRLB ratio")
     ax.legend(fontsize=7, loc="upper left")
     twin = ax.twinx()
-    twin.plot(times, ratio, "k-", lw=0.6)
+    twin.plot(times, ratio, "k-", lw=0.6, label="CRLB LVFG / MPC")
+    twin.plot(times, ratio_geometry, "-", color="tab:purple", lw=0.6, label=f"CRLB LVFG / {GEOMETRY.upper()}")
     twin.axhline(1.0, color="k", ls="--", lw=0.5)
-    twin.set(ylabel="CRLB ratio LVFG / MPC", yscale="log")
+    twin.set(ylabel="CRLB ratio", yscale="log")
+    twin.legend(fontsize=7, loc="upper right")
     figures.append(_save(fig, out, "fig17_geolife_distance_crlb_ratio.png"))
     result["figures"] = figures
     result["note"] = "derived from GeoLife data: licence forbids redistribution; keep out of the repository"
@@ -732,21 +745,28 @@ def report_timing(r):
 
 def report_geolife(r):
     lines = [f"## Figs. 15-17: the GeoLife car ({r['duration_s']:.0f} s of the pickup-to-airport stretch)", "",
-             "| method | arrival (s) | share of time within 5% of r_d after arrival | distance error (m) | CRLB mean (m^2) |",
-             "|---|---|---|---|---|"]
+             "| method | arrival (s) | share of time within 5% of r_d after arrival | distance error (m) | phase error (deg) | CRLB mean (m^2) |",
+             "|---|---|---|---|---|---|"]
     for method, row in r["methods"].items():
         lines.append(f"| {method.upper()} | {', '.join(_fmt(a) for a in row['arrival_time_s'])} | "
                      f"{', '.join(f'{100 * s:.0f}%' for s in row['share_within_5_percent_after_arrival'])} | "
-                     f"{', '.join(_fmt(d, 1) for d in row['mean_distance_error_m'])} | {row['crlb_mean_m2']:.1f} |")
-    ratio = r["crlb_ratio_lvfg_over_mpc"]
+                     f"{', '.join(_fmt(d, 1) for d in row['mean_distance_error_m'])} | "
+                     f"{_fmt(row['mean_phase_error_deg'], 1)} | {row['crlb_mean_m2']:.1f} |")
+    ratio, ratio_geometry = r["crlb_ratio_lvfg_over_mpc"], r["crlb_ratio_lvfg_over_mpc_geometry"]
     motion = r["target_motion_share"]
-    lines += ["", f"CRLB ratio LVFG / MPC: above 1 for {100 * ratio['share_above_1']:.0f}% of the time, median "
-                  f"{ratio['median']:.3f}. The vehicle is stopped {100 * motion['stopped']:.0f}%, slow "
-                  f"{100 * motion['slow']:.0f}%, fast {100 * motion['fast']:.0f}% of the time (top speed "
-                  f"{r['target_speed_max_mps']:.1f} m/s).",
+    lines += ["", f"CRLB ratio LVFG / MPC (the paper's method): above 1 for {100 * ratio['share_above_1']:.0f}% of the "
+                  f"time, median {ratio['median']:.3f}; LVFG / {GEOMETRY.upper()} (beyond the paper): above 1 for "
+                  f"{100 * ratio_geometry['share_above_1']:.0f}%, median {ratio_geometry['median']:.3f}. The vehicle is "
+                  f"stopped {100 * motion['stopped']:.0f}%, slow {100 * motion['slow']:.0f}%, fast "
+                  f"{100 * motion['fast']:.0f}% of the time (top speed {r['target_speed_max_mps']:.1f} m/s).",
+              "",
               "Paper: the MPC keeps its distance when the car is fast while LVFG falls behind, so the ratio exceeds 1. "
-              "Ours agrees on the distance keeping; the ratio stays near 1 because our LVFG holds the 90 deg "
-              "spacing, the optimal geometry at equal ranges, while the faithful MPC lets its phase drift.",
+              "Ours agrees on the distance keeping but not on the ratio. With sigma_rho 10 m and sigma_beta 1 deg each "
+              "radar's FIM at r_d is nearly round (eigenvalues differ by "
+              f"{100 * r['fim_anisotropy_at_standoff']:.0f}% of their mean), so det of the team FIM hardly depends on "
+              "the phases: the faithful MPC lets the two UAVs bunch (the phase error column) and loses about as "
+              "much information that way as LVFG loses by straying from r_d. Holding the optimal geometry "
+              f"({GEOMETRY}) puts the ratio above 1 for most of the mission. Nothing was tuned to this run.",
               "Figures made from GeoLife data: do not redistribute them (licence).", "",
               "![Fig. 15](fig15_geolife_track.png)", "", "![Fig. 16](fig16_geolife_trajectories.png)", "",
               "![Fig. 17](fig17_geolife_distance_crlb_ratio.png)", ""]
