@@ -128,12 +128,17 @@ def test_geometry_gradient_matches_finite_differences_for_every_speed_command():
                                                        abs=1e-4 * np.abs(gradient).max())
 
 
-def test_geometry_pass_lowers_its_cost_moves_only_speeds_and_stays_in_the_box():
+def geometry_case():
+    """The 'outside' UAV with one neighbour north of the target, set up for the geometry pass."""
     state, target = CASES["outside"]
-    base = make_problem(target)
-    problem = PlanningProblem.build(base.target_positions,
+    problem = PlanningProblem.build(make_problem(target).target_positions,
                                     [np.array((1900.0, 900.0)) + np.outer(np.arange(10), [0.0, 5.0])],
                                     [NOISE], standoff_radius=RD)
+    return state, problem
+
+
+def test_geometry_pass_lowers_its_cost_moves_only_speeds_and_stays_in_the_box():
+    state, problem = geometry_case()
     plan = planner(objective="standoff_geometry")
     start = initial_sequence(LIMITS, 9)
     result = plan.geometry_pass(state, start, problem)
@@ -144,11 +149,7 @@ def test_geometry_pass_lowers_its_cost_moves_only_speeds_and_stays_in_the_box():
 
 
 def test_geometry_pass_stops_once_the_arrangement_is_within_its_tolerance():
-    state, target = CASES["outside"]
-    base = make_problem(target)
-    problem = PlanningProblem.build(base.target_positions,
-                                    [np.array((1900.0, 900.0)) + np.outer(np.arange(10), [0.0, 5.0])],
-                                    [NOISE], standoff_radius=RD)
+    state, problem = geometry_case()
     start = initial_sequence(LIMITS, 9)
     own = abs(standoff_terms(NOISE.range_information, NOISE.bearing_information, RD))
 

@@ -647,12 +647,21 @@ def report_table2(r):
               f"{_ms(lvfg['mean_phase_error_deg'], 2)} deg because both UAVs fly the field at a relative speed "
               "(README: the paper's reference UAV at constant airspeed cannot hold 90 deg around a 5 m/s target "
               "within its speed limits); its speed consumption is therefore higher, and that of UAV 2 is not 0.",
-              "", ("MPC+GEOMETRY is the `planner.objective: standoff_geometry` option (beyond the paper, no paper "
-                   f"value): phase error {_ms(r['methods'][GEOMETRY]['mean_phase_error_deg'], 2)} deg, mean arrival "
-                   f"{_ms(r['methods'][GEOMETRY]['arrival_time_s_all_uavs'])} s."
-                   if GEOMETRY in r["methods"] else ""),
+              "", "The distance errors depend on the estimator more than on the planner: the paper configs "
+                  "match the EKF to the constant-velocity target (white-acceleration density 0); with 0.01 "
+                  "every method's distance error is about 2 m (README).",
+              "", (_geometry_summary(r["methods"][GEOMETRY], mpc) if GEOMETRY in r["methods"] else ""),
               "", "![Fig. 8](fig8_rmse.png)", ""]
     return lines
+
+
+def _geometry_summary(geometry, mpc):
+    ratio = geometry["planner_time_ms"]["mean"] / mpc["planner_time_ms"]["mean"]
+    errors = " / ".join(_ms(u["mean_distance_error_m"], 2) for u in geometry["uavs"])
+    return ("MPC+GEOMETRY is the `planner.objective: standoff_geometry` option (beyond the paper, no paper "
+            f"value): phase error {_ms(geometry['mean_phase_error_deg'], 2)} deg, mean arrival "
+            f"{_ms(geometry['arrival_time_s_all_uavs'])} s, distance error {errors} m, planner time "
+            f"{_ms(geometry['planner_time_ms'], 3)} ms per UAV step, {ratio:.2f}x the faithful MPC's in the same run.")
 
 
 def report_sensors(r):
