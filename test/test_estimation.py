@@ -99,3 +99,11 @@ def test_estimate_validation():
     asym = np.eye(4)
     asym[0, 1] = 0.5
     assert not is_valid_estimate(TargetEstimate(0.0, np.zeros(4), asym), 4)
+
+
+def test_estimate_validation_of_huge_entries_warns_nothing(recwarn):
+    """Near 1e308 the symmetry test overflows; that must read as "not symmetric", silently (a node
+    receiving such a message drops and counts it)."""
+    huge = np.array([[1e308, 1e308], [-1e308, 1e308]])
+    assert not is_valid_estimate(TargetEstimate(0.0, np.zeros(2), huge), 2)
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]

@@ -33,7 +33,9 @@ def is_valid_estimate(estimate: TargetEstimate, dim: int) -> bool:
         return False
     if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov)) and math.isfinite(estimate.stamp)):
         return False
-    if not np.allclose(cov, cov.T, rtol=1e-9, atol=1e-9 * max(1.0, float(np.max(np.abs(cov))))):
+    with np.errstate(over="ignore", invalid="ignore"):    # entries near 1e308: overflow means "not symmetric"
+        symmetric = np.allclose(cov, cov.T, rtol=1e-9, atol=1e-9 * max(1.0, float(np.max(np.abs(cov)))))
+    if not symmetric:
         return False
     try:
         np.linalg.cholesky(cov)
