@@ -770,12 +770,13 @@ def report_geolife(r):
                   f"{100 * motion['fast']:.0f}% of the time (top speed {r['target_speed_max_mps']:.1f} m/s).",
               "",
               "Paper: the MPC keeps its distance when the car is fast while LVFG falls behind, so the ratio exceeds 1. "
-              "Ours agrees on the distance keeping but not on the ratio. With sigma_rho 10 m and sigma_beta 1 deg each "
-              "radar's FIM at r_d is nearly round (eigenvalues differ by "
-              f"{100 * r['fim_anisotropy_at_standoff']:.0f}% of their mean), so det of the team FIM hardly depends on "
-              "the phases: the faithful MPC lets the two UAVs bunch (the phase error column) and loses about as "
-              "much information that way as LVFG loses by straying from r_d. Holding the optimal geometry "
-              f"({GEOMETRY}) puts the ratio above 1 for most of the mission. Nothing was tuned to this run.",
+              + ("Ours agrees on the ratio too. " if ratio["share_above_1"] > 0.5 else
+                 "Ours agrees on the distance keeping but not on the ratio. ")
+              + "With sigma_rho 10 m and sigma_beta 1 deg each radar's FIM at r_d is nearly round (eigenvalues "
+              f"differ by {100 * r['fim_anisotropy_at_standoff']:.0f}% of their mean), so det of the team FIM hardly "
+              "depends on the phases: the faithful MPC lets the two UAVs drift together (see its phase error), which "
+              "costs about as much information as LVFG loses by straying from r_d. Holding the optimal geometry "
+              f"({GEOMETRY}) gives {100 * ratio_geometry['share_above_1']:.0f}% above 1. Nothing was tuned to this run.",
               "Figures made from GeoLife data: do not redistribute them (licence).", "",
               "![Fig. 15](fig15_geolife_track.png)", "", "![Fig. 16](fig16_geolife_trajectories.png)", "",
               "![Fig. 17](fig17_geolife_distance_crlb_ratio.png)", ""]
