@@ -82,8 +82,8 @@ def test_metrics_json_fields():
 
 
 def test_standoff_geometry_option_holds_the_optimal_arrangement():
-    """Beyond the paper (issue 7, in progress): the option keeps the MPC's arrival and drives the
-    phases to sum_j s_j e^{2i beta_j} = 0."""
+    """Beyond the paper (issue 7): the option keeps the MPC's arrival and drives the phases to
+    sum_j s_j e^{2i beta_j} = 0."""
     from dataclasses import replace
 
     scenario = load_scenario(CONFIG / "paper_3uav.yaml").with_overrides(duration=300.0)
@@ -105,6 +105,26 @@ def test_mixed_sensors_weighted_residual():
                                                                       objective="standoff_geometry")))
     faithful = compute_metrics(simulate(base), base)
     geometry = compute_metrics(simulate(option), option)
-    # 400 s here (0.049 over the full 1000 s, README): the arrangement is still settling.
+    # 400 s here (0.044 over the full 1000 s, README): the arrangement is still settling.
     assert geometry["weighted_geometry_residual"] < 0.5 * faithful["weighted_geometry_residual"]
     assert geometry["weighted_geometry_residual"] < geometry["geometry_residual"]
+
+
+def test_standoff_geometry_option_keeps_its_minimum_separation_on_the_circle():
+    """Five equal radars: the optimal set includes two UAVs at one point (bearings enter as
+    e^{2i beta}); unconstrained, the pass parks two together. With planner.min_separation (100 m)
+    nobody comes that close once the team is on the circle."""
+    from dataclasses import replace
+
+    from uav_tracking.sim.metrics import min_separation
+
+    base = load_scenario(CONFIG / "paper_5uav.yaml").with_overrides(duration=400.0)
+    settled = int(200.0 / base.time_step)
+
+    def closest_after_settling(separation):
+        scenario = replace(base, agent=replace(base.agent, planner=replace(
+            base.agent.planner, objective="standoff_geometry", min_separation=separation)))
+        return min_separation(simulate(scenario), settled)
+
+    assert closest_after_settling(0.0) < 50.0
+    assert closest_after_settling(100.0) >= 100.0

@@ -172,6 +172,29 @@ def test_geometry_pass_stops_once_the_arrangement_is_within_its_tolerance():
         np.testing.assert_array_equal(untouched.sequence, start)
 
 
+def test_geometry_pass_never_closes_in_on_a_neighbour_below_the_minimum_separation():
+    """Two UAVs on the circle 100 deg apart: the pass speeds this one up towards 90 deg, i.e.
+    towards its neighbour; with a minimum separation just below their distance it must stop short."""
+    rate = 20.0 / RD                                           # both circle counter-clockwise
+    times = TS * np.arange(10)
+    neighbour = RD * np.column_stack([np.cos(np.radians(100.0) + rate * times),
+                                      np.sin(np.radians(100.0) + rate * times)])
+    problem = PlanningProblem.build(np.zeros((10, 2)), [neighbour], [NOISE], standoff_radius=RD)
+    state = np.array([RD, 0.0, math.pi / 2, 20.0, rate])
+    start = initial_sequence(LIMITS, 9)
+    start[:, 1] = rate
+    for kernel in ("numpy", "compiled") if compiled.AVAILABLE else ("numpy",):
+        free = planner(objective="standoff_geometry", min_separation=0.0, kernel=kernel)
+        at_start = free._closest_approach(state, start, problem)
+        closer = free._closest_approach(state, free.geometry_pass(state, start, problem).sequence, problem)
+        assert closer < at_start - 6.0                           # unconstrained, it closes in
+        bound = at_start - 3.0
+        kept = planner(objective="standoff_geometry", min_separation=bound, kernel=kernel)
+        result = kept.geometry_pass(state, start, problem)
+        assert kept._closest_approach(state, result.sequence, problem) >= bound
+        assert result.accepted > 0                               # it still moved, up to the bound
+
+
 @pytest.mark.skipif(not __import__("uav_tracking.core.compiled", fromlist=["AVAILABLE"]).AVAILABLE,
                     reason="numba is not installed: no compiled geometry pass to check")
 def test_compiled_geometry_pass_gives_the_numbers_of_the_numpy_one():

@@ -140,10 +140,15 @@ def _solve(state, warm, targets, others_c, others_x, others_y, a, b, rd2, ts, sp
 
 
 def _geometry_evaluate(state, sequence, targets, others_re, others_im, weight, ts, speed_gain, turn_gain,
-                       want_gradient, gradient):
-    """sum_l |Z_l|^2 and its gradient with respect to the speed commands (geometry pass)."""
+                       want_gradient, gradient, neighbours):
+    """sum_l |Z_l|^2, its gradient with respect to the speed commands (geometry pass), and the
+    closest approach to a neighbour's predicted position over the horizon."""
     horizon = sequence.shape[0]
     xs, ys, headings, speeds = _rollout(state, sequence, ts, speed_gain, turn_gain)
+    closest = math.inf
+    for j in range(neighbours.shape[0]):
+        for l in range(horizon + 1):
+            closest = min(closest, math.hypot(xs[l] - neighbours[j, l, 0], ys[l] - neighbours[j, l, 1]))
     total = 0.0
     gx = np.zeros(horizon + 1)
     gy = np.zeros(horizon + 1)
@@ -172,17 +177,18 @@ def _geometry_evaluate(state, sequence, targets, others_re, others_im, weight, t
             lam_speed = speed_decay * lam_speed + ts * (cos_h * lam_x + sin_h * lam_y)
             lam_x += gx[l]
             lam_y += gy[l]
-    return total
+    return total, closest
 
 
 def _geometry_solve(state, start, targets, others_re, others_im, weight, ts, speed_gain, turn_gain,
-                    lower, upper, eta_speed, initial_step, termination_step, max_iterations, good_enough):
+                    lower, upper, eta_speed, initial_step, termination_step, max_iterations, good_enough,
+                    neighbours, min_separation):
     horizon = start.shape[0]
     sequence = start.copy()
     gradient = np.empty(horizon)
     candidate = np.empty((horizon, 2))
-    cost = _geometry_evaluate(state, sequence, targets, others_re, others_im, weight, ts, speed_gain,
-                              turn_gain, True, gradient)
+    cost, closest = _geometry_evaluate(state, sequence, targets, others_re, others_im, weight, ts, speed_gain,
+                                       turn_gain, True, gradient, neighbours)
     step_length = initial_step
     iterations = 0
     accepted = 0
@@ -192,13 +198,14 @@ def _geometry_solve(state, start, targets, others_re, others_im, weight, ts, spe
             direction = 1.0 if g > 0.0 else (-1.0 if g < 0.0 else 0.0)
             candidate[l, 0] = min(max(sequence[l, 0] - step_length * eta_speed * direction, lower), upper)
             candidate[l, 1] = sequence[l, 1]
-        candidate_cost = _geometry_evaluate(state, candidate, targets, others_re, others_im, weight, ts,
-                                            speed_gain, turn_gain, False, gradient)
+        candidate_cost, candidate_closest = _geometry_evaluate(
+            state, candidate, targets, others_re, others_im, weight, ts, speed_gain, turn_gain, False,
+            gradient, neighbours)
         iterations += 1
-        if candidate_cost < cost:
+        if candidate_cost < cost and (candidate_closest >= min_separation or candidate_closest >= closest):
             sequence[:, :] = candidate
-            cost = _geometry_evaluate(state, sequence, targets, others_re, others_im, weight, ts,
-                                      speed_gain, turn_gain, True, gradient)
+            cost, closest = _geometry_evaluate(state, sequence, targets, others_re, others_im, weight, ts,
+                                               speed_gain, turn_gain, True, gradient, neighbours)
             accepted += 1
         else:
             step_length *= 0.5
@@ -228,5 +235,6 @@ def warm_up() -> None:
     solve_kernel(np.array([0.0, 0.0, 0.0, 20.0, 0.0]), np.array([[20.0, 0.0]] * horizon), targets, zeros,
                  zeros, zeros, 1.0, 1.0, 250000.0, 0.5, 0.5, 1.0, 20.0, 5.0, 0.5, True, 0.02, 0.001, 10)
     geometry_kernel(np.array([0.0, 0.0, 0.0, 20.0, 0.0]), np.array([[20.0, 0.0]] * horizon), targets, zeros,
-                    zeros, -0.005, 0.5, 0.5, 1.0, 15.0, 25.0, 10.0, 0.02, 0.001, 10, 0.0)
+                    zeros, -0.005, 0.5, 0.5, 1.0, 15.0, 25.0, 10.0, 0.02, 0.001, 10, 0.0,
+                    np.zeros((1, horizon + 1, 2)), 100.0)
     _warm = True

@@ -19,6 +19,7 @@ Every piece runs on numpy arrays over the whole horizon; see :class:`Observation
 from __future__ import annotations
 
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
@@ -43,6 +44,7 @@ class PlannerSettings:
     kernel: str = "auto"                   # auto (compiled if numba is installed), compiled, numpy
     objective: str = "paper"               # paper, or standoff_geometry (beyond the paper, see geometry_pass)
     geometry_tolerance: float = 0.001      # the geometry pass stops at this weighted residual (see geometry_pass)
+    min_separation: float = 100.0          # m: the geometry pass keeps UAVs this far apart (0: off)
 
 
 @dataclass
@@ -181,7 +183,13 @@ class ObservationPlanner:
         It also stops once the arrangement is optimal to within ``geometry_tolerance``: when the
         weighted residual over the horizon, sqrt(mean_l |Z_l|^2) / sum_j |s_j|, is below it (0.001 is
         about 0.06 deg of phase for two UAVs). Without this the step halving polishes an already
-        optimal geometry for a hundred iterations, each accepted step gaining almost nothing."""
+        optimal geometry for a hundred iterations, each accepted step gaining almost nothing.
+
+        Separation: bearings enter as e^{2i beta}, so the optimal set includes arrangements with two
+        UAVs at the same point (five UAVs: two together and three spread). A candidate is accepted
+        only if its closest approach to a neighbour's predicted path over the horizon is at least
+        ``min_separation`` or no closer than the current sequence's: a constraint, as the paper
+        handles its limits, not a weighted penalty."""
         if self.compiled:
             limits = self.limits
             out = compiled.geometry_kernel(
@@ -190,7 +198,8 @@ class ObservationPlanner:
                 self._geometry_weight, self.time_step, self.time_step / limits.speed_time_constant,
                 self.time_step / limits.turn_rate_time_constant, self._lower[0], self._upper[0],
                 self._eta[0], self.settings.initial_step, self.settings.termination_step,
-                self.settings.max_iterations, self._geometry_good_enough(problem))
+                self.settings.max_iterations, self._geometry_good_enough(problem),
+                problem.neighbour_positions, self.settings.min_separation)
             return SolveResult(out[0], float(out[1]), int(out[2]), int(out[3]))
         return self.geometry_pass_numpy(state, sequence, problem)
 
@@ -199,12 +208,20 @@ class ObservationPlanner:
         scale = abs(self._geometry_weight) + problem.others_weight
         return len(problem.target_positions) * (self.settings.geometry_tolerance * scale) ** 2
 
+    def _closest_approach(self, state, sequence, problem) -> float:
+        """Smallest distance over the horizon from this UAV to a neighbour's predicted position (m)."""
+        if len(problem.neighbour_positions) == 0:
+            return math.inf
+        positions, _ = self._positions(state, sequence[None])
+        return float(np.min(np.linalg.norm(positions[0][None] - problem.neighbour_positions, axis=2)))
+
     def geometry_pass_numpy(self, state, sequence, problem) -> SolveResult:
         """The numpy geometry pass (the reference for the compiled one)."""
         settings = self.settings
         sequence = np.array(sequence, dtype=float)
         total, gradient = self.evaluate_geometry(state, sequence[None], problem)
         cost, gradient = float(total[0]), gradient[0]
+        closest = self._closest_approach(state, sequence, problem)
         good_enough = self._geometry_good_enough(problem)
         step_length, iterations, accepted = settings.initial_step, 0, 0
         while (step_length >= settings.termination_step and iterations < settings.max_iterations
@@ -213,9 +230,11 @@ class ObservationPlanner:
             candidate[:, 0] -= step_length * self._eta[0] * np.sign(gradient[:, 0])
             candidate = np.clip(candidate, self._lower, self._upper)
             total, candidate_gradient = self.evaluate_geometry(state, candidate[None], problem)
+            candidate_closest = self._closest_approach(state, candidate, problem)
             iterations += 1
-            if total[0] < cost:
+            if total[0] < cost and (candidate_closest >= settings.min_separation or candidate_closest >= closest):
                 sequence, cost, gradient = candidate, float(total[0]), candidate_gradient[0]
+                closest = candidate_closest
                 accepted += 1
             else:
                 step_length *= 0.5
@@ -308,6 +327,7 @@ class PlanningProblem:
     others_y: np.ndarray
     others_z: np.ndarray | None = None   # sum_j s_j(r_d) e^{2i beta_j} (standoff_geometry only)
     others_weight: float = 0.0           # sum_j |s_j(r_d)| (standoff_geometry only)
+    neighbour_positions: np.ndarray | None = None   # (M, N_r+1, 2) (standoff_geometry only)
 
     @classmethod
     def build(cls, target_positions: np.ndarray, neighbour_positions: list[np.ndarray],
@@ -329,5 +349,10 @@ class PlanningProblem:
                                               standoff_radius))
                 others_z += weight * e2
                 others_weight += abs(weight)
+        paths = None
+        if standoff_radius is not None:
+            paths = np.zeros((len(neighbour_positions), steps, 2))
+            for index, positions in enumerate(neighbour_positions):
+                paths[index] = positions
         return cls(np.asarray(target_positions, float), others[0], others[1], others[2], others_z,
-                   others_weight)
+                   others_weight, paths)

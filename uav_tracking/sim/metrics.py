@@ -41,6 +41,19 @@ def crlb_series(record: MissionRecord, team) -> np.ndarray:
     return 2.0 * c_sum / (c_sum ** 2 - x_sum ** 2 - y_sum ** 2)
 
 
+def min_separation(record: MissionRecord, first_step: int = 0):
+    """Closest approach of any two UAVs from ``first_step`` on (m); None for a single UAV. The
+    paper flies its UAVs at one altitude and has no collision avoidance: this says how close they came."""
+    positions = record.states[first_step:, :, :2]
+    n = positions.shape[1]
+    if n < 2:
+        return None
+    gaps = np.array([np.linalg.norm(positions[:, i] - positions[:, j], axis=1)
+                     for i in range(n) for j in range(i + 1, n)])
+    finite = gaps[np.isfinite(gaps)]                 # a lost UAV's pairs end in NaN
+    return float(finite.min()) if finite.size else None
+
+
 def bearings(record: MissionRecord) -> np.ndarray:
     """Phase of each UAV around the true target, (K, N) radians."""
     d = record.states[:, :, :2] - record.target[:, None, :]
@@ -88,6 +101,8 @@ def compute_metrics(record: MissionRecord, scenario) -> dict:
         weighted_residual = float(np.mean(np.abs(terms.sum(axis=1))
                                           / np.maximum((np.abs(weights) * present).sum(axis=1), 1e-300)))
     crlb = crlb_series(record, scenario.team)
+    closest = min_separation(record)
+    closest_after = None if all_arrived is None else min_separation(record, all_arrived)
     estimate_error2 = np.sum((record.estimates - record.target[:, None, :]) ** 2, axis=2)   # (K, N)
     valid = np.any(np.isfinite(estimate_error2), axis=1)
     rmse = np.sqrt(np.nanmean(estimate_error2[valid], axis=1)) if valid.any() else np.array([np.nan])
@@ -106,6 +121,8 @@ def compute_metrics(record: MissionRecord, scenario) -> dict:
         "geometry_residual": residual,
         "weighted_geometry_residual": weighted_residual,
         "crlb_mean_m2": float(crlb.mean()),
+        "min_separation_m": closest,
+        "min_separation_after_arrival_m": closest_after,
         "rmse_mean_m": float(rmse.mean()),
         "solve_time_ms": {"mean": float(solve_ms.mean()), "p99": float(np.percentile(solve_ms, 99)),
                           "max": float(solve_ms.max())},

@@ -81,6 +81,7 @@ SCHEMA = {
         "kernel": (str, ("auto", "compiled", "numpy"), "auto"),
         "objective": (str, ("paper", "standoff_geometry"), "paper"),
         "geometry_tolerance": (float, POSITIVE, 0.001),
+        "min_separation": (float, NONNEGATIVE, 100.0),
     },
     "lvfg": {
         "heading_gain": (float, POSITIVE, 0.5),
