@@ -276,6 +276,7 @@ def experiment_team_size(out: Path, quick=False):
             rows[str(n)] = {"crlb_mean_m2": metrics["crlb_mean_m2"], "geometry_residual": metrics["geometry_residual"],
                             "weighted_geometry_residual": metrics["weighted_geometry_residual"],
                             "final_phases_deg": [round(float(v), 1) for v in final],
+                            "min_separation_after_arrival_m": metrics["min_separation_after_arrival_m"],
                             "arrival_time_s": [u["arrival_time_s"] for u in metrics["uavs"]]}
             if name == "mpc":
                 crlb_curves[n] = (record.times, crlb_series(record, scenario.team))
@@ -298,6 +299,7 @@ def experiment_team_size(out: Path, quick=False):
         metrics = compute_metrics(simulate(scenario), scenario)
         result["mixed_sensors"][name] = {"weighted_geometry_residual": metrics["weighted_geometry_residual"],
                                          "geometry_residual": metrics["geometry_residual"],
+                                         "min_separation_after_arrival_m": metrics["min_separation_after_arrival_m"],
                                          "crlb_mean_m2": metrics["crlb_mean_m2"]}
     _say("team-size: mixed sensors done")
     result["figures"] = [_save(fig_traj, out, "fig12_team_trajectories.png")]
@@ -697,8 +699,8 @@ def report_distances(r):
 
 def report_team(r):
     lines = [f"## Figs. 12-13: team size ({r['duration_s']:.0f} s)", "",
-             "| method | UAVs | CRLB mean (m^2) | improvement (ours / paper) | geometry residual | final phases (deg) |",
-             "|---|---|---|---|---|---|"]
+             "| method | UAVs | CRLB mean (m^2) | improvement (ours / paper) | geometry residual | final phases (deg) | closest approach after arrival (m) |",
+             "|---|---|---|---|---|---|---|"]
     for name, rows in r["methods"].items():
         for n in ("2", "3", "4", "5"):
             row = rows[n]
@@ -706,7 +708,8 @@ def report_team(r):
             paper = PAPER_CRLB_IMPROVEMENT.get(int(n))
             lines.append(f"| {name} | {n} | {row['crlb_mean_m2']:.1f} | "
                          f"{'' if improvement is None else f'{improvement:.1f}% / {paper}%'} | "
-                         f"{_fmt(row['geometry_residual'], 3)} | {row['final_phases_deg']} |")
+                         f"{_fmt(row['geometry_residual'], 3)} | {row['final_phases_deg']} | "
+                         f"{_fmt(row['min_separation_after_arrival_m'], 1)} |")
     decreasing = {name: rows["crlb_decreases_with_every_uav"] for name, rows in r["methods"].items()}
     mpc = r["methods"]["mpc"]
     ours = [mpc[n]["crlb_improvement_percent"] for n in ("3", "4", "5")]
@@ -719,9 +722,14 @@ def report_team(r):
               "does not hold it; compare LVFG's row.", "",
               "Three UAVs with different radars (`config/mixed_sensors_3uav.yaml`): the optimum weighs each UAV "
               "by s_j, so the weighted residual is the measure (0 optimal):", "",
-              "| method | weighted residual | plain residual | CRLB mean (m^2) |", "|---|---|---|---|",
+              "| method | weighted residual | plain residual | CRLB mean (m^2) | closest approach after arrival (m) |",
+              "|---|---|---|---|---|",
               *[f"| {name} | {_fmt(row['weighted_geometry_residual'], 3)} | {_fmt(row['geometry_residual'], 3)} | "
-                f"{row['crlb_mean_m2']:.1f} |" for name, row in r.get("mixed_sensors", {}).items()], "",
+                f"{row['crlb_mean_m2']:.1f} | {_fmt(row['min_separation_after_arrival_m'], 1)} |"
+                for name, row in r.get("mixed_sensors", {}).items()], "",
+              "The paper flies its UAVs at one altitude without collision avoidance; the closest approach says "
+              "how near two came. The MPC+GEOMETRY pass keeps planner.min_separation (100 m) once on the circle; "
+              "on approach (the paper's planner alone) it can be less.", "",
               "![Fig. 12](fig12_team_trajectories.png)", "", "![Fig. 13](fig13_crlb_team.png)", ""]
     return lines
 
