@@ -212,3 +212,38 @@ def test_compiled_geometry_pass_gives_the_numbers_of_the_numpy_one():
         assert fast.iterations == reference.iterations
         assert fast.cost == pytest.approx(reference.cost, rel=1e-9)
         np.testing.assert_allclose(fast.sequence, reference.sequence, atol=1e-9, rtol=0)
+
+
+def test_with_the_geometry_option_the_solve_keeps_the_minimum_separation_too():
+    """On the circle the faithful pass's turn rates can bring two UAVs together as well; with the
+    standoff_geometry option the solve obeys the same separation rule (compiled == numpy), and the
+    paper's method, which has no such rule, is left as it is."""
+    rng = np.random.default_rng(11)
+    bound_mattered = 0
+    for _ in range(30):
+        phase = rng.uniform(0, 2 * np.pi)
+        state = np.array([2000.0 + 500.0 * np.cos(phase), 400.0 + 500.0 * np.sin(phase),
+                          phase + np.pi / 2, rng.uniform(17, 23), 0.0])
+        ahead = phase + rng.uniform(0.1, 0.3)                   # a neighbour 50-150 m ahead on the circle
+        neighbour = (np.array([2000.0 + 500.0 * np.cos(ahead), 400.0 + 500.0 * np.sin(ahead)])
+                     + np.outer(np.arange(10), rng.normal(0, 8.0, 2)))
+        problem = PlanningProblem.build(make_problem().target_positions, [neighbour], [NOISE], standoff_radius=RD)
+        start = initial_sequence(LIMITS, 9) + rng.normal(0, [1.0, 0.05], (9, 2))
+        free = planner(objective="standoff_geometry", min_separation=0.0, kernel="numpy")
+        at_start = free._closest_approach(state, start, problem)
+        bound = at_start - 2.0
+        unguarded = free._closest_approach(state, free.solve(state, start, problem).sequence, problem)
+        bound_mattered += unguarded < bound
+        paper = planner(min_separation=bound, kernel="numpy")
+        np.testing.assert_array_equal(paper.solve(state, start, problem).sequence,
+                                      free.solve(state, start, problem).sequence)
+        results = []
+        for kernel in ("numpy", "compiled") if compiled.AVAILABLE else ("numpy",):
+            guarded = planner(objective="standoff_geometry", min_separation=bound, kernel=kernel)
+            result = guarded.solve(state, start, problem)
+            assert guarded._closest_approach(state, result.sequence, problem) >= bound - 1e-9
+            results.append(result)
+        if len(results) == 2:
+            assert results[0].iterations == results[1].iterations
+            assert results[0].cost == pytest.approx(results[1].cost, rel=1e-9)
+    assert bound_mattered >= 3, bound_mattered                  # the rule was put to the test

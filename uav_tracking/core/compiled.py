@@ -93,14 +93,28 @@ def _evaluate(state, sequence, targets, others_c, others_x, others_y, a, b, rd2,
     return total
 
 
+def _closest_approach(state, sequence, ts, speed_gain, turn_gain, neighbours):
+    """Smallest distance over the horizon to a neighbour's predicted position (inf without any)."""
+    closest = math.inf
+    if neighbours.shape[0] == 0:
+        return closest
+    xs, ys, _, _ = _rollout(state, sequence, ts, speed_gain, turn_gain)
+    for j in range(neighbours.shape[0]):
+        for l in range(xs.shape[0]):
+            closest = min(closest, math.hypot(xs[l] - neighbours[j, l, 0], ys[l] - neighbours[j, l, 1]))
+    return closest
+
+
 def _solve(state, warm, targets, others_c, others_x, others_y, a, b, rd2, ts, speed_gain, turn_gain,
-           cruise, max_change, max_turn, normalised, initial_step, termination_step, max_iterations):
+           cruise, max_change, max_turn, normalised, initial_step, termination_step, max_iterations,
+           neighbours, min_separation):
     horizon = warm.shape[0]
     sequence = warm.copy()
     gradient = np.empty((horizon, 2))
     candidate = np.empty((horizon, 2))
     cost = _evaluate(state, sequence, targets, others_c, others_x, others_y, a, b, rd2, ts,
                      speed_gain, turn_gain, True, gradient)
+    closest = _closest_approach(state, sequence, ts, speed_gain, turn_gain, neighbours)
     eta_speed = max_change / max_turn
     step_length = initial_step
     iterations = 0
@@ -128,9 +142,11 @@ def _solve(state, warm, targets, others_c, others_x, others_y, a, b, rd2, ts, sp
             candidate[l, 1] = sequence[l, 1] - step_length * dw
         candidate_cost = _evaluate(state, candidate, targets, others_c, others_x, others_y, a, b, rd2,
                                    ts, speed_gain, turn_gain, False, gradient)
+        candidate_closest = _closest_approach(state, candidate, ts, speed_gain, turn_gain, neighbours)
         iterations += 1
-        if candidate_cost < cost:
+        if candidate_cost < cost and (candidate_closest >= min_separation or candidate_closest >= closest):
             sequence[:, :] = candidate
+            closest = candidate_closest
             cost = _evaluate(state, sequence, targets, others_c, others_x, others_y, a, b, rd2, ts,
                              speed_gain, turn_gain, True, gradient)
             accepted += 1
@@ -215,6 +231,7 @@ def _geometry_solve(state, start, targets, others_re, others_im, weight, ts, spe
 if AVAILABLE:
     _rollout = njit(cache=True, fastmath=False)(_rollout)
     _evaluate = njit(cache=True, fastmath=False)(_evaluate)
+    _closest_approach = njit(cache=True, fastmath=False)(_closest_approach)
     solve_kernel = njit(cache=True, fastmath=False)(_solve)
     _geometry_evaluate = njit(cache=True, fastmath=False)(_geometry_evaluate)
     geometry_kernel = njit(cache=True, fastmath=False)(_geometry_solve)
@@ -233,7 +250,8 @@ def warm_up() -> None:
     targets = np.array([[1000.0, 0.0]] * (horizon + 1))
     zeros = np.zeros(horizon + 1)
     solve_kernel(np.array([0.0, 0.0, 0.0, 20.0, 0.0]), np.array([[20.0, 0.0]] * horizon), targets, zeros,
-                 zeros, zeros, 1.0, 1.0, 250000.0, 0.5, 0.5, 1.0, 20.0, 5.0, 0.5, True, 0.02, 0.001, 10)
+                 zeros, zeros, 1.0, 1.0, 250000.0, 0.5, 0.5, 1.0, 20.0, 5.0, 0.5, True, 0.02, 0.001, 10,
+                 np.zeros((0, horizon + 1, 2)), 0.0)
     geometry_kernel(np.array([0.0, 0.0, 0.0, 20.0, 0.0]), np.array([[20.0, 0.0]] * horizon), targets, zeros,
                     zeros, -0.005, 0.5, 0.5, 1.0, 15.0, 25.0, 10.0, 0.02, 0.001, 10, 0.0,
                     np.zeros((1, horizon + 1, 2)), 100.0)

@@ -19,7 +19,6 @@ Every piece runs on numpy arrays over the whole horizon; see :class:`Observation
 from __future__ import annotations
 
 from dataclasses import dataclass
-import math
 
 import numpy as np
 
@@ -208,12 +207,18 @@ class ObservationPlanner:
         scale = abs(self._geometry_weight) + problem.others_weight
         return len(problem.target_positions) * (self.settings.geometry_tolerance * scale) ** 2
 
+    def _closest_approaches(self, state, sequences, neighbours) -> np.ndarray:
+        """For each sequence of a batch, the smallest distance over the horizon from this UAV to a
+        neighbour's predicted position (m; inf without neighbours)."""
+        if len(neighbours) == 0:
+            return np.full(len(sequences), np.inf)
+        positions, _ = self._positions(state, sequences)                    # (batch, N+1, 2)
+        gaps = np.linalg.norm(positions[:, None] - neighbours[None], axis=3)  # (batch, M, N+1)
+        return gaps.min(axis=(1, 2))
+
     def _closest_approach(self, state, sequence, problem) -> float:
-        """Smallest distance over the horizon from this UAV to a neighbour's predicted position (m)."""
-        if len(problem.neighbour_positions) == 0:
-            return math.inf
-        positions, _ = self._positions(state, sequence[None])
-        return float(np.min(np.linalg.norm(positions[0][None] - problem.neighbour_positions, axis=2)))
+        """The closest approach of one sequence to the problem's neighbour paths (m)."""
+        return float(self._closest_approaches(state, sequence[None], problem.neighbour_positions)[0])
 
     def geometry_pass_numpy(self, state, sequence, problem) -> SolveResult:
         """The numpy geometry pass (the reference for the compiled one)."""
@@ -277,8 +282,17 @@ class ObservationPlanner:
             self.time_step / limits.speed_time_constant, self.time_step / limits.turn_rate_time_constant,
             limits.cruise_speed, limits.max_speed_change, limits.max_turn_rate,
             settings.gradient_normalization, settings.initial_step, settings.termination_step,
-            settings.max_iterations)
+            settings.max_iterations, *self._separation_guard(problem))
         return self._projected(state, sequence, cost, iterations, accepted, problem)
+
+    _NO_NEIGHBOURS = np.zeros((0, 1, 2))
+
+    def _separation_guard(self, problem):
+        """(neighbour paths, minimum separation) the solve must respect: only with the
+        ``standoff_geometry`` option (the paper's method has no separation rule and keeps none)."""
+        if self.settings.objective != "standoff_geometry" or problem.neighbour_positions is None:
+            return self._NO_NEIGHBOURS, 0.0
+        return problem.neighbour_positions, self.settings.min_separation
 
     def _projected(self, state, sequence, cost, iterations, accepted, problem) -> SolveResult:
         projected = np.clip(sequence, self._lower, self._upper)
@@ -292,6 +306,8 @@ class ObservationPlanner:
         sequence = np.array(warm_start, dtype=float)
         total, gradient = self.evaluate(state, sequence[None], problem)
         cost, gradient = float(total[0]), gradient[0]
+        neighbours, min_separation = self._separation_guard(problem)
+        closest = self._closest_approaches(state, sequence[None], neighbours)[0]
         step_length = settings.initial_step
         iterations = accepted = 0
         while step_length >= settings.termination_step and iterations < settings.max_iterations:
@@ -304,7 +320,8 @@ class ObservationPlanner:
             direction = self.search_direction(sequence, gradient)
             candidates = sequence[None] - lengths[:, None, None] * direction[None]
             costs, gradients = self.evaluate(state, candidates, problem)
-            better = np.flatnonzero(costs < cost)
+            spacing = self._closest_approaches(state, candidates, neighbours)
+            better = np.flatnonzero((costs < cost) & ((spacing >= min_separation) | (spacing >= closest)))
             if better.size == 0:
                 iterations += count
                 step_length = lengths[-1] * 0.5
@@ -314,6 +331,7 @@ class ObservationPlanner:
             accepted += 1
             step_length = float(lengths[first])
             sequence, cost, gradient = candidates[first], float(costs[first]), gradients[first]
+            closest = spacing[first]
         return self._projected(state, sequence, cost, iterations, accepted, problem)
 
 
