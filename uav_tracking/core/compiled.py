@@ -41,8 +41,18 @@ def _rollout(state, sequence, ts, speed_gain, turn_gain):
     return xs, ys, headings, speeds
 
 
+def _closest(xs, ys, neighbours):
+    """Smallest distance over the horizon to a neighbour's predicted position (inf without any)."""
+    closest = math.inf
+    for j in range(neighbours.shape[0]):
+        for l in range(xs.shape[0]):
+            closest = min(closest, math.hypot(xs[l] - neighbours[j, l, 0], ys[l] - neighbours[j, l, 1]))
+    return closest
+
+
 def _evaluate(state, sequence, targets, others_c, others_x, others_y, a, b, rd2, ts,
-              speed_gain, turn_gain, want_gradient, gradient):
+              speed_gain, turn_gain, want_gradient, gradient, neighbours):
+    """J_i of eq. (10), its gradient (costate, eqs. 19-23, 29) and the closest approach."""
     horizon = sequence.shape[0]
     xs, ys, headings, speeds = _rollout(state, sequence, ts, speed_gain, turn_gain)
     total = 0.0
@@ -90,19 +100,7 @@ def _evaluate(state, sequence, targets, others_c, others_x, others_y, a, b, rd2,
             lam_x += gx[l]
             lam_y += gy[l]
             lam_heading, lam_speed, lam_turn = new_heading, new_speed, new_turn
-    return total
-
-
-def _closest_approach(state, sequence, ts, speed_gain, turn_gain, neighbours):
-    """Smallest distance over the horizon to a neighbour's predicted position (inf without any)."""
-    closest = math.inf
-    if neighbours.shape[0] == 0:
-        return closest
-    xs, ys, _, _ = _rollout(state, sequence, ts, speed_gain, turn_gain)
-    for j in range(neighbours.shape[0]):
-        for l in range(xs.shape[0]):
-            closest = min(closest, math.hypot(xs[l] - neighbours[j, l, 0], ys[l] - neighbours[j, l, 1]))
-    return closest
+    return total, _closest(xs, ys, neighbours)
 
 
 def _solve(state, warm, targets, others_c, others_x, others_y, a, b, rd2, ts, speed_gain, turn_gain,
@@ -112,9 +110,8 @@ def _solve(state, warm, targets, others_c, others_x, others_y, a, b, rd2, ts, sp
     sequence = warm.copy()
     gradient = np.empty((horizon, 2))
     candidate = np.empty((horizon, 2))
-    cost = _evaluate(state, sequence, targets, others_c, others_x, others_y, a, b, rd2, ts,
-                     speed_gain, turn_gain, True, gradient)
-    closest = _closest_approach(state, sequence, ts, speed_gain, turn_gain, neighbours)
+    cost, closest = _evaluate(state, sequence, targets, others_c, others_x, others_y, a, b, rd2, ts,
+                              speed_gain, turn_gain, True, gradient, neighbours)
     eta_speed = max_change / max_turn
     step_length = initial_step
     iterations = 0
@@ -140,15 +137,14 @@ def _solve(state, warm, targets, others_c, others_x, others_y, a, b, rd2, ts, sp
                 dw = gw / scale
             candidate[l, 0] = sequence[l, 0] - step_length * dv
             candidate[l, 1] = sequence[l, 1] - step_length * dw
-        candidate_cost = _evaluate(state, candidate, targets, others_c, others_x, others_y, a, b, rd2,
-                                   ts, speed_gain, turn_gain, False, gradient)
-        candidate_closest = _closest_approach(state, candidate, ts, speed_gain, turn_gain, neighbours)
+        candidate_cost, candidate_closest = _evaluate(state, candidate, targets, others_c, others_x, others_y,
+                                                      a, b, rd2, ts, speed_gain, turn_gain, False, gradient,
+                                                      neighbours)
         iterations += 1
         if candidate_cost < cost and (candidate_closest >= min_separation or candidate_closest >= closest):
             sequence[:, :] = candidate
-            closest = candidate_closest
-            cost = _evaluate(state, sequence, targets, others_c, others_x, others_y, a, b, rd2, ts,
-                             speed_gain, turn_gain, True, gradient)
+            cost, closest = _evaluate(state, sequence, targets, others_c, others_x, others_y, a, b, rd2, ts,
+                                      speed_gain, turn_gain, True, gradient, neighbours)
             accepted += 1
         else:
             step_length *= 0.5
@@ -161,10 +157,7 @@ def _geometry_evaluate(state, sequence, targets, others_re, others_im, weight, t
     closest approach to a neighbour's predicted position over the horizon."""
     horizon = sequence.shape[0]
     xs, ys, headings, speeds = _rollout(state, sequence, ts, speed_gain, turn_gain)
-    closest = math.inf
-    for j in range(neighbours.shape[0]):
-        for l in range(horizon + 1):
-            closest = min(closest, math.hypot(xs[l] - neighbours[j, l, 0], ys[l] - neighbours[j, l, 1]))
+    closest = _closest(xs, ys, neighbours)
     total = 0.0
     gx = np.zeros(horizon + 1)
     gy = np.zeros(horizon + 1)
@@ -231,7 +224,7 @@ def _geometry_solve(state, start, targets, others_re, others_im, weight, ts, spe
 if AVAILABLE:
     _rollout = njit(cache=True, fastmath=False)(_rollout)
     _evaluate = njit(cache=True, fastmath=False)(_evaluate)
-    _closest_approach = njit(cache=True, fastmath=False)(_closest_approach)
+    _closest = njit(cache=True, fastmath=False)(_closest)
     solve_kernel = njit(cache=True, fastmath=False)(_solve)
     _geometry_evaluate = njit(cache=True, fastmath=False)(_geometry_evaluate)
     geometry_kernel = njit(cache=True, fastmath=False)(_geometry_solve)
