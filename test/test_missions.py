@@ -79,6 +79,22 @@ def test_metrics_json_fields():
     assert sum(metrics["iterations"]["histogram"]) > 0
     assert metrics["duration_s"] == pytest.approx(1000.0)
     assert metrics["rmse_mean_m"] < 20.0
+    # The UAVs start 100 m apart and spread to about 90 deg on the 500 m circle.
+    assert 0.0 < metrics["min_separation_m"] <= 100.0 + 1e-9
+    assert metrics["min_separation_after_arrival_m"] > 300.0
+
+
+def test_min_separation_skips_a_lost_uav():
+    from types import SimpleNamespace
+
+    from uav_tracking.sim.metrics import min_separation
+
+    states = np.zeros((3, 3, 5))
+    states[:, 1, 0] = [50.0, 40.0, 30.0]
+    states[:, 2, 0] = [500.0, np.nan, np.nan]      # UAV 3 lost after the first step
+    assert min_separation(SimpleNamespace(states=states)) == pytest.approx(30.0)
+    assert min_separation(SimpleNamespace(states=states[:, [0, 2]]), 1) is None
+    assert min_separation(SimpleNamespace(states=states[:, :1])) is None
 
 
 def test_standoff_geometry_option_holds_the_optimal_arrangement():

@@ -183,6 +183,7 @@ def test_geometry_pass_never_closes_in_on_a_neighbour_below_the_minimum_separati
     state = np.array([RD, 0.0, math.pi / 2, 20.0, rate])
     start = initial_sequence(LIMITS, 9)
     start[:, 1] = rate
+    results = []
     for kernel in ("numpy", "compiled") if compiled.AVAILABLE else ("numpy",):
         free = planner(objective="standoff_geometry", min_separation=0.0, kernel=kernel)
         at_start = free._closest_approach(state, start, problem)
@@ -193,6 +194,21 @@ def test_geometry_pass_never_closes_in_on_a_neighbour_below_the_minimum_separati
         result = kept.geometry_pass(state, start, problem)
         assert kept._closest_approach(state, result.sequence, problem) >= bound
         assert result.accepted > 0                               # it still moved, up to the bound
+        results.append(result)
+    if len(results) == 2:                                        # the kernels agree while the rule binds
+        assert results[0].iterations == results[1].iterations
+        np.testing.assert_allclose(results[0].sequence, results[1].sequence, atol=1e-9, rtol=0)
+
+
+def test_geometry_pass_leaves_a_uav_without_neighbours_as_it_is():
+    """Alone, the arrangement cost is constant: nothing to improve, and no step on rounding noise."""
+    state, _ = CASES["outside"]
+    problem = PlanningProblem.build(make_problem().target_positions, [], [], standoff_radius=RD)
+    start = initial_sequence(LIMITS, 9) + np.linspace(-1.0, 1.0, 9)[:, None] * [1.0, 0.0]
+    for kernel in ("numpy", "compiled") if compiled.AVAILABLE else ("numpy",):
+        result = planner(objective="standoff_geometry", kernel=kernel).geometry_pass(state, start, problem)
+        assert result.iterations == 0
+        np.testing.assert_array_equal(result.sequence, start)
 
 
 @pytest.mark.skipif(not __import__("uav_tracking.core.compiled", fromlist=["AVAILABLE"]).AVAILABLE,
@@ -246,4 +262,5 @@ def test_with_the_geometry_option_the_solve_keeps_the_minimum_separation_too():
         if len(results) == 2:
             assert results[0].iterations == results[1].iterations
             assert results[0].cost == pytest.approx(results[1].cost, rel=1e-9)
+            np.testing.assert_allclose(results[0].sequence, results[1].sequence, atol=1e-9, rtol=0)
     assert bound_mattered >= 3, bound_mattered                  # the rule was put to the test

@@ -728,8 +728,8 @@ def report_team(r):
                 f"{row['crlb_mean_m2']:.1f} | {_fmt(row['min_separation_after_arrival_m'], 1)} |"
                 for name, row in r.get("mixed_sensors", {}).items()], "",
               "The paper flies its UAVs at one altitude without collision avoidance; the closest approach says "
-              "how near two came. With MPC+GEOMETRY both passes refuse a step that brings a UAV within "
-              "planner.min_separation (100 m) of a neighbour's predicted path, or closer than it already is; the "
+              "how near two came. With MPC+GEOMETRY both passes refuse a step that brings a UAV's predicted path "
+              "within planner.min_separation (100 m) of a neighbour's, or closer still once it is that close; the "
               "rule does not push UAVs apart, so two already converging when it binds can come closer.", "",
               "![Fig. 12](fig12_team_trajectories.png)", "", "![Fig. 13](fig13_crlb_team.png)", ""]
     return lines

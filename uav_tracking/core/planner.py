@@ -43,7 +43,7 @@ class PlannerSettings:
     kernel: str = "auto"                   # auto (compiled if numba is installed), compiled, numpy
     objective: str = "paper"               # paper, or standoff_geometry (beyond the paper, see geometry_pass)
     geometry_tolerance: float = 0.001      # the geometry pass stops at this weighted residual (see geometry_pass)
-    min_separation: float = 100.0          # m: the geometry pass keeps UAVs this far apart (0: off)
+    min_separation: float = 100.0          # m: with standoff_geometry, no step closes in below this (0: off)
 
 
 @dataclass
@@ -188,7 +188,13 @@ class ObservationPlanner:
         UAVs at the same point (five UAVs: two together and three spread). A candidate is accepted
         only if its closest approach to a neighbour's predicted path over the horizon is at least
         ``min_separation`` or no closer than the current sequence's: a constraint, as the paper
-        handles its limits, not a weighted penalty."""
+        handles its limits, not a weighted penalty.
+
+        A UAV without neighbours has no arrangement to improve (the cost is constant, the gradient
+        rounding noise): the sequence is returned as it is."""
+        if len(problem.neighbour_positions) == 0:
+            total, _ = self.evaluate_geometry(state, np.asarray(sequence, dtype=float)[None], problem, False)
+            return SolveResult(np.array(sequence, dtype=float), float(total[0]), 0, 0)
         if self.compiled:
             limits = self.limits
             out = compiled.geometry_kernel(
