@@ -771,6 +771,8 @@ def report_geolife(r):
                      f"{', '.join(_fmt(d, 1) for d in row['mean_distance_error_m'])} | "
                      f"{_fmt(row['mean_phase_error_deg'], 1)} | {row['crlb_mean_m2']:.1f} |")
     ratio, ratio_geometry = r["crlb_ratio_lvfg_over_mpc"], r["crlb_ratio_lvfg_over_mpc_geometry"]
+    faithful_phase = r["methods"]["mpc"]["mean_phase_error_deg"] or 0.0
+    lvfg_phase = r["methods"]["lvfg"]["mean_phase_error_deg"] or 0.0
     motion = r["target_motion_share"]
     lines += ["", f"CRLB ratio LVFG / MPC (the paper's method): above 1 for {100 * ratio['share_above_1']:.0f}% of the "
                   f"time, median {ratio['median']:.3f}; LVFG / {GEOMETRY.upper()} (beyond the paper): above 1 for "
@@ -783,9 +785,12 @@ def report_geolife(r):
                  "Ours agrees on the distance keeping but not on the ratio. ")
               + "With sigma_rho 10 m and sigma_beta 1 deg each radar's FIM at r_d is nearly round (eigenvalues "
               f"differ by {100 * r['fim_anisotropy_at_standoff']:.0f}% of their mean), so det of the team FIM hardly "
-              "depends on the phases: the faithful MPC lets the two UAVs drift together (see its phase error), which "
-              "costs about as much information as LVFG loses by straying from r_d. Holding the optimal geometry "
-              f"({GEOMETRY}) gives {100 * ratio_geometry['share_above_1']:.0f}% above 1. Nothing was tuned to this run.",
+              "depends on the phases"
+              + (f": the faithful MPC lets the two UAVs drift together (phase error {faithful_phase:.0f} deg against "
+                 f"LVFG's {lvfg_phase:.0f}), which costs about as much information as LVFG loses by straying from r_d. "
+                 if faithful_phase > lvfg_phase else ". ")
+              + f"Holding the optimal geometry ({GEOMETRY}) gives {100 * ratio_geometry['share_above_1']:.0f}% above 1. "
+              "Nothing was tuned to this run.",
               "Figures made from GeoLife data: do not redistribute them (licence).", "",
               "![Fig. 15](fig15_geolife_track.png)", "", "![Fig. 16](fig16_geolife_trajectories.png)", "",
               "![Fig. 17](fig17_geolife_distance_crlb_ratio.png)", ""]
