@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from .core.motion_models import ConstantVelocity, Singer
+from .core.observability import fim_terms
 from .core.radar import RadarNoise
 from .sim.engine import simulate
 from .sim.metrics import bearings, compute_metrics, crlb_series
@@ -414,6 +415,10 @@ def geolife_scenario(plt_path, method="mpc", duration=None):
     return scenario
 
 
+def _ratio_summary(ratio):
+    return {"share_above_1": float(np.mean(ratio > 1.0)), "median": float(np.median(ratio))}
+
+
 def motion_labels(speeds, cruise_speed):
     """stopped (< 0.5 m/s), slow (< v_c / 2), fast."""
     return np.where(speeds < 0.5, "stopped", np.where(speeds < cruise_speed / 2.0, "slow", "fast"))
@@ -456,16 +461,15 @@ def experiment_geolife(out: Path, plt_path=None, quick=False):
                                      "mean_phase_error_deg": metrics[method]["mean_phase_error_deg"],
                                      "crlb_mean_m2": metrics[method]["crlb_mean_m2"],
                                      "rmse_mean_m": metrics[method]["rmse_mean_m"]}
-    result["crlb_ratio_lvfg_over_mpc"] = {"share_above_1": float(np.mean(ratio > 1.0)), "median": float(np.median(ratio))}
-    result["crlb_ratio_lvfg_over_mpc_geometry"] = {"share_above_1": float(np.mean(ratio_geometry > 1.0)),
-                                                   "median": float(np.median(ratio_geometry))}
+    result["crlb_ratio_lvfg_over_mpc"] = _ratio_summary(ratio)
+    result["crlb_ratio_lvfg_over_mpc_geometry"] = _ratio_summary(ratio_geometry)
     # Why the faithful ratio hovers at 1 (README): each radar's FIM at r_d has eigenvalues C_j +- |s_j|
     # (range and bearing information); with sigma_rho 10 m and sigma_beta 1 deg it is nearly round,
     # so det of the team FIM is almost flat in the phases: the faithful planner lets the UAVs bunch
     # (at worst a CRLB 1 / (1 - anisotropy^2) times the optimum) and range differences weigh as much.
     noise = probe.uavs[0].profile.noise
-    range_part, bearing_part = noise.range_information, noise.bearing_information / rd ** 2
-    result["fim_anisotropy_at_standoff"] = float(abs(range_part - bearing_part) / (range_part + bearing_part))
+    c, x, y = fim_terms(np.zeros(2), np.array([rd, 0.0]), noise.range_information, noise.bearing_information)
+    result["fim_anisotropy_at_standoff"] = float(np.hypot(x, y) / c)
     result["target_motion_share"] = {label: float(np.mean(labels == label)) for label in ("stopped", "slow", "fast")}
     result["target_speed_max_mps"] = float(speeds.max())
     plt = _plt()

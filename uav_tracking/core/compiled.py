@@ -41,6 +41,12 @@ def _rollout(state, sequence, ts, speed_gain, turn_gain):
     return xs, ys, headings, speeds
 
 
+def keeps_apart(candidate_closest, current_closest, min_separation):
+    """The separation rule of the standoff-geometry option: a step may not bring the closest
+    approach below ``min_separation``, nor lower it further once below (scalars or arrays)."""
+    return (candidate_closest >= min_separation) | (candidate_closest >= current_closest)
+
+
 def _closest(xs, ys, neighbours):
     """Smallest distance over the horizon to a neighbour's predicted position (inf without any)."""
     closest = math.inf
@@ -141,7 +147,7 @@ def _solve(state, warm, targets, others_c, others_x, others_y, a, b, rd2, ts, sp
                                                       a, b, rd2, ts, speed_gain, turn_gain, False, gradient,
                                                       neighbours)
         iterations += 1
-        if candidate_cost < cost and (candidate_closest >= min_separation or candidate_closest >= closest):
+        if candidate_cost < cost and _keeps_apart(candidate_closest, closest, min_separation):
             sequence[:, :] = candidate
             cost, closest = _evaluate(state, sequence, targets, others_c, others_x, others_y, a, b, rd2, ts,
                                       speed_gain, turn_gain, True, gradient, neighbours)
@@ -211,7 +217,7 @@ def _geometry_solve(state, start, targets, others_re, others_im, weight, ts, spe
             state, candidate, targets, others_re, others_im, weight, ts, speed_gain, turn_gain, False,
             gradient, neighbours)
         iterations += 1
-        if candidate_cost < cost and (candidate_closest >= min_separation or candidate_closest >= closest):
+        if candidate_cost < cost and _keeps_apart(candidate_closest, closest, min_separation):
             sequence[:, :] = candidate
             cost, closest = _geometry_evaluate(state, sequence, targets, others_re, others_im, weight, ts,
                                                speed_gain, turn_gain, True, gradient, neighbours)
@@ -221,7 +227,10 @@ def _geometry_solve(state, start, targets, others_re, others_im, weight, ts, spe
     return sequence, cost, iterations, accepted
 
 
+_keeps_apart = keeps_apart     # the kernels' copy (compiled below); planner.py uses the Python one
+
 if AVAILABLE:
+    _keeps_apart = njit(cache=True, fastmath=False)(keeps_apart)
     _rollout = njit(cache=True, fastmath=False)(_rollout)
     _evaluate = njit(cache=True, fastmath=False)(_evaluate)
     _closest = njit(cache=True, fastmath=False)(_closest)

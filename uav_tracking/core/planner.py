@@ -243,7 +243,7 @@ class ObservationPlanner:
             total, candidate_gradient = self.evaluate_geometry(state, candidate[None], problem)
             candidate_closest = self._closest_approach(state, candidate, problem)
             iterations += 1
-            if total[0] < cost and (candidate_closest >= settings.min_separation or candidate_closest >= closest):
+            if total[0] < cost and compiled.keeps_apart(candidate_closest, closest, settings.min_separation):
                 sequence, cost, gradient = candidate, float(total[0]), candidate_gradient[0]
                 closest = candidate_closest
                 accepted += 1
@@ -327,7 +327,7 @@ class ObservationPlanner:
             candidates = sequence[None] - lengths[:, None, None] * direction[None]
             costs, gradients = self.evaluate(state, candidates, problem)
             spacing = self._closest_approaches(state, candidates, neighbours)
-            better = np.flatnonzero((costs < cost) & ((spacing >= min_separation) | (spacing >= closest)))
+            better = np.flatnonzero((costs < cost) & compiled.keeps_apart(spacing, closest, min_separation))
             if better.size == 0:
                 iterations += count
                 step_length = lengths[-1] * 0.5
@@ -373,10 +373,7 @@ class PlanningProblem:
                                               standoff_radius))
                 others_z += weight * e2
                 others_weight += abs(weight)
-        paths = None
-        if standoff_radius is not None:
-            paths = np.zeros((len(neighbour_positions), steps, 2))
-            for index, positions in enumerate(neighbour_positions):
-                paths[index] = positions
+        paths = (None if standoff_radius is None
+                 else np.asarray(neighbour_positions, dtype=float).reshape(len(neighbour_positions), steps, 2))
         return cls(np.asarray(target_positions, float), others[0], others[1], others[2], others_z,
                    others_weight, paths)
