@@ -8,10 +8,84 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
 from .sim.scenario import ConfigError, load_scenario
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1 (a count of runs or workers)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def usable_workers(workers: int, runs: int | None = None) -> int:
+    """``workers`` capped at the CPU count and the run count; says so on stderr when it caps."""
+    cpus = os.cpu_count() or 1
+    limit = cpus if runs is None else min(cpus, runs)
+    if workers > limit:
+        runs_text = "" if runs is None else f" and {runs} run{'s' if runs != 1 else ''}"
+        print(f"uav-tracking: --workers {workers}: using {limit} ({cpus} CPUs{runs_text})", file=sys.stderr)
+        return limit
+    return workers
+
+
+def _writable_parent(path: Path) -> Path | None:
+    """The nearest existing ancestor of ``path``, or None if an ancestor is not a directory."""
+    for parent in path.absolute().parents:
+        if parent.exists():
+            return parent if parent.is_dir() else None
+    return None
+
+
+def check_output(path, option: str, kind: str = "file", must_not_exist: bool = False) -> None:
+    """Refuse an output path before any work starts (ConfigError naming the option and the path).
+
+    ``kind`` is ``file`` (it must not be a directory) or ``dir`` (it must not be a file); its
+    nearest existing ancestor must be a writable directory.
+    """
+    if path is None:
+        return
+    path = Path(path)
+    where = f"{option} {path}"
+    if must_not_exist and path.exists():
+        raise ConfigError(f"{where}: exists already (outputs are never overwritten; choose another)")
+    if kind == "file" and path.is_dir():
+        raise ConfigError(f"{where}: is a directory (expected a file name)")
+    if kind == "dir" and path.exists() and not path.is_dir():
+        raise ConfigError(f"{where}: is a file (expected a folder)")
+    parent = path if path.exists() else _writable_parent(path)
+    if parent is None:
+        raise ConfigError(f"{where}: a parent of it is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"{where}: {parent} is not writable")
+
+
+# command -> [(argument attribute, option name, kind)] of the outputs checked before any work
+OUTPUTS = {
+    "simulate": [("json", "--json", "file"), ("trace", "--trace", "file"), ("plots", "--plots", "dir")],
+    "system": [("json", "--json", "file"), ("trace", "--trace", "file"), ("plots", "--plots", "dir")],
+    "analyze": [("json", "--json", "file"), ("trace", "--trace", "file"), ("plots", "--plots", "dir")],
+    "bench": [("json", "--json", "file")],
+    "montecarlo": [("json", "--json", "file")],
+    "experiment": [("out", "--out", "dir")],
+    "report": [("out", "--out", "dir")],
+}
+
+
+def check_outputs(args) -> None:
+    """Every output path of the command, checked before it starts (item: fail before the work)."""
+    for attribute, option, kind in OUTPUTS.get(args.command, []):
+        check_output(getattr(args, attribute, None), option, kind)
+    if args.command == "system":
+        check_output(getattr(args, "bag", None), "--bag", "dir", must_not_exist=True)
 
 
 def _progress_bar(total: int, description: str):
@@ -175,7 +249,11 @@ def cmd_experiment(args) -> int:
     from .experiments import run_experiment
 
     out = Path(args.out or f"out/experiments/{args.name}")
-    run_experiment(args.name, out, args.runs, args.workers, args.quick, args.plt, args.ros)
+    if args.runs is not None and args.name != "table2":
+        print(f"uav-tracking: --runs: {args.name} has a fixed design; only table2 takes --runs", file=sys.stderr)
+    runs = args.runs or (4 if args.quick else 100)
+    workers = usable_workers(args.workers, runs if args.name == "table2" else None)
+    run_experiment(args.name, out, args.runs, workers, args.quick, args.plt, args.ros)
     print(f"{args.name}: results in {out}/{args.name.replace('-', '_')}.json, figures in {out}/")
     return 0
 
@@ -184,7 +262,7 @@ def cmd_montecarlo(args) -> int:
     from .experiments import _bar, montecarlo
 
     scenario = load_scenario(args.config).with_overrides(args.method)
-    summary, _ = montecarlo(scenario, args.runs, args.workers, _bar(args.runs, f"montecarlo {scenario.name}"))
+    summary, _ = montecarlo(scenario, args.runs, usable_workers(args.workers, args.runs), _bar(args.runs, f"montecarlo {scenario.name}"))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(_json_ready(summary), indent=2) + "\n")
@@ -195,7 +273,7 @@ def cmd_montecarlo(args) -> int:
 def cmd_report(args) -> int:
     from .experiments import write_report
 
-    path = write_report(args.out, quick=args.quick, workers=args.workers, plt_path=args.plt)
+    path = write_report(args.out, quick=args.quick, workers=usable_workers(args.workers), plt_path=args.plt)
     print(f"report: {path}")
     return 0
 
@@ -208,8 +286,15 @@ def _add_outputs(parser, faults=False) -> None:
         parser.add_argument("--faults", help="a YAML file with a 'faults:' mapping merged into the scenario")
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line on stderr (no usage block), exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="uav-tracking", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="uav-tracking", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
 
     sim = commands.add_parser("simulate", help="run a mission in-process (no ROS)")
@@ -255,8 +340,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     experiment = commands.add_parser("experiment", help="one of the paper's experiments")
     experiment.add_argument("name", choices=sorted(EXPERIMENTS))
-    experiment.add_argument("--runs", type=int, help="Monte Carlo runs (table2; default 100, 4 with --quick)")
-    experiment.add_argument("--workers", type=int, default=2, help="worker processes (table2)")
+    experiment.add_argument("--runs", type=positive_int, help="Monte Carlo runs (table2; default 100, 4 with --quick)")
+    experiment.add_argument("--workers", type=positive_int, default=2,
+                            help="worker processes (table2; at most the CPU count and the run count)")
     experiment.add_argument("--quick", action="store_true", help="few runs, short missions")
     experiment.add_argument("--out", help="output folder (default out/experiments/NAME)")
     experiment.add_argument("--plt", help="GeoLife .plt file (geolife; default ../shared/data/geolife/...)")
@@ -266,15 +352,17 @@ def build_parser() -> argparse.ArgumentParser:
     montecarlo = commands.add_parser("montecarlo", help="Monte Carlo runs of a scenario over seeds 1..N")
     montecarlo.add_argument("--config", required=True)
     montecarlo.add_argument("--method", choices=("mpc", "lvfg"))
-    montecarlo.add_argument("--runs", type=int, default=100)
-    montecarlo.add_argument("--workers", type=int, default=2)
+    montecarlo.add_argument("--runs", type=positive_int, default=100, help="runs (seeds 1..N)")
+    montecarlo.add_argument("--workers", type=positive_int, default=2,
+                            help="worker processes (at most the CPU count and the run count)")
     montecarlo.add_argument("--json")
     montecarlo.set_defaults(handler=cmd_montecarlo)
 
     report = commands.add_parser("report", help="run every experiment and write OUT/REPORT.md")
     report.add_argument("--out", required=True)
     report.add_argument("--quick", action="store_true", help="few runs, short missions (under 10 minutes)")
-    report.add_argument("--workers", type=int, default=2)
+    report.add_argument("--workers", type=positive_int, default=2,
+                        help="worker processes (at most the CPU count)")
     report.add_argument("--plt", help="GeoLife .plt file")
     report.set_defaults(handler=cmd_report)
     return parser
@@ -286,6 +374,7 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        check_outputs(args)
         return args.handler(args)
     except (ConfigError, BagError) as error:
         print(f"uav-tracking: error: {error}", file=sys.stderr)
