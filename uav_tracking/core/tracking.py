@@ -1,0 +1,384 @@
+"""Tracking with a radar as it is: gating, association, track management, late scans.
+
+The paper's radar always detects, never lies and reports exactly at t_k; a real one misses,
+reports clutter and gross outliers, and delivers late. :class:`Tracker` wraps the local EKF of
+:mod:`.estimation` (whose update it reproduces exactly on a lone, validated detection) with:
+
+- a chi-square validation gate on each detection: ``nu^T S^-1 nu <= chi2_2(P_G)``
+  (:func:`gate_threshold`), with the bearing innovation wrapped to (-pi, pi];
+- data association among the gated detections: the probabilistic data association filter
+  (:func:`pda_update`, Bar-Shalom and Li) with detection probability P_D and clutter density
+  lambda, or the nearest detection by Mahalanobis distance;
+- M-of-N initiation: every detection outside the confirmed track's gate (or every detection
+  while there is none) starts a tentative track; a tentative track that collects ``confirm_hits``
+  gated detections within ``confirm_window`` scans is confirmed, one that cannot is deleted. So
+  neither a lone outlier nor a lone false detection can start the track;
+- loss: after ``max_misses`` consecutive scans without a gated detection, or when the position
+  standard deviation exceeds ``max_position_std``, the track is declared lost and initiation
+  starts again;
+- out-of-sequence scans: scans are processed in stamp order; one older than the newest processed
+  but within ``oos_window`` seconds is handled by restoring the tracker as it was before that
+  stamp and re-filtering the buffered scans in order (so the result equals filtering in order);
+  older ones are dropped and counted.
+
+Everything here is deterministic: ties go to the lowest detection index.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+
+import numpy as np
+
+from .estimation import TargetEkf, TargetEstimate, kalman_update
+from .radar import measure, measurement_jacobian
+
+ASSOCIATIONS = ("pda", "nearest")
+
+
+def gate_threshold(probability: float, dof: int = 2) -> float:
+    """gamma with P(chi2_dof <= gamma) = probability; +inf for probability 1 (no gate).
+
+    For two degrees of freedom the chi-square quantile has the closed form -2 ln(1 - P).
+    """
+    if probability >= 1.0:
+        return math.inf
+    if dof == 2:
+        return -2.0 * math.log1p(-probability)
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(probability, dof))
+
+
+def wrapped_innovations(detections: np.ndarray, predicted: np.ndarray) -> np.ndarray:
+    """z_i - h(x) for each detection (rows), the bearing wrapped to (-pi, pi]."""
+    innovations = np.asarray(detections, dtype=float) - predicted
+    innovations[:, 1] = np.arctan2(np.sin(innovations[:, 1]), np.cos(innovations[:, 1]))
+    return innovations
+
+
+def mahalanobis_squared(innovations: np.ndarray, innovation_covariance: np.ndarray) -> np.ndarray:
+    """nu_i^T S^-1 nu_i for each row nu_i."""
+    solved = np.linalg.solve(innovation_covariance, innovations.T)
+    return np.einsum("ij,ji->i", innovations, solved)
+
+
+def pda_weights(distances_squared: np.ndarray, innovation_covariance: np.ndarray,
+                detection_probability: float, gate_probability: float,
+                clutter_density: float) -> tuple[float, np.ndarray]:
+    """(beta_0, beta_i) of the PDA filter for the gated detections.
+
+    beta_i is proportional to P_D N(nu_i; 0, S) and beta_0 (no detection is the target's) to
+    lambda (1 - P_D P_G), lambda being the clutter density in measurement space (per m and rad);
+    they sum to one. Bar-Shalom, Daum and Huang, "The probabilistic data association filter",
+    IEEE Control Systems 2009, eqs. (35)-(37) (the parametric form).
+    """
+    normaliser = 2.0 * math.pi * math.sqrt(np.linalg.det(innovation_covariance))
+    likelihoods = detection_probability * np.exp(-0.5 * distances_squared) / normaliser
+    missed = clutter_density * (1.0 - detection_probability * gate_probability)
+    total = missed + float(np.sum(likelihoods))
+    if total <= 0.0:                       # no clutter and P_D P_G = 1 with nothing gated
+        return 1.0, np.zeros_like(likelihoods)
+    return missed / total, likelihoods / total
+
+
+def pda_update(mean, covariance, innovations, jacobian, noise_covariance, beta_0, betas):
+    """PDA state update: x+ = x + K sum beta_i nu_i and
+    P+ = beta_0 P + (1 - beta_0) P_c + K (sum beta_i nu_i nu_i^T - nu nu^T) K^T,
+    P_c the Joseph-form updated covariance of :func:`~.estimation.kalman_update`."""
+    combined = betas @ innovations
+    updated_mean, updated_cov = kalman_update(mean, covariance, combined, jacobian, noise_covariance)
+    s = jacobian @ covariance @ jacobian.T + noise_covariance
+    gain = np.linalg.solve(s, jacobian @ covariance).T
+    spread = (innovations.T * betas) @ innovations - np.outer(combined, combined)
+    cov = beta_0 * covariance + (1.0 - beta_0) * updated_cov + gain @ spread @ gain.T
+    return updated_mean, 0.5 * (cov + cov.T)
+
+
+@dataclass(frozen=True)
+class TrackerSettings:
+    """Gate, association and track management (the scenario's ``estimator.*`` keys)."""
+
+    gate_probability: float = 0.999
+    association: str = "nearest"          # "pda" or "nearest"
+    detection_probability: float = 1.0    # P_D of this UAV's radar (for PDA)
+    clutter_density: float = 0.0          # false detections per m of range and rad of bearing
+    confirm_hits: int = 2                 # M of M-of-N initiation
+    confirm_window: int = 3               # N of M-of-N initiation (scans)
+    max_misses: int = 10                  # consecutive scans without a gated detection: lost
+    max_position_std: float = math.inf    # m: a larger position sigma means lost
+    oos_window: float = 2.0               # s: how late a scan may be and still be re-filtered
+    max_tentative: int = 8                # tentative tracks kept at once (the oldest first)
+
+
+@dataclass(frozen=True)
+class Scan:
+    """One radar scan: zero or more [range, bearing] detections (bearing in the world frame, ENU),
+    sensed at ``stamp`` from ``uav_position``."""
+
+    stamp: float
+    detections: np.ndarray                # (m, 2)
+    uav_position: np.ndarray              # (2,)
+
+
+@dataclass
+class TrackerCounts:
+    gated: int = 0                 # detections the validation gate rejected
+    updates: int = 0               # scans that updated the confirmed track
+    misses: int = 0                # scans with no gated detection for the confirmed track
+    track_losses: int = 0
+    confirmations: int = 0
+    late_refiltered: int = 0       # out-of-sequence scans handled by re-filtering
+    late_dropped: int = 0          # scans older than the re-filtering window
+    reacquisition_times: list = field(default_factory=list)    # s from a loss to the next confirmation
+
+
+@dataclass
+class _Tentative:
+    ekf: TargetEkf
+    hits: int
+    scans: int
+
+
+class Tracker:
+    """One UAV's target track from its own radar scans (see the module docstring)."""
+
+    def __init__(self, ekf_factory, settings: TrackerSettings = TrackerSettings()):
+        if settings.association not in ASSOCIATIONS:
+            raise ValueError(f"association must be one of {ASSOCIATIONS}, not {settings.association!r}")
+        self.ekf_factory = ekf_factory       # () -> a fresh TargetEkf
+        self.settings = settings
+        self.gamma = gate_threshold(settings.gate_probability)
+        self.track: TargetEkf | None = None  # the confirmed track
+        self.consecutive_misses = 0
+        self.tentative: list[_Tentative] = []
+        self.counts = TrackerCounts()
+        self.newest_stamp = -math.inf
+        self.lost_at: float | None = None
+        self.last_used: tuple = ()           # detection indices that carried weight in the last update
+        self._buffer: list = []              # [(scan, snapshot before it)] within the window
+
+    # -- the estimate -------------------------------------------------------------------------
+    @property
+    def estimate(self) -> TargetEstimate | None:
+        return None if self.track is None else self.track.estimate
+
+    def estimate_at(self, stamp: float) -> TargetEstimate | None:
+        """The confirmed track predicted to ``stamp`` (not stored), or None."""
+        if self.track is None:
+            return None
+        estimate = self.track.estimate
+        dt = stamp - estimate.stamp
+        if dt <= 0.0:
+            return estimate.copy()
+        model = self.track.model
+        transition = model.transition(dt)
+        cov = transition @ estimate.covariance @ transition.T + model.process_noise(dt)
+        return TargetEstimate(stamp, transition @ estimate.mean, 0.5 * (cov + cov.T))
+
+    # -- scans --------------------------------------------------------------------------------
+    def process(self, scan: Scan) -> None:
+        """Take one scan, in or out of sequence."""
+        if scan.stamp >= self.newest_stamp:
+            self._remember(scan)
+            self._apply(scan)
+            self.newest_stamp = scan.stamp
+            return
+        if self.newest_stamp - scan.stamp > self.settings.oos_window or not self._buffer \
+                or scan.stamp < self._buffer[0][0].stamp:
+            self.counts.late_dropped += 1
+            return
+        self.counts.late_refiltered += 1
+        # Restore the tracker as it was before the first buffered scan later than this one.
+        position = next(i for i, (held, _) in enumerate(self._buffer) if held.stamp > scan.stamp)
+        later = [held for held, _ in self._buffer[position:]]
+        self._restore(self._buffer[position][1])
+        del self._buffer[position:]
+        for held in [scan, *later]:
+            self._remember(held)
+            self._apply(held)
+
+    def _remember(self, scan: Scan) -> None:
+        if self.settings.oos_window <= 0.0:
+            return
+        self._buffer.append((scan, self._snapshot()))
+        horizon = scan.stamp - self.settings.oos_window
+        while self._buffer and self._buffer[0][0].stamp < horizon:
+            self._buffer.pop(0)
+
+    def _snapshot(self):
+        def ekf_state(ekf):
+            return None if ekf.estimate is None else ekf.estimate.copy()
+
+        counts = TrackerCounts(**{**self.counts.__dict__,
+                                  "reacquisition_times": list(self.counts.reacquisition_times)})
+        return (ekf_state(self.track) if self.track is not None else None, self.track is not None,
+                self.consecutive_misses, [(ekf_state(t.ekf), t.hits, t.scans) for t in self.tentative],
+                counts, self.lost_at)
+
+    def _restore(self, snapshot) -> None:
+        track_estimate, has_track, misses, tentative, counts, lost_at = snapshot
+        late = (self.counts.late_refiltered, self.counts.late_dropped)
+        self.track = None
+        if has_track:
+            self.track = self.ekf_factory()
+            self.track.estimate = track_estimate.copy()
+        self.consecutive_misses = misses
+        self.tentative = []
+        for estimate, hits, scans in tentative:
+            ekf = self.ekf_factory()
+            ekf.estimate = estimate.copy()
+            self.tentative.append(_Tentative(ekf, hits, scans))
+        self.counts = TrackerCounts(**{**counts.__dict__,
+                                       "reacquisition_times": list(counts.reacquisition_times)})
+        self.counts.late_refiltered, self.counts.late_dropped = late
+        self.lost_at = lost_at
+
+    def _apply(self, scan: Scan) -> None:
+        detections = np.asarray(scan.detections, dtype=float).reshape(-1, 2)
+        position = np.asarray(scan.uav_position, dtype=float)
+        unused = list(range(len(detections)))
+        self.last_used = ()
+        if self.track is not None:
+            unused = self._update_confirmed(scan.stamp, detections, position)
+        if self.track is None:
+            self._manage_tentative(scan.stamp, detections, unused, position)
+
+    def _gate(self, ekf: TargetEkf, stamp, detections, indices, position):
+        """(gated indices, their innovations, d^2, H, S) for ``ekf`` predicted to ``stamp``."""
+        ekf.predict(stamp)
+        model, estimate = ekf.model, ekf.estimate
+        index = list(model.position_index)
+        target = estimate.mean[index]
+        jacobian = np.zeros((2, model.dim))
+        jacobian[:, index] = measurement_jacobian(target, position)
+        s = jacobian @ estimate.covariance @ jacobian.T + ekf.noise.covariance
+        if not indices:
+            return [], np.empty((0, 2)), np.empty(0), jacobian, s
+        innovations = wrapped_innovations(detections[indices], measure(target, position))
+        distances = mahalanobis_squared(innovations, s)
+        keep = [k for k, d in enumerate(distances) if d <= self.gamma]
+        return ([indices[k] for k in keep], innovations[keep], distances[keep], jacobian, s)
+
+    def _update_confirmed(self, stamp, detections, position) -> list[int]:
+        track, settings = self.track, self.settings
+        everything = list(range(len(detections)))
+        gated, innovations, distances, jacobian, s = self._gate(track, stamp, detections, everything,
+                                                                position)
+        self.counts.gated += len(detections) - len(gated)
+        estimate = track.estimate
+        if gated:
+            if settings.association == "nearest" or len(gated) == 1 and settings.clutter_density == 0.0:
+                best = int(np.argmin(distances))
+                # The EKF's own update on that detection: bit-identical to the ideal-radar filter.
+                track.update(detections[gated[best]], position)
+                self.last_used = (gated[best],)
+            else:
+                beta_0, betas = pda_weights(distances, s, settings.detection_probability,
+                                            settings.gate_probability, settings.clutter_density)
+                mean, cov = pda_update(estimate.mean, estimate.covariance, innovations, jacobian,
+                                       track.noise.covariance, beta_0, betas)
+                track.estimate = TargetEstimate(estimate.stamp, mean, cov)
+                self.last_used = tuple(gated[k] for k in np.argsort(-betas, kind="stable") if betas[k] > 0)
+            self.consecutive_misses = 0
+            self.counts.updates += 1
+        else:
+            self.consecutive_misses += 1
+            self.counts.misses += 1
+        position_cov = track.estimate.covariance[np.ix_(list(track.model.position_index),
+                                                        list(track.model.position_index))]
+        position_std = math.sqrt(max(0.0, float(np.max(np.linalg.eigvalsh(position_cov)))))
+        if self.consecutive_misses >= settings.max_misses or not position_std <= settings.max_position_std:
+            self.track = None
+            self.consecutive_misses = 0
+            self.counts.track_losses += 1
+            self.lost_at = stamp
+        # Detections outside the gate may start tentative tracks (only if the track is lost).
+        return [i for i in everything if i not in gated]
+
+    def _manage_tentative(self, stamp, detections, unused, position) -> None:
+        settings = self.settings
+        survivors = []
+        for tentative in self.tentative:
+            gated, _, distances, _, _ = self._gate(tentative.ekf, stamp, detections, unused, position)
+            tentative.scans += 1
+            if gated:
+                best = gated[int(np.argmin(distances))]
+                tentative.ekf.update(detections[best], position)
+                tentative.hits += 1
+                unused = [i for i in unused if i != best]
+            if tentative.hits >= settings.confirm_hits and self.track is None:
+                self._confirm(tentative, stamp)
+                continue
+            if tentative.scans < settings.confirm_window:
+                survivors.append(tentative)
+        if self.track is not None:
+            self.tentative = []
+            return
+        for i in unused:
+            ekf = self.ekf_factory()
+            ekf.initialise(stamp, detections[i], position)
+            survivors.append(_Tentative(ekf, 1, 1))
+        if settings.confirm_hits <= 1 and self.track is None:
+            first = next((t for t in survivors if t.hits >= 1), None)
+            if first is not None:
+                self._confirm(first, stamp)
+                survivors = []
+        self.tentative = survivors[-settings.max_tentative:] if self.track is None else []
+
+    def _confirm(self, tentative: _Tentative, stamp) -> None:
+        self.track = tentative.ekf
+        self.consecutive_misses = 0
+        self.counts.confirmations += 1
+        if self.lost_at is not None:
+            self.counts.reacquisition_times.append(stamp - self.lost_at)
+            self.lost_at = None
+
+
+def covariance_intersection(means, covariances, criterion: str = "determinant"):
+    """Covariance intersection of n estimates: P^-1 = sum w_i P_i^-1, x = P sum w_i P_i^-1 x_i,
+    with weights w on the simplex minimising det(P) or trace(P) (Julier and Uhlmann 1997).
+
+    Consistent whatever the (unknown) correlation between the estimates. Returns (x, P, w).
+    For two estimates the weight is found by a bounded scalar search; for more, by Nelder-Mead
+    on a softmax parametrisation started from equal weights (deterministic).
+    """
+    from scipy.optimize import minimize, minimize_scalar
+
+    means = [np.asarray(m, dtype=float) for m in means]
+    informations = [np.linalg.inv(np.asarray(c, dtype=float)) for c in covariances]
+    n = len(means)
+
+    def combine(weights):
+        information = sum(w * inverse for w, inverse in zip(weights, informations))
+        return information
+
+    def cost(weights):
+        information = combine(weights)
+        if criterion == "trace":
+            return float(np.trace(np.linalg.inv(information)))
+        sign, logdet = np.linalg.slogdet(information)
+        return -logdet if sign > 0 else math.inf
+
+    if n == 1:
+        weights = np.ones(1)
+    elif n == 2:
+        found = minimize_scalar(lambda w: cost((w, 1.0 - w)), bounds=(0.0, 1.0), method="bounded",
+                                options={"xatol": 1e-9})
+        w = float(found.x)
+        # The optimum may sit on the boundary: compare with the two single estimates.
+        candidates = [(cost((w, 1.0 - w)), w), (cost((1.0, 0.0)), 1.0), (cost((0.0, 1.0)), 0.0)]
+        weights = np.array([min(candidates)[1], 1.0 - min(candidates)[1]])
+    else:
+        def softmax(z):
+            e = np.exp(z - np.max(z))
+            return e / np.sum(e)
+
+        found = minimize(lambda z: cost(softmax(np.concatenate([[0.0], z]))), np.zeros(n - 1),
+                         method="Nelder-Mead", options={"xatol": 1e-8, "fatol": 1e-12, "maxiter": 2000})
+        weights = softmax(np.concatenate([[0.0], found.x]))
+    information = combine(weights)
+    covariance = np.linalg.inv(information)
+    covariance = 0.5 * (covariance + covariance.T)
+    vector = sum(w * inverse @ m for w, inverse, m in zip(weights, informations, means))
+    return covariance @ vector, covariance, weights
