@@ -30,7 +30,7 @@ def test_bad_measurements_are_rejected_counted_and_the_agent_goes_on(scenario, b
     first = agent.estimate(0.0, [2000.0, 0.2], state).copy()
     predicted = agent.estimate(0.5, bad, state)
     assert agent.rejected.measurements == 1
-    np.testing.assert_allclose(predicted.mean, agent.ekf.model.transition(0.5) @ first.mean)
+    np.testing.assert_allclose(predicted.mean, agent.settings.estimator.model.transition(0.5) @ first.mean)
     decision = agent.decide(0.5, state, [])
     assert np.all(np.isfinite(decision.sequence))
     assert agent.profile.limits.within(decision.sequence)
@@ -72,6 +72,27 @@ def test_fusion_uses_neighbour_estimates_at_the_same_stamp(scenario):
     ancient = TargetEstimate(-10.0, own.mean, own.covariance)
     assert fresh.decide(0.0, state, [NeighbourReport(2, state, ancient)]).fused is None
     assert fresh.rejected.by_reason["stale_estimate"] == 1
+
+
+def test_a_lone_first_detection_is_not_planned_on_until_confirmed(scenario):
+    """M-of-N: one UAV's first detection alone is tentative (it plans nothing on it); its second
+    confirms the track; a neighbour's agreeing first detection corroborates it at once."""
+    agent = make_agent(scenario)
+    state = scenario.uavs[0].initial_state
+    first = agent.estimate(0.0, [2000.0, 0.2], state)
+    assert first.tentative and agent.decide(0.0, state, []).mode == "idle"
+    assert not agent.estimate(0.5, [2000.0, 0.2], state).tentative
+    assert agent.decide(0.5, state, []).mode == "mpc"
+    team = make_agent(scenario)
+    own = team.estimate(0.0, [2000.0, 0.2], state)
+    neighbour = own.copy()
+    neighbour.mean = neighbour.mean + 30.0
+    assert team.decide(0.0, state, [NeighbourReport(2, scenario.uavs[1].initial_state, neighbour)]).mode == "mpc"
+    far = own.copy()
+    far.mean = far.mean + 5000.0
+    lone = make_agent(scenario)
+    lone.estimate(0.0, [2000.0, 0.2], state)
+    assert lone.decide(0.0, state, [NeighbourReport(2, scenario.uavs[1].initial_state, far)]).mode == "idle"
 
 
 def test_without_any_estimate_the_uav_cruises(scenario):
@@ -116,8 +137,11 @@ def test_team_direction_earliest_claim_wins_ties_to_the_lowest_id(scenario):
 
 
 def test_inconsistent_direction_falls_back_to_lvfg(scenario):
-    # UAV 2 within r_d + r_turn circling counter-clockwise while the team holds clockwise.
-    agent = make_agent(scenario, index=1)
+    # UAV 2 within r_d + r_turn circling counter-clockwise while the team holds clockwise
+    # (one detection confirms its track here: the test is about direction, not initiation).
+    from dataclasses import replace
+
+    agent = make_agent(scenario, index=1, estimator=replace(scenario.agent.estimator, confirm_hits=1))
     state = np.array([2000.0 + 520.0, 400.0, math.pi / 4, 20.0, 0.0])   # north-east-bound east of it: CCW
     agent.estimate(0.0, [520.0, math.pi], state)
     decision = agent.decide(0.0, state, [NeighbourReport(1, scenario.uavs[0].initial_state,

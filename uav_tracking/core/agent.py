@@ -3,9 +3,11 @@
 The in-process simulator and the ROS node both drive a :class:`UavAgent` the same way, so the
 two runners produce the same numbers. Per step k (the paper's data dependencies):
 
-1. ``estimate(t_k, z_ik, x_ik)``: the local EKF, on this UAV's own measurement only;
+1. ``observe(t_k, scans, x_ik)`` (or ``estimate(t_k, z_ik, x_ik)`` for one detection at t_k):
+   the local track, on this UAV's own radar scans only (gated, associated, M-of-N initiated,
+   late scans re-filtered: :mod:`.tracking`), predicted to t_k;
 2. ``decide(t_k, x_ik, reports)``: fuse the local estimates at t_k of this UAV and its neighbours
-   (eqs. 5-6), extrapolate the neighbours from their states at t_k and the control sequences they
+   (eqs. 5-6, or covariance intersection), extrapolate the neighbours from their states at t_k and the control sequences they
    published at t_{k-1}, and plan (Algorithm 1, or LVFG). The returned sequence starts with the
    command applied over [t_k, t_{k+1}).
 
@@ -22,14 +24,16 @@ import numpy as np
 
 from . import lvfg
 from .estimation import TargetEkf, TargetEstimate, fuse, is_valid_estimate
+from .tracking import Scan, Tracker, TrackerSettings, corroborated, covariance_intersection
 from .kinematics import STATE_SIZE, UavLimits, rollout
 from .lvfg import LvfgSettings
 from .motion_models import LinearMotionModel
 from .planner import (ObservationPlanner, PlannerSettings, PlanningProblem, initial_sequence,
                       shift_sequence)
-from .radar import RadarNoise
+from .radar import RadarModel, RadarNoise
 
 DIRECTIONS = {"auto": 0, "ccw": 1, "cw": -1}
+FUSIONS = ("information", "covariance_intersection")
 NUMERICAL_FAILURES = (ArithmeticError, ValueError, np.linalg.LinAlgError)
 
 
@@ -40,6 +44,7 @@ class UavProfile:
     uav_id: int
     limits: UavLimits
     noise: RadarNoise
+    radar: RadarModel | None = None     # misses, clutter, timing (None: the ideal radar of eq. 4)
 
 
 @dataclass(frozen=True)
@@ -48,6 +53,23 @@ class EstimatorSettings:
     initial_velocity_std: float = 10.0
     initial_acceleration_std: float = 1.0
     initial_covariance_diagonal: tuple[float, ...] | None = None
+    gate_probability: float = 0.999      # chi-square validation gate P_G
+    association: str = "auto"            # pda | nearest | auto (pda when the radar has clutter)
+    confirm_hits: int = 2                # M-of-N initiation: M detections ...
+    confirm_window: int = 3              # ... within N scans
+    max_misses: int = 10                 # consecutive scans without a gated detection: track lost
+    oos_window: float = 2.0              # s: late scans within it are re-filtered, older dropped
+    fusion: str = "information"          # information (eqs. 5-6) | covariance_intersection
+
+    def tracker_settings(self, radar: RadarModel | None) -> TrackerSettings:
+        clutter = 0.0 if radar is None else radar.clutter_density
+        association = self.association
+        if association == "auto":
+            association = "pda" if clutter > 0.0 else "nearest"
+        return TrackerSettings(self.gate_probability, association,
+                               1.0 if radar is None else radar.detection_probability, clutter,
+                               self.confirm_hits, self.confirm_window, self.max_misses,
+                               oos_window=self.oos_window)
 
 
 @dataclass(frozen=True)
@@ -117,9 +139,16 @@ class UavAgent:
         self.team_ids = sorted(self.team)
         estimator = settings.estimator
         diagonal = estimator.initial_covariance_diagonal
-        self.ekf = TargetEkf(estimator.model, profile.noise, estimator.initial_velocity_std,
+        if estimator.fusion not in FUSIONS:
+            raise ValueError(f"estimator.fusion must be one of {FUSIONS}, not {estimator.fusion!r}")
+
+        def new_ekf():
+            return TargetEkf(estimator.model, profile.noise, estimator.initial_velocity_std,
                              estimator.initial_acceleration_std,
                              None if diagonal is None else np.diag(diagonal))
+
+        self.tracker = Tracker(new_ekf, estimator.tracker_settings(profile.radar))
+        self._positions: list = []      # (stamp, own position) of recent steps, to place late scans
         self.planner = ObservationPlanner(profile.limits, profile.noise, settings.planner,
                                           settings.time_step, settings.standoff_radius)
         self.rejected = RejectionCounts()
@@ -143,31 +172,87 @@ class UavAgent:
 
     # -- step 1: local estimation --------------------------------------------------------------
     def estimate(self, stamp: float, measurement, own_state) -> TargetEstimate | None:
-        """Local EKF step on this UAV's own measurement ``[range, bearing]`` (or None)."""
+        """Local track step on this UAV's own measurement ``[range, bearing]`` sensed at ``stamp``
+        (or None): :meth:`observe` with one scan of one detection."""
+        if measurement is not None and not (_is_numeric(measurement) and np.shape(measurement) == (2,)):
+            self.rejected.count("measurements", "malformed_measurement")
+            measurement = None
+        return self.observe(stamp, [] if measurement is None else [(stamp, measurement)], own_state)
+
+    def observe(self, stamp: float, scans, own_state) -> TargetEstimate | None:
+        """Local track at t_k = ``stamp`` from the scans delivered since the last step.
+
+        ``scans``: [(sensing stamp, detections)] with detections one ``[range, bearing]`` (world
+        frame) or an (m, 2) array, m >= 0. Each scan is placed at this UAV's position at its
+        sensing stamp (interpolated between the steps it falls between) and handed to the tracker
+        in stamp order. Malformed detections are dropped and counted; so are scans stamped after
+        t_k or before the positions this agent remembers.
+        """
         if not math.isfinite(stamp) or stamp < self._last_stamp:
             self.rejected.count("measurements", "stale_stamp")
             return self.local_estimate
         self._last_stamp = stamp
         own_state = np.asarray(own_state, dtype=float)
-        if measurement is not None:
-            measurement = np.asarray(measurement, dtype=float) if _is_numeric(measurement) else None
-            if (measurement is None or measurement.shape != (2,) or not np.all(np.isfinite(measurement))
-                    or measurement[0] <= 0.0):
-                self.rejected.count("measurements", "malformed_measurement")
-                measurement = None
+        self._remember_position(stamp, own_state)
+        usable = []
+        for scan_stamp, detections in scans:
+            detections = self._valid_detections(detections)
+            position = self._position_at(scan_stamp) if isinstance(scan_stamp, (int, float)) else None
+            if position is None:
+                self.rejected.count("measurements", "scan_out_of_window")
+                continue
+            usable.append((float(scan_stamp), detections, position))
         try:
             with np.errstate(all="ignore"):
-                estimate = self.ekf.step(stamp, measurement, own_state[:2])
+                for scan_stamp, detections, position in sorted(usable, key=lambda item: item[0]):
+                    self.tracker.process(Scan(scan_stamp, detections, position))
+                estimate = self.tracker.estimate_at(stamp, tentative=True)
         except NUMERICAL_FAILURES:
             estimate = None
         if estimate is not None and not (np.all(np.isfinite(estimate.mean))
                                          and np.all(np.isfinite(estimate.covariance))):
             estimate = None
-        if estimate is None and self.ekf.estimate is not None:
-            self.rejected.count("measurements", "numerical_failure")    # restart from the next measurement
-            self.ekf.estimate = None
+        if estimate is None and self.tracker.track is not None:
+            self.rejected.count("measurements", "numerical_failure")    # restart from the next scans
+            self.tracker.track = None
         self.local_estimate = estimate
         return self.local_estimate
+
+    def _valid_detections(self, detections) -> np.ndarray:
+        """The (m, 2) finite detections with a positive range; the others dropped and counted."""
+        array = np.asarray(detections, dtype=float) if _is_numeric(detections) else None
+        if array is not None and array.shape == (2,):
+            array = array[None, :]
+        if array is None or array.ndim != 2 or array.shape[1:] != (2,):
+            self.rejected.count("measurements", "malformed_measurement")
+            return np.empty((0, 2))
+        good = np.all(np.isfinite(array), axis=1) & (array[:, 0] > 0.0) if len(array) else np.zeros(0, bool)
+        for _ in range(int(len(array) - np.count_nonzero(good))):
+            self.rejected.count("measurements", "malformed_measurement")
+        return array[good]
+
+    def _remember_position(self, stamp: float, own_state: np.ndarray) -> None:
+        self._positions.append((stamp, own_state[:2].copy()))
+        horizon = stamp - self.tracker.settings.oos_window - self.settings.time_step
+        while len(self._positions) > 2 and self._positions[1][0] <= horizon:
+            self._positions.pop(0)
+
+    def _position_at(self, stamp: float):
+        """This UAV's position at ``stamp``: exact at a step, linear between two steps."""
+        if not math.isfinite(stamp):
+            return None
+        for (t0, p0), (t1, p1) in zip(self._positions, self._positions[1:]):
+            if t0 < stamp < t1:
+                return p0 + (stamp - t0) / (t1 - t0) * (p1 - p0)
+        for t, p in reversed(self._positions):
+            if t == stamp:
+                return p
+        return None
+
+    @property
+    def track_counts(self):
+        """The tracker's counts: gated, track_losses, reacquisition_times, late scans."""
+        return self.tracker.counts
 
     # -- step 2: fusion and planning -----------------------------------------------------------
     def valid_reports(self, stamp: float, reports) -> list[NeighbourReport]:
@@ -232,7 +317,8 @@ class UavAgent:
         model = self.settings.estimator.model
         transition = model.transition(age)
         covariance = transition @ estimate.covariance @ transition.T + model.process_noise(age)
-        return TargetEstimate(stamp, transition @ estimate.mean, 0.5 * (covariance + covariance.T)), None
+        return TargetEstimate(stamp, transition @ estimate.mean, 0.5 * (covariance + covariance.T),
+                              estimate.tentative), None
 
     def decide(self, stamp: float, own_state, reports=()) -> Decision:
         """Fuse, then plan this UAV's control sequence for step k."""
@@ -243,12 +329,15 @@ class UavAgent:
         own = None if self.local_estimate is None else self._estimate_at(stamp, self.local_estimate)[0]
         if own is not None:
             estimates.insert(0, own)
+        if any(e.tentative for e in estimates):
+            estimates = corroborated(estimates, self.settings.estimator.gate_probability,
+                                     self.settings.estimator.model.position_index)
         if not self._fixed_direction and self.settings.planner.consistent_direction:
             self._adopt_team_direction(reports)
         started = time.perf_counter()
         try:
             with np.errstate(all="ignore"):
-                fused = fuse(estimates) if estimates else None
+                fused = self._fuse(estimates) if estimates else None
                 if fused is not None and not np.all(np.isfinite(fused.mean)):
                     fused = None
                 if fused is None:
@@ -272,6 +361,14 @@ class UavAgent:
                         iterations, elapsed)
 
     # -- helpers ------------------------------------------------------------------------------
+    def _fuse(self, estimates: list[TargetEstimate]) -> TargetEstimate:
+        """Information fusion (eqs. 5-6) or covariance intersection (determinant criterion)."""
+        if self.settings.estimator.fusion == "information" or len(estimates) == 1:
+            return fuse(estimates)
+        mean, covariance, _ = covariance_intersection([e.mean for e in estimates],
+                                                      [e.covariance for e in estimates])
+        return TargetEstimate(estimates[0].stamp, mean, covariance)
+
     def _target(self, fused: TargetEstimate):
         model = self.settings.estimator.model
         return fused.mean[list(model.position_index)], fused.mean[list(model.velocity_index)]

@@ -12,17 +12,21 @@ from .radar import RadarNoise, measure, measurement_jacobian
 
 @dataclass
 class TargetEstimate:
-    """A Gaussian estimate of the target state at time ``stamp`` (s)."""
+    """A Gaussian estimate of the target state at time ``stamp`` (s).
+
+    ``tentative``: from a track not yet confirmed by M-of-N initiation (see :mod:`.tracking`).
+    """
 
     stamp: float
     mean: np.ndarray
     covariance: np.ndarray
+    tentative: bool = False
 
     def position(self, model: LinearMotionModel) -> np.ndarray:
         return self.mean[list(model.position_index)]
 
     def copy(self) -> "TargetEstimate":
-        return TargetEstimate(self.stamp, self.mean.copy(), self.covariance.copy())
+        return TargetEstimate(self.stamp, self.mean.copy(), self.covariance.copy(), self.tentative)
 
 
 def is_valid_estimate(estimate: TargetEstimate, dim: int) -> bool:

@@ -62,3 +62,89 @@ def noisy_measurement(target_position, uav_position, noise: RadarNoise,
 def measurement_stream(seed: int, uav_id: int) -> np.random.Generator:
     """The radar noise stream of one UAV, seeded from (scenario seed, UAV id)."""
     return np.random.default_rng([int(seed), int(uav_id)])
+
+
+CLUTTER_STREAM = 9_000_011      # keeps detection, outlier and clutter draws apart from the noise stream
+
+
+@dataclass(frozen=True)
+class RadarModel:
+    """A radar as it is: misses, clutter, gross outliers, a range limit, latency, its own clock.
+
+    - ``detection_probability`` P_D: the target is detected in a scan with this probability;
+    - ``clutter_rate``: false detections per scan (Poisson), uniform over ``clutter_window`` =
+      (half-width in m of range, half-width in rad of bearing) around the true target's range
+      and bearing (range clipped at 0; a bearing half-width of pi is the whole circle), so the
+      clutter density in measurement space is rate / (2 w_rho * 2 w_beta) per m and rad;
+    - ``outlier_probability``, ``outlier_scale``: a detection of the target whose error is
+      ``outlier_scale`` times sigma (the same Gaussian draw, scaled);
+    - ``max_range``: no detection of anything beyond it;
+    - ``latency`` (s): a scan is delivered this long after its sensing time (and stamped at it);
+    - ``period``, ``phase`` (s): scans at phase + n * period (None: the planning step Ts).
+
+    The target detection's noise is always drawn from the UAV's noise stream (two normals per
+    scan, as the ideal radar does), so an ideal RadarModel gives today's measurements exactly;
+    the detection, outlier and clutter draws come from a separate stream (:func:`clutter_stream`).
+    """
+
+    noise: RadarNoise = RadarNoise()
+    detection_probability: float = 1.0
+    clutter_rate: float = 0.0
+    clutter_window: tuple[float, float] = (1500.0, math.pi)
+    outlier_probability: float = 0.0
+    outlier_scale: float = 30.0
+    max_range: float = math.inf
+    latency: float = 0.0
+    period: float | None = None
+    phase: float = 0.0
+
+    @property
+    def clutter_density(self) -> float:
+        """lambda: false detections per m of range and per rad of bearing."""
+        if self.clutter_rate <= 0.0:
+            return 0.0
+        return self.clutter_rate / (4.0 * self.clutter_window[0] * self.clutter_window[1])
+
+    @property
+    def ideal(self) -> bool:
+        return (self.detection_probability >= 1.0 and self.clutter_rate == 0.0
+                and self.outlier_probability == 0.0 and math.isinf(self.max_range))
+
+
+def clutter_stream(seed: int, uav_id: int) -> np.random.Generator:
+    """The stream of one UAV's detection, outlier and clutter draws."""
+    return np.random.default_rng([int(seed), int(uav_id), CLUTTER_STREAM])
+
+
+def radar_scan(model: RadarModel, target_position, uav_position, noise_rng: np.random.Generator,
+               clutter_rng: np.random.Generator, noise_free: bool = False):
+    """One scan: (detections (m, 2) of [range, bearing], is_target (m,) booleans).
+
+    The target's detection (if any) comes first, then the clutter. Draw order per scan: two
+    normals from ``noise_rng`` (always); from ``clutter_rng``, only for the features in use: one
+    uniform for the detection, one for the outlier, a Poisson count and two uniforms per false
+    detection.
+    """
+    clean = measure(target_position, uav_position)
+    draw = noise_rng.standard_normal(2) if not noise_free else np.zeros(2)
+    detected = True
+    if model.detection_probability < 1.0:
+        detected = clutter_rng.random() < model.detection_probability
+    scale = 1.0
+    if model.outlier_probability > 0.0 and clutter_rng.random() < model.outlier_probability:
+        scale = model.outlier_scale
+    detections, is_target = [], []
+    if detected and clean[0] <= model.max_range:
+        bearing = clean[1] + scale * model.noise.sigma_bearing * draw[1]
+        detections.append((clean[0] + scale * model.noise.sigma_range * draw[0],
+                           math.atan2(math.sin(bearing), math.cos(bearing))))
+        is_target.append(True)
+    if model.clutter_rate > 0.0:
+        half_range, half_bearing = model.clutter_window
+        for _ in range(int(clutter_rng.poisson(model.clutter_rate))):
+            rho = clean[0] + clutter_rng.uniform(-half_range, half_range)
+            beta = clean[1] + clutter_rng.uniform(-half_bearing, half_bearing)
+            if 0.0 < rho <= model.max_range:
+                detections.append((rho, math.atan2(math.sin(beta), math.cos(beta))))
+                is_target.append(False)
+    return np.array(detections, dtype=float).reshape(-1, 2), np.array(is_target, dtype=bool)

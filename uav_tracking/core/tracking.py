@@ -163,18 +163,28 @@ class Tracker:
     def estimate(self) -> TargetEstimate | None:
         return None if self.track is None else self.track.estimate
 
-    def estimate_at(self, stamp: float) -> TargetEstimate | None:
-        """The confirmed track predicted to ``stamp`` (not stored), or None."""
-        if self.track is None:
+    def estimate_at(self, stamp: float, tentative: bool = False) -> TargetEstimate | None:
+        """The confirmed track predicted to ``stamp`` (not stored), or None.
+
+        With ``tentative``, and no confirmed track, the best tentative one (the most hits, then
+        the newest), marked ``tentative``: usable only where something else corroborates it.
+        """
+        ekf = self.track
+        if ekf is None and tentative and self.tentative:
+            ekf = max(reversed(self.tentative), key=lambda t: t.hits).ekf
+        if ekf is None:
             return None
-        estimate = self.track.estimate
+        estimate = ekf.estimate
         dt = stamp - estimate.stamp
         if dt <= 0.0:
-            return estimate.copy()
-        model = self.track.model
-        transition = model.transition(dt)
-        cov = transition @ estimate.covariance @ transition.T + model.process_noise(dt)
-        return TargetEstimate(stamp, transition @ estimate.mean, 0.5 * (cov + cov.T))
+            out = estimate.copy()
+        else:
+            model = ekf.model
+            transition = model.transition(dt)
+            cov = transition @ estimate.covariance @ transition.T + model.process_noise(dt)
+            out = TargetEstimate(stamp, transition @ estimate.mean, 0.5 * (cov + cov.T))
+        out.tentative = self.track is None
+        return out
 
     # -- scans --------------------------------------------------------------------------------
     def process(self, scan: Scan) -> None:
@@ -333,6 +343,29 @@ class Tracker:
         if self.lost_at is not None:
             self.counts.reacquisition_times.append(stamp - self.lost_at)
             self.lost_at = None
+
+
+def corroborated(estimates, gate_probability: float, position_index) -> list:
+    """The estimates fit to fuse: every confirmed one, and a tentative one only if its position
+    agrees with another estimate of the same stamp (d^T (P_a + P_b)^-1 d <= chi2_2(P_G), d the
+    position difference): one UAV's first detection is confirmed by a neighbour's, so a team that
+    sees the target at once fuses at once, while a lone outlier is fused by nobody."""
+    gamma = gate_threshold(gate_probability)
+    index = list(position_index)
+    out = []
+    for k, estimate in enumerate(estimates):
+        if not estimate.tentative:
+            out.append(estimate)
+            continue
+        for j, other in enumerate(estimates):
+            if j == k or other.stamp != estimate.stamp:
+                continue
+            difference = estimate.mean[index] - other.mean[index]
+            joint = (estimate.covariance[np.ix_(index, index)] + other.covariance[np.ix_(index, index)])
+            if float(difference @ np.linalg.solve(joint, difference)) <= gamma:
+                out.append(estimate)
+                break
+    return out
 
 
 def covariance_intersection(means, covariances, criterion: str = "determinant"):
