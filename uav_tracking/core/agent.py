@@ -31,6 +31,7 @@ from .motion_models import LinearMotionModel
 from .planner import (ObservationPlanner, PlannerSettings, PlanningProblem, initial_sequence,
                       shift_sequence)
 from .radar import RadarModel, RadarNoise
+from .safety import SafetySettings, SeparationLayer
 
 DIRECTIONS = {"auto": 0, "ccw": 1, "cw": -1}
 FUSIONS = ("information", "covariance_intersection")
@@ -81,6 +82,7 @@ class AgentSettings:
     neighbour_max_age: float = 2.0   # s: an older neighbour estimate is not fused
     planner: PlannerSettings = PlannerSettings()
     lvfg: LvfgSettings = LvfgSettings()
+    safety: SafetySettings = SafetySettings()
 
 
 @dataclass
@@ -108,6 +110,7 @@ class Decision:
     mode: str                         # "mpc", "direction" (section 4.4 fallback), "lvfg", "idle"
     iterations: int = 0
     solve_time_s: float = 0.0
+    safety_intervened: bool = False   # the separation layer replaced the method's sequence
 
     @property
     def command(self) -> np.ndarray:
@@ -152,6 +155,10 @@ class UavAgent:
         self.planner = ObservationPlanner(profile.limits, profile.noise, settings.planner,
                                           settings.time_step, settings.standoff_radius)
         self.rejected = RejectionCounts()
+        self.separation = SeparationLayer(profile.limits, settings.safety, settings.time_step,
+                                          settings.planner.horizon)
+        self._heard: dict[int, NeighbourReport] = {}    # newest valid state (and sequence) of each neighbour
+        self.safety_interventions = 0
         self.local_estimate: TargetEstimate | None = None
         self.last_sequence: np.ndarray | None = None
         fixed = DIRECTIONS.get(settings.planner.orbit_direction)
@@ -352,13 +359,24 @@ class UavAgent:
         if not np.all(np.isfinite(sequence)):        # e.g. an absurd own state: never publish it
             self.rejected.count("plans", "non_finite_plan")
             sequence, mode = initial_sequence(self.profile.limits, self.horizon), "fallback"
+        # The planner's own choice is its next warm start, whatever the separation layer makes
+        # of it: the layer filters what is flown, it does not steer the optimisation's path.
         self.last_sequence = sequence
+        intervened = False
+        if self.settings.safety.enabled:
+            try:
+                with np.errstate(all="ignore"):
+                    outcome = self.separation.choose(own_state, sequence, self._neighbour_paths(stamp, reports))
+                sequence, intervened = outcome.sequence, outcome.changed
+            except NUMERICAL_FAILURES:
+                self.rejected.count("plans", "separation_check_failed")
+            self.safety_interventions += int(intervened)
         with np.errstate(all="ignore"):
             path = rollout(own_state, sequence, self.profile.limits, self.settings.time_step)[:, :2]
         if not np.all(np.isfinite(path)):
             path = np.tile(np.nan_to_num(own_state[:2], nan=0.0, posinf=0.0, neginf=0.0), (self.horizon + 1, 1))
         return Decision(stamp, sequence, path, fused, self.team_direction, self.claim_time, mode,
-                        iterations, elapsed)
+                        iterations, elapsed, intervened)
 
     # -- helpers ------------------------------------------------------------------------------
     def _fuse(self, estimates: list[TargetEstimate]) -> TargetEstimate:
@@ -403,7 +421,34 @@ class UavAgent:
                                         settings.heading_gain, speed)
         return np.tile(command, (self.horizon, 1))
 
-    def _extrapolate(self, state_stamp, report, member) -> np.ndarray:
+    def _neighbour_paths(self, stamp, reports) -> list:
+        """[(path over the layer's look-ahead, fastest speed, age)] of the neighbours to avoid:
+        the newest valid state each one sent, up to ``safety.max_age`` old (a neighbour whose
+        messages stopped is still avoided, with a margin that grows with the age)."""
+        for report in reports:
+            if report.state is not None:
+                held = self._heard.get(report.uav_id)
+                if report.sequence is not None:
+                    sequence = report.sequence
+                    sequence_stamp = stamp_of(report.sequence_stamp, stamp - self.settings.time_step)
+                else:
+                    sequence = None if held is None else held.sequence
+                    sequence_stamp = None if held is None else held.sequence_stamp
+                self._heard[report.uav_id] = NeighbourReport(
+                    report.uav_id, report.state, sequence=sequence,
+                    state_stamp=stamp_of(report.state_stamp, stamp), sequence_stamp=sequence_stamp)
+        out = []
+        steps = self.separation.steps
+        for uav_id, held in sorted(self._heard.items()):
+            age = stamp - held.state_stamp
+            if not 0.0 <= age <= self.settings.safety.max_age:
+                continue
+            member = self.team[uav_id]
+            path = self._extrapolate(held.state_stamp, held, member, steps)
+            out.append((path, member.limits.cruise_speed + member.limits.max_speed_change, age))
+        return out
+
+    def _extrapolate(self, state_stamp, report, member, steps=None) -> np.ndarray:
         """Neighbour positions over the horizon from t_k, from its newest state and sequence.
 
         Without faults (state at t_k, sequence from t_{k-1}) this is the warm start's shift of
@@ -411,14 +456,14 @@ class UavAgent:
         """
         ts = self.settings.time_step
         lag = int(round((self._stamp - state_stamp) / ts))
-        steps = lag + self.horizon
+        steps = lag + (self.horizon if steps is None else steps)
         if report.sequence is None:
             commands = initial_sequence(member.limits, steps)
         else:
             sent = stamp_of(report.sequence_stamp, self._stamp - ts)
             first = int(round((state_stamp - sent) / ts))          # index of the command for the state's step
             index = np.clip(np.arange(first, first + steps), 0, self.horizon - 1)
-            commands = report.sequence[index]
+            commands = member.limits.clip(report.sequence[index])     # a real neighbour flies within its box
         return rollout(report.state, commands, member.limits, ts)[lag:, :2]
 
     def _mpc(self, own_state, fused, reports):

@@ -1,0 +1,158 @@
+"""The separation layer (core/safety.py) on constructed encounters: head-on, crossing at 90 deg,
+overtaking, three UAVs converging on one point, a neighbour whose messages stopped 2 s ago;
+closest approach between samples; commands always within eqs. 2-3."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from uav_tracking.core.kinematics import UavLimits, rollout, step
+from uav_tracking.core.safety import (SafetySettings, SeparationLayer, closest_approach,
+                                      rollout_positions)
+
+LIMITS = UavLimits()
+TS = 0.5
+HORIZON = 9
+BOUND = 100.0
+
+
+def heading_to(position, goal):
+    return math.atan2(goal[1] - position[1], goal[0] - position[0])
+
+
+def goal_seeking(state, goal, speed=LIMITS.cruise_speed):
+    """A 'planner' that flies toward a goal at ``speed``, turning at most w_max."""
+    error = math.atan2(math.sin(heading_to(state[:2], goal) - state[2]),
+                       math.cos(heading_to(state[:2], goal) - state[2]))
+    turn = float(np.clip(2.0 * error, -LIMITS.max_turn_rate, LIMITS.max_turn_rate))
+    return np.tile([speed, turn], (HORIZON, 1))
+
+
+def fly(starts, goals, seconds=60.0, settings=SafetySettings(), stale=None, speeds=None):
+    """Fly UAVs toward their goals with the layer; each sees the others' newest states and
+    published sequences (``stale``: {(seer, seen): age in s} of frozen information).
+    Returns (minimum distance, commands flown, interventions)."""
+    layer = SeparationLayer(LIMITS, settings, TS, HORIZON)
+    states = [np.array(s, dtype=float) for s in starts]
+    published = [np.tile([LIMITS.cruise_speed, 0.0], (HORIZON, 1)) for _ in states]
+    history = []
+    closest, commands, interventions = math.inf, [], 0
+    for k in range(int(seconds / TS)):
+        history.append(([s.copy() for s in states], [p.copy() for p in published]))
+        chosen = []
+        for i, state in enumerate(states):
+            neighbours = []
+            for j in range(len(states)):
+                if j == i:
+                    continue
+                age = 0.0 if stale is None else stale.get((i, j), 0.0)
+                lag = int(round(age / TS))
+                old_states, old_sequences = history[max(0, len(history) - 1 - lag)]
+                index = np.minimum(np.arange(lag + layer.steps), HORIZON - 1)
+                path = rollout(old_states[j], old_sequences[j][index], LIMITS, TS)[lag:, :2]
+                neighbours.append((path, LIMITS.cruise_speed + LIMITS.max_speed_change, age))
+            speed = LIMITS.cruise_speed if speeds is None else speeds[i]
+            outcome = layer.choose(state, goal_seeking(state, goals[i], speed), neighbours)
+            assert LIMITS.within(outcome.sequence)
+            interventions += outcome.changed
+            chosen.append(outcome.sequence)
+        for i in range(len(states)):
+            published[i] = chosen[i]
+            commands.append(chosen[i][0])
+            states[i] = step(states[i], chosen[i][0], LIMITS, TS)
+        for i in range(len(states)):
+            for j in range(i + 1, len(states)):
+                closest = min(closest, float(np.hypot(*(states[i][:2] - states[j][:2]))))
+    return closest, np.array(commands), interventions
+
+
+def test_without_the_layer_these_encounters_collide():
+    """The constructed encounters are real conflicts: the goal-seeking 'planner' alone collides."""
+    off = SafetySettings(enabled=True, min_separation=0.0, age_margin_rate=0.0)
+    closest, _, _ = fly([[-1000, 0, 0, 20, 0], [1000, 0, math.pi, 20, 0]], [[1000, 0], [-1000, 0]],
+                        settings=off)
+    assert closest < 5.0
+
+
+@pytest.mark.parametrize("name,starts,goals,speeds", [
+    ("head-on", [[-1000, 0, 0, 20, 0], [1000, 0, math.pi, 20, 0]], [[1500, 0], [-1500, 0]], None),
+    ("crossing 90 deg", [[-1000, 0, 0, 20, 0], [0, -1000, math.pi / 2, 20, 0]], [[1500, 0], [0, 1500]], None),
+    ("overtaking", [[-300, 0, 0, 25, 0], [0, 0, 0, 15, 0]], [[3000, 0], [3000, 0]], [25.0, 15.0]),
+    ("three converging", [[-800, 0, 0, 20, 0], [400, 693, -2 * math.pi / 3, 20, 0],
+                          [400, -693, 2 * math.pi / 3, 20, 0]], [[800, 0], [-400, -693], [-400, 693]], None),
+])
+def test_encounters_keep_the_separation(name, starts, goals, speeds):
+    closest, commands, interventions = fly(starts, goals, speeds=speeds)
+    assert closest >= 0.9 * BOUND, f"{name}: closest approach {closest:.1f} m"
+    assert interventions > 0
+    assert LIMITS.within(commands)
+
+
+def test_without_the_layer_the_overtaking_collides():
+    off = SafetySettings(enabled=True, min_separation=0.0, age_margin_rate=0.0)
+    closest, _, _ = fly([[-300, 0, 0, 25, 0], [0, 0, 0, 15, 0]], [[3000, 0], [3000, 0]],
+                        settings=off, speeds=[25.0, 15.0])
+    assert closest < 5.0
+
+
+def test_a_neighbour_whose_messages_stopped_two_seconds_ago_is_still_avoided():
+    starts = [[-1000, 0, 0, 20, 0], [1000, 0, math.pi, 20, 0]]
+    goals = [[1500, 0], [-1500, 0]]
+    closest, _, interventions = fly(starts, goals, stale={(0, 1): 2.0})
+    assert closest >= 0.9 * BOUND and interventions > 0
+
+
+def test_both_turn_right_in_a_head_on_encounter():
+    """The rule of the road: the first intervention of each UAV turns it clockwise (right)."""
+    layer = SeparationLayer(LIMITS, SafetySettings(), TS, HORIZON)
+    a = np.array([-120.0, 0.0, 0.0, 20.0, 0.0])
+    b = np.array([120.0, 0.0, math.pi, 20.0, 0.0])
+    straight = np.tile([20.0, 0.0], (HORIZON, 1))
+
+    def path(state):
+        return rollout(state, straight[np.minimum(np.arange(layer.steps), HORIZON - 1)], LIMITS, TS)[:, :2]
+
+    for own, other in ((a, b), (b, a)):
+        outcome = layer.choose(own, straight, [(path(other), 25.0, 0.0)])
+        assert outcome.changed and outcome.sequence[0, 1] < 0.0
+
+
+def test_far_apart_nothing_changes():
+    layer = SeparationLayer(LIMITS, SafetySettings(), TS, HORIZON)
+    planned = np.tile([22.0, 0.1], (HORIZON, 1))
+    far = np.tile([5000.0, 5000.0], (layer.steps + 1, 1))
+    outcome = layer.choose(np.array([0.0, 0, 0, 20, 0]), planned, [(far, 25.0, 0.0)])
+    assert not outcome.changed and outcome.sequence is planned
+
+
+def test_below_the_bound_the_layer_steers_apart():
+    """Already 60 m apart and converging: the chosen command increases the distance."""
+    layer = SeparationLayer(LIMITS, SafetySettings(), TS, HORIZON)
+    own = np.array([0.0, 0.0, 0.0, 20.0, 0.0])
+    other = np.array([0.0, 60.0, 0.0, 20.0, 0.0])
+    toward = np.tile([20.0, LIMITS.max_turn_rate], (HORIZON, 1))          # turning left, into it
+    other_path = rollout(other, np.tile([20.0, 0.0], (layer.steps, 1)), LIMITS, TS)[:, :2]
+    outcome = layer.choose(own, toward, [(other_path, 25.0, 0.0)])
+    assert outcome.changed
+    flown = rollout(own, outcome.sequence, LIMITS, TS)[:, :2]
+    distance = np.hypot(*(flown - other_path[:HORIZON + 1]).T)
+    assert distance[-1] > 60.0 and outcome.sequence[0, 1] < 0.0
+
+
+def test_closest_approach_between_samples():
+    """Two UAVs crossing at 40 m/s relative pass within 1 m between two 0.5 s samples."""
+    own = np.array([[[-10.0, 0.0], [10.0, 0.0]]])
+    other = np.array([[0.0, -10.0], [0.0, 10.0]])
+    assert closest_approach(own, other)[0] == pytest.approx(0.0, abs=1e-12)
+    sampled = min(np.hypot(*(own[0, k] - other[k])) for k in range(2))
+    assert sampled > 14.0
+
+
+def test_batched_rollout_equals_the_airframe_model():
+    rng = np.random.default_rng(2)
+    sequences = LIMITS.clip(np.column_stack([rng.uniform(10, 30, 12), rng.uniform(-1, 1, 12)]))[None]
+    state = np.array([10.0, -5.0, 0.3, 19.0, 0.05])
+    np.testing.assert_allclose(rollout_positions(state, sequences, LIMITS, TS)[0],
+                               rollout(state, sequences[0], LIMITS, TS)[:, :2], atol=1e-9)
