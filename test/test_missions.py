@@ -137,10 +137,14 @@ def test_standoff_geometry_option_keeps_its_minimum_separation_on_the_circle():
     base = load_scenario(CONFIG / "paper_5uav.yaml").with_overrides(duration=400.0)
     settled = int(200.0 / base.time_step)
 
-    def closest_after_settling(separation):
-        scenario = replace(base, agent=replace(base.agent, planner=replace(
-            base.agent.planner, objective="standoff_geometry", min_separation=separation)))
+    def closest_after_settling(separation, layer=False):
+        scenario = replace(base, agent=replace(
+            base.agent, planner=replace(base.agent.planner, objective="standoff_geometry",
+                                        min_separation=separation),
+            safety=replace(base.agent.safety, enabled=layer)))
         return min_separation(simulate(scenario), settled)
 
     assert closest_after_settling(0.0) < 50.0
     assert closest_after_settling(100.0) >= 100.0
+    # The separation layer alone (no rule in the planner) keeps them apart too.
+    assert closest_after_settling(0.0, layer=True) >= 90.0

@@ -42,4 +42,6 @@ def step_stamp_ns(step: int, time_step: float) -> int:
 
 
 def seconds(stamp_ns: int) -> float:
-    return stamp_ns * 1e-9
+    """Integer nanoseconds as the nearest float of seconds (exact division: 123 s is 123.0, not the
+    123.00000000000001 of ``ns * 1e-9``; Python's int / int is correctly rounded)."""
+    return int(stamp_ns) / 1_000_000_000

@@ -4,15 +4,27 @@ The recorder stores the serialized bytes of raw subscriptions as they are (rclpy
 rosbags' CDR), with the simulation time as log time. :func:`read_mission` turns a bag back into
 the :class:`~uav_tracking.sim.record.MissionRecord` that the metrics, trace and figures use, and
 the scenario the orchestrator published on ``/mission/scenario``.
+
+Reading a bag never shows a traceback: :func:`bag_metadata` checks the folder, its metadata.yaml
+and its MCAP files first, and :func:`read_bag` and :func:`deserialize` turn whatever rosbags, the
+mcap library or the CDR decoder raise into a :class:`BagError` naming the bag and what is wrong.
 """
 from __future__ import annotations
 
-from pathlib import Path
+from dataclasses import dataclass
+import io
+from pathlib import Path, PurePath
+import shutil
+import struct
+import tempfile
 
+from mcap.exceptions import McapError
 import numpy as np
 import yaml
-from rosbags.highlevel import AnyReader
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.rosbag2 import ReaderError, StoragePlugin, Writer, WriterError
+from rosbags.rosbag2.storage_mcap import decompress
+from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 
 from ..core.wire import seconds
@@ -23,11 +35,31 @@ from .errors import BagError
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+SUPPORTED_VERSIONS = range(1, 10)           # rosbag2 metadata versions rosbags reads
+# What rosbags, the mcap library and the CDR decoder raise on damaged input: each becomes a BagError.
+READ_ERRORS = (AnyReaderError, ReaderError, SerdeError, McapError, struct.error, UnicodeDecodeError,
+               yaml.YAMLError, KeyError, IndexError, TypeError, ValueError, AttributeError, EOFError,
+               OSError, AssertionError, OverflowError, MemoryError)
+MISSION_FLUSH_NS = 1_000_000_000             # close the MCAP chunk after this much log (mission) time
+
+
+def _one_line(error) -> str:
+    text = " ".join(str(error).split()) or type(error).__name__
+    return text if len(text) <= 300 else text[:297] + "..."
+
 
 class BagRecorder:
-    """A rosbag2 writer for a fixed set of topics."""
+    """A rosbag2 writer for a fixed set of topics.
 
-    def __init__(self, path, topic_types: dict):
+    Besides :meth:`flush` (the orchestrator calls it every ``flush_interval`` s of wall time), the
+    recorder closes its MCAP chunk and flushes it to disk by itself whenever the log time (the
+    mission time) has advanced by ``flush_every_ns`` since the chunk's first message: a lockstep
+    mission runs many times faster than real time, and a chunk spanning many seconds of mission
+    would all be lost to a crash of the recorder.
+    """
+
+    def __init__(self, path, topic_types: dict, flush_every_ns: int = MISSION_FLUSH_NS):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
@@ -35,9 +67,17 @@ class BagRecorder:
         self.connections = {name: self.writer.add_connection(name, kind, typestore=TYPESTORE)
                             for name, kind in topic_types.items()}
         self.count = 0
+        self.flush_every_ns = int(flush_every_ns)
+        self.chunk_start_ns = None           # log time of the first message of the pending chunk
 
     def write(self, topic: str, log_time_ns: int, data: bytes) -> None:
-        self.writer.write(self.connections[topic], int(log_time_ns), bytes(data))
+        log_time_ns = int(log_time_ns)
+        if self.chunk_start_ns is None:
+            self.chunk_start_ns = log_time_ns
+        elif abs(log_time_ns - self.chunk_start_ns) >= self.flush_every_ns:
+            self.flush()                     # the chunk holds [start, start + 1 s) of mission time
+            self.chunk_start_ns = log_time_ns
+        self.writer.write(self.connections[topic], log_time_ns, bytes(data))
         self.count += 1
 
     def flush(self) -> None:
@@ -52,6 +92,7 @@ class BagRecorder:
         if storage.chunk.bio.tell():
             storage.close_chunk()
         storage.bio.flush()
+        self.chunk_start_ns = None
 
     def close(self) -> None:
         if self.writer is not None:
@@ -59,134 +100,417 @@ class BagRecorder:
             self.writer = None
 
 
-def repair_bag(path) -> tuple[Path, int]:
-    """Rebuild a bag whose recorder died (no metadata.yaml, MCAP without its summary).
+# -- checking a bag before reading it ------------------------------------------------------------
+def _check_folder(path: Path) -> None:
+    if not path.exists():
+        raise BagError(f"{path}: no such bag folder")
+    if not path.is_dir():
+        raise BagError(f"{path}: not a bag folder (a rosbag2 bag is a folder holding metadata.yaml "
+                       f"and an MCAP file)")
 
-    Every complete record of the MCAP file is read in order (the mcap library's stream reader,
-    stopping at the first truncated record) and written into a new, complete bag; the damaged
-    folder is kept beside it as ``<bag>.damaged``. Returns (bag path, messages recovered).
-    """
-    from mcap.records import Channel, Message, Schema
-    from mcap.stream_reader import StreamReader
 
+def _repair_hint(path: Path) -> str:
+    return f"run `uav-tracking bag-repair {path}`"
+
+
+def bag_metadata(path) -> dict:
+    """The ``rosbag2_bagfile_information`` of a bag's metadata.yaml, checked; BagError otherwise."""
     path = Path(path)
-    files = sorted(path.glob("*.mcap"))
+    _check_folder(path)
+    file = path / "metadata.yaml"
+    if not file.exists():
+        hint = f"; if its recorder was killed, {_repair_hint(path)}" if any(path.glob("*.mcap")) else ""
+        raise BagError(f"{path}: not a rosbag2 bag (no metadata.yaml{hint})")
+    try:
+        raw = file.read_bytes()
+    except OSError as error:
+        raise BagError(f"{path}: metadata.yaml cannot be read: {error.strerror or error}") from None
+    rebuild = f"to rebuild it from the MCAP file, {_repair_hint(path)}"
+    if not raw.strip():
+        raise BagError(f"{path}: metadata.yaml is empty; {rebuild}")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise BagError(f"{path}: metadata.yaml is not UTF-8 text (byte {error.start}); {rebuild}") from None
+    try:
+        document = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(error, "problem", None) or "malformed"
+        raise BagError(f"{path}: metadata.yaml is not valid YAML{where} ({problem}); {rebuild}") from None
+    info = document.get("rosbag2_bagfile_information") if isinstance(document, dict) else None
+    if not isinstance(info, dict):
+        raise BagError(f"{path}: metadata.yaml has no rosbag2_bagfile_information mapping; {rebuild}")
+    version = info.get("version")
+    if isinstance(version, bool) or not isinstance(version, int) or version not in SUPPORTED_VERSIONS:
+        raise BagError(f"{path}: metadata.yaml: rosbag2 version {version!r} is not supported "
+                       f"(versions {SUPPORTED_VERSIONS.start} to {SUPPORTED_VERSIONS.stop - 1})")
+    files = info.get("relative_file_paths")
+    if not isinstance(files, list) or not files or not all(isinstance(f, str) and f for f in files):
+        raise BagError(f"{path}: metadata.yaml: relative_file_paths must list the bag's files; {rebuild}")
+    for name in files:
+        data_file = path / PurePath(name).name
+        if not data_file.is_file():
+            raise BagError(f"{path}: metadata.yaml names {name}, which is missing from the bag folder")
+        if data_file.suffix == ".mcap":
+            _check_mcap(path, data_file)
+    counts = info.get("topics_with_message_count")
+    if not isinstance(counts, list) or not all(
+            isinstance(c, dict) and isinstance(c.get("topic_metadata"), dict)
+            and isinstance(c["topic_metadata"].get("name"), str) and isinstance(c.get("message_count"), int)
+            for c in counts):
+        raise BagError(f"{path}: metadata.yaml: topics_with_message_count is malformed; {rebuild}")
+    return info
+
+
+def _check_mcap(path: Path, file: Path) -> None:
+    try:
+        size = file.stat().st_size
+        with open(file, "rb") as handle:
+            head = handle.read(len(MCAP_MAGIC))
+            handle.seek(max(0, size - len(MCAP_MAGIC)))
+            tail = handle.read()
+    except OSError as error:
+        raise BagError(f"{path}: {file.name} cannot be read: {error.strerror or error}") from None
+    if size == 0:
+        raise BagError(f"{path}: {file.name} is empty (0 bytes)")
+    if head != MCAP_MAGIC:
+        raise BagError(f"{path}: {file.name} is not an MCAP file (no MCAP magic at its start)")
+    if size < 2 * len(MCAP_MAGIC) + 37 or tail != MCAP_MAGIC:
+        raise BagError(f"{path}: {file.name} is truncated ({size} bytes, no MCAP footer: its recorder "
+                       f"was killed or the copy is incomplete); {_repair_hint(path)}")
+
+
+def _topic_counts(info: dict) -> dict:
+    return {c["topic_metadata"]["name"]: c["message_count"] for c in info["topics_with_message_count"]}
+
+
+def bag_topics(path) -> dict:
+    """{topic: message type} of a bag (checked)."""
+    path = Path(path)
+    bag_metadata(path)
+    try:
+        with AnyReader([path], default_typestore=TYPESTORE) as reader:
+            return {c.topic: c.msgtype for c in reader.connections}
+    except READ_ERRORS as error:
+        raise BagError(f"{path}: unreadable bag: {_one_line(error)}") from None
+
+
+def read_bag(path, wanted=None):
+    """Yield (topic, message type, log time ns, raw CDR bytes) of a bag's messages on ``wanted``
+    topics (all when None), in the bag's order. Every failure of the bag is a BagError naming it,
+    and so is a bag holding fewer messages on a topic than its metadata.yaml lists (truncated)."""
+    path = Path(path)
+    info = bag_metadata(path)
+    listed = _topic_counts(info)
+    seen: dict[str, int] = {}
+    try:
+        with AnyReader([path], default_typestore=TYPESTORE) as reader:
+            connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
+            if not connections:
+                return                           # an empty list would mean "every topic" to rosbags
+            for connection, timestamp, raw in reader.messages(connections=connections):
+                seen[connection.topic] = seen.get(connection.topic, 0) + 1
+                yield connection.topic, connection.msgtype, int(timestamp), bytes(raw)
+            topics_read = {c.topic for c in connections}
+    except BagError:
+        raise
+    except READ_ERRORS as error:
+        raise BagError(f"{path}: unreadable bag: {_one_line(error)}") from None
+    short = sorted(t for t in topics_read if seen.get(t, 0) < listed.get(t, 0))
+    if short:
+        t = short[0]
+        raise BagError(f"{path}: metadata.yaml lists {listed[t]} messages on {t} but the bag holds "
+                       f"{seen.get(t, 0)} (truncated?); {_repair_hint(path)}")
+
+
+def deserialize(path, topic: str, msgtype: str, log_ns: int, raw: bytes):
+    """A message of a bag, or a BagError naming the bag, the topic and the log time."""
+    try:
+        return TYPESTORE.deserialize_cdr(raw, msgtype)
+    except READ_ERRORS as error:
+        raise BagError(f"{path}: the message on {topic} at log time {seconds(log_ns):.3f} s is corrupt "
+                       f"({type(error).__name__}: {_one_line(error)})") from None
+
+
+def bag_problem(path):
+    """None if the bag is healthy (metadata.yaml readable, every message readable), else the reason."""
+    try:
+        for topic, msgtype, log_ns, raw in read_bag(path):
+            deserialize(path, topic, msgtype, log_ns, raw)
+    except BagError as error:
+        return str(error)
+    return None
+
+
+# -- bag-repair --------------------------------------------------------------------------------
+@dataclass
+class Repair:
+    path: Path
+    recovered: int = 0                # messages in the rebuilt bag
+    dropped: int = 0                  # complete records whose payload does not deserialize
+    damaged: Path | None = None       # where the original folder went (None: nothing repaired)
+
+
+def _salvage(data: bytes, schemas: dict, channels: dict, messages: list, inside=False) -> None:
+    """Every complete Schema, Channel and Message record of MCAP bytes, in order (chunks included,
+    and the complete records of a chunk the end of the file cuts); stops at the first incomplete one."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Channel, Message, Schema
+
+    position, end = 0, len(data)
+    while position + 9 <= end:
+        opcode = data[position]
+        (length,) = struct.unpack_from("<Q", data, position + 1)
+        body = position + 9
+        complete = body + length <= end
+        if opcode == 0x06 and not inside:                        # Chunk
+            header = 8 + 8 + 8 + 4
+            if body + header + 4 > end:
+                return
+            (name_length,) = struct.unpack_from("<I", data, body + header)
+            records = body + header + 4 + name_length + 8
+            if records > end:
+                return
+            compression = data[body + header + 4: body + header + 4 + name_length].decode("utf-8", "replace")
+            (records_length,) = struct.unpack_from("<Q", data, records - 8)
+            stop = min(records + records_length, end)
+            if not compression:
+                _salvage(data[records:stop], schemas, channels, messages, inside=True)
+            elif complete:
+                (size,) = struct.unpack_from("<Q", data, body + 16)
+                try:
+                    raw = decompress(data[records:stop], compression, size, 0)
+                except Exception:                                  # noqa: BLE001 - a damaged chunk
+                    return
+                _salvage(raw, schemas, channels, messages, inside=True)
+            if not complete:
+                return
+        elif not complete:
+            return
+        else:
+            stream = ReadDataStream(io.BytesIO(data[body: body + length]))
+            try:
+                if opcode == 0x03:
+                    schema = Schema.read(stream)
+                    schemas[schema.id] = schema.name
+                elif opcode == 0x04:
+                    channel = Channel.read(stream)
+                    channels[channel.id] = (channel.topic, channel.schema_id)
+                elif opcode == 0x05:
+                    message = Message.read(stream, length)
+                    messages.append((message.channel_id, message.log_time, bytes(message.data)))
+            except READ_ERRORS:
+                return                                            # a damaged record: stop here
+        position = body + length
+
+
+def _free_name(parent: Path, base: str) -> Path:
+    candidate = parent / base
+    number = 1
+    while candidate.exists() or candidate.is_symlink():
+        candidate = parent / f"{base}.{number}"
+        number += 1
+    return candidate
+
+
+def repair_bag(path) -> Repair:
+    """Rebuild a bag whose recorder died (no metadata.yaml, MCAP without its summary) or whose
+    metadata.yaml or MCAP file is damaged; a healthy bag is left untouched (``damaged`` None).
+
+    Every complete record of the MCAP file is read in order, including those of a chunk the end of
+    the file cuts, and written into a new, complete bag; a message whose payload does not
+    deserialize is dropped. The damaged folder is kept beside it as ``<bag>.damaged`` (or
+    ``<bag>.damaged.N``, the first free name: an earlier one is never overwritten).
+    """
+    path = Path(path)
+    _check_folder(path)
+    if bag_problem(path) is None:
+        return Repair(path, sum(_topic_counts(bag_metadata(path)).values()))
+    files = sorted(f for f in path.glob("*.mcap") if f.is_file())
     if not files:
         raise BagError(f"{path}: no MCAP file to repair")
-    schemas, channels, messages = {}, {}, []
-    with open(files[0], "rb") as handle:
+    schemas, channels, messages, empty = {}, {}, [], []
+    for file in files:
         try:
-            for record in StreamReader(handle, emit_chunks=False).records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = record.name
-                elif isinstance(record, Channel):
-                    channels[record.id] = (record.topic, schemas.get(record.schema_id))
-                elif isinstance(record, Message):
-                    messages.append((record.channel_id, record.log_time, bytes(record.data)))
-        except Exception:          # a truncated record at the end of a killed recorder's file
-            pass
-    if not channels:
-        raise BagError(f"{path}: no readable channel in {files[0].name}")
-    rebuilt = path.parent / f"{path.name}.repairing"
-    writer = Writer(rebuilt, version=9, storage_plugin=StoragePlugin.MCAP)
-    writer.open()
-    connections = {cid: writer.add_connection(topic, kind, typestore=TYPESTORE)
-                   for cid, (topic, kind) in channels.items() if kind}
-    count = 0
-    for cid, log_time, data in messages:
-        if cid in connections:
-            writer.write(connections[cid], log_time, data)
+            data = file.read_bytes()
+        except OSError as error:
+            raise BagError(f"{path}: {file.name} cannot be read: {error.strerror or error}") from None
+        if not data:
+            empty.append(file.name)
+            continue
+        if not data.startswith(MCAP_MAGIC):
+            raise BagError(f"{path}: {file.name} is not an MCAP file (no MCAP magic at its start): "
+                           f"nothing to recover")
+        _salvage(data[len(MCAP_MAGIC):], schemas, channels, messages)
+    kinds = {cid: (topic, schemas.get(schema_id)) for cid, (topic, schema_id) in channels.items()}
+    kinds = {cid: value for cid, value in kinds.items() if value[1]}
+    if not kinds and len(empty) == len(files):
+        raise BagError(f"{path}: {', '.join(empty)} {'is' if len(empty) == 1 else 'are'} empty (0 bytes): "
+                       f"nothing to recover")
+    if not kinds:
+        raise BagError(f"{path}: no readable channel in {', '.join(f.name for f in files)}: nothing to recover")
+    try:
+        workspace = Path(tempfile.mkdtemp(prefix=f"{path.name}.repairing.", dir=path.parent))
+    except OSError as error:
+        raise BagError(f"{path}: cannot write the repaired bag beside it: {error.strerror or error}") from None
+    rebuilt = workspace / path.name
+    count = dropped = 0
+    try:
+        writer = Writer(rebuilt, version=9, storage_plugin=StoragePlugin.MCAP)
+        writer.open()
+        connections = {}
+        for cid, (topic, kind) in sorted(kinds.items()):
+            if topic in {c.topic for c in connections.values()}:
+                continue
+            try:
+                connections[cid] = writer.add_connection(topic, kind, typestore=TYPESTORE)
+            except Exception:                                      # noqa: BLE001 - an unknown type
+                continue
+        for cid, log_time, data in messages:
+            connection = connections.get(cid)
+            if connection is None:
+                continue
+            try:
+                TYPESTORE.deserialize_cdr(data, connection.msgtype)
+            except READ_ERRORS:
+                dropped += 1
+                continue
+            writer.write(connection, log_time, data)
             count += 1
-    writer.close()
-    damaged = path.parent / f"{path.name}.damaged"
-    path.rename(damaged)
-    rebuilt.rename(path)
-    _fix_relative_path(path)
-    return path, count
+        writer.close()
+        damaged = _free_name(path.parent, f"{path.name}.damaged")
+        path.rename(damaged)
+        try:
+            rebuilt.rename(path)
+        except OSError:
+            damaged.rename(path)                                    # put the original back
+            raise
+    except (OSError, WriterError) as error:
+        raise BagError(f"{path}: cannot write the repaired bag: {_one_line(error)}") from None
+    finally:
+        shutil.rmtree(workspace, ignore_errors=True)
+    return Repair(path, count, dropped, damaged)
 
 
-def _fix_relative_path(path: Path) -> None:
-    """The rebuilt MCAP is named after the temporary folder: name it after the bag."""
-    metadata = path / "metadata.yaml"
-    text = metadata.read_text()
-    old = f"{path.name}.repairing.mcap"
-    if old in text:
-        (path / old).rename(path / f"{path.name}.mcap")
-        metadata.write_text(text.replace(old, f"{path.name}.mcap"))
+# -- reading a mission back --------------------------------------------------------------------
+UAV_TOPICS = ("state", "control_sequence", "estimate/fused", "diagnostics")
 
 
-def _messages(path):
-    with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
-        for connection, _, raw in reader.messages():
-            yield connection.topic, reader.deserialize(raw, connection.msgtype)
+def _uav_topic(topic: str):
+    """(uav id, name) of a /uav<N>/<name> topic this reader uses, else None."""
+    parts = topic.split("/", 2)
+    if len(parts) < 3 or not parts[1].startswith("uav") or not parts[1][3:].isdigit():
+        return None
+    return (int(parts[1][3:]), parts[2]) if parts[2] in UAV_TOPICS else None
+
+
+def _diagnostic_values(msg) -> tuple:
+    values = {kv.key: kv.value for kv in msg.status[0].values}
+    return (float(values["solve_time_s"]), int(values["iterations"]), str(values["mode"]),
+            int(values["rejected_measurements"]))
 
 
 def read_mission(path):
-    """(scenario, MissionRecord) from a bag recorded by the orchestrator."""
+    """(scenario, MissionRecord) from a bag recorded by the orchestrator.
+
+    A damaged bag, a corrupt or malformed message: BagError naming the bag (and the message). A
+    UAV topic without any message is recorded in ``record.missing`` (the metrics report it as
+    missing, never as zeros).
+    """
     path = Path(path)
-    if not (path / "metadata.yaml").exists():
-        raise BagError(f"{path}: not a rosbag2 bag (no metadata.yaml; see 'uav-tracking bag-repair')")
     scenario_text = None
     states, sequences, fused, truth, diagnostics = {}, {}, {}, {}, {}
-    for topic, msg in _messages(path):
-        if topic == topics.SCENARIO:
-            scenario_text = msg.data
+    for topic, msgtype, log_ns, raw in read_bag(path):
+        uav_topic = _uav_topic(topic)
+        if topic not in (topics.SCENARIO, topics.TARGET_TRUTH) and uav_topic is None:
             continue
-        if topic == topics.TARGET_TRUTH:
-            stamp, position, _ = convert.odometry_to_truth(msg)
-            truth[stamp] = position
-            continue
-        parts = topic.split("/", 2)
-        if len(parts) < 3 or not parts[1].startswith("uav"):
-            continue
-        uav_id, name = int(parts[1][3:]), parts[2]
-        if name == "state":
-            stamp, state = convert.odometry_to_state(msg)
-            states.setdefault(uav_id, {})[stamp] = state
-        elif name == "control_sequence":
-            stamp, sequence, *_ = convert.msg_to_sequence(msg)
-            sequences.setdefault(uav_id, {})[stamp] = sequence[0]
-        elif name == "estimate/fused":
-            fused.setdefault(uav_id, {})[convert.to_ns(msg.header.stamp)] = (msg.position[0], msg.position[len(msg.position) // 2])
-        elif name == "diagnostics":
-            values = {kv.key: kv.value for kv in msg.status[0].values}
-            diagnostics.setdefault(uav_id, {})[convert.to_ns(msg.header.stamp)] = values
+        msg = deserialize(path, topic, msgtype, log_ns, raw)
+        try:
+            if topic == topics.SCENARIO:
+                scenario_text = str(msg.data)
+            elif topic == topics.TARGET_TRUTH:
+                stamp, position, _ = convert.odometry_to_truth(msg)
+                truth[stamp] = position
+            else:
+                uav_id, name = uav_topic
+                if name == "state":
+                    stamp, state = convert.odometry_to_state(msg)
+                    states.setdefault(uav_id, {})[stamp] = state
+                elif name == "control_sequence":
+                    stamp, sequence, *_ = convert.msg_to_sequence(msg)
+                    sequences.setdefault(uav_id, {})[stamp] = sequence[0]
+                elif name == "estimate/fused":
+                    if msg.position is not None and len(msg.position):
+                        fused.setdefault(uav_id, {})[convert.to_ns(msg.header.stamp)] = (
+                            msg.position[0], msg.position[len(msg.position) // 2])
+                    else:
+                        fused.setdefault(uav_id, {})             # "no estimate yet": still recorded
+                elif name == "diagnostics":
+                    diagnostics.setdefault(uav_id, {})[convert.to_ns(msg.header.stamp)] = _diagnostic_values(msg)
+        except (convert.Malformed, ValueError, KeyError, IndexError, TypeError, AttributeError) as error:
+            raise BagError(f"{path}: the message on {topic} at log time {seconds(log_ns):.3f} s is malformed "
+                           f"({_one_line(error)})") from None
     if scenario_text is None:
         raise BagError(f"{path}: no {topics.SCENARIO} message: not recorded by the orchestrator")
     try:
-        scenario = scenario_from_parameters(parameters_section(yaml.safe_load(scenario_text), str(path)),
-                                            f"{path}:{topics.SCENARIO}")
+        document = yaml.safe_load(scenario_text)
+        scenario = scenario_from_parameters(parameters_section(document, str(path)), f"{path}:{topics.SCENARIO}")
     except ConfigError as error:
         raise BagError(str(error)) from None
+    except (yaml.YAMLError, ValueError, TypeError, KeyError, AttributeError) as error:
+        raise BagError(f"{path}: the {topics.SCENARIO} message is not a scenario ({_one_line(error)})") from None
     ids = [u.profile.uav_id for u in scenario.uavs]
+    missing = {}
+    for uav_id in ids:
+        names = [name for name, table in zip(UAV_TOPICS, (states, sequences, fused, diagnostics))
+                 if uav_id not in table]
+        if names:
+            missing[uav_id] = names
+
+    def flown(uav_id):
+        """The stamps with this UAV's state and command (of the topics the bag holds)."""
+        held = [set(table[uav_id]) for table in (states, sequences) if uav_id in table]
+        return set.intersection(*held) if held else set()
+
     # The mission's steps: stamps with the truth and at least one UAV's state and command
     # (a lost UAV's rows are NaN from its loss on, as in the simulator).
-    flown = set().union(*(set(states.get(i, {})) & set(sequences.get(i, {})) for i in ids))
-    stamps = sorted(set(truth) & flown)
+    stamps = sorted(set(truth) & set().union(*(flown(i) for i in ids)))
     if not stamps:
-        raise BagError(f"{path}: no complete step (the truth and some UAV's state and command)")
+        absent = [topics.TARGET_TRUTH] if not truth else []
+        absent += [topics.uav_topic(i, name) for i in ids for name in ("state", "control_sequence")
+                   if name in missing.get(i, [])]
+        raise BagError(f"{path}: no complete step (the truth and some UAV's state and command)"
+                       + (f"; no messages on {', '.join(absent)}" if absent else ""))
     n, k = len(ids), len(stamps)
     record = MissionRecord(
         scenario.method, scenario.seed, ids, np.array([seconds(s) for s in stamps]),
-        np.empty((k, n, 5)), np.empty((k, n, 2)), np.array([truth[s] for s in stamps]),
-        np.full((k, n, 2), np.nan), np.zeros((k, n)), np.zeros((k, n), dtype=int),
-        np.empty((k, n), dtype=object))
+        np.full((k, n, 5), np.nan), np.full((k, n, 2), np.nan), np.array([truth[s] for s in stamps]),
+        np.full((k, n, 2), np.nan), np.full((k, n), np.nan), np.zeros((k, n), dtype=int),
+        np.empty((k, n), dtype=object), missing=missing)
     for i, uav_id in enumerate(ids):
+        steps = flown(uav_id)
         for row, stamp in enumerate(stamps):
-            if stamp not in states.get(uav_id, {}) or stamp not in sequences.get(uav_id, {}):
-                record.states[row, i] = np.nan
-                record.commands[row, i] = np.nan
+            if stamp not in steps:
                 record.modes[row, i] = "lost"
                 continue
-            record.states[row, i] = states[uav_id][stamp]
-            record.commands[row, i] = sequences[uav_id][stamp]
+            if uav_id in states:
+                record.states[row, i] = states[uav_id][stamp]
+            if uav_id in sequences:
+                record.commands[row, i] = sequences[uav_id][stamp]
             if stamp in fused.get(uav_id, {}):
                 record.estimates[row, i] = fused[uav_id][stamp]
             values = diagnostics.get(uav_id, {}).get(stamp)
             if values is not None:
-                record.solve_times[row, i] = float(values["solve_time_s"])
-                record.iterations[row, i] = int(values["iterations"])
-                record.modes[row, i] = values["mode"]
+                record.solve_times[row, i], record.iterations[row, i], record.modes[row, i], _ = values
         last = diagnostics.get(uav_id, {})
-        record.rejected_measurements[uav_id] = int(last[max(last)]["rejected_measurements"]) if last else 0
+        if last:
+            record.rejected_measurements[uav_id] = last[max(last)][3]
     return scenario.with_overrides(duration=k * scenario.time_step), record
+
+
+def missing_topics(record) -> list[str]:
+    """The full names of the UAV topics a record read from a bag had no message on."""
+    return [topics.uav_topic(uav_id, name) for uav_id, names in sorted(getattr(record, "missing", {}).items())
+            for name in names]

@@ -11,27 +11,28 @@ Nodes started with ``use_sim_time`` run on that clock. Two uses (both tested):
 """
 from __future__ import annotations
 
-from pathlib import Path
+import math
 import time
 
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rosbags.highlevel import AnyReader
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from . import convert, qos, topics
-from .bag import TYPESTORE
+from .bag import deserialize, read_bag
 from .orchestrator import topic_qos
 
 
-def bag_messages(path, wanted=None):
-    """[(log time ns, topic, type, raw bytes)] of a bag, sorted by log time."""
+def bag_messages(path, wanted=None, check=False):
+    """[(log time ns, topic, type, raw bytes)] of a bag, sorted by log time (``wanted``: only these
+    topics; ``check``: deserialize every message, so a corrupt one is a BagError naming it, not
+    garbage on the wire). A damaged bag is a BagError naming it and what is wrong."""
     out = []
-    with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
-        connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
-        for connection, timestamp, raw in reader.messages(connections=connections):
-            out.append((timestamp, connection.topic, connection.msgtype, bytes(raw)))
+    for topic, msgtype, log_ns, raw in read_bag(path, wanted):
+        if check:
+            deserialize(path, topic, msgtype, log_ns, raw)
+        out.append((log_ns, topic, msgtype, raw))
     out.sort(key=lambda item: item[0])
     return out
 
@@ -39,12 +40,16 @@ def bag_messages(path, wanted=None):
 class ReplayNode(Node):
     """Publishes a bag's messages; ``finished`` once the last one is out."""
 
-    def __init__(self, bag, rate=1.0, topic_names=None, wait_for_subscribers=10.0, **kwargs):
+    def __init__(self, bag, rate=1.0, topic_names=None, wait_for_subscribers=10.0, messages=None, **kwargs):
         super().__init__("replay", **kwargs)
-        if rate <= 0:
-            raise ValueError("rate must be positive")
-        wanted = None if not topic_names else set(topic_names) - {topics.CLOCK}
-        self.messages = [m for m in bag_messages(bag, wanted) if m[1] != topics.CLOCK]
+        if not math.isfinite(rate) or rate <= 0:
+            raise ValueError(f"rate {rate!r}: must be finite and positive")
+        if not math.isfinite(wait_for_subscribers) or wait_for_subscribers < 0:
+            raise ValueError(f"wait {wait_for_subscribers!r}: must be finite and >= 0")
+        if messages is None:
+            wanted = None if not topic_names else set(topic_names) - {topics.CLOCK}
+            messages = bag_messages(bag, wanted)
+        self.messages = [m for m in messages if m[1] != topics.CLOCK]
         if not self.messages:
             raise ValueError(f"{bag}: no messages on the selected topics")
         self.rate = rate

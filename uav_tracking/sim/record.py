@@ -28,6 +28,7 @@ class MissionRecord:
     iterations: np.ndarray       # (K, N)
     modes: np.ndarray            # (K, N) strings
     rejected_measurements: dict = field(default_factory=dict)   # uav id -> count
+    missing: dict = field(default_factory=dict)   # uav id -> [topic names without any message] (bags)
 
     def write_trace(self, path) -> None:
         with open(path, "w", newline="") as handle:

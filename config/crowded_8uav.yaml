@@ -1,0 +1,56 @@
+# Eight UAVs starting 120 m apart in a tight 4 x 2 group, heading east, on the paper's target:
+# the separation layer's crowded case (issue 14). Otherwise the paper's scenario.
+# A ROS 2 parameters file: every node reads the '/**' section. SI units (m, s, rad).
+/**:
+  ros__parameters:
+    name: crowded_8uav
+    time_step: 0.5                 # Ts (s)
+    duration: 1000.0               # mission length (s)
+    seed: 1
+    method: mpc                    # mpc (the paper's method) or lvfg (baseline)
+    standoff_radius: 500.0         # r_d (m)
+    uav_ids: [1, 2, 3, 4, 5, 6, 7, 8]
+    target:
+      model: constant_velocity
+      initial_position: [2000.0, 400.0]
+      initial_velocity: [4.0, 3.0]
+    estimator:
+      model: constant_velocity
+      noise_density: 0.0           # white-acceleration PSD (m^2/s^3): 0, the truth moves at constant velocity
+      initial_velocity_std: 10.0   # m/s
+    planner:
+      horizon: 9                   # N_r
+      initial_step: 0.02           # Delta^0
+      termination_step: 0.001      # epsilon
+      max_iterations: 200
+      gradient_normalization: true
+      consistent_direction: true
+      orbit_direction: auto        # auto: set by the first UAV within r_d + r_turn
+    lvfg:
+      heading_gain: 0.5            # 1/s
+      phase_gain: 30.0             # m/s per rad of phase error
+      orbit_direction: ccw
+    uav:                           # defaults for every UAV
+      cruise_speed: 20.0           # v_c (m/s)
+      max_speed_change: 5.0        # Delta v_max (m/s)
+      max_turn_rate: 0.5235987755982988   # omega_max = 30 deg/s
+      speed_time_constant: 1.0     # tau_v (s)
+      turn_rate_time_constant: 0.5 # tau_w (s)
+      sigma_range: 60.0            # sigma_rho (m)
+      sigma_bearing: 0.017453292519943295 # sigma_beta = 1 deg
+    uav1:
+      initial_state: [-0.0, 0.0, 0.0, 20.0, 0.0]
+    uav2:
+      initial_state: [-120.0, 0.0, 0.0, 20.0, 0.0]
+    uav3:
+      initial_state: [-240.0, 0.0, 0.0, 20.0, 0.0]
+    uav4:
+      initial_state: [-360.0, 0.0, 0.0, 20.0, 0.0]
+    uav5:
+      initial_state: [-0.0, 120.0, 0.0, 20.0, 0.0]
+    uav6:
+      initial_state: [-120.0, 120.0, 0.0, 20.0, 0.0]
+    uav7:
+      initial_state: [-240.0, 120.0, 0.0, 20.0, 0.0]
+    uav8:
+      initial_state: [-360.0, 120.0, 0.0, 20.0, 0.0]

@@ -1,0 +1,462 @@
+"""Hostile bags (issue 11, items 4-7 and the times of 16): damaged bags give one line naming the
+bag and what is wrong (exit 2, no traceback), replay refuses unknown topics and meaningless rates,
+bag-repair leaves a healthy bag alone and is idempotent, a truncated bag keeps what was written
+before the cut, the recorder closes its chunk by mission time, missing data is reported as
+missing, and times are exact."""
+from __future__ import annotations
+
+from collections import Counter
+from fractions import Fraction
+import json
+import os
+import shutil
+import struct
+import subprocess
+import sys
+import warnings
+
+from mcap.reader import make_reader
+from mcap.records import Chunk, Message
+from mcap.stream_reader import StreamReader
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag2 import StoragePlugin, Writer
+
+from uav_tracking import cli
+from uav_tracking.core.wire import seconds, step_stamp_ns
+from uav_tracking.ros.bag import TYPESTORE, BagRecorder, read_mission
+from uav_tracking.sim.engine import simulate
+from uav_tracking.sim.metrics import compute_metrics
+from uav_tracking.sim.scenario import load_scenario
+
+from conftest import CONFIG, ROOT
+from ros_helpers import run_lockstep_mission, short_scenario
+
+DOMAIN = 67
+MAGIC = b"\x89MCAP0\r\n"
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """A 20 s lockstep mission, recorded once; each test copies it."""
+    folder = tmp_path_factory.mktemp("hostile_bags")
+    scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", folder / "s.yaml", duration=20.0, seed=3)
+    bag = folder / "recorded"
+    run_lockstep_mission(scenario_file, bag, DOMAIN)
+    return scenario_file, bag
+
+
+def copy_bag(recorded, tmp_path, name="bag"):
+    target = tmp_path / name
+    shutil.copytree(recorded[1], target)
+    return target
+
+
+def mcap_of(bag):
+    (file,) = sorted(bag.glob("*.mcap"))
+    return file
+
+
+def message_records(path):
+    """[(topic, log time, payload start, record end)] of every message, in file order, from the
+    file's bytes (the recorder writes uncompressed chunks; channels from the mcap summary)."""
+    data = path.read_bytes()
+    with open(path, "rb") as handle:
+        channels = {cid: c.topic for cid, c in make_reader(handle).get_summary().channels.items()}
+    out = []
+
+    def walk(start, end, inside):
+        position = start
+        while position + 9 <= end:
+            opcode = data[position]
+            (length,) = struct.unpack_from("<Q", data, position + 1)
+            body = position + 9
+            if opcode == 0x06 and not inside:
+                (name_length,) = struct.unpack_from("<I", data, body + 28)
+                assert name_length == 0, "the recorder writes uncompressed chunks"
+                records = body + 32 + 8
+                (records_length,) = struct.unpack_from("<Q", data, records - 8)
+                walk(records, records + records_length, True)
+            elif opcode == 0x05:
+                (cid,) = struct.unpack_from("<H", data, body)
+                (log_time,) = struct.unpack_from("<Q", data, body + 6)
+                out.append((channels[cid], log_time, body + 22, body + length))
+            position = body + length
+
+    walk(len(MAGIC), len(data), False)
+    return out
+
+
+def run(args, capsys):
+    """(exit status, stdout, stderr) of the CLI in this process."""
+    code = cli.main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def assert_one_line_error(code, err, bag, *fragments):
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert code == 2, err
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    assert lines[0].startswith(f"uav-tracking: error: {bag}: "), lines[0]
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    return lines[0]
+
+
+# -- item 4: damaged bags ----------------------------------------------------------------------
+def truncate(fraction):
+    def damage(bag):
+        file = mcap_of(bag)
+        data = file.read_bytes()
+        file.write_bytes(data[: int(len(data) * fraction)])
+    return damage
+
+
+def set_metadata(text):
+    return lambda bag: (bag / "metadata.yaml").write_bytes(text if isinstance(text, bytes) else text.encode())
+
+
+def edit_metadata(old, new):
+    def damage(bag):
+        file = bag / "metadata.yaml"
+        text = file.read_text()
+        assert old in text
+        file.write_text(text.replace(old, new, 1))
+    return damage
+
+
+def corrupt_state_payload(how):
+    """Flip bytes inside the CDR payload of /uav1/state at t = 5 s."""
+    def damage(bag):
+        file = mcap_of(bag)
+        data = bytearray(file.read_bytes())
+        (_, _, start, end), = [r for r in message_records(file) if r[0] == "/uav1/state" and r[1] == 5 * 10 ** 9]
+        if how == "string length":                       # frame_id's length: 2 GB
+            data[start + 12: start + 16] = b"\xff\xff\xff\x7f"
+        elif how == "encapsulation":
+            data[start: start + 4] = b"\x07\x07\x07\x07"
+        else:                                             # the yaw quaternion's w: no longer unit
+            msg = TYPESTORE.deserialize_cdr(bytes(data[start:end]), "nav_msgs/msg/Odometry")
+            w = struct.pack("<d", msg.pose.pose.orientation.w)
+            at = bytes(data[start:end]).index(w)
+            data[start + at: start + at + 8] = struct.pack("<d", 0.25)
+        file.write_bytes(bytes(data))
+    return damage
+
+
+REPAIR = "run `uav-tracking bag-repair {bag}`"
+DAMAGES = {
+    "truncated at 10%": (truncate(0.10), ["truncated", REPAIR]),
+    "truncated at 50%": (truncate(0.50), ["truncated", REPAIR]),
+    "truncated at 99.9%": (truncate(0.999), ["truncated", REPAIR]),
+    "truncated to 20 bytes": (truncate(20 / 500_000), ["truncated", REPAIR]),
+    "zero-byte mcap": (lambda bag: mcap_of(bag).write_bytes(b""), ["empty (0 bytes)"]),
+    "garbage mcap": (lambda bag: mcap_of(bag).write_bytes(os.urandom(4096)), ["not an MCAP file"]),
+    "empty metadata": (set_metadata(""), ["metadata.yaml is empty", REPAIR]),
+    "non-UTF-8 metadata": (set_metadata(b"\xff\xfe rosbag2 \x80"), ["not UTF-8", REPAIR]),
+    "malformed metadata": (set_metadata("rosbag2_bagfile_information: [version: 9\n  files: }\n"),
+                           ["not valid YAML", REPAIR]),
+    "metadata a list": (set_metadata("- 1\n- 2\n"), ["no rosbag2_bagfile_information"]),
+    "version 99": (edit_metadata("version: 9", "version: 99"), ["version 99 is not supported"]),
+    "missing file": (lambda bag: mcap_of(bag).rename(bag / "elsewhere.bin"), ["which is missing"]),
+    "more messages listed than held": (edit_metadata("message_count: 40\n", "message_count: 80\n"),
+                                       ["lists 80 messages", "holds 40", REPAIR]),
+    "corrupt string length": (corrupt_state_payload("string length"), ["/uav1/state", "5.000 s", "corrupt"]),
+    "corrupt encapsulation": (corrupt_state_payload("encapsulation"), ["/uav1/state", "5.000 s", "corrupt"]),
+}
+
+
+@pytest.mark.parametrize("command", ["analyze", "replay"])
+@pytest.mark.parametrize("case", sorted(DAMAGES))
+def test_a_damaged_bag_is_one_line_naming_it(recorded, tmp_path, capsys, case, command):
+    bag = copy_bag(recorded, tmp_path)
+    damage, fragments = DAMAGES[case]
+    damage(bag)
+    extra = ["--wait", "0"] if command == "replay" else ["--json", tmp_path / "m.json"]
+    code, _, err = run([command, bag, *extra], capsys)
+    line = assert_one_line_error(code, err, bag, *[f.format(bag=bag) for f in fragments])
+    if "truncated" in case:
+        assert line.endswith(REPAIR.format(bag=bag)), line
+    assert not (tmp_path / "m.json").exists()
+
+
+def test_a_malformed_message_is_named_by_analyze(recorded, tmp_path, capsys):
+    bag = copy_bag(recorded, tmp_path)
+    corrupt_state_payload("quaternion")(bag)              # deserializes, but is not a yaw quaternion
+    code, _, err = run(["analyze", bag], capsys)
+    assert_one_line_error(code, err, bag, "/uav1/state", "5.000 s", "malformed", "quaternion")
+
+
+def test_a_truncated_bag_through_the_real_command_line(recorded, tmp_path):
+    bag = copy_bag(recorded, tmp_path)
+    truncate(0.5)(bag)
+    for command in ("analyze", "replay"):
+        done = subprocess.run([sys.executable, "-m", "uav_tracking.cli", command, str(bag)], cwd=ROOT,
+                              capture_output=True, text=True, timeout=60,
+                              env=dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN + 1)))
+        line = assert_one_line_error(done.returncode, done.stderr, bag, "truncated")
+        assert line.endswith(REPAIR.format(bag=bag))
+
+
+# -- item 5: replay's topics and rates ---------------------------------------------------------
+def test_replay_of_a_topic_the_bag_lacks_is_refused_with_the_bags_topics(recorded, tmp_path):
+    bag = copy_bag(recorded, tmp_path)
+    done = subprocess.run([sys.executable, "-m", "uav_tracking.cli", "replay", str(bag), "--topics", "/uav1/sate",
+                           "--wait", "0", "--rate", "100"], cwd=ROOT, capture_output=True, text=True, timeout=60,
+                          env=dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN + 2)))
+    line = assert_one_line_error(done.returncode, done.stderr, bag, "/uav1/sate", "/uav1/state", "/target/truth")
+    assert "replayed" not in done.stdout, line
+
+
+@pytest.mark.parametrize("argument", [["--rate", "nan"], ["--rate", "0"], ["--rate", "-2"], ["--rate", "inf"],
+                                      ["--rate", "fast"], ["--wait", "-1"], ["--wait", "nan"], ["--wait", "inf"]])
+def test_replay_refuses_meaningless_rates_and_waits_at_parsing(capsys, argument):
+    with pytest.raises(SystemExit) as stop:
+        cli.build_parser().parse_args(["replay", "some_bag", *argument])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert argument[0] in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1, err
+
+
+def test_replay_node_refuses_a_nan_rate():
+    from uav_tracking.ros.replay import ReplayNode
+
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context, domain_id=DOMAIN + 3)
+    try:
+        for rate in (float("nan"), float("inf"), 0.0):
+            with pytest.raises(ValueError, match="rate"):
+                ReplayNode("unused", rate=rate, messages=[(0, "/t", "std_msgs/msg/String", b"")], context=context)
+    finally:
+        rclpy.shutdown(context=context)
+
+
+# -- item 6: bag-repair ------------------------------------------------------------------------
+def snapshot(folder):
+    """Every file under ``folder``: its bytes and modification time."""
+    return {p.relative_to(folder): (p.read_bytes(), p.stat().st_mtime_ns)
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_bag_repair_leaves_a_healthy_bag_untouched(recorded, tmp_path, capsys):
+    bag = copy_bag(recorded, tmp_path)
+    before = snapshot(tmp_path)
+    code, out, err = run(["bag-repair", bag], capsys)
+    assert code == 0, err
+    assert "nothing to repair" in out
+    assert snapshot(tmp_path) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bag"]
+
+
+def test_bag_repair_is_idempotent_and_never_overwrites_a_damaged_folder(recorded, tmp_path, capsys):
+    bag = copy_bag(recorded, tmp_path)
+    truncate(0.6)(bag)
+    (bag / "metadata.yaml").unlink()                      # as a killed recorder leaves it
+    (tmp_path / "bag.repairing").mkdir()                  # a leftover of an interrupted repair
+    code, out, err = run(["bag-repair", bag], capsys)
+    assert code == 0, err
+    assert "repaired" in out and (tmp_path / "bag.damaged").is_dir()
+    first = snapshot(bag)
+    for _ in range(2):                                    # the second and third runs
+        code, out, err = run(["bag-repair", bag], capsys)
+        assert code == 0, err
+        assert "nothing to repair" in out
+    assert snapshot(bag) == first
+    # Damaged again: the first .damaged folder is kept as it is, the new one takes a free name.
+    kept = snapshot(tmp_path / "bag.damaged")
+    truncate(0.5)(bag)
+    code, out, err = run(["bag-repair", bag], capsys)
+    assert code == 0, err
+    assert (tmp_path / "bag.damaged.1").is_dir() and str(tmp_path / "bag.damaged.1") in out
+    assert snapshot(tmp_path / "bag.damaged") == kept
+    assert (tmp_path / "bag.repairing").is_dir() and not any((tmp_path / "bag.repairing").iterdir())
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith("bag.repairing.")]
+    with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+        assert reader.message_count > 100
+
+
+@pytest.mark.parametrize("what, reason", [("no mcap", "no MCAP file"), ("a file", "not a bag folder"),
+                                          ("nothing", "no such bag folder")])
+def test_bag_repair_of_something_that_is_not_a_bag(tmp_path, capsys, what, reason):
+    target = tmp_path / "thing"
+    if what == "no mcap":
+        target.mkdir()
+        (target / "notes.txt").write_text("hello")
+    elif what == "a file":
+        target.write_text("hello")
+    code, _, err = run(["bag-repair", target], capsys)
+    assert_one_line_error(code, err, target, reason)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ([] if what == "nothing" else ["thing"])
+
+
+def test_a_bag_truncated_anywhere_keeps_the_messages_written_before_the_cut(recorded, tmp_path, capsys):
+    original = mcap_of(recorded[1])
+    records = message_records(original)
+    size = original.stat().st_size
+    assert len(records) > 500
+    for tenth in range(10):
+        offset = int(size * (tenth + 0.5) / 10)
+        bag = copy_bag(recorded, tmp_path, f"cut{tenth}")
+        file = mcap_of(bag)
+        file.write_bytes(file.read_bytes()[:offset])
+        (bag / "metadata.yaml").unlink()
+        code, out, err = run(["bag-repair", bag], capsys)
+        if tenth == 0 and code == 2:                      # cut inside the first records: nothing to keep
+            assert_one_line_error(code, err, bag)
+            continue
+        assert code == 0, err
+        before = [(topic, log) for topic, log, _, end in records if end <= offset]
+        with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+            kept = [(c.topic, t) for c, t, _ in reader.messages()]
+        assert len(kept) >= 0.9 * len(before), (offset, len(kept), len(before))
+        assert Counter(kept) <= Counter(before), offset          # nothing made up
+
+
+def test_the_recorder_closes_its_chunk_every_second_of_mission_time(tmp_path):
+    """Without any flush by wall time, what was written up to the last second is on disk."""
+    recorder = BagRecorder(tmp_path / "bag", {"/clock": "rosgraph_msgs/msg/Clock"})
+    from rosbags.typesys.stores.ros2_jazzy import builtin_interfaces__msg__Time as Time
+    from rosbags.typesys.stores.ros2_jazzy import rosgraph_msgs__msg__Clock as Clock
+
+    for k in range(21):                                   # 0 .. 10 s every 0.5 s, as lockstep writes
+        stamp = k * 500_000_000
+        clock = Clock(clock=Time(sec=stamp // 10 ** 9, nanosec=stamp % 10 ** 9))
+        recorder.write("/clock", stamp, TYPESTORE.serialize_cdr(clock, Clock.__msgtype__))
+    data = (tmp_path / "bag" / "bag.mcap").read_bytes()     # the recorder is still open
+    on_disk = []
+    (tmp_path / "copy.mcap").write_bytes(data)
+    with open(tmp_path / "copy.mcap", "rb") as handle:
+        try:
+            for record in StreamReader(handle, emit_chunks=False).records:
+                if isinstance(record, Message):
+                    on_disk.append(record.log_time)
+        except Exception:                                 # noqa: BLE001 - the unfinished end
+            pass
+    recorder.close()
+    assert on_disk == [k * 500_000_000 for k in range(20)]
+
+
+def test_a_lockstep_bag_has_no_chunk_longer_than_a_second_of_mission(recorded):
+    with open(mcap_of(recorded[1]), "rb") as handle:
+        chunks = [r for r in StreamReader(handle, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert len(chunks) >= 19
+    assert all(c.message_end_time - c.message_start_time < 10 ** 9 for c in chunks)
+
+
+# -- item 7: missing data is missing, not zero -------------------------------------------------
+def without_topics(recorded, tmp_path, dropped):
+    """A copy of the recorded bag without some topics (rewritten with rosbags)."""
+    target = tmp_path / "partial"
+    writer = Writer(target, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    with AnyReader([recorded[1]], default_typestore=TYPESTORE) as reader:
+        connections = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=TYPESTORE)
+                       for c in reader.connections if c.topic not in dropped}
+        for c, t, raw in reader.messages():
+            if c.id in connections:
+                writer.write(connections[c.id], t, raw)
+    writer.close()
+    return target
+
+
+def analyze_json(bag, tmp_path, capsys):
+    code, out, err = run(["analyze", bag, "--json", tmp_path / "m.json"], capsys)
+    assert code == 0, err
+    assert "Traceback" not in err
+    return json.loads((tmp_path / "m.json").read_text()), out, err
+
+
+def test_a_uav_without_state_is_reported_missing_not_never_arrived(recorded, tmp_path, capsys):
+    bag = without_topics(recorded, tmp_path, {"/uav1/state"})
+    metrics, out, err = analyze_json(bag, tmp_path, capsys)
+    assert "warning" in err and "/uav1/state" in err
+    uav1, uav2 = metrics["uavs"]
+    assert uav1["missing_topics"] == ["/uav1/state"] and uav2["missing_topics"] == []
+    assert uav1["arrival_time_s"] is None and uav1["mean_distance_error_m"] is None
+    assert uav1["speed_consumption"] > 0.0                 # its commands are there
+    assert metrics["crlb_mean_m2"] is None and metrics["min_separation_m"] is None
+    table_row = [line for line in out.splitlines() if line.split()[:1] == ["1"]][0]
+    assert table_row.split()[1:3] == ["n/a", "n/a"], table_row
+    assert "never" in [line for line in out.splitlines() if line.split()[:1] == ["2"]][0]
+
+
+def test_a_uav_without_control_sequence_has_no_consumption(recorded, tmp_path, capsys):
+    bag = without_topics(recorded, tmp_path, {"/uav2/control_sequence"})
+    metrics, out, err = analyze_json(bag, tmp_path, capsys)
+    assert "/uav2/control_sequence" in err
+    uav1, uav2 = metrics["uavs"]
+    assert uav2["speed_consumption"] is None and uav2["turn_consumption"] is None
+    assert uav1["speed_consumption"] > 0.0
+    table_row = [line for line in out.splitlines() if line.split()[:1] == ["2"]][0]
+    assert table_row.split()[3:5] == ["n/a", "n/a"], table_row
+    assert metrics["crlb_mean_m2"] is not None             # its states are there
+
+
+def test_a_bag_without_diagnostics_has_no_planner_times(recorded, tmp_path, capsys):
+    bag = without_topics(recorded, tmp_path, {"/uav1/diagnostics", "/uav2/diagnostics"})
+    metrics, out, err = analyze_json(bag, tmp_path, capsys)
+    assert "/uav1/diagnostics" in err and "/uav2/diagnostics" in err
+    assert metrics["solve_time_ms"] == {"mean": None, "p99": None, "max": None}
+    assert metrics["iterations"]["mean"] is None and metrics["rejected_measurements"] is None
+    assert "0.000 ms" not in out and "planner: n/a" in out
+
+
+def short_record(tmp_path):
+    scenario = load_scenario(short_scenario(CONFIG / "paper_2uav.yaml", tmp_path / "s.yaml", duration=3.0))
+    return scenario, simulate(scenario)
+
+
+def test_metrics_of_a_record_with_no_step_or_every_uav_lost(tmp_path):
+    scenario, record = short_record(tmp_path)
+    empty = type(record)(record.method, record.seed, record.uav_ids, record.times[:0], record.states[:0],
+                         record.commands[:0], record.target[:0], record.estimates[:0], record.solve_times[:0],
+                         record.iterations[:0], record.modes[:0], dict(record.rejected_measurements))
+    lost = type(record)(record.method, record.seed, record.uav_ids, record.times,
+                        np.full_like(record.states, np.nan), np.full_like(record.commands, np.nan), record.target,
+                        np.full_like(record.estimates, np.nan), np.zeros_like(record.solve_times),
+                        np.zeros_like(record.iterations), np.full(record.modes.shape, "lost", dtype=object),
+                        {i: 0 for i in record.uav_ids})
+    for case in (empty, lost):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")                 # no numpy warning either
+            metrics = compute_metrics(case, scenario)
+            table = cli.format_metrics(metrics)
+        for uav in metrics["uavs"]:
+            assert uav["arrival_time_s"] is None and uav["speed_consumption"] is None
+            assert uav["turn_consumption"] is None
+        for key in ("crlb_mean_m2", "rmse_mean_m", "min_separation_m", "geometry_residual"):
+            assert metrics[key] is None, key
+        assert metrics["solve_time_ms"]["mean"] is None and metrics["iterations"]["mean"] is None
+        json.dumps(metrics, allow_nan=False)
+        assert "nan" not in table and "0.000 ms" not in table
+    assert compute_metrics(empty, scenario)["duration_s"] == 0.0
+
+
+# -- item 16 (part): exact times ---------------------------------------------------------------
+def test_integer_nanoseconds_become_exact_seconds():
+    assert seconds(123 * 10 ** 9) == 123.0
+    assert seconds(np.int64(1_500_000_000)) == 1.5
+    for time_step in (0.5, 0.1, 0.05, 0.25):
+        for k in range(0, 20001, 7):
+            assert seconds(step_stamp_ns(k, time_step)) == float(Fraction(step_stamp_ns(k, time_step), 10 ** 9))
+    assert all(seconds(step_stamp_ns(k, 0.5)) == k * 0.5 for k in range(20001))
+
+
+def test_bag_times_equal_the_simulators_and_the_json_is_exact(recorded, tmp_path, capsys):
+    scenario_file, bag = recorded
+    _, from_bag = read_mission(bag)
+    simulated = simulate(load_scenario(scenario_file))
+    np.testing.assert_array_equal(from_bag.times, simulated.times)
+    assert from_bag.times.tolist() == [k * 0.5 for k in range(40)]
+    code, _, err = run(["analyze", bag, "--json", tmp_path / "m.json", "--trace", tmp_path / "t.csv"], capsys)
+    assert code == 0, err
+    assert json.loads((tmp_path / "m.json").read_text())["duration_s"] == 20.0
+    times = {line.split(",")[0] for line in (tmp_path / "t.csv").read_text().splitlines()[1:]}
+    assert "19.5" in times and not any("0000000" in t for t in times)
