@@ -1,10 +1,26 @@
-"""What every node shares: the main() idiom, dropped-message accounting, mode parameters."""
+"""What every node shares: the main() idiom, dropped-message accounting, mode parameters.
+
+:func:`run_node` is every node's ``main``. Before ROS starts it checks each ``--params-file``
+(readable, YAML, and its ``/**`` section a scenario that ``simulate`` accepts), so that a bad file
+gives one line naming it and exit status 2; :func:`declare_mission` rejects parameter overrides
+the node does not declare (a misspelt key). SIGINT, SIGTERM and SIGHUP stop the node in order
+(its ``close`` runs while ROS is still up, so its last log lines reach /rosout), and a node exits
+0 when the orchestrator announces the end of a lockstep mission on ``/mission/end``.
+"""
 from __future__ import annotations
 
+import contextlib
+import os
+from pathlib import Path
+import re
+import signal
 import sys
+import tempfile
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+import yaml
 
 from ..sim.scenario import ConfigError
 
@@ -26,7 +42,11 @@ class DropCounter:
 
 
 def declare_mission(node, modes=("lockstep", "realtime")):
-    """Declare ``mode`` and the scenario parameters; (scenario, parameters mapping, mode)."""
+    """Declare ``mode`` and the scenario parameters; (scenario, parameters mapping, mode).
+
+    Call it once the node has declared its own parameters: any override left undeclared (from a
+    params file or ``-p``) is an unknown key, a ConfigError, as ``simulate`` rejects it.
+    """
     from .params import scenario_from_node
 
     node.declare_parameter("mode", modes[0])
@@ -34,7 +54,28 @@ def declare_mission(node, modes=("lockstep", "realtime")):
     mode = node.get_parameter("mode").value
     if mode not in modes:
         raise ConfigError(f"parameter mode: must be one of {', '.join(modes)}, not {mode!r}")
+    reject_unknown_overrides(node)
     return scenario, parameters, mode
+
+
+def reject_unknown_overrides(node, argv=None) -> None:
+    """ConfigError naming the file (or ``-p``) and the key of an override ``node`` never declared.
+
+    rclpy keeps every override that applies to the node (``/**`` and the node's own sections of
+    each params file, ``-p``) in ``_parameter_overrides``; those the node did not declare would
+    otherwise be ignored silently. ``qos_overrides.*`` are rclpy's own.
+    """
+    overrides = getattr(node, "_parameter_overrides", {}) or {}
+    unknown = sorted(name for name in overrides
+                     if not node.has_parameter(name) and not name.startswith("qos_overrides."))
+    if not unknown:
+        return
+    key = unknown[0]
+    where = f"not a parameter of {node.get_fully_qualified_name()}"
+    for path in params_files(sys.argv if argv is None else argv):
+        if key in _file_keys(path):
+            raise ConfigError(f"{path}: {key}: unknown key ({where})")
+    raise ConfigError(f"parameter {key}: unknown key ({where})")
 
 
 class ReadyAnnouncer:
@@ -58,29 +99,198 @@ class ReadyAnnouncer:
             self.timer.cancel()
 
 
+def exit_on_mission_end(node) -> None:
+    """Subscribe ``node`` to the orchestrator's latched /mission/end: on it the node logs the
+    announcement and sets ``finished``, so :func:`run_node` ends and the process exits 0."""
+    from std_msgs.msg import String
+
+    from . import qos, topics
+
+    def on_end(msg):
+        if not getattr(node, "finished", False):
+            node.get_logger().info(f"the orchestrator ended the mission ({msg.data}); exiting")
+        node.finished = True
+
+    node.finished = getattr(node, "finished", False)
+    node.create_subscription(String, topics.MISSION_END, on_end, qos.MISSION_END)
+
+
 def _steady_clock():
     from rclpy.clock import Clock, ClockType
 
     return Clock(clock_type=ClockType.STEADY_TIME)
 
 
+def ros_arguments(argv) -> list[str]:
+    """The arguments between each ``--ros-args`` and the next ``--`` (rcl's rule)."""
+    out, inside = [], False
+    for argument in list(argv or [])[1:]:
+        if argument == "--ros-args":
+            inside = True
+        elif argument == "--":
+            inside = False
+        elif inside:
+            out.append(argument)
+    return out
+
+
+def params_files(argv) -> list[str]:
+    """The ``--params-file`` paths of a command line, in order."""
+    arguments = ros_arguments(argv)
+    return [arguments[i + 1] for i, argument in enumerate(arguments[:-1]) if argument == "--params-file"]
+
+
+def _file_keys(path) -> set:
+    """Every dotted parameter name under any ``ros__parameters`` of a params file (none if unreadable)."""
+    try:
+        document = yaml.safe_load(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return set()
+    keys = set()
+
+    def walk(mapping, prefix, parameters):
+        if not isinstance(mapping, dict):
+            return
+        for key, value in mapping.items():
+            key = str(key)
+            if parameters:
+                if isinstance(value, dict):
+                    walk(value, f"{prefix}{key}.", True)
+                else:
+                    keys.add(prefix + key)
+            elif key == "ros__parameters":
+                walk(value, "", True)
+            else:
+                walk(value, "", False)
+
+    walk(document, "", False)
+    return keys
+
+
+def check_params_file(path) -> None:
+    """ConfigError (one line naming ``path``) unless ROS can read it and ``simulate`` would accept
+    its ``/**`` section: the nodes and the CLI accept exactly the same scenario files."""
+    from ..sim import scenario as scenario_files
+
+    reader = getattr(scenario_files, "load_yaml_file", None)    # the CLI's reader, with its limits
+    if reader is not None:
+        document = reader(path)
+    else:
+        try:
+            text = Path(path).read_bytes().decode("utf-8")
+        except OSError as error:
+            raise ConfigError(f"{path}: cannot read: {error.strerror}") from None
+        except UnicodeDecodeError as error:
+            raise ConfigError(f"{path}: not UTF-8 text (byte {error.start})") from None
+        try:
+            document = yaml.safe_load(text)
+        except yaml.YAMLError as error:
+            raise ConfigError(f"{path}: not valid YAML: {error}".splitlines()[0]) from None
+    if not isinstance(document, dict) or not all(isinstance(v, dict) for v in document.values()):
+        raise ConfigError(f"{path}: not a ROS 2 parameters file (a mapping of node names, e.g. "
+                          "'/**', each holding 'ros__parameters')")
+    if "/**" in document:
+        scenario_files.load_scenario(path)
+
+
+@contextlib.contextmanager
+def _stderr_held():
+    """Hold what is written on file descriptor 2 (rcl logs there before it raises); yields a
+    function that writes the held output out (for when it was not an error)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    held = tempfile.TemporaryFile()
+    os.dup2(held.fileno(), 2)
+
+    def release():
+        held.seek(0)
+        data = held.read()
+        if data:
+            os.write(2, data)
+
+    try:
+        yield release
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        held.close()
+
+
+def _rcl_error_line(error) -> str:
+    """One line from an RCLError of ``rcl_init`` (it names the params file and the reason)."""
+    text = str(error)
+    match = re.search(r"--params-file (.*?)'.*?Error: (.*?)(?:, at |$)", text)
+    if match:
+        return f"{match.group(1)}: not a valid ROS 2 parameters file: {match.group(2)}"
+    return f"invalid ROS arguments: {text.split(', at ')[0]}"
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+STOP_DEADLINE_S = 4          # after a stop signal, SIGALRM ends a node that has not exited by then
+
+
+class StopRequest:
+    """SIGINT, SIGTERM and SIGHUP set ``requested`` (the spin loop then ends and the node closes
+    in order); a node still running ``STOP_DEADLINE_S`` later is ended by SIGALRM."""
+
+    def __init__(self):
+        self.requested = None
+        self.previous = {s: signal.signal(s, self.handle) for s in STOP_SIGNALS}
+
+    def handle(self, signum, _frame):
+        if self.requested is None:
+            self.requested = signum
+            signal.alarm(STOP_DEADLINE_S)
+
+    def restore(self):
+        """Put the previous handlers back and cancel the deadline (the node has closed)."""
+        signal.alarm(0)
+        for s, old in self.previous.items():
+            signal.signal(s, old)
+
+
+def _program() -> str:
+    return Path(sys.argv[0]).stem if sys.argv and sys.argv[0] else "node"
+
+
 def run_node(factory, args=None) -> int:
-    """Create a node, spin it, and shut down the Jazzy way; a bad scenario exits with status 2."""
-    rclpy.init(args=args)
+    """Create a node, spin it, and shut down the Jazzy way; a bad params file, scenario or
+    parameter exits with status 2 and one line on stderr."""
+    program = _program()
+    argv = sys.argv if args is None else args
+    for path in params_files(argv):
+        try:
+            check_params_file(path)
+        except ConfigError as error:
+            print(f"{program}: error: {error}", file=sys.stderr)
+            return 2
+        except Exception as error:     # whatever a reader lets through: still one line naming the file
+            print(f"{program}: error: {path}: {type(error).__name__}: {error}".splitlines()[0], file=sys.stderr)
+            return 2
+    stop = StopRequest()
+    try:
+        with _stderr_held() as release:
+            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+            release()
+    except RuntimeError as error:          # rclpy's RCLError: the arguments or a params file
+        stop.restore()
+        print(f"{program}: error: {_rcl_error_line(error)}", file=sys.stderr)
+        return 2
     node = None
     code = 0
     try:
-        node = factory()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while rclpy.ok() and not getattr(node, "finished", False):
-            executor.spin_once(timeout_sec=0.1)
-        code = getattr(node, "exit_code", 0)
+        if stop.requested is None:
+            node = factory()
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            while rclpy.ok() and stop.requested is None and not getattr(node, "finished", False):
+                executor.spin_once(timeout_sec=0.1)
+            code = getattr(node, "exit_code", 0)
     except ConfigError as error:
-        print(f"{sys.argv[0]}: error: {error}", file=sys.stderr)
+        print(f"{program}: error: {error}", file=sys.stderr)
         code = 2
     except rclpy.exceptions.InvalidParameterTypeException as error:
-        print(f"{sys.argv[0]}: error: {error}", file=sys.stderr)
+        print(f"{program}: error: {error}", file=sys.stderr)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -91,4 +301,5 @@ def run_node(factory, args=None) -> int:
                 closer()
             node.destroy_node()
         rclpy.try_shutdown()
+        stop.restore()
     return code

@@ -7,6 +7,11 @@ stamped t_k. A UAV still missing after ``barrier_timeout`` s of wall time is log
 After the last step it waits (at most ``drain_timeout`` s) for every UAV's last diagnostics, then
 closes the bag. Real-time mode: it only records, for the mission length on its own clock.
 
+However it ends (mission over, discovery failed, interrupted), it announces the end on the
+latched ``/mission/end`` (std_msgs/String, the reason), on which every lockstep node exits 0,
+and waits briefly for every subscriber to acknowledge it. Its closing summary gives, per UAV, the
+steps whose control sequence it never received (lost, silent, or late) and the barrier timeouts.
+
 Every topic is recorded through a raw subscription: the bytes go to the bag untouched, with the
 simulation time as log time.
 """
@@ -18,6 +23,7 @@ import time
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -74,6 +80,8 @@ class OrchestratorNode(Node):
         self.pub_scenario.publish(scenario_msg)
         self.recorder.write(topics.SCENARIO, 0, serialize_message(scenario_msg))
         self.pub_clock = self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
+        self.pub_end = self.create_publisher(String, topics.MISSION_END, qos.MISSION_END)
+        self.end_announced = False
         for name, kind in self.topic_types.items():
             if name in (topics.CLOCK, topics.SCENARIO):
                 continue                                  # written directly when published
@@ -94,7 +102,8 @@ class OrchestratorNode(Node):
         self.record_start_ns = None
         self.step = 0
         self.step_started = 0.0
-        self.skipped: dict[int, int] = {i: 0 for i in self.ids}
+        self.skipped: dict[int, int] = {i: 0 for i in self.ids}          # barrier timeouts
+        self.undelivered: dict[int, int] = {i: 0 for i in self.ids}      # steps without its control sequence
         self.link = LinkModel(self.scenario.faults, self.scenario.seed, self.scenario.time_step)
         self.silent: dict[int, int] = {i: 0 for i in self.ids}    # consecutive barrier timeouts
         self.progress = None
@@ -124,7 +133,8 @@ class OrchestratorNode(Node):
     def on_sequence(self, uav_id, msg):
         stamp_ns = convert.to_ns(msg.header.stamp)
         self.received.setdefault(stamp_ns, set()).add(uav_id)
-        self.silent[uav_id] = 0
+        if stamp_ns >= self.step * self.time_step_ns:      # a late sequence does not make it heard again
+            self.silent[uav_id] = 0
         self.try_advance()
 
     def awaited(self) -> set:
@@ -150,6 +160,9 @@ class OrchestratorNode(Node):
             self.get_logger().warning(f"t = {stamp_ns * 1e-9:.1f} s: no control sequence from UAV(s) "
                                       f"{missing} after {self.barrier_timeout:.1f} s; going on without",
                                       throttle_duration_sec=5.0)
+        for i in self.ids:
+            if i not in got:
+                self.undelivered[i] += 1
         self.received.pop(stamp_ns, None)
         if self.progress is not None:
             self.progress.update(1)
@@ -175,14 +188,14 @@ class OrchestratorNode(Node):
                 missing = sorted(self.expected_ready() - self.ready)
                 self.get_logger().error(f"nodes not ready after {self.discovery_timeout:.0f} s: {missing}")
                 self.exit_code = 1
-                self.finished = True
+                self.finish(f"nodes not ready after {self.discovery_timeout:.0f} s: {missing}")
         elif self.phase == "running":
             if now - self.step_started > self.barrier_timeout:
                 self.try_advance(force=True)
         elif self.phase == "draining":
             last_ns = (self.n_steps - 1) * self.time_step_ns
             if all(self.last_diagnostics[i] >= last_ns for i in self.awaited()) or now - self.step_started > self.drain_timeout:
-                self.finished = True
+                self.finish(f"mission {self.scenario.name} complete: {self.n_steps} steps")
         elif self.phase == "recording":
             # The node clock: wall time, or a replayed /clock with use_sim_time.
             self.log_ns = self.get_clock().now().nanoseconds
@@ -190,15 +203,33 @@ class OrchestratorNode(Node):
                 if self.record_start_ns is None:
                     self.record_start_ns = self.log_ns
                 elif self.log_ns - self.record_start_ns >= self.scenario.duration * 1e9:
-                    self.finished = True
+                    self.finish(f"recording of {self.scenario.duration:g} s complete")
+
+    # -- the end --------------------------------------------------------------------------------
+    def finish(self, reason: str) -> None:
+        """End the mission: announce it on /mission/end (once) and let run_node close the node."""
+        self.announce_end(reason)
+        self.finished = True
+
+    def announce_end(self, reason: str) -> None:
+        if self.end_announced:
+            return
+        self.end_announced = True
+        self.pub_end.publish(String(data=reason))
 
     def close(self):
         if self.progress is not None:
             self.progress.close()
         self.recorder.close()
+        self.announce_end(f"mission {self.scenario.name} interrupted at step {self.step} of {self.n_steps}")
+        # The nodes exit on it: make sure they have it before this process (and its writer) ends.
+        self.pub_end.wait_for_all_acked(Duration(seconds=1.0))
+        undelivered = {i: n for i, n in self.undelivered.items() if n}
         skipped = {i: n for i, n in self.skipped.items() if n}
         self.get_logger().info(f"bag closed: {self.recorder.count} messages in {self.recorder.path}"
-                               + (f"; steps skipped per UAV: {skipped}" if skipped else ""))
+                               + (f"; steps without a control sequence per UAV: {undelivered}"
+                                  if undelivered else "")
+                               + (f"; barrier timeouts per UAV: {skipped}" if skipped else ""))
 
 
 def main(args=None):

@@ -2,7 +2,8 @@
 
 For each UAV it waits for the target truth and that UAV's state with the same stamp, then
 publishes ``/uav<N>/measurement`` with that UAV's own noise, drawn from its stream seeded from
-(scenario seed, UAV id), in step order. In real-time mode it measures every UAV, with its
+(scenario seed, UAV id), in step order, until the orchestrator announces the end of the
+mission on /mission/end. In real-time mode it measures every UAV, with its
 newest state, at each truth message.
 """
 from __future__ import annotations
@@ -13,7 +14,7 @@ from sensor_msgs.msg import JointState
 
 from ..core.radar import measurement_stream, noisy_measurement
 from . import convert, qos, topics
-from .common import DropCounter, ReadyAnnouncer, declare_mission, run_node
+from .common import DropCounter, ReadyAnnouncer, declare_mission, exit_on_mission_end, run_node
 
 
 class RadarNode(Node):
@@ -32,6 +33,7 @@ class RadarNode(Node):
         if self.mode == "lockstep":
             needed = topics.expected_subscribers(len(self.profiles))["measurement"]
             self.ready = ReadyAnnouncer(self, [(p, needed) for p in self.publishers_.values()])
+            exit_on_mission_end(self)
         for i in self.profiles:
             self.create_subscription(Odometry, topics.uav_topic(i, "state"),
                                      lambda msg, i=i: self.on_state(i, msg), qos.MISSION_DATA)

@@ -2,20 +2,33 @@
 
 One process per node (target_sim, radar_node, orchestrator, one uav_node per UAV), each in its
 own session so that a Ctrl-C reaches each exactly once, through this launcher. The orchestrator
-waits for discovery, runs the mission in lockstep and closes the bag; the launcher then stops
-the other nodes and returns the bag's path.
+waits for discovery, runs the mission in lockstep, closes the bag and announces the end on
+``/mission/end``, on which every node exits; the launcher then stops any node left and returns
+the bag's path.
+
+No child outlives the launcher: each asks the kernel for SIGTERM when the launcher ends
+(``PR_SET_PDEATHSIG``, so even a SIGKILL of the launcher ends them, the orchestrator closing its
+bag), and a SIGTERM or SIGHUP to the launcher stops the graph as Ctrl-C does.
+
+The ROS domain is chosen so that no other ``system`` of this machine uses it: each run holds an
+exclusive lock (``flock``) on ``DOMAIN_LOCK_DIR/<id>.lock`` for its life (the children inherit
+it, so it is released when the last process of the run ends, however it ends).
 """
 from __future__ import annotations
 
+import fcntl
 import os
 from pathlib import Path
 import random
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 
 import yaml
+
+from ..sim.processes import parent_death_preexec, signals_raise
 
 NODE_MODULES = {
     "target_sim": "uav_tracking.ros.target_sim",
@@ -42,6 +55,84 @@ def resolved_scenario_file(config, out_path, method=None, seed=None, duration=No
     out_path = Path(out_path)
     out_path.write_text(yaml.safe_dump({"/**": {"ros__parameters": parameters}}, sort_keys=False))
     return out_path
+
+
+DOMAIN_POOL = range(100, 231)          # the default domains (ROS_DOMAIN_ID)
+MAX_DOMAIN_ID = 232                     # the largest id Fast DDS's default port mapping allows
+DOMAIN_START_VARIABLE = "UAV_TRACKING_DOMAIN_START"   # first domain to try (else a random one)
+DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "uav_tracking-domains"
+
+
+class DomainClaim:
+    """An exclusive hold on a ROS domain id among the ``system`` runs of this machine.
+
+    ``fd`` is the locked file's descriptor; the hold lasts while any process has it open (pass
+    it to the children to keep the domain until the last of them ends).
+    """
+
+    def __init__(self, domain_id: int, fd: int):
+        self.domain_id = domain_id
+        self.fd = fd
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
+
+
+def _lock_domain(domain_id: int):
+    """The descriptor of ``DOMAIN_LOCK_DIR/<id>.lock`` locked exclusively, or None if held."""
+    DOMAIN_LOCK_DIR.mkdir(parents=True, exist_ok=True)
+    try:
+        DOMAIN_LOCK_DIR.chmod(0o1777)           # shared by every user of the machine
+    except OSError:
+        pass                                    # made by another user: already shared
+    path = DOMAIN_LOCK_DIR / f"{domain_id}.lock"
+    fd = os.open(path, os.O_RDONLY | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        return None
+    return fd
+
+
+def claim_domain(domain_id=None) -> DomainClaim:
+    """Hold a ROS domain no other ``system`` of this machine holds.
+
+    With ``domain_id`` that one (a ConfigError if out of range or held); otherwise the first
+    free one of :data:`DOMAIN_POOL`, starting at a random id, or at ``$UAV_TRACKING_DOMAIN_START``
+    if set (a hook for tests: two runs started with the same value end on different domains).
+    """
+    from ..sim.scenario import ConfigError
+
+    if domain_id is not None:
+        if isinstance(domain_id, bool) or not isinstance(domain_id, int) or not 0 <= domain_id <= MAX_DOMAIN_ID:
+            raise ConfigError(f"--domain-id: must be an integer in 0..{MAX_DOMAIN_ID}, got {domain_id!r}")
+        fd = _lock_domain(domain_id)
+        if fd is None:
+            raise ConfigError(f"--domain-id: ROS domain {domain_id} is in use by another "
+                              "`uav-tracking system` on this machine")
+        return DomainClaim(domain_id, fd)
+    start = os.environ.get(DOMAIN_START_VARIABLE)
+    if start is None:
+        first = random.choice(DOMAIN_POOL)
+    else:
+        try:
+            first = int(start)
+        except ValueError:
+            first = None
+        if first not in DOMAIN_POOL:
+            raise ConfigError(f"${DOMAIN_START_VARIABLE}: must be an integer in "
+                              f"{DOMAIN_POOL.start}..{DOMAIN_POOL.stop - 1}, got {start!r}")
+    offset = first - DOMAIN_POOL.start
+    for index in range(len(DOMAIN_POOL)):
+        candidate = DOMAIN_POOL[(offset + index) % len(DOMAIN_POOL)]
+        fd = _lock_domain(candidate)
+        if fd is not None:
+            return DomainClaim(candidate, fd)
+    raise RuntimeError(f"every ROS domain {DOMAIN_POOL.start}-{DOMAIN_POOL.stop - 1} is held by another "
+                       "`uav-tracking system` on this machine; pass --domain-id")
 
 
 def ros_environment(domain_id=None, localhost_only=True) -> dict:
@@ -78,12 +169,17 @@ def mission_nodes(scenario_file, uav_ids, bag_path, mode="lockstep", progress=Tr
 
 
 class Graph:
-    """Child processes, one per node, each in its own session with its log in ``log_dir``."""
+    """Child processes, one per node, each in its own session with its log in ``log_dir``.
 
-    def __init__(self, log_dir, env):
+    Each child gets SIGTERM from the kernel when the thread that started it ends (start them
+    from the main thread); ``keep_fds`` are descriptors the children inherit (a domain lock).
+    """
+
+    def __init__(self, log_dir, env, keep_fds=()):
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.env = env
+        self.keep_fds = tuple(keep_fds)
         self.processes: dict[str, subprocess.Popen] = {}
 
     def start(self, nodes: dict):
@@ -98,8 +194,10 @@ class Graph:
             stderr = None
         else:
             stderr = subprocess.STDOUT
-        self.processes[name] = subprocess.Popen(command, stdout=log, stderr=stderr, env=env,
-                                                start_new_session=True)
+        with log:
+            self.processes[name] = subprocess.Popen(command, stdout=log, stderr=stderr, env=env,
+                                                    start_new_session=True, pass_fds=self.keep_fds,
+                                                    preexec_fn=parent_death_preexec(signal.SIGTERM))
 
     def failed_early(self, ignore=()):
         """(name, code) of a child that exited with an error, if any."""
@@ -114,6 +212,15 @@ class Graph:
     def log_tail(self, name, lines=15) -> str:
         path = self.log_dir / f"{name}.log"
         return "\n".join(path.read_text().splitlines()[-lines:]) if path.exists() else ""
+
+    def wait_for_exit(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for every child to end by itself; True if they all did."""
+        deadline = time.monotonic() + timeout
+        while any(process.poll() is None for process in self.processes.values()):
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.05)
+        return True
 
     def stop(self, names=None, timeout=10.0):
         """SIGINT once, then SIGKILL whatever is left after ``timeout`` seconds."""
@@ -130,35 +237,75 @@ class Graph:
                 process.wait()
 
 
+def claim_default_bag(scenario, stamp=None) -> Path:
+    """``bags/<scenario>_<method>_seed<N>_<YYYYmmdd-HHMMSS>``, made unique on this machine.
+
+    The claim is the atomic creation of the bag's ``.logs`` folder: a run that finds the name
+    taken (another run started in the same second) adds ``-2``, ``-3``, ... to it.
+    """
+    stamp = stamp or time.strftime("%Y%m%d-%H%M%S")
+    base = f"{scenario.name}_{scenario.method}_seed{scenario.seed}_{stamp}"
+    folder = Path("bags")
+    folder.mkdir(parents=True, exist_ok=True)
+    for attempt in range(1, 10_000):
+        bag = folder / (base if attempt == 1 else f"{base}-{attempt}")
+        if bag.exists():
+            continue
+        try:
+            (folder / f"{bag.name}.logs").mkdir()
+        except FileExistsError:
+            continue
+        return bag
+    raise RuntimeError(f"{folder / base}: no free bag name")
+
+
 def run_system(config, method=None, seed=None, duration=None, bag=None, progress=True,
-               domain_id=None, faults=None) -> Path:
-    """Run one mission through the ROS graph; returns the bag folder. Raises RuntimeError on failure."""
+               domain_id=None, faults=None, announce=None) -> Path:
+    """Run one mission through the ROS graph; returns the bag folder. Raises RuntimeError on failure.
+
+    ``domain_id`` None: a free domain of :data:`DOMAIN_POOL` (see :func:`claim_domain`);
+    ``announce(domain_id, bag)`` is called once both are chosen. A SIGTERM or SIGHUP stops the
+    graph as Ctrl-C does (the bag is closed) and raises
+    :class:`~uav_tracking.sim.processes.Terminated`.
+    """
     from ..sim.scenario import load_scenario
 
     scenario = load_scenario(config, faults).with_overrides(method, seed, duration)
-    if bag is None:
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        bag = Path("bags") / f"{scenario.name}_{scenario.method}_seed{scenario.seed}_{stamp}"
-    bag = Path(bag)
-    if bag.exists():
-        raise RuntimeError(f"{bag} exists already: choose another --bag (bags are never overwritten)")
-    log_dir = bag.parent / f"{bag.name}.logs"
-    log_dir.mkdir(parents=True, exist_ok=True)
-    scenario_file = resolved_scenario_file(config, log_dir / "scenario.yaml", method, seed, duration, faults)
-    graph = Graph(log_dir, ros_environment(domain_id))
-    graph.start(mission_nodes(scenario_file, [u.profile.uav_id for u in scenario.uavs], bag,
-                              progress=progress))
-    try:
-        orchestrator = graph.processes["orchestrator"]
-        lost = {f"uav{i}" for i in scenario.faults.lost_uavs}      # they die by SIGKILL on purpose
-        while orchestrator.poll() is None:
-            failure = graph.failed_early(ignore=lost)
-            if failure is not None:
-                raise RuntimeError(f"{failure[0]} exited with status {failure[1]}:\n{graph.log_tail(failure[0])}")
-            time.sleep(0.1)
-        if orchestrator.returncode != 0:
-            raise RuntimeError(f"orchestrator exited with status {orchestrator.returncode}:\n"
-                               f"{graph.log_tail('orchestrator')}")
-    finally:
-        graph.stop()                # Ctrl-C lands here too: the orchestrator closes the bag first
+    with signals_raise():
+        claim = claim_domain(domain_id)
+        try:
+            if bag is None:
+                bag = claim_default_bag(scenario)
+            bag = Path(bag)
+            if bag.exists():
+                raise RuntimeError(f"{bag} exists already: choose another --bag (bags are never overwritten)")
+            log_dir = bag.parent / f"{bag.name}.logs"
+            log_dir.mkdir(parents=True, exist_ok=True)
+            if announce is not None:
+                announce(claim.domain_id, bag)
+            scenario_file = resolved_scenario_file(config, log_dir / "scenario.yaml", method, seed, duration, faults)
+            graph = Graph(log_dir, ros_environment(claim.domain_id), keep_fds=(claim.fd,))
+            try:
+                graph.start(mission_nodes(scenario_file, [u.profile.uav_id for u in scenario.uavs], bag,
+                                          progress=progress))
+                _supervise(graph, scenario)
+                graph.wait_for_exit(5.0)    # the nodes exit by themselves on /mission/end
+            finally:
+                graph.stop()                # Ctrl-C, SIGTERM, SIGHUP land here too: the orchestrator closes the bag
+        finally:
+            claim.release()
     return bag
+
+
+def _supervise(graph: Graph, scenario) -> None:
+    """Wait for the orchestrator's end; RuntimeError if it or another node fails."""
+    orchestrator = graph.processes["orchestrator"]
+    lost = {f"uav{i}" for i in scenario.faults.lost_uavs}      # they die by SIGKILL on purpose
+    while orchestrator.poll() is None:
+        failure = graph.failed_early(ignore=lost)
+        if failure is not None:
+            raise RuntimeError(f"{failure[0]} exited with status {failure[1]}:\n{graph.log_tail(failure[0])}")
+        time.sleep(0.1)
+    if orchestrator.returncode != 0:
+        raise RuntimeError(f"orchestrator exited with status {orchestrator.returncode}:\n"
+                           f"{graph.log_tail('orchestrator')}")

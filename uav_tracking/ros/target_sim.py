@@ -1,6 +1,7 @@
 """target_sim: publishes the target truth on /target/truth.
 
 Lockstep: on /clock t_k it publishes the truth at t_k (advancing its model one step per clock).
+It exits when the orchestrator announces the end on /mission/end.
 Real time: a timer every Ts on the node clock. The source is the scenario's ``target``: a motion
 model (constant velocity or Singer, with its own seeded stream), or ``model: recorded`` with a
 ``trajectory_file`` (a GeoLife ``.plt`` file converted to local ENU metres, interpolated to Ts).
@@ -14,7 +15,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from ..core.wire import step_stamp_ns
 from ..sim.target import make_target
 from . import convert, qos, topics
-from .common import ReadyAnnouncer, declare_mission, run_node
+from .common import ReadyAnnouncer, declare_mission, exit_on_mission_end, run_node
 
 
 class TargetSimNode(Node):
@@ -29,6 +30,7 @@ class TargetSimNode(Node):
             self.create_subscription(ClockMsg, topics.CLOCK, self.on_clock, qos.CLOCK)
             self.ready = ReadyAnnouncer(self, [(self.publisher, topics.expected_subscribers(
                 len(self.scenario.uavs))["truth"])])
+            exit_on_mission_end(self)
         else:
             self.create_timer(self.scenario.time_step, self.on_tick)
 

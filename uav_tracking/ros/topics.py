@@ -3,6 +3,7 @@
 CLOCK = "/clock"
 SCENARIO = "/mission/scenario"
 READY = "/mission/ready"
+MISSION_END = "/mission/end"        # std_msgs/String, latched: the orchestrator's end of the mission
 TARGET_TRUTH = "/target/truth"
 
 

@@ -4,6 +4,7 @@ Lockstep mode (default): on ``/clock`` t_k it publishes its state x_k; on its ra
 t_k it runs its local EKF and publishes the local estimate; once it holds every neighbour's state
 and local estimate at t_k and control sequence from t_{k-1} (or after ``barrier_timeout`` s of
 wall time) it fuses, plans, publishes its control sequence stamped t_k, and steps its airframe.
+It exits when the orchestrator announces the end of the mission on ``/mission/end``.
 
 Real-time mode: a timer every Ts on the node clock (wall time, or a replayed ``/clock`` with
 ``use_sim_time``) does the same with the newest data it has, never waiting.
@@ -36,7 +37,7 @@ from ..core.kinematics import step as airframe_step
 from ..core.wire import seconds, step_stamp_ns
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
-from .common import DropCounter, ReadyAnnouncer, declare_mission, run_node
+from .common import DropCounter, ReadyAnnouncer, declare_mission, exit_on_mission_end, run_node
 
 MODES = ("lockstep", "realtime", "estimate_only")
 
@@ -65,6 +66,7 @@ class UavNode(Node):
         # What this UAV holds of each neighbour, by the same rule as the simulator.
         self.holdings = Holdings(self.link, self.uav_id, self.neighbours)
         self.silent_steps = {j: 0 for j in self.neighbours}   # consecutive steps a neighbour made us wait out
+        self.barrier_waits = {j: 0 for j in self.neighbours}  # steps each neighbour made us wait out, in all
         self.drops = DropCounter(self)
         self.finished = False
 
@@ -108,6 +110,7 @@ class UavNode(Node):
                 (self.pub_sequence, needs["control_sequence"]), (self.pub_fused, needs["estimate/fused"]),
                 (self.pub_path, needs["predicted_path"]), (self.pub_markers, needs["markers"]),
                 (self.pub_diagnostics, needs["diagnostics"])])
+            exit_on_mission_end(self)
         elif self.mode == "realtime":
             self.create_timer(self.scenario.time_step, self.on_tick)
         else:
@@ -220,6 +223,7 @@ class UavNode(Node):
             missing = self.missing_inputs()
             for j in {int(m.split()[0][3:]) for m in missing if m.startswith("uav")}:
                 self.silent_steps[j] += 1
+                self.barrier_waits[j] += 1
             self.get_logger().warning(f"step {seconds(self.pending_ns):.1f} s: no {', '.join(missing)} after "
                                       f"{self.barrier_timeout:.1f} s; going on without",
                                       throttle_duration_sec=5.0)
@@ -264,11 +268,19 @@ class UavNode(Node):
         k_ns = self.pending_ns
         if not self.estimated:
             self.run_estimate(k_ns, None)
+        delivered, short = set(), set()         # neighbours with every / not every message due this step
         for (j, kind), sent_ns in self.expected(k_ns).items():
             buffer = self._buffer(j, kind)
             if sent_ns in buffer:
                 self.holdings.take(j, kind, sent_ns // self.time_step_ns, buffer[sent_ns])
-                self.silent_steps[j] = 0
+                delivered.add(j)
+            else:
+                short.add(j)
+        # A neighbour is heard again only once it delivers a whole step: a message it sent before
+        # falling silent (its last control sequence, used a step later) must not reset the count,
+        # or the node would wait it out a third time; nor does a step with nothing due (an outage).
+        for j in delivered - short:
+            self.silent_steps[j] = 0
         reports = self.holdings.reports(lambda step: seconds(step * self.time_step_ns))
         self.pending_ns = None
         self.plan_and_publish(k_ns, reports)

@@ -1,8 +1,15 @@
-"""Monte Carlo runs of a scenario over seeds, in worker processes."""
+"""Monte Carlo runs of a scenario over seeds, in worker processes.
+
+The workers never outlive the parent: each asks the kernel for SIGKILL when the parent ends
+(whatever kills it), and a SIGTERM or SIGHUP to the parent raises
+:class:`~uav_tracking.sim.processes.Terminated`, which kills the workers before it propagates.
+"""
 from __future__ import annotations
 
 from concurrent.futures import ProcessPoolExecutor
 import multiprocessing
+import os
+import signal
 import time
 
 import numpy as np
@@ -30,6 +37,24 @@ def _run(args):
     return run_one(*args)
 
 
+def _init_worker(parent_pid: int) -> None:
+    """Pool initializer: die with the parent, and leave SIGTERM/SIGHUP to their default action
+    (a fork inherits the parent's handlers, which raise for the parent's cleanup)."""
+    from .processes import TERMINATION_SIGNALS, die_with_parent
+
+    for signum in TERMINATION_SIGNALS:
+        signal.signal(signum, signal.SIG_DFL)
+    die_with_parent(signal.SIGKILL, parent_pid)
+
+
+def _kill_workers(pool: ProcessPoolExecutor) -> None:
+    """SIGKILL every worker of ``pool`` and shut it down without waiting for running tasks."""
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        if process.is_alive():
+            process.kill()
+    pool.shutdown(wait=False, cancel_futures=True)
+
+
 def run_montecarlo(scenario, seeds, workers: int = 1, progress=None):
     """[(metrics, series)] for each seed, in seed order; ``progress(done, total)`` after each run."""
     seeds = list(seeds)
@@ -41,10 +66,19 @@ def run_montecarlo(scenario, seeds, workers: int = 1, progress=None):
             if progress:
                 progress(done, len(tasks))
         return results
+    from .processes import signals_raise
+
     context = multiprocessing.get_context("fork")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-        for done, result in enumerate(pool.map(_run, tasks), start=1):
-            results.append(result)
-            if progress:
-                progress(done, len(tasks))
+    with signals_raise():
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
+                                   initargs=(os.getpid(),))
+        try:
+            for done, result in enumerate(pool.map(_run, tasks), start=1):
+                results.append(result)
+                if progress:
+                    progress(done, len(tasks))
+        except BaseException:          # Ctrl-C, SIGTERM, SIGHUP or a failed run: no worker survives
+            _kill_workers(pool)
+            raise
+        pool.shutdown(wait=True)
     return results

@@ -1,0 +1,187 @@
+"""The node executables run by hand, as a hostile user would: bad params files, a misspelt key,
+signals, a lockstep mission that ends; and the barrier's bookkeeping when a UAV falls silent.
+
+Each bad input: exit status 2, exactly one line on stderr naming the file (and the key), no
+traceback, within 30 s. A lockstep mission run by hand ends every node with status 0.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import yaml
+
+from uav_tracking.ros.system import Graph, mission_nodes, ros_environment
+
+from conftest import CONFIG, ROOT
+from ros_helpers import add, node_args, ros_context, short_scenario, spin_until
+
+NODES = ["uav_node", "radar_node", "target_sim", "orchestrator"]
+DOMAIN = 56
+
+
+def node_command(node, *ros_args, bag=None):
+    extra = {"uav_node": ["-r", "__ns:=/uav1"], "orchestrator": ["-p", f"bag_path:={bag}"]}.get(node, [])
+    return [sys.executable, "-m", f"uav_tracking.ros.{node}", "--ros-args", *extra, *ros_args]
+
+
+def run_node(node, *ros_args, bag=None):
+    return subprocess.run(node_command(node, *ros_args, bag=bag), capture_output=True, text=True, cwd=ROOT,
+                          timeout=30, env=dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN)))
+
+
+def scenario_with(tmp_path, name, change):
+    """A copy of the paper scenario, changed by ``change(document)``."""
+    document = yaml.safe_load((CONFIG / "paper_2uav.yaml").read_text())
+    change(document)
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(document, sort_keys=False))
+    return path
+
+
+def bad_files(tmp_path):
+    """name -> (params file, what the one line must also name)."""
+    malformed = tmp_path / "malformed.yaml"
+    malformed.write_text("/**:\n  ros__parameters: [1, 2\n")
+    not_params = tmp_path / "list.yaml"
+    not_params.write_text("- 1\n- 2\n")
+    mixed = scenario_with(tmp_path, "mixed.yaml", lambda d: d.update(
+        {"/other_node": {"ros__parameters": {"values": [1, "a"]}}}))      # YAML, but not for rcl
+    unknown = scenario_with(tmp_path, "unknown.yaml", lambda d: d["/**"]["ros__parameters"]["planner"].update(horizn=5))
+    return {"missing": (tmp_path / "missing.yaml", "cannot read"),
+            "malformed": (malformed, "not valid YAML"),
+            "not parameters": (not_params, "not a ROS 2 parameters file"),
+            "rcl rejects": (mixed, "not a valid ROS 2 parameters file"),
+            "unknown key": (unknown, "horizn")}
+
+
+def assert_one_line_error(result, *names):
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2, result.stderr
+    assert len(lines) == 1, result.stderr
+    assert "Traceback" not in result.stderr and "error:" in lines[0]
+    for name in names:
+        assert str(name) in lines[0], lines[0]
+
+
+@pytest.mark.parametrize("node", NODES)
+def test_a_bad_params_file_exits_2_with_one_line_naming_it(tmp_path, node):
+    bag = tmp_path / "bag"
+    for case, (path, detail) in bad_files(tmp_path).items():
+        started = time.monotonic()
+        result = run_node(node, "--params-file", str(path), bag=bag)
+        assert_one_line_error(result, path, detail)
+        assert time.monotonic() - started < 30, case
+    assert not bag.exists()                      # refused before anything was recorded
+
+
+def test_the_nodes_accept_what_simulate_accepts_and_reject_what_it_rejects(tmp_path):
+    unknown = bad_files(tmp_path)["unknown key"][0]
+    simulate = subprocess.run([sys.executable, "-m", "uav_tracking.cli", "simulate", "--config", str(unknown)],
+                              capture_output=True, text=True, cwd=ROOT, timeout=60)
+    node = run_node("radar_node", "--params-file", str(unknown))
+    assert simulate.returncode == node.returncode == 2
+    # The same message, after the program's name.
+    assert simulate.stderr.strip().split("error: ", 1)[1] == node.stderr.strip().split("error: ", 1)[1]
+
+
+def test_unknown_keys_in_a_node_section_or_on_the_command_line_are_refused(tmp_path):
+    own_section = scenario_with(tmp_path, "own.yaml", lambda d: d.update(
+        {"/uav1/uav_node": {"ros__parameters": {"barrier_timeot": 1.0}}}))
+    assert_one_line_error(run_node("uav_node", "--params-file", str(own_section)), own_section, "barrier_timeot")
+    command_line = run_node("uav_node", "--params-file", str(CONFIG / "paper_2uav.yaml"), "-p", "planner.horizn:=5")
+    assert_one_line_error(command_line, "planner.horizn")
+    # The node's own parameters, in its own section or with -p, are legitimate overrides; another
+    # node's section does not concern it.
+    fine = scenario_with(tmp_path, "fine.yaml", lambda d: d.update(
+        {"/uav1/uav_node": {"ros__parameters": {"barrier_timeout": 1.0}},
+         "/orchestrator": {"ros__parameters": {"no_such_thing": 1.0}}}))
+    process = subprocess.Popen(node_command("uav_node", "--params-file", str(fine), "-p", "mode:=lockstep",
+                                            "-p", "use_sim_time:=true"),
+                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               env=dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN)))
+    try:
+        time.sleep(4.0)
+        assert process.poll() is None, process.communicate()[0]
+    finally:
+        process.send_signal(signal.SIGINT)
+        output, _ = process.communicate(timeout=20)
+    assert process.returncode == 0 and "ready" in output, output
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_stops_a_node_in_order_without_rosout_errors(tmp_path, signum):
+    bag = tmp_path / "bag"
+    process = subprocess.Popen(node_command("orchestrator", "--params-file", str(CONFIG / "paper_2uav.yaml"),
+                                            "-p", "progress:=false", bag=bag),
+                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               env=dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN + 1)))
+    deadline = time.monotonic() + 30
+    while not bag.exists():
+        assert time.monotonic() < deadline and process.poll() is None, "the orchestrator did not start"
+        time.sleep(0.1)
+    time.sleep(1.0)
+    process.send_signal(signum)
+    output, _ = process.communicate(timeout=10)
+    assert process.returncode == 0, output
+    assert "Failed to publish log message to rosout" not in output, output
+    assert "bag closed" in output                      # its close ran, and logged
+    assert (bag / "metadata.yaml").exists()
+
+
+def test_nodes_run_by_hand_in_lockstep_exit_0_when_the_mission_ends(tmp_path):
+    from uav_tracking.ros.system import claim_domain
+
+    scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", tmp_path / "s.yaml", duration=10.0)
+    claim = claim_domain()
+    graph = Graph(tmp_path / "logs", ros_environment(claim.domain_id))
+    try:
+        graph.start(mission_nodes(scenario_file, [1, 2], tmp_path / "bag", progress=False))
+        deadline = time.monotonic() + 120
+        while any(process.poll() is None for process in graph.processes.values()):
+            assert time.monotonic() < deadline, {n: p.poll() for n, p in graph.processes.items()}
+            time.sleep(0.1)
+    finally:
+        graph.stop(timeout=5)
+        claim.release()
+    assert {name: process.returncode for name, process in graph.processes.items()} == {
+        name: 0 for name in ("target_sim", "radar_node", "uav1", "uav2", "orchestrator")}
+    for name in ("target_sim", "radar_node", "uav1", "uav2"):
+        log = (tmp_path / "logs" / f"{name}.log").read_text()
+        assert "the orchestrator ended the mission (mission paper_2uav complete: 20 steps)" in log, log
+        assert "Failed to publish log message to rosout" not in log, log
+    assert (tmp_path / "bag" / "metadata.yaml").exists()
+
+
+def test_a_silent_neighbour_is_waited_out_twice_and_its_missing_steps_are_counted(tmp_path):
+    from uav_tracking.ros.orchestrator import OrchestratorNode
+    from uav_tracking.ros.radar_node import RadarNode
+    from uav_tracking.ros.target_sim import TargetSimNode
+    from uav_tracking.ros.uav_node import UavNode
+
+    scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", tmp_path / "s.yaml", duration=6.0)
+    with ros_context(DOMAIN + 2) as (context, executor, nodes):
+        args = lambda *extra: node_args(scenario_file, *extra)  # noqa: E731
+        add(executor, nodes, TargetSimNode(context=context, cli_args=args()))
+        add(executor, nodes, RadarNode(context=context, cli_args=args()))
+        uav1 = add(executor, nodes, UavNode(context=context, cli_args=args(
+            "-r", "__ns:=/uav1", "-p", "barrier_timeout:=0.3")))
+        uav2 = add(executor, nodes, UavNode(context=context, cli_args=args("-r", "__ns:=/uav2")))
+        orchestrator = add(executor, nodes, OrchestratorNode(context=context, cli_args=args(
+            "-p", f"bag_path:={tmp_path / 'bag'}", "-p", "progress:=false", "-p", "barrier_timeout:=0.5")))
+        spin_until(executor, lambda: orchestrator.step >= 3, 60, "three steps")
+        # UAV 2 falls silent after its control sequence of step 2, which UAV 1 uses at step 3: that
+        # one message must not make UAV 1 wait for it a third time.
+        executor.remove_node(uav2)
+        nodes.remove(uav2)
+        uav2.destroy_node()
+        spin_until(executor, lambda: orchestrator.finished, 60, "the mission to go on and finish")
+        assert uav1.barrier_waits == {2: 2}
+        assert orchestrator.skipped == {1: 0, 2: 2}                # barrier timeouts
+        assert orchestrator.undelivered == {1: 0, 2: 12 - 3}       # steps 3..11 without its sequence
+        spin_until(executor, lambda: uav1.finished, 10, "UAV 1 to hear the end of the mission")

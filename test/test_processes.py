@@ -1,0 +1,224 @@
+"""No process of a run outlives it, whatever ends it; concurrent `system` runs never share a ROS
+domain or a bag.
+
+The signal tests start the command, record every descendant process (by PID and start time, from
+/proc, while the parent is alive), send SIGTERM, SIGHUP or SIGKILL, and assert that none of them
+is alive 5 s after the parent ended. After SIGTERM or SIGHUP the bag of `system` is complete
+(closed by the orchestrator) and `analyze` reads it.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from conftest import CONFIG, ROOT
+
+CLI = [sys.executable, "-m", "uav_tracking.cli"]
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc; PR_SET_PDEATHSIG is Linux")
+
+
+def _stat(pid: int):
+    """(parent pid, state, start time in clock ticks) of a process, or None if it is gone."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text[text.rindex(")") + 2:].split()        # after "pid (comm) "
+    return int(fields[1]), fields[0], int(fields[19])
+
+
+def descendants(pid: int) -> dict[int, int]:
+    """{pid: start time} of every descendant of ``pid`` (children, recursively)."""
+    parents = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            stat = _stat(int(entry))
+            if stat is not None:
+                parents[int(entry)] = stat
+    out, frontier = {}, [pid]
+    while frontier:
+        current = frontier.pop()
+        for child, (parent, _, started) in parents.items():
+            if parent == current and child not in out:
+                out[child] = started
+                frontier.append(child)
+    return out
+
+
+def survivors(processes: dict[int, int]) -> list[int]:
+    """The PIDs of ``processes`` still running (same start time, not a zombie)."""
+    alive = []
+    for pid, started in processes.items():
+        stat = _stat(pid)
+        if stat is not None and stat[2] == started and stat[1] != "Z":
+            alive.append(pid)
+    return alive
+
+
+def wait_for(condition, timeout: float, what: str, process=None):
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if process is not None and process.poll() is not None:
+            raise AssertionError(f"the command ended (status {process.returncode}) before {what}")
+        assert time.monotonic() < deadline, f"timed out after {timeout:.0f} s waiting for {what}"
+        time.sleep(0.05)
+
+
+def end_and_check(process, processes: dict[int, int], signum: int) -> None:
+    """Send ``signum``; the parent ends within 30 s and every recorded descendant within 5 s of it."""
+    process.send_signal(signum)
+    process.wait(timeout=30)
+    ended = time.monotonic()
+    while survivors(processes) and time.monotonic() - ended < 5.0:
+        time.sleep(0.05)
+    left = survivors(processes)
+    for pid in left:                     # do not leave them to the next test
+        os.kill(pid, signal.SIGKILL)
+    assert left == [], f"{len(left)} of {len(processes)} processes survived {signal.Signals(signum).name}"
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP, signal.SIGKILL])
+def test_system_leaves_no_process_alive_and_a_readable_bag(tmp_path, signum):
+    bag = tmp_path / "bag"
+    process = subprocess.Popen([*CLI, "system", "--config", str(CONFIG / "paper_2uav.yaml"), "--duration", "1000",
+                                "--bag", str(bag)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)
+    log = tmp_path / "bag.logs" / "orchestrator.log"
+    try:
+        wait_for(lambda: log.exists() and "starting" in log.read_text(), 120, "the mission to start", process)
+        time.sleep(1.0)
+        processes = descendants(process.pid)
+        assert len(processes) >= 5           # target_sim, radar_node, orchestrator, two uav_nodes
+        end_and_check(process, processes, signum)
+    finally:
+        if process.poll() is None:
+            process.kill()
+        _, stderr = process.communicate(timeout=30)
+    if signum == signal.SIGKILL:
+        assert process.returncode == -signal.SIGKILL
+    else:
+        assert process.returncode == 128 + signum, stderr[-2000:]
+        assert f"stopped by {signal.Signals(signum).name}" in stderr and "Traceback" not in stderr
+    # The orchestrator closed the bag (after SIGKILL of the launcher too: the kernel sent it SIGTERM).
+    assert (bag / "metadata.yaml").exists()
+    analyze = subprocess.run([*CLI, "analyze", str(bag)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert analyze.returncode == 0, analyze.stderr[-2000:]
+    assert "arrival" in analyze.stdout
+
+
+@pytest.mark.parametrize("command,signum", [
+    (["experiment", "table2", "--runs", "4", "--workers", "2"], signal.SIGTERM),
+    (["experiment", "table2", "--runs", "4", "--workers", "2"], signal.SIGHUP),
+    (["experiment", "table2", "--runs", "4", "--workers", "2"], signal.SIGKILL),
+    (["montecarlo", "--config", str(CONFIG / "paper_2uav.yaml"), "--runs", "4", "--workers", "2"], signal.SIGTERM),
+])
+def test_pool_workers_never_outlive_the_parent(tmp_path, command, signum):
+    if command[0] == "experiment":
+        command = [*command, "--out", str(tmp_path / "out")]
+    process = subprocess.Popen([*CLI, *command], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: len(descendants(process.pid)) >= 2, 60, "two pool workers", process)
+        processes = descendants(process.pid)
+        end_and_check(process, processes, signum)
+    finally:
+        if process.poll() is None:
+            process.kill()
+        _, stderr = process.communicate(timeout=30)
+    assert process.returncode != 0
+    if signum != signal.SIGKILL:
+        assert "Traceback" not in stderr, stderr[-2000:]
+
+
+def _system(tmp_path, name, seed, env):
+    """Start a 30 s `system` run in the background; (process, its json, its trace)."""
+    json_path, trace = tmp_path / f"{name}.json", tmp_path / f"{name}.csv"
+    process = subprocess.Popen([*CLI, "system", "--config", str(CONFIG / "paper_2uav.yaml"), "--seed", str(seed),
+                                "--duration", "30", "--bag", str(tmp_path / name), "--json", str(json_path),
+                                "--trace", str(trace)], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    return process, json_path, trace
+
+
+def _finish(process):
+    stdout, stderr = process.communicate(timeout=300)
+    assert process.returncode == 0, stderr[-2000:]
+    domains = [line for line in stderr.splitlines() if "ROS domain" in line]
+    assert len(domains) == 1, stderr[-2000:]
+    return int(domains[0].split("ROS domain ")[1].split(";")[0])
+
+
+def _without_timings(json_path):
+    metrics = json.loads(Path(json_path).read_text())
+    metrics.pop("solve_time_ms")
+    return metrics
+
+
+def test_concurrent_systems_forced_onto_one_domain_take_different_ones_and_equal_their_solo_runs(tmp_path):
+    env = dict(os.environ, UAV_TRACKING_DOMAIN_START="150")
+    # Two runs started together with the same first choice (different seeds, so mixed data would show).
+    first, second = _system(tmp_path, "a", 1, env), _system(tmp_path, "b", 2, env)
+    domains = {_finish(first[0]), _finish(second[0])}
+    assert len(domains) == 2, f"both runs used ROS domain {domains}"
+    # Each equals its run alone, bit for bit (the trace; the metrics but for the planner's wall times).
+    for concurrent, seed in ((first, 1), (second, 2)):
+        solo = _system(tmp_path, f"solo{seed}", seed, env)
+        _finish(solo[0])
+        assert Path(concurrent[2]).read_bytes() == Path(solo[2]).read_bytes()
+        assert _without_timings(concurrent[1]) == _without_timings(solo[1])
+
+
+def test_a_held_domain_is_not_chosen_and_an_explicit_one_is_refused_while_held(monkeypatch, tmp_path):
+    from uav_tracking.ros import system
+    from uav_tracking.sim.scenario import ConfigError
+
+    monkeypatch.setattr(system, "DOMAIN_LOCK_DIR", tmp_path / "locks")
+    monkeypatch.setenv(system.DOMAIN_START_VARIABLE, "230")
+    held = system.claim_domain()
+    try:
+        assert held.domain_id == 230
+        other = system.claim_domain()            # 230 is held: wraps around to the pool's first
+        assert other.domain_id == 100
+        other.release()
+        with pytest.raises(ConfigError, match="--domain-id: ROS domain 230 is in use"):
+            system.claim_domain(230)
+        for bad in (-1, 233, True):
+            with pytest.raises(ConfigError, match="--domain-id: must be an integer in 0..232"):
+                system.claim_domain(bad)
+        # A lock is released with its holder, whatever ends it: a child holding it is SIGKILLed.
+        child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"], pass_fds=(held.fd,))
+        held.release()
+        with pytest.raises(ConfigError):
+            system.claim_domain(230)             # the child still holds it
+        child.kill()
+        child.wait()
+        system.claim_domain(230).release()
+    finally:
+        held.release()
+
+
+def test_domain_id_out_of_range_exits_2_with_one_line():
+    result = subprocess.run([*CLI, "system", "--config", str(CONFIG / "paper_2uav.yaml"), "--domain-id", "233"],
+                            cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        "uav-tracking: error: --domain-id: must be an integer in 0..232, got 233"]
+
+
+def test_two_default_bags_claimed_in_the_same_second_differ(monkeypatch, tmp_path):
+    from uav_tracking.ros.system import claim_default_bag
+    from uav_tracking.sim.scenario import load_scenario
+
+    monkeypatch.chdir(tmp_path)
+    scenario = load_scenario(CONFIG / "paper_2uav.yaml")
+    first = claim_default_bag(scenario, stamp="20260101-120000")
+    second = claim_default_bag(scenario, stamp="20260101-120000")
+    assert first != second
+    assert first.name == "paper_2uav_mpc_seed1_20260101-120000" and second.name == f"{first.name}-2"
+    assert (tmp_path / "bags" / f"{first.name}.logs").is_dir() and (tmp_path / "bags" / f"{second.name}.logs").is_dir()

@@ -1,0 +1,98 @@
+"""Child processes that never outlive their parent, and termination signals as exceptions.
+
+Two tools shared by ``uav-tracking system`` (one OS process per ROS node) and the Monte Carlo
+pool (fork workers):
+
+- :func:`die_with_parent`: asks the kernel (Linux ``prctl(PR_SET_PDEATHSIG)``) to send a signal
+  to the calling process when the thread that created it ends, whatever the cause (SIGKILL
+  included). Called in a child between fork and exec (``preexec_fn``) or in a pool initializer.
+- :func:`signals_raise`: while active, SIGTERM and SIGHUP (what ``timeout``, CI runners,
+  ``docker stop`` and a closed terminal send) raise :class:`Terminated` in the main thread, as
+  Ctrl-C raises KeyboardInterrupt, so that ``finally`` blocks stop the children in order.
+"""
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import ctypes.util
+import os
+import signal
+import sys
+import threading
+
+PR_SET_PDEATHSIG = 1            # <linux/prctl.h>
+TERMINATION_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+
+_libc = None
+if sys.platform.startswith("linux"):
+    try:                        # loaded once here: nothing to look up in a freshly forked child
+        _libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    except OSError:
+        _libc = None
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP received: an interrupt, with the signal (exit status 128 + signum)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+
+    @property
+    def exit_status(self) -> int:
+        return 128 + self.signum
+
+
+def die_with_parent(signum: int = signal.SIGKILL, parent_pid: int | None = None) -> None:
+    """Have the kernel send ``signum`` to this process when its parent (thread) ends.
+
+    With ``parent_pid`` (the parent's pid, read before the fork) a parent that already ended
+    before the request took effect is detected, and this process ends at once (``os._exit``:
+    nothing of the parent's state is worth cleaning up here). A no-op where ``prctl`` is not
+    available (not Linux).
+    """
+    if _libc is None:
+        return
+    _libc.prctl(PR_SET_PDEATHSIG, int(signum), 0, 0, 0)
+    if parent_pid is not None and os.getppid() != parent_pid:
+        os._exit(128 + int(signum))
+
+
+def parent_death_preexec(signum: int = signal.SIGTERM):
+    """A ``preexec_fn`` for :class:`subprocess.Popen`: the child gets ``signum`` when we end.
+
+    The Popen must be called from the main thread (the kernel watches the creating thread).
+    """
+    parent_pid = os.getpid()
+
+    def preexec():
+        die_with_parent(signum, parent_pid)
+
+    return preexec
+
+
+@contextlib.contextmanager
+def signals_raise(signals=TERMINATION_SIGNALS, once=True):
+    """While active, each of ``signals`` raises :class:`Terminated` in the main thread.
+
+    With ``once``, only the first such signal raises (the cleanup that follows is not cut short
+    by a second one). Outside the main thread this does nothing (Python allows signal handlers
+    only there). The previous handlers are restored on exit.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    raised = []
+
+    def handler(signum, _frame):
+        if once and raised:
+            return
+        raised.append(signum)
+        raise Terminated(signum)
+
+    previous = {s: signal.signal(s, handler) for s in signals}
+    try:
+        yield
+    finally:
+        for s, old in previous.items():
+            signal.signal(s, old)
