@@ -73,6 +73,8 @@ def test_a_recorded_target_drives_the_simulator(tmp_path, paper_config):
 
     document = yaml.safe_load(open(scenario_file))
     document["/**"]["ros__parameters"]["target"] = {"model": "recorded", "trajectory_file": str(path)}
+    # the track starts at the origin: UAV 1 may not start on it (range 0, see scenario._check_starts)
+    document["/**"]["ros__parameters"]["uav1"]["initial_state"] = [0.0, -200.0, 0.0, 20.0, 0.0]
     scenario_file.write_text(yaml.safe_dump(document))
     record = simulate(load_scenario(scenario_file))
     assert record.target[0] == pytest.approx([0.0, 0.0], abs=1e-9)

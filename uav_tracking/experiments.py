@@ -406,9 +406,10 @@ def _timed_solve(planner, ins):
 
 
 # -- Figs. 15-17 -----------------------------------------------------------------------------
-def geolife_scenario(plt_path, method="mpc", duration=None):
+def geolife_scenario(plt_path, method="mpc", duration=None, fixes=None):
+    """The GeoLife scenario on ``plt_path``; ``fixes`` = (first, last) or the config's (160, 1002)."""
     scenario = _config("real_trajectory_2uav.yaml")
-    trajectory = (str(plt_path), *scenario.target_trajectory[1:])
+    trajectory = (str(plt_path), *(fixes if fixes is not None else scenario.target_trajectory[1:]))
     scenario = replace(scenario, target_trajectory=trajectory).with_overrides(method=method)
     if duration is not None:
         scenario = scenario.with_overrides(duration=duration)
@@ -424,23 +425,51 @@ def motion_labels(speeds, cruise_speed):
     return np.where(speeds < 0.5, "stopped", np.where(speeds < cruise_speed / 2.0, "slow", "fast"))
 
 
-def experiment_geolife(out: Path, plt_path=None, quick=False):
+def geolife_fixes(plt_path, first_fix=None, last_fix=None):
+    """(first, last, how): the fixes the geolife experiment flies, and why those.
+
+    ``--first-fix/--last-fix`` if given; else for the default file the config's pickup-to-airport
+    fixes (160..1002, also its longest gap-free stretch); else the longest stretch of the file
+    with no more than 10 s between fixes (a gap is where the logger stopped)."""
+    from .sim.trajectory import GAP_S, longest_gapless_stretch
+
+    if first_fix is not None or last_fix is not None:
+        first = 0 if first_fix is None else first_fix
+        last = -1 if last_fix is None else last_fix
+        if first < 0:
+            raise ConfigError(f"--first-fix: must be a fix index >= 0, got {first}")
+        if last != -1 and last <= first:
+            raise ConfigError(f"--last-fix: must be -1 (the last fix) or after --first-fix ({first}), got {last}")
+        return first, last, "--first-fix/--last-fix"
+    if Path(plt_path).resolve() == DEFAULT_PLT.resolve():
+        first, last = _config("real_trajectory_2uav.yaml").target_trajectory[1:]
+        return first, last, "pickup to airport (config/real_trajectory_2uav.yaml)"
+    first, last = longest_gapless_stretch(plt_path)
+    return first, last, f"the longest stretch without a gap of more than {GAP_S:g} s between fixes"
+
+
+def experiment_geolife(out: Path, plt_path=None, quick=False, first_fix=None, last_fix=None):
     from .sim.trajectory import RecordedTarget
 
     plt_path = Path(plt_path) if plt_path else DEFAULT_PLT
-    if not plt_path.exists():
+    if not plt_path.is_file():
         raise ConfigError(f"{plt_path}: no GeoLife file (give --plt PATH; the data is never shipped with the project)")
-    probe = geolife_scenario(plt_path)
-    track = RecordedTarget.from_plt(plt_path, probe.time_step, *probe.target_trajectory[1:])
+    first, last, how = geolife_fixes(plt_path, first_fix, last_fix)
+    probe = geolife_scenario(plt_path, fixes=(first, last))
+    track = RecordedTarget.from_plt(plt_path, probe.time_step, first, last)
     duration = min(track.duration, 1200.0 if quick else track.duration)
+    shown_last = last if last >= 0 else "the last"
+    _say(f"geolife: {plt_path.name}: fixes {first} to {shown_last} ({how}), {track.duration:.0f} s"
+         + (f", flying the first {duration:.0f} s" if duration < track.duration else ""))
     records, metrics = {}, {}
     for method in ("mpc", "lvfg", GEOMETRY):
-        scenario = method_scenario(geolife_scenario(plt_path, duration=duration), method)
+        scenario = method_scenario(geolife_scenario(plt_path, duration=duration, fixes=(first, last)), method)
         records[method] = simulate(scenario)
         metrics[method] = compute_metrics(records[method], scenario)
         _say(f"geolife: {method} done")
     rd = probe.standoff_radius
-    result = {"file": plt_path.name, "duration_s": duration, "methods": {}}
+    result = {"file": plt_path.name, "fixes": [first, last], "selection": how,
+              "track_duration_s": track.duration, "duration_s": duration, "methods": {}}
     crlb = {m: crlb_series(records[m], probe.team) for m in records}
     ratio = crlb["lvfg"] / crlb["mpc"]
     ratio_geometry = crlb["lvfg"] / crlb[GEOMETRY]
@@ -478,7 +507,7 @@ def experiment_geolife(out: Path, plt_path=None, quick=False):
     points = ax.scatter(vehicle[:, 0], vehicle[:, 1], c=speeds, s=2, cmap="viridis")
     fig.colorbar(points, ax=ax, label="vehicle speed (m/s)")
     ax.set(aspect="equal", xlabel="east (m)", ylabel="north (m)",
-           title=f"Fig. 15: the GeoLife car, pickup to airport ({duration:.0f} s, ENU about the pickup)")
+           title=f"Fig. 15: {plt_path.name}, fixes {first} to {shown_last} ({duration:.0f} s, ENU about the first)")
     figures_15 = _save(fig, out, "fig15_geolife_track.png")
     fig, axes = plt.subplots(1, 3, figsize=(20, 6))
     for ax, method in zip(axes, ("lvfg", "mpc", GEOMETRY)):
@@ -486,7 +515,7 @@ def experiment_geolife(out: Path, plt_path=None, quick=False):
         ax.plot(record.target[:, 0], record.target[:, 1], "k-", lw=1.2, label="vehicle")
         for i in range(2):
             ax.plot(record.states[:, i, 0], record.states[:, i, 1], lw=0.5, label=f"UAV {i + 1}")
-        ax.set(aspect="equal", title=f"Fig. 16: {method.upper()} on the GeoLife track", xlabel="east (m)", ylabel="north (m)")
+        ax.set(aspect="equal", title=f"Fig. 16: {method.upper()} on {plt_path.name}", xlabel="east (m)", ylabel="north (m)")
         ax.legend(fontsize=8)
     figures = [figures_15, _save(fig, out, "fig16_geolife_trajectories.png")]
     fig, ax = plt.subplots(figsize=(13, 5))
@@ -502,7 +531,8 @@ def experiment_geolife(out: Path, plt_path=None, quick=False):
             ax.axvspan(times[start], times[k - 1], color=colours[labels[start]], lw=0)
             start = k
     ax.set(xlabel="time (s)", ylabel="distance to the vehicle (m)", ylim=(0, 3 * rd),
-           title="Fig. 17: distance (background: vehicle stopped grey, slow blue, fast orange) and CRLB ratio")
+           title=f"Fig. 17: {plt_path.name}: distance (background: vehicle stopped grey, slow blue, fast orange) "
+                 "and CRLB ratio")
     ax.legend(fontsize=7, loc="upper left")
     twin = ax.twinx()
     twin.plot(times, ratio, "k-", lw=0.6, label="CRLB LVFG / MPC")
@@ -577,14 +607,15 @@ EXPERIMENTS = {
 }
 
 
-def run_experiment(name, out, runs=None, workers=2, quick=False, plt_path=None, ros=False) -> dict:
+def run_experiment(name, out, runs=None, workers=2, quick=False, plt_path=None, ros=False,
+                   first_fix=None, last_fix=None) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     if name == "table2":
         result = experiment_table2(out, runs or (4 if quick else 100), workers, quick)
     elif name == "geolife":
-        result = experiment_geolife(out, plt_path, quick)
+        result = experiment_geolife(out, plt_path, quick, first_fix, last_fix)
     elif name == "faults":
         result = experiment_faults(out, quick, ros=ros)
     else:
@@ -766,7 +797,10 @@ def report_timing(r):
 
 
 def report_geolife(r):
-    lines = [f"## Figs. 15-17: the GeoLife car ({r['duration_s']:.0f} s of the pickup-to-airport stretch)", "",
+    fixes = r.get("fixes", [None, None])
+    lines = [f"## Figs. 15-17: the GeoLife car ({r['file']}, fixes {fixes[0]} to "
+             f"{'the last' if fixes[1] == -1 else fixes[1]}: {r.get('selection', 'pickup to airport')}; "
+             f"{r['duration_s']:.0f} s)", "",
              "| method | arrival (s) | share of time within 5% of r_d after arrival | distance error (m) | phase error (deg) | CRLB mean (m^2) |",
              "|---|---|---|---|---|---|"]
     for method, row in r["methods"].items():
@@ -819,7 +853,7 @@ REPORTERS = {"table2": report_table2, "sensors": report_sensors, "distances": re
              "geolife": report_geolife, "faults": report_faults}
 
 
-def write_report(out, quick=False, workers=2, runs=None, plt_path=None) -> Path:
+def write_report(out, quick=False, workers=2, runs=None, plt_path=None, first_fix=None, last_fix=None) -> Path:
     """Run every experiment and write ``OUT/REPORT.md`` from this run's numbers and figures."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -830,7 +864,8 @@ def write_report(out, quick=False, workers=2, runs=None, plt_path=None) -> Path:
              + (" Quick mode: few runs and short missions, so the numbers are indicative only." if quick else ""), ""]
     for name in EXPERIMENTS:
         try:
-            result = run_experiment(name, out, runs, workers, quick, plt_path)
+            result = run_experiment(name, out, runs, workers, quick, plt_path,
+                                    first_fix=first_fix, last_fix=last_fix)
         except ConfigError as error:
             lines += [f"## {name}", "", f"Not run: {error}", ""]
             continue

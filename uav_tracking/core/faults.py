@@ -72,9 +72,17 @@ class LinkModel:
         """The step at which a message sent at ``sent_step`` is first used by its receiver."""
         return sent_step + self.settings.link_delay_steps + (1 if kind == "sequence" else 0)
 
+    def latest_usable(self, kind: str, step: int) -> int:
+        """The newest sent step whose message could be in use at ``step`` (may be negative)."""
+        return step - self.settings.link_delay_steps - (1 if kind == "sequence" else 0)
+
     def newest_expected(self, sender: int, receiver: int, kind: str, step: int, not_before: int = 0):
-        """The newest sent step whose message UAV ``receiver`` holds at ``step`` (or None)."""
-        latest = step - self.settings.link_delay_steps - (1 if kind == "sequence" else 0)
+        """The newest sent step whose message UAV ``receiver`` holds at ``step`` (or None).
+
+        Scans back from the newest usable step to ``not_before``: :class:`Holdings` keeps what it
+        has scanned, so a mission costs one draw per message, not one per message and step.
+        """
+        latest = self.latest_usable(kind, step)
         for sent in range(latest, not_before - 1, -1):
             if not self.alive(sender, sent):
                 continue
@@ -95,16 +103,35 @@ class Holdings:
         self.link = link
         self.receiver = receiver
         self.held = {j: {kind: None for kind in KINDS} for j in senders}
+        # (sender, kind) -> (newest sent step examined, newest of those that gets through or None):
+        # every sent step is decided once, so a mission is linear in its length even when every
+        # message is dropped (before, each step scanned back to step 0: quadratic)
+        self._scanned = {(j, kind): (-1, None) for j in senders for kind in KINDS}
 
     def due(self, step: int) -> dict:
-        """{(sender, kind): sent step} of the newer messages that reach this UAV at ``step``."""
+        """{(sender, kind): sent step} of the newer messages that reach this UAV at ``step``.
+
+        The newest message that gets through among those sent up to the newest usable step, if
+        it is newer than the one held (the same answer as scanning back from that step to the
+        held one + 1, which :meth:`LinkModel.newest_expected` does).
+        """
         out = {}
+        link = self.link
         for sender, kinds in self.held.items():
             for kind, current in kinds.items():
-                newest = self.link.newest_expected(sender, self.receiver, kind, step,
-                                                   not_before=0 if current is None else current[0] + 1)
-                if newest is not None:
-                    out[(sender, kind)] = newest
+                key = (sender, kind)
+                latest = link.latest_usable(kind, step)
+                scanned, newest = self._scanned[key]
+                if latest > scanned:
+                    found = link.newest_expected(sender, self.receiver, kind, step, not_before=scanned + 1)
+                    if found is not None:
+                        newest = found
+                    self._scanned[key] = (latest, newest)
+                elif latest < scanned:                      # asked about an earlier step: no cache
+                    newest = link.newest_expected(sender, self.receiver, kind, step,
+                                                  not_before=0 if current is None else current[0] + 1)
+                if newest is not None and (current is None or newest > current[0]):
+                    out[key] = newest
         return out
 
     def take(self, sender: int, kind: str, sent_step: int, payload) -> None:

@@ -27,6 +27,148 @@ class ConfigError(ValueError):
     """A scenario file problem, worded as ``FILE: KEY: what is wrong``."""
 
 
+# -- reading YAML: the one loader for scenario and faults files -------------------------------
+MAX_FILE_BYTES = 256 * 1024     # a scenario file is ~2 KB; the pure-Python parser needs ~10 s per MB
+MAX_YAML_DEPTH = 16             # a scenario nests 4 levels ('/**', ros__parameters, section, list)
+
+
+class _Refused(yaml.YAMLError):
+    """A YAML construct the scenario format does not allow (aliases, duplicate keys, ...)."""
+
+    def __init__(self, message, key=None):
+        super().__init__(message)
+        self.message, self.key = message, key
+
+
+def _line(node_or_event) -> str:
+    mark = getattr(node_or_event, "start_mark", None)
+    return f" (line {mark.line + 1})" if mark is not None else ""
+
+
+class StrictLoader(yaml.SafeLoader):
+    """yaml.SafeLoader without aliases, anchors or merge keys, with a nesting limit.
+
+    An alias bomb (``a: &a [x, x]``, ``b: &b [*a, *a]``, ...) expands exponentially in the
+    constructor; refusing aliases refuses it at the first ``*``. Duplicate keys are found
+    after composing (see :func:`load_yaml_text`).
+    """
+
+    def __init__(self, stream):
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            raise _Refused(f"YAML aliases (*{self.peek_event().anchor}) are not allowed in a scenario file"
+                           + _line(self.peek_event()))
+        event = self.peek_event()
+        if getattr(event, "anchor", None) is not None:
+            raise _Refused(f"YAML anchors (&{event.anchor}) are not allowed in a scenario file" + _line(event))
+        self._depth += 1
+        try:
+            if self._depth > MAX_YAML_DEPTH:
+                raise _Refused(f"nested deeper than {MAX_YAML_DEPTH} levels" + _line(event))
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+# YAML 1.1 reads 1e5 and 1.0e308 as strings; ROS (rcl's parser, strtod) as doubles: read them as floats
+StrictLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."))
+
+_SCENARIO_PREFIX = ("/**", "ros__parameters")
+
+
+def _key_path(path) -> str:
+    parts = [_key_name(p) for p in path]
+    if tuple(parts[:2]) == _SCENARIO_PREFIX and len(parts) > 2:
+        parts = parts[2:]
+    return ".".join(parts) or "(document)"
+
+
+def _check_keys(loader: StrictLoader, node, path) -> None:
+    """Refuse duplicate keys, merge keys and non-scalar keys anywhere in a composed document."""
+    if isinstance(node, yaml.SequenceNode):
+        for index, item in enumerate(node.value):
+            _check_keys(loader, item, [*path, index])
+    elif isinstance(node, yaml.MappingNode):
+        seen = {}
+        for key_node, value_node in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                raise _Refused("YAML merge keys ('<<') are not allowed" + _line(key_node), _key_path(path))
+            if not isinstance(key_node, yaml.ScalarNode):
+                raise _Refused("a key must be a plain name, not a list or mapping" + _line(key_node),
+                               _key_path(path))
+            key = loader.construct_object(key_node)
+            try:
+                hash(key)
+            except TypeError:
+                raise _Refused("a key must be a plain name" + _line(key_node), _key_path(path)) from None
+            if key in seen:
+                raise _Refused(f"duplicate key (lines {seen[key] + 1} and {key_node.start_mark.line + 1}; "
+                               "YAML would silently keep the last)", _key_path([*path, key]))
+            seen[key] = key_node.start_mark.line
+            _check_keys(loader, value_node, [*path, key])
+
+
+def load_yaml_text(text: str, source: str):
+    """Parse YAML text with :class:`StrictLoader`; any problem is a :class:`ConfigError` naming ``source``."""
+    if len(text) > MAX_FILE_BYTES:
+        raise ConfigError(f"{source}: larger than {MAX_FILE_BYTES // 1024} KiB (a scenario file is a few KB)")
+    loader = StrictLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _check_keys(loader, node, [])
+        return loader.construct_document(node)
+    except _Refused as error:
+        raise ConfigError(f"{source}: {error.key}: {error.message}" if error.key
+                          else f"{source}: {error.message}") from None
+    except yaml.YAMLError as error:
+        raise ConfigError(f"{source}: not valid YAML: {error}".splitlines()[0]) from None
+    except RecursionError:
+        raise ConfigError(f"{source}: not valid YAML: nested too deeply") from None
+    except (ValueError, OverflowError, TypeError) as error:    # e.g. an integer of more than 4300 digits
+        raise ConfigError(f"{source}: a value cannot be read: {str(error)[:100]}") from None
+    finally:
+        loader.dispose()
+
+
+def read_text_file(path, source=None, max_bytes: int = MAX_FILE_BYTES) -> str:
+    """The UTF-8 text of a small file (scenario, faults, .plt), refused before parsing if too large."""
+    path = Path(path)
+    source = str(path) if source is None else source
+    try:
+        with open(path, "rb") as handle:
+            data = handle.read(max_bytes + 1)
+    except OSError as error:
+        raise ConfigError(f"{source}: cannot read: {error.strerror or error}") from None
+    if len(data) > max_bytes:
+        size = f"{max_bytes // (1024 * 1024)} MiB" if max_bytes >= 1024 * 1024 else f"{max_bytes // 1024} KiB"
+        raise ConfigError(f"{source}: larger than {size}: refused before parsing")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise ConfigError(f"{source}: not UTF-8 text (byte 0x{data[error.start]:02x} at offset {error.start})") from None
+
+
+def load_yaml_file(path, source=None):
+    """Read and parse one scenario or faults file: size limit, strict UTF-8, :class:`StrictLoader`.
+
+    Every YAML file of the scenario format goes through here (and ROS-side readers should too).
+    """
+    source = str(path) if source is None else source
+    return load_yaml_text(read_text_file(path, source), source)
+
+
+def read_parameters(path) -> dict:
+    """The ``/**: ros__parameters:`` mapping of a scenario file, read by :func:`load_yaml_file`."""
+    return parameters_section(load_yaml_file(path), str(path))
+
+
 POSITIVE = "positive"
 NONNEGATIVE = "nonnegative"
 
@@ -147,12 +289,11 @@ class Scenario:
                 raise ConfigError(f"--method: must be mpc or lvfg, not {method!r}")
             out = replace(out, agent=replace(out.agent, method=method))
         if seed is not None:
-            if seed < 0:
-                raise ConfigError("--seed: must be a non-negative integer")
-            out = replace(out, seed=int(seed))
+            out = replace(out, seed=check_seed(seed, "--seed"))
         if duration is not None:
             if not (duration > 0 and math.isfinite(duration)):
                 raise ConfigError("--duration: must be a positive number of seconds")
+            check_mission_length(float(duration), out.time_step, len(out.uavs), "--duration")
             out = replace(out, duration=float(duration))
         return out
 
@@ -172,26 +313,141 @@ def load_scenario(path, faults=None) -> Scenario:
     """Read and validate a scenario file (and a faults file merged into it, if given)."""
     path = Path(path)
     source = str(path)
-    try:
-        text = path.read_text()
-    except OSError as error:
-        raise ConfigError(f"{source}: cannot read: {error.strerror}") from None
-    try:
-        document = yaml.safe_load(text)
-    except yaml.YAMLError as error:
-        raise ConfigError(f"{source}: not valid YAML: {error}".splitlines()[0]) from None
-    parameters = parameters_section(document, source)
+    parameters = read_parameters(path)
     if faults is not None:
         parameters = merge_faults(parameters, faults)
         source = f"{source} + {faults}"
     return scenario_from_parameters(parameters, source)
 
 
+INT64_MAX = 2 ** 63 - 1          # ROS integer parameters are int64
+MAX_STEPS = 100_000              # duration / time_step: 50 000 s at Ts = 0.5 s
+MAX_UAV_STEPS = 500_000          # steps x UAVs: the simulator keeps ~1.3 KB per UAV and step
+MAX_UAVS = 20
+MAX_UAV_ID = 9999                # ids name ROS namespaces /uavN and seed noise streams
+MIN_START_DISTANCE = 10.0        # m, between two UAVs' and a UAV's and the target's initial positions
+MIN_RANGE_TO_CROSS_RANGE = 0.1   # sigma_range / (standoff_radius sigma_bearing), see _check_uav
+MAX_MANEUVER_STEPS = 100.0       # Singer tau_m <= 100 Ts (the closed-form Q cancels beyond)
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}", re.ASCII)
+
+# dotted key (per-UAV keys under "uav.") -> (low, high, unit, reason): inclusive physical ranges,
+# checked after the type and sign rules; they also keep every value within float and int64 range
+BOUNDS = {
+    "time_step": (1e-3, 10.0, "s", "stamps are integer nanoseconds and the lags need Ts <= tau"),
+    "duration": (0.0, 1e6, "s", ""),
+    "seed": (0, INT64_MAX, "", "ROS integer parameters are int64"),
+    "standoff_radius": (1.0, 1e5, "m", ""),
+    "arrival_tolerance": (0.0, 1.0, "(a fraction of r_d)", ""),
+    "neighbour_max_age": (0.0, 1e6, "s", ""),
+    "target.first_fix": (0, 10_000_000, "", ""),
+    "target.last_fix": (-1, 10_000_000, "", "-1 means the last fix"),
+    "target.maneuver_time_constant": (1e-3, 1e4, "s", ""),
+    "target.acceleration_std": (0.0, 100.0, "m/s^2", "10 g"),
+    "estimator.noise_density": (0.0, 1e4, "m^2/s^3", ""),
+    "estimator.maneuver_time_constant": (1e-3, 1e4, "s", ""),
+    "estimator.acceleration_variance": (0.0, 1e4, "m^2/s^4", ""),
+    "estimator.initial_velocity_std": (0.0, 1e4, "m/s", ""),
+    "estimator.initial_acceleration_std": (0.0, 1e3, "m/s^2", ""),
+    "planner.horizon": (3, 100, "steps", "below 3 no command moves a predicted position: u_k sets "
+                        "the speed (turn rate) at k+1, which moves the position at k+2 (heading at k+2, "
+                        "position at k+3)"),
+    "planner.initial_step": (0.0, 100.0, "", ""),
+    "planner.termination_step": (1e-9, 100.0, "", ""),
+    "planner.max_iterations": (1, 10_000, "", ""),
+    "planner.geometry_tolerance": (0.0, 1.0, "", "the weighted residual is at most 1"),
+    "planner.min_separation": (0.0, 1e5, "m", ""),
+    "lvfg.heading_gain": (0.0, 100.0, "1/s", ""),
+    "lvfg.phase_gain": (0.0, 1e4, "m/s per rad", ""),
+    "lvfg.phase_spacing_deg": (0.0, 180.0, "deg", ""),
+    "uav.cruise_speed": (0.0, 1000.0, "m/s", ""),
+    "uav.max_speed_change": (0.0, 1000.0, "m/s", ""),
+    "uav.max_turn_rate": (0.0, 2.0 * math.pi, "rad/s", "one turn per second"),
+    "uav.speed_time_constant": (0.0, 100.0, "s", ""),
+    "uav.turn_rate_time_constant": (0.0, 100.0, "s", ""),
+    "uav.sigma_range": (0.01, 1e4, "m", "below 1 cm the EKF covariance loses positive definiteness "
+                        "in double precision; above 10 km the radar ranges nothing at mission scale"),
+    "uav.sigma_bearing": (1e-6, 0.5, "rad", "below 1e-6 rad the EKF's error is hundreds of times its "
+                          "CRLB (double precision); above 0.5 rad the linearised, wrapped bearing is meaningless"),
+    "faults.link_delay_steps": (0, 10_000, "steps", ""),
+    "faults.outage_start": (0.0, 1e6, "s", ""),
+    "faults.outage_end": (0.0, 1e6, "s", ""),
+}
+LIST_BOUNDS = {   # every entry of the list within [-limit, limit] (or (0, limit] for a covariance)
+    "target.initial_position": (1e7, "m"),
+    "target.initial_velocity": (1000.0, "m/s"),
+    "estimator.initial_covariance_diagonal": (1e12, "(m, m/s, m/s^2 squared)"),
+    "faults.loss_times": (1e6, "s"),
+}
+
+
+def _show(value, limit: int = 60) -> str:
+    """repr(value), cut to ``limit`` characters (errors are one short line)."""
+    try:
+        text = repr(value)
+    except ValueError:                       # an integer beyond Python's printing limit
+        return "<an integer of more than 4300 digits>"
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def _key_name(key) -> str:
+    """A mapping key as an error names it: a string as is (cut), anything else by its repr."""
+    if isinstance(key, str) and key.isprintable():
+        return key if len(key) <= 60 else key[:60] + "..."
+    return _show(key)                        # repr: no control character may break the line
+
+
+def _bound_key(key: str) -> str:
+    match = re.fullmatch(r"uav\d+\.(.+)", key, re.ASCII)
+    return f"uav.{match.group(1)}" if match else key
+
+
+def _bounded(value, key, source):
+    """``value`` if it is within its physical range (BOUNDS / LIST_BOUNDS), else ConfigError."""
+    where = f"{source}: {key}"
+    if value is None:
+        return value
+    spec = BOUNDS.get(_bound_key(key))
+    if spec is not None and not isinstance(value, (bool, str, list)):
+        low, high, unit, why = spec
+        unit = f" {unit}" if unit else ""
+        why = f" ({why})" if why else ""
+        if not low <= value <= high:
+            raise ConfigError(f"{where}: must be within [{low:g}, {high:g}]{unit}{why}, got {_show(value)}")
+    spec = LIST_BOUNDS.get(key)
+    if spec is not None and isinstance(value, list):
+        limit, unit = spec
+        if not all(abs(v) <= limit for v in value):
+            raise ConfigError(f"{where}: every entry must be within [-{limit:g}, {limit:g}] {unit}, "
+                              f"got {_show(value)}")
+    return value
+
+
+def check_mission_length(duration: float, time_step: float, n_uavs: int, where: str) -> None:
+    """2 <= duration / time_step <= MAX_STEPS and steps x UAVs <= MAX_UAV_STEPS."""
+    steps = duration / time_step
+    if not steps >= 1.5:                      # n_steps = round(duration / time_step) >= 2
+        raise ConfigError(f"{where}: {duration:g} s is {steps:.3g} steps of {time_step:g} s: a mission "
+                          "needs at least 2 steps")
+    if steps > MAX_STEPS + 0.5:
+        raise ConfigError(f"{where}: {duration:g} s is {steps:.3g} steps of {time_step:g} s: at most "
+                          f"{MAX_STEPS} steps (the simulator keeps every step in memory)")
+    if round(steps) * n_uavs > MAX_UAV_STEPS:
+        raise ConfigError(f"{where}: {round(steps)} steps x {n_uavs} UAVs: at most {MAX_UAV_STEPS} "
+                          f"UAV-steps ({MAX_UAV_STEPS // n_uavs} steps for {n_uavs} UAVs; memory)")
+
+
+def check_seed(seed, where: str) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= INT64_MAX:
+        raise ConfigError(f"{where}: must be an integer in [0, 2^63 - 1] (ROS integer parameters "
+                          f"are int64), got {_show(seed)}")
+    return int(seed)
+
+
 def _check(value, kind, rule, key, source):
     where = f"{source}: {key}"
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
+            raise ConfigError(f"{where}: expected a number, got {_show(value)}")
         if isinstance(value, int):
             raise ConfigError(f"{where}: write {value}.0, not {value} (ROS parameters are typed: "
                               "a float must be written as a float)")
@@ -199,30 +455,34 @@ def _check(value, kind, rule, key, source):
             raise ConfigError(f"{where}: must be finite")
     elif kind is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+            raise ConfigError(f"{where}: expected an integer, got {_show(value)}")
     elif kind is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+            raise ConfigError(f"{where}: expected true or false, got {_show(value)}")
     elif kind is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {value!r}")
+            raise ConfigError(f"{where}: expected a string, got {_show(value)}")
     elif kind is list:
         if not isinstance(value, list):
-            raise ConfigError(f"{where}: expected a list, got {value!r}")
+            raise ConfigError(f"{where}: expected a list, got {_show(value)}")
         if rule == "int_list":
             if not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
-                raise ConfigError(f"{where}: expected integers, got {value!r}")
+                raise ConfigError(f"{where}: expected integers, got {_show(value)}")
+            if len(set(value)) != len(value):
+                raise ConfigError(f"{where}: each id at most once, got {_show(value)}")
             return list(value)
         if rule == "ids":
             if not value:
                 raise ConfigError(f"{where}: the team needs at least one UAV")
-            if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in value):
-                raise ConfigError(f"{where}: UAV ids must be integers >= 1")
+            if len(value) > MAX_UAVS:
+                raise ConfigError(f"{where}: at most {MAX_UAVS} UAVs, got {len(value)}")
+            if not all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= MAX_UAV_ID for v in value):
+                raise ConfigError(f"{where}: UAV ids must be integers in [1, {MAX_UAV_ID}], got {_show(value)}")
             if len(set(value)) != len(value):
                 raise ConfigError(f"{where}: UAV ids must be unique")
             return list(value)
         if not all(isinstance(v, float) and math.isfinite(v) for v in value):
-            raise ConfigError(f"{where}: expected finite floats (written like 1.0), got {value!r}")
+            raise ConfigError(f"{where}: expected finite floats (written like 1.0), got {_show(value)}")
         value = [float(v) for v in value]
         if isinstance(rule, int) and len(value) != rule:
             raise ConfigError(f"{where}: expected {rule} numbers, got {len(value)}")
@@ -230,22 +490,22 @@ def _check(value, kind, rule, key, source):
             raise ConfigError(f"{where}: every entry must be positive")
         return value
     if rule == "probability" and not 0.0 <= value <= 1.0:
-        raise ConfigError(f"{where}: must be a probability in [0, 1], got {value!r}")
+        raise ConfigError(f"{where}: must be a probability in [0, 1], got {_show(value)}")
     if rule == POSITIVE and not value > 0:
-        raise ConfigError(f"{where}: must be positive, got {value!r}")
+        raise ConfigError(f"{where}: must be positive, got {_show(value)}")
     if rule == NONNEGATIVE and not value >= 0:
-        raise ConfigError(f"{where}: must be non-negative, got {value!r}")
+        raise ConfigError(f"{where}: must be non-negative, got {_show(value)}")
     if isinstance(rule, tuple) and value not in rule:
-        raise ConfigError(f"{where}: must be one of {', '.join(rule)}, got {value!r}")
+        raise ConfigError(f"{where}: must be one of {', '.join(rule)}, got {_show(value)}")
     return value
 
 
 def _validate(mapping, schema, prefix, source, extra_sections=()):
     if not isinstance(mapping, dict):
         raise ConfigError(f"{source}: {prefix.rstrip('.') or '/**.ros__parameters'}: expected a mapping")
-    unknown = sorted(set(mapping) - set(schema) - set(extra_sections))
+    unknown = sorted((set(mapping) - set(schema) - set(extra_sections)), key=str)
     if unknown:
-        raise ConfigError(f"{source}: {prefix}{unknown[0]}: unknown key")
+        raise ConfigError(f"{source}: {prefix}{_key_name(unknown[0])}: unknown key")
     out = {}
     for key, spec in schema.items():
         if isinstance(spec, dict):
@@ -257,8 +517,95 @@ def _validate(mapping, schema, prefix, source, extra_sections=()):
                 raise ConfigError(f"{source}: {prefix}{key}: missing")
             out[key] = default
             continue
-        out[key] = _check(mapping[key], kind, rule, prefix + key, source)
+        out[key] = _bounded(_check(mapping[key], kind, rule, prefix + key, source), prefix + key, source)
     return out
+
+
+def _check_uav(key, merged, origin, initial_state, values, source) -> None:
+    """One UAV's physical consistency: its lags and time step, speed range, radar and start.
+
+    - Ts <= min(tau_v, tau_w): eq. (1)'s Euler step of a lag, x_{k+1} = x_k + (Ts/tau)(u - x_k),
+      has the error factor 1 - Ts/tau per step. For Ts <= tau it approaches the command without
+      overshoot, as the continuous lag does (and a speed or turn rate stays within the command
+      box of eqs. 2-3); for tau < Ts < 2 tau it overshoots and rings; for Ts >= 2 tau it diverges
+      (Ts = 2 s, tau_w = 0.5 s: speeds from -60 to 99 m/s). The paper's Ts = tau_w = 0.5 s is the
+      deadbeat limit.
+    - 0 < v_c - Delta v_max: a fixed-wing's slowest commanded airspeed must be positive
+      (at or below 0 the UAV hovers or flies backwards).
+    - r_d >= (v_c - Delta v_max) / omega_max: the tightest circle the UAV can fly.
+    - sigma_range >= 0.1 r_d sigma_bearing: with the range far more precise than the
+      cross-range, the team FIM's determinant hardly depends on the distance (its distance
+      terms weigh (sigma_range / (rho sigma_beta))^2 against the phase terms), so the paper's
+      performance function no longer brings the UAVs to r_d or keeps them there. Paper
+      scenario, 1 deg, 1000 s: 0.1 m (ratio 0.011) never arrives, 0.15-0.2 m (0.017-0.023)
+      arrive and leave the circle by 1-2 km, 0.3-0.45 m (0.034-0.052) hold it or leave it
+      depending on small changes to the planner, 1 m (0.115, the paper's Fig. 9) stays within
+      ~100 m, 2 m (0.23) and above within 1 m.
+    - the initial speed within [v_c - Delta v_max, v_c + Delta v_max], the turn rate within
+      +-omega_max, the heading within +-2 pi, the position within 10 000 km.
+    """
+    ts = values["time_step"]
+    for name, symbol in (("speed_time_constant", "tau_v"), ("turn_rate_time_constant", "tau_w")):
+        tau = merged[name]
+        if ts > tau * (1.0 + 1e-12):
+            raise ConfigError(
+                f"{source}: time_step: {ts:g} s is longer than {key}'s {symbol} = {tau:g} s ({origin[name]}): "
+                f"the Euler step of the actuator lag, x += (Ts/tau)(u - x), overshoots for Ts > tau and "
+                f"diverges for Ts >= 2 tau; need time_step <= min(tau_v, tau_w)")
+    v_c, dv, omega = merged["cruise_speed"], merged["max_speed_change"], merged["max_turn_rate"]
+    if not dv < v_c:
+        raise ConfigError(f"{source}: {origin['max_speed_change']}: must be below cruise_speed ({v_c:g} m/s), "
+                          f"got {dv:g}: the slowest airspeed v_c - Delta v_max of a fixed-wing must be positive")
+    r_d = values["standoff_radius"]
+    tightest = (v_c - dv) / omega
+    if r_d < tightest:
+        raise ConfigError(f"{source}: standoff_radius: {r_d:g} m is tighter than {key}'s smallest turning "
+                          f"radius (v_c - Delta v_max) / omega_max = {tightest:.4g} m")
+    sigma_range, sigma_bearing = merged["sigma_range"], merged["sigma_bearing"]
+    ratio = sigma_range / (r_d * sigma_bearing)
+    if ratio < MIN_RANGE_TO_CROSS_RANGE:
+        raise ConfigError(
+            f"{source}: {origin['sigma_range']}: {sigma_range:g} m is {ratio:.3g} times the cross-range sigma "
+            f"standoff_radius x sigma_bearing = {r_d * sigma_bearing:.4g} m; need at least "
+            f"{MIN_RANGE_TO_CROSS_RANGE:g} ({MIN_RANGE_TO_CROSS_RANGE * r_d * sigma_bearing:.3g} m): with the range "
+            "that much finer the FIM hardly depends on the distance and the UAVs never reach r_d")
+    x, y, heading, speed, turn_rate = initial_state
+    where = f"{source}: {key}.initial_state"
+    if not (abs(x) <= 1e7 and abs(y) <= 1e7):
+        raise ConfigError(f"{where}: x and y must be within [-1e+07, 1e+07] m, got {x:g}, {y:g}")
+    if not abs(heading) <= 2.0 * math.pi:
+        raise ConfigError(f"{where}: heading must be within [-2 pi, 2 pi] rad, got {heading:g}")
+    if not v_c - dv <= speed <= v_c + dv:
+        raise ConfigError(f"{where}: speed must be within the airframe's [v_c - Delta v_max, v_c + Delta v_max] "
+                          f"= [{v_c - dv:g}, {v_c + dv:g}] m/s, got {speed:g}")
+    if not abs(turn_rate) <= omega:
+        raise ConfigError(f"{where}: turn rate must be within +-omega_max = {omega:g} rad/s, got {turn_rate:g}")
+
+
+def _check_starts(uavs, values, source) -> None:
+    """Initial positions: UAVs at least MIN_START_DISTANCE apart and from the target's start.
+
+    Two UAVs with the same initial state make the same decisions for ever (the agents are
+    deterministic and see the same data): they fly as one (CRLB 1870 m^2 instead of 380 in the
+    paper scenario), and airframes of a few metres' span closer than 10 m at one altitude have
+    collided. A UAV on the target has range 0: the bearing atan2(0, 0) is undefined and the FIM
+    infinite (the mission CRLB is NaN).
+    """
+    target = values["target"]
+    target_start = (np.zeros(2) if target["model"] == "recorded"     # the track's first kept fix is the origin
+                    else np.array(target["initial_position"], dtype=float))
+    for i, uav in enumerate(uavs):
+        key = f"uav{uav.profile.uav_id}.initial_state"
+        position = uav.initial_state[:2]
+        to_target = float(np.hypot(*(position - target_start)))
+        if to_target < MIN_START_DISTANCE:
+            raise ConfigError(f"{source}: {key}: starts {to_target:.3g} m from the target's initial position; "
+                              f"at least {MIN_START_DISTANCE:g} m (at range 0 the bearing is undefined)")
+        for other in uavs[:i]:
+            apart = float(np.hypot(*(position - other.initial_state[:2])))
+            if apart < MIN_START_DISTANCE:
+                raise ConfigError(f"{source}: {key}: starts {apart:.3g} m from uav{other.profile.uav_id}; at least "
+                                  f"{MIN_START_DISTANCE:g} m apart (two UAVs started together fly as one)")
 
 
 def _faults(values, ids, source) -> FaultSettings:
@@ -267,7 +614,11 @@ def _faults(values, ids, source) -> FaultSettings:
         raise ConfigError(f"{source}: faults.loss_times: needs one time per entry of faults.lost_uavs")
     for uav_id in lost:
         if uav_id not in ids:
-            raise ConfigError(f"{source}: faults.lost_uavs: {uav_id} is not in uav_ids")
+            raise ConfigError(f"{source}: faults.lost_uavs: {_show(uav_id)} is not in uav_ids")
+    for when in times:
+        if not when > 0.0:
+            raise ConfigError(f"{source}: faults.loss_times: must be positive, got {when:g} (a UAV lost at "
+                              "t = 0 never flies: leave it out of uav_ids instead)")
     start, end = values["outage_start"], values["outage_end"]
     if (start is None) != (end is None) or (start is not None and end <= start):
         raise ConfigError(f"{source}: faults.outage_end: give outage_start and a later outage_end, or neither")
@@ -278,16 +629,20 @@ def _faults(values, ids, source) -> FaultSettings:
 def merge_faults(parameters: dict, faults_path) -> dict:
     """The scenario parameters with the ``faults:`` mapping of a faults file merged in."""
     faults_path = Path(faults_path)
-    try:
-        document = yaml.safe_load(faults_path.read_text())
-    except OSError as error:
-        raise ConfigError(f"{faults_path}: cannot read: {error.strerror}") from None
-    except yaml.YAMLError as error:
-        raise ConfigError(f"{faults_path}: not valid YAML: {error}".splitlines()[0]) from None
+    document = load_yaml_file(faults_path)
     if not isinstance(document, dict) or not isinstance(document.get("faults"), dict):
         raise ConfigError(f"{faults_path}: faults: missing (a faults file holds a 'faults:' mapping)")
+    unknown = sorted((_key_name(key) for key in document if key != "faults"))
+    if unknown:
+        raise ConfigError(f"{faults_path}: {unknown[0]}: unknown key (a faults file holds only a 'faults:' mapping)")
+    known = set(SCHEMA["faults"])
+    unknown = sorted(_key_name(key) for key in document["faults"] if key not in known)
+    if unknown:
+        raise ConfigError(f"{faults_path}: faults.{unknown[0]}: unknown key")
+    own = parameters.get("faults", {})
     merged = dict(parameters)
-    merged["faults"] = {**parameters.get("faults", {}), **document["faults"]}
+    # a scenario whose own 'faults' is not a mapping is reported by the validation that follows
+    merged["faults"] = {**own, **document["faults"]} if isinstance(own, dict) else own
     return merged
 
 
@@ -299,9 +654,14 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
         raise ConfigError(f"{source}: uav_ids: missing")
     ids = _check(parameters["uav_ids"], list, "ids", "uav_ids", source)
     for key in parameters:
-        if re.fullmatch(r"uav\d+", key) and int(key[3:]) not in ids:
+        if isinstance(key, str) and re.fullmatch(r"uav\d+", key, re.ASCII) and int(key[3:]) not in ids:
             raise ConfigError(f"{source}: {key}: not listed in uav_ids")
     values = _validate(parameters, SCHEMA, "", source, [f"uav{i}" for i in ids])
+    if not NAME_PATTERN.fullmatch(values["name"]):
+        raise ConfigError(f"{source}: name: must be a plain name of 1-64 letters, digits, '_', '.' or '-', "
+                          f"not starting with '.' or '-' (it names the bag folder), got {_show(values['name'])}")
+    ts = values["time_step"]
+    check_mission_length(values["duration"], ts, len(ids), f"{source}: duration")
     uavs = []
     for uav_id in values["uav_ids"]:
         key = f"uav{uav_id}"
@@ -309,12 +669,27 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
             raise ConfigError(f"{source}: {key}: missing (listed in uav_ids)")
         own = _validate(parameters[key], PER_UAV_KEYS, f"{key}.", source)
         merged = {name: (own[name] if own[name] is not None else values["uav"][name]) for name in UAV_KEYS}
+        origin = {name: f"{key}.{name}" if own[name] is not None else f"uav.{name}" for name in UAV_KEYS}
+        _check_uav(key, merged, origin, own["initial_state"], values, source)
         limits = UavLimits(merged["cruise_speed"], merged["max_speed_change"], merged["max_turn_rate"],
                            merged["speed_time_constant"], merged["turn_rate_time_constant"])
         noise = RadarNoise(merged["sigma_range"], merged["sigma_bearing"])
         uavs.append(UavSetup(UavProfile(uav_id, limits, noise), np.array(own["initial_state"])))
+    _check_starts(uavs, values, source)
 
     target = values["target"]
+    for section in ("target", "estimator"):
+        tau_m = values[section]["maneuver_time_constant"]
+        if values[section]["model"] == "singer" and tau_m > MAX_MANEUVER_STEPS * ts:
+            raise ConfigError(f"{source}: {section}.maneuver_time_constant: {tau_m:g} s is more than "
+                              f"{MAX_MANEUVER_STEPS:g} time steps ({MAX_MANEUVER_STEPS * ts:g} s): the closed-form "
+                              "Singer process noise loses its digits to cancellation there (use constant_velocity)")
+    if target["last_fix"] not in (-1, None) and target["last_fix"] <= target["first_fix"]:
+        raise ConfigError(f"{source}: target.last_fix: must be -1 or after first_fix ({target['first_fix']}), "
+                          f"got {target['last_fix']}")
+    if values["planner"]["termination_step"] > values["planner"]["initial_step"]:
+        raise ConfigError(f"{source}: planner.termination_step: must not exceed planner.initial_step "
+                          f"({values['planner']['initial_step']:g}), got {values['planner']['termination_step']:g}")
     trajectory = None
     if target["model"] == "recorded":
         if not target["trajectory_file"]:

@@ -16,11 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .scenario import ConfigError
+from .scenario import MAX_STEPS, ConfigError, read_text_file
 
 WGS84_A = 6378137.0
 WGS84_E2 = 6.69437999014e-3
 SECONDS_PER_DAY = 86400.0
+MAX_PLT_BYTES = 32 * 1024 * 1024   # a GeoLife file holds ~65 bytes per fix: 500 000 fixes
+MAX_DAYS = 1e6                     # days since 1899-12-30: up to the year 4637
+GAP_S = 10.0                       # a gap: more than this between two fixes (GeoLife logs every 1-5 s)
 
 
 class TrajectoryError(ConfigError):
@@ -34,13 +37,15 @@ class Fixes:
     longitudes: np.ndarray   # deg
 
 
-def read_plt(path, first_fix: int = 0, last_fix: int | None = None) -> Fixes:
-    """The fixes ``first_fix`` .. ``last_fix`` (0-based, inclusive) of a GeoLife ``.plt`` file."""
+def _all_fixes(path) -> list:
+    """(seconds, latitude, longitude) of every fix of a GeoLife ``.plt`` file."""
     path = Path(path)
     try:
-        lines = path.read_text().splitlines()
-    except OSError as error:
-        raise TrajectoryError(f"{path}: cannot read: {error.strerror}") from None
+        lines = read_text_file(path, max_bytes=MAX_PLT_BYTES).splitlines()
+    except TrajectoryError:
+        raise
+    except ConfigError as error:
+        raise TrajectoryError(str(error)) from None
     rows = []
     for number, line in enumerate(lines[6:], start=7):
         if not line.strip():
@@ -50,17 +55,51 @@ def read_plt(path, first_fix: int = 0, last_fix: int | None = None) -> Fixes:
             latitude, longitude, days = float(fields[0]), float(fields[1]), float(fields[4])
         except (IndexError, ValueError):
             raise TrajectoryError(f"{path}: line {number}: not a GeoLife fix: {line[:60]!r}") from None
-        if not (abs(latitude) <= 90 and abs(longitude) <= 180 and math.isfinite(days)):
+        if not (abs(latitude) <= 90 and abs(longitude) <= 180):
             raise TrajectoryError(f"{path}: line {number}: latitude/longitude out of range")
+        if not 0.0 <= days <= MAX_DAYS:
+            raise TrajectoryError(f"{path}: line {number}: the date (days since 1899-12-30) must be "
+                                  f"within [0, {MAX_DAYS:g}], got {fields[4][:30]!r}")
         rows.append((days * SECONDS_PER_DAY, latitude, longitude))
-    rows = rows[first_fix: None if last_fix is None or last_fix < 0 else last_fix + 1]
+    return rows
+
+
+def read_plt(path, first_fix: int = 0, last_fix: int | None = None) -> Fixes:
+    """The fixes ``first_fix`` .. ``last_fix`` (0-based, inclusive) of a GeoLife ``.plt`` file."""
+    path = Path(path)
+    every = _all_fixes(path)
+    rows = every[first_fix: None if last_fix is None or last_fix < 0 else last_fix + 1]
     if len(rows) < 2:
-        raise TrajectoryError(f"{path}: fewer than two fixes in the selected range")
+        last = "the last" if last_fix is None or last_fix < 0 else last_fix
+        raise TrajectoryError(f"{path}: fewer than two fixes in the selected range (fixes {first_fix} to "
+                              f"{last}; the file has {len(every)}, numbered from 0)")
     data = np.array(rows)
     if np.any(np.diff(data[:, 0]) <= 0):
         raise TrajectoryError(f"{path}: fix times do not increase")
     # The day fractions carry about 1e-5 s of rounding; GeoLife times are whole seconds.
     return Fixes(np.round(data[:, 0] - data[0, 0], 3), data[:, 1], data[:, 2])
+
+
+def longest_gapless_stretch(path, gap_s: float = GAP_S) -> tuple[int, int]:
+    """(first, last) fix indices (0-based, inclusive) of the longest stretch in time with no more
+    than ``gap_s`` between consecutive fixes (ties: the earliest). A gap is where the logger
+    stopped (GeoLife logs every 1-5 s): interpolating across it invents a straight drive."""
+    rows = _all_fixes(path)
+    times = np.array([row[0] for row in rows])
+    if len(times) < 2:
+        raise TrajectoryError(f"{path}: fewer than two fixes (the file has {len(times)})")
+    steps = np.diff(times)
+    best, start = (0.0, 0, 0), 0
+    for k, step in enumerate(steps, start=1):
+        if not 0.0 < step <= gap_s:          # a gap (or a time that does not increase) ends a stretch
+            start = k
+            continue
+        span = times[k] - times[start]
+        if span > best[0]:
+            best = (span, start, k)
+    if best[0] == 0.0:
+        raise TrajectoryError(f"{path}: no two consecutive fixes within {gap_s:g} s of each other")
+    return best[1], best[2]
 
 
 def geodetic_to_enu(latitudes, longitudes, origin_latitude, origin_longitude) -> np.ndarray:
@@ -95,6 +134,9 @@ class RecordedTarget:
     @classmethod
     def from_plt(cls, path, time_step: float, first_fix: int = 0, last_fix: int | None = None):
         fixes = read_plt(path, first_fix, last_fix)
+        if fixes.times[-1] / time_step > MAX_STEPS:
+            raise TrajectoryError(f"{path}: the selected fixes span {fixes.times[-1]:.0f} s: at most {MAX_STEPS} "
+                                  f"time steps ({MAX_STEPS * time_step:g} s); choose first_fix/last_fix")
         positions = geodetic_to_enu(fixes.latitudes, fixes.longitudes, fixes.latitudes[0], fixes.longitudes[0])
         return cls(fixes.times, positions, time_step)
 
