@@ -89,6 +89,14 @@ def test_non_positive_counts(args, name):
     assert_refused(args, [name])
 
 
+def test_an_existing_output_file_is_overwritten(tmp_path):
+    from uav_tracking.cli import check_output
+
+    existing = tmp_path / "m.json"
+    existing.write_text("{}")
+    check_output(existing, "--json")            # no error: a file may be replaced
+
+
 def test_workers_capped_at_runs_and_cpus():
     from uav_tracking.cli import usable_workers
 

@@ -7,7 +7,6 @@ traceback, within 30 s. A lockstep mission run by hand ends every node with stat
 from __future__ import annotations
 
 import os
-from pathlib import Path
 import signal
 import subprocess
 import sys

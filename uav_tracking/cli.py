@@ -61,7 +61,11 @@ def check_output(path, option: str, kind: str = "file", must_not_exist: bool = F
         raise ConfigError(f"{where}: is a directory (expected a file name)")
     if kind == "dir" and path.exists() and not path.is_dir():
         raise ConfigError(f"{where}: is a file (expected a folder)")
-    parent = path if path.exists() else _writable_parent(path)
+    if path.is_file():
+        if not os.access(path, os.W_OK):
+            raise ConfigError(f"{where}: is not writable")
+        return
+    parent = path if path.is_dir() else _writable_parent(path)
     if parent is None:
         raise ConfigError(f"{where}: a parent of it is a file, not a folder")
     if not os.access(parent, os.W_OK | os.X_OK):
@@ -130,25 +134,30 @@ def write_outputs(record, scenario, metrics, json_path=None, trace_path=None, pl
 
 
 def format_metrics(metrics: dict) -> str:
-    """A short table of a mission's metrics for the terminal."""
-    def number(value, digits=1):
-        return "never" if value is None else f"{value:.{digits}f}"
+    """A short table of a mission's metrics for the terminal ("n/a": no data, e.g. a topic missing
+    from a bag; "never": the UAV did not arrive)."""
+    def number(value, digits=1, none="n/a"):
+        return none if value is None else f"{value:.{digits}f}"
 
     lines = [f"method {metrics['method']}  seed {metrics['seed']}  UAVs {metrics['n_uavs']}  "
              f"duration {metrics['duration_s']:.0f} s",
              f"{'UAV':>4} {'arrival (s)':>12} {'dist. err (m)':>14} {'speed cons.':>12} {'turn cons. (rad)':>17}"]
     for uav in metrics["uavs"]:
-        lines.append(f"{uav['id']:>4} {number(uav['arrival_time_s']):>12} "
-                     f"{number(uav['mean_distance_error_m'], 2):>14} {uav['speed_consumption']:>12.1f} "
-                     f"{uav['turn_consumption']:>17.1f}")
+        no_state = any(t.endswith("/state") for t in uav.get("missing_topics", ()))
+        never = "n/a" if no_state else "never"
+        lines.append(f"{uav['id']:>4} {number(uav['arrival_time_s'], none=never):>12} "
+                     f"{number(uav['mean_distance_error_m'], 2, none=never):>14} "
+                     f"{number(uav['speed_consumption']):>12} {number(uav['turn_consumption']):>17}")
     phase = metrics["mean_phase_error_deg"]
+    team_never = "n/a" if any(t.endswith("/state") for t in metrics.get("missing_topics", ())) else "never"
     lines.append(f"phase error {'n/a' if phase is None else f'{phase:.2f} deg'}   geometry residual "
-                 f"{number(metrics['geometry_residual'], 3)}   CRLB mean {metrics['crlb_mean_m2']:.1f} m^2   "
-                 f"RMSE mean {number(metrics['rmse_mean_m'], 2)} m")
+                 f"{number(metrics['geometry_residual'], 3, none=team_never)}   CRLB mean "
+                 f"{number(metrics['crlb_mean_m2'])} m^2   RMSE mean {number(metrics['rmse_mean_m'], 2)} m")
     solve = metrics["solve_time_ms"]
-    lines.append(f"planner: {solve['mean']:.3f} ms mean, {solve['p99']:.3f} ms p99, {solve['max']:.3f} ms max, "
-                 f"{metrics['iterations']['mean']:.2f} iterations mean; rejected measurements "
-                 f"{metrics['rejected_measurements']}")
+    times = ("n/a" if solve["mean"] is None else
+             f"{solve['mean']:.3f} ms mean, {solve['p99']:.3f} ms p99, {solve['max']:.3f} ms max")
+    lines.append(f"planner: {times}, {number(metrics['iterations']['mean'], 2)} iterations mean; "
+                 f"rejected measurements {number(metrics['rejected_measurements'], 0)}")
     return "\n".join(lines)
 
 
@@ -171,46 +180,85 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_system(args) -> int:
+    import signal
+
     from .ros.bag import read_mission
     from .ros.system import run_system
+    from .sim.processes import Terminated
+
+    chosen = {}
+
+    def announce(domain_id, bag):
+        chosen["bag"] = bag
+        print(f"uav-tracking: ROS domain {domain_id}; bag {bag}", file=sys.stderr, flush=True)
 
     try:
-        bag = run_system(args.config, args.method, args.seed, args.duration, args.bag, faults=args.faults)
+        bag = run_system(args.config, args.method, args.seed, args.duration, args.bag, faults=args.faults,
+                         domain_id=args.domain_id, announce=announce)
     except RuntimeError as error:
         print(f"uav-tracking: error: {error}", file=sys.stderr)
         return 1
+    except Terminated as stop:
+        where = f"; the bag so far: {chosen['bag']}" if "bag" in chosen else ""
+        print(f"uav-tracking: stopped by {signal.Signals(stop.signum).name}{where}", file=sys.stderr)
+        return stop.exit_status
     code = report_mission(*reversed(read_mission(bag)), args)
     print(f"bag: {bag}")
     return code
 
 
 def cmd_analyze(args) -> int:
-    from .ros.bag import read_mission
+    from .ros.bag import missing_topics, read_mission
 
-    return report_mission(*reversed(read_mission(args.bag)), args)
+    scenario, record = read_mission(args.bag)
+    absent = missing_topics(record)
+    if absent:
+        print(f"uav-tracking: warning: {args.bag}: no messages on {', '.join(absent)}: what depends on "
+              f"them is reported as n/a (null in the JSON)", file=sys.stderr)
+    return report_mission(record, scenario, args)
 
 
 def cmd_bag_repair(args) -> int:
     from .ros.bag import repair_bag
 
-    path, count = repair_bag(args.bag)
-    print(f"repaired {path}: {count} messages recovered; the damaged folder is {path}.damaged")
+    result = repair_bag(args.bag)
+    if result.damaged is None:
+        print(f"{result.path}: nothing to repair (metadata.yaml and all {result.recovered} messages are readable)")
+        return 0
+    dropped = f", {result.dropped} unreadable messages dropped" if result.dropped else ""
+    print(f"repaired {result.path}: {result.recovered} messages recovered{dropped}; "
+          f"the damaged folder is {result.damaged}")
     return 0
 
 
 def cmd_replay(args) -> int:
+    from .ros import topics
+    from .ros.bag import bag_topics
+    from .ros.errors import BagError
+    from .ros.replay import bag_messages
+
+    wanted = None
+    if args.topics:
+        held = bag_topics(args.bag)
+        unknown = sorted(set(args.topics) - set(held))
+        if unknown:
+            raise BagError(f"{args.bag}: no topic {', '.join(unknown)} in this bag; its topics: "
+                           f"{', '.join(sorted(held))}")
+        wanted = set(args.topics) - {topics.CLOCK}
+    messages = [m for m in bag_messages(args.bag, wanted, check=True) if m[1] != topics.CLOCK]
+    if not messages:
+        raise BagError(f"{args.bag}: no messages to replay on the selected topics (besides /clock, "
+                       f"which replay publishes itself)")
+
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     from .ros.replay import ReplayNode
 
-    if not (Path(args.bag) / "metadata.yaml").exists():
-        print(f"uav-tracking: error: {args.bag}: not a rosbag2 bag (no metadata.yaml)", file=sys.stderr)
-        return 2
     rclpy.init()
     node = None
     try:
-        node = ReplayNode(args.bag, args.rate, args.topics, args.wait)
+        node = ReplayNode(args.bag, args.rate, args.topics, args.wait, messages=messages)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         bar = _progress_bar(len(node.messages), f"replay {Path(args.bag).name}")
@@ -228,6 +276,28 @@ def cmd_replay(args) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def _positive_finite(text: str) -> float:
+    """argparse type: a finite number > 0 (``--rate``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value) or value <= 0.0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
+    return value
+
+
+def _non_negative_finite(text: str) -> float:
+    """argparse type: a finite number >= 0 (``--wait``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value) or value < 0.0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number >= 0")
+    return value
 
 
 def cmd_bench(args) -> int:
@@ -253,7 +323,10 @@ def cmd_experiment(args) -> int:
         print(f"uav-tracking: --runs: {args.name} has a fixed design; only table2 takes --runs", file=sys.stderr)
     runs = args.runs or (4 if args.quick else 100)
     workers = usable_workers(args.workers, runs if args.name == "table2" else None)
-    run_experiment(args.name, out, args.runs, workers, args.quick, args.plt, args.ros)
+    if args.name != "geolife" and (args.first_fix is not None or args.last_fix is not None):
+        raise ConfigError(f"--first-fix/--last-fix: only for experiment geolife, not {args.name}")
+    run_experiment(args.name, out, args.runs, workers, args.quick, args.plt, args.ros,
+                   first_fix=args.first_fix, last_fix=args.last_fix)
     print(f"{args.name}: results in {out}/{args.name.replace('-', '_')}.json, figures in {out}/")
     return 0
 
@@ -273,7 +346,8 @@ def cmd_montecarlo(args) -> int:
 def cmd_report(args) -> int:
     from .experiments import write_report
 
-    path = write_report(args.out, quick=args.quick, workers=usable_workers(args.workers), plt_path=args.plt)
+    path = write_report(args.out, quick=args.quick, workers=usable_workers(args.workers), plt_path=args.plt,
+                        first_fix=args.first_fix, last_fix=args.last_fix)
     print(f"report: {path}")
     return 0
 
@@ -291,6 +365,13 @@ class OneLineParser(argparse.ArgumentParser):
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _add_fix_range(parser) -> None:
+    """--first-fix/--last-fix of the GeoLife experiment (default: see experiments.geolife_fixes)."""
+    parser.add_argument("--first-fix", type=int, help="geolife: first fix of the .plt to fly (0-based; default: "
+                        "the config's for the default file, else the longest stretch without a gap > 10 s)")
+    parser.add_argument("--last-fix", type=int, help="geolife: last fix (inclusive; -1 = the file's last)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -311,6 +392,8 @@ def build_parser() -> argparse.ArgumentParser:
     system.add_argument("--seed", type=int)
     system.add_argument("--duration", type=float)
     system.add_argument("--bag", help="bag folder to create (default bags/<scenario>_<method>_seed<N>_<time>)")
+    system.add_argument("--domain-id", type=int,
+                        help="ROS_DOMAIN_ID 0..232 (default: one of 100..230 no other `system` here holds)")
     _add_outputs(system, faults=True)
     system.set_defaults(handler=cmd_system)
 
@@ -320,14 +403,16 @@ def build_parser() -> argparse.ArgumentParser:
     analyze.set_defaults(handler=cmd_analyze)
 
     repair = commands.add_parser("bag-repair", help="rebuild a bag whose recorder was killed")
-    repair.add_argument("bag", help="bag folder (an MCAP file without metadata.yaml)")
+    repair.add_argument("bag", help="bag folder (an MCAP file without metadata.yaml, or damaged); "
+                                    "a healthy bag is left untouched")
     repair.set_defaults(handler=cmd_bag_repair)
 
     replay = commands.add_parser("replay", help="play a bag's messages on a /clock taken from the bag")
     replay.add_argument("bag", help="bag folder")
-    replay.add_argument("--rate", type=float, default=1.0, help="speed relative to real time (default 1)")
+    replay.add_argument("--rate", type=_positive_finite, default=1.0,
+                        help="speed relative to real time, finite and > 0 (default 1)")
     replay.add_argument("--topics", nargs="+", help="only these topics (default: all but /clock)")
-    replay.add_argument("--wait", type=float, default=10.0,
+    replay.add_argument("--wait", type=_non_negative_finite, default=10.0,
                         help="seconds to wait for a subscriber on every topic before playing (default 10)")
     replay.set_defaults(handler=cmd_replay)
 
@@ -346,6 +431,7 @@ def build_parser() -> argparse.ArgumentParser:
     experiment.add_argument("--quick", action="store_true", help="few runs, short missions")
     experiment.add_argument("--out", help="output folder (default out/experiments/NAME)")
     experiment.add_argument("--plt", help="GeoLife .plt file (geolife; default ../shared/data/geolife/...)")
+    _add_fix_range(experiment)
     experiment.add_argument("--ros", action="store_true", help="faults: also run each fault case through the ROS graph")
     experiment.set_defaults(handler=cmd_experiment)
 
@@ -364,6 +450,7 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--workers", type=positive_int, default=2,
                         help="worker processes (at most the CPU count)")
     report.add_argument("--plt", help="GeoLife .plt file")
+    _add_fix_range(report)
     report.set_defaults(handler=cmd_report)
     return parser
 
@@ -379,7 +466,12 @@ def main(argv=None) -> int:
     except (ConfigError, BagError) as error:
         print(f"uav-tracking: error: {error}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as stop:
+        from .sim.processes import Terminated
+
+        if isinstance(stop, Terminated):
+            print(f"uav-tracking: stopped by {stop}", file=sys.stderr)
+            return stop.exit_status
         print("uav-tracking: interrupted", file=sys.stderr)
         return 130
 

@@ -29,7 +29,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from ..core.wire import seconds
 from ..sim.record import MissionRecord
-from ..sim.scenario import ConfigError, parameters_section, scenario_from_parameters
+from ..sim.scenario import ConfigError, load_yaml_text, parameters_section, scenario_from_parameters
 from . import convert, topics
 from .errors import BagError
 
@@ -455,7 +455,7 @@ def read_mission(path):
     if scenario_text is None:
         raise BagError(f"{path}: no {topics.SCENARIO} message: not recorded by the orchestrator")
     try:
-        document = yaml.safe_load(scenario_text)
+        document = load_yaml_text(scenario_text, f"{path}:{topics.SCENARIO}")
         scenario = scenario_from_parameters(parameters_section(document, str(path)), f"{path}:{topics.SCENARIO}")
     except ConfigError as error:
         raise BagError(str(error)) from None

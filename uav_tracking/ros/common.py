@@ -20,7 +20,6 @@ import tempfile
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
-import yaml
 
 from ..sim.scenario import ConfigError
 
@@ -142,9 +141,11 @@ def params_files(argv) -> list[str]:
 
 def _file_keys(path) -> set:
     """Every dotted parameter name under any ``ros__parameters`` of a params file (none if unreadable)."""
+    from ..sim.scenario import load_yaml_file
+
     try:
-        document = yaml.safe_load(Path(path).read_text())
-    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        document = load_yaml_file(path)
+    except ConfigError:
         return set()
     keys = set()
 
@@ -172,20 +173,7 @@ def check_params_file(path) -> None:
     its ``/**`` section: the nodes and the CLI accept exactly the same scenario files."""
     from ..sim import scenario as scenario_files
 
-    reader = getattr(scenario_files, "load_yaml_file", None)    # the CLI's reader, with its limits
-    if reader is not None:
-        document = reader(path)
-    else:
-        try:
-            text = Path(path).read_bytes().decode("utf-8")
-        except OSError as error:
-            raise ConfigError(f"{path}: cannot read: {error.strerror}") from None
-        except UnicodeDecodeError as error:
-            raise ConfigError(f"{path}: not UTF-8 text (byte {error.start})") from None
-        try:
-            document = yaml.safe_load(text)
-        except yaml.YAMLError as error:
-            raise ConfigError(f"{path}: not valid YAML: {error}".splitlines()[0]) from None
+    document = scenario_files.load_yaml_file(path)      # the CLI's reader, with its limits
     if not isinstance(document, dict) or not all(isinstance(v, dict) for v in document.values()):
         raise ConfigError(f"{path}: not a ROS 2 parameters file (a mapping of node names, e.g. "
                           "'/**', each holding 'ros__parameters')")

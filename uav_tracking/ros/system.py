@@ -40,10 +40,9 @@ NODE_MODULES = {
 
 def resolved_scenario_file(config, out_path, method=None, seed=None, duration=None, faults=None) -> Path:
     """Write the scenario with the command line's overrides applied, as a parameters file."""
-    from ..sim.scenario import merge_faults
+    from ..sim.scenario import merge_faults, read_parameters
 
-    document = yaml.safe_load(Path(config).read_text())
-    parameters = document["/**"]["ros__parameters"]
+    parameters = read_parameters(config)
     if faults is not None:
         parameters = merge_faults(parameters, faults)
     if method is not None:
