@@ -202,17 +202,19 @@ class UavAgent:
         own_state = np.asarray(own_state, dtype=float)
         self._remember_position(stamp, own_state)
         usable = []
-        for scan_stamp, detections in scans:
-            detections = self._valid_detections(detections)
+        for scan in scans:
+            scan_stamp, detections = scan[0], scan[1]
+            labels = scan[2] if len(scan) > 2 else None
+            detections, labels = self._valid_detections(detections, labels)
             position = self._position_at(scan_stamp) if isinstance(scan_stamp, (int, float)) else None
             if position is None:
                 self.rejected.count("measurements", "scan_out_of_window")
                 continue
-            usable.append((float(scan_stamp), detections, position))
+            usable.append((float(scan_stamp), detections, position, labels))
         try:
             with np.errstate(all="ignore"):
-                for scan_stamp, detections, position in sorted(usable, key=lambda item: item[0]):
-                    self.tracker.process(Scan(scan_stamp, detections, position))
+                for scan_stamp, detections, position, labels in sorted(usable, key=lambda item: item[0]):
+                    self.tracker.process(Scan(scan_stamp, detections, position, labels))
                 estimate = self.tracker.estimate_at(stamp, tentative=True)
         except NUMERICAL_FAILURES:
             estimate = None
@@ -225,18 +227,24 @@ class UavAgent:
         self.local_estimate = estimate
         return self.local_estimate
 
-    def _valid_detections(self, detections) -> np.ndarray:
-        """The (m, 2) finite detections with a positive range; the others dropped and counted."""
+    def _valid_detections(self, detections, labels=None):
+        """(the (m, 2) finite detections with a positive range, their labels); the others are
+        dropped and counted. ``labels`` (simulated radars only: True for the target) serve only
+        to count the false detections the tracker used."""
         array = np.asarray(detections, dtype=float) if _is_numeric(detections) else None
         if array is not None and array.shape == (2,):
             array = array[None, :]
         if array is None or array.ndim != 2 or array.shape[1:] != (2,):
             self.rejected.count("measurements", "malformed_measurement")
-            return np.empty((0, 2))
+            return np.empty((0, 2)), None
         good = np.all(np.isfinite(array), axis=1) & (array[:, 0] > 0.0) if len(array) else np.zeros(0, bool)
         for _ in range(int(len(array) - np.count_nonzero(good))):
             self.rejected.count("measurements", "malformed_measurement")
-        return array[good]
+        if labels is not None and np.shape(labels) == (len(array),):
+            labels = np.asarray(labels, dtype=bool)[good]
+        else:
+            labels = None
+        return array[good], labels
 
     def _remember_position(self, stamp: float, own_state: np.ndarray) -> None:
         self._positions.append((stamp, own_state[:2].copy()))
@@ -256,10 +264,14 @@ class UavAgent:
                 return p
         return None
 
-    @property
-    def track_counts(self):
-        """The tracker's counts: gated, track_losses, reacquisition_times, late scans."""
-        return self.tracker.counts
+    def tracking_summary(self) -> dict:
+        """The tracker's counts for the metrics: gated detections, false detections used,
+        track losses and the times from each loss to the next confirmation."""
+        counts = self.tracker.counts
+        return {"gated": counts.gated, "false_detections_used": counts.false_used,
+                "track_losses": counts.track_losses,
+                "reacquisition_times": list(counts.reacquisition_times),
+                "late_refiltered": counts.late_refiltered, "late_dropped": counts.late_dropped}
 
     # -- step 2: fusion and planning -----------------------------------------------------------
     def valid_reports(self, stamp: float, reports) -> list[NeighbourReport]:

@@ -119,6 +119,7 @@ class Scan:
     stamp: float
     detections: np.ndarray                # (m, 2)
     uav_position: np.ndarray              # (2,)
+    labels: np.ndarray | None = None      # (m,) True for the target: simulation only, for counting
 
 
 @dataclass
@@ -130,6 +131,7 @@ class TrackerCounts:
     confirmations: int = 0
     late_refiltered: int = 0       # out-of-sequence scans handled by re-filtering
     late_dropped: int = 0          # scans older than the re-filtering window
+    false_used: int = 0            # updates whose heaviest detection was clutter (known in simulation)
     reacquisition_times: list = field(default_factory=list)    # s from a loss to the next confirmation
 
 
@@ -251,6 +253,8 @@ class Tracker:
         self.last_used = ()
         if self.track is not None:
             unused = self._update_confirmed(scan.stamp, detections, position)
+            if self.last_used and scan.labels is not None and not scan.labels[self.last_used[0]]:
+                self.counts.false_used += 1
         if self.track is None:
             self._manage_tentative(scan.stamp, detections, unused, position)
 

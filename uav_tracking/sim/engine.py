@@ -12,7 +12,8 @@ import numpy as np
 from ..core.agent import UavAgent
 from ..core.faults import KINDS, Holdings, LinkModel
 from ..core.kinematics import step as uav_step
-from ..core.radar import measure, measurement_stream, noisy_measurement
+from ..core.radar import (RadarModel, clutter_stream, delivery_step, measurement_stream, radar_scan,
+                          sensing_times_ns)
 from ..core.wire import seconds, step_stamp_ns, transmitted_state
 from .record import MissionRecord
 from .scenario import Scenario
@@ -53,6 +54,10 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
     target = make_target(scenario)
     n_uavs, n_steps, ts = len(agents), scenario.n_steps, scenario.time_step
     streams = [measurement_stream(scenario.seed, uav.profile.uav_id) for uav in scenario.uavs]
+    clutter_streams = [clutter_stream(scenario.seed, uav.profile.uav_id) for uav in scenario.uavs]
+    radars = [uav.profile.radar or RadarModel(uav.profile.noise) for uav in scenario.uavs]
+    pending = [[] for _ in agents]              # scans sensed, not yet delivered: (step, sense ns, detections)
+    previous_truth, previous_states = None, None
     states = [uav.initial_state.astype(float).copy() for uav in scenario.uavs]
     ids = [uav.profile.uav_id for uav in scenario.uavs]
     record = MissionRecord(
@@ -60,6 +65,8 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
         np.empty((n_steps, n_uavs, 5)), np.empty((n_steps, n_uavs, 2)), np.empty((n_steps, 2)),
         np.full((n_steps, n_uavs, 2), np.nan), np.zeros((n_steps, n_uavs)),
         np.zeros((n_steps, n_uavs), dtype=int), np.empty((n_steps, n_uavs), dtype=object))
+    record.allocate_estimator_arrays()
+    position_index = list(scenario.agent.estimator.model.position_index)
     link = LinkModel(scenario.faults, scenario.seed, ts)
     mail = Mailboxes(link, ids)
     stamps = {}
@@ -71,11 +78,17 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
         for i, agent in enumerate(agents):
             if not alive[i]:
                 continue
-            if measurement_noise:
-                z = noisy_measurement(truth, states[i][:2], agent.profile.noise, streams[i])
-            else:
-                z = measure(truth, states[i][:2])
-            estimate = agent.estimate(t, z, states[i])
+            scans = sense(radars[i], ts, k, truth, states[i], previous_truth,
+                          None if previous_states is None else previous_states[i],
+                          streams[i], clutter_streams[i], measurement_noise)
+            pending[i].extend(scans)
+            due = sorted((scan for scan in pending[i] if scan[0] <= k), key=lambda scan: scan[1])
+            pending[i] = [scan for scan in pending[i] if scan[0] > k]
+            estimate = agent.observe(t, [(seconds(sense_ns), detections, labels)
+                                         for _, sense_ns, detections, labels in due], states[i])
+            if estimate is not None and not estimate.tentative:
+                record.local_estimates[k, i] = estimate.mean[position_index]
+                record.local_covariances[k, i] = estimate.covariance[np.ix_(position_index, position_index)]
             if estimate is not None and estimate.stamp != t:
                 estimate = None                  # as the ROS node: "no estimate at t_k"
             mail.send(ids[i], "state", k, transmitted_state(states[i]))
@@ -87,6 +100,7 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
             reports = mail.deliver(ids[i], k).reports(stamps.__getitem__)
             decisions[i] = agent.decide(t, states[i], reports)
         record.target[k] = truth
+        previous_truth, previous_states = truth, [state.copy() for state in states]
         for i, decision in enumerate(decisions):
             if decision is None:
                 record.states[k, i] = np.nan
@@ -97,6 +111,8 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
             record.commands[k, i] = decision.command
             if decision.fused is not None:
                 record.estimates[k, i] = decision.fused.position(scenario.agent.estimator.model)
+                record.fused_covariances[k, i] = decision.fused.covariance[np.ix_(position_index, position_index)]
+            record.interventions[k, i] = decision.safety_intervened
             record.solve_times[k, i] = decision.solve_time_s
             record.iterations[k, i] = decision.iterations
             record.modes[k, i] = decision.mode
@@ -107,4 +123,29 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
         if progress is not None:
             progress(k + 1, n_steps)
     record.rejected_measurements = {agent.uav_id: agent.rejected.measurements for agent in agents}
+    record.tracking = {agent.uav_id: agent.tracking_summary() for agent in agents}
     return record
+
+
+def sense(radar: RadarModel, time_step: float, step: int, truth, state, previous_truth, previous_state,
+          noise_stream, clutter_rng, measurement_noise=True) -> list:
+    """The scans a UAV's radar senses in (t_{k-1}, t_k]: [(delivery step, sense ns, detections,
+    is_target labels)] (the labels only count the false detections the tracker used).
+
+    At a step time the target and the UAV are where they are; between two steps both are
+    interpolated linearly (the scan's stamp is its sensing time, the delivery ``latency`` later).
+    """
+    step_ns = step_stamp_ns(1, time_step)
+    now_ns = step * step_ns
+    out = []
+    for sense_ns in sensing_times_ns(radar, time_step, now_ns - step_ns, now_ns):
+        if sense_ns == now_ns or previous_state is None:
+            target_at, uav_at = truth, state[:2]
+        else:
+            fraction = (sense_ns - (now_ns - step_ns)) / step_ns
+            target_at = previous_truth + fraction * (np.asarray(truth) - previous_truth)
+            uav_at = previous_state[:2] + fraction * (state[:2] - previous_state[:2])
+        detections, labels = radar_scan(radar, target_at, uav_at, noise_stream, clutter_rng,
+                                        noise_free=not measurement_noise)
+        out.append((delivery_step(sense_ns, radar.latency, step_ns), sense_ns, detections, labels))
+    return out

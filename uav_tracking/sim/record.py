@@ -29,6 +29,21 @@ class MissionRecord:
     modes: np.ndarray            # (K, N) strings
     rejected_measurements: dict = field(default_factory=dict)   # uav id -> count
     missing: dict = field(default_factory=dict)   # uav id -> [topic names without any message] (bags)
+    # Estimator consistency and the separation layer (None where not recorded):
+    local_estimates: np.ndarray | None = None      # (K, N, 2) own track's position, NaN without one
+    local_covariances: np.ndarray | None = None    # (K, N, 2, 2) its position covariance
+    fused_covariances: np.ndarray | None = None    # (K, N, 2, 2) the fused position covariance
+    interventions: np.ndarray | None = None        # (K, N) bool: the separation layer changed the sequence
+    tracking: dict = field(default_factory=dict)   # uav id -> {gated, false_detections_used, track_losses,
+                                                   #            reacquisition_times}
+
+    def allocate_estimator_arrays(self) -> None:
+        """NaN-filled local estimate and covariance arrays, no intervention (simulator and bags)."""
+        k, n = self.states.shape[:2]
+        self.local_estimates = np.full((k, n, 2), np.nan)
+        self.local_covariances = np.full((k, n, 2, 2), np.nan)
+        self.fused_covariances = np.full((k, n, 2, 2), np.nan)
+        self.interventions = np.zeros((k, n), dtype=bool)
 
     def write_trace(self, path) -> None:
         with open(path, "w", newline="") as handle:
