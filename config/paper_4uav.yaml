@@ -18,6 +18,8 @@
       model: constant_velocity
       noise_density: 0.0           # white-acceleration PSD (m^2/s^3): 0, the truth moves at constant velocity
       initial_velocity_std: 10.0   # m/s
+      gate_probability: 0.999999   # the paper's radar never lies: a wide gate keeps its numbers (0.999 would
+                                   # reject ~4 true detections a mission) and still rejects any gross outlier
     planner:
       horizon: 9                   # N_r
       initial_step: 0.02           # Delta^0

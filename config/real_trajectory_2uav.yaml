@@ -25,6 +25,8 @@
       maneuver_time_constant: 0.9  # s
       acceleration_variance: 10.0  # m^2/s^4
       initial_covariance_diagonal: [100000.0, 1000.0, 10.0, 100000.0, 1000.0, 10.0]
+      gate_probability: 0.999999   # the paper's radar never lies: a wide gate keeps its numbers (0.999 would
+                                   # reject ~4 true detections a mission) and still rejects any gross outlier
     planner:
       horizon: 9                   # N_r
       initial_step: 0.02           # Delta^0

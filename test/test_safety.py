@@ -156,3 +156,42 @@ def test_batched_rollout_equals_the_airframe_model():
     state = np.array([10.0, -5.0, 0.3, 19.0, 0.05])
     np.testing.assert_allclose(rollout_positions(state, sequences, LIMITS, TS)[0],
                                rollout(state, sequences[0], LIMITS, TS)[:, :2], atol=1e-9)
+
+
+# -- missions (a short version of `uav-tracking experiment separation`) ----------------------------
+@pytest.mark.parametrize("method", ["mpc", "mpc+geometry", "lvfg"])
+def test_crowded_team_keeps_the_separation_with_every_method(method):
+    """Eight UAVs starting 120 m apart: without the layer they come within metres of each other
+    (seed 1: 1.6 m MPC, 1.0 m LVFG); with it, never below 90% of the bound."""
+    from uav_tracking.experiments import _separation_scenario
+    from uav_tracking.sim.engine import simulate
+    from uav_tracking.sim.metrics import compute_metrics
+
+    scenario = _separation_scenario("crowded_8uav", method, "none", duration=150.0)
+    metrics = compute_metrics(simulate(scenario), scenario)
+    assert metrics["min_separation_m"] >= 0.9 * scenario.agent.safety.min_separation
+    assert metrics["safety_interventions"] > 0
+    flown = np.array([u["safety_interventions"] for u in metrics["uavs"]])
+    assert flown.sum() == metrics["safety_interventions"]
+
+
+@pytest.mark.parametrize("fault", ["30% link loss", "3-step delay", "UAV 2 lost at 300 s"])
+def test_faults_do_not_break_the_separation(fault):
+    from uav_tracking.experiments import _separation_scenario
+    from uav_tracking.sim.engine import simulate
+    from uav_tracking.sim.metrics import compute_metrics
+
+    scenario = _separation_scenario("paper_5uav", "mpc", fault, duration=350.0)
+    metrics = compute_metrics(simulate(scenario), scenario)
+    assert metrics["min_separation_m"] >= 0.9 * scenario.agent.safety.min_separation
+
+
+def test_without_the_layer_the_crowded_team_collides():
+    from uav_tracking.experiments import _separation_scenario, with_safety
+    from uav_tracking.sim.engine import simulate
+    from uav_tracking.sim.metrics import compute_metrics
+
+    scenario = with_safety(_separation_scenario("crowded_8uav", "mpc", "none", duration=150.0), False)
+    metrics = compute_metrics(simulate(scenario), scenario)
+    assert metrics["min_separation_m"] < 50.0 and metrics["separation_violations_s"] > 0.0
+    assert metrics["safety_interventions"] == 0

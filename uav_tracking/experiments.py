@@ -22,7 +22,7 @@ from .core.observability import fim_terms
 from .core.radar import RadarNoise
 from .sim.engine import simulate
 from .sim.metrics import bearings, compute_metrics, crlb_series
-from .sim.montecarlo import run_montecarlo
+from .sim.montecarlo import run_missions, run_montecarlo
 from .sim.scenario import ConfigError, load_scenario
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
@@ -67,7 +67,12 @@ def _save(fig, out: Path, name: str) -> str:
 
 
 def _config(name):
-    return load_scenario(CONFIG_DIR / name)
+    """A shipped scenario as the paper has it: the separation layer (beyond the paper) off."""
+    return with_safety(load_scenario(CONFIG_DIR / name), False)
+
+
+def with_safety(scenario, enabled: bool):
+    return replace(scenario, agent=replace(scenario.agent, safety=replace(scenario.agent.safety, enabled=enabled)))
 
 
 def _with_planner(scenario, **changes):
@@ -103,6 +108,13 @@ def montecarlo_summary(results, n_uavs):
     out["elapsed_s_per_run"] = _mean_std([m["elapsed_s"] for m, _ in results])
     out["crlb_mean_m2"] = _mean_std([m["crlb_mean_m2"] for m, _ in results])
     out["never_arrived"] = sum(1 for m, _ in results for u in m["uavs"] if u["arrival_time_s"] is None)
+    out["mean_distance_error_m_all_uavs"] = _mean_std([u["mean_distance_error_m"] for m, _ in results
+                                                       for u in m["uavs"]])
+    out["min_separation_m"] = _mean_std([m["min_separation_m"] for m, _ in results])
+    out["min_separation_m_lowest"] = min((m["min_separation_m"] for m, _ in results
+                                          if m["min_separation_m"] is not None), default=None)
+    out["separation_violations_s"] = _mean_std([m["separation_violations_s"] for m, _ in results])
+    out["safety_interventions"] = _mean_std([m["safety_interventions"] for m, _ in results])
     return out
 
 
@@ -117,16 +129,19 @@ def montecarlo(scenario, runs, workers, progress=None):
 
 
 GEOMETRY = "mpc+geometry"      # the standoff_geometry option (beyond the paper), as a third method
+SAFE = "mpc+safety"            # the paper's method with the separation layer on (beyond the paper)
 
 
 def method_scenario(scenario, method):
-    """The scenario for one of: mpc (faithful), lvfg, mpc+geometry."""
+    """The scenario for one of: mpc (faithful), lvfg, mpc+geometry, mpc+safety."""
     if method == GEOMETRY:
         return _with_planner(scenario.with_overrides(method="mpc"), objective="standoff_geometry")
+    if method == SAFE:
+        return with_safety(scenario.with_overrides(method="mpc"), True)
     return scenario.with_overrides(method=method)
 
 
-def experiment_table2(out: Path, runs=100, workers=2, quick=False, methods=("mpc", "lvfg", GEOMETRY)):
+def experiment_table2(out: Path, runs=100, workers=2, quick=False, methods=("mpc", "lvfg", GEOMETRY, SAFE)):
     base = _config("paper_2uav.yaml")
     if quick:
         base = base.with_overrides(duration=400.0)
@@ -256,7 +271,16 @@ PLANNER_OPTIONS = {
     "mpc, no consistent direction": {"consistent_direction": False},
     "mpc, neither": {"gradient_normalization": False, "consistent_direction": False},
     "mpc+geometry (beyond the paper)": {"objective": "standoff_geometry"},
+    "mpc+safety (beyond the paper)": {"safety": True},
 }
+
+
+def _planner_variant(scenario, options):
+    """The scenario with a PLANNER_OPTIONS entry applied (``safety``: the separation layer on)."""
+    options = dict(options)
+    if options.pop("safety", False):
+        scenario = with_safety(scenario, True)
+    return _with_planner(scenario, **options) if options else scenario
 
 
 def experiment_team_size(out: Path, quick=False):
@@ -270,7 +294,7 @@ def experiment_team_size(out: Path, quick=False):
         rows = {}
         for n in sizes:
             scenario = _config(f"paper_{n}uav.yaml").with_overrides(duration=duration)
-            scenario = scenario.with_overrides(method="lvfg") if options is None else _with_planner(scenario, **options)
+            scenario = scenario.with_overrides(method="lvfg") if options is None else _planner_variant(scenario, options)
             record = simulate(scenario)
             metrics = compute_metrics(record, scenario)
             final = np.degrees(np.sort(np.mod(bearings(record)[-1], 2 * math.pi)))
@@ -278,6 +302,7 @@ def experiment_team_size(out: Path, quick=False):
                             "weighted_geometry_residual": metrics["weighted_geometry_residual"],
                             "final_phases_deg": [round(float(v), 1) for v in final],
                             "min_separation_after_arrival_m": metrics["min_separation_after_arrival_m"],
+                            "min_separation_m": metrics["min_separation_m"],
                             "arrival_time_s": [u["arrival_time_s"] for u in metrics["uavs"]]}
             if name == "mpc":
                 crlb_curves[n] = (record.times, crlb_series(record, scenario.team))
@@ -296,7 +321,7 @@ def experiment_team_size(out: Path, quick=False):
     result["mixed_sensors"] = {}
     for name, options in [*PLANNER_OPTIONS.items(), ("lvfg", None)]:   # 3 UAVs carrying different radars
         scenario = _config("mixed_sensors_3uav.yaml").with_overrides(duration=duration)
-        scenario = scenario.with_overrides(method="lvfg") if options is None else _with_planner(scenario, **options)
+        scenario = scenario.with_overrides(method="lvfg") if options is None else _planner_variant(scenario, options)
         metrics = compute_metrics(simulate(scenario), scenario)
         result["mixed_sensors"][name] = {"weighted_geometry_residual": metrics["weighted_geometry_residual"],
                                          "geometry_residual": metrics["geometry_residual"],
@@ -462,7 +487,7 @@ def experiment_geolife(out: Path, plt_path=None, quick=False, first_fix=None, la
     _say(f"geolife: {plt_path.name}: fixes {first} to {shown_last} ({how}), {track.duration:.0f} s"
          + (f", flying the first {duration:.0f} s" if duration < track.duration else ""))
     records, metrics = {}, {}
-    for method in ("mpc", "lvfg", GEOMETRY):
+    for method in ("mpc", "lvfg", GEOMETRY, SAFE):
         scenario = method_scenario(geolife_scenario(plt_path, duration=duration, fixes=(first, last)), method)
         records[method] = simulate(scenario)
         metrics[method] = compute_metrics(records[method], scenario)
@@ -600,10 +625,87 @@ def experiment_faults(out: Path, quick=False, ros=False):
     return result
 
 
+# -- separation (beyond the paper): the layer under every method, config and fault ---------------
+SEPARATION_CONFIGS = ("paper_2uav", "paper_3uav", "paper_4uav", "paper_5uav", "mixed_sensors_3uav",
+                      "crowded_8uav", "crossing_2uav", "geolife")
+SEPARATION_FAULTS = {
+    "none": {},
+    "30% link loss": {"link_drop_probability": 0.3},
+    "3-step delay": {"link_delay_steps": 3},
+    "UAV 2 lost at 300 s": {"lost_uavs": (2,), "loss_times": (300.0,)},
+}
+SEPARATION_METHODS = ("mpc", GEOMETRY, "lvfg")
+
+
+def _separation_scenario(config, method, fault, duration=None, plt_path=None):
+    from .core.faults import FaultSettings
+
+    if config == "geolife":
+        scenario = geolife_scenario(plt_path or DEFAULT_PLT, duration=duration)
+    else:
+        scenario = _config(f"{config}.yaml")
+        if duration is not None:
+            scenario = scenario.with_overrides(duration=min(duration, scenario.duration))
+    scenario = with_safety(method_scenario(scenario, method), True)
+    return replace(scenario, faults=FaultSettings(**SEPARATION_FAULTS[fault]))
+
+
+def experiment_separation(out: Path, quick=False, workers=2, plt_path=None):
+    """Closest approach with the separation layer on, for every method, config, fault and seed 1-5
+    (quick: seed 1, 400 s); beside it the layer-off closest approach (seed 1, no fault)."""
+    seeds = (1,) if quick else (1, 2, 3, 4, 5)
+    duration = 400.0 if quick else None
+    configs = [c for c in SEPARATION_CONFIGS if c != "geolife" or (Path(plt_path) if plt_path else DEFAULT_PLT).is_file()]
+    if "geolife" not in configs:
+        _say("separation: no GeoLife file: the real-trajectory rows are left out")
+    cells = [(c, m, f) for c in configs for m in SEPARATION_METHODS for f in SEPARATION_FAULTS]
+    tasks = [(_separation_scenario(c, m, f, duration, plt_path), seed) for c, m, f in cells for seed in seeds]
+    off_cells = [(c, m) for c in configs for m in SEPARATION_METHODS]
+    tasks += [(with_safety(_separation_scenario(c, m, "none", duration, plt_path), False), 1) for c, m in off_cells]
+    _say(f"separation: {len(tasks)} missions")
+    results = run_missions(tasks, workers, _bar(len(tasks), "separation"))
+    bound = tasks[0][0].agent.safety.min_separation
+    table, k = {}, 0
+    for c, m, f in cells:
+        runs = [metrics for metrics, _ in results[k:k + len(seeds)]]
+        k += len(seeds)
+        closest = [r["min_separation_m"] for r in runs if r["min_separation_m"] is not None]
+        table.setdefault(c, {}).setdefault(m, {})[f] = {
+            "min_separation_m": min(closest) if closest else None,
+            "separation_violations_s": max(r["separation_violations_s"] for r in runs),
+            "safety_interventions": float(np.mean([r["safety_interventions"] or 0 for r in runs])),
+            "arrived": all(u["arrival_time_s"] is not None for r in runs for u in r["uavs"])}
+    for c, m in off_cells:
+        table[c][m]["layer off, no fault"] = {"min_separation_m": results[k][0]["min_separation_m"]}
+        k += 1
+    worst = min(cell["min_separation_m"] for c in table.values() for m in c.values()
+                for f, cell in m.items() if f in SEPARATION_FAULTS and cell["min_separation_m"] is not None)
+    return {"bound_m": bound, "seeds": list(seeds), "duration_s": duration, "configs": configs,
+            "faults": list(SEPARATION_FAULTS), "methods": list(SEPARATION_METHODS), "table": table,
+            "worst_min_separation_m": worst, "worst_fraction_of_bound": worst / bound, "figures": []}
+
+
+def report_separation(r):
+    lines = [f"## Separation (beyond the paper): the layer on, bound {r['bound_m']:.0f} m",
+             "", f"Closest approach of any two UAVs over the whole mission, worst of seeds {r['seeds']} "
+             f"({'400 s' if r['duration_s'] else 'full'} missions); in brackets the layer off (seed 1, no fault).",
+             "", "| config | method | " + " | ".join(r["faults"]) + " |",
+             "|---|---|" + "---|" * len(r["faults"])]
+    for config, methods in r["table"].items():
+        for method, cells in methods.items():
+            off = cells.get("layer off, no fault", {}).get("min_separation_m")
+            row = [_fmt(cells[f]["min_separation_m"]) for f in r["faults"]]
+            row[0] += f" ({_fmt(off)})"
+            lines.append(f"| {config} | {method} | " + " | ".join(row) + " |")
+    lines += ["", f"Worst closest approach with the layer on: {_fmt(r['worst_min_separation_m'])} m, "
+              f"{100 * r['worst_fraction_of_bound']:.1f} % of the bound.", ""]
+    return lines
+
+
 EXPERIMENTS = {
     "table2": experiment_table2, "sensors": experiment_sensors, "distances": experiment_distances,
     "team-size": experiment_team_size, "iterations": experiment_iterations, "timing": experiment_timing,
-    "geolife": experiment_geolife, "faults": experiment_faults,
+    "geolife": experiment_geolife, "faults": experiment_faults, "separation": experiment_separation,
 }
 
 
@@ -618,6 +720,8 @@ def run_experiment(name, out, runs=None, workers=2, quick=False, plt_path=None, 
         result = experiment_geolife(out, plt_path, quick, first_fix, last_fix)
     elif name == "faults":
         result = experiment_faults(out, quick, ros=ros)
+    elif name == "separation":
+        result = experiment_separation(out, quick, workers, plt_path)
     else:
         result = EXPERIMENTS[name](out, quick=quick)
     result["wall_s"] = time.perf_counter() - started
@@ -655,7 +759,7 @@ def report_table2(r):
     lines = [f"## Table 2 and Fig. 8: Monte Carlo, {r['runs']} runs of {r['duration_s']:.0f} s per method",
              "", "| method | UAV | speed consumption (paper / ours) | turn consumption (rad) | arrival (s) | "
              "distance error (m) | phase error (deg) |", "|---|---|---|---|---|---|---|"]
-    for method in ("lvfg", "mpc", GEOMETRY):
+    for method in ("lvfg", "mpc", GEOMETRY, SAFE):
         if method not in r["methods"]:
             continue
         ours = r["methods"][method]
@@ -688,8 +792,25 @@ def report_table2(r):
                   "match the EKF to the constant-velocity target (white-acceleration density 0); with 0.01 "
                   "every method's distance error is about 2 m (README).",
               "", (_geometry_summary(r["methods"][GEOMETRY], mpc) if GEOMETRY in r["methods"] else ""),
+              "", (_safety_summary(r["methods"][SAFE], mpc) if SAFE in r["methods"] else ""),
               "", "![Fig. 8](fig8_rmse.png)", ""]
     return lines
+
+
+def _safety_summary(safe, mpc):
+    """The separation layer's cost on the paper's scenario: MPC+SAFETY against the faithful MPC."""
+    def mean(summary, key):
+        return summary[key]["mean"]
+
+    arrival = mean(safe, "arrival_time_s_all_uavs") - mean(mpc, "arrival_time_s_all_uavs")
+    error = mean(safe, "mean_distance_error_m_all_uavs") - mean(mpc, "mean_distance_error_m_all_uavs")
+    crlb = 100.0 * (mean(safe, "crlb_mean_m2") / mean(mpc, "crlb_mean_m2") - 1.0)
+    return ("MPC+SAFETY is the paper's method with the separation layer on (`safety.enabled`, bound "
+            "100 m; beyond the paper). Its cost against the faithful MPC, mean over the runs: arrival "
+            f"{arrival:+.2f} s, distance error {error:+.3f} m, CRLB {crlb:+.2f} %; closest approach "
+            f"{_fmt(safe['min_separation_m_lowest'])} m in the worst run (faithful: "
+            f"{_fmt(mpc['min_separation_m_lowest'])} m), {_ms(safe['safety_interventions'])} interventions "
+            "per run.")
 
 
 def _geometry_summary(geometry, mpc):
@@ -850,7 +971,7 @@ def report_faults(r):
 
 REPORTERS = {"table2": report_table2, "sensors": report_sensors, "distances": report_distances,
              "team-size": report_team, "iterations": report_iterations, "timing": report_timing,
-             "geolife": report_geolife, "faults": report_faults}
+             "geolife": report_geolife, "faults": report_faults, "separation": report_separation}
 
 
 def write_report(out, quick=False, workers=2, runs=None, plt_path=None, first_fix=None, last_fix=None) -> Path:

@@ -68,6 +68,95 @@ def _nanmean(values):
     return None if np.isnan(values).all() else float(np.nanmean(values))
 
 
+NEES_BAND = 0.95         # two-sided band of a 2-dof NEES per step
+
+
+def nees_series(estimates: np.ndarray, covariances: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Position NEES e^T P^-1 e (2 dof) per step and UAV, NaN where there is no estimate.
+
+    ``estimates`` (K, N, 2), ``covariances`` (K, N, 2, 2), ``truth`` (K, 2)."""
+    error = estimates - truth[:, None, :]
+    a, b, c = covariances[..., 0, 0], covariances[..., 0, 1], covariances[..., 1, 1]
+    det = a * c - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        nees = (c * error[..., 0] ** 2 - 2.0 * b * error[..., 0] * error[..., 1] + a * error[..., 1] ** 2) / det
+    return np.where(det > 0.0, nees, np.nan)
+
+
+def nees_upper_bound(probability: float = NEES_BAND, dof: int = 2) -> float:
+    """The upper edge of the two-sided ``probability`` band of a chi-square(dof) NEES."""
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(0.5 + probability / 2.0, dof))
+
+
+def separation_series(record: MissionRecord) -> np.ndarray:
+    """(K, N): distance from each UAV to its nearest neighbour (NaN: lost, or alone)."""
+    positions = record.states[:, :, :2]
+    n = positions.shape[1]
+    out = np.full(positions.shape[:2], np.nan)
+    for i in range(n):
+        for j in range(n):
+            if i != j:
+                gap = np.linalg.norm(positions[:, i] - positions[:, j], axis=1)
+                out[:, i] = np.fmin(out[:, i], gap)
+    return out
+
+
+def _estimator_metrics(record: MissionRecord, scenario, ts) -> tuple[dict, dict]:
+    """(per-UAV, team) NEES and tracking figures; None where the record has no such data."""
+    ids = record.uav_ids
+    per_uav = {i: {} for i in ids}
+    team = {"nees_local_mean": None, "nees_fused_mean": None, "nees_fused_above_band": None}
+    if record.local_covariances is not None and len(record.times):
+        local = nees_series(record.local_estimates, record.local_covariances, record.target)
+        fused = nees_series(record.estimates, record.fused_covariances, record.target)
+        bound = nees_upper_bound()
+        for i, uav_id in enumerate(ids):
+            per_uav[uav_id]["nees_local_mean"] = _nanmean(local[:, i])
+            per_uav[uav_id]["nees_fused_mean"] = _nanmean(fused[:, i])
+        team["nees_local_mean"] = _nanmean(local)
+        team["nees_fused_mean"] = _nanmean(fused)
+        finite = fused[np.isfinite(fused)]
+        team["nees_fused_above_band"] = float(np.mean(finite > bound)) if finite.size else None
+    totals = {"gated_measurements": None, "false_detections_used": None, "track_losses": None,
+              "reacquisition_time_s": None}
+    if record.tracking and all(i in record.tracking for i in ids):
+        times = []
+        for uav_id in ids:
+            summary = record.tracking[uav_id]
+            per_uav[uav_id].update({
+                "gated_measurements": int(summary["gated"]),
+                "false_detections_used": int(summary["false_detections_used"]),
+                "track_losses": int(summary["track_losses"]),
+                "reacquisition_time_s": (float(np.mean(summary["reacquisition_times"]))
+                                         if summary["reacquisition_times"] else None)})
+            times += list(summary["reacquisition_times"])
+        totals = {"gated_measurements": sum(per_uav[i]["gated_measurements"] for i in ids),
+                  "false_detections_used": sum(per_uav[i]["false_detections_used"] for i in ids),
+                  "track_losses": sum(per_uav[i]["track_losses"] for i in ids),
+                  "reacquisition_time_s": float(np.mean(times)) if times else None}
+    team.update(totals)
+    return per_uav, team
+
+
+def _safety_metrics(record: MissionRecord, scenario, ts) -> tuple[dict, dict]:
+    """Time below the separation bound and the layer's interventions, per UAV and for the team."""
+    bound = scenario.agent.safety.min_separation
+    per_uav = {i: {} for i in record.uav_ids}
+    nearest = separation_series(record)
+    below = nearest < bound
+    for i, uav_id in enumerate(record.uav_ids):
+        per_uav[uav_id]["separation_violations_s"] = float(np.count_nonzero(below[:, i]) * ts)
+        per_uav[uav_id]["safety_interventions"] = (None if record.interventions is None
+                                                   else int(np.count_nonzero(record.interventions[:, i])))
+    team = {"separation_bound_m": bound,
+            "separation_violations_s": float(np.count_nonzero(below.any(axis=1)) * ts),
+            "safety_interventions": (None if record.interventions is None
+                                     else int(np.count_nonzero(record.interventions)))}
+    return per_uav, team
+
+
 def compute_metrics(record: MissionRecord, scenario) -> dict:
     """The metrics of a mission. Where the record holds no data for a value (a topic missing from
     a bag, no step, every UAV lost) the value is None, never a zero."""
@@ -132,6 +221,11 @@ def compute_metrics(record: MissionRecord, scenario) -> dict:
     iterations = record.iterations[planned]
     histogram = np.bincount(iterations).tolist() if iterations.size else []
     no_diagnostics = any(lacks(i, "diagnostics") for i in record.uav_ids)
+    estimator_uavs, estimator_team = _estimator_metrics(record, scenario, ts)
+    safety_uavs, safety_team = _safety_metrics(record, scenario, ts)
+    for uav in uavs:
+        uav.update(estimator_uavs[uav["id"]])
+        uav.update(safety_uavs[uav["id"]])
     return {
         "method": record.method,
         "seed": record.seed,
@@ -154,4 +248,6 @@ def compute_metrics(record: MissionRecord, scenario) -> dict:
         "rejected_measurements": (None if no_diagnostics or not record.uav_ids
                                   else int(sum(record.rejected_measurements.get(i, 0) for i in record.uav_ids))),
         "missing_topics": [t for uav in uavs for t in uav["missing_topics"]],
+        **estimator_team,
+        **safety_team,
     }

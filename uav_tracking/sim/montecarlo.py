@@ -57,8 +57,12 @@ def _kill_workers(pool: ProcessPoolExecutor) -> None:
 
 def run_montecarlo(scenario, seeds, workers: int = 1, progress=None):
     """[(metrics, series)] for each seed, in seed order; ``progress(done, total)`` after each run."""
-    seeds = list(seeds)
-    tasks = [(scenario, seed) for seed in seeds]
+    return run_missions([(scenario, seed) for seed in seeds], workers, progress)
+
+
+def run_missions(tasks, workers: int = 1, progress=None):
+    """[(metrics, series)] of each (scenario, seed) task, in task order (a process pool if workers > 1)."""
+    tasks = list(tasks)
     results = []
     if workers <= 1:
         for done, task in enumerate(tasks, start=1):

@@ -20,7 +20,8 @@ from ..core.kinematics import UavLimits
 from ..core.lvfg import LvfgSettings
 from ..core.motion_models import ConstantVelocity, LinearMotionModel, Singer
 from ..core.planner import PlannerSettings
-from ..core.radar import RadarNoise
+from ..core.radar import RadarModel, RadarNoise
+from ..core.safety import SafetySettings
 
 
 class ConfigError(ValueError):
@@ -183,6 +184,17 @@ UAV_KEYS = {
     "sigma_range": (float, POSITIVE, REQUIRED),
     "sigma_bearing": (float, POSITIVE, REQUIRED),
 }
+RADAR_KEYS = {     # the radar as it is (per UAV, overridable in uavN): defaults are the paper's ideal radar
+    "detection_probability": (float, "probability", 1.0),
+    "clutter_rate": (float, NONNEGATIVE, 0.0),
+    "clutter_window": (list, 2, [1500.0, math.pi]),
+    "outlier_probability": (float, "probability", 0.0),
+    "outlier_scale": (float, POSITIVE, 30.0),
+    "max_range": (float, POSITIVE, None),
+    "measurement_latency": (float, NONNEGATIVE, 0.0),
+    "radar_period": (float, POSITIVE, None),
+    "radar_phase": (float, NONNEGATIVE, 0.0),
+}
 SCHEMA = {
     "name": (str, None, REQUIRED),
     "time_step": (float, POSITIVE, REQUIRED),
@@ -211,6 +223,13 @@ SCHEMA = {
         "initial_velocity_std": (float, POSITIVE, 10.0),
         "initial_acceleration_std": (float, POSITIVE, 1.0),
         "initial_covariance_diagonal": (list, "positive_vector", None),
+        "gate_probability": (float, "probability", 0.999),
+        "association": (str, ("auto", "pda", "nearest"), "auto"),
+        "confirm_hits": (int, POSITIVE, 2),
+        "confirm_window": (int, POSITIVE, 3),
+        "max_misses": (int, POSITIVE, 10),
+        "oos_window": (float, NONNEGATIVE, 2.0),
+        "fusion": (str, ("information", "covariance_intersection"), "information"),
     },
     "planner": {
         "horizon": (int, POSITIVE, 9),
@@ -231,7 +250,14 @@ SCHEMA = {
         "phase_spacing_deg": (float, POSITIVE, None),
         "orbit_direction": (str, ("ccw", "cw"), "ccw"),
     },
-    "uav": UAV_KEYS,
+    "uav": {**UAV_KEYS, **RADAR_KEYS},
+    "safety": {
+        "enabled": (bool, None, True),
+        "min_separation": (float, NONNEGATIVE, 100.0),
+        "look_ahead": (float, POSITIVE, 5.0),
+        "age_margin_rate": (float, NONNEGATIVE, 25.0),
+        "max_age": (float, NONNEGATIVE, 10.0),
+    },
     "faults": {
         "link_drop_probability": (float, "probability", 0.0),
         "link_delay_steps": (int, NONNEGATIVE, 0),
@@ -242,7 +268,7 @@ SCHEMA = {
     },
 }
 PER_UAV_KEYS = {"initial_state": (list, 5, REQUIRED),
-                **{key: (kind, rule, None) for key, (kind, rule, _) in UAV_KEYS.items()}}
+                **{key: (kind, rule, None) for key, (kind, rule, _) in {**UAV_KEYS, **RADAR_KEYS}.items()}}
 
 
 @dataclass(frozen=True)
@@ -368,6 +394,21 @@ BOUNDS = {
                         "in double precision; above 10 km the radar ranges nothing at mission scale"),
     "uav.sigma_bearing": (1e-6, 0.5, "rad", "below 1e-6 rad the EKF's error is hundreds of times its "
                           "CRLB (double precision); above 0.5 rad the linearised, wrapped bearing is meaningless"),
+    "uav.clutter_rate": (0.0, 100.0, "false detections per scan", ""),
+    "uav.outlier_scale": (1.0, 1e6, "sigmas", "an outlier is at least as large as the noise"),
+    "uav.max_range": (1.0, 1e7, "m", ""),
+    "uav.measurement_latency": (0.0, 10.0, "s", ""),
+    "uav.radar_period": (1e-3, 100.0, "s", ""),
+    "uav.radar_phase": (0.0, 100.0, "s", ""),
+    "estimator.gate_probability": (0.5, 1.0, "", "1.0: no gate"),
+    "estimator.confirm_hits": (1, 100, "detections", ""),
+    "estimator.confirm_window": (1, 100, "scans", ""),
+    "estimator.max_misses": (1, 10_000, "scans", ""),
+    "estimator.oos_window": (0.0, 60.0, "s", ""),
+    "safety.min_separation": (0.0, 1e4, "m", ""),
+    "safety.look_ahead": (0.0, 60.0, "s", ""),
+    "safety.age_margin_rate": (0.0, 1000.0, "m/s", ""),
+    "safety.max_age": (0.0, 1e4, "s", ""),
     "faults.link_delay_steps": (0, 10_000, "steps", ""),
     "faults.outage_start": (0.0, 1e6, "s", ""),
     "faults.outage_end": (0.0, 1e6, "s", ""),
@@ -519,6 +560,34 @@ def _validate(mapping, schema, prefix, source, extra_sections=()):
             continue
         out[key] = _bounded(_check(mapping[key], kind, rule, prefix + key, source), prefix + key, source)
     return out
+
+
+def _radar_model(key, noise, merged, origin, time_step, source) -> RadarModel:
+    """One UAV's radar (misses, clutter, outliers, range limit, latency, schedule), checked."""
+    if not merged["detection_probability"] > 0.0:
+        raise ConfigError(f"{source}: {origin['detection_probability']}: must be above 0 (a radar that "
+                          "never detects the target cannot track it)")
+    half_range, half_bearing = merged["clutter_window"]
+    if not (0.0 < half_range <= 1e6 and 0.0 < half_bearing <= math.pi):
+        raise ConfigError(f"{source}: {origin['clutter_window']}: [range half-width (m), bearing half-width "
+                          f"(rad)] around the target, each positive, the bearing at most pi, got "
+                          f"{_show(merged['clutter_window'])}")
+    period = time_step if merged["radar_period"] is None else merged["radar_period"]
+    if not merged["radar_phase"] < period:
+        raise ConfigError(f"{source}: {origin['radar_phase']}: must be below the radar period ({period:g} s), "
+                          f"got {merged['radar_phase']:g}")
+    return RadarModel(noise, merged["detection_probability"], merged["clutter_rate"],
+                      (half_range, half_bearing), merged["outlier_probability"], merged["outlier_scale"],
+                      math.inf if merged["max_range"] is None else merged["max_range"],
+                      merged["measurement_latency"], merged["radar_period"], merged["radar_phase"])
+
+
+def _safety(values, time_step, source) -> SafetySettings:
+    if values["enabled"] and values["look_ahead"] < time_step:
+        raise ConfigError(f"{source}: safety.look_ahead: must be at least one time step ({time_step:g} s), "
+                          f"got {values['look_ahead']:g}")
+    return SafetySettings(values["enabled"], values["min_separation"], values["look_ahead"],
+                          values["age_margin_rate"], values["max_age"])
 
 
 def _check_uav(key, merged, origin, initial_state, values, source) -> None:
@@ -674,7 +743,11 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
         limits = UavLimits(merged["cruise_speed"], merged["max_speed_change"], merged["max_turn_rate"],
                            merged["speed_time_constant"], merged["turn_rate_time_constant"])
         noise = RadarNoise(merged["sigma_range"], merged["sigma_bearing"])
-        uavs.append(UavSetup(UavProfile(uav_id, limits, noise), np.array(own["initial_state"])))
+        radar = _radar_model(key, noise, {name: (own[name] if own[name] is not None else values["uav"][name])
+                                          for name in RADAR_KEYS},
+                             {name: f"{key}.{name}" if own[name] is not None else f"uav.{name}"
+                              for name in RADAR_KEYS}, ts, source)
+        uavs.append(UavSetup(UavProfile(uav_id, limits, noise, radar), np.array(own["initial_state"])))
     _check_starts(uavs, values, source)
 
     target = values["target"]
@@ -687,6 +760,9 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
     if target["last_fix"] not in (-1, None) and target["last_fix"] <= target["first_fix"]:
         raise ConfigError(f"{source}: target.last_fix: must be -1 or after first_fix ({target['first_fix']}), "
                           f"got {target['last_fix']}")
+    if values["estimator"]["confirm_hits"] > values["estimator"]["confirm_window"]:
+        raise ConfigError(f"{source}: estimator.confirm_hits: {values['estimator']['confirm_hits']} detections "
+                          f"cannot fit in estimator.confirm_window = {values['estimator']['confirm_window']} scans")
     if values["planner"]["termination_step"] > values["planner"]["initial_step"]:
         raise ConfigError(f"{source}: planner.termination_step: must not exceed planner.initial_step "
                           f"({values['planner']['initial_step']:g}), got {values['planner']['termination_step']:g}")
@@ -720,8 +796,10 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
         standoff_radius=values["standoff_radius"],
         neighbour_max_age=values["neighbour_max_age"],
         estimator=EstimatorSettings(model, est["initial_velocity_std"], est["initial_acceleration_std"],
-                                    None if diagonal is None else tuple(diagonal)),
-        planner=planner, lvfg=LvfgSettings(**lvfg_values))
+                                    None if diagonal is None else tuple(diagonal),
+                                    est["gate_probability"], est["association"], est["confirm_hits"],
+                                    est["confirm_window"], est["max_misses"], est["oos_window"], est["fusion"]),
+        planner=planner, lvfg=LvfgSettings(**lvfg_values), safety=_safety(values["safety"], ts, source))
     return Scenario(values["name"], values["time_step"], values["duration"], values["seed"],
                     values["standoff_radius"], values["arrival_tolerance"], truth, target_state,
                     trajectory, agent, tuple(uavs), faults, source)
