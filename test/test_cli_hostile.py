@@ -115,3 +115,26 @@ def test_thousand_workers_run_two(tmp_path):
     cpus = os.cpu_count() or 1
     assert f"--workers 1000: using {min(2, cpus)}" in done.stderr
     assert (tmp_path / "m.json").exists()
+
+
+@pytest.mark.parametrize("setting,name", [("safety.enabled=maybe", "safety.enabled"),
+                                          ("planner.horizn=3", "planner.horizn"),
+                                          ("nonsense", "--set"), ("planner.horizon=1", "planner.horizon")])
+def test_bad_set_overrides(setting, name):
+    assert_refused(["simulate", "--config", PAPER, "--set", setting], [name])
+
+
+def test_set_overrides_a_key(tmp_path):
+    from uav_tracking.sim.scenario import load_scenario
+
+    scenario = load_scenario(PAPER, settings=["safety.enabled=false", "uav2.radar_phase=0.25",
+                                              "estimator.fusion=covariance_intersection"])
+    assert not scenario.agent.safety.enabled
+    assert scenario.uavs[1].profile.radar.phase == 0.25 and scenario.uavs[0].profile.radar.phase == 0.0
+    assert scenario.agent.estimator.fusion == "covariance_intersection"
+
+
+def test_a_closed_pipe_is_no_traceback():
+    done = subprocess.run(f"{sys.executable} -m uav_tracking.cli simulate --config {PAPER} --duration 20 | head -c 10",
+                          shell=True, capture_output=True, text=True, timeout=60)
+    assert "Traceback" not in done.stderr

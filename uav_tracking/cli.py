@@ -174,7 +174,7 @@ def report_mission(record, scenario, args) -> int:
 def cmd_simulate(args) -> int:
     from .sim.engine import simulate
 
-    scenario = load_scenario(args.config, args.faults).with_overrides(args.method, args.seed, args.duration)
+    scenario = load_scenario(args.config, args.faults, args.set).with_overrides(args.method, args.seed, args.duration)
     record = simulate(scenario, progress=_progress_bar(scenario.n_steps, f"simulate {scenario.name}"))
     return report_mission(record, scenario, args)
 
@@ -194,7 +194,7 @@ def cmd_system(args) -> int:
 
     try:
         bag = run_system(args.config, args.method, args.seed, args.duration, args.bag, faults=args.faults,
-                         domain_id=args.domain_id, announce=announce)
+                         domain_id=args.domain_id, announce=announce, settings=args.set)
     except RuntimeError as error:
         print(f"uav-tracking: error: {error}", file=sys.stderr)
         return 1
@@ -334,7 +334,7 @@ def cmd_experiment(args) -> int:
 def cmd_montecarlo(args) -> int:
     from .experiments import _bar, montecarlo
 
-    scenario = load_scenario(args.config).with_overrides(args.method)
+    scenario = load_scenario(args.config, settings=args.set).with_overrides(args.method)
     summary, _ = montecarlo(scenario, args.runs, usable_workers(args.workers, args.runs), _bar(args.runs, f"montecarlo {scenario.name}"))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -358,6 +358,12 @@ def _add_outputs(parser, faults=False) -> None:
     parser.add_argument("--plots", help="write PNG figures into this folder")
     if faults:
         parser.add_argument("--faults", help="a YAML file with a 'faults:' mapping merged into the scenario")
+        _add_set(parser)
+
+
+def _add_set(parser) -> None:
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a scenario key (dotted, e.g. safety.enabled=false; repeatable)")
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -442,6 +448,7 @@ def build_parser() -> argparse.ArgumentParser:
     montecarlo.add_argument("--workers", type=positive_int, default=2,
                             help="worker processes (at most the CPU count and the run count)")
     montecarlo.add_argument("--json")
+    _add_set(montecarlo)
     montecarlo.set_defaults(handler=cmd_montecarlo)
 
     report = commands.add_parser("report", help="run every experiment and write OUT/REPORT.md")
@@ -466,6 +473,9 @@ def main(argv=None) -> int:
     except (ConfigError, BagError) as error:
         print(f"uav-tracking: error: {error}", file=sys.stderr)
         return 2
+    except BrokenPipeError:                 # the reader went away (e.g. `| head`): nothing to say
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except KeyboardInterrupt as stop:
         from .sim.processes import Terminated
 

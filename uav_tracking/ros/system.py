@@ -38,13 +38,16 @@ NODE_MODULES = {
 }
 
 
-def resolved_scenario_file(config, out_path, method=None, seed=None, duration=None, faults=None) -> Path:
+def resolved_scenario_file(config, out_path, method=None, seed=None, duration=None, faults=None,
+                           settings=()) -> Path:
     """Write the scenario with the command line's overrides applied, as a parameters file."""
-    from ..sim.scenario import merge_faults, read_parameters
+    from ..sim.scenario import apply_settings, merge_faults, read_parameters
 
     parameters = read_parameters(config)
     if faults is not None:
         parameters = merge_faults(parameters, faults)
+    if settings:
+        parameters = apply_settings(parameters, settings)
     if method is not None:
         parameters["method"] = method
     if seed is not None:
@@ -259,7 +262,7 @@ def claim_default_bag(scenario, stamp=None) -> Path:
 
 
 def run_system(config, method=None, seed=None, duration=None, bag=None, progress=True,
-               domain_id=None, faults=None, announce=None) -> Path:
+               domain_id=None, faults=None, announce=None, settings=()) -> Path:
     """Run one mission through the ROS graph; returns the bag folder. Raises RuntimeError on failure.
 
     ``domain_id`` None: a free domain of :data:`DOMAIN_POOL` (see :func:`claim_domain`);
@@ -269,7 +272,7 @@ def run_system(config, method=None, seed=None, duration=None, bag=None, progress
     """
     from ..sim.scenario import load_scenario
 
-    scenario = load_scenario(config, faults).with_overrides(method, seed, duration)
+    scenario = load_scenario(config, faults, settings).with_overrides(method, seed, duration)
     with signals_raise():
         claim = claim_domain(domain_id)
         try:
@@ -282,7 +285,8 @@ def run_system(config, method=None, seed=None, duration=None, bag=None, progress
             log_dir.mkdir(parents=True, exist_ok=True)
             if announce is not None:
                 announce(claim.domain_id, bag)
-            scenario_file = resolved_scenario_file(config, log_dir / "scenario.yaml", method, seed, duration, faults)
+            scenario_file = resolved_scenario_file(config, log_dir / "scenario.yaml", method, seed, duration,
+                                                   faults, settings)
             graph = Graph(log_dir, ros_environment(claim.domain_id), keep_fds=(claim.fd,))
             try:
                 graph.start(mission_nodes(scenario_file, [u.profile.uav_id for u in scenario.uavs], bag,

@@ -335,15 +335,45 @@ def parameters_section(document, source: str) -> dict:
     return section["ros__parameters"]
 
 
-def load_scenario(path, faults=None) -> Scenario:
-    """Read and validate a scenario file (and a faults file merged into it, if given)."""
+def load_scenario(path, faults=None, settings=()) -> Scenario:
+    """Read and validate a scenario file (and a faults file merged into it, and ``--set``
+    overrides ``KEY=VALUE`` applied, if given)."""
     path = Path(path)
     source = str(path)
     parameters = read_parameters(path)
     if faults is not None:
         parameters = merge_faults(parameters, faults)
         source = f"{source} + {faults}"
+    if settings:
+        parameters = apply_settings(parameters, settings)
+        source = f"{source} + --set"
     return scenario_from_parameters(parameters, source)
+
+
+def apply_settings(parameters: dict, settings) -> dict:
+    """The parameters with each ``KEY=VALUE`` of ``--set`` applied (dotted keys, e.g.
+    ``safety.enabled=false`` or ``uav2.radar_phase=0.1``; the value is read as YAML, so the
+    file's typing rules hold: ``1.0`` is a float, ``1`` an integer). Validation is the file's."""
+    import copy
+
+    out = copy.deepcopy(parameters)
+    for setting in settings:
+        key, equals, text = str(setting).partition("=")
+        if not equals or not re.fullmatch(r"[A-Za-z0-9_]+(\.[A-Za-z0-9_]+)*", key, re.ASCII):
+            raise ConfigError(f"--set {_show(setting)}: expected KEY=VALUE with a dotted key, e.g. "
+                              "safety.enabled=false")
+        value = load_yaml_text(text, f"--set {key}") if text.strip() else None
+        if isinstance(value, (dict, list)) and not isinstance(value, list):
+            raise ConfigError(f"--set {key}: a value, not a mapping")
+        parent = out
+        *path, last = key.split(".")
+        for part in path:
+            child = parent.setdefault(part, {})
+            if not isinstance(child, dict):
+                raise ConfigError(f"--set {key}: {part} is not a section")
+            parent = child
+        parent[last] = value
+    return out
 
 
 INT64_MAX = 2 ** 63 - 1          # ROS integer parameters are int64
