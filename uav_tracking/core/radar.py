@@ -134,10 +134,10 @@ def radar_scan(model: RadarModel, target_position, uav_position, noise_rng: np.r
     if model.outlier_probability > 0.0 and clutter_rng.random() < model.outlier_probability:
         scale = model.outlier_scale
     detections, is_target = [], []
-    if detected and clean[0] <= model.max_range:
+    rho = clean[0] + scale * model.noise.sigma_range * draw[0]
+    if detected and clean[0] <= model.max_range and rho > 0.0:     # no radar reports a range <= 0
         bearing = clean[1] + scale * model.noise.sigma_bearing * draw[1]
-        detections.append((clean[0] + scale * model.noise.sigma_range * draw[0],
-                           math.atan2(math.sin(bearing), math.cos(bearing))))
+        detections.append((rho, math.atan2(math.sin(bearing), math.cos(bearing))))
         is_target.append(True)
     if model.clutter_rate > 0.0:
         half_range, half_bearing = model.clutter_window
