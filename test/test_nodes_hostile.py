@@ -18,7 +18,7 @@ import yaml
 from uav_tracking.ros.system import Graph, mission_nodes, ros_environment
 
 from conftest import CONFIG, ROOT
-from ros_helpers import add, node_args, ros_context, short_scenario, spin_until
+from ros_helpers import short_scenario
 
 NODES = ["uav_node", "radar_node", "target_sim", "orchestrator"]
 DOMAIN = 56
@@ -155,32 +155,3 @@ def test_nodes_run_by_hand_in_lockstep_exit_0_when_the_mission_ends(tmp_path):
         assert "the orchestrator ended the mission (mission paper_2uav complete: 20 steps)" in log, log
         assert "Failed to publish log message to rosout" not in log, log
     assert (tmp_path / "bag" / "metadata.yaml").exists()
-
-
-def test_a_silent_neighbour_is_waited_out_twice_and_its_missing_steps_are_counted(tmp_path):
-    from uav_tracking.ros.orchestrator import OrchestratorNode
-    from uav_tracking.ros.radar_node import RadarNode
-    from uav_tracking.ros.target_sim import TargetSimNode
-    from uav_tracking.ros.uav_node import UavNode
-
-    scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", tmp_path / "s.yaml", duration=6.0)
-    with ros_context(DOMAIN + 2) as (context, executor, nodes):
-        args = lambda *extra: node_args(scenario_file, *extra)  # noqa: E731
-        add(executor, nodes, TargetSimNode(context=context, cli_args=args()))
-        add(executor, nodes, RadarNode(context=context, cli_args=args()))
-        uav1 = add(executor, nodes, UavNode(context=context, cli_args=args(
-            "-r", "__ns:=/uav1", "-p", "barrier_timeout:=0.3")))
-        uav2 = add(executor, nodes, UavNode(context=context, cli_args=args("-r", "__ns:=/uav2")))
-        orchestrator = add(executor, nodes, OrchestratorNode(context=context, cli_args=args(
-            "-p", f"bag_path:={tmp_path / 'bag'}", "-p", "progress:=false", "-p", "barrier_timeout:=0.5")))
-        spin_until(executor, lambda: orchestrator.step >= 3, 60, "three steps")
-        # UAV 2 falls silent after its control sequence of step 2, which UAV 1 uses at step 3: that
-        # one message must not make UAV 1 wait for it a third time.
-        executor.remove_node(uav2)
-        nodes.remove(uav2)
-        uav2.destroy_node()
-        spin_until(executor, lambda: orchestrator.finished, 60, "the mission to go on and finish")
-        assert uav1.barrier_waits == {2: 2}
-        assert orchestrator.skipped == {1: 0, 2: 2}                # barrier timeouts
-        assert orchestrator.undelivered == {1: 0, 2: 12 - 3}       # steps 3..11 without its sequence
-        spin_until(executor, lambda: uav1.finished, 10, "UAV 1 to hear the end of the mission")

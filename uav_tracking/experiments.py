@@ -625,6 +625,78 @@ def experiment_faults(out: Path, quick=False, ros=False):
     return result
 
 
+# -- sensing (beyond the paper): the radar as it is, one imperfection at a time ------------------
+SENSING_SWEEPS = {
+    "detection_probability": (1.0, 0.9, 0.7, 0.5),
+    "clutter_rate": (0.0, 1.0, 2.0, 5.0),
+    "outlier_probability": (0.0, 0.02, 0.05, 0.1),
+    "measurement_latency": (0.0, 0.5, 1.0, 2.0),
+}
+
+
+def sensing_scenario(key, value, duration=None):
+    """The paper scenario (as shipped) with the default 0.999 gate and one radar key changed."""
+    scenario = load_scenario(CONFIG_DIR / "paper_2uav.yaml")
+    if duration is not None:
+        scenario = scenario.with_overrides(duration=duration)
+    scenario = replace(scenario, agent=replace(scenario.agent, estimator=replace(
+        scenario.agent.estimator, gate_probability=0.999)))
+    uavs = tuple(replace(u, profile=replace(u.profile, radar=replace(u.profile.radar, **{
+        "latency" if key == "measurement_latency" else key: value}))) for u in scenario.uavs)
+    return replace(scenario, uavs=uavs)
+
+
+def experiment_sensing(out: Path, quick=False, workers=2):
+    """Sweep detection probability, clutter rate, outlier probability and latency one at a time
+    (seeds 1-3, 1000 s; quick: seed 1, 300 s): arrival, distance error, RMSE and NEES."""
+    seeds = (1,) if quick else (1, 2, 3)
+    duration = 300.0 if quick else None
+    cells = [(key, value) for key, values in SENSING_SWEEPS.items() for value in values]
+    tasks = [(sensing_scenario(key, value, duration), seed) for key, value in cells for seed in seeds]
+    _say(f"sensing: {len(tasks)} missions")
+    results = run_missions(tasks, workers, _bar(len(tasks), "sensing"))
+    table = {}
+    for n, (key, value) in enumerate(cells):
+        runs = [m for m, _ in results[n * len(seeds):(n + 1) * len(seeds)]]
+        table.setdefault(key, {})[str(value)] = {
+            "arrival_time_s": _mean_std([u["arrival_time_s"] for r in runs for u in r["uavs"]]),
+            "mean_distance_error_m": _mean_std([u["mean_distance_error_m"] for r in runs for u in r["uavs"]]),
+            "rmse_mean_m": _mean_std([r["rmse_mean_m"] for r in runs]),
+            "nees_local_mean": _mean_std([r["nees_local_mean"] for r in runs]),
+            "nees_fused_mean": _mean_std([r["nees_fused_mean"] for r in runs]),
+            "nees_fused_above_band": _mean_std([r["nees_fused_above_band"] for r in runs]),
+            "gated_measurements": _mean_std([r["gated_measurements"] for r in runs]),
+            "track_losses": _mean_std([r["track_losses"] for r in runs]),
+            "never_arrived": sum(u["arrival_time_s"] is None for r in runs for u in r["uavs"])}
+    plt = _plt()
+    metrics = (("arrival_time_s", "arrival (s)"), ("mean_distance_error_m", "distance error (m)"),
+               ("rmse_mean_m", "RMSE (m)"), ("nees_fused_mean", "fused NEES"))
+    fig, axes = plt.subplots(len(metrics), len(SENSING_SWEEPS), figsize=(15, 11), sharex="col")
+    for col, (key, values) in enumerate(SENSING_SWEEPS.items()):
+        for row, (metric, label) in enumerate(metrics):
+            ax = axes[row, col]
+            ys = [table[key][str(v)][metric]["mean"] for v in values]
+            ax.plot(values, [np.nan if y is None else y for y in ys], "o-")
+            if metric == "nees_fused_mean":
+                ax.axhline(2.0, color="grey", ls="--", lw=0.8)
+            ax.set(ylabel=label if col == 0 else None, xlabel=key if row == len(metrics) - 1 else None)
+    fig.suptitle(f"Sensing: one imperfection at a time (paper scenario, seeds {list(seeds)})")
+    return {"seeds": list(seeds), "duration_s": duration, "sweeps": {k: list(v) for k, v in SENSING_SWEEPS.items()},
+            "table": table, "figures": [_save(fig, out, "sensing_sweeps.png")]}
+
+
+def report_sensing(r):
+    lines = [f"## Sensing (beyond the paper): one radar imperfection at a time, seeds {r['seeds']}", "",
+             "| key | value | arrival (s) | distance error (m) | RMSE (m) | NEES local / fused | gated | track losses |",
+             "|---|---|---|---|---|---|---|---|"]
+    for key, cells in r["table"].items():
+        for value, c in cells.items():
+            lines.append(f"| {key} | {value} | {_ms(c['arrival_time_s'])} | {_ms(c['mean_distance_error_m'], 2)} | "
+                         f"{_ms(c['rmse_mean_m'], 2)} | {_ms(c['nees_local_mean'], 2)} / {_ms(c['nees_fused_mean'], 2)} | "
+                         f"{_ms(c['gated_measurements'], 0)} | {_ms(c['track_losses'], 1)} |")
+    return lines + ["", "![sensing](sensing_sweeps.png)", ""]
+
+
 # -- separation (beyond the paper): the layer under every method, config and fault ---------------
 SEPARATION_CONFIGS = ("paper_2uav", "paper_3uav", "paper_4uav", "paper_5uav", "mixed_sensors_3uav",
                       "crowded_8uav", "crossing_2uav", "geolife")
@@ -706,6 +778,7 @@ EXPERIMENTS = {
     "table2": experiment_table2, "sensors": experiment_sensors, "distances": experiment_distances,
     "team-size": experiment_team_size, "iterations": experiment_iterations, "timing": experiment_timing,
     "geolife": experiment_geolife, "faults": experiment_faults, "separation": experiment_separation,
+    "sensing": experiment_sensing,
 }
 
 
@@ -722,6 +795,8 @@ def run_experiment(name, out, runs=None, workers=2, quick=False, plt_path=None, 
         result = experiment_faults(out, quick, ros=ros)
     elif name == "separation":
         result = experiment_separation(out, quick, workers, plt_path)
+    elif name == "sensing":
+        result = experiment_sensing(out, quick, workers)
     else:
         result = EXPERIMENTS[name](out, quick=quick)
     result["wall_s"] = time.perf_counter() - started
@@ -971,7 +1046,8 @@ def report_faults(r):
 
 REPORTERS = {"table2": report_table2, "sensors": report_sensors, "distances": report_distances,
              "team-size": report_team, "iterations": report_iterations, "timing": report_timing,
-             "geolife": report_geolife, "faults": report_faults, "separation": report_separation}
+             "geolife": report_geolife, "faults": report_faults, "separation": report_separation,
+             "sensing": report_sensing}
 
 
 def write_report(out, quick=False, workers=2, runs=None, plt_path=None, first_fix=None, last_fix=None) -> Path:
