@@ -35,15 +35,18 @@ def check_finite(*arrays):
 
 
 @MANY
-@given(NAMES, st.lists(WILD, max_size=5), st.integers(0, 2 ** 31 - 1), st.integers(0, 999_999_999))
-def test_measurement_conversion(names, values, sec, nanosec):
-    msg = JointState(name=names, position=values)
+@given(NAMES, st.lists(WILD, max_size=7), st.lists(WILD, max_size=4), st.integers(0, 2 ** 31 - 1),
+       st.integers(0, 999_999_999))
+def test_measurement_conversion(names, values, effort, sec, nanosec):
+    msg = JointState(name=names, position=values, effort=effort)
     msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
     try:
-        stamp, measurement = convert.msg_to_measurement(msg)
+        stamp, detections, labels = convert.msg_to_measurement(msg)
     except convert.Malformed:
         return
-    assert measurement.shape == (2,) and stamp == sec * 10 ** 9 + nanosec
+    count = len(names) // 2          # a scan: [range, bearing] per detection, labels empty or one each
+    assert detections.shape == (count, 2) and stamp == sec * 10 ** 9 + nanosec
+    assert labels is None or (labels.shape == (count,) and labels.dtype == bool)
 
 
 @MANY

@@ -395,7 +395,7 @@ def repair_bag(path) -> Repair:
 
 
 # -- reading a mission back --------------------------------------------------------------------
-UAV_TOPICS = ("state", "control_sequence", "estimate/fused", "diagnostics")
+UAV_TOPICS = ("state", "control_sequence", "estimate/fused", "diagnostics", "estimate/local")
 
 
 def _uav_topic(topic: str):
@@ -407,13 +407,47 @@ def _uav_topic(topic: str):
 
 
 def _diagnostic_values(msg) -> tuple:
+    """(solve time, iterations, mode, rejected measurements, separation layer intervened or None,
+    tracker summary or None): the last two only in bags that carry them."""
     values = {kv.key: kv.value for kv in msg.status[0].values}
+    intervened = values.get("safety_intervened")
+    if intervened not in (None, "0", "1"):
+        raise ValueError(f"safety_intervened must be 0 or 1, not {intervened!r}")
     return (float(values["solve_time_s"]), int(values["iterations"]), str(values["mode"]),
-            int(values["rejected_measurements"]))
+            int(values["rejected_measurements"]), None if intervened is None else intervened == "1",
+            convert.diagnostics_tracking(values))
+
+
+def _estimate_arrays(msg):
+    """(mean, covariance values, tentative) of an estimate message as recorded, or None for "no
+    estimate at this stamp"; checked against the scenario's model once it is known."""
+    if convert.is_no_estimate(msg):
+        return None
+    return (np.asarray(msg.position, dtype=float), np.asarray(msg.effort, dtype=float),
+            list(msg.velocity) == [1.0])
+
+
+def _position_block(arrays, dim, index):
+    """(position mean, position covariance 2x2) of recorded estimate arrays; the covariance NaN if
+    the message does not hold a full dim x dim covariance."""
+    mean, effort, _ = arrays
+    position = mean[index] if len(mean) == dim else np.array([mean[0], mean[len(mean) // 2]])
+    covariance = (effort.reshape(dim, dim)[np.ix_(index, index)] if len(mean) == dim and len(effort) == dim * dim
+                  else np.full((2, 2), np.nan))
+    return position, covariance
 
 
 def read_mission(path):
     """(scenario, MissionRecord) from a bag recorded by the orchestrator.
+
+    The record is filled as :func:`uav_tracking.sim.engine.simulate` fills it: states, commands,
+    the fused estimate and its position covariance (``estimate/fused``), the UAV's own confirmed
+    track's position and covariance (``estimate/local``, tentative and "no estimate" messages
+    left NaN), the separation layer's interventions per step and the tracker's counts of the last
+    step (``diagnostics``: ``safety_intervened``, ``gated``, ``false_detections_used``,
+    ``track_losses``, ``reacquisition_times``, ``late_refiltered``, ``late_dropped``). A bag
+    without them (an older recording, a topic missing) has ``interventions`` None and no
+    ``tracking`` entry for that UAV: the metrics report them as missing.
 
     A damaged bag, a corrupt or malformed message: BagError naming the bag (and the message). A
     UAV topic without any message is recorded in ``record.missing`` (the metrics report it as
@@ -421,7 +455,7 @@ def read_mission(path):
     """
     path = Path(path)
     scenario_text = None
-    states, sequences, fused, truth, diagnostics = {}, {}, {}, {}, {}
+    states, sequences, fused, truth, diagnostics, local = {}, {}, {}, {}, {}, {}
     for topic, msgtype, log_ns, raw in read_bag(path):
         uav_topic = _uav_topic(topic)
         if topic not in (topics.SCENARIO, topics.TARGET_TRUTH) and uav_topic is None:
@@ -443,10 +477,14 @@ def read_mission(path):
                     sequences.setdefault(uav_id, {})[stamp] = sequence[0]
                 elif name == "estimate/fused":
                     if msg.position is not None and len(msg.position):
-                        fused.setdefault(uav_id, {})[convert.to_ns(msg.header.stamp)] = (
-                            msg.position[0], msg.position[len(msg.position) // 2])
+                        fused.setdefault(uav_id, {})[convert.to_ns(msg.header.stamp)] = _estimate_arrays(msg)
                     else:
                         fused.setdefault(uav_id, {})             # "no estimate yet": still recorded
+                elif name == "estimate/local":
+                    arrays = _estimate_arrays(msg)
+                    table = local.setdefault(uav_id, {})         # "no estimate" messages: still recorded
+                    if arrays is not None and not arrays[2]:     # tentative: not the UAV's own track yet
+                        table[convert.to_ns(msg.header.stamp)] = arrays
                 elif name == "diagnostics":
                     diagnostics.setdefault(uav_id, {})[convert.to_ns(msg.header.stamp)] = _diagnostic_values(msg)
         except (convert.Malformed, ValueError, KeyError, IndexError, TypeError, AttributeError) as error:
@@ -464,7 +502,7 @@ def read_mission(path):
     ids = [u.profile.uav_id for u in scenario.uavs]
     missing = {}
     for uav_id in ids:
-        names = [name for name, table in zip(UAV_TOPICS, (states, sequences, fused, diagnostics))
+        names = [name for name, table in zip(UAV_TOPICS, (states, sequences, fused, diagnostics, local))
                  if uav_id not in table]
         if names:
             missing[uav_id] = names
@@ -489,6 +527,12 @@ def read_mission(path):
         np.full((k, n, 5), np.nan), np.full((k, n, 2), np.nan), np.array([truth[s] for s in stamps]),
         np.full((k, n, 2), np.nan), np.full((k, n), np.nan), np.zeros((k, n), dtype=int),
         np.empty((k, n), dtype=object), missing=missing)
+    # As the simulator fills them: the fused position covariance at every step with a fused
+    # estimate, the UAV's own (confirmed) track's position and covariance, the layer's interventions.
+    record.headings_transmitted = True
+    record.allocate_estimator_arrays()
+    model = scenario.agent.estimator.model
+    dim, index = model.dim, list(model.position_index)
     for i, uav_id in enumerate(ids):
         steps = flown(uav_id)
         for row, stamp in enumerate(stamps):
@@ -500,13 +544,22 @@ def read_mission(path):
             if uav_id in sequences:
                 record.commands[row, i] = sequences[uav_id][stamp]
             if stamp in fused.get(uav_id, {}):
-                record.estimates[row, i] = fused[uav_id][stamp]
+                record.estimates[row, i], record.fused_covariances[row, i] = _position_block(
+                    fused[uav_id][stamp], dim, index)
+            if stamp in local.get(uav_id, {}):
+                record.local_estimates[row, i], record.local_covariances[row, i] = _position_block(
+                    local[uav_id][stamp], dim, index)
             values = diagnostics.get(uav_id, {}).get(stamp)
             if values is not None:
-                record.solve_times[row, i], record.iterations[row, i], record.modes[row, i], _ = values
+                record.solve_times[row, i], record.iterations[row, i], record.modes[row, i] = values[:3]
+                record.interventions[row, i] = bool(values[4])
         last = diagnostics.get(uav_id, {})
         if last:
             record.rejected_measurements[uav_id] = last[max(last)][3]
+            if last[max(last)][5] is not None:
+                record.tracking[uav_id] = last[max(last)][5]
+    if any(uav_id not in diagnostics or any(v[4] is None for v in diagnostics[uav_id].values()) for uav_id in ids):
+        record.interventions = None              # not recorded for every UAV: missing, not "never"
     return scenario.with_overrides(duration=k * scenario.time_step), record
 
 

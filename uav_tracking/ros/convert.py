@@ -6,10 +6,20 @@ Encodings (the README's topic contract):
 - UAV state, ``nav_msgs/Odometry``: pose.position (x, y), yaw quaternion = heading,
   twist.linear.x = speed (body frame), twist.angular.z = turn rate.
 - Target truth, ``nav_msgs/Odometry``: pose.position, twist.linear = velocity (world frame).
-- Radar measurement, ``sensor_msgs/JointState`` used as a stamped named vector:
-  name = [range, bearing], position = [m, rad].
+- Radar scan, ``sensor_msgs/JointState`` used as a stamped named vector, one message per scan,
+  stamped at the sensing time (not the delivery time): name = [range, bearing] repeated once per
+  detection, position = [rho_1, beta_1, rho_2, beta_2, ...] (m, rad; bearing = atan2(dy, dx) from
+  the UAV, eq. 4). A scan that detected nothing is a message with empty name and position, so a
+  receiver knows the scan is complete. effort = one entry per detection, 1.0 for the target and
+  0.0 for clutter, filled only by the simulated radar (this ground truth serves only to count the
+  false detections the tracker used); a real radar leaves it empty.
 - Target estimate, ``sensor_msgs/JointState``: name = the state components (x, vx, [ax,] y, vy, [ay]),
   position = mean, effort = covariance row-major (n*n). Lossless: fusion needs the full covariance.
+  velocity = [1.0] for a tentative estimate (a track not yet confirmed by M-of-N initiation: a
+  neighbour fuses it only where another estimate corroborates it), [] for a confirmed one.
+  "No estimate at this stamp" is a JointState with empty name, position, effort and velocity.
+- Diagnostics, ``diagnostic_msgs/DiagnosticArray``: one status per step with key-values (see
+  :func:`diagnostics_msg`), among them ``safety_intervened`` and the tracker's running counts.
 - Control sequence, ``trajectory_msgs/JointTrajectory``: joints speed, turn_rate, orbit_direction,
   orbit_claim_time; one point per step with time_from_start = l*Ts; orbit_direction is -1, 0 (none
   yet) or +1, orbit_claim_time the time (s) it was first claimed, -1 with none.
@@ -101,20 +111,41 @@ def odometry_to_truth(msg: Odometry):
 
 
 # -- radar measurement ------------------------------------------------------------------------
-def measurement_to_msg(measurement, stamp_ns: int, uav_id: int) -> JointState:
+def measurement_to_msg(detections, stamp_ns: int, uav_id: int, labels=None) -> JointState:
+    """One scan sensed at ``stamp_ns``: ``detections`` one [range, bearing] or an (m, 2) array
+    (m >= 0); ``labels`` (simulated radars only) m booleans, True for the target."""
+    rows = np.asarray(detections, dtype=float).reshape(-1, 2)
     msg = JointState()
     msg.header.stamp = to_time(stamp_ns)
     msg.header.frame_id = f"uav{uav_id}/base_link"
-    msg.name = list(MEASUREMENT_NAMES)
-    msg.position = [float(measurement[0]), float(measurement[1])]
+    msg.name = MEASUREMENT_NAMES * len(rows)
+    msg.position = [float(v) for v in rows.ravel()]
+    if labels is not None:
+        labels = np.asarray(labels, dtype=bool).reshape(-1)
+        if labels.shape != (len(rows),):
+            raise ValueError(f"{len(labels)} labels for {len(rows)} detections")
+        msg.effort = [1.0 if label else 0.0 for label in labels]
     return msg
 
 
 def msg_to_measurement(msg: JointState):
-    """(stamp ns, [range, bearing]); the agent itself rejects non-finite or non-positive values."""
-    if list(msg.name) != MEASUREMENT_NAMES or len(msg.position) != 2:
-        raise Malformed("a measurement needs name [range, bearing] and two positions")
-    return to_ns(msg.header.stamp), np.asarray(msg.position, dtype=float)
+    """(stamp ns, detections (m, 2) of [range, bearing], labels (m,) booleans or None).
+
+    The agent itself rejects (and counts) non-finite or non-positive detections; a message whose
+    layout is wrong is :class:`Malformed`.
+    """
+    names, values, effort = list(msg.name), list(msg.position), list(msg.effort)
+    count = len(names) // 2
+    if len(names) % 2 or names != MEASUREMENT_NAMES * count or len(values) != len(names):
+        raise Malformed("a scan needs name [range, bearing] once per detection and two positions each")
+    if msg.velocity:
+        raise Malformed("a scan has no velocity values")
+    labels = None
+    if effort:
+        if len(effort) != count or any(v not in (0.0, 1.0) for v in effort):
+            raise Malformed("a scan's effort (its labels) needs one 1.0 (target) or 0.0 (clutter) per detection")
+        labels = np.array([v == 1.0 for v in effort], dtype=bool)
+    return to_ns(msg.header.stamp), np.asarray(values, dtype=float).reshape(count, 2), labels
 
 
 # -- target estimate --------------------------------------------------------------------------
@@ -130,6 +161,7 @@ def estimate_to_msg(estimate: TargetEstimate, model, stamp_ns: int) -> JointStat
     msg.name = state_names(model)
     msg.position = [float(v) for v in estimate.mean]
     msg.effort = [float(v) for v in np.asarray(estimate.covariance).ravel()]
+    msg.velocity = [1.0] if getattr(estimate, "tentative", False) else []
     return msg
 
 
@@ -143,7 +175,7 @@ def no_estimate_msg(stamp_ns: int) -> JointState:
 
 
 def is_no_estimate(msg) -> bool:
-    return not msg.name and not msg.position and not msg.effort
+    return not (len(msg.name) or len(msg.position) or len(msg.effort) or len(msg.velocity))
 
 
 def msg_to_estimate(msg: JointState, model) -> TargetEstimate:
@@ -152,8 +184,11 @@ def msg_to_estimate(msg: JointState, model) -> TargetEstimate:
         raise Malformed(f"estimate components {list(msg.name)} are not {state_names(model)}")
     if len(msg.position) != dim or len(msg.effort) != dim * dim:
         raise Malformed("estimate has the wrong number of values")
+    flag = list(msg.velocity)
+    if flag not in ([], [1.0]):
+        raise Malformed("estimate velocity must be [] (confirmed) or [1.0] (tentative)")
     estimate = TargetEstimate(seconds(to_ns(msg.header.stamp)), np.asarray(msg.position, dtype=float),
-                              np.asarray(msg.effort, dtype=float).reshape(dim, dim))
+                              np.asarray(msg.effort, dtype=float).reshape(dim, dim), flag == [1.0])
     if not is_valid_estimate(estimate, dim):
         raise Malformed("estimate is non-finite or its covariance is not positive definite")
     return estimate
@@ -229,8 +264,15 @@ def markers_msg(uav_id: int, fused_position, standoff_radius: float, stamp_ns: i
     return MarkerArray(markers=[circle, estimate])
 
 
-def diagnostics_msg(uav_id: int, decision, rejected, dropped_messages: int, stamp_ns: int) -> DiagnosticArray:
-    """Planner figures per step (read back by ``analyze`` for solve times and iterations)."""
+TRACKING_KEYS = ("gated", "false_detections_used", "track_losses", "late_refiltered", "late_dropped")
+
+
+def diagnostics_msg(uav_id: int, decision, rejected, dropped_messages: int, stamp_ns: int,
+                    tracking: dict | None = None) -> DiagnosticArray:
+    """Planner and tracker figures per step (read back by ``analyze``): solve time, iterations,
+    whether the separation layer changed the sequence (``safety_intervened`` "1"/"0") and, from
+    ``tracking`` (:meth:`UavAgent.tracking_summary` after this step), the tracker's running counts
+    and ``reacquisition_times`` (seconds, comma-separated reprs; empty with none)."""
     status = DiagnosticStatus(level=DiagnosticStatus.OK, name=f"uav{uav_id}/planner",
                               hardware_id=f"uav{uav_id}", message=decision.mode)
     status.values = [KeyValue(key="mode", value=decision.mode),
@@ -238,7 +280,27 @@ def diagnostics_msg(uav_id: int, decision, rejected, dropped_messages: int, stam
                      KeyValue(key="solve_time_s", value=repr(decision.solve_time_s)),
                      KeyValue(key="rejected_measurements", value=str(rejected.measurements)),
                      KeyValue(key="rejected_reports", value=str(rejected.reports)),
-                     KeyValue(key="dropped_messages", value=str(dropped_messages))]
+                     KeyValue(key="dropped_messages", value=str(dropped_messages)),
+                     KeyValue(key="safety_intervened", value="1" if decision.safety_intervened else "0")]
+    if tracking is not None:
+        status.values += [KeyValue(key=key, value=str(int(tracking[key]))) for key in TRACKING_KEYS]
+        status.values.append(KeyValue(key="reacquisition_times", value=",".join(
+            repr(float(t)) for t in tracking["reacquisition_times"])))
     msg = DiagnosticArray(status=[status])
     msg.header.stamp = to_time(stamp_ns)
     return msg
+
+
+def diagnostics_tracking(values: dict) -> dict | None:
+    """The tracker's summary from a diagnostics message's key-values (None if it has none);
+    ValueError on a malformed value."""
+    if not all(key in values for key in (*TRACKING_KEYS, "reacquisition_times")):
+        return None
+    out = {key: int(values[key]) for key in TRACKING_KEYS}
+    times = [float(t) for t in str(values["reacquisition_times"]).split(",") if t.strip()]
+    if any(not math.isfinite(t) for t in times) or any(out[key] < 0 for key in TRACKING_KEYS):
+        raise ValueError("non-finite reacquisition time or negative count")
+    out["reacquisition_times"] = times
+    return {"gated": out["gated"], "false_detections_used": out["false_detections_used"],
+            "track_losses": out["track_losses"], "reacquisition_times": out["reacquisition_times"],
+            "late_refiltered": out["late_refiltered"], "late_dropped": out["late_dropped"]}

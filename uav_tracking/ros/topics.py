@@ -14,8 +14,8 @@ def uav_topic(uav_id: int, name: str) -> str:
 # per-UAV topic name -> ROS type name (as written in a bag)
 UAV_TOPICS = {
     "state": "nav_msgs/msg/Odometry",
-    "measurement": "sensor_msgs/msg/JointState",
-    "estimate/local": "sensor_msgs/msg/JointState",
+    "measurement": "sensor_msgs/msg/JointState",      # one per radar scan, stamped at its sensing time
+    "estimate/local": "sensor_msgs/msg/JointState",   # velocity [1.0]: tentative
     "estimate/fused": "sensor_msgs/msg/JointState",
     "control_sequence": "trajectory_msgs/msg/JointTrajectory",
     "predicted_path": "nav_msgs/msg/Path",

@@ -1,16 +1,24 @@
 """uav_node: one UAV (its simulated airframe and its :class:`UavAgent`), one process per UAV.
 
-Lockstep mode (default): on ``/clock`` t_k it publishes its state x_k; on its radar measurement at
-t_k it runs its local EKF and publishes the local estimate; once it holds every neighbour's state
+Lockstep mode (default): on ``/clock`` t_k it publishes its state x_k. Its radar's schedule is
+in the scenario (``profile.radar``: period, phase, latency), so it knows which scans are delivered
+at step k: those sensed at s with ``delivery_step(s, latency, Ts) == k`` (the radar publishes a
+scan, stamped s, when it senses it; this node holds it until then). Once it holds each of them
+(a scan that detected nothing is a message too) it runs its local track on them in stamp order
+(``UavAgent.observe``, exactly as the in-process simulator does) and publishes the local estimate
+(tentative or not; "no estimate" when it has none at t_k); once it holds every neighbour's state
 and local estimate at t_k and control sequence from t_{k-1} (or after ``barrier_timeout`` s of
 wall time) it fuses, plans, publishes its control sequence stamped t_k, and steps its airframe.
 It exits when the orchestrator announces the end of the mission on ``/mission/end``.
 
 Real-time mode: a timer every Ts on the node clock (wall time, or a replayed ``/clock`` with
-``use_sim_time``) does the same with the newest data it has, never waiting.
+``use_sim_time``) does the same with the newest data it has, never waiting: the scans that have
+arrived, stamped at or before now, in stamp order (late ones re-filtered by the tracker).
 
-Estimate-only mode (open-loop replay): no airframe and no planner; the UAV's recorded state and
-measurements drive its local EKF, which publishes ``estimate/local``.
+Estimate-only mode (open-loop replay): no airframe and no planner; the UAV's recorded states and
+scans drive its local track, which publishes ``estimate/local``. At a recorded state stamped at a
+step t_k it waits for the scans delivered at k (as lockstep; it goes on without them once two
+newer states are in); at any other stamp it takes the scans that have arrived.
 
 Usage: ``uav_node --ros-args -r __ns:=/uav1 --params-file config/paper_2uav.yaml``
 """
@@ -34,6 +42,7 @@ from visualization_msgs.msg import MarkerArray
 from ..core.agent import NeighbourReport, UavAgent
 from ..core.faults import Holdings, LinkModel
 from ..core.kinematics import step as airframe_step
+from ..core.radar import RadarModel, delivery_step, sensing_times_ns
 from ..core.wire import seconds, step_stamp_ns
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
@@ -60,6 +69,12 @@ class UavNode(Node):
         self.model = self.scenario.agent.estimator.model
         self.state = setup.initial_state.astype(float).copy()
         self.time_step_ns = step_stamp_ns(1, self.scenario.time_step)
+        self.radar = setup.profile.radar or RadarModel(setup.profile.noise)
+        self.oos_window_ns = int(round(self.scenario.agent.estimator.oos_window * 1e9))
+        # Scans held at most: those sensed over latency + a step + the re-filtering window, twice over.
+        period = self.radar.period or self.scenario.time_step
+        self.keep_scans = max(200, int(2 * (self.radar.latency + self.scenario.time_step
+                                            + self.scenario.agent.estimator.oos_window) / period) + 10)
         self.neighbours = [u.profile.uav_id for u in self.scenario.uavs if u.profile.uav_id != self.uav_id]
         self.link = LinkModel(self.scenario.faults, self.scenario.seed, self.scenario.time_step)
         self.loss_step = self.link.loss_step(self.uav_id)
@@ -79,8 +94,9 @@ class UavNode(Node):
         self.pub_markers = self.create_publisher(MarkerArray, own("markers"), qos.VISUALISATION)
         self.pub_diagnostics = self.create_publisher(DiagnosticArray, own("diagnostics"), qos.VISUALISATION)
 
-        # Buffers keyed by stamp (ns): neighbour data and own measurements.
-        self.measurements: dict[int, np.ndarray] = {}
+        # Buffers keyed by stamp (ns): neighbour data and own scans (sensing stamp -> (detections, labels)).
+        self.scans: dict[int, tuple] = {}
+        self.last_scan_ns = -1                   # newest sensing stamp handed to the agent
         self.neighbour_states = {j: {} for j in self.neighbours}
         self.neighbour_estimates = {j: {} for j in self.neighbours}
         self.neighbour_sequences = {j: {} for j in self.neighbours}
@@ -116,6 +132,10 @@ class UavNode(Node):
         else:
             self.create_subscription(Odometry, own("state"), self.on_own_recorded_state, qos.MISSION_DATA)
             self.recorded_states: dict[int, np.ndarray] = {}
+        if self.mode == "realtime":
+            # The airframe is at its initial state until the first tick: the agent places scans
+            # sensed before it there (it places a scan between the positions it remembers).
+            self.agent.observe(seconds(max(0, self.get_clock().now().nanoseconds)), [], self.state)
         self.get_logger().info(f"UAV {self.uav_id} ready: {self.scenario.method}, {self.mode}, "
                                f"neighbours {self.neighbours}")
 
@@ -131,20 +151,56 @@ class UavNode(Node):
         out = self._convert("measurement", convert.msg_to_measurement, msg)
         if out is None:
             return
-        stamp_ns, measurement = out
+        stamp_ns, detections, labels = out
+        if self.mode == "lockstep":
+            # A scan is on the radar's schedule, sensed by the newest step (the radar needs this
+            # node's state at it) and after the newest scan processed: anything else is not the
+            # radar's (a repeat, or hostile) and would make this run differ from the simulator's.
+            if stamp_ns <= self.last_scan_ns:
+                self.drops.drop("measurement", "stamp older than the last one processed")
+                return
+            if stamp_ns > self.last_clock_ns:
+                self.drops.drop("measurement", "sensing stamp after the current step")
+                return
+            if not self.on_schedule(stamp_ns):
+                self.drops.drop("measurement", "sensing stamp not on this UAV's radar schedule")
+                return
+        elif stamp_ns < self.last_scan_ns - self.oos_window_ns:
+            self.drops.drop("measurement", "stamp older than the out-of-sequence window")
+            return
+        self.scans[stamp_ns] = (detections, labels)
+        self._trim(self.scans, self.keep_scans)
         if self.mode == "estimate_only":
-            self.measurements[stamp_ns] = measurement
             self._estimate_from_recording()
-            return
-        if self.pending_ns is not None and stamp_ns < self.pending_ns or stamp_ns <= self.last_estimated_ns():
-            self.drops.drop("measurement", "stamp older than the last one processed")
-            return
-        self.measurements[stamp_ns] = measurement
-        self.try_lockstep()
+        else:
+            self.try_lockstep()
 
-    def last_estimated_ns(self) -> int:
-        stamp = self.agent.local_estimate.stamp if self.agent.local_estimate is not None else None
-        return -1 if stamp is None else int(round(stamp * 1e9))
+    def on_schedule(self, sense_ns: int) -> bool:
+        return sensing_times_ns(self.radar, self.scenario.time_step, sense_ns - 1, sense_ns) == [sense_ns]
+
+    def due_scans(self, k_ns: int) -> list[int]:
+        """The sensing stamps (ns) of the scans delivered at step t_k = ``k_ns``: sensed at s with
+        delivery_step(s, latency, Ts) == k, i.e. s + latency in (t_{k-1}, t_k]."""
+        k = k_ns // self.time_step_ns
+        latency_ns = int(round(self.radar.latency * 1e9))
+        window = sensing_times_ns(self.radar, self.scenario.time_step, k_ns - self.time_step_ns - latency_ns - 1,
+                                  k_ns - latency_ns)
+        return [s for s in window if delivery_step(s, self.radar.latency, self.time_step_ns) == k]
+
+    def take_scans(self, k_ns: int) -> list:
+        """The held scans delivered at or before step t_k, removed from the buffer, as the agent
+        takes them: [(sensing stamp s, detections, labels)] in stamp order."""
+        k = k_ns // self.time_step_ns
+        stamps = sorted(s for s in self.scans if delivery_step(s, self.radar.latency, self.time_step_ns) <= k)
+        return self._scan_list(stamps)
+
+    def _scan_list(self, stamps) -> list:
+        out = []
+        for stamp_ns in stamps:
+            detections, labels = self.scans.pop(stamp_ns)
+            out.append((seconds(stamp_ns), detections, labels))
+            self.last_scan_ns = max(self.last_scan_ns, stamp_ns)
+        return out
 
     def _from(self, j, frame_id, topic) -> bool:
         """Messages name their sender in the frame id; another UAV's id on j's topic is dropped."""
@@ -242,7 +298,8 @@ class UavNode(Node):
 
     def missing_inputs(self) -> list[str]:
         k_ns = self.pending_ns
-        missing = [] if self.estimated or k_ns in self.measurements else ["own measurement"]
+        missing = [] if self.estimated else [f"own scan sensed at {seconds(s):g} s"
+                                             for s in self.due_scans(k_ns) if s not in self.scans]
         for (j, kind), sent_ns in self.expected(k_ns).items():
             if sent_ns not in self._buffer(j, kind) and self.silent_steps[j] < 2:
                 missing.append(f"uav{j} {self.STEP_KINDS[kind]}")
@@ -251,13 +308,15 @@ class UavNode(Node):
     def try_lockstep(self):
         if self.mode != "lockstep" or self.pending_ns is None:
             return
-        if not self.estimated and self.pending_ns in self.measurements:
-            self.run_estimate(self.pending_ns, self.measurements.pop(self.pending_ns))
+        if not self.estimated and all(s in self.scans for s in self.due_scans(self.pending_ns)):
+            self.run_estimate(self.pending_ns)
         if self.estimated and not self.missing_inputs():
             self.finish_step()
 
-    def run_estimate(self, stamp_ns, measurement):
-        estimate = self.agent.estimate(seconds(stamp_ns), measurement, self.state)
+    def run_estimate(self, stamp_ns):
+        """The local track at t_k on the scans delivered by then; the local estimate as the simulator
+        sends it: the agent's estimate if it is stamped t_k (tentative or not), else "none"."""
+        estimate = self.agent.observe(seconds(stamp_ns), self.take_scans(stamp_ns), self.state)
         self.estimated = True
         if estimate is not None and estimate.stamp == seconds(stamp_ns):
             self.pub_local.publish(convert.estimate_to_msg(estimate, self.model, stamp_ns))
@@ -267,7 +326,7 @@ class UavNode(Node):
     def finish_step(self, force=False):
         k_ns = self.pending_ns
         if not self.estimated:
-            self.run_estimate(k_ns, None)
+            self.run_estimate(k_ns)           # without the scans that did not come
         delivered, short = set(), set()         # neighbours with every / not every message due this step
         for (j, kind), sent_ns in self.expected(k_ns).items():
             buffer = self._buffer(j, kind)
@@ -294,11 +353,10 @@ class UavNode(Node):
         self.pub_state.publish(convert.state_to_odometry(self.state, stamp_ns, self.uav_id))
         self.own_states[stamp_ns] = self.state.copy()
         self._trim(self.own_states)
-        for measured_ns in sorted(self.measurements):
-            if measured_ns <= stamp_ns:
-                # The radar measured from the newest state this UAV had published by then.
-                at = max((t for t in self.own_states if t <= measured_ns), default=stamp_ns)
-                self.agent.estimate(seconds(measured_ns), self.measurements.pop(measured_ns), self.own_states[at])
+        # The scans that have arrived, sensed by now, in stamp order (the agent places each one
+        # between the positions it remembers and re-filters late ones).
+        self.agent.observe(seconds(stamp_ns), self._scan_list(sorted(s for s in self.scans if s <= stamp_ns)),
+                           self.state)
         if self.agent.local_estimate is not None:
             self.pub_local.publish(convert.estimate_to_msg(self.agent.local_estimate, self.model,
                                                            int(round(self.agent.local_estimate.stamp * 1e9))))
@@ -327,10 +385,19 @@ class UavNode(Node):
             self._estimate_from_recording()
 
     def _estimate_from_recording(self):
-        for stamp_ns in sorted(set(self.measurements) & set(self.recorded_states)):
-            estimate = self.agent.estimate(seconds(stamp_ns), self.measurements.pop(stamp_ns),
-                                           self.recorded_states[stamp_ns])
-            if estimate is not None:
+        """Each recorded state in stamp order: at a step stamp once its due scans are in (or two newer
+        states are: the replay lost them), elsewhere with the scans that have arrived."""
+        while self.recorded_states:
+            stamp_ns = min(self.recorded_states)
+            on_step = stamp_ns % self.time_step_ns == 0
+            if on_step and len(self.recorded_states) < 3 and not all(
+                    s in self.scans or s <= self.last_scan_ns for s in self.due_scans(stamp_ns)):
+                return
+            state = self.recorded_states.pop(stamp_ns)
+            scans = (self.take_scans(stamp_ns) if on_step
+                     else self._scan_list(sorted(s for s in self.scans if s <= stamp_ns)))
+            estimate = self.agent.observe(seconds(stamp_ns), scans, state)
+            if estimate is not None and estimate.stamp == seconds(stamp_ns):
                 self.pub_local.publish(convert.estimate_to_msg(estimate, self.model, stamp_ns))
 
     # -- output -------------------------------------------------------------------------------
@@ -344,7 +411,8 @@ class UavNode(Node):
                 self.uav_id, decision.fused.position(self.model), self.scenario.standoff_radius, stamp_ns))
         self.pub_path.publish(convert.path_msg(decision.predicted_path, stamp_ns, self.time_step_ns))
         self.pub_diagnostics.publish(convert.diagnostics_msg(self.uav_id, decision, self.agent.rejected,
-                                                             self.drops.total, stamp_ns))
+                                                             self.drops.total, stamp_ns,
+                                                             self.agent.tracking_summary()))
         self.pub_sequence.publish(convert.sequence_to_msg(decision.sequence, decision.orbit_direction,
                                                           stamp_ns, self.time_step_ns, self.uav_id,
                                                           decision.orbit_claim_time))

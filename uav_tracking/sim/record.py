@@ -36,6 +36,7 @@ class MissionRecord:
     interventions: np.ndarray | None = None        # (K, N) bool: the separation layer changed the sequence
     tracking: dict = field(default_factory=dict)   # uav id -> {gated, false_detections_used, track_losses,
                                                    #            reacquisition_times}
+    headings_transmitted: bool = False   # True when read from a bag: headings came through the quaternion
 
     def allocate_estimator_arrays(self) -> None:
         """NaN-filled local estimate and covariance arrays, no intervention (simulator and bags)."""
@@ -52,7 +53,8 @@ class MissionRecord:
             for k, t in enumerate(self.times):
                 for i, uav_id in enumerate(self.uav_ids):
                     s, c, e = self.states[k, i].copy(), self.commands[k, i], self.estimates[k, i]
-                    s[2] = transmitted_heading(float(s[2]))     # as a bag holds it: in [-pi, pi]
+                    if not self.headings_transmitted:           # as a bag holds it: in [-pi, pi]
+                        s[2] = transmitted_heading(float(s[2]))
                     writer.writerow([repr(float(t)), uav_id, *(repr(float(v)) for v in s),
                                      *(repr(float(v)) for v in c),
                                      repr(float(self.target[k, 0])), repr(float(self.target[k, 1])),

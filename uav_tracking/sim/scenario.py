@@ -383,6 +383,7 @@ MAX_UAVS = 20
 MAX_UAV_ID = 9999                # ids name ROS namespaces /uavN and seed noise streams
 MIN_START_DISTANCE = 10.0        # m, between two UAVs' and a UAV's and the target's initial positions
 MIN_RANGE_TO_CROSS_RANGE = 0.1   # sigma_range / (standoff_radius sigma_bearing), see _check_uav
+MAX_SCANS_PER_STEP = 50          # radar_period >= time_step / 50 (the ROS queues hold 200 messages)
 MAX_MANEUVER_STEPS = 100.0       # Singer tau_m <= 100 Ts (the closed-form Q cancels beyond)
 NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}", re.ASCII)
 
@@ -603,6 +604,10 @@ def _radar_model(key, noise, merged, origin, time_step, source) -> RadarModel:
                           f"(rad)] around the target, each positive, the bearing at most pi, got "
                           f"{_show(merged['clutter_window'])}")
     period = time_step if merged["radar_period"] is None else merged["radar_period"]
+    if period < time_step / MAX_SCANS_PER_STEP:
+        raise ConfigError(f"{source}: {origin['radar_period']}: at most {MAX_SCANS_PER_STEP} scans per time step "
+                          f"(a period of at least {time_step / MAX_SCANS_PER_STEP:g} s): the lockstep graph "
+                          f"queues a step's scans, got {period:g}")
     if not merged["radar_phase"] < period:
         raise ConfigError(f"{source}: {origin['radar_phase']}: must be below the radar period ({period:g} s), "
                           f"got {merged['radar_phase']:g}")
