@@ -21,8 +21,9 @@
       initial_velocity_std: 10.0   # m/s
       gate_probability: 0.999      # chi-square validation gate
       association: pda             # probabilistic data association (auto would choose it: clutter is on)
-      confirm_hits: 2              # 2-of-3 initiation
-      confirm_window: 3
+      confirm_hits: 3              # 3-of-4 initiation: with clutter 2-of-3 confirmed a false track
+                                   # in 2 of 40 UAV-runs (seeds 1-20)
+      confirm_window: 4
       max_misses: 10               # 10 scans (5 s) without a gated detection: track lost, re-initiated
     planner:
       horizon: 9                   # N_r

@@ -266,3 +266,24 @@ def test_pda_with_clutter_stays_on_the_target():
         tracker.process(Scan(t, np.array(detections).reshape(-1, 2), UAV))
     assert tracker.track is not None
     assert np.linalg.norm(tracker.estimate.mean[[0, 2]] - target_at(99.5)) < 100.0
+
+
+def test_consistent_estimates_drop_the_one_that_disagrees():
+    from uav_tracking.core.estimation import TargetEstimate
+    from uav_tracking.core.tracking import consistent_estimates
+
+    def estimate(x, tentative=False, sigma=20.0):
+        return TargetEstimate(1.0, np.array([x, 0.0, 0.0, 0.0]), np.diag([sigma ** 2, 1.0, sigma ** 2, 1.0]),
+                              tentative)
+
+    index = (0, 2)
+    good, near, far = estimate(0.0), estimate(15.0), estimate(5000.0)
+    assert consistent_estimates([good, near], 0.999, index) == [good, near]
+    assert consistent_estimates([far, good, near], 0.999, index) == [good, near]     # the majority
+    # Two that disagree: the more certain one is the anchor.
+    assert consistent_estimates([estimate(5000.0, sigma=80.0), good], 0.999, index) == [good]
+    # A tentative estimate is fused only when another agrees with it.
+    assert consistent_estimates([estimate(0.0, tentative=True)], 0.999, index) == []
+    lone = estimate(10.0, tentative=True)
+    assert consistent_estimates([lone, good], 0.999, index) == [lone, good]
+    assert consistent_estimates([estimate(4000.0, tentative=True), good], 0.999, index) == [good]

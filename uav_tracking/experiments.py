@@ -115,6 +115,14 @@ def montecarlo_summary(results, n_uavs):
                                           if m["min_separation_m"] is not None), default=None)
     out["separation_violations_s"] = _mean_std([m["separation_violations_s"] for m, _ in results])
     out["safety_interventions"] = _mean_std([m["safety_interventions"] for m, _ in results])
+    for key in ("rmse_mean_m", "nees_local_mean", "nees_fused_mean", "nees_fused_above_band",
+                "gated_measurements", "false_detections_used", "track_losses", "reacquisition_time_s"):
+        out[key] = _mean_std([m[key] for m, _ in results])
+    out["arrived_within_100_s"] = sum(all(u["arrival_time_s"] is not None and u["arrival_time_s"] <= 100.0
+                                          for u in m["uavs"]) for m, _ in results)
+    out["worst_distance_error_m"] = max((u["mean_distance_error_m"] for m, _ in results for u in m["uavs"]
+                                         if u["mean_distance_error_m"] is not None), default=None)
+    out["worst_rmse_m"] = max((m["rmse_mean_m"] for m, _ in results if m["rmse_mean_m"] is not None), default=None)
     return out
 
 

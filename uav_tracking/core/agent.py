@@ -24,7 +24,7 @@ import numpy as np
 
 from . import lvfg
 from .estimation import TargetEkf, TargetEstimate, fuse, is_valid_estimate
-from .tracking import Scan, Tracker, TrackerSettings, corroborated, covariance_intersection
+from .tracking import Scan, Tracker, TrackerSettings, consistent_estimates, covariance_intersection
 from .kinematics import STATE_SIZE, UavLimits, rollout
 from .lvfg import LvfgSettings
 from .motion_models import LinearMotionModel
@@ -348,9 +348,9 @@ class UavAgent:
         own = None if self.local_estimate is None else self._estimate_at(stamp, self.local_estimate)[0]
         if own is not None:
             estimates.insert(0, own)
-        if any(e.tentative for e in estimates):
-            estimates = corroborated(estimates, self.settings.estimator.gate_probability,
-                                     self.settings.estimator.model.position_index)
+        if len(estimates) > 1 or any(e.tentative for e in estimates):
+            estimates = consistent_estimates(estimates, self.settings.estimator.gate_probability,
+                                             self.settings.estimator.model.position_index)
         if not self._fixed_direction and self.settings.planner.consistent_direction:
             self._adopt_team_direction(reports)
         started = time.perf_counter()

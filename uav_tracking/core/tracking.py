@@ -349,27 +349,43 @@ class Tracker:
             self.lost_at = None
 
 
-def corroborated(estimates, gate_probability: float, position_index) -> list:
-    """The estimates fit to fuse: every confirmed one, and a tentative one only if its position
-    agrees with another estimate of the same stamp (d^T (P_a + P_b)^-1 d <= chi2_2(P_G), d the
-    position difference): one UAV's first detection is confirmed by a neighbour's, so a team that
-    sees the target at once fuses at once, while a lone outlier is fused by nobody."""
+def consistent_estimates(estimates, gate_probability: float, position_index) -> list:
+    """The estimates fit to fuse: those that agree with each other.
+
+    Two estimates agree when their positions pass d^T (P_a + P_b)^-1 d <= chi2_2(P_G) (d the
+    position difference, P the position covariances). A tentative estimate is kept only if it
+    agrees with another one: one UAV's first detection is confirmed by a neighbour's, so a team
+    that sees the target at once fuses at once, while a lone outlier is fused by nobody. If the
+    confirmed ones do not all agree (a track started on clutter), the anchor is the estimate that
+    agrees with the most others, then the most certain (smallest det of its position covariance),
+    then the first (this UAV's own); only the estimates that agree with it are kept. Every runner
+    applies the same rule to the same estimates, so it is deterministic.
+    """
+    if len(estimates) < 2 and not any(e.tentative for e in estimates):
+        return list(estimates)
     gamma = gate_threshold(gate_probability)
     index = list(position_index)
-    out = []
-    for k, estimate in enumerate(estimates):
-        if not estimate.tentative:
-            out.append(estimate)
-            continue
-        for j, other in enumerate(estimates):
-            if j == k or other.stamp != estimate.stamp:
+    n = len(estimates)
+    agree = np.eye(n, dtype=bool)
+    for a in range(n):
+        for b in range(a + 1, n):
+            first, second = estimates[a], estimates[b]
+            if first.stamp != second.stamp:
                 continue
-            difference = estimate.mean[index] - other.mean[index]
-            joint = (estimate.covariance[np.ix_(index, index)] + other.covariance[np.ix_(index, index)])
-            if float(difference @ np.linalg.solve(joint, difference)) <= gamma:
-                out.append(estimate)
-                break
-    return out
+            difference = first.mean[index] - second.mean[index]
+            joint = first.covariance[np.ix_(index, index)] + second.covariance[np.ix_(index, index)]
+            agree[a, b] = agree[b, a] = float(difference @ np.linalg.solve(joint, difference)) <= gamma
+    usable = [k for k in range(n) if not estimates[k].tentative or agree[k].sum() > 1]
+    confirmed = [k for k in usable if not estimates[k].tentative]
+    if all(agree[a, b] for a in usable for b in usable):
+        return [estimates[k] for k in usable]
+
+    def certainty(k):
+        return float(np.linalg.det(estimates[k].covariance[np.ix_(index, index)]))
+
+    pool = confirmed or usable
+    anchor = min(pool, key=lambda k: (-int(agree[k, usable].sum()), certainty(k), k))
+    return [estimates[k] for k in usable if agree[anchor, k]]
 
 
 def covariance_intersection(means, covariances, criterion: str = "determinant"):
