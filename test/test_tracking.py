@@ -287,3 +287,23 @@ def test_consistent_estimates_drop_the_one_that_disagrees():
     lone = estimate(10.0, tentative=True)
     assert consistent_estimates([lone, good], 0.999, index) == [lone, good]
     assert consistent_estimates([estimate(4000.0, tentative=True), good], 0.999, index) == [good]
+
+
+def test_nees_series_and_band():
+    from uav_tracking.experiments import nees_band
+    from uav_tracking.sim.metrics import nees_series, nees_upper_bound
+
+    rng = np.random.default_rng(4)
+    k, n = 4000, 2
+    a = rng.standard_normal((k, n, 2, 2))
+    cov = a @ np.swapaxes(a, -1, -2) + 0.1 * np.eye(2)
+    errors = np.einsum("knij,knj->kni", np.linalg.cholesky(cov), rng.standard_normal((k, n, 2)))
+    truth = rng.uniform(-100, 100, (k, 2))
+    nees = nees_series(truth[:, None, :] + errors, cov, truth)
+    direct = np.einsum("kni,knij,knj->kn", errors, np.linalg.inv(cov), errors)
+    np.testing.assert_allclose(nees, direct, rtol=1e-9)
+    assert abs(nees.mean() - 2.0) < 0.1                      # consistent errors: E[NEES] = dof
+    assert np.mean(nees > nees_upper_bound()) == pytest.approx(0.025, abs=0.006)
+    low, high = nees_band(20)
+    assert low == pytest.approx(chi2.ppf(0.025, 40) / 20) and high == pytest.approx(chi2.ppf(0.975, 40) / 20)
+    assert np.isnan(nees_series(np.full((1, 1, 2), np.nan), np.full((1, 1, 2, 2), np.nan), np.zeros((1, 2)))).all()
