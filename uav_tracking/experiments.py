@@ -614,7 +614,8 @@ def experiment_faults(out: Path, quick=False, ros=False):
     for label, config, faults in FAULT_CASES:
         for method in ("mpc", "lvfg"):
             path = None if faults is None else CONFIG_DIR / "faults" / faults
-            scenario = load_scenario(CONFIG_DIR / config, path).with_overrides(method=method)
+            # The paper's method under faults (the layer under faults: experiment separation).
+            scenario = with_safety(load_scenario(CONFIG_DIR / config, path).with_overrides(method=method), False)
             result["cases"][f"{label} / {method}"] = fault_row(simulate(scenario), scenario)
         _say(f"faults: {label} done")
     if ros:
@@ -626,7 +627,8 @@ def experiment_faults(out: Path, quick=False, ros=False):
             if bag.exists():
                 shutil.rmtree(bag)
                 shutil.rmtree(out / f"{bag.name}.logs", ignore_errors=True)
-            run_system(CONFIG_DIR / config, bag=bag, progress=False, faults=CONFIG_DIR / "faults" / faults)
+            run_system(CONFIG_DIR / config, bag=bag, progress=False, faults=CONFIG_DIR / "faults" / faults,
+                       settings=["safety.enabled=false"])
             scenario, record = read_mission(bag)
             result["cases"][f"{label} / mpc / ROS"] = fault_row(record, scenario)
             _say(f"faults: {label} through ROS done")
