@@ -23,7 +23,7 @@ import time
 import numpy as np
 
 from . import lvfg
-from .estimation import TargetEkf, TargetEstimate, fuse, is_valid_estimate
+from .estimation import TargetEkf, TargetEstimate, fuse, is_valid_estimate, predicted
 from .tracking import Scan, Tracker, TrackerSettings, consistent_estimates, covariance_intersection
 from .kinematics import STATE_SIZE, UavLimits, rollout
 from .lvfg import LvfgSettings
@@ -333,11 +333,7 @@ class UavAgent:
             return None, "stale_estimate"
         if age == 0.0:
             return estimate, None
-        model = self.settings.estimator.model
-        transition = model.transition(age)
-        covariance = transition @ estimate.covariance @ transition.T + model.process_noise(age)
-        return TargetEstimate(stamp, transition @ estimate.mean, 0.5 * (covariance + covariance.T),
-                              estimate.tentative), None
+        return predicted(estimate, self.settings.estimator.model, stamp), None
 
     def decide(self, stamp: float, own_state, reports=()) -> Decision:
         """Fuse, then plan this UAV's control sequence for step k."""
@@ -378,7 +374,8 @@ class UavAgent:
         if self.settings.safety.enabled:
             try:
                 with np.errstate(all="ignore"):
-                    outcome = self.separation.choose(own_state, sequence, self._neighbour_paths(stamp, reports))
+                    outcome = self.separation.choose(own_state, sequence,
+                                                     self._neighbour_paths(stamp, own_state, reports))
                 sequence, intervened = outcome.sequence, outcome.changed
             except NUMERICAL_FAILURES:
                 self.rejected.count("plans", "separation_check_failed")
@@ -433,7 +430,7 @@ class UavAgent:
                                         settings.heading_gain, speed)
         return np.tile(command, (self.horizon, 1))
 
-    def _neighbour_paths(self, stamp, reports) -> list:
+    def _neighbour_paths(self, stamp, own_state, reports) -> list:
         """[(path over the layer's look-ahead, fastest speed, age)] of the neighbours to avoid:
         the newest valid state each one sent, up to ``safety.max_age`` old (a neighbour whose
         messages stopped is still avoided, with a margin that grows with the age)."""
@@ -456,8 +453,11 @@ class UavAgent:
             if not 0.0 <= age <= self.settings.safety.max_age:
                 continue
             member = self.team[uav_id]
+            fastest = member.limits.cruise_speed + member.limits.max_speed_change
+            if not self.separation.may_conflict(own_state, held.state, fastest, age):
+                continue                          # too far to matter: no rollout (the hot path)
             path = self._extrapolate(held.state_stamp, held, member, steps)
-            out.append((path, member.limits.cruise_speed + member.limits.max_speed_change, age))
+            out.append((path, fastest, age))
         return out
 
     def _extrapolate(self, state_stamp, report, member, steps=None) -> np.ndarray:

@@ -29,6 +29,15 @@ class TargetEstimate:
         return TargetEstimate(self.stamp, self.mean.copy(), self.covariance.copy(), self.tentative)
 
 
+def predicted(estimate: TargetEstimate, model: LinearMotionModel, stamp: float) -> TargetEstimate:
+    """The estimate propagated to ``stamp`` (later than its own): x = F x, P = F P F^T + Q(dt),
+    symmetrised; ``tentative`` kept. The one prediction of the EKF, the tracker and the fusion."""
+    dt = stamp - estimate.stamp
+    transition = model.transition(dt)
+    cov = transition @ estimate.covariance @ transition.T + model.process_noise(dt)
+    return TargetEstimate(stamp, transition @ estimate.mean, 0.5 * (cov + cov.T), estimate.tentative)
+
+
 def is_valid_estimate(estimate: TargetEstimate, dim: int) -> bool:
     """Finite mean and a symmetric positive-definite covariance of the right size."""
     mean = np.asarray(estimate.mean)
@@ -111,12 +120,8 @@ class TargetEkf:
         """Propagate the estimate to ``stamp`` (no-op before the first measurement)."""
         if self.estimate is None:
             return None
-        dt = stamp - self.estimate.stamp
-        if dt > 0.0:
-            transition = self.model.transition(dt)
-            mean = transition @ self.estimate.mean
-            cov = transition @ self.estimate.covariance @ transition.T + self.model.process_noise(dt)
-            self.estimate = TargetEstimate(stamp, mean, 0.5 * (cov + cov.T))
+        if stamp - self.estimate.stamp > 0.0:
+            self.estimate = predicted(self.estimate, self.model, stamp)
         return self.estimate
 
     def update(self, measurement: np.ndarray, uav_position) -> TargetEstimate:

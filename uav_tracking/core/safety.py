@@ -119,19 +119,24 @@ class SeparationLayer:
         index = np.minimum(np.arange(self.steps), len(sequence) - 1)
         return sequence[index]
 
+    def required(self, age: float) -> float:
+        """The distance to keep from a neighbour whose state is ``age`` s old."""
+        return self.settings.min_separation + self.settings.age_margin_rate * max(0.0, age)
+
+    def may_conflict(self, own_position, their_position, their_fastest: float, age: float) -> bool:
+        """Whether two UAVs this far apart could come within the required distance over the
+        look-ahead (both at full speed toward each other, the neighbour also over the age of its
+        position); if not, no path need be rolled out."""
+        gap = float(np.hypot(*(np.asarray(their_position[:2], float) - np.asarray(own_position[:2], float))))
+        travel = (self.fastest + their_fastest + 2.0) * self.steps * self.time_step + their_fastest * max(0.0, age)
+        return gap <= self.required(age) + travel
+
     def choose(self, own_state, planned: np.ndarray, neighbours) -> SafetyOutcome:
         """``neighbours``: [(path (steps+1, 2) from now, neighbour's fastest speed, age in s)]."""
-        settings = self.settings
-        own_position = np.asarray(own_state[:2], dtype=float)
-        reach = (self.fastest + 1.0) * self.steps * self.time_step
         near = []
         for path, their_fastest, age in neighbours:
-            required = settings.min_separation + settings.age_margin_rate * max(0.0, age)
-            if not np.all(np.isfinite(path)):
-                continue
-            gap = float(np.hypot(*(path[0] - own_position)))
-            if gap <= required + reach + (their_fastest + 1.0) * self.steps * self.time_step:
-                near.append((path, required))
+            if np.all(np.isfinite(path)) and self.may_conflict(own_state, path[0], their_fastest, age):
+                near.append((path, self.required(age)))
         if not near:
             return SafetyOutcome(planned, False, math.inf)
         # The planner's own sequence first: in the common case it is feasible and nothing else
@@ -161,7 +166,7 @@ class SeparationLayer:
             change = candidates[:, :self.horizon, :] - planned[None, :, :]
             deviation = (np.mean((change[:, :, 0] / max(self.limits.max_speed_change, 1e-9)) ** 2, axis=1)
                          + np.mean((change[:, :, 1] / self.limits.max_turn_rate) ** 2, axis=1))
-            deviation += settings.left_turn_penalty * (self.offsets[:, 1] > 0.0)
+            deviation += self.settings.left_turn_penalty * (self.offsets[:, 1] > 0.0)
             best = int(feasible[np.argmin(deviation[feasible])])      # ties: the lowest index
         else:
             top = np.max(worst)

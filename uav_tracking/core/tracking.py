@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from .estimation import TargetEkf, TargetEstimate, kalman_update
+from .estimation import TargetEkf, TargetEstimate, kalman_update, predicted
 from .radar import measure, measurement_jacobian
 
 ASSOCIATIONS = ("pda", "nearest")
@@ -177,14 +177,7 @@ class Tracker:
         if ekf is None:
             return None
         estimate = ekf.estimate
-        dt = stamp - estimate.stamp
-        if dt <= 0.0:
-            out = estimate.copy()
-        else:
-            model = ekf.model
-            transition = model.transition(dt)
-            cov = transition @ estimate.covariance @ transition.T + model.process_noise(dt)
-            out = TargetEstimate(stamp, transition @ estimate.mean, 0.5 * (cov + cov.T))
+        out = estimate.copy() if stamp <= estimate.stamp else predicted(estimate, ekf.model, stamp)
         out.tentative = self.track is None
         return out
 

@@ -363,7 +363,7 @@ def apply_settings(parameters: dict, settings) -> dict:
             raise ConfigError(f"--set {_show(setting)}: expected KEY=VALUE with a dotted key, e.g. "
                               "safety.enabled=false")
         value = load_yaml_text(text, f"--set {key}") if text.strip() else None
-        if isinstance(value, (dict, list)) and not isinstance(value, list):
+        if isinstance(value, dict):
             raise ConfigError(f"--set {key}: a value, not a mapping")
         parent = out
         *path, last = key.split(".")
