@@ -143,7 +143,7 @@ def test_inconsistent_direction_falls_back_to_lvfg(scenario):
 
     agent = make_agent(scenario, index=1, estimator=replace(scenario.agent.estimator, confirm_hits=1))
     state = np.array([2000.0 + 520.0, 400.0, math.pi / 4, 20.0, 0.0])   # north-east-bound east of it: CCW
-    agent.estimate(0.0, [520.0, math.pi], state)
+    agent.estimate(0.0, [520.0, math.pi - math.pi / 4], state)   # the radar reports a body-frame bearing
     decision = agent.decide(0.0, state, [NeighbourReport(1, scenario.uavs[0].initial_state,
                                                          orbit_direction=-1, orbit_claim_time=0.0)])
     assert decision.mode == "direction"

@@ -25,13 +25,15 @@ import numpy as np
 from . import lvfg
 from .estimation import TargetEkf, TargetEstimate, fuse, is_valid_estimate, predicted
 from .tracking import Scan, Tracker, TrackerSettings, consistent_estimates, covariance_intersection
-from .kinematics import STATE_SIZE, UavLimits, rollout
+from .kinematics import STATE_SIZE, UavLimits, interpolate_heading, rollout
 from .lvfg import LvfgSettings
 from .motion_models import LinearMotionModel
 from .planner import (ObservationPlanner, PlannerSettings, PlanningProblem, initial_sequence,
                       shift_sequence)
-from .radar import RadarModel, RadarNoise
+from .radar import RadarModel, RadarNoise, body_to_world
 from .safety import SafetySettings, SeparationLayer
+from .vehicle import Odometry
+from .wind import WindEstimator, WindSettings
 
 DIRECTIONS = {"auto": 0, "ccw": 1, "cw": -1}
 FUSIONS = ("information", "covariance_intersection")
@@ -83,6 +85,7 @@ class AgentSettings:
     planner: PlannerSettings = PlannerSettings()
     lvfg: LvfgSettings = LvfgSettings()
     safety: SafetySettings = SafetySettings()
+    wind: WindSettings = WindSettings()
 
 
 @dataclass
@@ -151,7 +154,8 @@ class UavAgent:
                              None if diagonal is None else np.diag(diagonal))
 
         self.tracker = Tracker(new_ekf, estimator.tracker_settings(profile.radar))
-        self._positions: list = []      # (stamp, own position) of recent steps, to place late scans
+        self._positions: list = []      # (stamp, own position, heading) of recent steps, to place scans
+        self.wind = WindEstimator(settings.wind)
         self.planner = ObservationPlanner(profile.limits, profile.noise, settings.planner,
                                           settings.time_step, settings.standoff_radius)
         self.rejected = RejectionCounts()
@@ -189,11 +193,13 @@ class UavAgent:
     def observe(self, stamp: float, scans, own_state) -> TargetEstimate | None:
         """Local track at t_k = ``stamp`` from the scans delivered since the last step.
 
-        ``scans``: [(sensing stamp, detections)] with detections one ``[range, bearing]`` (world
-        frame) or an (m, 2) array, m >= 0. Each scan is placed at this UAV's position at its
-        sensing stamp (interpolated between the steps it falls between) and handed to the tracker
-        in stamp order. Malformed detections are dropped and counted; so are scans stamped after
-        t_k or before the positions this agent remembers.
+        ``scans``: [(sensing stamp, detections)] with detections one ``[range, bearing]`` or an
+        (m, 2) array, m >= 0, as the radar reports them: the bearing relative to the body x-axis
+        (REP 103, counter-clockwise). Each scan is placed at this UAV's position and heading at its
+        sensing stamp (interpolated between the steps it falls between), its bearings turned into
+        the world frame (eq. 4's beta), and handed to the tracker in stamp order. Malformed
+        detections are dropped and counted; so are scans stamped after t_k or before the
+        positions this agent remembers.
         """
         if not math.isfinite(stamp) or stamp < self._last_stamp:
             self.rejected.count("measurements", "stale_stamp")
@@ -206,11 +212,12 @@ class UavAgent:
             scan_stamp, detections = scan[0], scan[1]
             labels = scan[2] if len(scan) > 2 else None
             detections, labels = self._valid_detections(detections, labels)
-            position = self._position_at(scan_stamp) if isinstance(scan_stamp, (int, float)) else None
-            if position is None:
+            placed = self._pose_at(scan_stamp) if isinstance(scan_stamp, (int, float)) else None
+            if placed is None:
                 self.rejected.count("measurements", "scan_out_of_window")
                 continue
-            usable.append((float(scan_stamp), detections, position, labels))
+            position, heading = placed
+            usable.append((float(scan_stamp), body_to_world(detections, heading), position, labels))
         try:
             with np.errstate(all="ignore"):
                 for scan_stamp, detections, position, labels in sorted(usable, key=lambda item: item[0]):
@@ -246,23 +253,46 @@ class UavAgent:
             labels = None
         return array[good], labels
 
+    def note_pose(self, stamp: float, own_state) -> None:
+        """Remember this UAV's pose at ``stamp`` between steps (real time: every odometry message),
+        so that scans sensed then are placed exactly; older than the newest remembered: ignored."""
+        own_state = np.asarray(own_state, dtype=float)
+        if math.isfinite(stamp) and np.all(np.isfinite(own_state[:3])) and (
+                not self._positions or stamp > self._positions[-1][0]):
+            self._remember_position(stamp, own_state)
+
     def _remember_position(self, stamp: float, own_state: np.ndarray) -> None:
-        self._positions.append((stamp, own_state[:2].copy()))
+        if self._positions and stamp < self._positions[-1][0]:
+            return                      # a pose from before the newest one remembered (real time)
+        self._positions.append((stamp, own_state[:2].copy(), float(own_state[2])))
         horizon = stamp - self.tracker.settings.oos_window - self.settings.time_step
         while len(self._positions) > 2 and self._positions[1][0] <= horizon:
             self._positions.pop(0)
 
-    def _position_at(self, stamp: float):
-        """This UAV's position at ``stamp``: exact at a step, linear between two steps."""
+    def _pose_at(self, stamp: float):
+        """(position, heading) of this UAV at ``stamp``: exact at a step, linear between two."""
         if not math.isfinite(stamp):
             return None
-        for (t0, p0), (t1, p1) in zip(self._positions, self._positions[1:]):
+        for (t0, p0, h0), (t1, p1, h1) in zip(self._positions, self._positions[1:]):
             if t0 < stamp < t1:
-                return p0 + (stamp - t0) / (t1 - t0) * (p1 - p0)
-        for t, p in reversed(self._positions):
+                fraction = (stamp - t0) / (t1 - t0)
+                return p0 + fraction * (p1 - p0), interpolate_heading(h0, h1, fraction)
+        for t, p, h in reversed(self._positions):
             if t == stamp:
-                return p
+                return p, h
         return None
+
+    # -- the vehicle ---------------------------------------------------------------------------
+    def vehicle_state(self, odometry: Odometry):
+        """This UAV's state [x, y, heading, airspeed, turn rate] from its vehicle's odometry, the
+        wind estimate updated (:class:`~.wind.WindEstimator`); None (counted) if malformed."""
+        if not isinstance(odometry, Odometry) or not odometry.is_finite():
+            self.rejected.count("measurements", "malformed_odometry")
+            return None
+        forward, left = odometry.body_velocity
+        self.wind.update(odometry.stamp, odometry.heading, left)
+        return np.array([odometry.position[0], odometry.position[1], odometry.heading,
+                         self.wind.airspeed(odometry.heading, forward), odometry.yaw_rate])
 
     def tracking_summary(self) -> dict:
         """The tracker's counts for the metrics: gated detections, false detections used,
@@ -335,11 +365,19 @@ class UavAgent:
             return estimate, None
         return predicted(estimate, self.settings.estimator.model, stamp), None
 
-    def decide(self, stamp: float, own_state, reports=()) -> Decision:
-        """Fuse, then plan this UAV's control sequence for step k."""
+    def decide(self, stamp: float, own_state, reports=(), fallback: TargetEstimate | None = None) -> Decision:
+        """Fuse, then plan this UAV's control sequence for step k.
+
+        ``fallback``: a neighbour's fused estimate (real time), taken in place of the fusion while
+        this UAV has no confirmed track of its own (after a restart), if valid and fresh.
+        """
         own_state = np.asarray(own_state, dtype=float)
         self._stamp = stamp
         reports = self.valid_reports(stamp, reports)
+        if fallback is not None and (self.local_estimate is None or self.local_estimate.tentative):
+            fallback = self._neighbour_estimate(stamp, fallback, self.settings.estimator.model.dim)
+        else:
+            fallback = None
         estimates = [r.estimate for r in reports if r.estimate is not None]
         own = None if self.local_estimate is None else self._estimate_at(stamp, self.local_estimate)[0]
         if own is not None:
@@ -352,7 +390,7 @@ class UavAgent:
         started = time.perf_counter()
         try:
             with np.errstate(all="ignore"):
-                fused = self._fuse(estimates) if estimates else None
+                fused = fallback if fallback is not None else (self._fuse(estimates) if estimates else None)
                 if fused is not None and not np.all(np.isfinite(fused.mean)):
                     fused = None
                 if fused is None:
@@ -382,6 +420,8 @@ class UavAgent:
             self.safety_interventions += int(intervened)
         with np.errstate(all="ignore"):
             path = rollout(own_state, sequence, self.profile.limits, self.settings.time_step)[:, :2]
+            if self.wind.estimate.any():       # the ground track: the air path carried by the wind
+                path = path + self.settings.time_step * np.arange(len(path))[:, None] * self.wind.estimate
         if not np.all(np.isfinite(path)):
             path = np.tile(np.nan_to_num(own_state[:2], nan=0.0, posinf=0.0, neginf=0.0), (self.horizon + 1, 1))
         return Decision(stamp, sequence, path, fused, self.team_direction, self.claim_time, mode,
@@ -397,8 +437,21 @@ class UavAgent:
         return TargetEstimate(estimates[0].stamp, mean, covariance)
 
     def _target(self, fused: TargetEstimate):
+        """The target's position and its velocity relative to the air mass (the target's minus
+        the wind this UAV uses): both methods plan in the frame that drifts with the air, where
+        the UAV flies eq. (1) exactly."""
         model = self.settings.estimator.model
-        return fused.mean[list(model.position_index)], fused.mean[list(model.velocity_index)]
+        velocity = fused.mean[list(model.velocity_index)]
+        if self.wind.estimate.any():
+            velocity = velocity - self.wind.estimate
+        return fused.mean[list(model.position_index)], velocity
+
+    def _in_air_frame(self, positions: np.ndarray) -> np.ndarray:
+        """Ground positions at t_k, t_k + Ts, ... as seen from the air mass (anchored at t_k)."""
+        if not self.wind.estimate.any():
+            return positions
+        lead = self.settings.time_step * np.arange(len(positions))[:, None]
+        return positions - lead * self.wind.estimate
 
     def _adopt_team_direction(self, reports) -> None:
         """The team direction is that of the first UAV to come within r_d + r_turn (section 4.4):
@@ -464,7 +517,9 @@ class UavAgent:
         """Neighbour positions over the horizon from t_k, from its newest state and sequence.
 
         Without faults (state at t_k, sequence from t_{k-1}) this is the warm start's shift of
-        section 4.3; an older state is rolled forward by the same commands first.
+        section 4.3; an older state is rolled forward by the same commands first. In wind the
+        positions are those seen from the air mass at t_k (the air path shifted by the wind's
+        drift since the state's stamp), the frame the planner and the separation layer use.
         """
         ts = self.settings.time_step
         lag = int(round((self._stamp - state_stamp) / ts))
@@ -476,7 +531,10 @@ class UavAgent:
             first = int(round((state_stamp - sent) / ts))          # index of the command for the state's step
             index = np.clip(np.arange(first, first + steps), 0, self.horizon - 1)
             commands = member.limits.clip(report.sequence[index])     # a real neighbour flies within its box
-        return rollout(report.state, commands, member.limits, ts)[lag:, :2]
+        path = rollout(report.state, commands, member.limits, ts)[lag:, :2]
+        if self.wind.estimate.any() and self._stamp != state_stamp:
+            path = path + (self._stamp - state_stamp) * self.wind.estimate
+        return path
 
     def _mpc(self, own_state, fused, reports):
         limits = self.profile.limits
@@ -499,8 +557,8 @@ class UavAgent:
                     self.team_direction, limits, settings.lvfg.heading_gain)[1]
                 return limits.clip(sequence), "direction", 0
         # Steps 2-7.
-        target_positions = settings.estimator.model.extrapolate_positions(
-            fused.mean, settings.time_step, self.horizon)
+        target_positions = self._in_air_frame(settings.estimator.model.extrapolate_positions(
+            fused.mean, settings.time_step, self.horizon))
         neighbour_positions, neighbour_noises = [], []
         for report in reports:
             if report.state is None:

@@ -104,3 +104,10 @@ def wrap_angle(angle):
     wrapped = np.mod(np.asarray(angle, dtype=float) + math.pi, 2.0 * math.pi) - math.pi
     wrapped = np.where(wrapped == -math.pi, math.pi, wrapped)
     return wrapped if np.ndim(wrapped) else float(wrapped)
+
+
+def interpolate_heading(start: float, end: float, fraction: float) -> float:
+    """The heading a ``fraction`` of the way from ``start`` to ``end`` along the shorter turn."""
+    if fraction == 0.0:
+        return start
+    return start + fraction * float(wrap_angle(end - start))

@@ -116,9 +116,29 @@ def clutter_stream(seed: int, uav_id: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), int(uav_id), CLUTTER_STREAM])
 
 
+def world_to_body(detections: np.ndarray, heading: float) -> np.ndarray:
+    """Bearings of eq. (4) (world frame, from east) as an airborne radar reports them: relative to
+    the body x-axis (REP 103: x forward, counter-clockwise positive), wrapped to (-pi, pi]."""
+    out = np.array(detections, dtype=float).reshape(-1, 2)
+    if len(out) and heading != 0.0:
+        bearing = out[:, 1] - heading
+        out[:, 1] = np.arctan2(np.sin(bearing), np.cos(bearing))
+    return out
+
+
+def body_to_world(detections: np.ndarray, heading: float) -> np.ndarray:
+    """The inverse of :func:`world_to_body`: body-frame bearings back to eq. (4)'s world bearing."""
+    out = np.array(detections, dtype=float).reshape(-1, 2)
+    if len(out) and heading != 0.0:
+        bearing = out[:, 1] + heading
+        out[:, 1] = np.arctan2(np.sin(bearing), np.cos(bearing))
+    return out
+
+
 def radar_scan(model: RadarModel, target_position, uav_position, noise_rng: np.random.Generator,
-               clutter_rng: np.random.Generator, noise_free: bool = False):
-    """One scan: (detections (m, 2) of [range, bearing], is_target (m,) booleans).
+               clutter_rng: np.random.Generator, noise_free: bool = False, heading: float = 0.0):
+    """One scan: (detections (m, 2) of [range, bearing], is_target (m,) booleans), the bearing
+    relative to the body x-axis of a UAV with this ``heading`` (:func:`world_to_body`).
 
     The target's detection (if any) comes first, then the clutter. Draw order per scan: two
     normals from ``noise_rng`` (always); from ``clutter_rng``, only for the features in use: one
@@ -147,7 +167,7 @@ def radar_scan(model: RadarModel, target_position, uav_position, noise_rng: np.r
             if 0.0 < rho <= model.max_range:
                 detections.append((rho, math.atan2(math.sin(beta), math.cos(beta))))
                 is_target.append(False)
-    return np.array(detections, dtype=float).reshape(-1, 2), np.array(is_target, dtype=bool)
+    return world_to_body(np.array(detections, dtype=float).reshape(-1, 2), heading), np.array(is_target, dtype=bool)
 
 
 def sensing_times_ns(model: RadarModel, time_step: float, after_ns: int, until_ns: int) -> list[int]:

@@ -31,6 +31,8 @@ import math
 import numpy as np
 
 from .estimation import TargetEkf, TargetEstimate, kalman_update, predicted
+from .fusion import consistent_estimates as consistent_estimates          # re-exported (agent, tests)
+from .fusion import covariance_intersection as covariance_intersection
 from .radar import measure, measurement_jacobian
 
 ASSOCIATIONS = ("pda", "nearest")
@@ -340,91 +342,3 @@ class Tracker:
         if self.lost_at is not None:
             self.counts.reacquisition_times.append(stamp - self.lost_at)
             self.lost_at = None
-
-
-def consistent_estimates(estimates, gate_probability: float, position_index) -> list:
-    """The estimates fit to fuse: those that agree with each other.
-
-    Two estimates agree when their positions pass d^T (P_a + P_b)^-1 d <= chi2_2(P_G) (d the
-    position difference, P the position covariances). A tentative estimate is kept only if it
-    agrees with another one: one UAV's first detection is confirmed by a neighbour's, so a team
-    that sees the target at once fuses at once, while a lone outlier is fused by nobody. If the
-    confirmed ones do not all agree (a track started on clutter), the anchor is the estimate that
-    agrees with the most others, then the most certain (smallest det of its position covariance),
-    then the first (this UAV's own); only the estimates that agree with it are kept. Every runner
-    applies the same rule to the same estimates, so it is deterministic.
-    """
-    if len(estimates) < 2 and not any(e.tentative for e in estimates):
-        return list(estimates)
-    gamma = gate_threshold(gate_probability)
-    index = list(position_index)
-    n = len(estimates)
-    agree = np.eye(n, dtype=bool)
-    for a in range(n):
-        for b in range(a + 1, n):
-            first, second = estimates[a], estimates[b]
-            if first.stamp != second.stamp:
-                continue
-            difference = first.mean[index] - second.mean[index]
-            joint = first.covariance[np.ix_(index, index)] + second.covariance[np.ix_(index, index)]
-            agree[a, b] = agree[b, a] = float(difference @ np.linalg.solve(joint, difference)) <= gamma
-    usable = [k for k in range(n) if not estimates[k].tentative or agree[k].sum() > 1]
-    confirmed = [k for k in usable if not estimates[k].tentative]
-    if all(agree[a, b] for a in usable for b in usable):
-        return [estimates[k] for k in usable]
-
-    def certainty(k):
-        return float(np.linalg.det(estimates[k].covariance[np.ix_(index, index)]))
-
-    pool = confirmed or usable
-    anchor = min(pool, key=lambda k: (-int(agree[k, usable].sum()), certainty(k), k))
-    return [estimates[k] for k in usable if agree[anchor, k]]
-
-
-def covariance_intersection(means, covariances, criterion: str = "determinant"):
-    """Covariance intersection of n estimates: P^-1 = sum w_i P_i^-1, x = P sum w_i P_i^-1 x_i,
-    with weights w on the simplex minimising det(P) or trace(P) (Julier and Uhlmann 1997).
-
-    Consistent whatever the (unknown) correlation between the estimates. Returns (x, P, w).
-    For two estimates the weight is found by a bounded scalar search; for more, by Nelder-Mead
-    on a softmax parametrisation started from equal weights (deterministic).
-    """
-    from scipy.optimize import minimize, minimize_scalar
-
-    means = [np.asarray(m, dtype=float) for m in means]
-    informations = [np.linalg.inv(np.asarray(c, dtype=float)) for c in covariances]
-    n = len(means)
-
-    def combine(weights):
-        information = sum(w * inverse for w, inverse in zip(weights, informations))
-        return information
-
-    def cost(weights):
-        information = combine(weights)
-        if criterion == "trace":
-            return float(np.trace(np.linalg.inv(information)))
-        sign, logdet = np.linalg.slogdet(information)
-        return -logdet if sign > 0 else math.inf
-
-    if n == 1:
-        weights = np.ones(1)
-    elif n == 2:
-        found = minimize_scalar(lambda w: cost((w, 1.0 - w)), bounds=(0.0, 1.0), method="bounded",
-                                options={"xatol": 1e-9})
-        w = float(found.x)
-        # The optimum may sit on the boundary: compare with the two single estimates.
-        candidates = [(cost((w, 1.0 - w)), w), (cost((1.0, 0.0)), 1.0), (cost((0.0, 1.0)), 0.0)]
-        weights = np.array([min(candidates)[1], 1.0 - min(candidates)[1]])
-    else:
-        def softmax(z):
-            e = np.exp(z - np.max(z))
-            return e / np.sum(e)
-
-        found = minimize(lambda z: cost(softmax(np.concatenate([[0.0], z]))), np.zeros(n - 1),
-                         method="Nelder-Mead", options={"xatol": 1e-8, "fatol": 1e-12, "maxiter": 2000})
-        weights = softmax(np.concatenate([[0.0], found.x]))
-    information = combine(weights)
-    covariance = np.linalg.inv(information)
-    covariance = 0.5 * (covariance + covariance.T)
-    vector = sum(w * inverse @ m for w, inverse, m in zip(weights, informations, means))
-    return covariance @ vector, covariance, weights

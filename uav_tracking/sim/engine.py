@@ -1,9 +1,12 @@
 """The in-process lockstep simulator: N agents, the target and the radars wired directly.
 
 It follows the data dependencies of the ROS graph step by step (see :mod:`uav_tracking.core.agent`):
-at t_k every UAV measures and updates its local EKF, then every UAV fuses and plans from its
-neighbours' states and local estimates at t_k and their control sequences from t_{k-1}; then all
-airframes and the target advance to t_{k+1}.
+at t_k every vehicle reports its odometry, from which its agent takes its state; every radar
+senses from the odometry (the UAV's pose as the radar node sees it); every UAV updates its local
+track, then fuses and plans from its neighbours' states and local estimates at t_k and their
+control sequences from t_{k-1}; then every vehicle flies its command (and the wind) and the
+target advances to t_{k+1}. The vehicles (:class:`~uav_tracking.core.vehicle.SimulatedVehicle`)
+are apart from the agents, as the ``vehicle_sim`` nodes are apart from the ``uav_node`` s.
 """
 from __future__ import annotations
 
@@ -11,7 +14,9 @@ import numpy as np
 
 from ..core.agent import UavAgent
 from ..core.faults import KINDS, Holdings, LinkModel
-from ..core.kinematics import step as uav_step
+from ..core.kinematics import interpolate_heading
+from ..core.vehicle import SimulatedVehicle
+from ..core.wind import WindField
 from ..core.radar import (RadarModel, clutter_stream, delivery_step, measurement_stream, radar_scan,
                           sensing_times_ns)
 from ..core.wire import seconds, step_stamp_ns, transmitted_state
@@ -23,6 +28,22 @@ from .target import make_target
 def build_agents(scenario: Scenario) -> list[UavAgent]:
     team = scenario.team
     return [UavAgent(uav.profile, team, scenario.agent) for uav in scenario.uavs]
+
+
+def wind_field(scenario: Scenario) -> WindField | None:
+    """The mission's wind (None in calm air), the same for every vehicle and in every runner."""
+    wind = scenario.agent.wind
+    return None if wind.calm else WindField(wind, scenario.seed, scenario.time_step)
+
+
+def build_vehicle(scenario: Scenario, uav, wind: WindField | None = None) -> SimulatedVehicle:
+    return SimulatedVehicle(uav.initial_state, uav.profile.limits,
+                            wind if wind is not None else wind_field(scenario), scenario.time_step)
+
+
+def radar_pose(odometry) -> np.ndarray:
+    """[x, y, heading] of a UAV as its radar places it: from its odometry."""
+    return np.array([odometry.position[0], odometry.position[1], odometry.heading])
 
 
 class Mailboxes:
@@ -57,8 +78,11 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
     clutter_streams = [clutter_stream(scenario.seed, uav.profile.uav_id) for uav in scenario.uavs]
     radars = [uav.profile.radar or RadarModel(uav.profile.noise) for uav in scenario.uavs]
     pending = [[] for _ in agents]              # scans sensed, not yet delivered: (step, sense ns, detections)
-    previous_truth, previous_states = None, None
-    states = [uav.initial_state.astype(float).copy() for uav in scenario.uavs]
+    previous_truth, previous_poses = None, None
+    wind = wind_field(scenario)
+    vehicles = [build_vehicle(scenario, uav, wind) for uav in scenario.uavs]
+    states = [None] * n_uavs
+    poses = [None] * n_uavs
     ids = [uav.profile.uav_id for uav in scenario.uavs]
     record = MissionRecord(
         scenario.method, scenario.seed, ids, np.array([seconds(step_stamp_ns(k, ts)) for k in range(n_steps)]),
@@ -78,8 +102,11 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
         for i, agent in enumerate(agents):
             if not alive[i]:
                 continue
-            scans = sense(radars[i], ts, k, truth, states[i], previous_truth,
-                          None if previous_states is None else previous_states[i],
+            odometry = vehicles[i].odometry(t)
+            states[i] = agent.vehicle_state(odometry)
+            poses[i] = radar_pose(odometry)
+            scans = sense(radars[i], ts, k, truth, poses[i], previous_truth,
+                          None if previous_poses is None else previous_poses[i],
                           streams[i], clutter_streams[i], measurement_noise)
             pending[i].extend(scans)
             due = sorted((scan for scan in pending[i] if scan[0] <= k), key=lambda scan: scan[1])
@@ -100,7 +127,7 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
             reports = mail.deliver(ids[i], k).reports(stamps.__getitem__)
             decisions[i] = agent.decide(t, states[i], reports)
         record.target[k] = truth
-        previous_truth, previous_states = truth, [state.copy() for state in states]
+        previous_truth, previous_poses = truth, list(poses)
         for i, decision in enumerate(decisions):
             if decision is None:
                 record.states[k, i] = np.nan
@@ -118,7 +145,7 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
             record.modes[k, i] = decision.mode
             mail.send(ids[i], "sequence", k, (decision.sequence, decision.orbit_direction,
                                                decision.orbit_claim_time))
-            states[i] = uav_step(states[i], decision.command, agents[i].profile.limits, ts)
+            vehicles[i].advance(decision.command, t, ts)
         target.advance()
         if progress is not None:
             progress(k + 1, n_steps)
@@ -127,25 +154,28 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
     return record
 
 
-def sense(radar: RadarModel, time_step: float, step: int, truth, state, previous_truth, previous_state,
+def sense(radar: RadarModel, time_step: float, step: int, truth, pose, previous_truth, previous_pose,
           noise_stream, clutter_rng, measurement_noise=True) -> list:
     """The scans a UAV's radar senses in (t_{k-1}, t_k]: [(delivery step, sense ns, detections,
-    is_target labels)] (the labels only count the false detections the tracker used).
+    is_target labels)] (the labels only count the false detections the tracker used), bearings
+    in the body frame of the UAV's ``pose`` [x, y, heading] at the sensing time.
 
     At a step time the target and the UAV are where they are; between two steps both are
-    interpolated linearly (the scan's stamp is its sensing time, the delivery ``latency`` later).
+    interpolated linearly, the heading along the shorter turn (the scan's stamp is its sensing
+    time, the delivery ``latency`` later).
     """
     step_ns = step_stamp_ns(1, time_step)
     now_ns = step * step_ns
     out = []
     for sense_ns in sensing_times_ns(radar, time_step, now_ns - step_ns, now_ns):
-        if sense_ns == now_ns or previous_state is None:
-            target_at, uav_at = truth, state[:2]
+        if sense_ns == now_ns or previous_pose is None:
+            target_at, uav_at, heading = truth, pose[:2], float(pose[2])
         else:
             fraction = (sense_ns - (now_ns - step_ns)) / step_ns
             target_at = previous_truth + fraction * (np.asarray(truth) - previous_truth)
-            uav_at = previous_state[:2] + fraction * (state[:2] - previous_state[:2])
+            uav_at = previous_pose[:2] + fraction * (pose[:2] - previous_pose[:2])
+            heading = interpolate_heading(float(previous_pose[2]), float(pose[2]), fraction)
         detections, labels = radar_scan(radar, target_at, uav_at, noise_stream, clutter_rng,
-                                        noise_free=not measurement_noise)
+                                        noise_free=not measurement_noise, heading=heading)
         out.append((delivery_step(sense_ns, radar.latency, step_ns), sense_ns, detections, labels))
     return out

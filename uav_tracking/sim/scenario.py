@@ -22,6 +22,7 @@ from ..core.motion_models import ConstantVelocity, LinearMotionModel, Singer
 from ..core.planner import PlannerSettings
 from ..core.radar import RadarModel, RadarNoise
 from ..core.safety import SafetySettings
+from ..core.wind import COMPENSATIONS, WindSettings
 
 
 class ConfigError(ValueError):
@@ -258,6 +259,16 @@ SCHEMA = {
         "age_margin_rate": (float, NONNEGATIVE, 25.0),
         "max_age": (float, NONNEGATIVE, 10.0),
     },
+    "wind": {
+        "velocity": (list, 2, [0.0, 0.0]),
+        "gust_std": (float, NONNEGATIVE, 0.0),
+        "gust_time_constant": (float, POSITIVE, 10.0),
+        "compensation": (str, COMPENSATIONS, "estimated"),
+    },
+    "qos": {
+        "inter_uav_reliability": (str, ("reliable", "best_effort"), "reliable"),
+        "inter_uav_depth": (int, POSITIVE, 200),
+    },
     "faults": {
         "link_drop_probability": (float, "probability", 0.0),
         "link_delay_steps": (int, NONNEGATIVE, 0),
@@ -269,6 +280,14 @@ SCHEMA = {
 }
 PER_UAV_KEYS = {"initial_state": (list, 5, REQUIRED),
                 **{key: (kind, rule, None) for key, (kind, rule, _) in {**UAV_KEYS, **RADAR_KEYS}.items()}}
+
+
+@dataclass(frozen=True)
+class QosSettings:
+    """The radio links between UAVs (used by the ROS nodes; see ``uav_tracking/ros/qos.py``)."""
+
+    inter_uav_reliability: str = "reliable"
+    inter_uav_depth: int = 200
 
 
 @dataclass(frozen=True)
@@ -294,6 +313,7 @@ class Scenario:
     uavs: tuple[UavSetup, ...]
     faults: FaultSettings = FaultSettings()
     source: str = "<dict>"
+    qos: QosSettings = QosSettings()
 
     @property
     def n_steps(self) -> int:
@@ -440,6 +460,9 @@ BOUNDS = {
     "safety.look_ahead": (0.0, 60.0, "s", ""),
     "safety.age_margin_rate": (0.0, 1000.0, "m/s", ""),
     "safety.max_age": (0.0, 1e4, "s", ""),
+    "wind.gust_std": (0.0, 50.0, "m/s", ""),
+    "wind.gust_time_constant": (1e-3, 1e5, "s", ""),
+    "qos.inter_uav_depth": (1, 10_000, "messages", ""),
     "faults.link_delay_steps": (0, 10_000, "steps", ""),
     "faults.outage_start": (0.0, 1e6, "s", ""),
     "faults.outage_end": (0.0, 1e6, "s", ""),
@@ -449,6 +472,7 @@ LIST_BOUNDS = {   # every entry of the list within [-limit, limit] (or (0, limit
     "target.initial_velocity": (1000.0, "m/s"),
     "estimator.initial_covariance_diagonal": (1e12, "(m, m/s, m/s^2 squared)"),
     "faults.loss_times": (1e6, "s"),
+    "wind.velocity": (100.0, "m/s"),
 }
 
 
@@ -712,6 +736,21 @@ def _check_starts(uavs, values, source) -> None:
                                   f"{MIN_START_DISTANCE:g} m apart (two UAVs started together fly as one)")
 
 
+def _wind(values, uavs, source) -> WindSettings:
+    """The wind, checked against the slowest airspeed: a UAV that cannot fly upwind (the mean
+    wind plus three gust deviations at least its slowest commanded airspeed) cannot hold a
+    standoff circle, and eq. (1) would carry it away."""
+    slowest = min(u.profile.limits.cruise_speed - u.profile.limits.max_speed_change for u in uavs)
+    strongest = math.hypot(*values["velocity"]) + 3.0 * values["gust_std"]
+    if strongest >= slowest:
+        raise ConfigError(f"{source}: wind.velocity: a wind of {math.hypot(*values['velocity']):g} m/s "
+                          f"(gusts {values['gust_std']:g} m/s, three of them counted) reaches the slowest "
+                          f"airspeed, {slowest:g} m/s (cruise_speed - max_speed_change): no UAV could hold "
+                          "its standoff circle upwind")
+    return WindSettings(tuple(values["velocity"]), values["gust_std"], values["gust_time_constant"],
+                        values["compensation"])
+
+
 def _faults(values, ids, source) -> FaultSettings:
     lost, times = values["lost_uavs"] or [], values["loss_times"] or []
     if len(lost) != len(times):
@@ -834,7 +873,8 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
                                     None if diagonal is None else tuple(diagonal),
                                     est["gate_probability"], est["association"], est["confirm_hits"],
                                     est["confirm_window"], est["max_misses"], est["oos_window"], est["fusion"]),
-        planner=planner, lvfg=LvfgSettings(**lvfg_values), safety=_safety(values["safety"], ts, source))
+        planner=planner, lvfg=LvfgSettings(**lvfg_values), safety=_safety(values["safety"], ts, source),
+        wind=_wind(values["wind"], uavs, source))
     return Scenario(values["name"], values["time_step"], values["duration"], values["seed"],
                     values["standoff_radius"], values["arrival_tolerance"], truth, target_state,
-                    trajectory, agent, tuple(uavs), faults, source)
+                    trajectory, agent, tuple(uavs), faults, source, QosSettings(**values["qos"]))

@@ -1,0 +1,181 @@
+"""The vehicle interface and the wind: the simulated vehicle, odometry, the body-frame radar,
+the wind field and what a UAV makes of it."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from uav_tracking.core.agent import UavAgent
+from uav_tracking.core.kinematics import UavLimits, step
+from uav_tracking.core.radar import RadarModel, body_to_world, measure, radar_scan, world_to_body
+from uav_tracking.core.vehicle import Odometry, SimulatedVehicle, odometry_of
+from uav_tracking.core.wind import WindEstimator, WindField, WindSettings
+from uav_tracking.core.wire import transmitted_heading
+from uav_tracking.sim.engine import simulate
+from uav_tracking.sim.metrics import compute_metrics
+from uav_tracking.sim.scenario import ConfigError, load_scenario
+
+from conftest import CONFIG
+
+LIMITS = UavLimits()
+
+
+def test_a_lockstep_step_is_one_euler_step_of_eq_1():
+    state = np.array([10.0, -20.0, 0.3, 19.0, 0.01])
+    vehicle = SimulatedVehicle(state, LIMITS, None, 0.5)
+    vehicle.advance([22.0, 0.2], 0.0, 0.5)
+    np.testing.assert_array_equal(vehicle.state, step(state, [22.0, 0.2], LIMITS, 0.5))
+
+
+def test_a_late_tick_integrates_the_whole_gap():
+    vehicle = SimulatedVehicle([0.0, 0.0, 0.0, 20.0, 0.0], LIMITS, None, 0.5)
+    vehicle.advance([20.0, 0.0], 0.0, 2.0)         # one tick two seconds late
+    assert vehicle.state[0] == pytest.approx(40.0, abs=1e-9)
+    vehicle.advance([20.0, 0.0], 2.0, 0.013)       # and a short one
+    assert vehicle.state[0] == pytest.approx(40.26, abs=1e-9)
+
+
+def test_commands_outside_eqs_2_3_are_saturated_by_the_vehicle():
+    vehicle = SimulatedVehicle([0.0, 0.0, 0.0, 20.0, 0.0], LIMITS, None, 0.5)
+    for _ in range(40):
+        vehicle.advance([1e6, -1e6], 0.0, 0.5)
+    assert vehicle.state[3] <= LIMITS.cruise_speed + LIMITS.max_speed_change + 1e-9
+    assert vehicle.state[4] >= -LIMITS.max_turn_rate - 1e-9
+
+
+def test_ground_velocity_is_airspeed_along_the_heading_plus_wind():
+    wind = WindField(WindSettings((3.0, -4.0)), seed=1, grid=0.5)
+    vehicle = SimulatedVehicle([0.0, 0.0, math.pi / 2, 20.0, 0.0], LIMITS, wind, 0.5)
+    for k in range(20):
+        vehicle.advance([20.0, 0.0], 0.5 * k, 0.5)
+    np.testing.assert_allclose(vehicle.state[:2], [3.0 * 10, (20.0 - 4.0) * 10], atol=1e-9)
+    odom = vehicle.odometry(10.0)
+    # Body frame (REP 105): heading north, so body x = north, body y = west.
+    np.testing.assert_allclose(odom.body_velocity, [20.0 - 4.0, -3.0], atol=1e-12)
+
+
+def test_odometry_carries_the_heading_as_the_quaternion_does():
+    state = np.array([1.0, 2.0, 2.9, 18.0, 0.1])
+    odom = odometry_of(state, 3.0, np.zeros(2))
+    assert odom.heading == transmitted_heading(2.9) and odom.body_velocity == (18.0, 0.0)
+
+
+def test_gusts_are_a_first_order_gauss_markov_process_seeded_and_shared():
+    settings = WindSettings((5.0, 0.0), gust_std=1.0, gust_time_constant=10.0)
+    a, b = WindField(settings, 7, 0.5), WindField(settings, 7, 0.5)
+    times = np.arange(0.0, 20000.0, 0.5)
+    samples = np.array([a.at(t) for t in times])
+    np.testing.assert_array_equal(samples[:50], [b.at(t) for t in times[:50]])   # every vehicle: one wind
+    gusts = samples - [5.0, 0.0]
+    assert np.std(gusts[:, 0]) == pytest.approx(1.0, rel=0.1)
+    lag = 20                                                     # 10 s = one time constant
+    correlation = np.corrcoef(gusts[:-lag, 0], gusts[lag:, 0])[0, 1]
+    assert correlation == pytest.approx(math.exp(-1.0), abs=0.08)
+    middle = a.at(0.25)                                          # linear between grid points
+    np.testing.assert_allclose(middle, 0.5 * (a.at(0.0) + a.at(0.5)))
+    assert not np.array_equal(WindField(settings, 8, 0.5).at(3.0), a.at(3.0))
+
+
+def orbit_odometry(wind, seconds=200.0, dt=0.5, radius=500.0, speed=20.0):
+    """Odometry of a UAV flying a circle at airspeed ``speed`` in a constant ``wind``."""
+    rate = speed / radius
+    out = []
+    for k in range(int(seconds / dt)):
+        heading = rate * k * dt
+        state = [0.0, 0.0, heading, speed, rate]
+        out.append(odometry_of(state, k * dt, wind))
+    return out
+
+
+def test_the_estimated_wind_converges_as_the_uav_turns():
+    wind = np.array([4.0, -2.5])
+    estimator = WindEstimator(WindSettings(compensation="estimated"))
+    for odom in orbit_odometry(wind):
+        estimator.update(odom.stamp, odom.heading, odom.body_velocity[1])
+    np.testing.assert_allclose(estimator.estimate, wind, atol=0.05)
+    heading = 1.0
+    forward = 20.0 + math.cos(heading) * wind[0] + math.sin(heading) * wind[1]
+    assert estimator.airspeed(heading, forward) == pytest.approx(20.0, abs=0.05)
+
+
+def test_calm_air_keeps_the_estimate_exactly_zero_and_known_is_the_forecast():
+    estimator = WindEstimator(WindSettings())
+    for odom in orbit_odometry(np.zeros(2)):
+        estimator.update(odom.stamp, odom.heading, odom.body_velocity[1])
+    assert not estimator.estimate.any() and estimator.airspeed(0.3, 19.5) == 19.5
+    known = WindEstimator(WindSettings((5.0, 1.0), compensation="known"))
+    known.update(0.0, 0.0, 10.0)
+    np.testing.assert_array_equal(known.estimate, [5.0, 1.0])
+    none = WindEstimator(WindSettings((5.0, 1.0), compensation="none"))
+    assert not none.estimate.any()
+
+
+def test_the_radar_reports_bearings_in_the_body_frame():
+    target, uav, heading = np.array([1000.0, 1000.0]), np.array([0.0, 0.0]), math.radians(30.0)
+    detections, _ = radar_scan(RadarModel(), target, uav, np.random.default_rng(1), np.random.default_rng(2),
+                               noise_free=True, heading=heading)
+    world = measure(target, uav)
+    assert detections[0, 1] == pytest.approx(math.radians(45.0 - 30.0), abs=1e-12)
+    np.testing.assert_allclose(body_to_world(detections, heading)[0], world, atol=1e-12)
+    wrapped = world_to_body(np.array([[100.0, 3.0]]), -1.0)     # 3 + 1 rad wraps to -2.28
+    assert -math.pi < wrapped[0, 1] <= math.pi
+
+
+def test_the_agent_turns_body_bearings_into_the_world_frame_with_its_heading():
+    scenario = load_scenario(CONFIG / "paper_2uav.yaml")
+    agent = UavAgent(scenario.uavs[0].profile, scenario.team, scenario.agent)
+    odom = Odometry(0.0, (0.0, 0.0), math.radians(60.0), (20.0, 0.0), 0.0)
+    state = agent.vehicle_state(odom)
+    target = np.array([1500.0, 800.0])
+    world = measure(target, state[:2])
+    agent.observe(0.0, [(0.0, world_to_body(world[None, :], state[2]))], state)
+    agent.observe(0.5, [(0.5, world_to_body(world[None, :], state[2]))], state)
+    np.testing.assert_allclose(agent.local_estimate.mean[[0, 2]], target, atol=1.0)
+
+
+def test_malformed_odometry_is_refused_and_counted():
+    scenario = load_scenario(CONFIG / "paper_2uav.yaml")
+    agent = UavAgent(scenario.uavs[0].profile, scenario.team, scenario.agent)
+    assert agent.vehicle_state(Odometry(0.0, (math.nan, 0.0), 0.0, (20.0, 0.0), 0.0)) is None
+    assert agent.vehicle_state("not odometry") is None
+    assert agent.rejected.by_reason["malformed_odometry"] == 2
+
+
+@pytest.mark.parametrize("settings,fragment", [
+    (["wind.velocity=[16.0, 0.0]"], "wind.velocity"),            # the slowest airspeed is 15 m/s
+    (["wind.velocity=[10.0, 0.0]", "wind.gust_std=2.0"], "gusts"),
+    (["wind.compensation=guess"], "wind.compensation"),
+    (["wind.gust_std=-1.0"], "wind.gust_std"),
+])
+def test_a_wind_no_uav_could_fly_in_is_refused(settings, fragment):
+    with pytest.raises(ConfigError, match=fragment.replace("(", r"\(")):
+        load_scenario(CONFIG / "paper_2uav.yaml", settings=settings)
+
+
+@pytest.mark.parametrize("compensation", ["estimated", "known"])
+def test_in_wind_with_compensation_both_uavs_arrive_and_hold_the_circle(compensation):
+    scenario = load_scenario(CONFIG / "paper_2uav.yaml", settings=[
+        "wind.velocity=[5.0, 0.0]", "wind.gust_std=1.0", f"wind.compensation={compensation}",
+        "duration=400.0"]).with_overrides(seed=1)
+    metrics = compute_metrics(simulate(scenario), scenario)
+    for uav in metrics["uavs"]:
+        assert uav["arrival_time_s"] is not None and uav["arrival_time_s"] <= 100.0
+        assert uav["mean_distance_error_m"] <= (2.0 if compensation == "estimated" else 4.0)
+
+
+def test_without_compensation_the_wind_carries_the_uavs_off_the_circle():
+    scenario = load_scenario(CONFIG / "paper_2uav.yaml", settings=[
+        "wind.velocity=[5.0, 0.0]", "wind.compensation=none", "duration=400.0"]).with_overrides(seed=1)
+    metrics = compute_metrics(simulate(scenario), scenario)
+    assert min(uav["mean_distance_error_m"] for uav in metrics["uavs"]) > 5.0
+
+
+def test_the_paper_scenario_is_calm_and_keeps_its_numbers():
+    scenario = load_scenario(CONFIG / "paper_2uav.yaml").with_overrides(seed=1, duration=120.0)
+    assert scenario.agent.wind.calm
+    estimated = simulate(scenario)
+    none = simulate(load_scenario(CONFIG / "paper_2uav.yaml", settings=["wind.compensation=none"]).with_overrides(
+        seed=1, duration=120.0))
+    np.testing.assert_array_equal(estimated.states, none.states)    # calm air: the estimator changes nothing

@@ -1,0 +1,89 @@
+"""The vehicle interface: what a vehicle reports (odometry) and obeys (a command), and the
+simulated vehicle that integrates eq. (1) in the wind.
+
+A UAV's agent never integrates an airframe: it reads its vehicle's :class:`Odometry` (pose in
+the world frame ENU, velocity in the body frame as REP 105 says: ``body_velocity`` = the ground
+velocity expressed along the body x (forward) and y (left) axes) and sends a command
+[airspeed u_v, turn rate u_omega] within eqs. (2)-(3). The in-process simulator and the
+``vehicle_sim`` node both fly a :class:`SimulatedVehicle`; anything that publishes odometry and
+obeys the command can replace it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from .kinematics import HEADING, SPEED, TURN_RATE, UavLimits, step
+from .wind import WindField
+from .wire import transmitted_heading
+
+
+@dataclass(frozen=True)
+class Odometry:
+    """One odometry report at ``stamp`` (s)."""
+
+    stamp: float
+    position: tuple[float, float]          # world frame (ENU), m
+    heading: float                         # rad, counter-clockwise from east
+    body_velocity: tuple[float, float]     # ground velocity along body x and y, m/s
+    yaw_rate: float                        # rad/s
+
+    def is_finite(self) -> bool:
+        return all(math.isfinite(v) for v in (self.stamp, *self.position, self.heading,
+                                                *self.body_velocity, self.yaw_rate))
+
+
+def body_velocity(state, wind) -> tuple[float, float]:
+    """The ground velocity (airspeed along the heading + wind) along the body x and y axes."""
+    heading = float(state[HEADING])
+    forward, left = float(state[SPEED]), 0.0
+    if wind[0] != 0.0 or wind[1] != 0.0:
+        c, s = math.cos(heading), math.sin(heading)
+        forward += c * wind[0] + s * wind[1]
+        left = -s * wind[0] + c * wind[1]
+    return forward, left
+
+
+def odometry_of(state, stamp: float, wind) -> Odometry:
+    """The odometry of a vehicle in ``state`` [x, y, heading, airspeed, turn rate] in ``wind``,
+    as a receiver reads it: the heading through the yaw quaternion that carries it
+    (:func:`~uav_tracking.core.wire.transmitted_heading`)."""
+    return Odometry(stamp, (float(state[0]), float(state[1])), transmitted_heading(float(state[HEADING])),
+                    body_velocity(state, wind), float(state[TURN_RATE]))
+
+
+class SimulatedVehicle:
+    """A fixed-wing UAV flying eq. (1) in a :class:`~uav_tracking.core.wind.WindField`.
+
+    :meth:`advance` integrates the newest command over any elapsed time: in pieces of at most
+    ``max_step`` (the scenario's Ts, so a lockstep step is exactly one Euler step of eq. 1, as
+    before the vehicle split), the wind at the start of each piece added to the ground velocity.
+    """
+
+    def __init__(self, initial_state, limits: UavLimits, wind: WindField | None, max_step: float):
+        self.state = np.asarray(initial_state, dtype=float).copy()
+        self.limits = limits
+        self.wind = wind
+        self.max_step = float(max_step)
+
+    def wind_at(self, t: float) -> np.ndarray:
+        return np.zeros(2) if self.wind is None else self.wind.at(t)
+
+    def advance(self, command, start: float, duration: float) -> np.ndarray:
+        """Fly ``command`` (clipped to eqs. 2-3) from time ``start`` for ``duration`` s."""
+        if not duration > 0.0:
+            return self.state
+        command = self.limits.clip(np.asarray(command, dtype=float))
+        pieces = max(1, math.ceil(duration / self.max_step - 1e-9))
+        dt = duration / pieces
+        for piece in range(pieces):
+            wind = self.wind_at(start + piece * dt)
+            self.state = step(self.state, command, self.limits, dt)
+            if wind[0] != 0.0 or wind[1] != 0.0:
+                self.state[:2] += dt * wind
+        return self.state
+
+    def odometry(self, stamp: float) -> Odometry:
+        return odometry_of(self.state, stamp, self.wind_at(stamp))
