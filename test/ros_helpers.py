@@ -57,19 +57,22 @@ def spin_until(executor, condition, timeout: float, what: str):
         executor.spin_once(timeout_sec=0.05)
 
 
-def run_lockstep_mission(scenario_file, bag, domain_id: int, uav_ids=(1, 2), timeout=120.0):
-    """Record a lockstep mission with every node in this process; returns the orchestrator."""
+def run_lockstep_mission(scenario_file, bag, domain_id: int, uav_ids=(1, 2), timeout=120.0, orchestrator_args=()):
+    """Record a lockstep mission with every node in this process; returns the orchestrator
+    (``orchestrator_args``: more of its ROS arguments, e.g. ``-p bag_compression:=none``)."""
     from uav_tracking.ros.orchestrator import OrchestratorNode
     from uav_tracking.ros.radar_node import RadarNode
     from uav_tracking.ros.target_sim import TargetSimNode
     from uav_tracking.ros.uav_node import UavNode
+    from uav_tracking.ros.vehicle_sim import VehicleSimNode
 
     with ros_context(domain_id) as (context, executor, nodes):
         add(executor, nodes, TargetSimNode(context=context, cli_args=node_args(scenario_file)))
         add(executor, nodes, RadarNode(context=context, cli_args=node_args(scenario_file)))
         for uav_id in uav_ids:
+            add(executor, nodes, VehicleSimNode(context=context, cli_args=node_args(scenario_file, "-r", f"__ns:=/uav{uav_id}")))
             add(executor, nodes, UavNode(context=context, cli_args=node_args(scenario_file, "-r", f"__ns:=/uav{uav_id}")))
         orchestrator = add(executor, nodes, OrchestratorNode(context=context, cli_args=node_args(
-            scenario_file, "-p", f"bag_path:={bag}", "-p", "progress:=false")))
+            scenario_file, "-p", f"bag_path:={bag}", "-p", "progress:=false", *orchestrator_args)))
         spin_until(executor, lambda: orchestrator.finished, timeout, "the lockstep mission to finish")
     return orchestrator

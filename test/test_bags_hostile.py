@@ -2,7 +2,7 @@
 bag and what is wrong (exit 2, no traceback), replay refuses unknown topics and meaningless rates,
 bag-repair leaves a healthy bag alone and is idempotent, a truncated bag keeps what was written
 before the cut, the recorder closes its chunk by mission time, missing data is reported as
-missing, and times are exact."""
+missing, and times are exact. The same for bags with zstd-compressed chunks (the default)."""
 from __future__ import annotations
 
 from collections import Counter
@@ -22,6 +22,8 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
+import yaml
+import zstandard
 
 from uav_tracking import cli
 from uav_tracking.core.wire import seconds, step_stamp_ns
@@ -39,12 +41,28 @@ MAGIC = b"\x89MCAP0\r\n"
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
-    """A 20 s lockstep mission, recorded once; each test copies it."""
+    """A 20 s lockstep mission, recorded once without compression (the tests that damage payloads
+    find them in the file's bytes); each test copies it."""
     folder = tmp_path_factory.mktemp("hostile_bags")
     scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", folder / "s.yaml", duration=20.0, seed=3)
     bag = folder / "recorded"
-    run_lockstep_mission(scenario_file, bag, DOMAIN)
+    run_lockstep_mission(scenario_file, bag, DOMAIN, orchestrator_args=("-p", "bag_compression:=none"))
     return scenario_file, bag
+
+
+@pytest.fixture(scope="module")
+def recorded_zstd(tmp_path_factory):
+    """The same mission recorded with the orchestrator's default compression (zstd chunks)."""
+    folder = tmp_path_factory.mktemp("hostile_bags_zstd")
+    scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", folder / "s.yaml", duration=20.0, seed=3)
+    bag = folder / "recorded"
+    run_lockstep_mission(scenario_file, bag, DOMAIN + 5)
+    return scenario_file, bag
+
+
+def chunks_of(bag):
+    with open(mcap_of(bag), "rb") as handle:
+        return [r for r in StreamReader(handle, emit_chunks=True).records if isinstance(r, Chunk)]
 
 
 def copy_bag(recorded, tmp_path, name="bag"):
@@ -115,6 +133,13 @@ def truncate(fraction):
     return damage
 
 
+def truncate_to(size):
+    def damage(bag):
+        file = mcap_of(bag)
+        file.write_bytes(file.read_bytes()[:size])
+    return damage
+
+
 def set_metadata(text):
     return lambda bag: (bag / "metadata.yaml").write_bytes(text if isinstance(text, bytes) else text.encode())
 
@@ -152,7 +177,7 @@ DAMAGES = {
     "truncated at 10%": (truncate(0.10), ["truncated", REPAIR]),
     "truncated at 50%": (truncate(0.50), ["truncated", REPAIR]),
     "truncated at 99.9%": (truncate(0.999), ["truncated", REPAIR]),
-    "truncated to 20 bytes": (truncate(20 / 500_000), ["truncated", REPAIR]),
+    "truncated to 20 bytes": (truncate_to(20), ["truncated", REPAIR]),
     "zero-byte mcap": (lambda bag: mcap_of(bag).write_bytes(b""), ["empty (0 bytes)"]),
     "garbage mcap": (lambda bag: mcap_of(bag).write_bytes(os.urandom(4096)), ["not an MCAP file"]),
     "empty metadata": (set_metadata(""), ["metadata.yaml is empty", REPAIR]),
@@ -343,11 +368,154 @@ def test_the_recorder_closes_its_chunk_every_second_of_mission_time(tmp_path):
     assert on_disk == [k * 500_000_000 for k in range(20)]
 
 
-def test_a_lockstep_bag_has_no_chunk_longer_than_a_second_of_mission(recorded):
-    with open(mcap_of(recorded[1]), "rb") as handle:
-        chunks = [r for r in StreamReader(handle, emit_chunks=True).records if isinstance(r, Chunk)]
+@pytest.mark.parametrize("fixture, compression", [("recorded", ""), ("recorded_zstd", "zstd")])
+def test_a_lockstep_bag_has_no_chunk_longer_than_a_second_of_mission(request, fixture, compression):
+    chunks = chunks_of(request.getfixturevalue(fixture)[1])
     assert len(chunks) >= 19
     assert all(c.message_end_time - c.message_start_time < 10 ** 9 for c in chunks)
+    assert {c.compression for c in chunks} == {compression}
+
+
+# -- zstd-compressed chunks (the default): every reader, and bag-repair ---------------------------
+def test_the_default_zstd_bag_is_smaller_and_reads_back_the_same_mission(recorded, recorded_zstd, tmp_path, capsys):
+    plain, packed = mcap_of(recorded[1]).stat().st_size, mcap_of(recorded_zstd[1]).stat().st_size
+    assert packed < plain / 3, (packed, plain)
+    _, a = read_mission(recorded[1])
+    _, b = read_mission(recorded_zstd[1])
+    for name in ("times", "states", "commands", "target", "estimates", "fused_covariances"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    outputs = {}
+    for label, bag in (("none", recorded[1]), ("zstd", recorded_zstd[1])):
+        code, out, err = run(["analyze", bag, "--json", tmp_path / f"{label}.json"], capsys)
+        assert code == 0, err
+        metrics = json.loads((tmp_path / f"{label}.json").read_text())
+        metrics.pop("solve_time_ms")                       # wall-clock planner times differ run to run
+        outputs[label] = metrics
+    assert outputs["none"] == outputs["zstd"]
+
+
+ZSTD_DAMAGES = sorted(case for case in DAMAGES if not case.startswith("corrupt"))
+
+
+@pytest.mark.parametrize("command", ["analyze", "replay"])
+@pytest.mark.parametrize("case", ZSTD_DAMAGES)
+def test_a_damaged_zstd_bag_is_one_line_naming_it(recorded_zstd, tmp_path, capsys, case, command):
+    bag = copy_bag(recorded_zstd, tmp_path)
+    damage, fragments = DAMAGES[case]
+    damage(bag)
+    extra = ["--wait", "0"] if command == "replay" else ["--json", tmp_path / "m.json"]
+    code, _, err = run([command, bag, *extra], capsys)
+    line = assert_one_line_error(code, err, bag, *[f.format(bag=bag) for f in fragments])
+    if "truncated" in case:
+        assert line.endswith(REPAIR.format(bag=bag)), line
+    assert not (tmp_path / "m.json").exists()
+
+
+def test_bag_repair_of_a_truncated_zstd_bag_keeps_its_compression_and_qos(recorded_zstd, tmp_path, capsys):
+    bag = copy_bag(recorded_zstd, tmp_path)
+    truncate(0.6)(bag)
+    (bag / "metadata.yaml").unlink()                      # as a killed recorder leaves it
+    code, out, err = run(["bag-repair", bag], capsys)
+    assert code == 0, err
+    assert "repaired" in out and (tmp_path / "bag.damaged").is_dir()
+    first = snapshot(bag)
+    code, out, err = run(["bag-repair", bag], capsys)
+    assert code == 0 and "nothing to repair" in out, err
+    assert snapshot(bag) == first
+    assert {c.compression for c in chunks_of(bag)} == {"zstd"}
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["ros_distro"] == "jazzy"
+    qos = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"]
+           for t in info["topics_with_message_count"]}
+    assert qos["/mission/scenario"][0]["durability"] == "transient_local"
+    assert qos["/uav1/state"][0]["durability"] == "volatile" and qos["/uav1/state"][0]["depth"] == 200
+    code, out, err = run(["analyze", bag, "--json", tmp_path / "m.json"], capsys)
+    assert code == 0, err
+    assert 5.0 < json.loads((tmp_path / "m.json").read_text())["duration_s"] < 20.0
+
+
+def zstd_message_chunks(path):
+    """[(chunk record end, [(topic, log time)])] of an MCAP file with compressed chunks, in file order."""
+    from mcap.records import Channel
+
+    data = path.read_bytes()
+    with open(path, "rb") as handle:
+        stream = StreamReader(handle, emit_chunks=True)
+        records = list(stream.records)
+    channels = {r.id: r.topic for r in records if isinstance(r, Channel)}
+    out, position = [], len(MAGIC)
+    while position + 9 <= len(data):
+        opcode = data[position]
+        (length,) = struct.unpack_from("<Q", data, position + 1)
+        if opcode == 0x06:
+            out.append(position + 9 + length)
+        position += 9 + length
+    chunks = [r for r in records if isinstance(r, Chunk)]
+    assert len(chunks) == len(out)
+    result = []
+    for end, chunk in zip(out, chunks):
+        assert chunk.compression == "zstd"
+        raw = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+        messages, at = [], 0
+        while at + 9 <= len(raw):
+            (length,) = struct.unpack_from("<Q", raw, at + 1)
+            if raw[at] == 0x05:
+                (cid,) = struct.unpack_from("<H", raw, at + 9)
+                (log_time,) = struct.unpack_from("<Q", raw, at + 9 + 6)
+                messages.append((channels[cid], log_time))
+            at += 9 + length
+        result.append((end, messages))
+    return result
+
+
+def test_a_zstd_bag_truncated_anywhere_keeps_the_chunks_written_before_the_cut(recorded_zstd, tmp_path, capsys):
+    original = mcap_of(recorded_zstd[1])
+    chunks = zstd_message_chunks(original)
+    size = original.stat().st_size
+    assert len(chunks) >= 19
+    for tenth in range(10):
+        offset = int(size * (tenth + 0.5) / 10)
+        bag = copy_bag(recorded_zstd, tmp_path, f"cut{tenth}")
+        file = mcap_of(bag)
+        file.write_bytes(file.read_bytes()[:offset])
+        (bag / "metadata.yaml").unlink()
+        code, out, err = run(["bag-repair", bag], capsys)
+        if tenth == 0 and code == 2:                      # cut inside the first records: nothing to keep
+            assert_one_line_error(code, err, bag)
+            continue
+        assert code == 0, err
+        before = Counter(m for end, messages in chunks if end <= offset for m in messages)
+        started = Counter(m for i, (_, messages) in enumerate(chunks) if i == 0 or chunks[i - 1][0] < offset
+                          for m in messages)
+        with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+            kept = Counter((c.topic, t) for c, t, _ in reader.messages())
+        assert before <= kept <= started, offset          # every complete chunk, nothing made up
+        assert sum(before.values()) > 0
+
+
+def test_bag_repair_salvages_the_part_of_a_large_zstd_chunk_before_the_cut(tmp_path, capsys):
+    """A zstd chunk the end of the file cuts (rosbags closes chunks at 1 MiB, rosbag2's zstd_small
+    preset at 4 MiB) still gives the messages of its zstd blocks before the cut."""
+    from rosbags.typesys.stores.ros2_jazzy import std_msgs__msg__String as String
+
+    bag = tmp_path / "big"
+    recorder = BagRecorder(bag, {"/text": "std_msgs/msg/String"}, flush_every_ns=10 ** 18, compression="zstd")
+    for k in range(2500):                                 # ~2.6 MiB: two chunks of 1 MiB and the rest
+        text = f"{k:06d}" + os.urandom(500).hex()
+        recorder.write("/text", k, TYPESTORE.serialize_cdr(String(data=text), String.__msgtype__))
+    recorder.close()
+    (first_end, first), (second_end, second), *_ = zstd_message_chunks(mcap_of(bag))
+    cut = (first_end + second_end) // 2 + 1000             # inside the second chunk's compressed data
+    file = mcap_of(bag)
+    file.write_bytes(file.read_bytes()[:cut])
+    (bag / "metadata.yaml").unlink()
+    code, out, err = run(["bag-repair", bag], capsys)
+    assert code == 0, err
+    with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+        kept = [t for _, t, _ in reader.messages()]
+    assert kept[: len(first)] == [t for _, t in first]
+    assert len(first) < len(kept) < len(first) + len(second), (len(first), len(kept), len(second))
+    assert kept == list(range(len(kept)))                  # in order, nothing made up
 
 
 # -- item 7: missing data is missing, not zero -------------------------------------------------
@@ -400,9 +568,9 @@ def test_a_uav_without_control_sequence_has_no_consumption(recorded, tmp_path, c
 
 
 def test_a_bag_without_diagnostics_has_no_planner_times(recorded, tmp_path, capsys):
-    bag = without_topics(recorded, tmp_path, {"/uav1/diagnostics", "/uav2/diagnostics"})
+    bag = without_topics(recorded, tmp_path, {"/uav1/step_report", "/uav2/step_report"})
     metrics, out, err = analyze_json(bag, tmp_path, capsys)
-    assert "/uav1/diagnostics" in err and "/uav2/diagnostics" in err
+    assert "/uav1/step_report" in err and "/uav2/step_report" in err
     assert metrics["solve_time_ms"] == {"mean": None, "p99": None, "max": None}
     assert metrics["iterations"]["mean"] is None and metrics["rejected_measurements"] is None
     assert "0.000 ms" not in out and "planner: n/a" in out

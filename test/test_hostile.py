@@ -7,14 +7,17 @@ import math
 
 from hypothesis import HealthCheck, given, settings, strategies as st
 import numpy as np
+from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from uav_tracking.core.agent import NeighbourReport, UavAgent
 from uav_tracking.ros import convert, qos
 from uav_tracking.ros.uav_node import UavNode
+from uav_tracking.ros.vehicle_sim import VehicleSimNode
 from uav_tracking.sim.scenario import load_scenario
 
 from conftest import CONFIG
@@ -123,7 +126,9 @@ class Fuzzer(Node):
         self.publishers_ = [self.create_publisher(JointState, "/uav1/measurement", qos.MISSION_DATA),
                             self.create_publisher(Odometry, "/uav2/state", qos.MISSION_DATA),
                             self.create_publisher(JointState, "/uav2/estimate/local", qos.MISSION_DATA),
-                            self.create_publisher(JointTrajectory, "/uav2/control_sequence", qos.MISSION_DATA)]
+                            self.create_publisher(JointTrajectory, "/uav2/control_sequence", qos.MISSION_DATA),
+                            self.create_publisher(Odometry, "/uav1/odom", qos.MISSION_DATA),
+                            self.create_publisher(TwistStamped, "/uav1/cmd_vel", qos.MISSION_DATA)]
         self.sent = 0
         self.sequences = []
         self.create_subscription(JointTrajectory, "/uav1/control_sequence",
@@ -136,7 +141,7 @@ class Fuzzer(Node):
         msg.header.stamp = convert.to_time(max(0, now + int(self.rng.integers(-5e9, 5e9))))
 
     def send(self, now):
-        kind = int(self.rng.integers(4))
+        kind = int(self.rng.integers(6))
         if kind == 0:
             msg = JointState(name=list(self.rng.choice(["range", "bearing", "x"], size=int(self.rng.integers(0, 3)))),
                              position=[self.value() for _ in range(int(self.rng.integers(0, 4)))])
@@ -147,9 +152,18 @@ class Fuzzer(Node):
         elif kind == 2:
             msg = JointState(name=["x", "vx", "y", "vy"], position=[self.value() for _ in range(4)],
                              effort=[self.value() for _ in range(int(self.rng.choice([16, 9])))])
-        else:
+        elif kind == 3:
             msg = convert.sequence_to_msg(np.array([[self.value(), self.value()] for _ in range(9)]), 1, 0,
                                           500_000_000, int(self.rng.choice([2, 3])))
+        elif kind == 4:          # the vehicle's odometry, as a broken bridge might send it
+            msg = Odometry(child_frame_id=f"uav{int(self.rng.choice([1, 7]))}/base_link",
+                           header=Header(frame_id=str(self.rng.choice(["map", "odom", ""]))))
+            (msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.orientation.z,
+             msg.pose.pose.orientation.w, msg.twist.twist.linear.x, msg.twist.twist.linear.y) = [
+                self.value() for _ in range(6)]
+        else:                    # a command no autopilot should fly
+            msg = convert.command_msg([self.value() * 10, self.value()], 0, int(self.rng.choice([1, 4])))
+            msg.twist.linear.z = float(self.rng.choice([0.0, self.value()]))
         self.stamp(msg, now)
         self.publishers_[kind].publish(msg)
         self.sent += 1
@@ -157,6 +171,8 @@ class Fuzzer(Node):
 
 def test_a_live_node_keeps_planning_through_random_messages(tmp_path):
     with ros_context(45) as (context, executor, nodes):
+        vehicle = add(executor, nodes, VehicleSimNode(context=context, cli_args=node_args(
+            CONFIG / "paper_2uav.yaml", "-r", "__ns:=/uav1", "-p", "mode:=realtime")))
         uav = add(executor, nodes, UavNode(context=context, cli_args=node_args(
             CONFIG / "paper_2uav.yaml", "-r", "__ns:=/uav1", "-p", "mode:=realtime")))
         fuzzer = add(executor, nodes, Fuzzer(context, seed=11))
@@ -173,4 +189,6 @@ def test_a_live_node_keeps_planning_through_random_messages(tmp_path):
     limits = uav.agent.profile.limits
     for sequence in fuzzer.sequences:
         assert np.all(np.isfinite(sequence)) and limits.within(sequence)
-    assert math.isfinite(uav.state[0])
+    assert uav.odom is not None and np.all(np.isfinite(uav.odom[1]))
+    assert np.all(np.isfinite(vehicle.vehicle.state)) and vehicle.drops.total > 0
+    assert limits.within(vehicle.newest[1])               # what it flies is always within eqs. (2)-(3)

@@ -149,7 +149,7 @@ def test_nodes_run_by_hand_in_lockstep_exit_0_when_the_mission_ends(tmp_path):
         graph.stop(timeout=5)
         claim.release()
     assert {name: process.returncode for name, process in graph.processes.items()} == {
-        name: 0 for name in ("target_sim", "radar_node", "uav1", "uav2", "orchestrator")}
+        name: 0 for name in ("target_sim", "radar_node", "vehicle1", "vehicle2", "uav1", "uav2", "orchestrator")}
     for name in ("target_sim", "radar_node", "uav1", "uav2"):
         log = (tmp_path / "logs" / f"{name}.log").read_text()
         assert "the orchestrator ended the mission (mission paper_2uav complete: 20 steps)" in log, log

@@ -9,6 +9,7 @@ import pytest
 from rclpy.node import Node
 from rosbags.highlevel import AnyReader
 
+from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
@@ -20,6 +21,7 @@ from uav_tracking.ros.orchestrator import OrchestratorNode
 from uav_tracking.ros.radar_node import RadarNode
 from uav_tracking.ros.target_sim import TargetSimNode
 from uav_tracking.ros.uav_node import UavNode
+from uav_tracking.ros.vehicle_sim import VehicleSimNode
 from uav_tracking.sim.engine import simulate
 from uav_tracking.sim.scenario import load_scenario
 
@@ -85,7 +87,10 @@ class Probe(Node):
         self.pub_state = self.create_publisher(Odometry, "/uav2/state", qos.MISSION_DATA)
         self.pub_estimate = self.create_publisher(JointState, "/uav2/estimate/local", qos.MISSION_DATA)
         self.pub_sequence = self.create_publisher(JointTrajectory, "/uav2/control_sequence", qos.MISSION_DATA)
+        self.pub_odom = self.create_publisher(Odometry, "/uav1/odom", qos.MISSION_DATA)
+        self.pub_command = self.create_publisher(TwistStamped, "/uav1/cmd_vel", qos.MISSION_DATA)
         self.sequences = []
+
         self.create_subscription(JointTrajectory, "/uav1/control_sequence",
                                  lambda m: self.sequences.append(convert.msg_to_sequence(m)), qos.MISSION_DATA)
 
@@ -93,10 +98,14 @@ class Probe(Node):
 def test_hostile_messages_are_dropped_and_the_node_keeps_planning(tmp_path):
     scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", tmp_path / "s.yaml")
     with ros_context(DOMAIN + 1) as (context, executor, nodes):
+        vehicle = add(executor, nodes, VehicleSimNode(context=context, cli_args=node_args(
+            scenario_file, "-r", "__ns:=/uav1", "-p", "mode:=realtime")))
         uav = add(executor, nodes, UavNode(context=context, cli_args=node_args(
             scenario_file, "-r", "__ns:=/uav1", "-p", "mode:=realtime")))
         probe = add(executor, nodes, Probe(context))
-        publishers = [probe.pub_measurement, probe.pub_state, probe.pub_estimate, probe.pub_sequence]
+        publishers = [probe.pub_measurement, probe.pub_state, probe.pub_estimate, probe.pub_sequence,
+                      probe.pub_odom, probe.pub_command]
+        spin_until(executor, lambda: uav.odom is not None, 20, "the vehicle's first odometry")
         spin_until(executor, lambda: all(p.get_subscription_count() > 0 for p in publishers), 20, "discovery")
         now = uav.get_clock().now().nanoseconds
         good = convert.measurement_to_msg([2000.0, 0.2], now, 1)
@@ -121,20 +130,38 @@ def test_hostile_messages_are_dropped_and_the_node_keeps_planning(tmp_path):
         probe.pub_estimate.publish(short)
         inf_sequence = convert.sequence_to_msg(np.full((9, 2), np.inf), 0, now, 500_000_000, 2)
         probe.pub_sequence.publish(inf_sequence)
+        # The vehicle interface: odometry and commands that no vehicle or autopilot could mean.
+        nan_odom = convert.vehicle_odometry_msg([np.nan, 0.0, 0.0, 20.0, 0.0], (0.0, 0.0), now, 1)
+        probe.pub_odom.publish(nan_odom)
+        foreign_odom = convert.vehicle_odometry_msg([0.0, 0.0, 0.0, 20.0, 0.0], (0.0, 0.0), now, 3)
+        probe.pub_odom.publish(foreign_odom)
+        too_fast = convert.command_msg([99.0, 0.0], now, 1)
+        probe.pub_command.publish(too_fast)
+        nan_command = convert.command_msg([np.nan, 0.0], now, 1)
+        probe.pub_command.publish(nan_command)
+        sideways = convert.command_msg([20.0, 0.0], now, 1)
+        sideways.twist.linear.y = 3.0
+        probe.pub_command.publish(sideways)
+        spin_until(executor, lambda: vehicle.drops.total >= 3, 20, "three dropped commands")
+        assert {"outside eqs. (2)-(3)", "non-finite", "only linear.x"} <= {
+            word for reason in vehicle.drops.by_reason for word in
+            ("outside eqs. (2)-(3)", "non-finite", "only linear.x") if word in reason}, vehicle.drops.by_reason
         try:
-            spin_until(executor, lambda: uav.drops.total >= 8, 20, "eight dropped messages")
+            spin_until(executor, lambda: uav.drops.total >= 10, 20, "ten dropped messages")
         except AssertionError:
             raise AssertionError(uav.drops.by_reason) from None
         reasons = " ".join(uav.drops.by_reason)
         for reason in ("non-finite", "unit yaw quaternion", "positive definite", "wrong number",
-                       "older than", "unknown UAV id", "range, bearing"):
+                       "older than", "unknown UAV id", "range, bearing", "odometry frames"):
             assert reason in reasons, (reason, uav.drops.by_reason)
         spin_until(executor, lambda: len(probe.sequences) >= 3, 20, "three planned steps after the bad input")
         limits = uav.agent.profile.limits
         for _, sequence, *_ in probe.sequences:
             assert np.all(np.isfinite(sequence)) and limits.within(sequence)
         assert uav.agent.local_estimate is not None and np.all(np.isfinite(uav.agent.local_estimate.mean))
-        assert not math.isnan(uav.state[0])
+        assert not math.isnan(uav.odom[1][0])
+        assert limits.within(uav.command) and limits.within(vehicle.newest[1])   # what is commanded and flown
+        assert all(np.isfinite(vehicle.vehicle.state)) and vehicle.drops.total >= 3
 
 
 def test_a_uav_missing_at_the_barrier_is_logged_and_skipped(tmp_path):
@@ -144,6 +171,9 @@ def test_a_uav_missing_at_the_barrier_is_logged_and_skipped(tmp_path):
         args = lambda *extra: node_args(scenario_file, *extra)  # noqa: E731
         add(executor, nodes, TargetSimNode(context=context, cli_args=args()))
         add(executor, nodes, RadarNode(context=context, cli_args=args()))
+        for uav_id in (1, 2):
+            add(executor, nodes, VehicleSimNode(context=context, cli_args=args(
+                "-r", f"__ns:=/uav{uav_id}", "-p", "barrier_timeout:=0.3")))
         uav1 = add(executor, nodes, UavNode(context=context, cli_args=args(
             "-r", "__ns:=/uav1", "-p", "barrier_timeout:=0.3")))
         uav2 = add(executor, nodes, UavNode(context=context, cli_args=args("-r", "__ns:=/uav2")))

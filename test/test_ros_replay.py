@@ -16,6 +16,7 @@ from uav_tracking.ros.orchestrator import OrchestratorNode
 from uav_tracking.ros.radar_node import RadarNode
 from uav_tracking.ros.replay import ReplayNode, bag_messages
 from uav_tracking.ros.uav_node import UavNode
+from uav_tracking.ros.vehicle_sim import VehicleSimNode
 from uav_tracking.sim.scenario import load_scenario
 
 from conftest import CONFIG, ROOT
@@ -42,13 +43,16 @@ def test_closed_loop_recorded_truth_drives_a_new_mission(recorded):
                                             "-p", "use_sim_time:=true", *extra)
         add(executor, nodes, RadarNode(context=context, cli_args=realtime()))
         for uav_id in (1, 2):
+            add(executor, nodes, VehicleSimNode(context=context, cli_args=realtime("-r", f"__ns:=/uav{uav_id}")))
             add(executor, nodes, UavNode(context=context, cli_args=realtime("-r", f"__ns:=/uav{uav_id}")))
-        recorder = add(executor, nodes, OrchestratorNode(context=context, cli_args=realtime(
-            "-p", f"bag_path:={new_bag}", "-p", "progress:=false")))
+        recorder = add(executor, nodes, OrchestratorNode(context=context, cli_args=realtime(   # on the replayed clock
+            "-p", f"bag_path:={new_bag}", "-p", "progress:=false", "-p", "clock_rate:=0.0")))
         replay = add(executor, nodes, ReplayNode(bag, rate=5.0, topic_names=["/target/truth"],
                                                  wait_for_subscribers=60.0, context=context))
         spin_until(executor, lambda: replay.finished, 60, "the replay")
         spin_until(executor, lambda: recorder.recorder.count > 100, 10, "the new recording")
+        # The replayed clock has stopped: the recorder ends the recording by itself.
+        spin_until(executor, lambda: recorder.finished, 30, "the recorder to stop at the replay's end")
     def by_stamp(messages):
         return {convert.to_ns(TYPESTORE.deserialize_cdr(m, "nav_msgs/msg/Odometry").header.stamp): m
                 for _, name, _, m in messages if name == "/target/truth"}
@@ -87,7 +91,7 @@ def run_open_loop(recorded, domain, *overrides):
         spin_until(executor, lambda: collector.count_publishers("/uav1/estimate/local") > 0, 20, "discovery")
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
         replay = subprocess.Popen([sys.executable, "-m", "uav_tracking.cli", "replay", str(bag), "--rate", "20",
-                                   "--topics", "/uav1/state", "/uav1/measurement", "--wait", "60"], cwd=ROOT, env=env,
+                                   "--topics", "/uav1/odom", "/uav1/measurement", "--wait", "60"], cwd=ROOT, env=env,
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         spin_until(executor, lambda: replay.poll() is not None, 120, "the replay command")
         spin_until(executor, lambda: len(collector.estimates) >= 40, 10, "40 estimates")
@@ -114,3 +118,57 @@ def test_open_loop_recorded_measurements_drive_the_estimator(recorded):
     errors = [np.linalg.norm(other[s].position(model) - truth[s]) for s in sorted(other)[10:]]
     assert max(abs(other[s].mean[0] - same[s].mean[0]) for s in other) > 1e-3
     assert np.mean(errors) < 60.0
+
+
+class Listener(Node):
+    """Counts the messages on some topics."""
+
+    def __init__(self, context, names):
+        from nav_msgs.msg import Odometry
+        from rosgraph_msgs.msg import Clock
+
+        super().__init__("listener", context=context)
+        self.counts = {name: 0 for name in names}
+        for name in names:
+            kind, profile = (Clock, qos.CLOCK) if "clock" in name else (Odometry, qos.MISSION_DATA)
+            self.create_subscription(kind, name, lambda _msg, name=name: self.counts.__setitem__(
+                name, self.counts[name] + 1), profile)
+
+
+def test_replay_passes_its_ros_args_to_rclpy_like_a_node(recorded):
+    _, _, bag = recorded
+    domain = DOMAIN + 30
+    names = ["/clock", "/replay_clock", "/target/truth", "/recorded/truth"]
+    with ros_context(domain) as (context, executor, nodes):
+        listener = add(executor, nodes, Listener(context, names))
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+        replay = subprocess.Popen([sys.executable, "-m", "uav_tracking.cli", "replay", str(bag), "--rate", "10",
+                                   "--topics", "/target/truth", "--wait", "60", "--ros-args",
+                                   "-r", "/clock:=/replay_clock", "-r", "/target/truth:=/recorded/truth",
+                                   "-p", "use_sim_time:=true"],
+                                  cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        spin_until(executor, lambda: replay.poll() is not None, 120, "the replay command")
+        out, err = replay.communicate()
+        assert replay.returncode == 0, err
+        spin_until(executor, lambda: listener.counts["/recorded/truth"] >= 40, 10,
+                   f"the remapped truth (counts {listener.counts})")
+    assert "replayed 40 messages" in out
+    assert listener.counts["/replay_clock"] > 0                          # /clock remapped
+    assert listener.counts["/clock"] == 0 and listener.counts["/target/truth"] == 0
+
+
+@pytest.mark.parametrize("ros_args, fragment", [
+    (["-p", "no_such_parameter:=1"], "no_such_parameter: unknown key"),
+    (["-r", "not a remapping"], "replay --ros-args"),
+    (["-p", "use_sim_time:=not_a_bool"], "use_sim_time"),
+])
+def test_replay_refuses_bad_ros_args_with_one_line(recorded, ros_args, fragment):
+    _, _, bag = recorded
+    done = subprocess.run([sys.executable, "-m", "uav_tracking.cli", "replay", str(bag), "--wait", "0",
+                           "--ros-args", *ros_args], cwd=ROOT, capture_output=True, text=True, timeout=60,
+                          env=dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN + 31)))
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert done.returncode == 2, done.stderr
+    assert len(lines) == 1 and lines[0].startswith("uav-tracking: error: "), done.stderr
+    assert fragment in lines[0], lines[0]
+    assert "Traceback" not in done.stderr and "replayed" not in done.stdout

@@ -269,7 +269,7 @@ def test_open_loop_replay_of_a_non_ideal_bag_reproduces_the_local_estimates(non_
         add(executor, nodes, UavNode(context=context, cli_args=node_args(
             path, "-r", "__ns:=/uav2", "-p", "mode:=estimate_only", "-p", "use_sim_time:=true")))
         collector = add(executor, nodes, Collector(context))
-        replay = add(executor, nodes, ReplayNode(bag, rate=10.0, topic_names=["/uav2/state", "/uav2/measurement"],
+        replay = add(executor, nodes, ReplayNode(bag, rate=10.0, topic_names=["/uav2/odom", "/uav2/measurement"],
                                                  wait_for_subscribers=20.0, context=context))
         spin_until(executor, lambda: replay.finished, 60, "the replay")
         spin_until(executor, lambda: len(collector.estimates) >= len(recorded) - 2, 10, "the estimates")
@@ -294,6 +294,7 @@ def test_real_time_radar_scans_on_its_schedule_and_delivers_late(tmp_path):
     from uav_tracking.ros.radar_node import RadarNode
     from uav_tracking.ros.target_sim import TargetSimNode
     from uav_tracking.ros.uav_node import UavNode
+    from uav_tracking.ros.vehicle_sim import VehicleSimNode
     from ros_helpers import add, node_args, ros_context, spin_until
 
     path = scenario_file(tmp_path / "s.yaml", duration=30.0, **NON_IDEAL)
@@ -309,6 +310,8 @@ def test_real_time_radar_scans_on_its_schedule_and_delivers_late(tmp_path):
     with ros_context(DOMAIN + 4) as (context, executor, nodes):
         realtime = lambda *extra: node_args(path, "-p", "mode:=realtime", *extra)  # noqa: E731
         listener = add(executor, nodes, Listener(context))
+        for i in (1, 2):
+            add(executor, nodes, VehicleSimNode(context=context, cli_args=realtime("-r", f"__ns:=/uav{i}")))
         uavs = [add(executor, nodes, UavNode(context=context, cli_args=realtime("-r", f"__ns:=/uav{i}")))
                 for i in (1, 2)]
         add(executor, nodes, RadarNode(context=context, cli_args=realtime()))

@@ -86,7 +86,7 @@ class SequenceCounter(Node):
 
 def test_real_time_run_publishes_a_sequence_every_time_step(tmp_path):
     domain = 47
-    scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", tmp_path / "s.yaml", duration=6.0)
+    scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", tmp_path / "s.yaml", duration=60.0)
     graph = Graph(tmp_path / "logs", ros_environment(domain))
     graph.start(mission_nodes(scenario_file, [1, 2], tmp_path / "bag", mode="realtime", progress=False))
     try:

@@ -81,7 +81,7 @@ def test_a_mission_across_three_hosts_equals_the_single_host_simulation(tmp_path
     env.pop("ROS_LOCALHOST_ONLY", None)
     graph = Graph(tmp_path / "logs", env)
     nodes = mission_nodes(scenario_file, [1, 2], tmp_path / "bag", progress=False)
-    placement = {"uav1": hosts["uav1"], "uav2": hosts["uav2"]}
+    placement = {"uav1": hosts["uav1"], "vehicle1": hosts["uav1"], "uav2": hosts["uav2"], "vehicle2": hosts["uav2"]}
     for name, (module, args) in nodes.items():
         namespace = placement.get(name, hosts["ground"])
         graph.start_command(name, ["ip", "netns", "exec", namespace, sys.executable, "-m", module, "--ros-args", *args])
@@ -102,3 +102,45 @@ def test_a_mission_across_three_hosts_equals_the_single_host_simulation(tmp_path
     # The UAVs really were on other hosts: their namespaces hold only their own addresses.
     addresses = ip("-4", "-o", "addr", "show", namespace=hosts["uav1"]).stdout
     assert f"{HOSTS['uav1']}/24" in addresses and f"{HOSTS['ground']}/24" not in addresses
+
+
+@pytest.mark.skipif(REASON is not None, reason=REASON or "")
+def test_real_time_over_best_effort_links_losing_packets_across_hosts(tmp_path, hosts):
+    """Real time on a free-running clock, the UAVs on separate hosts, best-effort radio links that
+    lose 30% of the neighbours' messages (the link model's draws): the fault logic that exists
+    (neighbour ages, newest-of-each) keeps both UAVs on their circle."""
+    from uav_tracking.sim.metrics import compute_metrics
+    from uav_tracking.sim.scenario import apply_settings, read_parameters
+
+    import yaml
+
+    parameters = apply_settings(read_parameters(CONFIG / "paper_2uav.yaml"), [
+        "qos.inter_uav_reliability=best_effort", "faults.link_drop_probability=0.3", "duration=200.0", "seed=1"])
+    scenario_file = tmp_path / "s.yaml"
+    scenario_file.write_text(yaml.safe_dump({"/**": {"ros__parameters": parameters}}))
+    env = dict(os.environ, ROS_DOMAIN_ID="53", ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET",
+               FASTDDS_BUILTIN_TRANSPORTS="UDPv4", PYTHONUNBUFFERED="1")
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    graph = Graph(tmp_path / "logs", env)
+    nodes = mission_nodes(scenario_file, [1, 2], tmp_path / "bag", mode="realtime", progress=False, rate=5.0)
+    placement = {"uav1": hosts["uav1"], "vehicle1": hosts["uav1"], "uav2": hosts["uav2"], "vehicle2": hosts["uav2"]}
+    for name, (module, args) in nodes.items():
+        namespace = placement.get(name, hosts["ground"])
+        graph.start_command(name, ["ip", "netns", "exec", namespace, sys.executable, "-m", module, "--ros-args", *args])
+    try:
+        deadline = time.monotonic() + 240
+        while graph.processes["orchestrator"].poll() is None:
+            assert time.monotonic() < deadline, graph.log_tail("orchestrator")
+            failure = graph.failed_early()
+            assert failure is None, f"{failure}: {graph.log_tail(failure[0])}"
+            time.sleep(0.2)
+        assert graph.processes["orchestrator"].returncode == 0, graph.log_tail("orchestrator")
+    finally:
+        graph.stop()
+    scenario, record = read_mission(tmp_path / "bag")
+    metrics = compute_metrics(record, scenario)
+    for uav in metrics["uavs"]:
+        assert uav["arrival_time_s"] is not None and uav["arrival_time_s"] <= 110.0
+        assert uav["mean_distance_error_m"] <= 5.0
+    log = (tmp_path / "logs" / "uav1.log").read_text()
+    assert "best_effort" not in log                        # honoured (only lockstep overrides it)

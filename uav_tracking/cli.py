@@ -81,6 +81,7 @@ OUTPUTS = {
     "montecarlo": [("json", "--json", "file")],
     "experiment": [("out", "--out", "dir")],
     "report": [("out", "--out", "dir")],
+    "sweep": [("out", "--out", "dir")],
 }
 
 
@@ -92,11 +93,11 @@ def check_outputs(args) -> None:
         check_output(getattr(args, "bag", None), "--bag", "dir", must_not_exist=True)
 
 
-def _progress_bar(total: int, description: str):
+def _progress_bar(total: int, description: str, unit: str = "step"):
     """A tqdm bar on stderr that shows itself only for runs longer than two seconds."""
     from tqdm import tqdm
 
-    bar = tqdm(total=total, desc=description, unit="step", file=sys.stderr, delay=2.0,
+    bar = tqdm(total=total, desc=description, unit=unit, file=sys.stderr, delay=2.0,
                leave=False, mininterval=0.5)
     last = [0]
 
@@ -194,7 +195,9 @@ def cmd_system(args) -> int:
 
     try:
         bag = run_system(args.config, args.method, args.seed, args.duration, args.bag, faults=args.faults,
-                         domain_id=args.domain_id, announce=announce, settings=args.set)
+                         domain_id=args.domain_id, announce=announce, settings=args.set,
+                         compression=args.compression, mode=args.mode, rate=args.rate,
+                         namespace=args.namespace)
     except RuntimeError as error:
         print(f"uav-tracking: error: {error}", file=sys.stderr)
         return 1
@@ -253,12 +256,23 @@ def cmd_replay(args) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
+    from .ros.common import _rcl_error_line, _stderr_held, reject_unknown_overrides
     from .ros.replay import ReplayNode
 
-    rclpy.init()
+    # Everything after --ros-args goes to rcl, as for a node: remappings (-r /clock:=/x), parameters
+    # of the replay node (-p use_sim_time:=true), --log-level, ...
+    argv = ["uav-tracking replay", *(["--ros-args", *args.ros_args] if args.ros_args is not None else [])]
+    try:
+        with _stderr_held() as release:
+            rclpy.init(args=argv)
+            release()
+    except RuntimeError as error:          # rclpy's RCLError: arguments rcl does not accept
+        print(f"uav-tracking: error: replay --ros-args: {_rcl_error_line(error)}", file=sys.stderr)
+        return 2
     node = None
     try:
         node = ReplayNode(args.bag, args.rate, args.topics, args.wait, messages=messages)
+        reject_unknown_overrides(node, argv)      # a -p the replay node does not have: exit 2
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         bar = _progress_bar(len(node.messages), f"replay {Path(args.bag).name}")
@@ -269,6 +283,9 @@ def cmd_replay(args) -> int:
     except ValueError as error:
         print(f"uav-tracking: error: {error}", file=sys.stderr)
         return 2
+    except rclpy.exceptions.InvalidParameterTypeException as error:      # e.g. -p use_sim_time:=maybe
+        print(f"uav-tracking: error: replay --ros-args: {error}", file=sys.stderr)
+        return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -276,6 +293,17 @@ def cmd_replay(args) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def _namespace(text: str) -> str:
+    """A ROS namespace such as /team_a (absolute, tokens of letters, digits and '_')."""
+    import re
+
+    if text in ("", "/"):
+        return ""
+    if not re.fullmatch(r"(/[A-Za-z_][A-Za-z0-9_]*)+", text):
+        raise argparse.ArgumentTypeError(f"{text!r} is not an absolute ROS namespace such as /team_a")
+    return text
 
 
 def _positive_finite(text: str) -> float:
@@ -325,8 +353,11 @@ def cmd_experiment(args) -> int:
     workers = usable_workers(args.workers, runs if args.name == "table2" else None)
     if args.name != "geolife" and (args.first_fix is not None or args.last_fix is not None):
         raise ConfigError(f"--first-fix/--last-fix: only for experiment geolife, not {args.name}")
-    run_experiment(args.name, out, args.runs, workers, args.quick, args.plt, args.ros,
-                   first_fix=args.first_fix, last_fix=args.last_fix)
+    from .sim.cluster import missions_on
+
+    with missions_on(args.scheduler, workers):
+        run_experiment(args.name, out, args.runs, workers, args.quick, args.plt, args.ros,
+                       first_fix=args.first_fix, last_fix=args.last_fix)
     print(f"{args.name}: results in {out}/{args.name.replace('-', '_')}.json, figures in {out}/")
     return 0
 
@@ -334,8 +365,12 @@ def cmd_experiment(args) -> int:
 def cmd_montecarlo(args) -> int:
     from .experiments import _bar, montecarlo
 
+    from .sim.cluster import missions_on
+
     scenario = load_scenario(args.config, settings=args.set).with_overrides(args.method)
-    summary, _ = montecarlo(scenario, args.runs, usable_workers(args.workers, args.runs), _bar(args.runs, f"montecarlo {scenario.name}"))
+    workers = usable_workers(args.workers, args.runs)
+    with missions_on(args.scheduler, workers):
+        summary, _ = montecarlo(scenario, args.runs, workers, _bar(args.runs, f"montecarlo {scenario.name}"))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(_json_ready(summary), indent=2) + "\n")
@@ -346,10 +381,35 @@ def cmd_montecarlo(args) -> int:
 def cmd_report(args) -> int:
     from .experiments import write_report
 
-    path = write_report(args.out, quick=args.quick, workers=usable_workers(args.workers), plt_path=args.plt,
-                        first_fix=args.first_fix, last_fix=args.last_fix)
+    from .sim.cluster import missions_on
+
+    workers = usable_workers(args.workers)
+    with missions_on(args.scheduler, workers):
+        path = write_report(args.out, quick=args.quick, workers=workers, plt_path=args.plt,
+                            first_fix=args.first_fix, last_fix=args.last_fix)
     print(f"report: {path}")
     return 0
+
+
+def cmd_sweep(args) -> int:
+    from .sim.cluster import missions_on
+    from .sim.sweep import Grid, run_sweep
+
+    grid = Grid(args.config, args.set)             # every value validated before any run
+    total = len(grid.points) * args.runs
+    workers = usable_workers(args.workers, total)
+    with missions_on(args.scheduler, workers):
+        result = run_sweep(args.config, args.set, args.runs, args.out, workers,
+                           _progress_bar(total, f"sweep {len(grid.points)} points", unit="run"), grid=grid)
+    print(f"sweep: {result['points']} points x {args.runs} runs, {result['rows']} rows in {result['csv']}, "
+          f"{len(result['figures'])} figures in {Path(args.out) / 'figures'}/")
+    return 0
+
+
+def _add_scheduler(parser) -> None:
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="run the missions on a Dask cluster: 'local' (a LocalCluster of --workers "
+                             "processes) or a scheduler address, e.g. tcp://host:8786 (default: a process pool)")
 
 
 def _add_outputs(parser, faults=False) -> None:
@@ -400,6 +460,17 @@ def build_parser() -> argparse.ArgumentParser:
     system.add_argument("--bag", help="bag folder to create (default bags/<scenario>_<method>_seed<N>_<time>)")
     system.add_argument("--domain-id", type=int,
                         help="ROS_DOMAIN_ID 0..232 (default: one of 100..230 no other `system` here holds)")
+    from .ros.bag_options import COMPRESSIONS, DEFAULT_COMPRESSION
+
+    system.add_argument("--compression", choices=COMPRESSIONS, default=DEFAULT_COMPRESSION,
+                        help=f"MCAP chunk compression of the bag (default {DEFAULT_COMPRESSION})")
+    system.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                        help="lockstep (a barrier per step, equal to `simulate`) or realtime (every node on "
+                             "its own timers on a free-running /clock)")
+    system.add_argument("--rate", type=_non_negative_finite, default=1.0,
+                        help="realtime: the /clock's speed, times real time (default 1; 0: wall time)")
+    system.add_argument("--namespace", type=_namespace, default="",
+                        help="run the team under this namespace, e.g. /team_a (its /clock remapped to NS/clock)")
     _add_outputs(system, faults=True)
     system.set_defaults(handler=cmd_system)
 
@@ -420,6 +491,9 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--topics", nargs="+", help="only these topics (default: all but /clock)")
     replay.add_argument("--wait", type=_non_negative_finite, default=10.0,
                         help="seconds to wait for a subscriber on every topic before playing (default 10)")
+    replay.add_argument("--ros-args", dest="ros_args", nargs=argparse.REMAINDER, metavar="ARG",
+                        help="everything after it goes to the replay node's rclpy init, as for a node "
+                             "(e.g. -r /clock:=/sim_clock, -p use_sim_time:=true); last on the line")
     replay.set_defaults(handler=cmd_replay)
 
     bench = commands.add_parser("bench", help="time the planner beside a reference, scipy and CasADi")
@@ -439,6 +513,7 @@ def build_parser() -> argparse.ArgumentParser:
     experiment.add_argument("--plt", help="GeoLife .plt file (geolife; default ../shared/data/geolife/...)")
     _add_fix_range(experiment)
     experiment.add_argument("--ros", action="store_true", help="faults: also run each fault case through the ROS graph")
+    _add_scheduler(experiment)
     experiment.set_defaults(handler=cmd_experiment)
 
     montecarlo = commands.add_parser("montecarlo", help="Monte Carlo runs of a scenario over seeds 1..N")
@@ -449,6 +524,7 @@ def build_parser() -> argparse.ArgumentParser:
                             help="worker processes (at most the CPU count and the run count)")
     montecarlo.add_argument("--json")
     _add_set(montecarlo)
+    _add_scheduler(montecarlo)
     montecarlo.set_defaults(handler=cmd_montecarlo)
 
     report = commands.add_parser("report", help="run every experiment and write OUT/REPORT.md")
@@ -458,7 +534,19 @@ def build_parser() -> argparse.ArgumentParser:
                         help="worker processes (at most the CPU count)")
     report.add_argument("--plt", help="GeoLife .plt file")
     _add_fix_range(report)
+    _add_scheduler(report)
     report.set_defaults(handler=cmd_report)
+
+    sweep = commands.add_parser("sweep", help="Monte Carlo runs over a grid of --set values, one tidy CSV")
+    sweep.add_argument("--config", required=True, help="scenario file (config/*.yaml)")
+    sweep.add_argument("--set", action="append", required=True, metavar="KEY=V1,V2,...",
+                       help="a scenario key (dotted) and its values; repeatable: the grid is the product")
+    sweep.add_argument("--runs", type=positive_int, required=True, help="runs per grid point (seeds 1..N)")
+    sweep.add_argument("--out", required=True, help="output folder: sweep.csv and figures/")
+    sweep.add_argument("--workers", type=positive_int, default=2,
+                       help="worker processes (at most the CPU count and the run count)")
+    _add_scheduler(sweep)
+    sweep.set_defaults(handler=cmd_sweep)
     return parser
 
 

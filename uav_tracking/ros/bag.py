@@ -3,7 +3,10 @@
 The recorder stores the serialized bytes of raw subscriptions as they are (rclpy's CDR equals
 rosbags' CDR), with the simulation time as log time. :func:`read_mission` turns a bag back into
 the :class:`~uav_tracking.sim.record.MissionRecord` that the metrics, trace and figures use, and
-the scenario the orchestrator published on ``/mission/scenario``.
+the scenario the orchestrator published on ``/mission/scenario``. The bags are written as rosbag2
+Jazzy writes them (``ros_distro: jazzy``, each topic's ``offered_qos_profiles`` in metadata.yaml and
+in its MCAP channel, optionally zstd-compressed MCAP chunks), so ``ros2 bag play`` replays the
+latched topics latched.
 
 Reading a bag never shows a traceback: :func:`bag_metadata` checks the folder, its metadata.yaml
 and its MCAP files first, and :func:`read_bag` and :func:`deserialize` turn whatever rosbags, the
@@ -22,15 +25,21 @@ from mcap.exceptions import McapError
 import numpy as np
 import yaml
 from rosbags.highlevel import AnyReader, AnyReaderError
-from rosbags.rosbag2 import ReaderError, StoragePlugin, Writer, WriterError
-from rosbags.rosbag2.storage_mcap import decompress
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, ReaderError, StoragePlugin, Writer, WriterError
+from rosbags.rosbag2.metadata import parse_qos
+from rosbags.rosbag2.storage_mcap import Channel as StorageChannel
+from rosbags.rosbag2.storage_mcap import McapWriter, decompress, write_channel, write_string
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
+import zstandard
 
-from ..core.wire import seconds
+from ..core.kinematics import interpolate_heading
+from ..core.wire import seconds, step_stamp_ns
 from ..sim.record import MissionRecord
 from ..sim.scenario import ConfigError, load_yaml_text, parameters_section, scenario_from_parameters
 from . import convert, topics
+from .bag_options import COMPRESSIONS, DEFAULT_COMPRESSION
 from .errors import BagError
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -49,8 +58,95 @@ def _one_line(error) -> str:
     return text if len(text) <= 300 else text[:297] + "..."
 
 
+ROS_DISTRO = "jazzy"                         # what rosbag2 writes as ros_distro (rosbags writes "rosbags")
+# rmw's "infinite" duration, as the graph reports a publisher's unset (0) deadline, lifespan and
+# liveliness lease, and so as rosbag2 records them in offered_qos_profiles.
+RMW_DURATION_INFINITE = QosTime(9223372036, 854775807)
+_INFINITE_NS = RMW_DURATION_INFINITE.sec * 10 ** 9 + RMW_DURATION_INFINITE.nsec
+
+
+def _qos_time(duration) -> QosTime:
+    nanoseconds = int(getattr(duration, "nanoseconds", duration))
+    if nanoseconds <= 0 or nanoseconds >= _INFINITE_NS:
+        return RMW_DURATION_INFINITE
+    return QosTime(nanoseconds // 10 ** 9, nanoseconds % 10 ** 9)
+
+
+def offered_qos(profile) -> Qos:
+    """The rosbags Qos of an rclpy QoSProfile (its enums have rmw's values, as rosbags' do).
+
+    History and depth are the publisher's own (DDS discovery does not carry them, so rosbag2 would
+    write ``unknown``, 0; its player replaces them by its default history anyway); the unset
+    durations become rmw's infinite and the default liveliness ``automatic``, as the graph reports
+    them. rosbags writes the list in metadata.yaml version 9's form (policies by name, as rosbag2
+    Jazzy's ``qos.cpp``) and, as a YAML string, in the MCAP channel's ``offered_qos_profiles``.
+    """
+    if isinstance(profile, Qos):
+        return profile
+    liveliness = QosLiveliness(int(profile.liveliness))
+    if liveliness == QosLiveliness.SYSTEM_DEFAULT:
+        liveliness = QosLiveliness.AUTOMATIC       # DDS's default, as the graph reports it
+    return Qos(QosHistory(int(profile.history)), int(profile.depth), QosReliability(int(profile.reliability)),
+               QosDurability(int(profile.durability)), _qos_time(profile.deadline), _qos_time(profile.lifespan),
+               liveliness, _qos_time(profile.liveliness_lease_duration), bool(profile.avoid_ros_namespace_conventions))
+
+
+def _with_ros_distro(text: str) -> str:
+    """rosbags' metadata YAML (metadata.yaml, or the bagfile information alone as the MCAP file
+    holds it) with rosbag2's ``ros_distro``."""
+    document = yaml.safe_load(text)
+    info = document.get("rosbag2_bagfile_information", document)
+    info["ros_distro"] = ROS_DISTRO
+    return yaml.safe_dump(document, sort_keys=False, default_flow_style=False)
+
+
+class _JazzyMcapWriter(McapWriter):
+    """rosbags' MCAP storage writer with the channel metadata and the ``rosbag2`` metadata record
+    that rosbag2_storage_mcap (Jazzy) writes: ``offered_qos_profiles`` and ``topic_type_hash`` per
+    channel, ``ros_distro: jazzy``. (Mirrors ``McapWriter.add_connection`` of rosbags 0.11.9, pinned.)"""
+
+    def add_connection(self, connection, offered_qos_profiles: str) -> None:
+        metadata = io.BytesIO()
+        for key, value in (("offered_qos_profiles", offered_qos_profiles), ("topic_type_hash", connection.digest)):
+            write_string(metadata, key)
+            write_string(metadata, value)
+        self.channels.append(StorageChannel(connection.id, connection.msgtype, connection.topic,
+                                            connection.ext.serialization_format, metadata.getvalue()))
+        self.channel_stats[connection.id] = 0
+        write_channel(self.chunk.bio, self.channels[-1], self.schemas)
+
+    def close(self, version: int, metadata: str) -> None:
+        super().close(version, _with_ros_distro(metadata).strip())
+
+
+class JazzyWriter(Writer):
+    """A rosbags Writer (metadata version 9, MCAP) whose bag reads as rosbag2 Jazzy's own:
+    ``ros_distro: jazzy`` in metadata.yaml and in the MCAP file, the channels' metadata as above."""
+
+    STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: _JazzyMcapWriter}
+
+    def __init__(self, path, compression: str = "none"):
+        super().__init__(path, version=9, storage_plugin=StoragePlugin.MCAP)
+        if compression not in COMPRESSIONS:
+            raise ValueError(f"compression {compression!r}: must be one of {', '.join(COMPRESSIONS)}")
+        if compression == "zstd":                  # MCAP chunk compression (rosbag2's "storage" mode)
+            self.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+
+    def close(self) -> None:
+        super().close()
+        temporary = self.metapath.with_suffix(".yaml.tmp")
+        temporary.write_text(_with_ros_distro(self.metapath.read_text("utf-8")), "utf-8")
+        temporary.replace(self.metapath)
+
+
 class BagRecorder:
     """A rosbag2 writer for a fixed set of topics.
+
+    ``qos``: {topic: the QoS profile its publishers offer} (rclpy's or rosbags'), recorded in
+    metadata.yaml and the MCAP channels as rosbag2 does, so that ``ros2 bag play`` offers each
+    topic as recorded (the transient-local ones latched). ``compression``: ``zstd`` (each MCAP
+    chunk compressed) or ``none``. ``periods``: {topic: s of log time}: such a topic is recorded at
+    most once per slot of that length (the first message of each slot); 0 or absent: every message.
 
     Besides :meth:`flush` (the orchestrator calls it every ``flush_interval`` s of wall time), the
     recorder closes its MCAP chunk and flushes it to disk by itself whenever the log time (the
@@ -59,19 +155,40 @@ class BagRecorder:
     would all be lost to a crash of the recorder.
     """
 
-    def __init__(self, path, topic_types: dict, flush_every_ns: int = MISSION_FLUSH_NS):
+    def __init__(self, path, topic_types: dict, flush_every_ns: int = MISSION_FLUSH_NS, qos=None,
+                 compression: str = DEFAULT_COMPRESSION, periods=None):
         self.path = Path(path)
+        qos = dict(qos or {})
+        self.periods_ns = {}
+        for topic, period in dict(periods or {}).items():
+            period = float(period)
+            if not np.isfinite(period) or period < 0.0:
+                raise ValueError(f"{topic}: recording period {period!r}: must be finite and >= 0")
+            if period > 0.0:
+                self.periods_ns[topic] = int(round(period * 1e9))
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self.writer = JazzyWriter(self.path, compression)
+        self.compression = compression
         self.writer.open()
-        self.connections = {name: self.writer.add_connection(name, kind, typestore=TYPESTORE)
+        self.connections = {name: self.writer.add_connection(
+                                name, kind, typestore=TYPESTORE,
+                                offered_qos_profiles=[offered_qos(qos[name])] if name in qos else ())
                             for name, kind in topic_types.items()}
         self.count = 0
+        self.skipped = 0                      # messages left out by ``periods``
+        self.last_slot: dict[str, int] = {}
         self.flush_every_ns = int(flush_every_ns)
         self.chunk_start_ns = None           # log time of the first message of the pending chunk
 
     def write(self, topic: str, log_time_ns: int, data: bytes) -> None:
         log_time_ns = int(log_time_ns)
+        period = self.periods_ns.get(topic)
+        if period is not None:
+            slot = log_time_ns // period
+            if self.last_slot.get(topic) == slot:
+                self.skipped += 1
+                return
+            self.last_slot[topic] = slot
         if self.chunk_start_ns is None:
             self.chunk_start_ns = log_time_ns
         elif abs(log_time_ns - self.chunk_start_ns) >= self.flush_every_ns:
@@ -253,9 +370,19 @@ class Repair:
     damaged: Path | None = None       # where the original folder went (None: nothing repaired)
 
 
-def _salvage(data: bytes, schemas: dict, channels: dict, messages: list, inside=False) -> None:
+def _partial_zstd(data: bytes) -> bytes:
+    """What a zstd frame cut short decompresses to (the bytes before the cut)."""
+    try:
+        return zstandard.ZstdDecompressor().decompressobj().decompress(data)
+    except zstandard.ZstdError:
+        return b""
+
+
+def _salvage(data: bytes, schemas: dict, channels: dict, messages: list, inside=False, compressions=None) -> None:
     """Every complete Schema, Channel and Message record of MCAP bytes, in order (chunks included,
-    and the complete records of a chunk the end of the file cuts); stops at the first incomplete one."""
+    and the complete records of a chunk the end of the file cuts, compressed or not); stops at the
+    first incomplete one. ``channels``: id -> (topic, schema id, channel metadata);
+    ``compressions``: the chunk compressions seen are added to it."""
     from mcap.data_stream import ReadDataStream
     from mcap.records import Channel, Message, Schema
 
@@ -274,17 +401,23 @@ def _salvage(data: bytes, schemas: dict, channels: dict, messages: list, inside=
             if records > end:
                 return
             compression = data[body + header + 4: body + header + 4 + name_length].decode("utf-8", "replace")
+            if compressions is not None:
+                compressions.add(compression)
             (records_length,) = struct.unpack_from("<Q", data, records - 8)
             stop = min(records + records_length, end)
             if not compression:
-                _salvage(data[records:stop], schemas, channels, messages, inside=True)
+                raw = data[records:stop]
             elif complete:
                 (size,) = struct.unpack_from("<Q", data, body + 16)
                 try:
                     raw = decompress(data[records:stop], compression, size, 0)
                 except Exception:                                  # noqa: BLE001 - a damaged chunk
                     return
-                _salvage(raw, schemas, channels, messages, inside=True)
+            elif compression == "zstd":                            # cut by the end of the file
+                raw = _partial_zstd(data[records:stop])
+            else:
+                return
+            _salvage(raw, schemas, channels, messages, inside=True)
             if not complete:
                 return
         elif not complete:
@@ -297,13 +430,21 @@ def _salvage(data: bytes, schemas: dict, channels: dict, messages: list, inside=
                     schemas[schema.id] = schema.name
                 elif opcode == 0x04:
                     channel = Channel.read(stream)
-                    channels[channel.id] = (channel.topic, channel.schema_id)
+                    channels[channel.id] = (channel.topic, channel.schema_id, dict(channel.metadata))
                 elif opcode == 0x05:
                     message = Message.read(stream, length)
                     messages.append((message.channel_id, message.log_time, bytes(message.data)))
             except READ_ERRORS:
                 return                                            # a damaged record: stop here
         position = body + length
+
+
+def _recorded_qos(metadata: dict) -> list:
+    """The offered QoS profiles of a salvaged channel's metadata ([] if absent or unreadable)."""
+    try:
+        return parse_qos(metadata.get("offered_qos_profiles", ""))
+    except (ReaderError, KeyError, TypeError, ValueError, AttributeError):
+        return []
 
 
 def _free_name(parent: Path, base: str) -> Path:
@@ -320,8 +461,9 @@ def repair_bag(path) -> Repair:
     metadata.yaml or MCAP file is damaged; a healthy bag is left untouched (``damaged`` None).
 
     Every complete record of the MCAP file is read in order, including those of a chunk the end of
-    the file cuts, and written into a new, complete bag; a message whose payload does not
-    deserialize is dropped. The damaged folder is kept beside it as ``<bag>.damaged`` (or
+    the file cuts (compressed or not), and written into a new, complete bag with the channels'
+    recorded QoS profiles and, if the original's chunks were zstd-compressed, zstd chunks; a
+    message whose payload does not deserialize is dropped. The damaged folder is kept beside it as ``<bag>.damaged`` (or
     ``<bag>.damaged.N``, the first free name: an earlier one is never overwritten).
     """
     path = Path(path)
@@ -331,7 +473,7 @@ def repair_bag(path) -> Repair:
     files = sorted(f for f in path.glob("*.mcap") if f.is_file())
     if not files:
         raise BagError(f"{path}: no MCAP file to repair")
-    schemas, channels, messages, empty = {}, {}, [], []
+    schemas, channels, messages, empty, compressions = {}, {}, [], [], set()
     for file in files:
         try:
             data = file.read_bytes()
@@ -343,8 +485,8 @@ def repair_bag(path) -> Repair:
         if not data.startswith(MCAP_MAGIC):
             raise BagError(f"{path}: {file.name} is not an MCAP file (no MCAP magic at its start): "
                            f"nothing to recover")
-        _salvage(data[len(MCAP_MAGIC):], schemas, channels, messages)
-    kinds = {cid: (topic, schemas.get(schema_id)) for cid, (topic, schema_id) in channels.items()}
+        _salvage(data[len(MCAP_MAGIC):], schemas, channels, messages, compressions=compressions)
+    kinds = {cid: (topic, schemas.get(schema_id), metadata) for cid, (topic, schema_id, metadata) in channels.items()}
     kinds = {cid: value for cid, value in kinds.items() if value[1]}
     if not kinds and len(empty) == len(files):
         raise BagError(f"{path}: {', '.join(empty)} {'is' if len(empty) == 1 else 'are'} empty (0 bytes): "
@@ -358,14 +500,15 @@ def repair_bag(path) -> Repair:
     rebuilt = workspace / path.name
     count = dropped = 0
     try:
-        writer = Writer(rebuilt, version=9, storage_plugin=StoragePlugin.MCAP)
+        writer = JazzyWriter(rebuilt, "zstd" if "zstd" in compressions else "none")
         writer.open()
         connections = {}
-        for cid, (topic, kind) in sorted(kinds.items()):
+        for cid, (topic, kind, metadata) in sorted(kinds.items()):
             if topic in {c.topic for c in connections.values()}:
                 continue
             try:
-                connections[cid] = writer.add_connection(topic, kind, typestore=TYPESTORE)
+                connections[cid] = writer.add_connection(topic, kind, typestore=TYPESTORE,
+                                                         offered_qos_profiles=_recorded_qos(metadata))
             except Exception:                                      # noqa: BLE001 - an unknown type
                 continue
         for cid, log_time, data in messages:
@@ -395,7 +538,7 @@ def repair_bag(path) -> Repair:
 
 
 # -- reading a mission back --------------------------------------------------------------------
-UAV_TOPICS = ("state", "control_sequence", "estimate/fused", "diagnostics", "estimate/local")
+UAV_TOPICS = ("state", "control_sequence", "estimate/fused", "step_report", "estimate/local")
 
 
 def _uav_topic(topic: str):
@@ -437,6 +580,42 @@ def _position_block(arrays, dim, index):
     return position, covariance
 
 
+def _interpolated_states(by_stamp: dict, grid) -> dict:
+    """A UAV's states at the grid times within its first and last state: linear between the two
+    states around each (the heading along the shorter turn)."""
+    import bisect
+
+    stamps = sorted(by_stamp)
+    out = {}
+    for t in grid:
+        if not stamps or t < stamps[0] or t > stamps[-1]:
+            continue
+        after = bisect.bisect_left(stamps, t)
+        if stamps[after] == t:
+            out[t] = by_stamp[t].copy()
+            continue
+        before, after = stamps[after - 1], stamps[after]
+        start, end = by_stamp[before], by_stamp[after]
+        fraction = (t - before) / (after - before)
+        state = start + fraction * (end - start)
+        state[2] = interpolate_heading(float(start[2]), float(end[2]), fraction)
+        out[t] = state
+    return out
+
+
+def _held(by_stamp: dict, grid, first=None) -> dict:
+    """What was in force at each grid time (at or after ``first``): the newest message stamped at
+    or before it (a command is flown, an estimate used, until the next)."""
+    stamps = sorted(by_stamp)
+    out, position = {}, -1
+    for t in grid:
+        while position + 1 < len(stamps) and stamps[position + 1] <= t:
+            position += 1
+        if position >= 0 and (first is None or t >= first):
+            out[t] = by_stamp[stamps[position]]
+    return out
+
+
 def read_mission(path):
     """(scenario, MissionRecord) from a bag recorded by the orchestrator.
 
@@ -448,6 +627,10 @@ def read_mission(path):
     ``track_losses``, ``reacquisition_times``, ``late_refiltered``, ``late_dropped``). A bag
     without them (an older recording, a topic missing) has ``interventions`` None and no
     ``tracking`` entry for that UAV: the metrics report them as missing.
+
+    A real-time bag (each UAV on its own timer, its stamps off the step grid) is read on the step
+    grid: each UAV's state interpolated linearly between the two states around each step time,
+    its command, estimates and diagnostics those in force then (the newest at or before it).
 
     A damaged bag, a corrupt or malformed message: BagError naming the bag (and the message). A
     UAV topic without any message is recorded in ``record.missing`` (the metrics report it as
@@ -485,7 +668,7 @@ def read_mission(path):
                     table = local.setdefault(uav_id, {})         # "no estimate" messages: still recorded
                     if arrays is not None and not arrays[2]:     # tentative: not the UAV's own track yet
                         table[convert.to_ns(msg.header.stamp)] = arrays
-                elif name == "diagnostics":
+                elif name == "step_report":
                     diagnostics.setdefault(uav_id, {})[convert.to_ns(msg.header.stamp)] = _diagnostic_values(msg)
         except (convert.Malformed, ValueError, KeyError, IndexError, TypeError, AttributeError) as error:
             raise BagError(f"{path}: the message on {topic} at log time {seconds(log_ns):.3f} s is malformed "
@@ -500,6 +683,15 @@ def read_mission(path):
     except (yaml.YAMLError, ValueError, TypeError, KeyError, AttributeError) as error:
         raise BagError(f"{path}: the {topics.SCENARIO} message is not a scenario ({_one_line(error)})") from None
     ids = [u.profile.uav_id for u in scenario.uavs]
+    step_ns = step_stamp_ns(1, scenario.time_step)
+    if any(stamp % step_ns for table in states.values() for stamp in table):
+        # A real-time bag: every UAV on its own timer. The metrics are taken on the step grid.
+        grid = sorted(stamp for stamp in truth if stamp % step_ns == 0 and stamp < scenario.n_steps * step_ns)
+        for uav_id in list(states):
+            states[uav_id] = _interpolated_states(states[uav_id], grid)
+            for table in (sequences, fused, local, diagnostics):
+                if uav_id in table:
+                    table[uav_id] = _held(table[uav_id], grid, first=min(states[uav_id], default=None))
     missing = {}
     for uav_id in ids:
         names = [name for name, table in zip(UAV_TOPICS, (states, sequences, fused, diagnostics, local))

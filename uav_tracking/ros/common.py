@@ -18,7 +18,8 @@ import sys
 import tempfile
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.signals import SignalHandlerOptions
 
 from ..sim.scenario import ConfigError
@@ -40,16 +41,22 @@ class DropCounter:
                                        f"({self.total} dropped so far)", throttle_duration_sec=2.0)
 
 
-def declare_mission(node, modes=("lockstep", "realtime")):
-    """Declare ``mode`` and the scenario parameters; (scenario, parameters mapping, mode).
+def declare_mission(node, role: str, modes=("lockstep", "realtime")):
+    """Declare ``mode`` and the scenario parameters ``role`` uses; (scenario, parameters mapping,
+    mode). All of them read-only: a mission does not change under way.
 
     Call it once the node has declared its own parameters: any override left undeclared (from a
-    params file or ``-p``) is an unknown key, a ConfigError, as ``simulate`` rejects it.
+    params file or ``-p``) that is not a scenario key is an unknown key, a ConfigError, as
+    ``simulate`` rejects it.
     """
+    from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+
     from .params import scenario_from_node
 
-    node.declare_parameter("mode", modes[0])
-    scenario, parameters = scenario_from_node(node)
+    node.declare_parameter("mode", modes[0], ParameterDescriptor(
+        type=ParameterType.PARAMETER_STRING, read_only=True,
+        description=f"run mode, one of {', '.join(modes)} (read-only)"))
+    scenario, parameters = scenario_from_node(node, role)
     mode = node.get_parameter("mode").value
     if mode not in modes:
         raise ConfigError(f"parameter mode: must be one of {', '.join(modes)}, not {mode!r}")
@@ -64,9 +71,13 @@ def reject_unknown_overrides(node, argv=None) -> None:
     each params file, ``-p``) in ``_parameter_overrides``; those the node did not declare would
     otherwise be ignored silently. ``qos_overrides.*`` are rclpy's own.
     """
+    from .params import is_scenario_key
+
     overrides = getattr(node, "_parameter_overrides", {}) or {}
+    ids = overrides["uav_ids"].value if "uav_ids" in overrides else ()
     unknown = sorted(name for name in overrides
-                     if not node.has_parameter(name) and not name.startswith("qos_overrides."))
+                     if not node.has_parameter(name) and not name.startswith("qos_overrides.")
+                     and not is_scenario_key(name, ids or ()))
     if not unknown:
         return
     key = unknown[0]
@@ -77,28 +88,91 @@ def reject_unknown_overrides(node, argv=None) -> None:
     raise ConfigError(f"parameter {key}: unknown key ({where})")
 
 
-class ReadyAnnouncer:
-    """Publishes the node's name on /mission/ready once its publishers have matched the
-    subscribers they need, so the orchestrator starts step 0 only when no message can be lost."""
+def ready_identity(role: str, uav_id=None) -> str:
+    """How a node names itself on /mission/ready: its role and UAV id (e.g. ``uav_node 2``),
+    never its node name or namespace, which a user may remap."""
+    return role if uav_id is None else f"{role} {uav_id}"
 
-    def __init__(self, node, needs):
+
+def declare_tunable(node, name: str, default, description: str, low=None, high=None, read_only=False):
+    """A node parameter besides the scenario: typed, described, range-checked by rclpy (a value
+    outside it, set at start or by ``set_parameters``, is refused with the reason); its current
+    value is always ``node.get_parameter(name).value``."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+    descriptor = ParameterDescriptor(description=description, read_only=read_only)
+    if low is not None and isinstance(default, float):
+        descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
+    elif low is not None and isinstance(default, int) and not isinstance(default, bool):
+        descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+    try:
+        return node.declare_parameter(name, default, descriptor).value
+    except (rclpy.exceptions.InvalidParameterValueException, rclpy.exceptions.InvalidParameterTypeException) as error:
+        raise ConfigError(f"parameter {name}: {error}") from None
+
+
+class Diagnostics:
+    """The node's status on ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, one status named
+    ``uav_tracking: <who>``) every second of wall time: ``report()`` gives (level, message,
+    key-values), the levels of :mod:`uav_tracking.core.health` (0 OK, 1 WARN, 2 ERROR)."""
+
+    PERIOD_S = 1.0
+
+    def __init__(self, node, who: str, report):
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from . import qos
+
+        self.node, self.name, self.report = node, f"uav_tracking: {who}", report
+        self.publisher = node.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS)
+        node.create_timer(self.PERIOD_S, self.publish, clock=_steady_clock())
+
+    def publish(self):
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+        level, message, values = self.report()
+        status = DiagnosticStatus(level=bytes([int(level)]), name=self.name, message=message,
+                                  hardware_id=self.node.get_fully_qualified_name(),
+                                  values=[KeyValue(key=str(k), value=str(v)) for k, v in values.items()])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        self.publisher.publish(msg)
+
+
+def log_events(node, events) -> None:
+    """Log health state changes once each: INFO for a return to normal, WARN otherwise."""
+    for level, text in events:          # one call site per severity (rclpy's rule)
+        if level == 0:
+            node.get_logger().info(text)
+        else:
+            node.get_logger().warning(text)
+
+
+class ReadyAnnouncer:
+    """Publishes the node's role and UAV id (:func:`ready_identity`) on /mission/ready once its
+    publishers have matched the subscribers they need, so the orchestrator starts step 0 only
+    when no message can be lost."""
+
+    def __init__(self, node, needs, identity: str, team: str = ""):
         from std_msgs.msg import String
 
         from . import qos, topics
 
         self.node = node
-        self.needs = list(needs)          # (publisher, matched subscriptions needed)
-        self.message = String(data=node.get_fully_qualified_name())
-        self.publisher = node.create_publisher(String, topics.READY, qos.LATCHED)
+        self.needs = list(needs)          # (publisher or subscription, matched counterparts needed)
+        self.message = String(data=identity)
+        self.publisher = node.create_publisher(String, topics.team_topic(topics.READY, team), qos.LATCHED)
         self.timer = node.create_timer(0.05, self.check, clock=_steady_clock())
 
     def check(self):
-        if all(publisher.get_subscription_count() >= count for publisher, count in self.needs):
+        """Publishers: their matched subscriptions; subscriptions (e.g. to /clock): their publishers."""
+        if all((entity.get_subscription_count() if hasattr(entity, "get_subscription_count")
+                else entity.get_publisher_count()) >= count for entity, count in self.needs):
             self.publisher.publish(self.message)
             self.timer.cancel()
 
 
-def exit_on_mission_end(node) -> None:
+def exit_on_mission_end(node, team: str = "") -> None:
     """Subscribe ``node`` to the orchestrator's latched /mission/end: on it the node logs the
     announcement and sets ``finished``, so :func:`run_node` ends and the process exits 0."""
     from std_msgs.msg import String
@@ -111,7 +185,7 @@ def exit_on_mission_end(node) -> None:
         node.finished = True
 
     node.finished = getattr(node, "finished", False)
-    node.create_subscription(String, topics.MISSION_END, on_end, qos.MISSION_END)
+    node.create_subscription(String, topics.team_topic(topics.MISSION_END, team), on_end, qos.MISSION_END)
 
 
 def _steady_clock():
@@ -269,7 +343,7 @@ def run_node(factory, args=None) -> int:
     try:
         if stop.requested is None:
             node = factory()
-            executor = SingleThreadedExecutor()
+            executor = EventsExecutor()      # rclpy 7's C++-driven executor: half the CPU of the single-threaded one
             executor.add_node(node)
             while rclpy.ok() and stop.requested is None and not getattr(node, "finished", False):
                 executor.spin_once(timeout_sec=0.1)

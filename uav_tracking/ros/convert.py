@@ -3,13 +3,18 @@
 Frames are ENU (REP 103): ``map`` for the world, ``uav<N>/base_link`` for a UAV body.
 Encodings (the README's topic contract):
 
-- UAV state, ``nav_msgs/Odometry``: pose.position (x, y), yaw quaternion = heading,
-  twist.linear.x = speed (body frame), twist.angular.z = turn rate.
+- Vehicle odometry ``odom``, ``nav_msgs/Odometry`` (REP 105): pose in ``map`` (x, y, yaw
+  quaternion = heading), twist in ``uav<N>/base_link``: the ground velocity along the body x
+  and y axes, angular.z = turn rate.
+- Command ``cmd_vel``, ``geometry_msgs/TwistStamped`` in ``uav<N>/base_link``: linear.x = the
+  commanded airspeed u_v, angular.z = the commanded turn rate u_omega (eqs. 2-3).
+- UAV state (what a UAV tells its team), ``nav_msgs/Odometry``: pose.position (x, y), yaw
+  quaternion = heading, twist.linear.x = airspeed (its own estimate), twist.angular.z = turn rate.
 - Target truth, ``nav_msgs/Odometry``: pose.position, twist.linear = velocity (world frame).
 - Radar scan, ``sensor_msgs/JointState`` used as a stamped named vector, one message per scan,
-  stamped at the sensing time (not the delivery time): name = [range, bearing] repeated once per
-  detection, position = [rho_1, beta_1, rho_2, beta_2, ...] (m, rad; bearing = atan2(dy, dx) from
-  the UAV, eq. 4). A scan that detected nothing is a message with empty name and position, so a
+  stamped at the sensing time (not the delivery time), frame ``uav<N>/base_link``: name = [range,
+  bearing] repeated once per detection, position = [rho_1, beta_1, rho_2, beta_2, ...] (m, rad; the
+  bearing relative to the body x-axis, counter-clockwise (REP 103): eq. 4's beta minus the heading). A scan that detected nothing is a message with empty name and position, so a
   receiver knows the scan is complete. effort = one entry per detection, 1.0 for the target and
   0.0 for clutter, filled only by the simulated radar (this ground truth serves only to count the
   false detections the tracker used); a real radar leaves it empty.
@@ -30,7 +35,7 @@ import math
 
 from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Point, PoseStamped
+from geometry_msgs.msg import Point, PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
 import numpy as np
 from sensor_msgs.msg import JointState
@@ -88,6 +93,73 @@ def odometry_to_state(msg: Odometry) -> tuple[int, np.ndarray]:
         raise Malformed("orientation is not a unit yaw quaternion")
     heading = quaternion_to_heading(values[2], values[3])
     return to_ns(msg.header.stamp), np.array([values[0], values[1], heading, values[4], values[5]])
+
+
+# -- the vehicle interface: odom and cmd_vel ---------------------------------------------------
+def vehicle_odometry_msg(state, wind, stamp_ns: int, uav_id: int) -> Odometry:
+    """A vehicle's ``odom`` (REP 105): pose in ``map`` (ENU; the true heading as a yaw
+    quaternion), twist in ``uav<N>/base_link``: the ground velocity along the body axes
+    (:func:`~uav_tracking.core.vehicle.body_velocity`) and the turn rate."""
+    from ..core.vehicle import body_velocity
+
+    msg = Odometry()
+    msg.header.stamp = to_time(stamp_ns)
+    msg.header.frame_id = WORLD_FRAME
+    msg.child_frame_id = f"uav{uav_id}/base_link"
+    msg.pose.pose.position.x = float(state[0])
+    msg.pose.pose.position.y = float(state[1])
+    z, w = heading_to_quaternion(float(state[2]))
+    msg.pose.pose.orientation.z = z
+    msg.pose.pose.orientation.w = w
+    forward, left = body_velocity(state, wind)
+    msg.twist.twist.linear.x = forward
+    msg.twist.twist.linear.y = left
+    msg.twist.twist.angular.z = float(state[4])
+    return msg
+
+
+def msg_to_vehicle_odometry(msg: Odometry, uav_id: int):
+    """(stamp ns, :class:`~uav_tracking.core.vehicle.Odometry`) of UAV ``uav_id``'s ``odom``."""
+    from ..core.vehicle import Odometry as VehicleOdometry
+
+    if msg.header.frame_id != WORLD_FRAME or msg.child_frame_id != f"uav{uav_id}/base_link":
+        raise Malformed(f"odometry frames {msg.header.frame_id!r} -> {msg.child_frame_id!r}, expected "
+                        f"{WORLD_FRAME!r} -> 'uav{uav_id}/base_link'")
+    q = msg.pose.pose.orientation
+    values = _finite([msg.pose.pose.position.x, msg.pose.pose.position.y, q.z, q.w,
+                      msg.twist.twist.linear.x, msg.twist.twist.linear.y, msg.twist.twist.angular.z],
+                     "odometry")
+    if abs(q.z * q.z + q.w * q.w - 1.0) > 1e-6 or q.x != 0.0 or q.y != 0.0:
+        raise Malformed("orientation is not a unit yaw quaternion")
+    stamp_ns = to_ns(msg.header.stamp)
+    heading = quaternion_to_heading(values[2], values[3])
+    return stamp_ns, VehicleOdometry(seconds(stamp_ns), (values[0], values[1]), heading,
+                                     (values[4], values[5]), values[6])
+
+
+def command_msg(command, stamp_ns: int, uav_id: int) -> TwistStamped:
+    """``cmd_vel`` (frame ``uav<N>/base_link``): linear.x = airspeed u_v, angular.z = turn rate u_omega."""
+    msg = TwistStamped()
+    msg.header.stamp = to_time(stamp_ns)
+    msg.header.frame_id = f"uav{uav_id}/base_link"
+    msg.twist.linear.x = float(command[0])
+    msg.twist.angular.z = float(command[1])
+    return msg
+
+
+def msg_to_command(msg: TwistStamped, uav_id: int, limits) -> tuple[int, np.ndarray]:
+    """(stamp ns, [u_v, u_omega]) of a ``cmd_vel``; Malformed unless finite, in UAV ``uav_id``'s
+    body frame, with no other component, and within eqs. (2)-(3)."""
+    if msg.header.frame_id != f"uav{uav_id}/base_link":
+        raise Malformed(f"frame {msg.header.frame_id!r}, expected 'uav{uav_id}/base_link'")
+    t = msg.twist
+    values = _finite([t.linear.x, t.angular.z, t.linear.y, t.linear.z, t.angular.x, t.angular.y], "command")
+    if np.any(values[2:] != 0.0):
+        raise Malformed("a fixed-wing command has only linear.x (airspeed) and angular.z (turn rate)")
+    command = values[:2]
+    if not limits.within(command):
+        raise Malformed(f"command {command.tolist()} outside eqs. (2)-(3)")
+    return to_ns(msg.header.stamp), command
 
 
 # -- target truth -----------------------------------------------------------------------------

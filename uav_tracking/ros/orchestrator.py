@@ -1,19 +1,31 @@
-"""orchestrator: owns /clock in lockstep mode and records every topic into a rosbag2 MCAP bag.
+"""orchestrator: owns /clock and records every topic of its team into a rosbag2 MCAP bag.
 
 Lockstep: it publishes the scenario (latched), waits until every node has announced on
-/mission/ready that its publishers are matched (and its own /clock has its subscribers), then
-publishes /clock t_0 and advances to t_{k+1} once every UAV has published its control sequence
-stamped t_k. A UAV still missing after ``barrier_timeout`` s of wall time is logged and skipped.
-After the last step it waits (at most ``drain_timeout`` s) for every UAV's last diagnostics, then
-closes the bag. Real-time mode: it only records, for the mission length on its own clock.
+/mission/ready, by role and UAV id (``uav_node 2``, ``vehicle_sim 2``, ``radar_node``,
+``target_sim``, whatever the node names), that its publishers are matched (and its own /clock has
+its subscribers), then publishes /clock t_0 and advances to t_{k+1} once every UAV has published
+its control sequence stamped t_k (each vehicle flies its command of t_k when it has it and
+publishes its odometry at t_{k+1}, which starts the UAV's next step). A UAV still missing after
+``barrier_timeout`` s of wall time is logged and skipped; one silent twice in a row is no longer
+waited for, and is waited for again as soon as a control sequence of the current step comes from
+it (a restarted ``uav_node`` rejoins so). After the last step it waits (at most
+``drain_timeout`` s) for every UAV's last diagnostics, then closes the bag.
+
+Real time: it publishes /clock free-running at ``clock_rate`` times real time (no barrier; every
+node runs on its own timers on that clock) and records until the clock has run the mission's
+duration; with ``clock_rate`` 0 it publishes no clock and records on its node clock (wall time,
+or a replayed /clock, whose end also ends the recording).
 
 However it ends (mission over, discovery failed, interrupted), it announces the end on the
-latched ``/mission/end`` (std_msgs/String, the reason), on which every lockstep node exits 0,
-and waits briefly for every subscriber to acknowledge it. Its closing summary gives, per UAV, the
-steps whose control sequence it never received (lost, silent, or late) and the barrier timeouts.
+latched ``/mission/end`` (std_msgs/String, the reason), on which every node exits 0, and waits
+briefly for every subscriber to acknowledge it. Its closing summary gives, per UAV, the steps
+whose control sequence it never received (lost, silent, or late) and the barrier timeouts.
 
-Every topic is recorded through a raw subscription: the bytes go to the bag untouched, with the
-simulation time as log time.
+Every topic is recorded through a raw subscription: the bytes go to the bag untouched, logged at
+the time they were received on the recording clock (lockstep: the step's time), under their
+names relative to the team namespace, and with the QoS its publishers offer (``topic_qos``). The chunks are
+compressed (``bag_compression``: zstd or none) and the visualisation topics recorded once per
+``bag_visualisation_period`` s of mission time (0: every message).
 """
 from __future__ import annotations
 
@@ -22,6 +34,7 @@ import time
 
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
@@ -35,71 +48,108 @@ from ..core.wire import step_stamp_ns
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
 from .bag import BagRecorder
-from .common import declare_mission, run_node
+from .bag_options import COMPRESSIONS, DEFAULT_COMPRESSION, DEFAULT_VISUALISATION_PERIOD, VISUALISATION_ONLY
+from .common import Diagnostics, declare_mission, declare_tunable, ready_identity, run_node
 
-VISUAL_TOPICS = ("predicted_path", "markers", "diagnostics")
+VISUAL_TOPICS = ("predicted_path", "markers", "step_report")
+CLOCK_PERIOD_S = 0.01       # real time: /clock published every 10 ms of wall time
+STOPPED_CLOCK_S = 5.0       # real time on a replayed clock: it has ended once it stops this long
 
 
-def topic_qos(name: str):
+def topic_qos(name: str, inter_uav=None):
+    """The QoS a topic's publishers offer (``inter_uav``: the radio links' profile, if not the
+    mission-data one)."""
     if name == topics.CLOCK:
         return qos.CLOCK
     if name in (topics.SCENARIO, topics.READY):
         return qos.LATCHED
+    if inter_uav is not None and topics.is_inter_uav(name):
+        return inter_uav
     return qos.VISUALISATION if name.rsplit("/", 1)[-1] in VISUAL_TOPICS else qos.MISSION_DATA
 
 
 class OrchestratorNode(Node):
     def __init__(self, **kwargs):
         super().__init__("orchestrator", **kwargs)
-        self.declare_parameter("bag_path", "")
-        self.declare_parameter("barrier_timeout", 10.0)
-        self.declare_parameter("discovery_timeout", 60.0)
-        self.declare_parameter("drain_timeout", 2.0)
-        self.declare_parameter("progress", True)
-        self.declare_parameter("flush_interval", 1.0)
-        self.scenario, parameters, self.mode = declare_mission(self)
+        declare_tunable(self, "bag_path", "", "the bag folder to create (read-only)", read_only=True)
+        declare_tunable(self, "barrier_timeout", 10.0, "lockstep: wall s to wait for a UAV's control sequence "
+                        "before skipping it", 0.01, 3600.0)
+        declare_tunable(self, "discovery_timeout", 60.0, "wall s to wait for every node to be ready", 0.1, 3600.0)
+        declare_tunable(self, "drain_timeout", 2.0, "wall s to wait for the last step's messages", 0.0, 600.0)
+        declare_tunable(self, "progress", True, "a progress bar on stderr (read-only)", read_only=True)
+        declare_tunable(self, "flush_interval", 1.0, "wall s between flushes of the bag to disk", 0.01, 3600.0)
+        declare_tunable(self, "clock_rate", 1.0, "real time: /clock published free-running at this many times "
+                        "real time (0: publish none; record on the node clock, wall time or a replayed /clock)",
+                        0.0, 1000.0, read_only=True)
+        self.declare_parameter("bag_compression", DEFAULT_COMPRESSION, ParameterDescriptor(
+            type=ParameterType.PARAMETER_STRING, read_only=True,
+            description="MCAP chunk compression of the bag: zstd or none"))
+        self.declare_parameter("bag_visualisation_period", DEFAULT_VISUALISATION_PERIOD, ParameterDescriptor(
+            type=ParameterType.PARAMETER_DOUBLE, read_only=True, description="s of mission time between the recorded messages "
+            f"of each {'/'.join(VISUALISATION_ONLY)} topic (0: every message; the other topics: every message)"))
+        self.team = topics.team_of(self.get_namespace(), uav=False)
+        self.scenario, parameters, self.mode = declare_mission(self, "orchestrator")
+        self.clock_rate = float(self.get_parameter("clock_rate").value)
+        self.link_qos = qos.inter_uav(self.scenario, self.mode)
+        if not 0.0 <= self.clock_rate <= 1000.0:
+            raise ConfigError(f"parameter clock_rate: must be in [0, 1000], got {self.clock_rate!r}")
         bag_path = self.get_parameter("bag_path").value
         if not bag_path:
             raise ConfigError("parameter bag_path: missing (the folder of the bag to record)")
-        self.barrier_timeout = float(self.get_parameter("barrier_timeout").value)
-        self.discovery_timeout = float(self.get_parameter("discovery_timeout").value)
-        self.drain_timeout = float(self.get_parameter("drain_timeout").value)
-        self.flush_interval = float(self.get_parameter("flush_interval").value)
+
         self.last_flush = time.monotonic()
         self.ids = [u.profile.uav_id for u in self.scenario.uavs]
         self.n_steps = self.scenario.n_steps
         self.time_step_ns = step_stamp_ns(1, self.scenario.time_step)
         self.topic_types = topics.all_topics(self.ids)
-        self.recorder = BagRecorder(bag_path, self.topic_types)
+        compression = self.get_parameter("bag_compression").value
+        period = float(self.get_parameter("bag_visualisation_period").value)
+        if compression not in COMPRESSIONS:
+            raise ConfigError(f"parameter bag_compression: must be one of {', '.join(COMPRESSIONS)}, "
+                              f"not {compression!r}")
+        if not 0.0 <= period < 1e6:                       # also refuses nan and inf
+            raise ConfigError(f"parameter bag_visualisation_period: must be in [0, 1e6) s, not {period!r}")
+        visual = [name for name in self.topic_types if name.rsplit("/", 1)[-1] in VISUALISATION_ONLY]
+        self.recorder = BagRecorder(bag_path, self.topic_types, compression=compression,
+                                    qos={name: topic_qos(name, self.link_qos) for name in self.topic_types},
+                                    periods=dict.fromkeys(visual, period))
         self.log_ns = 0
         self.finished = False
         self.exit_code = 0
 
         scenario_msg = String(data=yaml.safe_dump({"/**": {"ros__parameters": parameters}}, sort_keys=False))
-        self.pub_scenario = self.create_publisher(String, topics.SCENARIO, qos.LATCHED)
+        in_team = lambda name: topics.team_topic(name, self.team)  # noqa: E731  (the bag keeps team-relative names)
+        self.scenario_bytes = serialize_message(scenario_msg)
+        self.pub_scenario = self.create_publisher(String, in_team(topics.SCENARIO), qos.LATCHED)
         self.pub_scenario.publish(scenario_msg)
-        self.recorder.write(topics.SCENARIO, 0, serialize_message(scenario_msg))
+        self.wall_clock = self.mode == "realtime" and self.clock_rate == 0.0
+        if not self.wall_clock:                # the mission starts at t = 0 of its clock
+            self.recorder.write(topics.SCENARIO, 0, self.scenario_bytes)
         self.pub_clock = self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
-        self.pub_end = self.create_publisher(String, topics.MISSION_END, qos.MISSION_END)
+        self.pub_end = self.create_publisher(String, in_team(topics.MISSION_END), qos.MISSION_END)
         self.end_announced = False
         for name, kind in self.topic_types.items():
             if name in (topics.CLOCK, topics.SCENARIO):
                 continue                                  # written directly when published
-            self.create_subscription(topics.message_class(kind), name,
-                                     lambda data, name=name: self.recorder.write(name, self.log_ns, data),
-                                     topic_qos(name), raw=True)
+            self.create_subscription(topics.message_class(kind), in_team(name),
+                                     lambda data, name=name: self.record(name, data), topic_qos(name, self.link_qos),
+                                     raw=True, qos_overriding_options=qos.OVERRIDABLE)
         self.ready: set[str] = set()
-        self.create_subscription(String, topics.READY, lambda msg: self.ready.add(msg.data), qos.LATCHED)
+        self.create_subscription(String, in_team(topics.READY), lambda msg: self.ready.add(msg.data), qos.LATCHED)
         self.received: dict[int, set] = {}
         self.last_diagnostics = {i: -1 for i in self.ids}
         for uav_id in self.ids:
-            self.create_subscription(JointTrajectory, topics.uav_topic(uav_id, "control_sequence"),
-                                     lambda msg, i=uav_id: self.on_sequence(i, msg), qos.MISSION_DATA)
-            self.create_subscription(DiagnosticArray, topics.uav_topic(uav_id, "diagnostics"),
+            self.create_subscription(JointTrajectory, topics.uav_topic(uav_id, "control_sequence", self.team),
+                                     lambda msg, i=uav_id: self.on_sequence(i, msg), self.link_qos,
+                                     qos_overriding_options=qos.OVERRIDABLE)
+            self.create_subscription(DiagnosticArray, topics.uav_topic(uav_id, "step_report", self.team),
                                      lambda msg, i=uav_id: self.on_diagnostics(i, msg), qos.VISUALISATION)
-        self.phase = "discovery" if self.mode == "lockstep" else "recording"
+        # Real time on its own clock: the clock starts once every node is up (as lockstep's step 0).
+        self.phase = "recording" if self.wall_clock else "discovery"
         self.started = time.monotonic()
         self.record_start_ns = None
+        self.clock_advanced = time.monotonic()          # wall time the recording clock last moved
+        self.end_reached_at = None
         self.step = 0
         self.step_started = 0.0
         self.skipped: dict[int, int] = {i: 0 for i in self.ids}          # barrier timeouts
@@ -107,18 +157,49 @@ class OrchestratorNode(Node):
         self.link = LinkModel(self.scenario.faults, self.scenario.seed, self.scenario.time_step)
         self.silent: dict[int, int] = {i: 0 for i in self.ids}    # consecutive barrier timeouts
         self.progress = None
-        if self.get_parameter("progress").value and self.mode == "lockstep":
+        if self.get_parameter("progress").value:
             from tqdm import tqdm
 
             self.progress = tqdm(total=self.n_steps, desc=f"mission {self.scenario.name}", unit="step",
                                  file=sys.stderr, mininterval=0.5, leave=False)
-        self.create_timer(0.02, self.on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(0.02 if self.mode == "lockstep" else CLOCK_PERIOD_S, self.on_timer,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        Diagnostics(self, "orchestrator", self.health_report)
         self.get_logger().info(f"recording {len(self.topic_types)} topics to {bag_path}; "
                                f"{self.n_steps} steps of {self.scenario.time_step} s in {self.mode} mode")
 
+    def health_report(self):
+        """WARN once the barrier has timed out on a UAV (it names them), else OK."""
+        skipped = {i: n for i, n in self.skipped.items() if n}
+        values = {"phase": self.phase, "step": self.step, "messages": self.recorder.count}
+        if skipped:
+            return 1, f"barrier timeouts per UAV: {skipped}", values
+        return 0, self.phase, values
+
+    # Tunable while the mission runs (set_parameters; rclpy checks the ranges).
+    barrier_timeout = property(lambda self: self.get_parameter("barrier_timeout").value)
+    discovery_timeout = property(lambda self: self.get_parameter("discovery_timeout").value)
+    drain_timeout = property(lambda self: self.get_parameter("drain_timeout").value)
+    flush_interval = property(lambda self: self.get_parameter("flush_interval").value)
+
     # -- lockstep -----------------------------------------------------------------------------
     def expected_ready(self) -> set[str]:
-        return {f"/uav{i}/uav_node" for i in self.ids} | {"/radar_node", "/target_sim"}
+        """Every node by role and UAV id (:func:`~.common.ready_identity`), whatever its node name."""
+        return ({ready_identity("uav_node", i) for i in self.ids} | {ready_identity("vehicle_sim", i) for i in self.ids}
+                | {ready_identity("radar_node"), ready_identity("target_sim")})
+
+    def record(self, name, data):
+        """Log a message at the time this recorder received it on the recording clock (lockstep:
+        the step's time)."""
+        self.recorder.write(name, self.log_ns if self.mode == "lockstep" else self.recording_now_ns(), data)
+
+    def recording_now_ns(self) -> int:
+        """The recording clock now: the /clock this node publishes (rate x wall time since the
+        start), else the node clock (wall time, or a replayed /clock)."""
+        if self.clock_rate > 0.0:       # it stops at the mission's end: no node runs past it
+            return min(int(round(self.clock_rate * (time.monotonic() - self.started) * 1e9)),
+                       step_stamp_ns(self.n_steps, self.scenario.time_step))
+        return self.get_clock().now().nanoseconds
 
     def publish_clock(self):
         stamp_ns = self.step * self.time_step_ns
@@ -182,8 +263,11 @@ class OrchestratorNode(Node):
             matched = self.pub_clock.get_subscription_count() >= len(self.ids) + 1
             if matched and self.ready >= self.expected_ready():
                 self.get_logger().info(f"every node is ready after {now - self.started:.1f} s; starting")
-                self.phase = "running"
-                self.publish_clock()
+                if self.mode == "lockstep":
+                    self.phase = "running"
+                    self.publish_clock()
+                else:
+                    self.phase, self.started = "recording", now     # the clock's t = 0
             elif now - self.started > self.discovery_timeout:
                 missing = sorted(self.expected_ready() - self.ready)
                 self.get_logger().error(f"nodes not ready after {self.discovery_timeout:.0f} s: {missing}")
@@ -197,13 +281,36 @@ class OrchestratorNode(Node):
             if all(self.last_diagnostics[i] >= last_ns for i in self.awaited()) or now - self.step_started > self.drain_timeout:
                 self.finish(f"mission {self.scenario.name} complete: {self.n_steps} steps")
         elif self.phase == "recording":
-            # The node clock: wall time, or a replayed /clock with use_sim_time.
-            self.log_ns = self.get_clock().now().nanoseconds
-            if self.log_ns > 0:
-                if self.record_start_ns is None:
-                    self.record_start_ns = self.log_ns
-                elif self.log_ns - self.record_start_ns >= self.scenario.duration * 1e9:
-                    self.finish(f"recording of {self.scenario.duration:g} s complete")
+            self.on_recording_timer(now)
+
+    def on_recording_timer(self, now: float) -> None:
+        """Real time: publish /clock (free-running at ``clock_rate`` x real time), and end the
+        mission once the recording clock has run its duration (or a replayed clock has stopped)."""
+        now_ns = self.recording_now_ns()
+        if self.clock_rate > 0.0:
+            msg = ClockMsg(clock=convert.to_time(now_ns))
+            self.pub_clock.publish(msg)
+            self.recorder.write(topics.CLOCK, now_ns, serialize_message(msg))
+        if now_ns > self.log_ns:
+            self.clock_advanced = now
+        elif self.clock_rate == 0.0 and self.record_start_ns is not None and now - self.clock_advanced > STOPPED_CLOCK_S:
+            self.finish(f"the recording clock stopped at {now_ns * 1e-9:.1f} s (end of a replay)")
+            return
+        self.log_ns = max(self.log_ns, now_ns)
+        if now_ns <= 0:
+            return
+        if self.record_start_ns is None:
+            self.record_start_ns = 0 if not self.wall_clock else now_ns
+            if self.wall_clock:
+                self.recorder.write(topics.SCENARIO, now_ns, self.scenario_bytes)
+        if self.progress is not None:
+            done = min(self.n_steps, int((now_ns - self.record_start_ns) // self.time_step_ns))
+            self.progress.update(done - self.progress.n)
+        if now_ns - self.record_start_ns >= self.scenario.duration * 1e9:
+            if self.end_reached_at is None:            # let the last step's messages in
+                self.end_reached_at = now
+            elif now - self.end_reached_at >= self.drain_timeout:
+                self.finish(f"mission {self.scenario.name} complete: {self.scenario.duration:g} s in real time")
 
     # -- the end --------------------------------------------------------------------------------
     def finish(self, reason: str) -> None:

@@ -6,7 +6,12 @@ scan's detections (none, one or several; see :mod:`.convert`), each UAV's draws 
 streams seeded from (scenario seed, UAV id): :func:`measurement_stream` for the noise and
 :func:`clutter_stream` for detection, outlier and clutter.
 
-Lockstep: for each UAV it waits for the target truth and that UAV's state at t_k, then senses
+Each scan is what an airborne radar reports: range and bearing relative to the UAV's body x-axis
+(REP 103), stamped at its sensing time, frame ``uav<N>/base_link``. The radar places the UAV by
+its vehicle's odometry (``<team>/uav<N>/odom``), and measures a UAV only while that odometry is
+fresh (no older than two sensing periods): a vehicle that has stopped reporting gets nothing.
+
+Lockstep: for each UAV it waits for the target truth and that UAV's odometry at t_k, then senses
 the scans of its schedule in (t_{k-1}, t_k] exactly as the in-process simulator does
 (:func:`uav_tracking.sim.engine.sense`: the same draws in the same order, the target and the UAV
 interpolated linearly between t_{k-1} and t_k, exact at a step time) and publishes them at once,
@@ -14,10 +19,11 @@ in step order, until the orchestrator announces the end of the mission on /missi
 latency is the receiver's business: a ``uav_node`` holds a scan until the step it is delivered at
 (:func:`~uav_tracking.core.radar.delivery_step`), as the simulator does.
 
-Real time: at each truth message it senses, for every UAV with a state, the scans of its schedule
-since the previous truth message (the target interpolated between the two truth messages, the
-UAV where its newest state puts it) and publishes each ``measurement_latency`` later on the node
-clock (wall time, or a replayed /clock with ``use_sim_time``).
+Real time: a timer every ``sense_period`` s on the node clock senses, for every UAV, the scans of
+its own schedule (``radar_period``, ``radar_phase``) that have come due: the target interpolated
+between the truth messages around the sensing time (or carried by its velocity from the newest),
+the UAV likewise from its odometry; each scan is published ``measurement_latency`` after its
+sensing time on the node clock (sim time or wall time).
 """
 from __future__ import annotations
 
@@ -26,45 +32,65 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from ..core.kinematics import interpolate_heading
 from ..core.radar import RadarModel, clutter_stream, measurement_stream, radar_scan, sensing_times_ns
 from ..core.wire import seconds, step_stamp_ns
-from ..sim.engine import sense
+from ..sim.engine import radar_pose, sense
+from ..sim.scenario import ConfigError
 from . import convert, qos, topics
-from .common import DropCounter, ReadyAnnouncer, declare_mission, exit_on_mission_end, run_node
+from .common import (Diagnostics, DropCounter, ReadyAnnouncer, declare_mission, declare_tunable,
+                     exit_on_mission_end, ready_identity, run_node)
 
-KEEP = 50            # truth and state messages held per source
-MAX_GAP_STEPS = 10   # real time: a longer gap between truth messages restarts the schedule
+KEEP = 50            # truth and odometry messages held per source
 MAX_OUTBOX = 10_000  # real time: scans held for their latency at most
 
 
 class RadarNode(Node):
     def __init__(self, **kwargs):
         super().__init__("radar_node", **kwargs)
-        self.scenario, _, self.mode = declare_mission(self)
+        self.team = topics.team_of(self.get_namespace(), uav=False)
+        declare_tunable(self, "sense_period", 0.1, "real time: s between sensing passes (read-only)",
+                        1e-3, 10.0, read_only=True)
+        self.scenario, _, self.mode = declare_mission(self, "radar_node")
+        self.sense_period = float(self.get_parameter("sense_period").value)
+        if not 0.0 < self.sense_period <= 10.0:
+            raise ConfigError(f"parameter sense_period: must be in (0, 10] s, got {self.sense_period!r}")
         self.drops = DropCounter(self)
         self.time_step_ns = step_stamp_ns(1, self.scenario.time_step)
         self.profiles = {u.profile.uav_id: u.profile for u in self.scenario.uavs}
         self.radars = {i: p.radar or RadarModel(p.noise) for i, p in self.profiles.items()}
         self.streams = {i: measurement_stream(self.scenario.seed, i) for i in self.profiles}
         self.clutter_streams = {i: clutter_stream(self.scenario.seed, i) for i in self.profiles}
-        self.truth: dict[int, np.ndarray] = {}
-        self.states = {i: {} for i in self.profiles}
+        self.truth: dict[int, tuple] = {}                          # stamp -> (position, velocity)
+        self.poses = {i: {} for i in self.profiles}                # stamp -> (pose [x, y, heading], odometry)
         self.last_measured = {i: -1 for i in self.profiles}        # lockstep: last step sensed (ns)
-        self.last_truth_ns: int | None = None                      # real time: previous truth message
+        self.last_sensed = {i: None for i in self.profiles}        # real time: newest sensing time done
         self.outbox: list[tuple[int, int, JointState]] = []        # real time: (publish at ns, uav, msg)
         self.scans_published = {i: 0 for i in self.profiles}
-        self.publishers_ = {i: self.create_publisher(JointState, topics.uav_topic(i, "measurement"),
-                                                     qos.MISSION_DATA) for i in self.profiles}
-        self.create_subscription(Odometry, topics.TARGET_TRUTH, self.on_truth, qos.MISSION_DATA)
-        if self.mode == "lockstep":
-            needed = topics.expected_subscribers(len(self.profiles))["measurement"]
-            self.ready = ReadyAnnouncer(self, [(p, needed) for p in self.publishers_.values()])
-            exit_on_mission_end(self)
-        elif any(radar.latency > 0.0 for radar in self.radars.values()):
-            self.create_timer(0.01, self.flush_outbox)
+        self.publishers_ = {i: self.create_publisher(JointState, topics.uav_topic(i, "measurement", self.team),
+                                                     qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE) for i in self.profiles}
+        self.create_subscription(Odometry, topics.team_topic(topics.TARGET_TRUTH, self.team), self.on_truth,
+                                 qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
+        needed = topics.expected_subscribers(len(self.profiles))["measurement"]
+        self.ready = ReadyAnnouncer(self, [(p, needed) for p in self.publishers_.values()],
+                                    ready_identity("radar_node"), self.team)
+        if self.mode != "lockstep":
+            self.create_timer(self.sense_period, self.sense_due)
+        exit_on_mission_end(self, self.team)
+        Diagnostics(self, "radar", self.health_report)
         for i in self.profiles:
-            self.create_subscription(Odometry, topics.uav_topic(i, "state"),
-                                     lambda msg, i=i: self.on_state(i, msg), qos.MISSION_DATA)
+            self.create_subscription(Odometry, topics.uav_topic(i, "odom", self.team),
+                                     lambda msg, i=i: self.on_odom(i, msg), qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
+
+    def health_report(self):
+        """WARN while a UAV's odometry is missing (it is not measured), else OK."""
+        newest = {i: max(poses, default=None) for i, poses in self.poses.items()}
+        known = [t for t in newest.values() if t is not None]
+        stale = sorted(i for i, t in newest.items() if known and (t is None or max(known) - t > 2 * self.time_step_ns))
+        values = {f"scans_uav{i}": n for i, n in self.scans_published.items()}
+        if stale:
+            return 1, f"no fresh odometry from UAV {', '.join(map(str, stale))}: not measured", values
+        return 0, "sensing" if known else "waiting for odometry", values
 
     @staticmethod
     def _hold(buffer: dict, stamp_ns: int, value) -> None:
@@ -74,96 +100,128 @@ class RadarNode(Node):
 
     def on_truth(self, msg):
         try:
-            stamp_ns, position, _ = convert.odometry_to_truth(msg)
+            stamp_ns, position, velocity = convert.odometry_to_truth(msg)
         except convert.Malformed as error:
             self.drops.drop(topics.TARGET_TRUTH, str(error))
             return
-        if self.mode == "realtime":
-            self.sense_realtime(stamp_ns, position)
-            self._hold(self.truth, stamp_ns, position)
-            return
-        if stamp_ns % self.time_step_ns:
+        if self.mode == "lockstep" and stamp_ns % self.time_step_ns:
             self.drops.drop(topics.TARGET_TRUTH, "stamp not a multiple of the time step")
             return
-        self._hold(self.truth, stamp_ns, position)
-        for i in self.profiles:
-            self.try_measure(i, stamp_ns)
+        self._hold(self.truth, stamp_ns, (position, velocity))
+        if self.mode == "lockstep":
+            for i in self.profiles:
+                self.try_measure(i, stamp_ns)
 
-    def on_state(self, i, msg):
+    def on_odom(self, i, msg):
+        topic = topics.uav_topic(i, "odom")
         try:
-            stamp_ns, state = convert.odometry_to_state(msg)
+            stamp_ns, odometry = convert.msg_to_vehicle_odometry(msg, i)
         except convert.Malformed as error:
-            self.drops.drop(topics.uav_topic(i, "state"), str(error))
+            self.drops.drop(topic, str(error))
             return
         if self.mode == "lockstep" and stamp_ns % self.time_step_ns:
-            self.drops.drop(topics.uav_topic(i, "state"), "stamp not a multiple of the time step")
+            self.drops.drop(topic, "stamp not a multiple of the time step")
             return
-        self._hold(self.states[i], stamp_ns, state)
+        self._hold(self.poses[i], stamp_ns, (radar_pose(odometry), odometry))
         if self.mode == "lockstep":
             self.try_measure(i, stamp_ns)
 
     # -- lockstep -----------------------------------------------------------------------------
     def try_measure(self, i, stamp_ns):
-        if stamp_ns in self.truth and stamp_ns in self.states[i] and stamp_ns > self.last_measured[i]:
+        if stamp_ns in self.truth and stamp_ns in self.poses[i] and stamp_ns > self.last_measured[i]:
             self.measure(i, stamp_ns)
 
     def measure(self, i, stamp_ns):
         """The scans of UAV i's radar in (t_{k-1}, t_k], as :func:`engine.sense` senses them."""
         self.last_measured[i] = stamp_ns
         before_ns = stamp_ns - self.time_step_ns
-        previous_truth, previous_state = self.truth.get(before_ns), self.states[i].get(before_ns)
-        if stamp_ns > 0 and (previous_truth is None or previous_state is None):
-            self.get_logger().warning(f"UAV {i} at {seconds(stamp_ns):.1f} s: no truth or state at the step "
+        previous_truth, previous_pose = self.truth.get(before_ns), self.poses[i].get(before_ns)
+        if stamp_ns > 0 and (previous_truth is None or previous_pose is None):
+            self.get_logger().warning(f"UAV {i} at {seconds(stamp_ns):.1f} s: no truth or odometry at the step "
                                       "before; scans between the steps placed at this step",
                                       throttle_duration_sec=5.0)
-            previous_truth = previous_state = None
+            previous_truth = previous_pose = None
         scans = sense(self.radars[i], self.scenario.time_step, stamp_ns // self.time_step_ns,
-                      self.truth[stamp_ns], self.states[i][stamp_ns], previous_truth, previous_state,
+                      self.truth[stamp_ns][0], self.poses[i][stamp_ns][0],
+                      None if previous_truth is None else previous_truth[0],
+                      None if previous_pose is None else previous_pose[0],
                       self.streams[i], self.clutter_streams[i])
         for _, sense_ns, detections, labels in scans:
             self.publishers_[i].publish(convert.measurement_to_msg(detections, sense_ns, i, labels))
             self.scans_published[i] += 1
 
     # -- real time ----------------------------------------------------------------------------
-    def sense_realtime(self, stamp_ns, position):
-        """Every UAV's scans since the previous truth message (the first: since one step before)."""
-        after_ns, before = self.last_truth_ns, self.truth.get(self.last_truth_ns)
-        if after_ns is not None and stamp_ns <= after_ns:
-            return
-        if after_ns is None or stamp_ns - after_ns > MAX_GAP_STEPS * self.time_step_ns or before is None:
-            after_ns, before = stamp_ns - self.time_step_ns, None     # the first, or after a gap (a clock jump)
-        self.last_truth_ns = stamp_ns
-        for i, states in self.states.items():
-            if not states:
-                continue
-            radar, uav_at = self.radars[i], states[max(states)][:2]
-            for sense_ns in sensing_times_ns(radar, self.scenario.time_step, after_ns, stamp_ns):
-                if before is None or sense_ns == stamp_ns:
-                    target_at = position
-                else:
-                    fraction = (sense_ns - after_ns) / (stamp_ns - after_ns)
-                    target_at = before + fraction * (position - before)
-                detections, labels = radar_scan(radar, target_at, uav_at, self.streams[i], self.clutter_streams[i])
-                msg = convert.measurement_to_msg(detections, sense_ns, i, labels)
-                if radar.latency > 0.0 and len(self.outbox) < MAX_OUTBOX:
-                    self.outbox.append((sense_ns + int(round(radar.latency * 1e9)), i, msg))
-                elif radar.latency > 0.0:
-                    self.drops.drop(topics.uav_topic(i, "measurement"), "too many scans held for their latency")
-                else:
-                    self.publishers_[i].publish(msg)
-                    self.scans_published[i] += 1
-        self.flush_outbox()
+    def sense_due(self):
+        """Every UAV's scans sensed since the last call, then the held scans whose time has come."""
+        now_ns = self.get_clock().now().nanoseconds
+        if self.truth:
+            for i, radar in self.radars.items():
+                after_ns = self.last_sensed[i]
+                if after_ns is None:
+                    after_ns = now_ns - self.time_step_ns          # the first call: from one step before
+                if now_ns <= after_ns:
+                    continue
+                self.last_sensed[i] = now_ns
+                period_ns = int(round((radar.period or self.scenario.time_step) * 1e9))
+                for sense_ns in sensing_times_ns(radar, self.scenario.time_step, after_ns, now_ns):
+                    self.sense_one(i, radar, sense_ns, period_ns)
+        self.flush_outbox(now_ns)
 
-    def flush_outbox(self):
+    def sense_one(self, i, radar, sense_ns, period_ns):
+        poses = self.poses[i]
+        newest = max(poses, default=None)
+        if newest is None or newest < sense_ns - 2 * period_ns:
+            return                                   # no fresh odometry: the UAV is not there to measure
+        target_at = carried(self.truth, sense_ns, lambda value: value[0], lambda value: value[1])
+        uav = carried(poses, sense_ns, lambda value: value[0], lambda value: ground_velocity(value[1]))
+        detections, labels = radar_scan(radar, target_at, uav[:2], self.streams[i], self.clutter_streams[i],
+                                        heading=float(uav[2]))
+        msg = convert.measurement_to_msg(detections, sense_ns, i, labels)
+        if radar.latency <= 0.0:
+            self.publishers_[i].publish(msg)
+            self.scans_published[i] += 1
+        elif len(self.outbox) < MAX_OUTBOX:
+            self.outbox.append((sense_ns + int(round(radar.latency * 1e9)), i, msg))
+        else:
+            self.drops.drop(topics.uav_topic(i, "measurement"), "too many scans held for their latency")
+
+    def flush_outbox(self, now_ns):
         """Publish the held scans whose delivery time (sensing + latency) has come on the node clock."""
         if not self.outbox:
             return
-        now_ns = self.get_clock().now().nanoseconds
         due = [item for item in self.outbox if item[0] <= now_ns]
         self.outbox = [item for item in self.outbox if item[0] > now_ns]
         for _, i, msg in sorted(due, key=lambda item: item[0]):
             self.publishers_[i].publish(msg)
             self.scans_published[i] += 1
+
+
+def ground_velocity(odometry) -> np.ndarray:
+    """[vx, vy, yaw rate] in the world frame from a vehicle's odometry (body-frame twist)."""
+    c, s = np.cos(odometry.heading), np.sin(odometry.heading)
+    forward, left = odometry.body_velocity
+    return np.array([c * forward - s * left, s * forward + c * left, odometry.yaw_rate])
+
+
+def carried(buffer: dict, stamp_ns: int, position_of, velocity_of) -> np.ndarray:
+    """A position (or pose) at ``stamp_ns`` from messages by stamp: linear between the two around
+    it, else the newest one before it carried forward by its velocity."""
+    before = max((t for t in buffer if t <= stamp_ns), default=None)
+    after = min((t for t in buffer if t > stamp_ns), default=None)
+    if before is None:
+        before = after
+    start = np.asarray(position_of(buffer[before]), dtype=float)
+    if before == stamp_ns:
+        return start
+    if after is not None and before < stamp_ns:
+        end = np.asarray(position_of(buffer[after]), dtype=float)
+        fraction = (stamp_ns - before) / (after - before)
+        out = start + fraction * (end - start)
+        if len(out) == 3:
+            out[2] = interpolate_heading(float(start[2]), float(end[2]), fraction)
+        return out
+    velocity = np.asarray(velocity_of(buffer[before]), dtype=float)
+    return start + seconds(stamp_ns - before) * velocity[: len(start)]
 
 
 def main(args=None):

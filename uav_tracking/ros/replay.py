@@ -6,7 +6,7 @@ Nodes started with ``use_sim_time`` run on that clock. Two uses (both tested):
 
 - closed loop: replay ``/target/truth`` (and /clock); a radar_node and new uav_nodes in real-time
   mode sense the recorded target afresh and fly a new mission;
-- open loop: replay ``/uavN/state`` and ``/uavN/measurement``; uav_nodes in ``estimate_only`` mode
+- open loop: replay ``/uavN/odom`` and ``/uavN/measurement``; uav_nodes in ``estimate_only`` mode
   run their EKF on the recorded measurements, to compare estimator settings on the same data.
 """
 from __future__ import annotations

@@ -35,6 +35,7 @@ NODE_MODULES = {
     "radar_node": "uav_tracking.ros.radar_node",
     "orchestrator": "uav_tracking.ros.orchestrator",
     "uav_node": "uav_tracking.ros.uav_node",
+    "vehicle_sim": "uav_tracking.ros.vehicle_sim",
 }
 
 
@@ -82,14 +83,16 @@ class DomainClaim:
             self.fd = None
 
 
-def _lock_domain(domain_id: int):
-    """The descriptor of ``DOMAIN_LOCK_DIR/<id>.lock`` locked exclusively, or None if held."""
+def _lock_domain(domain_id: int, namespace: str = ""):
+    """The descriptor of ``DOMAIN_LOCK_DIR/<id>[<namespace>].lock`` locked exclusively, or None if
+    held: two runs in different namespaces see none of each other's topics, so they may share a
+    domain."""
     DOMAIN_LOCK_DIR.mkdir(parents=True, exist_ok=True)
     try:
         DOMAIN_LOCK_DIR.chmod(0o1777)           # shared by every user of the machine
     except OSError:
         pass                                    # made by another user: already shared
-    path = DOMAIN_LOCK_DIR / f"{domain_id}.lock"
+    path = DOMAIN_LOCK_DIR / f"{domain_id}{namespace.replace('/', '_')}.lock"
     fd = os.open(path, os.O_RDONLY | os.O_CREAT, 0o644)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -99,7 +102,7 @@ def _lock_domain(domain_id: int):
     return fd
 
 
-def claim_domain(domain_id=None) -> DomainClaim:
+def claim_domain(domain_id=None, namespace: str = "") -> DomainClaim:
     """Hold a ROS domain no other ``system`` of this machine holds.
 
     With ``domain_id`` that one (a ConfigError if out of range or held); otherwise the first
@@ -111,10 +114,11 @@ def claim_domain(domain_id=None) -> DomainClaim:
     if domain_id is not None:
         if isinstance(domain_id, bool) or not isinstance(domain_id, int) or not 0 <= domain_id <= MAX_DOMAIN_ID:
             raise ConfigError(f"--domain-id: must be an integer in 0..{MAX_DOMAIN_ID}, got {domain_id!r}")
-        fd = _lock_domain(domain_id)
+        fd = _lock_domain(domain_id, namespace)
         if fd is None:
             raise ConfigError(f"--domain-id: ROS domain {domain_id} is in use by another "
-                              "`uav-tracking system` on this machine")
+                              f"`uav-tracking system` on this machine{' in ' + namespace if namespace else ''} "
+                              "(a run in another --namespace may share it)")
         return DomainClaim(domain_id, fd)
     start = os.environ.get(DOMAIN_START_VARIABLE)
     if start is None:
@@ -130,7 +134,7 @@ def claim_domain(domain_id=None) -> DomainClaim:
     offset = first - DOMAIN_POOL.start
     for index in range(len(DOMAIN_POOL)):
         candidate = DOMAIN_POOL[(offset + index) % len(DOMAIN_POOL)]
-        fd = _lock_domain(candidate)
+        fd = _lock_domain(candidate, namespace)
         if fd is not None:
             return DomainClaim(candidate, fd)
     raise RuntimeError(f"every ROS domain {DOMAIN_POOL.start}-{DOMAIN_POOL.stop - 1} is held by another "
@@ -148,25 +152,41 @@ def ros_environment(domain_id=None, localhost_only=True) -> dict:
 
 
 def mission_nodes(scenario_file, uav_ids, bag_path, mode="lockstep", progress=True, use_sim_time=None,
-                  uav_args=(), include=("target_sim", "radar_node", "uavs", "orchestrator")) -> dict:
-    """name -> (module, ROS arguments) for the nodes of a mission."""
+                  uav_args=(), include=("target_sim", "radar_node", "uavs", "vehicles", "orchestrator"),
+                  compression=None, namespace="", rate=1.0) -> dict:
+    """name -> (module, ROS arguments) for the nodes of a mission (``compression``: the bag's,
+    the orchestrator's default if None).
+
+    ``namespace`` (e.g. ``/team_a``): the ground nodes run in it, each UAV's ``uav_node`` and
+    ``vehicle_sim`` in ``<namespace>/uav<N>``, and /clock is remapped to ``<namespace>/clock`` so
+    that two missions share a domain. Real time (``mode`` realtime): the orchestrator publishes
+    /clock at ``rate`` times real time and every node runs on it (``rate`` 0: wall time).
+    """
     if use_sim_time is None:
-        use_sim_time = mode == "lockstep"
+        use_sim_time = mode == "lockstep" or rate > 0.0
     common = ["--params-file", str(scenario_file), "-p", f"mode:={mode}"]
+    if namespace:
+        common += ["-r", f"/clock:={namespace}/clock"]
+    ground = ["-r", f"__ns:={namespace}"] if namespace else []
     sim_time = ["-p", "use_sim_time:=true"] if use_sim_time else []
     nodes = {}
     if "target_sim" in include:
-        nodes["target_sim"] = (NODE_MODULES["target_sim"], [*common, *sim_time])
+        nodes["target_sim"] = (NODE_MODULES["target_sim"], [*ground, *common, *sim_time])
     if "radar_node" in include:
-        nodes["radar_node"] = (NODE_MODULES["radar_node"], [*common, *sim_time])
-    if "uavs" in include:
-        for uav_id in uav_ids:
+        nodes["radar_node"] = (NODE_MODULES["radar_node"], [*ground, *common, *sim_time])
+    for uav_id in uav_ids:
+        if "vehicles" in include:
+            nodes[f"vehicle{uav_id}"] = (NODE_MODULES["vehicle_sim"],
+                                         ["-r", f"__ns:={namespace}/uav{uav_id}", *common, *sim_time])
+        if "uavs" in include:
             nodes[f"uav{uav_id}"] = (NODE_MODULES["uav_node"],
-                                     ["-r", f"__ns:=/uav{uav_id}", *common, *sim_time, *uav_args])
+                                     ["-r", f"__ns:={namespace}/uav{uav_id}", *common, *sim_time, *uav_args])
     if "orchestrator" in include:
         nodes["orchestrator"] = (NODE_MODULES["orchestrator"],
-                                 [*common, *sim_time, "-p", f"bag_path:={bag_path}",
-                                  "-p", f"progress:={'true' if progress else 'false'}"])
+                                 [*ground, *common, *sim_time, "-p", f"bag_path:={bag_path}",
+                                  "-p", f"clock_rate:={float(rate) if mode == 'realtime' else 1.0!r}",
+                                  "-p", f"progress:={'true' if progress else 'false'}",
+                                  *(["-p", f"bag_compression:={compression}"] if compression else [])])
     return nodes
 
 
@@ -262,7 +282,8 @@ def claim_default_bag(scenario, stamp=None) -> Path:
 
 
 def run_system(config, method=None, seed=None, duration=None, bag=None, progress=True,
-               domain_id=None, faults=None, announce=None, settings=()) -> Path:
+               domain_id=None, faults=None, announce=None, settings=(), compression=None,
+               mode="lockstep", rate=1.0, namespace="") -> Path:
     """Run one mission through the ROS graph; returns the bag folder. Raises RuntimeError on failure.
 
     ``domain_id`` None: a free domain of :data:`DOMAIN_POOL` (see :func:`claim_domain`);
@@ -274,7 +295,7 @@ def run_system(config, method=None, seed=None, duration=None, bag=None, progress
 
     scenario = load_scenario(config, faults, settings).with_overrides(method, seed, duration)
     with signals_raise():
-        claim = claim_domain(domain_id)
+        claim = claim_domain(domain_id, namespace)
         try:
             if bag is None:
                 bag = claim_default_bag(scenario)
@@ -290,7 +311,8 @@ def run_system(config, method=None, seed=None, duration=None, bag=None, progress
             graph = Graph(log_dir, ros_environment(claim.domain_id), keep_fds=(claim.fd,))
             try:
                 graph.start(mission_nodes(scenario_file, [u.profile.uav_id for u in scenario.uavs], bag,
-                                          progress=progress))
+                                          progress=progress, compression=compression, namespace=namespace,
+                                          mode=mode, rate=rate))
                 _supervise(graph, scenario)
                 graph.wait_for_exit(5.0)    # the nodes exit by themselves on /mission/end
             finally:

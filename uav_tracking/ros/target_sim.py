@@ -1,8 +1,8 @@
 """target_sim: publishes the target truth on /target/truth.
 
 Lockstep: on /clock t_k it publishes the truth at t_k (advancing its model one step per clock).
-It exits when the orchestrator announces the end on /mission/end.
-Real time: a timer every Ts on the node clock. The source is the scenario's ``target``: a motion
+Real time: a timer every Ts on the node clock (the truth at each tick's time: the model
+advanced one step per tick). It exits when the orchestrator announces the end on /mission/end. The source is the scenario's ``target``: a motion
 model (constant velocity or Singer, with its own seeded stream), or ``model: recorded`` with a
 ``trajectory_file`` (a GeoLife ``.plt`` file converted to local ENU metres, interpolated to Ts).
 """
@@ -15,43 +15,63 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from ..core.wire import step_stamp_ns
 from ..sim.target import make_target
 from . import convert, qos, topics
-from .common import ReadyAnnouncer, declare_mission, exit_on_mission_end, run_node
+from .common import Diagnostics, ReadyAnnouncer, declare_mission, exit_on_mission_end, ready_identity, run_node
 
 
 class TargetSimNode(Node):
     def __init__(self, **kwargs):
         super().__init__("target_sim", **kwargs)
-        self.scenario, _, self.mode = declare_mission(self)
+        self.team = topics.team_of(self.get_namespace(), uav=False)
+        self.scenario, _, self.mode = declare_mission(self, "target_sim")
         self.target = make_target(self.scenario)     # a bad trajectory file raises a ConfigError
         self.time_step_ns = step_stamp_ns(1, self.scenario.time_step)
         self.step = 0
-        self.publisher = self.create_publisher(Odometry, topics.TARGET_TRUTH, qos.MISSION_DATA)
+        self.published = -1
+        self.origin_ns = None if self.mode == "realtime" else 0
+        self.publisher = self.create_publisher(Odometry, topics.team_topic(topics.TARGET_TRUTH, self.team),
+                                               qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
         if self.mode == "lockstep":
-            self.create_subscription(ClockMsg, topics.CLOCK, self.on_clock, qos.CLOCK)
-            self.ready = ReadyAnnouncer(self, [(self.publisher, topics.expected_subscribers(
-                len(self.scenario.uavs))["truth"])])
-            exit_on_mission_end(self)
+            clock = self.create_subscription(ClockMsg, topics.CLOCK, self.on_clock, qos.CLOCK)
+            needs = [(clock, 1)]
         else:
             self.create_timer(self.scenario.time_step, self.on_tick)
-
-    def publish(self, stamp_ns):
-        self.publisher.publish(convert.truth_to_odometry(self.target.position, self.target.velocity, stamp_ns))
+            needs = []
+        self.ready = ReadyAnnouncer(self, [(self.publisher, topics.expected_subscribers(
+            len(self.scenario.uavs))["truth"]), *needs], ready_identity("target_sim"), self.team)
+        exit_on_mission_end(self, self.team)
+        Diagnostics(self, "target", lambda: (0, "publishing" if self.published >= 0 else "waiting for the clock",
+                                             {"step": self.published}))
 
     def on_clock(self, msg):
         stamp_ns = convert.to_ns(msg.clock)
         if stamp_ns % self.time_step_ns:
             return
-        wanted = stamp_ns // self.time_step_ns
-        if wanted < self.step:
+        self.publish_step(stamp_ns // self.time_step_ns)
+
+    def publish_step(self, wanted: int) -> None:
+        """The truth at t_wanted (the model advanced one step per Ts, never backwards)."""
+        if wanted < self.step or (wanted == self.step and self.published == wanted):
             return
         while self.step < wanted:
             self.target.advance()
             self.step += 1
-        self.publish(stamp_ns)
+        self.published = wanted
+        self.publish(wanted * self.time_step_ns)
 
     def on_tick(self):
-        self.publish(self.get_clock().now().nanoseconds)
-        self.target.advance()
+        """Real time: the truth at the newest step time the clock has passed (a late tick skips
+        the steps it missed: the target is where the clock says, stamped at that step). On sim
+        time the mission starts at the clock's t = 0; on wall time at this node's first tick."""
+        now_ns = self.get_clock().now().nanoseconds
+        if self.origin_ns is None:
+            self.origin_ns = 0 if self.get_parameter("use_sim_time").value else now_ns - now_ns % self.time_step_ns
+        if now_ns >= self.origin_ns:
+            self.publish_step((now_ns - self.origin_ns) // self.time_step_ns)
+
+    def publish(self, stamp_ns):
+        """The truth stamped ``stamp_ns`` after the mission's origin."""
+        self.publisher.publish(convert.truth_to_odometry(self.target.position, self.target.velocity,
+                                                         (self.origin_ns or 0) + stamp_ns))
 
 
 def main(args=None):

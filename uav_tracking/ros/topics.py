@@ -1,4 +1,11 @@
-"""Topic names and types of the system (the README's topic contract)."""
+"""Topic names and types of the system (the README's topic contract).
+
+Every name lives in the team's namespace (``team`` "" or e.g. "/team_a"): a UAV's node runs in
+``<team>/uav<N>`` and reaches its neighbours at ``<team>/uav<M>/...``; the ground nodes run in
+``<team>``. Only ``/clock`` is global, as ROS keeps it (a team with its own clock remaps it).
+Bags store the names relative to the team, so a bag reads the same whatever namespace made it.
+"""
+import re
 
 CLOCK = "/clock"
 SCENARIO = "/mission/scenario"
@@ -7,20 +14,42 @@ MISSION_END = "/mission/end"        # std_msgs/String, latched: the orchestrator
 TARGET_TRUTH = "/target/truth"
 
 
-def uav_topic(uav_id: int, name: str) -> str:
-    return f"/uav{uav_id}/{name}"
+def uav_topic(uav_id: int, name: str, team: str = "") -> str:
+    return f"{team}/uav{uav_id}/{name}"
+
+
+def team_topic(name: str, team: str = "") -> str:
+    """A mission-wide topic (``/mission/...``, ``/target/truth``) in the team's namespace."""
+    return name if name == CLOCK else f"{team}{name}"
+
+
+def team_of(namespace: str, uav: bool) -> str:
+    """The team namespace of a node: a UAV's node or vehicle runs in ``<team>/uav<N>``, a ground
+    node in ``<team>``; "" for the root."""
+    namespace = namespace.rstrip("/")
+    if uav:
+        namespace = namespace.rsplit("/", 1)[0] if re.fullmatch(r".*/uav\d+", namespace) else namespace
+    return namespace
+
+
+def uav_id_of(namespace: str):
+    """N of a namespace ending in ``/uav<N>`` (None otherwise)."""
+    match = re.fullmatch(r".*/uav(\d+)", namespace.rstrip("/"))
+    return int(match.group(1)) if match else None
 
 
 # per-UAV topic name -> ROS type name (as written in a bag)
 UAV_TOPICS = {
-    "state": "nav_msgs/msg/Odometry",
+    "odom": "nav_msgs/msg/Odometry",                  # the vehicle's (vehicle_sim or a real one)
+    "cmd_vel": "geometry_msgs/msg/TwistStamped",      # the uav_node's command to its vehicle
+    "state": "nav_msgs/msg/Odometry",                 # what the UAV tells its team
     "measurement": "sensor_msgs/msg/JointState",      # one per radar scan, stamped at its sensing time
     "estimate/local": "sensor_msgs/msg/JointState",   # velocity [1.0]: tentative
     "estimate/fused": "sensor_msgs/msg/JointState",
     "control_sequence": "trajectory_msgs/msg/JointTrajectory",
     "predicted_path": "nav_msgs/msg/Path",
     "markers": "visualization_msgs/msg/MarkerArray",
-    "diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+    "step_report": "diagnostic_msgs/msg/DiagnosticArray",   # per-step figures for the analysis
 }
 GLOBAL_TOPICS = {
     CLOCK: "rosgraph_msgs/msg/Clock",
@@ -30,12 +59,21 @@ GLOBAL_TOPICS = {
 }
 
 
-def all_topics(uav_ids) -> dict:
+INTER_UAV = ("state", "estimate/local", "estimate/fused", "control_sequence")   # over the radio links
+
+
+def is_inter_uav(name: str) -> bool:
+    """True for a UAV topic its neighbours read over the radio (``.../uavN/state`` etc.)."""
+    match = re.fullmatch(r".*/uav\d+/(.+)", name)
+    return bool(match) and match.group(1) in INTER_UAV
+
+
+def all_topics(uav_ids, team: str = "") -> dict:
     """Every topic of a mission with this team: name -> type."""
-    out = dict(GLOBAL_TOPICS)
+    out = {team_topic(name, team): kind for name, kind in GLOBAL_TOPICS.items()}
     for uav_id in uav_ids:
         for name, kind in UAV_TOPICS.items():
-            out[uav_topic(uav_id, name)] = kind
+            out[uav_topic(uav_id, name, team)] = kind
     return out
 
 
@@ -47,14 +85,16 @@ def message_class(type_name: str):
     return getattr(importlib.import_module(f"{package}.msg"), name)
 
 
-def expected_subscribers(n_uavs: int) -> dict:
-    """Subscribers each publisher of a lockstep mission must have matched before step 0.
+def expected_subscribers(n_uavs: int, mode: str = "lockstep") -> dict:
+    """Subscribers each publisher of a mission must have matched before step 0 (the clock's start).
 
     The orchestrator records every topic (one subscription each) and also waits on the control
-    sequences; the radar reads every state; each UAV reads its neighbours' states, local estimates
-    and control sequences.
+    sequences; the radar and the UAV's node read its vehicle's odometry, the vehicle its node's
+    command; each UAV reads its neighbours' states, local estimates and control sequences (and, in
+    real time only, their fused estimates).
     """
     others = n_uavs - 1
-    return {"state": 1 + others + 1, "estimate/local": others + 1, "control_sequence": others + 2,
-            "estimate/fused": 1, "predicted_path": 1, "markers": 1, "diagnostics": 1,
+    return {"odom": 3, "cmd_vel": 2,
+            "state": 1 + others, "estimate/local": others + 1, "control_sequence": others + 2,
+            "estimate/fused": 1 if mode == "lockstep" else 1 + others, "predicted_path": 1, "markers": 1, "step_report": 1,
             "measurement": 2, "truth": 2}

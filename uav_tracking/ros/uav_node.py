@@ -1,80 +1,100 @@
-"""uav_node: one UAV (its simulated airframe and its :class:`UavAgent`), one process per UAV.
+"""uav_node: one UAV's autonomy (its :class:`UavAgent`), one process per UAV, in ``<team>/uav<N>``.
 
-Lockstep mode (default): on ``/clock`` t_k it publishes its state x_k. Its radar's schedule is
-in the scenario (``profile.radar``: period, phase, latency), so it knows which scans are delivered
-at step k: those sensed at s with ``delivery_step(s, latency, Ts) == k`` (the radar publishes a
-scan, stamped s, when it senses it; this node holds it until then). Once it holds each of them
-(a scan that detected nothing is a message too) it runs its local track on them in stamp order
-(``UavAgent.observe``, exactly as the in-process simulator does) and publishes the local estimate
-(tentative or not; "no estimate" when it has none at t_k); once it holds every neighbour's state
-and local estimate at t_k and control sequence from t_{k-1} (or after ``barrier_timeout`` s of
-wall time) it fuses, plans, publishes its control sequence stamped t_k, and steps its airframe.
-It exits when the orchestrator announces the end of the mission on ``/mission/end``.
+It never integrates an airframe: it reads its vehicle's state from ``odom`` (nav_msgs/Odometry,
+REP 105; :mod:`.vehicle_sim` or a real vehicle) and commands it on ``cmd_vel``
+(geometry_msgs/TwistStamped: airspeed u_v, turn rate u_omega, within eqs. 2-3), beside its
+control sequence. Its own topics are relative to its namespace; its neighbours' are those of the
+same team (``<team>/uav<M>/...``).
 
-Real-time mode: a timer every Ts on the node clock (wall time, or a replayed ``/clock`` with
-``use_sim_time``) does the same with the newest data it has, never waiting: the scans that have
-arrived, stamped at or before now, in stamp order (late ones re-filtered by the tracker).
+Lockstep mode (default): at its vehicle's odometry stamped t_k it takes its state x_k (the wind
+estimate updated) and publishes it on ``state``. Its radar's schedule is in the scenario
+(``profile.radar``: period, phase, latency), so it knows which scans are delivered at step k
+(:class:`~uav_tracking.core.inbox.ScanBuffer`). Once it holds each of them (a scan that
+detected nothing is a message too) it runs its local track on them in stamp order
+(``UavAgent.observe``, exactly as the in-process simulator does) and publishes the local
+estimate (tentative or not; "no estimate" when it has none at t_k); once it holds every
+neighbour's state and local estimate at t_k and control sequence from t_{k-1} (or after
+``barrier_timeout`` s of wall time) it fuses, plans and publishes its control sequence and its
+command stamped t_k. It exits when the orchestrator announces the end of the mission.
 
-Estimate-only mode (open-loop replay): no airframe and no planner; the UAV's recorded states and
-scans drive its local track, which publishes ``estimate/local``. At a recorded state stamped at a
-step t_k it waits for the scans delivered at k (as lockstep; it goes on without them once two
-newer states are in); at any other stamp it takes the scans that have arrived.
+Real-time mode: a timer every Ts on the node clock (sim time or wall time) does the same with the
+newest data it has, never waiting: its state is the newest odometry (at most ``odom_timeout`` s
+old, else it reports no vehicle state and commands nothing) carried forward to now by eq. (1)
+under the command in force; the scans that have arrived, stamped at or before now, in stamp
+order (late ones re-filtered by the tracker). A node started mid-mission (a restart) resumes
+from its vehicle's odometry and, until its own track is confirmed, takes the newest fused
+estimate a neighbour publishes.
+
+Estimate-only mode (open-loop replay): no vehicle command and no planner; the UAV's recorded
+odometry and scans drive its local track (exactly the inputs it had), which publishes
+``estimate/local``. At an odometry stamped at a step t_k it waits for the scans delivered at k
+(as lockstep; it goes on without them once two newer odometry messages are in); at any other
+stamp it takes the scans that have arrived.
 
 Usage: ``uav_node --ros-args -r __ns:=/uav1 --params-file config/paper_2uav.yaml``
 """
 from __future__ import annotations
 
 import os
-import re
 import signal
 import time
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
-from diagnostic_msgs.msg import DiagnosticArray
 from visualization_msgs.msg import MarkerArray
 
 from ..core.agent import NeighbourReport, UavAgent
 from ..core.faults import Holdings, LinkModel
-from ..core.kinematics import step as airframe_step
-from ..core.radar import RadarModel, delivery_step, sensing_times_ns
+from ..core.health import UavHealth
+from ..core.inbox import ScanBuffer
+from ..core.kinematics import step as kinematic_step
+from ..core.radar import RadarModel
 from ..core.wire import seconds, step_stamp_ns
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
-from .common import DropCounter, ReadyAnnouncer, declare_mission, exit_on_mission_end, run_node
+from .common import (Diagnostics, DropCounter, ReadyAnnouncer, declare_mission, declare_tunable,
+                     exit_on_mission_end, log_events, ready_identity, run_node)
 
 MODES = ("lockstep", "realtime", "estimate_only")
 
 
 class UavNode(Node):
+    barrier_timeout = property(lambda self: self.get_parameter("barrier_timeout").value)   # tunable
+
     def __init__(self, **kwargs):
         super().__init__("uav_node", **kwargs)
-        namespace_id = re.fullmatch(r"/uav(\d+)", self.get_namespace())
-        self.declare_parameter("uav_id", int(namespace_id.group(1)) if namespace_id else 0)
-        self.declare_parameter("barrier_timeout", 5.0)
-        self.scenario, _, self.mode = declare_mission(self, MODES)
+        self.team = topics.team_of(self.get_namespace(), uav=True)
+        namespace_id = topics.uav_id_of(self.get_namespace())
+        declare_tunable(self, "uav_id", namespace_id or 0, "which UAV of uav_ids this node is (default: N of "
+                        "the namespace .../uavN; read-only)", 0, 1_000_000, read_only=True)
+        declare_tunable(self, "barrier_timeout", 5.0, "lockstep: wall s to wait for a step's inputs", 0.01, 3600.0)
+        declare_tunable(self, "odom_timeout", 0.0, "real time: odometry older than this (s) is no vehicle state "
+                        "(0: two time steps; read-only)", 0.0, 3600.0, read_only=True)
+        self.scenario, _, self.mode = declare_mission(self, "uav_node", MODES)
         self.uav_id = self.get_parameter("uav_id").value
-        self.barrier_timeout = float(self.get_parameter("barrier_timeout").value)
         setup = next((u for u in self.scenario.uavs if u.profile.uav_id == self.uav_id), None)
         if setup is None:
             raise ConfigError(f"{self.scenario.source}: uav_id: {self.uav_id} is not in uav_ids "
                               f"{[u.profile.uav_id for u in self.scenario.uavs]} (set -p uav_id:=N or "
                               "the namespace /uavN)")
+        # Real time: odometry older than this is no vehicle state (0: two planning steps).
+        self.odom_timeout_ns = int(round((float(self.get_parameter("odom_timeout").value)
+                                          or 2.0 * self.scenario.time_step) * 1e9))
         self.agent = UavAgent(setup.profile, self.scenario.team, self.scenario.agent)
         self.model = self.scenario.agent.estimator.model
-        self.state = setup.initial_state.astype(float).copy()
+        self.limits = setup.profile.limits
+        self.state: np.ndarray | None = None     # lockstep: x_k of the step being worked on
+        self.odom: tuple[int, np.ndarray] | None = None   # real time: newest (stamp, state) from odom
+        self.command = np.array([self.limits.cruise_speed, 0.0])   # the command in force
         self.time_step_ns = step_stamp_ns(1, self.scenario.time_step)
         self.radar = setup.profile.radar or RadarModel(setup.profile.noise)
-        self.oos_window_ns = int(round(self.scenario.agent.estimator.oos_window * 1e9))
-        # Scans held at most: those sensed over latency + a step + the re-filtering window, twice over.
-        period = self.radar.period or self.scenario.time_step
-        self.keep_scans = max(200, int(2 * (self.radar.latency + self.scenario.time_step
-                                            + self.scenario.agent.estimator.oos_window) / period) + 10)
+        self.scans = ScanBuffer(self.radar, self.scenario.time_step, self.scenario.agent.estimator.oos_window)
         self.neighbours = [u.profile.uav_id for u in self.scenario.uavs if u.profile.uav_id != self.uav_id]
         self.link = LinkModel(self.scenario.faults, self.scenario.seed, self.scenario.time_step)
         self.loss_step = self.link.loss_step(self.uav_id)
@@ -84,58 +104,64 @@ class UavNode(Node):
         self.barrier_waits = {j: 0 for j in self.neighbours}  # steps each neighbour made us wait out, in all
         self.drops = DropCounter(self)
         self.finished = False
+        self.health = UavHealth(self.uav_id, self.neighbours, self.scenario.agent.neighbour_max_age,
+                                self.scenario.agent.planner.max_iterations)
+        self.diagnostics = Diagnostics(self, f"uav{self.uav_id}", self.health_report)
 
-        own = lambda name: topics.uav_topic(self.uav_id, name)  # noqa: E731
-        self.pub_state = self.create_publisher(Odometry, own("state"), qos.MISSION_DATA)
-        self.pub_local = self.create_publisher(JointState, own("estimate/local"), qos.MISSION_DATA)
-        self.pub_fused = self.create_publisher(JointState, own("estimate/fused"), qos.MISSION_DATA)
-        self.pub_sequence = self.create_publisher(JointTrajectory, own("control_sequence"), qos.MISSION_DATA)
+        own = lambda name: topics.uav_topic(self.uav_id, name, self.team)  # noqa: E731
+        link = qos.inter_uav(self.scenario, self.mode, self.get_logger())     # the radio links
+        self.pub_state = self.create_publisher(Odometry, own("state"), link, qos_overriding_options=qos.OVERRIDABLE)
+        self.pub_local = self.create_publisher(JointState, own("estimate/local"), link, qos_overriding_options=qos.OVERRIDABLE)
+        self.pub_fused = self.create_publisher(JointState, own("estimate/fused"), link, qos_overriding_options=qos.OVERRIDABLE)
+        self.pub_sequence = self.create_publisher(JointTrajectory, own("control_sequence"), link, qos_overriding_options=qos.OVERRIDABLE)
+        self.pub_command = self.create_publisher(TwistStamped, own("cmd_vel"), qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
         self.pub_path = self.create_publisher(Path, own("predicted_path"), qos.VISUALISATION)
         self.pub_markers = self.create_publisher(MarkerArray, own("markers"), qos.VISUALISATION)
-        self.pub_diagnostics = self.create_publisher(DiagnosticArray, own("diagnostics"), qos.VISUALISATION)
+        # The per-step figures the analysis reads (not /diagnostics, which says how the UAV is).
+        self.pub_report = self.create_publisher(DiagnosticArray, own("step_report"), qos.VISUALISATION)
 
-        # Buffers keyed by stamp (ns): neighbour data and own scans (sensing stamp -> (detections, labels)).
-        self.scans: dict[int, tuple] = {}
-        self.last_scan_ns = -1                   # newest sensing stamp handed to the agent
+        # Neighbour data by stamp (ns).
         self.neighbour_states = {j: {} for j in self.neighbours}
         self.neighbour_estimates = {j: {} for j in self.neighbours}
         self.neighbour_sequences = {j: {} for j in self.neighbours}
-        self.latest_sequence = {j: None for j in self.neighbours}   # (stamp, sequence, direction)
+        self.latest_sequence = {j: None for j in self.neighbours}   # (stamp, sequence, direction, claim)
+        self.latest_fused = {j: None for j in self.neighbours}      # real time: newest fused estimate
         self.pending_ns: int | None = None       # lockstep: step being worked on
         self.pending_since = 0.0
         self.estimated = False
-        self.last_clock_ns = -1
+        self.last_step_ns = -1                   # lockstep: newest step started; real time: newest tick
         self.planned_steps = 0
+        self.radio_losses = 0                    # real time: neighbour messages the link faults lost
         self.latencies: list[float] = []
-        self.own_states: dict[int, np.ndarray] = {}     # real time: own state by published stamp
 
-        self.create_subscription(JointState, own("measurement"), self.on_measurement, qos.MISSION_DATA)
+        self.create_subscription(JointState, own("measurement"), self.on_measurement, qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
+        self.create_subscription(Odometry, own("odom"), self.on_odom, qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
         for j in self.neighbours:
-            self.create_subscription(Odometry, topics.uav_topic(j, "state"),
-                                     lambda msg, j=j: self.on_neighbour_state(j, msg), qos.MISSION_DATA)
-            self.create_subscription(JointState, topics.uav_topic(j, "estimate/local"),
-                                     lambda msg, j=j: self.on_neighbour_estimate(j, msg), qos.MISSION_DATA)
-            self.create_subscription(JointTrajectory, topics.uav_topic(j, "control_sequence"),
-                                     lambda msg, j=j: self.on_neighbour_sequence(j, msg), qos.MISSION_DATA)
-        if self.mode == "lockstep":
-            self.create_subscription(ClockMsg, topics.CLOCK, self.on_clock, qos.CLOCK)
-            self.create_timer(0.05, self.check_timeout, clock=Clock(clock_type=ClockType.STEADY_TIME))
-            needs = topics.expected_subscribers(len(self.scenario.uavs))
+            theirs = lambda name, j=j: topics.uav_topic(j, name, self.team)  # noqa: E731
+            self.create_subscription(Odometry, theirs("state"),
+                                     lambda msg, j=j: self.on_neighbour_state(j, msg), link, qos_overriding_options=qos.OVERRIDABLE)
+            self.create_subscription(JointState, theirs("estimate/local"),
+                                     lambda msg, j=j: self.on_neighbour_estimate(j, msg), link, qos_overriding_options=qos.OVERRIDABLE)
+            self.create_subscription(JointTrajectory, theirs("control_sequence"),
+                                     lambda msg, j=j: self.on_neighbour_sequence(j, msg), link, qos_overriding_options=qos.OVERRIDABLE)
+            if self.mode == "realtime":
+                self.create_subscription(JointState, theirs("estimate/fused"),
+                                         lambda msg, j=j: self.on_neighbour_fused(j, msg), link, qos_overriding_options=qos.OVERRIDABLE)
+        if self.mode != "estimate_only":
+            needs = topics.expected_subscribers(len(self.scenario.uavs), self.mode)
             self.ready = ReadyAnnouncer(self, [
                 (self.pub_state, needs["state"]), (self.pub_local, needs["estimate/local"]),
                 (self.pub_sequence, needs["control_sequence"]), (self.pub_fused, needs["estimate/fused"]),
+                (self.pub_command, needs["cmd_vel"]),
                 (self.pub_path, needs["predicted_path"]), (self.pub_markers, needs["markers"]),
-                (self.pub_diagnostics, needs["diagnostics"])])
-            exit_on_mission_end(self)
+                (self.pub_report, needs["step_report"])], ready_identity("uav_node", self.uav_id), self.team)
+        if self.mode == "lockstep":
+            self.create_timer(0.05, self.check_timeout, clock=Clock(clock_type=ClockType.STEADY_TIME))
         elif self.mode == "realtime":
             self.create_timer(self.scenario.time_step, self.on_tick)
         else:
-            self.create_subscription(Odometry, own("state"), self.on_own_recorded_state, qos.MISSION_DATA)
             self.recorded_states: dict[int, np.ndarray] = {}
-        if self.mode == "realtime":
-            # The airframe is at its initial state until the first tick: the agent places scans
-            # sensed before it there (it places a scan between the positions it remembers).
-            self.agent.observe(seconds(max(0, self.get_clock().now().nanoseconds)), [], self.state)
+        exit_on_mission_end(self, self.team)
         self.get_logger().info(f"UAV {self.uav_id} ready: {self.scenario.method}, {self.mode}, "
                                f"neighbours {self.neighbours}")
 
@@ -152,55 +178,37 @@ class UavNode(Node):
         if out is None:
             return
         stamp_ns, detections, labels = out
-        if self.mode == "lockstep":
-            # A scan is on the radar's schedule, sensed by the newest step (the radar needs this
-            # node's state at it) and after the newest scan processed: anything else is not the
-            # radar's (a repeat, or hostile) and would make this run differ from the simulator's.
-            if stamp_ns <= self.last_scan_ns:
-                self.drops.drop("measurement", "stamp older than the last one processed")
-                return
-            if stamp_ns > self.last_clock_ns:
-                self.drops.drop("measurement", "sensing stamp after the current step")
-                return
-            if not self.on_schedule(stamp_ns):
-                self.drops.drop("measurement", "sensing stamp not on this UAV's radar schedule")
-                return
-        elif stamp_ns < self.last_scan_ns - self.oos_window_ns:
-            self.drops.drop("measurement", "stamp older than the out-of-sequence window")
+        if msg.header.frame_id != f"uav{self.uav_id}/base_link":
+            self.drops.drop("measurement", f"frame {msg.header.frame_id!r}, expected 'uav{self.uav_id}/base_link'")
             return
-        self.scans[stamp_ns] = (detections, labels)
-        self._trim(self.scans, self.keep_scans)
+        refusal = self.scans.refusal(stamp_ns, self.last_step_ns if self.mode == "lockstep" else None)
+        if refusal is not None:
+            self.drops.drop("measurement", refusal)
+            return
+        self.scans.add(stamp_ns, detections, labels)
         if self.mode == "estimate_only":
             self._estimate_from_recording()
         else:
             self.try_lockstep()
 
-    def on_schedule(self, sense_ns: int) -> bool:
-        return sensing_times_ns(self.radar, self.scenario.time_step, sense_ns - 1, sense_ns) == [sense_ns]
-
-    def due_scans(self, k_ns: int) -> list[int]:
-        """The sensing stamps (ns) of the scans delivered at step t_k = ``k_ns``: sensed at s with
-        delivery_step(s, latency, Ts) == k, i.e. s + latency in (t_{k-1}, t_k]."""
-        k = k_ns // self.time_step_ns
-        latency_ns = int(round(self.radar.latency * 1e9))
-        window = sensing_times_ns(self.radar, self.scenario.time_step, k_ns - self.time_step_ns - latency_ns - 1,
-                                  k_ns - latency_ns)
-        return [s for s in window if delivery_step(s, self.radar.latency, self.time_step_ns) == k]
-
-    def take_scans(self, k_ns: int) -> list:
-        """The held scans delivered at or before step t_k, removed from the buffer, as the agent
-        takes them: [(sensing stamp s, detections, labels)] in stamp order."""
-        k = k_ns // self.time_step_ns
-        stamps = sorted(s for s in self.scans if delivery_step(s, self.radar.latency, self.time_step_ns) <= k)
-        return self._scan_list(stamps)
-
-    def _scan_list(self, stamps) -> list:
-        out = []
-        for stamp_ns in stamps:
-            detections, labels = self.scans.pop(stamp_ns)
-            out.append((seconds(stamp_ns), detections, labels))
-            self.last_scan_ns = max(self.last_scan_ns, stamp_ns)
-        return out
+    def on_odom(self, msg):
+        out = self._convert("odom", lambda m: convert.msg_to_vehicle_odometry(m, self.uav_id), msg)
+        if out is None:
+            return
+        stamp_ns, odometry = out
+        if self.mode == "estimate_only":
+            self.on_own_recorded_odometry(stamp_ns, odometry)
+            return
+        if self.mode == "lockstep":
+            self.start_step(stamp_ns, odometry)
+            return
+        if self.odom is not None and stamp_ns <= self.odom[0]:
+            self.drops.drop("odom", "stamp not after the newest odometry")
+            return
+        state = self.agent.vehicle_state(odometry)
+        if state is not None:
+            self.odom = (stamp_ns, state)
+            self.agent.note_pose(seconds(stamp_ns), state)     # scans sensed between ticks are placed here
 
     def _from(self, j, frame_id, topic) -> bool:
         """Messages name their sender in the frame id; another UAV's id on j's topic is dropped."""
@@ -213,13 +221,25 @@ class UavNode(Node):
         if not self._from(j, msg.child_frame_id, f"uav{j}/state"):
             return
         out = self._convert(f"uav{j}/state", convert.odometry_to_state, msg)
-        if out is not None:
+        if out is not None and not self.radio_lost(j, "state", out[0]):
+            self.health.heard(j, seconds(out[0]))
             self.neighbour_states[j][out[0]] = out[1]
             self._trim(self.neighbour_states[j])
             self.try_lockstep()
 
+    def radio_lost(self, j, kind, stamp_ns) -> bool:
+        """Real time: the scenario's link faults (``faults.link_drop_probability``, outages) lose
+        this message on the radio, by the same draw as lockstep's (counted apart from drops)."""
+        if self.mode != "realtime" or not self.scenario.faults.active:
+            return False
+        lost = self.link.dropped(j, self.uav_id, kind, stamp_ns // self.time_step_ns)
+        self.radio_losses += int(lost)
+        return lost
+
     def on_neighbour_estimate(self, j, msg):
         stamp_ns = convert.to_ns(msg.header.stamp)
+        if self.radio_lost(j, "estimate", stamp_ns):
+            return
         if convert.is_no_estimate(msg):        # j had no estimate at this stamp: hold none, as the simulator
             self.neighbour_estimates[j][stamp_ns] = None
             self.try_lockstep()
@@ -237,6 +257,8 @@ class UavNode(Node):
         if out is None:
             return
         stamp_ns, sequence, direction, claim = out
+        if self.radio_lost(j, "sequence", stamp_ns):
+            return
         if sequence.shape != (self.agent.horizon, 2):
             self.drops.drop(f"uav{j}/control_sequence", f"expected {self.agent.horizon} points")
             return
@@ -253,28 +275,39 @@ class UavNode(Node):
             del buffer[min(buffer)]
 
     # -- lockstep -----------------------------------------------------------------------------
-    def on_clock(self, msg):
-        stamp_ns = convert.to_ns(msg.clock)
-        if stamp_ns <= self.last_clock_ns:
+    def start_step(self, stamp_ns, odometry):
+        """The vehicle's odometry at t_k starts step k (the orchestrator published /clock t_k)."""
+        if stamp_ns <= self.last_step_ns:
+            self.drops.drop("odom", "stamp not after the current step")
             return
         if stamp_ns % self.time_step_ns:
-            self.drops.drop("/clock", "not a multiple of the time step")
+            self.drops.drop("odom", "stamp not a multiple of the time step")
             return
-        self.last_clock_ns = stamp_ns
-        if self.loss_step is not None and stamp_ns >= self.loss_step * self.time_step_ns:
-            self.get_logger().warning(f"UAV {self.uav_id} is lost at {seconds(stamp_ns):.1f} s (faults.lost_uavs): SIGKILL")
-            os.kill(os.getpid(), signal.SIGKILL)
+        state = self.agent.vehicle_state(odometry)
+        if state is None:
+            self.drops.drop("odom", "malformed odometry")
+            return
+        self.last_step_ns = stamp_ns
+        self.check_loss(stamp_ns)
         if self.pending_ns is not None:           # the orchestrator moved on: finish with what we have
             self.get_logger().warning(f"step {seconds(self.pending_ns):.1f} s not complete at the next "
-                                      "clock; planning with the data at hand")
+                                      "step; planning with the data at hand")
             self.finish_step(force=True)
+        self.state = state
         self.pending_ns = stamp_ns
         self.pending_since = time.monotonic()
         self.estimated = False
         self.pub_state.publish(convert.state_to_odometry(self.state, stamp_ns, self.uav_id))
         self.try_lockstep()
 
+    def check_loss(self, stamp_ns):
+        if self.loss_step is not None and stamp_ns >= self.loss_step * self.time_step_ns:
+            self.get_logger().warning(f"UAV {self.uav_id} is lost at {seconds(stamp_ns):.1f} s (faults.lost_uavs): SIGKILL")
+            os.kill(os.getpid(), signal.SIGKILL)
+
     def check_timeout(self):
+        if self.loss_step is not None:          # a lost UAV's vehicle reports nothing more: die on the clock
+            self.check_loss(self.get_clock().now().nanoseconds)
         if self.pending_ns is not None and time.monotonic() - self.pending_since > self.barrier_timeout:
             missing = self.missing_inputs()
             for j in {int(m.split()[0][3:]) for m in missing if m.startswith("uav")}:
@@ -298,8 +331,7 @@ class UavNode(Node):
 
     def missing_inputs(self) -> list[str]:
         k_ns = self.pending_ns
-        missing = [] if self.estimated else [f"own scan sensed at {seconds(s):g} s"
-                                             for s in self.due_scans(k_ns) if s not in self.scans]
+        missing = [] if self.estimated else [f"own scan sensed at {seconds(s):g} s" for s in self.scans.missing(k_ns)]
         for (j, kind), sent_ns in self.expected(k_ns).items():
             if sent_ns not in self._buffer(j, kind) and self.silent_steps[j] < 2:
                 missing.append(f"uav{j} {self.STEP_KINDS[kind]}")
@@ -308,7 +340,7 @@ class UavNode(Node):
     def try_lockstep(self):
         if self.mode != "lockstep" or self.pending_ns is None:
             return
-        if not self.estimated and all(s in self.scans for s in self.due_scans(self.pending_ns)):
+        if not self.estimated and self.scans.complete(self.pending_ns):
             self.run_estimate(self.pending_ns)
         if self.estimated and not self.missing_inputs():
             self.finish_step()
@@ -316,7 +348,7 @@ class UavNode(Node):
     def run_estimate(self, stamp_ns):
         """The local track at t_k on the scans delivered by then; the local estimate as the simulator
         sends it: the agent's estimate if it is stamped t_k (tentative or not), else "none"."""
-        estimate = self.agent.observe(seconds(stamp_ns), self.take_scans(stamp_ns), self.state)
+        estimate = self.agent.observe(seconds(stamp_ns), self.scans.take_delivered(stamp_ns), self.state)
         self.estimated = True
         if estimate is not None and estimate.stamp == seconds(stamp_ns):
             self.pub_local.publish(convert.estimate_to_msg(estimate, self.model, stamp_ns))
@@ -342,21 +374,47 @@ class UavNode(Node):
             self.silent_steps[j] = 0
         reports = self.holdings.reports(lambda step: seconds(step * self.time_step_ns))
         self.pending_ns = None
-        self.plan_and_publish(k_ns, reports)
+        self.plan_and_publish(k_ns, self.state, reports)
 
     # -- real time ----------------------------------------------------------------------------
+    def on_neighbour_fused(self, j, msg):
+        if convert.is_no_estimate(msg):
+            return
+        estimate = self._convert(f"uav{j}/estimate/fused", lambda m: convert.msg_to_estimate(m, self.model), msg)
+        if estimate is not None and (self.latest_fused[j] is None or estimate.stamp > self.latest_fused[j].stamp):
+            self.latest_fused[j] = estimate
+
+    def state_now(self, stamp_ns):
+        """The newest odometry's state carried forward to ``stamp_ns`` by eq. (1) under the command in
+        force (and the wind this UAV uses), or None if there is none at most ``odom_timeout`` old."""
+        if self.odom is None or stamp_ns - self.odom[0] > self.odom_timeout_ns:
+            return None
+        odom_ns, state = self.odom
+        if stamp_ns <= odom_ns:
+            return state
+        dt = seconds(stamp_ns - odom_ns)
+        ahead = kinematic_step(state, self.command, self.limits, dt)
+        ahead[:2] += dt * self.agent.wind.estimate
+        return ahead
+
     def on_tick(self):
         stamp_ns = self.get_clock().now().nanoseconds
-        if stamp_ns <= self.last_clock_ns:
+        if stamp_ns <= self.last_step_ns:
             return
-        self.last_clock_ns = stamp_ns
-        self.pub_state.publish(convert.state_to_odometry(self.state, stamp_ns, self.uav_id))
-        self.own_states[stamp_ns] = self.state.copy()
-        self._trim(self.own_states)
+        self.last_step_ns = stamp_ns
+        self.check_loss(stamp_ns)
+        state = self.state_now(stamp_ns)
+        if state is None:
+            self.get_logger().error(f"UAV {self.uav_id}: no vehicle state (no odometry in the last "
+                                    f"{seconds(self.odom_timeout_ns):g} s); commanding nothing",
+                                    throttle_duration_sec=5.0)
+            self.health.step(seconds(stamp_ns), has_vehicle=False, has_estimate=self.agent.local_estimate is not None)
+            log_events(self, self.health.take_events())
+            return
+        self.pub_state.publish(convert.state_to_odometry(state, stamp_ns, self.uav_id))
         # The scans that have arrived, sensed by now, in stamp order (the agent places each one
-        # between the positions it remembers and re-filters late ones).
-        self.agent.observe(seconds(stamp_ns), self._scan_list(sorted(s for s in self.scans if s <= stamp_ns)),
-                           self.state)
+        # between the poses it remembers and re-filters late ones).
+        self.agent.observe(seconds(stamp_ns), self.scans.take_sensed_by(stamp_ns), state)
         if self.agent.local_estimate is not None:
             self.pub_local.publish(convert.estimate_to_msg(self.agent.local_estimate, self.model,
                                                            int(round(self.agent.local_estimate.stamp * 1e9))))
@@ -374,13 +432,15 @@ class UavNode(Node):
                 None if latest is None else latest[3],
                 state_stamp=None if state_ns is None else seconds(state_ns),
                 sequence_stamp=None if latest is None else seconds(latest[0])))
-        self.plan_and_publish(stamp_ns, reports)
+        fused = [e for e in self.latest_fused.values() if e is not None and e.stamp <= seconds(stamp_ns)]
+        self.plan_and_publish(stamp_ns, state, reports,
+                              max(fused, key=lambda e: e.stamp) if fused else None)
 
     # -- estimate only (open-loop replay) -----------------------------------------------------
-    def on_own_recorded_state(self, msg):
-        out = self._convert("state", convert.odometry_to_state, msg)
-        if out is not None:
-            self.recorded_states[out[0]] = out[1]
+    def on_own_recorded_odometry(self, stamp_ns, odometry):
+        state = self.agent.vehicle_state(odometry)
+        if state is not None:
+            self.recorded_states[stamp_ns] = state
             self._trim(self.recorded_states)
             self._estimate_from_recording()
 
@@ -391,35 +451,42 @@ class UavNode(Node):
             stamp_ns = min(self.recorded_states)
             on_step = stamp_ns % self.time_step_ns == 0
             if on_step and len(self.recorded_states) < 3 and not all(
-                    s in self.scans or s <= self.last_scan_ns for s in self.due_scans(stamp_ns)):
+                    s in self.scans or s <= self.scans.last_taken_ns for s in self.scans.due(stamp_ns)):
                 return
             state = self.recorded_states.pop(stamp_ns)
-            scans = (self.take_scans(stamp_ns) if on_step
-                     else self._scan_list(sorted(s for s in self.scans if s <= stamp_ns)))
+            scans = (self.scans.take_delivered(stamp_ns) if on_step else self.scans.take_sensed_by(stamp_ns))
             estimate = self.agent.observe(seconds(stamp_ns), scans, state)
             if estimate is not None and estimate.stamp == seconds(stamp_ns):
                 self.pub_local.publish(convert.estimate_to_msg(estimate, self.model, stamp_ns))
 
     # -- output -------------------------------------------------------------------------------
-    def plan_and_publish(self, stamp_ns, reports):
+    def plan_and_publish(self, stamp_ns, state, reports, fallback=None):
         started = time.perf_counter()
-        decision = self.agent.decide(seconds(stamp_ns), self.state, reports)
+        decision = self.agent.decide(seconds(stamp_ns), state, reports, fallback=fallback)
         self.latencies.append(time.perf_counter() - started)
         if decision.fused is not None:
             self.pub_fused.publish(convert.estimate_to_msg(decision.fused, self.model, stamp_ns))
             self.pub_markers.publish(convert.markers_msg(
                 self.uav_id, decision.fused.position(self.model), self.scenario.standoff_radius, stamp_ns))
         self.pub_path.publish(convert.path_msg(decision.predicted_path, stamp_ns, self.time_step_ns))
-        self.pub_diagnostics.publish(convert.diagnostics_msg(self.uav_id, decision, self.agent.rejected,
+        self.pub_report.publish(convert.diagnostics_msg(self.uav_id, decision, self.agent.rejected,
                                                              self.drops.total, stamp_ns,
                                                              self.agent.tracking_summary()))
         self.pub_sequence.publish(convert.sequence_to_msg(decision.sequence, decision.orbit_direction,
                                                           stamp_ns, self.time_step_ns, self.uav_id,
                                                           decision.orbit_claim_time))
-        self.state = airframe_step(self.state, decision.command, self.agent.profile.limits,
-                                   self.scenario.time_step)
+        counts = self.agent.tracker.counts
+        self.health.step(seconds(stamp_ns), True, decision.fused is not None, decision.iterations,
+                         {"gated": counts.gated, "misses": counts.misses})
+        log_events(self, self.health.take_events())
+        self.command = self.limits.clip(decision.command)     # always within eqs. (2)-(3)
+        self.pub_command.publish(convert.command_msg(self.command, stamp_ns, self.uav_id))
         self.planned_steps += 1
 
+    def health_report(self):
+        report = self.health.report()
+        return report.level, report.message, dict(report.values, dropped_messages=self.drops.total,
+                                                    planned_steps=self.planned_steps)
 
     def close(self):
         if self.latencies:

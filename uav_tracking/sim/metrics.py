@@ -220,7 +220,7 @@ def compute_metrics(record: MissionRecord, scenario) -> dict:
     solve_ms = record.solve_times[ran & np.isfinite(record.solve_times)] * 1e3
     iterations = record.iterations[planned]
     histogram = np.bincount(iterations).tolist() if iterations.size else []
-    no_diagnostics = any(lacks(i, "diagnostics") for i in record.uav_ids)
+    no_diagnostics = any(lacks(i, "step_report") for i in record.uav_ids)
     estimator_uavs, estimator_team = _estimator_metrics(record, scenario, ts)
     safety_uavs, safety_team = _safety_metrics(record, scenario, ts)
     for uav in uavs:

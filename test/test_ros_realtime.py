@@ -1,0 +1,203 @@
+"""The real-time mode as a first-class run: the same nodes as lockstep on a free-running /clock,
+its bags analysable, a killed node restarted mid-mission, teams in namespaces sharing a domain."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import yaml
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+
+from uav_tracking.ros import convert, qos
+from uav_tracking.ros.bag import TYPESTORE, read_bag
+from uav_tracking.ros.system import Graph, mission_nodes, ros_environment
+from uav_tracking.sim.record import read_trace
+
+from conftest import CONFIG, ROOT
+from ros_helpers import add, ros_context, short_scenario, spin_until
+
+CLI = [sys.executable, "-m", "uav_tracking.cli"]
+PAPER = str(CONFIG / "paper_2uav.yaml")
+
+
+def run_cli(*args, **kwargs):
+    return subprocess.run([*CLI, *args], capture_output=True, text=True, cwd=ROOT, **kwargs)
+
+
+def metrics_of(path):
+    data = json.loads(open(path).read())
+    for uav in data["uavs"]:
+        uav.pop("planner", None)
+    return data
+
+
+def without_timing(metrics):
+    out = json.loads(json.dumps(metrics))
+    out.pop("planner", None)
+    return out
+
+
+def test_real_time_system_run_is_analysable_and_close_to_lockstep(tmp_path):
+    bag = tmp_path / "bag"
+    done = run_cli("system", "--config", PAPER, "--seed", "1", "--duration", "300", "--mode", "realtime",
+                   "--rate", "10", "--bag", str(bag), "--json", str(tmp_path / "rt.json"), timeout=240)
+    assert done.returncode == 0, done.stderr[-3000:]
+    analyze = run_cli("analyze", str(bag), "--json", str(tmp_path / "analyze.json"), timeout=120)
+    assert analyze.returncode == 0, analyze.stderr[-2000:]
+    realtime = json.loads((tmp_path / "rt.json").read_text())
+    assert without_timing(json.loads((tmp_path / "analyze.json").read_text())) == without_timing(realtime)
+    lockstep = run_cli("simulate", "--config", PAPER, "--seed", "1", "--duration", "300",
+                       "--json", str(tmp_path / "ls.json"), timeout=120)
+    assert lockstep.returncode == 0
+    lockstep = json.loads((tmp_path / "ls.json").read_text())
+    for rt, ls in zip(realtime["uavs"], lockstep["uavs"]):
+        assert rt["arrival_time_s"] is not None and rt["arrival_time_s"] <= 100.0
+        assert rt["mean_distance_error_m"] <= 2.0 * ls["mean_distance_error_m"] + 0.5
+    assert realtime["mean_phase_error_deg"] <= lockstep["mean_phase_error_deg"] + 5.0
+    metadata = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert metadata["starting_time"]["nanoseconds_since_epoch"] == 0        # the mission's t = 0
+    assert metadata["duration"]["nanoseconds"] == pytest.approx(300e9, abs=1e9)
+
+
+def log_times(bag, topic):
+    return [log_ns for _, _, log_ns, _ in read_bag(bag, {topic})]
+
+
+def test_the_recorder_logs_when_it_receives_not_on_a_timer(tmp_path):
+    """Real time: a message's log time is its receipt on the recording clock, never before its stamp."""
+    bag = tmp_path / "bag"
+    done = run_cli("system", "--config", PAPER, "--duration", "40", "--mode", "realtime", "--rate", "4",
+                   "--bag", str(bag), timeout=180)
+    assert done.returncode == 0, done.stderr[-3000:]
+    late = []
+    for topic, msgtype, log_ns, raw in read_bag(bag, {"/target/truth", "/uav1/odom", "/uav1/control_sequence"}):
+        stamp = convert.to_ns(TYPESTORE.deserialize_cdr(raw, msgtype).header.stamp)
+        late.append(log_ns - stamp)
+    assert min(late) >= 0                                # nothing logged before it was stamped
+    assert np.median(late) < 0.1e9                       # and promptly (rate 4: within 25 ms of wall time)
+
+
+class Watcher(Node):
+    """Listens to a mission's clock, UAV 2's odometry and state, and the truth."""
+
+    def __init__(self, context, clock_topic="/clock"):
+        super().__init__("watcher", context=context)
+        self.now_ns = 0
+        self.odom, self.states, self.truth = {}, [], {}
+        self.create_subscription(ClockMsg, clock_topic, self.on_clock, qos.CLOCK)
+        self.create_subscription(Odometry, "/uav2/odom", lambda m: self.odom.__setitem__(
+            convert.to_ns(m.header.stamp), (m.pose.pose.position.x, m.pose.pose.position.y)), qos.MISSION_DATA)
+        self.create_subscription(Odometry, "/uav2/state", lambda m: self.states.append(
+            (convert.to_ns(m.header.stamp), m.pose.pose.position.x, m.pose.pose.position.y)), qos.MISSION_DATA)
+        self.create_subscription(Odometry, "/target/truth", lambda m: self.truth.__setitem__(
+            convert.to_ns(m.header.stamp), (m.pose.pose.position.x, m.pose.pose.position.y)), qos.MISSION_DATA)
+
+    def on_clock(self, msg):
+        self.now_ns = max(self.now_ns, convert.to_ns(msg.clock))
+
+
+def nearest(table, stamp):
+    return table[min(table, key=lambda t: abs(t - stamp))]
+
+
+def test_a_killed_uav_node_restarted_mid_mission_resumes_from_its_vehicle(tmp_path):
+    domain = 61
+    scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", tmp_path / "s.yaml", duration=400.0, seed=1)
+    nodes_ = mission_nodes(scenario_file, [1, 2], tmp_path / "bag", mode="realtime", progress=False, rate=10.0)
+    graph = Graph(tmp_path / "logs", ros_environment(domain))
+    graph.start(nodes_)
+    try:
+        with ros_context(domain) as (context, executor, nodes):
+            watcher = add(executor, nodes, Watcher(context))
+            spin_until(executor, lambda: watcher.now_ns >= 300e9, 120, "mission time 300 s")
+            graph.processes["uav2"].kill()                     # SIGKILL
+            graph.processes["uav2"].wait()
+            killed_at = len(watcher.states)
+            spin_until(executor, lambda: watcher.now_ns >= 320e9, 30, "mission time 320 s")
+            module, args = nodes_["uav2"]
+            graph.start_command("uav2-restarted", [sys.executable, "-m", module, "--ros-args", *args])
+            restarted = lambda: [s for s in watcher.states[killed_at:] if s[0] >= 320e9]  # noqa: E731
+            spin_until(executor, lambda: restarted(), 60, "the restarted node's first state")
+            spin_until(executor, lambda: watcher.now_ns >= 385e9, 60, "mission time 385 s")
+            first = restarted()[0]
+            after = [s for s in watcher.states[killed_at:] if s[0] >= 380e9]
+    finally:
+        graph.stop()
+    assert first[0] >= 320e9
+    vehicle = nearest(watcher.odom, first[0])
+    assert math.dist(first[1:], vehicle) <= 50.0          # it starts where its vehicle is
+    assert after, "no state after 380 s"
+    for stamp, x, y in after:                             # back on the circle within 60 s
+        assert abs(math.dist((x, y), nearest(watcher.truth, stamp)) - 500.0) <= 0.05 * 500.0
+    odom = sorted(watcher.odom.items())                   # the vehicle never jumped
+    steps = [math.dist(a[1], b[1]) / ((b[0] - a[0]) * 1e-9) for a, b in zip(odom, odom[1:]) if b[0] > a[0]]
+    assert max(steps) <= 26.0
+
+
+@pytest.fixture
+def shared_domain():
+    return 63
+
+
+def test_two_namespaced_missions_on_one_domain_in_lockstep_each_equal_their_solo_run(tmp_path, shared_domain):
+    runs = {}
+    for team in ("/team_a", "/team_b"):
+        runs[team] = subprocess.Popen(
+            [*CLI, "system", "--config", PAPER, "--seed", "3" if team == "/team_a" else "4", "--duration", "30",
+             "--namespace", team, "--domain-id", str(shared_domain), "--bag", str(tmp_path / team.strip("/")),
+             "--trace", str(tmp_path / f"{team.strip('/')}.csv")],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for team, process in runs.items():
+        out, err = process.communicate(timeout=300)
+        assert process.returncode == 0, err[-3000:]
+    for team, seed in (("team_a", "3"), ("team_b", "4")):
+        solo = run_cli("simulate", "--config", PAPER, "--seed", seed, "--duration", "30",
+                       "--trace", str(tmp_path / f"{team}_solo.csv"), timeout=120)
+        assert solo.returncode == 0
+        assert (tmp_path / f"{team}.csv").read_bytes() == (tmp_path / f"{team}_solo.csv").read_bytes()
+        topics = {topic for topic, *_ in read_bag(tmp_path / team, None)}
+        assert "/uav1/odom" in topics and not any(t.startswith("/team") for t in topics)
+
+
+def test_two_namespaced_missions_in_real_time_stay_within_the_stated_tolerance(tmp_path):
+    runs = {}
+    for team in ("/team_a", "/team_b"):
+        runs[team] = subprocess.Popen(
+            [*CLI, "system", "--config", PAPER, "--seed", "1", "--duration", "200", "--mode", "realtime",
+             "--rate", "10", "--namespace", team, "--domain-id", "65", "--bag", str(tmp_path / team.strip("/")),
+             "--json", str(tmp_path / f"{team.strip('/')}.json")],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for process in runs.values():
+        _, err = process.communicate(timeout=300)
+        assert process.returncode == 0, err[-3000:]
+    solo = run_cli("simulate", "--config", PAPER, "--seed", "1", "--duration", "200",
+                   "--json", str(tmp_path / "solo.json"), timeout=120)
+    assert solo.returncode == 0
+    reference = json.loads((tmp_path / "solo.json").read_text())
+    for team in ("team_a", "team_b"):
+        metrics = json.loads((tmp_path / f"{team}.json").read_text())
+        for got, want in zip(metrics["uavs"], reference["uavs"]):     # the README's tolerance
+            assert abs(got["arrival_time_s"] - want["arrival_time_s"]) <= 15.0
+            assert got["mean_distance_error_m"] <= 2.0 * want["mean_distance_error_m"] + 0.5
+        assert metrics["mean_phase_error_deg"] <= reference["mean_phase_error_deg"] + 5.0
+
+
+def test_five_uavs_in_real_time_command_every_time_step_on_time(tmp_path):
+    bag = tmp_path / "bag"
+    done = run_cli("system", "--config", str(CONFIG / "paper_5uav.yaml"), "--duration", "30", "--mode",
+                   "realtime", "--rate", "1", "--bag", str(bag), timeout=240)
+    assert done.returncode == 0, done.stderr[-3000:]
+    for uav in range(1, 6):
+        stamps = [convert.to_ns(TYPESTORE.deserialize_cdr(raw, msgtype).header.stamp)
+                  for _, msgtype, _, raw in read_bag(bag, {f"/uav{uav}/cmd_vel"})]
+        gaps = np.diff(sorted(stamps)) * 1e-9
+        assert len(gaps) >= 50
+        assert np.median(np.abs(gaps - 0.5)) <= 0.010, (uav, np.percentile(np.abs(gaps - 0.5), [50, 90, 99]))

@@ -1,0 +1,90 @@
+"""What a UAV's node holds between messages, apart from ROS: its radar's scans and the step
+schedule they follow (used by ``uav_node``; tested alone in ``test/test_inbox.py``).
+
+A radar publishes each scan, stamped at its sensing time s, when it senses it; the UAV takes it at
+the first step t_k at or after its delivery, s + latency (:func:`~.radar.delivery_step`), as the
+in-process simulator does.
+"""
+from __future__ import annotations
+
+from .radar import RadarModel, delivery_step, sensing_times_ns
+from .wire import seconds, step_stamp_ns
+
+
+class ScanBuffer:
+    """The scans received and not yet handed to the agent, by sensing stamp (ns)."""
+
+    def __init__(self, radar: RadarModel, time_step: float, oos_window: float):
+        self.radar = radar
+        self.time_step = time_step
+        self.time_step_ns = step_stamp_ns(1, time_step)
+        self.latency_ns = int(round(radar.latency * 1e9))
+        self.oos_window_ns = int(round(oos_window * 1e9))
+        period = radar.period or time_step
+        # Held at most: the scans sensed over latency + a step + the re-filtering window, twice over.
+        self.keep = max(200, int(2 * (radar.latency + time_step + oos_window) / period) + 10)
+        self.scans: dict[int, tuple] = {}
+        self.last_taken_ns = -1            # newest sensing stamp handed to the agent
+
+    def __contains__(self, stamp_ns: int) -> bool:
+        return stamp_ns in self.scans
+
+    def on_schedule(self, sense_ns: int) -> bool:
+        return sensing_times_ns(self.radar, self.time_step, sense_ns - 1, sense_ns) == [sense_ns]
+
+    def refusal(self, stamp_ns: int, newest_step_ns: int | None) -> str | None:
+        """Why a scan stamped ``stamp_ns`` is not taken (None: it is). Lockstep
+        (``newest_step_ns`` given): a scan is on the radar's schedule, sensed by the step after the
+        newest (the radar may have the vehicle's next odometry before this node) and after the
+        newest scan taken, anything else is not the radar's (a repeat, or hostile)
+        and would make the run differ from the simulator's. Real time: not older than the
+        out-of-sequence window."""
+        if newest_step_ns is None:
+            if stamp_ns < self.last_taken_ns - self.oos_window_ns:
+                return "stamp older than the out-of-sequence window"
+            return None
+        if stamp_ns <= self.last_taken_ns:
+            return "stamp older than the last one processed"
+        if stamp_ns > newest_step_ns + self.time_step_ns:
+            return "sensing stamp after the next step"   # the radar senses (t_k, t_k+1] once the vehicle is at t_k+1
+        if not self.on_schedule(stamp_ns):
+            return "sensing stamp not on this UAV's radar schedule"
+        return None
+
+    def add(self, stamp_ns: int, detections, labels) -> None:
+        self.scans[stamp_ns] = (detections, labels)
+        while len(self.scans) > self.keep:
+            del self.scans[min(self.scans)]
+
+    def due(self, k_ns: int) -> list[int]:
+        """The sensing stamps (ns) of the scans delivered at step t_k = ``k_ns``: sensed at s with
+        delivery_step(s, latency, Ts) == k, i.e. s + latency in (t_{k-1}, t_k]."""
+        k = k_ns // self.time_step_ns
+        window = sensing_times_ns(self.radar, self.time_step, k_ns - self.time_step_ns - self.latency_ns - 1,
+                                  k_ns - self.latency_ns)
+        return [s for s in window if delivery_step(s, self.radar.latency, self.time_step_ns) == k]
+
+    def complete(self, k_ns: int) -> bool:
+        return all(s in self.scans for s in self.due(k_ns))
+
+    def missing(self, k_ns: int) -> list[int]:
+        return [s for s in self.due(k_ns) if s not in self.scans]
+
+    def take_delivered(self, k_ns: int) -> list:
+        """The held scans delivered at or before step t_k, removed, as the agent takes them:
+        [(sensing stamp s, detections, labels)] in stamp order."""
+        k = k_ns // self.time_step_ns
+        return self._take(sorted(s for s in self.scans
+                                 if delivery_step(s, self.radar.latency, self.time_step_ns) <= k))
+
+    def take_sensed_by(self, stamp_ns: int) -> list:
+        """The held scans sensed at or before ``stamp_ns`` (real time), removed, in stamp order."""
+        return self._take(sorted(s for s in self.scans if s <= stamp_ns))
+
+    def _take(self, stamps) -> list:
+        out = []
+        for stamp_ns in stamps:
+            detections, labels = self.scans.pop(stamp_ns)
+            out.append((seconds(stamp_ns), detections, labels))
+            self.last_taken_ns = max(self.last_taken_ns, stamp_ns)
+        return out

@@ -1,0 +1,202 @@
+"""vehicle_sim: one simulated fixed-wing UAV (eq. 1 in the wind), one process per UAV.
+
+It obeys ``cmd_vel`` (geometry_msgs/TwistStamped, ``linear.x`` = airspeed u_v, ``angular.z`` =
+turn rate u_omega, within eqs. 2-3) and publishes ``odom`` (nav_msgs/Odometry, REP 105), both in
+its namespace (``<team>/uav<N>``). Anything that publishes odometry and obeys the command can
+replace it (a flight-controller bridge, another simulator).
+
+Lockstep: on ``/clock`` t_k it publishes the odometry at t_k: at t_0 the scenario's initial
+state; later, once it holds the command stamped t_{k-1} (or after ``barrier_timeout`` s of wall
+time, the newest command it holds), it flies that command over [t_{k-1}, t_k) and publishes. The
+orchestrator's barrier thus includes the vehicle step: a UAV's control sequence at t_k follows
+its odometry at t_k, which follows its command at t_{k-1}.
+
+Real time: a timer every ``odom_period`` s on the node clock (sim time or wall time) flies the
+newest command over the time elapsed since the previous tick, whatever it was (a late tick
+integrates the whole gap), and publishes the odometry.
+
+A UAV lost by the scenario's faults (``faults.lost_uavs``) stops at its loss time: no odometry
+from then on, as the in-process simulator's lost vehicle.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+
+from ..core.faults import LinkModel
+from ..core.wire import seconds, step_stamp_ns
+from ..sim.engine import build_vehicle
+from ..sim.scenario import ConfigError
+from . import convert, qos, topics
+from .common import (Diagnostics, DropCounter, ReadyAnnouncer, declare_mission, declare_tunable,
+                     exit_on_mission_end, ready_identity, run_node)
+
+MODES = ("lockstep", "realtime")
+
+
+class VehicleSimNode(Node):
+    barrier_timeout = property(lambda self: self.get_parameter("barrier_timeout").value)   # tunable
+
+    def __init__(self, **kwargs):
+        super().__init__("vehicle_sim", **kwargs)
+        self.team = topics.team_of(self.get_namespace(), uav=True)
+        namespace_id = topics.uav_id_of(self.get_namespace())
+        declare_tunable(self, "uav_id", namespace_id or 0, "which UAV of uav_ids this vehicle is (default: N of "
+                        "the namespace .../uavN; read-only)", 0, 1_000_000, read_only=True)
+        declare_tunable(self, "barrier_timeout", 5.0, "lockstep: wall s to wait for the step's command", 0.01, 3600.0)
+        declare_tunable(self, "odom_period", 0.1, "real time: s between odometry messages (read-only)",
+                        1e-3, 10.0, read_only=True)
+        self.scenario, _, self.mode = declare_mission(self, "vehicle_sim", MODES)
+        self.uav_id = self.get_parameter("uav_id").value
+        setup = next((u for u in self.scenario.uavs if u.profile.uav_id == self.uav_id), None)
+        if setup is None:
+            raise ConfigError(f"{self.scenario.source}: uav_id: {self.uav_id} is not in uav_ids "
+                              f"{[u.profile.uav_id for u in self.scenario.uavs]} (set -p uav_id:=N or "
+                              "the namespace /uavN)")
+        self.odom_period = float(self.get_parameter("odom_period").value)
+        if not 0.0 < self.odom_period <= self.scenario.time_step:
+            raise ConfigError(f"parameter odom_period: must be in (0, time_step = {self.scenario.time_step:g}] s, "
+                              f"got {self.odom_period!r}")
+        self.limits = setup.profile.limits
+        self.vehicle = build_vehicle(self.scenario, setup)
+        self.time_step_ns = step_stamp_ns(1, self.scenario.time_step)
+        link = LinkModel(self.scenario.faults, self.scenario.seed, self.scenario.time_step)
+        loss_step = link.loss_step(self.uav_id)
+        self.loss_ns = None if loss_step is None else loss_step * self.time_step_ns
+        self.drops = DropCounter(self)
+        self.finished = False
+        self.commands: dict[int, np.ndarray] = {}        # stamp ns -> command
+        self.newest: tuple[int, np.ndarray] | None = None
+        self.flown_ns: int | None = None                  # the time the vehicle's state is at
+        self.pending_ns: int | None = None                # lockstep: a clock waiting for its command
+        self.pending_since = 0.0
+        self.lost_logged = False
+
+        self.pub_odom = self.create_publisher(Odometry, topics.uav_topic(self.uav_id, "odom", self.team),
+                                              qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
+        self.create_subscription(TwistStamped, topics.uav_topic(self.uav_id, "cmd_vel", self.team),
+                                 self.on_command, qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
+        if self.mode == "lockstep":
+            clock = self.create_subscription(ClockMsg, topics.CLOCK, self.on_clock, qos.CLOCK)
+            self.create_timer(0.05, self.check_timeout, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            needs = [(clock, 1)]
+        else:
+            self.create_timer(self.odom_period, self.on_tick)
+            needs = []
+        self.ready = ReadyAnnouncer(self, [(self.pub_odom, topics.expected_subscribers(
+            len(self.scenario.uavs))["odom"]), *needs], ready_identity("vehicle_sim", self.uav_id), self.team)
+        exit_on_mission_end(self, self.team)
+        self.reported_drops = 0
+        Diagnostics(self, f"vehicle{self.uav_id}", self.health_report)
+
+    def health_report(self):
+        """ERROR once lost; WARN when commands were dropped since the last report."""
+        dropped, self.reported_drops = self.drops.total - self.reported_drops, self.drops.total
+        if self.lost_logged:
+            return 2, "lost (faults.lost_uavs)", {}
+        state = {"x": f"{self.vehicle.state[0]:.1f}", "y": f"{self.vehicle.state[1]:.1f}",
+                 "airspeed": f"{self.vehicle.state[3]:.2f}"}
+        if dropped:
+            return 1, f"{dropped} commands dropped", state
+        return 0, "flying" if self.newest is not None else "cruising, no command yet", state
+
+    def on_command(self, msg):
+        try:
+            stamp_ns, command = convert.msg_to_command(msg, self.uav_id, self.limits)
+        except convert.Malformed as error:
+            self.drops.drop(f"uav{self.uav_id}/cmd_vel", str(error))
+            return
+        self.commands[stamp_ns] = command
+        while len(self.commands) > 50:
+            del self.commands[min(self.commands)]
+        if self.newest is None or stamp_ns >= self.newest[0]:
+            self.newest = (stamp_ns, command)
+        self.try_step()
+
+    def lost(self, stamp_ns: int) -> bool:
+        if self.loss_ns is None or stamp_ns < self.loss_ns:
+            return False
+        if not self.lost_logged:
+            self.get_logger().warning(f"UAV {self.uav_id} is lost at {seconds(self.loss_ns):.1f} s "
+                                      "(faults.lost_uavs): no odometry from now on")
+            self.lost_logged = True
+        return True
+
+    def publish(self, stamp_ns: int) -> None:
+        self.pub_odom.publish(convert.vehicle_odometry_msg(self.vehicle.state, self.vehicle.wind_at(seconds(stamp_ns)),
+                                                           stamp_ns, self.uav_id))
+
+    def fly_to(self, stamp_ns: int, command) -> None:
+        """Fly ``command`` from the vehicle's time to ``stamp_ns``."""
+        if self.flown_ns is not None and stamp_ns > self.flown_ns:
+            self.vehicle.advance(command, seconds(self.flown_ns), seconds(stamp_ns - self.flown_ns))
+        self.flown_ns = stamp_ns if self.flown_ns is None else max(self.flown_ns, stamp_ns)
+
+    def cruise(self) -> np.ndarray:
+        return np.array([self.limits.cruise_speed, 0.0])
+
+    # -- lockstep -----------------------------------------------------------------------------
+    def on_clock(self, msg):
+        stamp_ns = convert.to_ns(msg.clock)
+        if stamp_ns % self.time_step_ns or (self.flown_ns is not None and stamp_ns <= self.flown_ns):
+            return
+        if self.pending_ns is not None:           # the orchestrator moved on: fly what we hold
+            self.finish(force=True)
+        if self.lost(stamp_ns):
+            return
+        self.pending_ns = stamp_ns
+        self.pending_since = time.monotonic()
+        self.try_step()
+
+    def try_step(self):
+        if self.mode != "lockstep" or self.pending_ns is None:
+            return
+        if self.flown_ns is None or (self.pending_ns - self.time_step_ns) in self.commands:
+            self.finish()
+
+    def finish(self, force=False):
+        stamp_ns, self.pending_ns = self.pending_ns, None
+        if self.flown_ns is not None:
+            wanted = self.commands.get(stamp_ns - self.time_step_ns)
+            if wanted is None:
+                wanted = self.newest[1] if self.newest is not None else self.cruise()
+            self.fly_to(stamp_ns, wanted)
+        else:
+            self.flown_ns = stamp_ns
+        self.publish(stamp_ns)
+
+    def check_timeout(self):
+        if self.pending_ns is not None and time.monotonic() - self.pending_since > self.barrier_timeout:
+            self.get_logger().warning(f"t = {seconds(self.pending_ns):.1f} s: no command stamped "
+                                      f"{seconds(self.pending_ns - self.time_step_ns):.1f} s after "
+                                      f"{self.barrier_timeout:.1f} s; flying the newest one held",
+                                      throttle_duration_sec=5.0)
+            self.finish(force=True)
+
+    # -- real time ----------------------------------------------------------------------------
+    def on_tick(self):
+        stamp_ns = self.get_clock().now().nanoseconds
+        if self.flown_ns is not None and stamp_ns <= self.flown_ns:
+            return
+        if self.lost(stamp_ns):
+            return
+        self.fly_to(stamp_ns, self.newest[1] if self.newest is not None else self.cruise())
+        self.publish(stamp_ns)
+
+    def close(self):
+        if self.drops.total:
+            self.get_logger().warning(f"dropped messages: {self.drops.by_reason}")
+
+
+def main(args=None):
+    return run_node(VehicleSimNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
