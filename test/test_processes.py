@@ -118,13 +118,20 @@ def test_system_leaves_no_process_alive_and_a_readable_bag(tmp_path, signum):
     (["experiment", "table2", "--runs", "4", "--workers", "2"], signal.SIGHUP),
     (["experiment", "table2", "--runs", "4", "--workers", "2"], signal.SIGKILL),
     (["montecarlo", "--config", str(CONFIG / "paper_2uav.yaml"), "--runs", "4", "--workers", "2"], signal.SIGTERM),
+    # A Dask LocalCluster: its two worker processes (and multiprocessing's resource tracker).
+    (["montecarlo", "--config", str(CONFIG / "paper_2uav.yaml"), "--runs", "4", "--scheduler", "local"],
+     signal.SIGKILL),
+    (["experiment", "table2", "--runs", "4", "--workers", "2", "--scheduler", "local"], signal.SIGTERM),
 ])
 def test_pool_workers_never_outlive_the_parent(tmp_path, command, signum):
     if command[0] == "experiment":
         command = [*command, "--out", str(tmp_path / "out")]
     process = subprocess.Popen([*CLI, *command], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        wait_for(lambda: len(descendants(process.pid)) >= 2, 60, "two pool workers", process)
+        wanted = 3 if "--scheduler" in command else 2
+        wait_for(lambda: len(descendants(process.pid)) >= wanted, 60, "two pool workers", process)
+        if "--scheduler" in command:
+            time.sleep(2.0)                  # the workers at work (past their start-up and preload)
         processes = descendants(process.pid)
         end_and_check(process, processes, signum)
     finally:

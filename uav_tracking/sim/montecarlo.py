@@ -1,4 +1,5 @@
-"""Monte Carlo runs of a scenario over seeds, in worker processes.
+"""Monte Carlo runs of a scenario over seeds, in worker processes (or on a Dask cluster: see
+:mod:`uav_tracking.sim.cluster`).
 
 The workers never outlive the parent: each asks the kernel for SIGKILL when the parent ends
 (whatever kills it), and a SIGTERM or SIGHUP to the parent raises
@@ -61,9 +62,16 @@ def run_montecarlo(scenario, seeds, workers: int = 1, progress=None):
 
 
 def run_missions(tasks, workers: int = 1, progress=None):
-    """[(metrics, series)] of each (scenario, seed) task, in task order (a process pool if workers > 1)."""
+    """[(metrics, series)] of each (scenario, seed) task, in task order: on the Dask cluster of the
+    enclosing :func:`~uav_tracking.sim.cluster.missions_on` block if there is one, else in a fork
+    pool of ``workers`` processes if workers > 1, else here. The results are the same either way."""
+    from .cluster import active
+
     tasks = list(tasks)
     results = []
+    dask = active()
+    if dask is not None:
+        return dask.run(_run, tasks, progress)
     if workers <= 1:
         for done, task in enumerate(tasks, start=1):
             results.append(_run(task))
