@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv test demo bench clean
+.PHONY: venv test lint demo bench clean
 
 venv: $(STAMP)
 
@@ -17,6 +17,10 @@ $(STAMP): requirements.txt constraints.txt setup.py
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q test
+
+# Pyflakes rules only (ruff.toml); test/test_lint.py runs the same check.
+lint: $(STAMP)
+	$(BIN)/ruff check uav_tracking
 
 DEMO := bags/demo_$(shell date +%Y%m%d-%H%M%S)
 

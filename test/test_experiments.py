@@ -33,6 +33,16 @@ def test_table2_quick_runs_and_summarises(tmp_path):
         assert summary["arrival_time_s_all_uavs"]["n"] == 4
     assert result["methods"]["mpc"]["arrival_time_s_all_uavs"]["mean"] < 100.0
     assert (tmp_path / "fig8_rmse.png").stat().st_size > 10_000
+    # The phase-keeping bound takes its points from this run's table2, in this run's mission length.
+    bound = experiments.run_experiment("phase-bound", tmp_path, quick=True, table2=result)
+    ours = {row["name"]: row for row in bound["rows"] if row["name"].startswith("ours")}
+    assert set(ours) == {f"ours {m.upper()}" for m in result["methods"]}
+    faithful = ours["ours MPC"]
+    assert faithful["phase_error_deg"] == result["methods"]["mpc"]["mean_phase_error_deg"]["mean"]
+    assert faithful["bound"]["duration_s"] == 400.0 and set(bound["curves"]) == {"1000", "400"}
+    assert not faithful["below_bound"]
+    assert (tmp_path / "phase_bound.json").exists() and (tmp_path / "phase_bound.png").exists()
+    assert "| ours MPC |" in "\n".join(experiments.REPORTERS["phase-bound"](bound))
 
 
 def test_iterations_histograms_count_every_planning_step(tmp_path):
