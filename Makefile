@@ -30,8 +30,10 @@ demo: $(STAMP)
 	    --json $(DEMO).metrics.json --trace $(DEMO).trace.csv --plots $(DEMO).plots
 	@echo "bag: $(DEMO)  metrics: $(DEMO).metrics.json  figures: $(DEMO).plots/"
 
+# The planner beside its references, then the ROS graph's CPU per UAV-step and the team sizes.
 bench: $(STAMP)
 	$(BIN)/uav-tracking bench --json bags/bench.json
+	$(BIN)/uav-tracking bench --ros --team-sizes 2,5,10,20,50 --json bags/bench_system.json
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info

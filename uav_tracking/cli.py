@@ -2,6 +2,9 @@
 
 Exit status: 0 on success, 2 on a bad scenario file or bad arguments (one line naming the file
 and the key, no traceback), 1 on an unexpected error.
+
+Over 400 lines because it holds every subcommand's parser and handler, the one place a user's
+command line is checked; the work itself is in the modules each handler calls.
 """
 from __future__ import annotations
 
@@ -12,7 +15,7 @@ import os
 import sys
 from pathlib import Path
 
-from .sim.scenario import ConfigError, load_scenario
+from .errors import ConfigError
 
 
 def positive_int(text: str) -> int:
@@ -174,6 +177,7 @@ def report_mission(record, scenario, args) -> int:
 
 def cmd_simulate(args) -> int:
     from .sim.engine import simulate
+    from .sim.scenario import load_scenario
 
     scenario = load_scenario(args.config, args.faults, args.set).with_overrides(args.method, args.seed, args.duration)
     record = simulate(scenario, progress=_progress_bar(scenario.n_steps, f"simulate {scenario.name}"))
@@ -336,11 +340,37 @@ def cmd_bench(args) -> int:
         from ament_index_python.packages import get_package_share_directory
 
         config_dir = Path(get_package_share_directory("uav_tracking")) / "config"
-    results = run_benchmarks(config_dir, quick=args.quick, progress=lambda m: print(m, file=sys.stderr))
+    say = lambda m: print(m, file=sys.stderr)  # noqa: E731
+    if args.ros or args.team_sizes:          # where the time goes beyond the planner kernel
+        from . import bench_system
+        from .benchmark import _team_config
+
+        results = {"startup": bench_system.startup()}
+        config_for = lambda n: _team_config(config_dir, n)  # noqa: E731
+        if args.ros:
+            results["ros_graph"] = bench_system.ros_graph(config_for, (2, 5), 30.0 if args.quick else 120.0, say)
+        if args.team_sizes:
+            results["team_sizes"] = bench_system.team_sizes(config_for, args.team_sizes,
+                                                            100.0 if args.quick else 1000.0, say)
+        if args.json:
+            write_json(results, args.json)
+        print(bench_system.format_system(results))
+        return 0
+    results = run_benchmarks(config_dir, quick=args.quick, progress=say)
     if args.json:
         write_json(results, args.json)
     print(format_results(results))
     return 0
+
+
+def _team_sizes(text: str) -> list[int]:
+    try:
+        sizes = [int(part) for part in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected team sizes such as 2,5,10") from None
+    if not sizes or any(not 1 <= n <= 100 for n in sizes):
+        raise argparse.ArgumentTypeError(f"{text!r}: every team size must be in 1..100")
+    return sizes
 
 
 def cmd_experiment(args) -> int:
@@ -364,8 +394,8 @@ def cmd_experiment(args) -> int:
 
 def cmd_montecarlo(args) -> int:
     from .experiments import _bar, montecarlo
-
     from .sim.cluster import missions_on
+    from .sim.scenario import load_scenario
 
     scenario = load_scenario(args.config, settings=args.set).with_overrides(args.method)
     workers = usable_workers(args.workers, args.runs)
@@ -499,12 +529,16 @@ def build_parser() -> argparse.ArgumentParser:
     bench = commands.add_parser("bench", help="time the planner beside a reference, scipy and CasADi")
     bench.add_argument("--json", help="write the results here")
     bench.add_argument("--quick", action="store_true", help="short missions, few instances (a smoke run)")
+    bench.add_argument("--ros", action="store_true",
+                       help="the ROS graph instead: lockstep system wall time and CPU per UAV-step, 2 and 5 UAVs")
+    bench.add_argument("--team-sizes", type=_team_sizes, metavar="N,N,...",
+                       help="simulate by team size: mission wall time and time per UAV-step (e.g. 2,5,10,20,50)")
     bench.set_defaults(handler=cmd_bench)
 
-    from .experiments import EXPERIMENTS
+    from .experiment_names import EXPERIMENT_NAMES
 
     experiment = commands.add_parser("experiment", help="one of the paper's experiments")
-    experiment.add_argument("name", choices=sorted(EXPERIMENTS))
+    experiment.add_argument("name", choices=sorted(EXPERIMENT_NAMES))
     experiment.add_argument("--runs", type=positive_int, help="Monte Carlo runs (table2; default 100, 4 with --quick)")
     experiment.add_argument("--workers", type=positive_int, default=2,
                             help="worker processes (table2; at most the CPU count and the run count)")

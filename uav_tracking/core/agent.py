@@ -13,6 +13,9 @@ two runners produce the same numbers. Per step k (the paper's data dependencies)
 
 Bad input (non-finite, wrong shape, non-positive-definite covariance, stale stamp, unknown id) is
 rejected and counted, never raised: the agent goes on from what it has.
+
+Over 400 lines because it is the one decision of a step that both runners share (local track,
+fusion, both methods' glue, the separation layer, wind): one object, so that they stay equal.
 """
 from __future__ import annotations
 

@@ -88,3 +88,81 @@ class ScanBuffer:
             out.append((seconds(stamp_ns), detections, labels))
             self.last_taken_ns = max(self.last_taken_ns, stamp_ns)
         return out
+
+
+STEP_KINDS = {"state": "state", "estimate": "estimate", "sequence": "control sequence"}
+KEEP = 200                          # messages held per neighbour and kind
+
+
+class NeighbourInbox:
+    """What a UAV holds of its neighbours' messages, by stamp (ns), and the lockstep barrier on
+    them: which messages step k needs under the link faults (:class:`~.faults.Holdings`, the
+    simulator's rule), which are missing, and who has fallen silent (a neighbour that made the
+    UAV wait out its barrier twice in a row is not waited for until it delivers a whole step)."""
+
+    def __init__(self, link, uav_id: int, neighbours, time_step: float):
+        from .faults import Holdings
+
+        self.neighbours = list(neighbours)
+        self.time_step_ns = step_stamp_ns(1, time_step)
+        self.holdings = Holdings(link, uav_id, self.neighbours)
+        self.buffers = {kind: {j: {} for j in self.neighbours} for kind in STEP_KINDS}
+        self.latest_sequence = {j: None for j in self.neighbours}   # (stamp, sequence, direction, claim)
+        self.silent_steps = {j: 0 for j in self.neighbours}   # consecutive steps a neighbour made us wait out
+        self.barrier_waits = {j: 0 for j in self.neighbours}  # steps each neighbour made us wait out, in all
+
+    def add(self, kind: str, j: int, stamp_ns: int, payload) -> None:
+        buffer = self.buffers[kind][j]
+        buffer[stamp_ns] = payload
+        while len(buffer) > KEEP:
+            del buffer[min(buffer)]
+        if kind == "sequence":
+            latest = self.latest_sequence[j]
+            if latest is None or stamp_ns > latest[0]:
+                self.latest_sequence[j] = (stamp_ns, *payload)
+
+    # -- lockstep -----------------------------------------------------------------------------
+    def expected(self, k_ns: int) -> dict:
+        """{(j, kind): sent stamp} step t_k should deliver under the link faults."""
+        return {key: step * self.time_step_ns for key, step in self.holdings.due(k_ns // self.time_step_ns).items()}
+
+    def missing(self, k_ns: int) -> list[str]:
+        """What step t_k still waits for (``uav2 state``...), silent neighbours left out."""
+        return [f"uav{j} {STEP_KINDS[kind]}" for (j, kind), sent_ns in self.expected(k_ns).items()
+                if sent_ns not in self.buffers[kind][j] and self.silent_steps[j] < 2]
+
+    def waited_out(self, missing) -> None:
+        """The barrier timed out on these (``missing`` entries): count the neighbours silent."""
+        for j in {int(m.split()[0][3:]) for m in missing if m.startswith("uav")}:
+            self.silent_steps[j] += 1
+            self.barrier_waits[j] += 1
+
+    def take_step(self, k_ns: int, stamp_of) -> list:
+        """The reports for step t_k from what has arrived (the simulator's Holdings.reports)."""
+        delivered, short = set(), set()         # neighbours with every / not every message due this step
+        for (j, kind), sent_ns in self.expected(k_ns).items():
+            buffer = self.buffers[kind][j]
+            if sent_ns in buffer:
+                self.holdings.take(j, kind, sent_ns // self.time_step_ns, buffer[sent_ns])
+                delivered.add(j)
+            else:
+                short.add(j)
+        # A neighbour is heard again only once it delivers a whole step: a message it sent before
+        # falling silent (its last control sequence, used a step later) must not reset the count,
+        # or the node would wait it out a third time; nor does a step with nothing due (an outage).
+        for j in delivered - short:
+            self.silent_steps[j] = 0
+        return self.holdings.reports(stamp_of)
+
+    # -- real time ----------------------------------------------------------------------------
+    def newest(self, stamp_ns: int):
+        """[(j, state stamp, state, estimate, latest sequence)] of the newest of each neighbour's
+        messages stamped at or before ``stamp_ns`` (None where it has none)."""
+        out = []
+        for j in self.neighbours:
+            states, estimates = self.buffers["state"][j], self.buffers["estimate"][j]
+            state_ns = max((t for t in states if t <= stamp_ns), default=None)
+            estimate_ns = max((t for t in estimates if t <= stamp_ns), default=None)
+            out.append((j, state_ns, None if state_ns is None else states[state_ns],
+                        None if estimate_ns is None else estimates[estimate_ns], self.latest_sequence[j]))
+        return out

@@ -27,6 +27,10 @@ EXPERIMENTS = {
     "separation": experiment_separation, "sensing": experiment_sensing, "wind": experiment_wind,
 }
 
+from ..experiment_names import EXPERIMENT_NAMES  # noqa: E402
+
+assert set(EXPERIMENTS) == set(EXPERIMENT_NAMES), "uav_tracking/experiment_names.py lists the experiments for --help"
+
 REPORTERS = {"table2": report_table2, "phase-bound": report_phase_bound, "sensors": report_sensors,
              "distances": report_distances, "team-size": report_team, "iterations": report_iterations,
              "timing": report_timing, "geolife": report_geolife, "faults": report_faults,

@@ -11,6 +11,9 @@ latched topics latched.
 Reading a bag never shows a traceback: :func:`bag_metadata` checks the folder, its metadata.yaml
 and its MCAP files first, and :func:`read_bag` and :func:`deserialize` turn whatever rosbags, the
 mcap library or the CDR decoder raise into a :class:`BagError` naming the bag and what is wrong.
+
+Over 400 lines because writing, reading back, validating and repairing a rosbag2 bag share
+one set of format details (metadata, MCAP chunks, QoS, compression) that must not drift apart.
 """
 from __future__ import annotations
 

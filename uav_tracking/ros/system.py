@@ -1,10 +1,11 @@
 """``uav-tracking system``: the whole graph as separate OS processes on a private ROS domain.
 
-One process per node (target_sim, radar_node, orchestrator, one uav_node per UAV), each in its
-own session so that a Ctrl-C reaches each exactly once, through this launcher. The orchestrator
-waits for discovery, runs the mission in lockstep, closes the bag and announces the end on
-``/mission/end``, on which every node exits; the launcher then stops any node left and returns
-the bag's path.
+One process per node (target_sim, radar_node, orchestrator, and per UAV a uav_node and its
+vehicle_sim), each in its own session so that a Ctrl-C reaches each exactly once, through this
+launcher. The orchestrator waits for discovery, runs the mission (lockstep, or real time on a
+free-running /clock), closes the bag and announces the end on ``mission/end``, on which every
+node exits; the launcher then stops any node left and returns the bag's path. With a namespace
+the whole team lives under it and its /clock is remapped there.
 
 No child outlives the launcher: each asks the kernel for SIGTERM when the launcher ends
 (``PR_SET_PDEATHSIG``, so even a SIGKILL of the launcher ends them, the orchestrator closing its

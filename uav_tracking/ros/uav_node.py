@@ -32,6 +32,9 @@ odometry and scans drive its local track (exactly the inputs it had), which publ
 stamp it takes the scans that have arrived.
 
 Usage: ``uav_node --ros-args -r __ns:=/uav1 --params-file config/paper_2uav.yaml``
+
+Over 400 lines because it adapts one agent to ROS in three run modes (lockstep, real time,
+open-loop replay); their bookkeeping lives in ROS-free classes (core/inbox.py, core/health.py).
 """
 from __future__ import annotations
 
@@ -50,9 +53,9 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from ..core.agent import NeighbourReport, UavAgent
-from ..core.faults import Holdings, LinkModel
+from ..core.faults import LinkModel
 from ..core.health import UavHealth
-from ..core.inbox import ScanBuffer
+from ..core.inbox import NeighbourInbox, ScanBuffer
 from ..core.kinematics import step as kinematic_step
 from ..core.radar import RadarModel
 from ..core.wire import seconds, step_stamp_ns
@@ -99,9 +102,7 @@ class UavNode(Node):
         self.link = LinkModel(self.scenario.faults, self.scenario.seed, self.scenario.time_step)
         self.loss_step = self.link.loss_step(self.uav_id)
         # What this UAV holds of each neighbour, by the same rule as the simulator.
-        self.holdings = Holdings(self.link, self.uav_id, self.neighbours)
-        self.silent_steps = {j: 0 for j in self.neighbours}   # consecutive steps a neighbour made us wait out
-        self.barrier_waits = {j: 0 for j in self.neighbours}  # steps each neighbour made us wait out, in all
+        self.inbox = NeighbourInbox(self.link, self.uav_id, self.neighbours, self.scenario.time_step)
         self.drops = DropCounter(self)
         self.finished = False
         self.health = UavHealth(self.uav_id, self.neighbours, self.scenario.agent.neighbour_max_age,
@@ -120,11 +121,6 @@ class UavNode(Node):
         # The per-step figures the analysis reads (not /diagnostics, which says how the UAV is).
         self.pub_report = self.create_publisher(DiagnosticArray, own("step_report"), qos.VISUALISATION)
 
-        # Neighbour data by stamp (ns).
-        self.neighbour_states = {j: {} for j in self.neighbours}
-        self.neighbour_estimates = {j: {} for j in self.neighbours}
-        self.neighbour_sequences = {j: {} for j in self.neighbours}
-        self.latest_sequence = {j: None for j in self.neighbours}   # (stamp, sequence, direction, claim)
         self.latest_fused = {j: None for j in self.neighbours}      # real time: newest fused estimate
         self.pending_ns: int | None = None       # lockstep: step being worked on
         self.pending_since = 0.0
@@ -223,8 +219,7 @@ class UavNode(Node):
         out = self._convert(f"uav{j}/state", convert.odometry_to_state, msg)
         if out is not None and not self.radio_lost(j, "state", out[0]):
             self.health.heard(j, seconds(out[0]))
-            self.neighbour_states[j][out[0]] = out[1]
-            self._trim(self.neighbour_states[j])
+            self.inbox.add("state", j, out[0], out[1])
             self.try_lockstep()
 
     def radio_lost(self, j, kind, stamp_ns) -> bool:
@@ -241,13 +236,12 @@ class UavNode(Node):
         if self.radio_lost(j, "estimate", stamp_ns):
             return
         if convert.is_no_estimate(msg):        # j had no estimate at this stamp: hold none, as the simulator
-            self.neighbour_estimates[j][stamp_ns] = None
+            self.inbox.add("estimate", j, stamp_ns, None)
             self.try_lockstep()
             return
         estimate = self._convert(f"uav{j}/estimate/local", lambda m: convert.msg_to_estimate(m, self.model), msg)
         if estimate is not None:
-            self.neighbour_estimates[j][stamp_ns] = estimate
-            self._trim(self.neighbour_estimates[j])
+            self.inbox.add("estimate", j, stamp_ns, estimate)
             self.try_lockstep()
 
     def on_neighbour_sequence(self, j, msg):
@@ -262,11 +256,7 @@ class UavNode(Node):
         if sequence.shape != (self.agent.horizon, 2):
             self.drops.drop(f"uav{j}/control_sequence", f"expected {self.agent.horizon} points")
             return
-        self.neighbour_sequences[j][stamp_ns] = (sequence, direction, claim)
-        self._trim(self.neighbour_sequences[j])
-        latest = self.latest_sequence[j]
-        if latest is None or stamp_ns > latest[0]:
-            self.latest_sequence[j] = (stamp_ns, sequence, direction, claim)
+        self.inbox.add("sequence", j, stamp_ns, (sequence, direction, claim))
         self.try_lockstep()
 
     @staticmethod
@@ -310,32 +300,16 @@ class UavNode(Node):
             self.check_loss(self.get_clock().now().nanoseconds)
         if self.pending_ns is not None and time.monotonic() - self.pending_since > self.barrier_timeout:
             missing = self.missing_inputs()
-            for j in {int(m.split()[0][3:]) for m in missing if m.startswith("uav")}:
-                self.silent_steps[j] += 1
-                self.barrier_waits[j] += 1
+            self.inbox.waited_out(missing)
             self.get_logger().warning(f"step {seconds(self.pending_ns):.1f} s: no {', '.join(missing)} after "
                                       f"{self.barrier_timeout:.1f} s; going on without",
                                       throttle_duration_sec=5.0)
             self.finish_step(force=True)
 
-    STEP_KINDS = {"state": "state", "estimate": "estimate", "sequence": "control sequence"}
-
-    def _buffer(self, j, kind):
-        return {"state": self.neighbour_states, "estimate": self.neighbour_estimates,
-                "sequence": self.neighbour_sequences}[kind][j]
-
-    def expected(self, k_ns):
-        """{(j, kind): sent stamp} this step should deliver under the link faults (none without news)."""
-        return {key: step * self.time_step_ns
-                for key, step in self.holdings.due(k_ns // self.time_step_ns).items()}
-
     def missing_inputs(self) -> list[str]:
         k_ns = self.pending_ns
-        missing = [] if self.estimated else [f"own scan sensed at {seconds(s):g} s" for s in self.scans.missing(k_ns)]
-        for (j, kind), sent_ns in self.expected(k_ns).items():
-            if sent_ns not in self._buffer(j, kind) and self.silent_steps[j] < 2:
-                missing.append(f"uav{j} {self.STEP_KINDS[kind]}")
-        return missing
+        own = [] if self.estimated else [f"own scan sensed at {seconds(s):g} s" for s in self.scans.missing(k_ns)]
+        return own + self.inbox.missing(k_ns)
 
     def try_lockstep(self):
         if self.mode != "lockstep" or self.pending_ns is None:
@@ -359,20 +333,7 @@ class UavNode(Node):
         k_ns = self.pending_ns
         if not self.estimated:
             self.run_estimate(k_ns)           # without the scans that did not come
-        delivered, short = set(), set()         # neighbours with every / not every message due this step
-        for (j, kind), sent_ns in self.expected(k_ns).items():
-            buffer = self._buffer(j, kind)
-            if sent_ns in buffer:
-                self.holdings.take(j, kind, sent_ns // self.time_step_ns, buffer[sent_ns])
-                delivered.add(j)
-            else:
-                short.add(j)
-        # A neighbour is heard again only once it delivers a whole step: a message it sent before
-        # falling silent (its last control sequence, used a step later) must not reset the count,
-        # or the node would wait it out a third time; nor does a step with nothing due (an outage).
-        for j in delivered - short:
-            self.silent_steps[j] = 0
-        reports = self.holdings.reports(lambda step: seconds(step * self.time_step_ns))
+        reports = self.inbox.take_step(k_ns, lambda step: seconds(step * self.time_step_ns))
         self.pending_ns = None
         self.plan_and_publish(k_ns, self.state, reports)
 
@@ -418,20 +379,11 @@ class UavNode(Node):
         if self.agent.local_estimate is not None:
             self.pub_local.publish(convert.estimate_to_msg(self.agent.local_estimate, self.model,
                                                            int(round(self.agent.local_estimate.stamp * 1e9))))
-        reports = []
-        for j in self.neighbours:              # the newest of everything, with its age
-            states = self.neighbour_states[j]
-            state_ns = max((t for t in states if t <= stamp_ns), default=None)
-            estimates = self.neighbour_estimates[j]
-            estimate_ns = max((t for t in estimates if t <= stamp_ns), default=None)
-            estimate = None if estimate_ns is None else estimates[estimate_ns]
-            latest = self.latest_sequence[j]
-            reports.append(NeighbourReport(
-                j, None if state_ns is None else states[state_ns], estimate,
-                None if latest is None else latest[1], 0 if latest is None else latest[2],
-                None if latest is None else latest[3],
-                state_stamp=None if state_ns is None else seconds(state_ns),
-                sequence_stamp=None if latest is None else seconds(latest[0])))
+        reports = [NeighbourReport(                 # the newest of everything, with its age
+            j, state, estimate, None if latest is None else latest[1], 0 if latest is None else latest[2],
+            None if latest is None else latest[3], state_stamp=None if state_ns is None else seconds(state_ns),
+            sequence_stamp=None if latest is None else seconds(latest[0]))
+            for j, state_ns, state, estimate, latest in self.inbox.newest(stamp_ns)]
         fused = [e for e in self.latest_fused.values() if e is not None and e.stamp <= seconds(stamp_ns)]
         self.plan_and_publish(stamp_ns, state, reports,
                               max(fused, key=lambda e: e.stamp) if fused else None)
@@ -495,6 +447,9 @@ class UavNode(Node):
                                    f"p99 {np.percentile(ms, 99):.3f} ms, max {ms.max():.3f} ms")
         if self.drops.total:
             self.get_logger().warning(f"dropped messages: {self.drops.by_reason}")
+        if self.radio_losses:
+            self.get_logger().info(f"neighbour messages lost on the radio (the scenario's link faults): "
+                                   f"{self.radio_losses}")
 
 
 def main(args=None):

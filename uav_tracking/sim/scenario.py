@@ -3,6 +3,9 @@
 A scenario file is a ROS 2 parameters file whose ``/**: ros__parameters:`` section holds the
 whole mission (every node reads the same file). Units are SI (metres, seconds, radians).
 Errors name the file and the key and raise :class:`ConfigError` (the CLI exits with status 2).
+
+Over 400 lines because it is the one schema of the scenario file with every physical check,
+shared by the CLI and the nodes (one schema, one place).
 """
 from __future__ import annotations
 
@@ -25,8 +28,7 @@ from ..core.safety import SafetySettings
 from ..core.wind import COMPENSATIONS, WindSettings
 
 
-class ConfigError(ValueError):
-    """A scenario file problem, worded as ``FILE: KEY: what is wrong``."""
+from ..errors import ConfigError  # noqa: E402,F401  (defined apart so the CLI needs no numpy to catch it)
 
 
 # -- reading YAML: the one loader for scenario and faults files -------------------------------
