@@ -188,7 +188,7 @@ def test_a_uav_missing_at_the_barrier_is_logged_and_skipped(tmp_path):
         # control sequence (step 2, used by UAV 1 at step 3) does not make UAV 1 wait a third time.
         assert orchestrator.skipped == {1: 0, 2: 2}                # barrier timeouts
         assert orchestrator.silent[2] >= 2
-        assert uav1.barrier_waits == {2: 2}
+        assert uav1.inbox.barrier_waits == {2: 2}
         assert orchestrator.undelivered == {1: 0, 2: 12 - 3}       # steps 3..11 without its sequence
         assert uav1.planned_steps == 12             # UAV 1 planned every step without its neighbour
         spin_until(executor, lambda: uav1.finished, 10, "UAV 1 to hear the end of the mission")
