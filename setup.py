@@ -13,6 +13,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*.yaml")),
+        ("share/" + package_name + "/config/faults", glob("config/faults/*.yaml")),
     ],
     install_requires=["setuptools"],
     extras_require={"casadi": ["casadi==3.8.2"]},   # optional (d) row of `uav-tracking bench`
@@ -25,6 +26,7 @@ setup(
         "console_scripts": [
             "uav-tracking = uav_tracking.cli:main",
             "uav_node = uav_tracking.ros.uav_node:main",
+            "vehicle_sim = uav_tracking.ros.vehicle_sim:main",
             "target_sim = uav_tracking.ros.target_sim:main",
             "radar_node = uav_tracking.ros.radar_node:main",
             "orchestrator = uav_tracking.ros.orchestrator:main",

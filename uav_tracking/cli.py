@@ -351,7 +351,7 @@ def cmd_bench(args) -> int:
             results["ros_graph"] = bench_system.ros_graph(config_for, (2, 5), 30.0 if args.quick else 120.0, say)
         if args.team_sizes:
             results["team_sizes"] = bench_system.team_sizes(config_for, args.team_sizes,
-                                                            100.0 if args.quick else 1000.0, say)
+                                                            100.0 if args.quick else 200.0, say)
         if args.json:
             write_json(results, args.json)
         print(bench_system.format_system(results))

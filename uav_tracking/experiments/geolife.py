@@ -99,7 +99,7 @@ def experiment_geolife(out: Path, plt_path=None, quick=False, first_fix=None, la
                                      "rmse_mean_m": metrics[method]["rmse_mean_m"]}
     result["crlb_ratio_lvfg_over_mpc"] = _ratio_summary(ratio)
     result["crlb_ratio_lvfg_over_mpc_geometry"] = _ratio_summary(ratio_geometry)
-    # Why the faithful ratio hovers at 1 (README): each radar's FIM at r_d has eigenvalues C_j +- |s_j|
+    # Why the faithful ratio hovers at 1 (docs/paper-reproduction.md): each radar's FIM at r_d has eigenvalues C_j +- |s_j|
     # (range and bearing information); with sigma_rho 10 m and sigma_beta 1 deg it is nearly round,
     # so det of the team FIM is almost flat in the phases: the faithful planner lets the UAVs bunch
     # (at worst a CRLB 1 / (1 - anisotropy^2) times the optimum) and range differences weigh as much.

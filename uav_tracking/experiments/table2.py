@@ -66,11 +66,11 @@ def report_table2(r):
               "the orbit period around the moving target; we did not tune it (the MPC+GEOMETRY rows are "
               "the option that holds it, beyond the paper). Our LVFG arrives sooner than the paper's and its phase error is "
               f"{_ms(lvfg['mean_phase_error_deg'], 2)} deg because both UAVs fly the field at a relative speed "
-              "(README: the paper's reference UAV at constant airspeed cannot hold 90 deg around a 5 m/s target "
+              "(docs/paper-reproduction.md: the paper's reference UAV at constant airspeed cannot hold 90 deg around a 5 m/s target "
               "within its speed limits); its speed consumption is therefore higher, and that of UAV 2 is not 0.",
               "", "The distance errors depend on the estimator more than on the planner: the paper configs "
                   "match the EKF to the constant-velocity target (white-acceleration density 0); with 0.01 "
-                  "every method's distance error is about 2 m (README).",
+                  "every method's distance error is about 2 m (docs/paper-reproduction.md).",
               "", (_geometry_summary(r["methods"][GEOMETRY], mpc) if GEOMETRY in r["methods"] else ""),
               "", (_safety_summary(r["methods"][SAFE], mpc) if SAFE in r["methods"] else ""),
               "", "![Fig. 8](fig8_rmse.png)", ""]

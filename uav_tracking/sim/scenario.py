@@ -401,7 +401,7 @@ def apply_settings(parameters: dict, settings) -> dict:
 INT64_MAX = 2 ** 63 - 1          # ROS integer parameters are int64
 MAX_STEPS = 100_000              # duration / time_step: 50 000 s at Ts = 0.5 s
 MAX_UAV_STEPS = 500_000          # steps x UAVs: the simulator keeps ~1.3 KB per UAV and step
-MAX_UAVS = 20
+MAX_UAVS = 50                    # the team sizes `bench --team-sizes` measures
 MAX_UAV_ID = 9999                # ids name ROS namespaces /uavN and seed noise streams
 MIN_START_DISTANCE = 10.0        # m, between two UAVs' and a UAV's and the target's initial positions
 MIN_RANGE_TO_CROSS_RANGE = 0.1   # sigma_range / (standoff_radius sigma_bearing), see _check_uav
