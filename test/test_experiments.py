@@ -64,3 +64,14 @@ def test_geolife_run_keeps_the_standoff_distance(tmp_path):
     geometry = result["methods"][experiments.GEOMETRY]
     assert geometry["mean_phase_error_deg"] < mpc["mean_phase_error_deg"]
     assert Path(tmp_path / "fig17_geolife_distance_crlb_ratio.png").exists()
+
+
+def test_the_wind_experiment_reports_each_compensation_as_markdown_lines():
+    from uav_tracking.experiments import report_wind
+
+    row = {"arrival_time_s_max": 70.5, "arrived_fraction": 1.0, "mean_distance_error_m": 1.3,
+           "mean_phase_error_deg": 9.2, "speed_consumption": 894.0}
+    lines = report_wind({"wind": ["wind.velocity=[5.0, 0.0]"], "seeds": [1, 2],
+                         "cases": {"mpc / none": dict(row, mean_distance_error_m=13.5), "mpc / estimated": row}})
+    assert isinstance(lines, list) and lines[0].startswith("## Wind")
+    assert any(line.startswith("| mpc / estimated | 70.5 | 1.30 |") for line in lines)

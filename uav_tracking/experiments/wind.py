@@ -45,11 +45,13 @@ def experiment_wind(out: Path, quick=False, workers=2):
 
 
 def report_wind(r):
-    lines = [f"Paper scenario in wind ({', '.join(r['wind'])}), seeds {r['seeds'][0]}-{r['seeds'][-1]}, "
+    lines = ["## Wind (beyond the paper): each method with each wind compensation", "",
+             f"Paper scenario in wind ({', '.join(r['wind'])}), seeds {r['seeds'][0]}-{r['seeds'][-1]}, "
              "means over seeds and UAVs:", "",
              "| method / compensation | latest arrival (s) | distance error (m) | phase error (deg) | speed cons. |",
              "|---|---|---|---|---|"]
     for name, row in r["cases"].items():
         lines.append(f"| {name} | {_fmt(row['arrival_time_s_max'])} | {_fmt(row['mean_distance_error_m'], 2)} | "
                      f"{_fmt(row['mean_phase_error_deg'], 2)} | {_fmt(row['speed_consumption'], 0)} |")
-    return "\n".join(lines)
+    lines.append("")
+    return lines
