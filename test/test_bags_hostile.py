@@ -197,6 +197,12 @@ DAMAGES = {
 @pytest.mark.parametrize("command", ["analyze", "replay"])
 @pytest.mark.parametrize("case", sorted(DAMAGES))
 def test_a_damaged_bag_is_one_line_naming_it(recorded, tmp_path, capsys, case, command):
+    check_damaged_bag(recorded, tmp_path, capsys, case, command)
+
+
+def check_damaged_bag(recorded, tmp_path, capsys, case, command):
+    """``command`` on a copy of ``recorded`` damaged by ``case``: one line naming the bag, and for
+    a truncated bag the advice to repair it; no output written."""
     bag = copy_bag(recorded, tmp_path)
     damage, fragments = DAMAGES[case]
     damage(bag)
@@ -400,15 +406,7 @@ ZSTD_DAMAGES = sorted(case for case in DAMAGES if not case.startswith("corrupt")
 @pytest.mark.parametrize("command", ["analyze", "replay"])
 @pytest.mark.parametrize("case", ZSTD_DAMAGES)
 def test_a_damaged_zstd_bag_is_one_line_naming_it(recorded_zstd, tmp_path, capsys, case, command):
-    bag = copy_bag(recorded_zstd, tmp_path)
-    damage, fragments = DAMAGES[case]
-    damage(bag)
-    extra = ["--wait", "0"] if command == "replay" else ["--json", tmp_path / "m.json"]
-    code, _, err = run([command, bag, *extra], capsys)
-    line = assert_one_line_error(code, err, bag, *[f.format(bag=bag) for f in fragments])
-    if "truncated" in case:
-        assert line.endswith(REPAIR.format(bag=bag)), line
-    assert not (tmp_path / "m.json").exists()
+    check_damaged_bag(recorded_zstd, tmp_path, capsys, case, command)
 
 
 def test_bag_repair_of_a_truncated_zstd_bag_keeps_its_compression_and_qos(recorded_zstd, tmp_path, capsys):

@@ -138,3 +138,9 @@ def test_a_closed_pipe_is_no_traceback():
     done = subprocess.run(f"{sys.executable} -m uav_tracking.cli simulate --config {PAPER} --duration 20 | head -c 10",
                           shell=True, capture_output=True, text=True, timeout=60)
     assert "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize("rate,fragment", [("1e9", "at most 1000"), ("nan", "--rate"), ("-3", "--rate"),
+                                           ("inf", "--rate")])
+def test_a_real_time_rate_no_clock_can_run_is_refused_before_any_node_starts(rate, fragment):
+    assert_refused(["system", "--config", PAPER, "--mode", "realtime", "--rate", rate], ["--rate", fragment])

@@ -73,20 +73,15 @@ def hosts():
         subprocess.run(["ip", "link", "del", BRIDGE], capture_output=True)
 
 
-@pytest.mark.skipif(REASON is not None, reason=REASON or "")
-def test_a_mission_across_three_hosts_equals_the_single_host_simulation(tmp_path, hosts):
-    scenario_file = resolved_scenario_file(CONFIG / "paper_2uav.yaml", tmp_path / "s.yaml", seed=3, duration=20.0)
-    env = dict(os.environ, ROS_DOMAIN_ID="52", ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET",
-               FASTDDS_BUILTIN_TRANSPORTS="UDPv4", PYTHONUNBUFFERED="1")
-    env.pop("ROS_LOCALHOST_ONLY", None)
-    graph = Graph(tmp_path / "logs", env)
-    nodes = mission_nodes(scenario_file, [1, 2], tmp_path / "bag", progress=False)
+def run_across_hosts(graph, nodes, hosts, timeout):
+    """Start each node in its host's namespace (each UAV's uav_node and vehicle_sim on its own
+    host, the ground nodes on the ground host) and wait for the orchestrator to end the mission."""
     placement = {"uav1": hosts["uav1"], "vehicle1": hosts["uav1"], "uav2": hosts["uav2"], "vehicle2": hosts["uav2"]}
     for name, (module, args) in nodes.items():
         namespace = placement.get(name, hosts["ground"])
         graph.start_command(name, ["ip", "netns", "exec", namespace, sys.executable, "-m", module, "--ros-args", *args])
     try:
-        deadline = time.monotonic() + 180
+        deadline = time.monotonic() + timeout
         while graph.processes["orchestrator"].poll() is None:
             assert time.monotonic() < deadline, graph.log_tail("orchestrator")
             failure = graph.failed_early()
@@ -95,6 +90,17 @@ def test_a_mission_across_three_hosts_equals_the_single_host_simulation(tmp_path
         assert graph.processes["orchestrator"].returncode == 0, graph.log_tail("orchestrator")
     finally:
         graph.stop()
+
+
+@pytest.mark.skipif(REASON is not None, reason=REASON or "")
+def test_a_mission_across_three_hosts_equals_the_single_host_simulation(tmp_path, hosts):
+    scenario_file = resolved_scenario_file(CONFIG / "paper_2uav.yaml", tmp_path / "s.yaml", seed=3, duration=20.0)
+    env = dict(os.environ, ROS_DOMAIN_ID="52", ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET",
+               FASTDDS_BUILTIN_TRANSPORTS="UDPv4", PYTHONUNBUFFERED="1")
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    graph = Graph(tmp_path / "logs", env)
+    nodes = mission_nodes(scenario_file, [1, 2], tmp_path / "bag", progress=False)
+    run_across_hosts(graph, nodes, hosts, 180)
     _, record = read_mission(tmp_path / "bag")
     reference = simulate(load_scenario(scenario_file))
     assert record.states.shape == reference.states.shape == (40, 2, 5)
@@ -123,20 +129,7 @@ def test_real_time_over_best_effort_links_losing_packets_across_hosts(tmp_path, 
     env.pop("ROS_LOCALHOST_ONLY", None)
     graph = Graph(tmp_path / "logs", env)
     nodes = mission_nodes(scenario_file, [1, 2], tmp_path / "bag", mode="realtime", progress=False, rate=5.0)
-    placement = {"uav1": hosts["uav1"], "vehicle1": hosts["uav1"], "uav2": hosts["uav2"], "vehicle2": hosts["uav2"]}
-    for name, (module, args) in nodes.items():
-        namespace = placement.get(name, hosts["ground"])
-        graph.start_command(name, ["ip", "netns", "exec", namespace, sys.executable, "-m", module, "--ros-args", *args])
-    try:
-        deadline = time.monotonic() + 240
-        while graph.processes["orchestrator"].poll() is None:
-            assert time.monotonic() < deadline, graph.log_tail("orchestrator")
-            failure = graph.failed_early()
-            assert failure is None, f"{failure}: {graph.log_tail(failure[0])}"
-            time.sleep(0.2)
-        assert graph.processes["orchestrator"].returncode == 0, graph.log_tail("orchestrator")
-    finally:
-        graph.stop()
+    run_across_hosts(graph, nodes, hosts, 240)
     scenario, record = read_mission(tmp_path / "bag")
     metrics = compute_metrics(record, scenario)
     for uav in metrics["uavs"]:

@@ -179,3 +179,16 @@ def test_the_paper_scenario_is_calm_and_keeps_its_numbers():
     none = simulate(load_scenario(CONFIG / "paper_2uav.yaml", settings=["wind.compensation=none"]).with_overrides(
         seed=1, duration=120.0))
     np.testing.assert_array_equal(estimated.states, none.states)    # calm air: the estimator changes nothing
+
+
+def test_a_state_carried_forward_flies_eq_1_and_drifts_with_the_wind_used():
+    from uav_tracking.core.vehicle import carried_forward
+
+    state = np.array([0.0, 0.0, 0.5, 20.0, 0.1])
+    np.testing.assert_array_equal(carried_forward(state, [21.0, 0.0], LIMITS, 0.3, np.zeros(2)),
+                                  step(state, [21.0, 0.0], LIMITS, 0.3))
+    drifted = carried_forward(state, [21.0, 0.0], LIMITS, 0.3, np.array([2.0, -1.0]))
+    np.testing.assert_allclose(drifted[:2] - step(state, [21.0, 0.0], LIMITS, 0.3)[:2], [0.6, -0.3])
+    np.testing.assert_array_equal(carried_forward(state, [21.0, 0.0], LIMITS, 0.0, np.zeros(2)), state)
+    odom = odometry_of([0.0, 0.0, math.pi / 2, 20.0, 0.1], 0.0, np.array([3.0, 0.0]))
+    np.testing.assert_allclose(odom.world_rates(), [3.0, 20.0, 0.1], atol=1e-12)

@@ -299,6 +299,17 @@ def cmd_replay(args) -> int:
     return 0
 
 
+def _clock_rate(text: str) -> float:
+    """--rate: finite, 0 (wall time) up to the orchestrator's fastest clock, refused before any
+    node starts."""
+    from .ros.topics import MAX_CLOCK_RATE
+
+    rate = _non_negative_finite(text)
+    if rate > MAX_CLOCK_RATE:
+        raise argparse.ArgumentTypeError(f"{text!r}: at most {MAX_CLOCK_RATE:g} times real time")
+    return rate
+
+
 def _namespace(text: str) -> str:
     """A ROS namespace such as /team_a (absolute, tokens of letters, digits and '_')."""
     import re
@@ -497,7 +508,7 @@ def build_parser() -> argparse.ArgumentParser:
     system.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                         help="lockstep (a barrier per step, equal to `simulate`) or realtime (every node on "
                              "its own timers on a free-running /clock)")
-    system.add_argument("--rate", type=_non_negative_finite, default=1.0,
+    system.add_argument("--rate", type=_clock_rate, default=1.0,
                         help="realtime: the /clock's speed, times real time (default 1; 0: wall time)")
     system.add_argument("--namespace", type=_namespace, default="",
                         help="run the team under this namespace, e.g. /team_a (its /clock remapped to NS/clock)")

@@ -34,6 +34,22 @@ class Odometry:
         return all(math.isfinite(v) for v in (self.stamp, *self.position, self.heading,
                                                 *self.body_velocity, self.yaw_rate))
 
+    def world_rates(self) -> np.ndarray:
+        """[vx, vy, yaw rate]: the ground velocity in the world frame, and the turn rate."""
+        c, s = math.cos(self.heading), math.sin(self.heading)
+        forward, left = self.body_velocity
+        return np.array([c * forward - s * left, s * forward + c * left, self.yaw_rate])
+
+
+def carried_forward(state, command, limits: UavLimits, dt: float, wind) -> np.ndarray:
+    """A UAV's believed state ``dt`` s later under ``command`` (eq. 1) and the ``wind`` it uses:
+    a real-time node's state between its odometry and its tick."""
+    if dt <= 0.0:
+        return np.asarray(state, dtype=float)
+    ahead = step(state, command, limits, dt)
+    ahead[:2] += dt * np.asarray(wind, dtype=float)
+    return ahead
+
 
 def body_velocity(state, wind) -> tuple[float, float]:
     """The ground velocity (airspeed along the heading + wind) along the body x and y axes."""

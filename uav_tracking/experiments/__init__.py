@@ -8,7 +8,7 @@ Nothing here is tuned per experiment: every run uses the scenario files in ``con
 One module per experiment: :mod:`.table2` (Table 2, Fig. 8), :mod:`.phase_bound` (the
 phase-keeping bound against Table 2), :mod:`.sensors` (Figs. 9-10), :mod:`.distances` (Fig. 11),
 :mod:`.team_size` (Figs. 12-13), :mod:`.iterations` (Fig. 14), :mod:`.timing` (Table 3),
-:mod:`.geolife` (Figs. 15-17); beyond the paper :mod:`.faults`, :mod:`.sensing`,
+:mod:`.real_trajectory` (Figs. 15-17, the GeoLife run); beyond the paper :mod:`.faults`, :mod:`.sensing`,
 :mod:`.separation`, :mod:`.wind`. Shared helpers are in :mod:`.common`, running by name and ``REPORT.md`` in
 :mod:`.report`. Every name the single module had is importable from here.
 """
@@ -22,7 +22,7 @@ from .common import (CONFIG_DIR, DEFAULT_PLT, GEOMETRY, PAPER_CRLB_IMPROVEMENT, 
                      montecarlo_summary, with_safety)
 from .distances import experiment_distances, report_distances
 from .faults import FAULT_CASES, experiment_faults, fault_row, pair_phase_after, report_faults
-from .geolife import (_ratio_summary, experiment_geolife, geolife_fixes, geolife_scenario, motion_labels,
+from .real_trajectory import (_ratio_summary, experiment_geolife, geolife_fixes, geolife_scenario, motion_labels,
                       report_geolife)
 from .iterations import experiment_iterations, report_iterations
 from .phase_bound import experiment_phase_bound, mission_bound, report_phase_bound

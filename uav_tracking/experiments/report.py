@@ -9,7 +9,7 @@ from ..sim.scenario import ConfigError
 from .common import _plain
 from .distances import experiment_distances, report_distances
 from .faults import experiment_faults, report_faults
-from .geolife import experiment_geolife, report_geolife
+from .real_trajectory import experiment_geolife, report_geolife
 from .iterations import experiment_iterations, report_iterations
 from .phase_bound import experiment_phase_bound, report_phase_bound
 from .sensing import experiment_sensing, report_sensing

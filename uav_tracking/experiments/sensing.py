@@ -11,7 +11,7 @@ from ..sim.metrics import compute_metrics
 from ..sim.montecarlo import run_missions
 from ..sim.scenario import load_scenario
 from .common import CONFIG_DIR, DEFAULT_PLT, _bar, _mean_std, _ms, _plt, _save, _say, with_safety
-from .geolife import geolife_scenario
+from .real_trajectory import geolife_scenario
 
 
 SENSING_SWEEPS = {

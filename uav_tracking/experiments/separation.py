@@ -8,7 +8,7 @@ import numpy as np
 
 from ..sim.montecarlo import run_missions
 from .common import DEFAULT_PLT, GEOMETRY, _bar, _config, _fmt, _say, method_scenario, with_safety
-from .geolife import geolife_scenario
+from .real_trajectory import geolife_scenario
 
 
 SEPARATION_CONFIGS = ("paper_2uav", "paper_3uav", "paper_4uav", "paper_5uav", "mixed_sensors_3uav",

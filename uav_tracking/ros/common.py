@@ -94,6 +94,26 @@ def ready_identity(role: str, uav_id=None) -> str:
     return role if uav_id is None else f"{role} {uav_id}"
 
 
+def declare_uav(node, role: str, modes, barrier_what: str):
+    """The parameters of a per-UAV node (``uav_node``, ``vehicle_sim``): ``uav_id`` (from the
+    namespace ``.../uavN``), ``barrier_timeout``, then the mission; (team, scenario, mode, uav_id,
+    this UAV's setup). Call it after the node's own other parameters are declared."""
+    from . import topics
+
+    team = topics.team_of(node.get_namespace(), uav=True)
+    declare_tunable(node, "uav_id", topics.uav_id_of(node.get_namespace()) or 0,
+                    f"which UAV of uav_ids this {role} is (default: N of the namespace .../uavN; read-only)",
+                    0, 1_000_000, read_only=True)
+    declare_tunable(node, "barrier_timeout", 5.0, f"lockstep: wall s to wait for {barrier_what}", 0.01, 3600.0)
+    scenario, _, mode = declare_mission(node, role, modes)
+    uav_id = node.get_parameter("uav_id").value
+    setup = next((u for u in scenario.uavs if u.profile.uav_id == uav_id), None)
+    if setup is None:
+        raise ConfigError(f"{scenario.source}: uav_id: {uav_id} is not in uav_ids "
+                          f"{[u.profile.uav_id for u in scenario.uavs]} (set -p uav_id:=N or the namespace /uavN)")
+    return team, scenario, mode, uav_id, setup
+
+
 def declare_tunable(node, name: str, default, description: str, low=None, high=None, read_only=False):
     """A node parameter besides the scenario: typed, described, range-checked by rclpy (a value
     outside it, set at start or by ``set_parameters``, is refused with the reason); its current

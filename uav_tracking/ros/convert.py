@@ -102,19 +102,8 @@ def vehicle_odometry_msg(state, wind, stamp_ns: int, uav_id: int) -> Odometry:
     (:func:`~uav_tracking.core.vehicle.body_velocity`) and the turn rate."""
     from ..core.vehicle import body_velocity
 
-    msg = Odometry()
-    msg.header.stamp = to_time(stamp_ns)
-    msg.header.frame_id = WORLD_FRAME
-    msg.child_frame_id = f"uav{uav_id}/base_link"
-    msg.pose.pose.position.x = float(state[0])
-    msg.pose.pose.position.y = float(state[1])
-    z, w = heading_to_quaternion(float(state[2]))
-    msg.pose.pose.orientation.z = z
-    msg.pose.pose.orientation.w = w
-    forward, left = body_velocity(state, wind)
-    msg.twist.twist.linear.x = forward
-    msg.twist.twist.linear.y = left
-    msg.twist.twist.angular.z = float(state[4])
+    msg = state_to_odometry(state, stamp_ns, uav_id)      # the same pose; the twist is the ground's
+    msg.twist.twist.linear.x, msg.twist.twist.linear.y = body_velocity(state, wind)
     return msg
 
 

@@ -80,7 +80,7 @@ class OrchestratorNode(Node):
         declare_tunable(self, "flush_interval", 1.0, "wall s between flushes of the bag to disk", 0.01, 3600.0)
         declare_tunable(self, "clock_rate", 1.0, "real time: /clock published free-running at this many times "
                         "real time (0: publish none; record on the node clock, wall time or a replayed /clock)",
-                        0.0, 1000.0, read_only=True)
+                        0.0, topics.MAX_CLOCK_RATE, read_only=True)
         self.declare_parameter("bag_compression", DEFAULT_COMPRESSION, ParameterDescriptor(
             type=ParameterType.PARAMETER_STRING, read_only=True,
             description="MCAP chunk compression of the bag: zstd or none"))
@@ -91,8 +91,6 @@ class OrchestratorNode(Node):
         self.scenario, parameters, self.mode = declare_mission(self, "orchestrator")
         self.clock_rate = float(self.get_parameter("clock_rate").value)
         self.link_qos = qos.inter_uav(self.scenario, self.mode)
-        if not 0.0 <= self.clock_rate <= 1000.0:
-            raise ConfigError(f"parameter clock_rate: must be in [0, 1000], got {self.clock_rate!r}")
         bag_path = self.get_parameter("bag_path").value
         if not bag_path:
             raise ConfigError("parameter bag_path: missing (the folder of the bag to record)")

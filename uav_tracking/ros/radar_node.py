@@ -173,7 +173,7 @@ class RadarNode(Node):
         if newest is None or newest < sense_ns - 2 * period_ns:
             return                                   # no fresh odometry: the UAV is not there to measure
         target_at = carried(self.truth, sense_ns, lambda value: value[0], lambda value: value[1])
-        uav = carried(poses, sense_ns, lambda value: value[0], lambda value: ground_velocity(value[1]))
+        uav = carried(poses, sense_ns, lambda value: value[0], lambda value: value[1].world_rates())
         detections, labels = radar_scan(radar, target_at, uav[:2], self.streams[i], self.clutter_streams[i],
                                         heading=float(uav[2]))
         msg = convert.measurement_to_msg(detections, sense_ns, i, labels)
@@ -194,13 +194,6 @@ class RadarNode(Node):
         for _, i, msg in sorted(due, key=lambda item: item[0]):
             self.publishers_[i].publish(msg)
             self.scans_published[i] += 1
-
-
-def ground_velocity(odometry) -> np.ndarray:
-    """[vx, vy, yaw rate] in the world frame from a vehicle's odometry (body-frame twist)."""
-    c, s = np.cos(odometry.heading), np.sin(odometry.heading)
-    forward, left = odometry.body_velocity
-    return np.array([c * forward - s * left, s * forward + c * left, odometry.yaw_rate])
 
 
 def carried(buffer: dict, stamp_ns: int, position_of, velocity_of) -> np.ndarray:

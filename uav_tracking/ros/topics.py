@@ -59,6 +59,8 @@ GLOBAL_TOPICS = {
 }
 
 
+MAX_CLOCK_RATE = 1000.0     # real time: the fastest /clock, times real time (a 1000 s mission in 1 s)
+
 INTER_UAV = ("state", "estimate/local", "estimate/fused", "control_sequence")   # over the radio links
 
 

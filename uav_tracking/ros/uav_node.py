@@ -56,12 +56,11 @@ from ..core.agent import NeighbourReport, UavAgent
 from ..core.faults import LinkModel
 from ..core.health import UavHealth
 from ..core.inbox import NeighbourInbox, ScanBuffer
-from ..core.kinematics import step as kinematic_step
+from ..core.vehicle import carried_forward
 from ..core.radar import RadarModel
 from ..core.wire import seconds, step_stamp_ns
-from ..sim.scenario import ConfigError
 from . import convert, qos, topics
-from .common import (Diagnostics, DropCounter, ReadyAnnouncer, declare_mission, declare_tunable,
+from .common import (Diagnostics, DropCounter, ReadyAnnouncer, declare_tunable, declare_uav,
                      exit_on_mission_end, log_events, ready_identity, run_node)
 
 MODES = ("lockstep", "realtime", "estimate_only")
@@ -72,20 +71,10 @@ class UavNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("uav_node", **kwargs)
-        self.team = topics.team_of(self.get_namespace(), uav=True)
-        namespace_id = topics.uav_id_of(self.get_namespace())
-        declare_tunable(self, "uav_id", namespace_id or 0, "which UAV of uav_ids this node is (default: N of "
-                        "the namespace .../uavN; read-only)", 0, 1_000_000, read_only=True)
-        declare_tunable(self, "barrier_timeout", 5.0, "lockstep: wall s to wait for a step's inputs", 0.01, 3600.0)
         declare_tunable(self, "odom_timeout", 0.0, "real time: odometry older than this (s) is no vehicle state "
                         "(0: two time steps; read-only)", 0.0, 3600.0, read_only=True)
-        self.scenario, _, self.mode = declare_mission(self, "uav_node", MODES)
-        self.uav_id = self.get_parameter("uav_id").value
-        setup = next((u for u in self.scenario.uavs if u.profile.uav_id == self.uav_id), None)
-        if setup is None:
-            raise ConfigError(f"{self.scenario.source}: uav_id: {self.uav_id} is not in uav_ids "
-                              f"{[u.profile.uav_id for u in self.scenario.uavs]} (set -p uav_id:=N or "
-                              "the namespace /uavN)")
+        self.team, self.scenario, self.mode, self.uav_id, setup = declare_uav(self, "uav_node", MODES,
+                                                                              "a step's inputs")
         # Real time: odometry older than this is no vehicle state (0: two planning steps).
         self.odom_timeout_ns = int(round((float(self.get_parameter("odom_timeout").value)
                                           or 2.0 * self.scenario.time_step) * 1e9))
@@ -351,12 +340,8 @@ class UavNode(Node):
         if self.odom is None or stamp_ns - self.odom[0] > self.odom_timeout_ns:
             return None
         odom_ns, state = self.odom
-        if stamp_ns <= odom_ns:
-            return state
-        dt = seconds(stamp_ns - odom_ns)
-        ahead = kinematic_step(state, self.command, self.limits, dt)
-        ahead[:2] += dt * self.agent.wind.estimate
-        return ahead
+        return carried_forward(state, self.command, self.limits, seconds(max(0, stamp_ns - odom_ns)),
+                               self.agent.wind.estimate)
 
     def on_tick(self):
         stamp_ns = self.get_clock().now().nanoseconds

@@ -34,7 +34,7 @@ from ..core.wire import seconds, step_stamp_ns
 from ..sim.engine import build_vehicle
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
-from .common import (Diagnostics, DropCounter, ReadyAnnouncer, declare_mission, declare_tunable,
+from .common import (Diagnostics, DropCounter, ReadyAnnouncer, declare_tunable, declare_uav,
                      exit_on_mission_end, ready_identity, run_node)
 
 MODES = ("lockstep", "realtime")
@@ -45,20 +45,10 @@ class VehicleSimNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("vehicle_sim", **kwargs)
-        self.team = topics.team_of(self.get_namespace(), uav=True)
-        namespace_id = topics.uav_id_of(self.get_namespace())
-        declare_tunable(self, "uav_id", namespace_id or 0, "which UAV of uav_ids this vehicle is (default: N of "
-                        "the namespace .../uavN; read-only)", 0, 1_000_000, read_only=True)
-        declare_tunable(self, "barrier_timeout", 5.0, "lockstep: wall s to wait for the step's command", 0.01, 3600.0)
         declare_tunable(self, "odom_period", 0.1, "real time: s between odometry messages (read-only)",
                         1e-3, 10.0, read_only=True)
-        self.scenario, _, self.mode = declare_mission(self, "vehicle_sim", MODES)
-        self.uav_id = self.get_parameter("uav_id").value
-        setup = next((u for u in self.scenario.uavs if u.profile.uav_id == self.uav_id), None)
-        if setup is None:
-            raise ConfigError(f"{self.scenario.source}: uav_id: {self.uav_id} is not in uav_ids "
-                              f"{[u.profile.uav_id for u in self.scenario.uavs]} (set -p uav_id:=N or "
-                              "the namespace /uavN)")
+        self.team, self.scenario, self.mode, self.uav_id, setup = declare_uav(self, "vehicle_sim", MODES,
+                                                                              "the step's command")
         self.odom_period = float(self.get_parameter("odom_period").value)
         if not 0.0 < self.odom_period <= self.scenario.time_step:
             raise ConfigError(f"parameter odom_period: must be in (0, time_step = {self.scenario.time_step:g}] s, "
