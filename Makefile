@@ -8,7 +8,8 @@ STAMP  := $(VENV)/.installed
 
 venv: $(STAMP)
 
-$(STAMP): requirements.txt constraints.txt setup.py
+# The editable install also compiles the planner kernel (Cython) in place: rebuilt when it changes.
+$(STAMP): requirements.txt constraints.txt setup.py uav_tracking/core/_kernel.pyx
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -r requirements.txt -c constraints.txt
@@ -36,4 +37,4 @@ bench: $(STAMP)
 	$(BIN)/uav-tracking bench --ros --team-sizes 2,5,10,20,50 --json bags/bench_system.json
 
 clean:
-	rm -rf $(VENV) build install log *.egg-info
+	rm -rf $(VENV) build install log *.egg-info uav_tracking/core/_kernel.c uav_tracking/core/_kernel.*.so

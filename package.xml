@@ -11,6 +11,11 @@
        checks that every module the package and its tests import is declared here. Keys marked
        "pip convention" have no rosdistro entry yet (they follow its python3-<name>-pip naming):
        `rosdep install` needs a local rosdep source for them, or pip install -r requirements.txt. -->
+  <!-- The planner kernel, uav_tracking/core/_kernel.pyx, is a Cython extension setup.py builds
+       (with the C compiler every ROS build environment has). -->
+  <build_depend>cython3</build_depend>
+  <build_depend>python3-dev</build_depend>
+
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
@@ -27,7 +32,6 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>          <!-- pip convention -->

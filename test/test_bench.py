@@ -7,7 +7,6 @@ import pytest
 
 from uav_tracking.benchmark import (capture_instances, reference_cost_and_gradient, reference_solve,
                                     scipy_solve)
-from uav_tracking.core import compiled
 from uav_tracking.sim.scenario import load_scenario
 
 from conftest import CONFIG
@@ -31,7 +30,6 @@ def test_reference_and_planner_take_the_same_iterates(n_uavs):
         np.testing.assert_allclose(fast.sequence, sequence, rtol=0, atol=1e-9)
 
 
-@pytest.mark.skipif(not compiled.AVAILABLE, reason="numba is not installed: no compiled kernel to check")
 def test_the_compiled_kernel_gives_the_numbers_of_the_numpy_kernel():
     for instance in instances(2) + instances(3):
         numpy_result = instance.planner.solve_numpy(instance.state, instance.warm_start, instance.problem)

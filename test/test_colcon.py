@@ -17,7 +17,8 @@ from conftest import ROOT
 PACKAGE = "uav_tracking"
 EXECUTABLES = ("uav_node", "target_sim", "radar_node", "orchestrator")
 IGNORED = shutil.ignore_patterns(".git", ".venv", "build", "install", "log", "bags", "__pycache__",
-                                 "*.egg-info", ".pytest_cache", ".hypothesis", "out")
+                                 "*.egg-info", ".pytest_cache", ".hypothesis", "out",
+                                 "*.so", "_kernel.c")     # the kernel extension: colcon builds it afresh
 
 
 @pytest.fixture(scope="module")
@@ -122,8 +123,13 @@ def test_colcon_build_installs_and_an_installed_executable_starts(workspace, tmp
         process.send_signal(signal.SIGINT)
         process.wait(timeout=30)
     assert process.returncode == 0, log.read_text()
-    # The installed copy ran, not the source tree.
-    assert "lib/python" in subprocess.run(
+    # The installed copy ran, not the source tree, with the planner kernel built into it.
+    where = subprocess.run(
         ["bash", "-c", f"source {workspace}/install/setup.bash && cd / && {sys.executable} -c "
-                       "'import uav_tracking; print(uav_tracking.__file__)'"],
-        capture_output=True, text=True, env=env).stdout
+                       "'import uav_tracking; from uav_tracking.core import _kernel; "
+                       "print(uav_tracking.__file__); print(_kernel.__file__)'"],
+        capture_output=True, text=True, env=env)
+    package_file, kernel_file = where.stdout.split()
+    assert "lib/python" in package_file, where
+    assert Path(kernel_file).parent == Path(package_file).parent / "core", where
+    assert kernel_file.endswith(".so") and Path(kernel_file).is_relative_to(workspace / "install"), where

@@ -37,7 +37,6 @@ ROSDEP_KEYS = {
     "scipy": "python3-scipy",
     "yaml": "python3-yaml",
     "matplotlib": "python3-matplotlib",
-    "numba": "python3-numba",
     "tqdm": "python3-tqdm",
     "rosbags": "python3-rosbags-pip",
     "mcap": "python3-mcap-pip",                 # pip convention
@@ -46,6 +45,10 @@ ROSDEP_KEYS = {
     "pytest": "python3-pytest",
     "hypothesis": "python3-hypothesis",
     "catkin_pkg": "python3-catkin-pkg",
+}
+# setup.py's build-time imports -> rosdep key (setuptools comes with ament_python's build type).
+BUILD_KEYS = {
+    "Cython": "cython3",                        # cythonizes uav_tracking/core/_kernel.pyx
 }
 # Imported only where its absence is handled (setup.py's extras_require): not a package.xml dependency.
 OPTIONAL = {"casadi"}
@@ -123,6 +126,16 @@ def test_every_module_the_tests_import_is_declared(package):
     assert not unknown, f"test imports without a rosdep key in ROSDEP_KEYS: {unknown}"
     missing = {m: (ROSDEP_KEYS[m], where[0]) for m, where in found.items() if ROSDEP_KEYS[m] not in declared}
     assert not missing, f"imported by the tests but not declared in package.xml: {missing}"
+
+
+def test_every_module_setup_py_imports_is_a_build_depend(package):
+    """setup.py builds the planner kernel (a Cython extension): Cython and the Python headers."""
+    declared = {d.name for d in package.build_depends}
+    found = third_party(imported_modules([ROOT / "setup.py"]), {"uav_tracking", "setuptools"})
+    assert "Cython" in found
+    missing = {m: (BUILD_KEYS.get(m), where[0]) for m, where in found.items() if BUILD_KEYS.get(m) not in declared}
+    assert not missing, f"imported by setup.py but not a build_depend of package.xml: {missing}"
+    assert "python3-dev" in declared
 
 
 def test_optional_modules_are_setup_extras():

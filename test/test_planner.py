@@ -156,7 +156,7 @@ def test_geometry_pass_stops_once_the_arrangement_is_within_its_tolerance():
     def residual(cost):                       # sqrt(mean_l |Z_l|^2) / sum_j |s_j|
         return np.sqrt(cost / len(problem.target_positions)) / (own + problem.others_weight)
 
-    for kernel in ("numpy", "compiled") if compiled.AVAILABLE else ("numpy",):
+    for kernel in ("numpy", "compiled"):
         tight = planner(objective="standoff_geometry", geometry_tolerance=1e-12, kernel=kernel)
         start_residual = residual(tight.evaluate_geometry(state, start[None], problem, False)[0][0])
         polished = tight.geometry_pass(state, start, problem)
@@ -184,7 +184,7 @@ def test_geometry_pass_never_closes_in_on_a_neighbour_below_the_minimum_separati
     start = initial_sequence(LIMITS, 9)
     start[:, 1] = rate
     results = []
-    for kernel in ("numpy", "compiled") if compiled.AVAILABLE else ("numpy",):
+    for kernel in ("numpy", "compiled"):
         free = planner(objective="standoff_geometry", min_separation=0.0, kernel=kernel)
         at_start = free._closest_approach(state, start, problem)
         closer = free._closest_approach(state, free.geometry_pass(state, start, problem).sequence, problem)
@@ -195,9 +195,8 @@ def test_geometry_pass_never_closes_in_on_a_neighbour_below_the_minimum_separati
         assert kept._closest_approach(state, result.sequence, problem) >= bound
         assert result.accepted > 0                               # it still moved, up to the bound
         results.append(result)
-    if len(results) == 2:                                        # the kernels agree while the rule binds
-        assert results[0].iterations == results[1].iterations
-        np.testing.assert_allclose(results[0].sequence, results[1].sequence, atol=1e-9, rtol=0)
+    assert results[0].iterations == results[1].iterations        # the kernels agree while the rule binds
+    np.testing.assert_allclose(results[0].sequence, results[1].sequence, atol=1e-9, rtol=0)
 
 
 def test_geometry_pass_leaves_a_uav_without_neighbours_as_it_is():
@@ -205,14 +204,12 @@ def test_geometry_pass_leaves_a_uav_without_neighbours_as_it_is():
     state, _ = CASES["outside"]
     problem = PlanningProblem.build(make_problem().target_positions, [], [], standoff_radius=RD)
     start = initial_sequence(LIMITS, 9) + np.linspace(-1.0, 1.0, 9)[:, None] * [1.0, 0.0]
-    for kernel in ("numpy", "compiled") if compiled.AVAILABLE else ("numpy",):
+    for kernel in ("numpy", "compiled"):
         result = planner(objective="standoff_geometry", kernel=kernel).geometry_pass(state, start, problem)
         assert result.iterations == 0
         np.testing.assert_array_equal(result.sequence, start)
 
 
-@pytest.mark.skipif(not __import__("uav_tracking.core.compiled", fromlist=["AVAILABLE"]).AVAILABLE,
-                    reason="numba is not installed: no compiled geometry pass to check")
 def test_compiled_geometry_pass_gives_the_numbers_of_the_numpy_one():
     rng = np.random.default_rng(8)
     plan = planner(objective="standoff_geometry")
@@ -254,13 +251,70 @@ def test_with_the_geometry_option_the_solve_keeps_the_minimum_separation_too():
         np.testing.assert_array_equal(paper.solve(state, start, problem).sequence,
                                       free.solve(state, start, problem).sequence)
         results = []
-        for kernel in ("numpy", "compiled") if compiled.AVAILABLE else ("numpy",):
+        for kernel in ("numpy", "compiled"):
             guarded = planner(objective="standoff_geometry", min_separation=bound, kernel=kernel)
             result = guarded.solve(state, start, problem)
             assert guarded._closest_approach(state, result.sequence, problem) >= bound - 1e-9
             results.append(result)
-        if len(results) == 2:
-            assert results[0].iterations == results[1].iterations
-            assert results[0].cost == pytest.approx(results[1].cost, rel=1e-9)
-            np.testing.assert_allclose(results[0].sequence, results[1].sequence, atol=1e-9, rtol=0)
+        assert results[0].iterations == results[1].iterations
+        assert results[0].cost == pytest.approx(results[1].cost, rel=1e-9)
+        np.testing.assert_allclose(results[0].sequence, results[1].sequence, atol=1e-9, rtol=0)
     assert bound_mattered >= 3, bound_mattered                  # the rule was put to the test
+
+
+def test_the_compiled_kernel_is_the_built_extension():
+    """The default kernel is the Cython extension setup.py builds, not a silent numpy fallback."""
+    from importlib.machinery import EXTENSION_SUFFIXES
+
+    assert compiled.AVAILABLE, compiled.MISSING
+    assert compiled._kernel.__file__.endswith(tuple(EXTENSION_SUFFIXES)), compiled._kernel.__file__
+    assert compiled.solve_kernel is compiled._kernel.solve
+    assert compiled.geometry_kernel is compiled._kernel.geometry_solve
+    assert planner().compiled and planner(kernel="compiled").compiled and not planner(kernel="numpy").compiled
+
+
+def test_without_the_extension_auto_uses_numpy_with_one_warning_and_compiled_says_how_to_build(
+        monkeypatch, caplog):
+    from uav_tracking.core import planner as planner_module
+
+    monkeypatch.setattr(compiled, "AVAILABLE", False)
+    monkeypatch.setattr(compiled, "MISSING", "uav_tracking.core._kernel is not built (test)")
+    monkeypatch.setattr(planner_module, "_warned_missing_kernel", False)
+    with pytest.raises(ValueError, match=r"'compiled': uav_tracking.core._kernel is not built .*make venv"):
+        planner(kernel="compiled")
+    with caplog.at_level("WARNING", logger=planner_module.__name__):
+        assert not planner().compiled
+        assert not planner(kernel="auto").compiled
+    assert [r.getMessage().count("numpy kernel") for r in caplog.records] == [1]
+
+
+@pytest.mark.parametrize("normalised", [True, False])
+def test_compiled_solve_gives_the_numbers_of_the_numpy_one(normalised):
+    rng = np.random.default_rng(5)
+    plan = planner(gradient_normalization=normalised)
+    for _ in range(20):
+        state = np.array([*rng.uniform(-800, 800, 2), rng.uniform(-3, 3), rng.uniform(17, 23), 0.02])
+        problem = make_problem(target=(rng.uniform(-400, 400), rng.uniform(-400, 400)))
+        start = initial_sequence(LIMITS, 9) + rng.normal(0, [1.0, 0.05], (9, 2))
+        fast = plan._solve_compiled(state, start, problem)
+        reference = plan.solve_numpy(state, start, problem)
+        assert (fast.iterations, fast.accepted) == (reference.iterations, reference.accepted)
+        assert fast.cost == pytest.approx(reference.cost, rel=1e-9)
+        np.testing.assert_allclose(fast.sequence, reference.sequence, atol=1e-9, rtol=0)
+
+
+def test_the_compiled_kernel_refuses_inconsistent_shapes():
+    """Its loops run without bounds checks: the shapes are checked once at the call."""
+    problem = make_problem()
+    state = CASES["outside"][0]
+    plan = planner()
+    args = [state, initial_sequence(LIMITS, 9), problem.target_positions[:-1], problem.others_c,
+            problem.others_x, problem.others_y, 1.0, 1.0, RD ** 2, TS, 0.5, 0.5, 20.0, 5.0, 0.5, True,
+            0.02, 0.001, 10, np.zeros((0, 1, 2)), 0.0]
+    with pytest.raises(ValueError, match="inconsistent shapes"):
+        compiled.solve_kernel(*args)
+    args[2] = problem.target_positions
+    args[-2] = np.zeros((1, 9, 2))                      # one step short of the horizon's 10 positions
+    with pytest.raises(ValueError, match="neighbour paths of 9 steps"):
+        compiled.solve_kernel(*args)
+    assert plan.compiled

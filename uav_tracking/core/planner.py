@@ -19,6 +19,7 @@ Every piece runs on numpy arrays over the whole horizon; see :class:`Observation
 from __future__ import annotations
 
 from dataclasses import dataclass
+import logging
 
 import numpy as np
 
@@ -27,6 +28,16 @@ from .kinematics import UavLimits
 from .observability import (fim_terms, geometry_cost_and_gradient, performance_and_gradient,
                             standoff_terms)
 from .radar import RadarNoise
+
+_log = logging.getLogger(__name__)
+_warned_missing_kernel = False
+
+
+def keeps_apart(candidate_closest, current_closest, min_separation):
+    """The separation rule of the standoff-geometry option: a step may not bring the closest
+    approach below ``min_separation``, nor lower it further once below (scalars or arrays; the
+    compiled kernel, ``_kernel.pyx``, has the same rule in C)."""
+    return (candidate_closest >= min_separation) | (candidate_closest >= current_closest)
 
 
 @dataclass(frozen=True)
@@ -40,10 +51,19 @@ class PlannerSettings:
     gradient_normalization: bool = True
     consistent_direction: bool = True
     orbit_direction: str = "auto"          # auto (first UAV to arrive decides), ccw or cw
-    kernel: str = "auto"                   # auto (compiled if numba is installed), compiled, numpy
+    kernel: str = "auto"                   # auto (compiled if the Cython extension is built), compiled, numpy
     objective: str = "paper"               # paper, or standoff_geometry (beyond the paper, see geometry_pass)
     geometry_tolerance: float = 0.001      # the geometry pass stops at this weighted residual (see geometry_pass)
     min_separation: float = 100.0          # m: with standoff_geometry, no step closes in below this (0: off)
+
+
+def _warn_missing_kernel() -> None:
+    """``kernel: auto`` without the compiled extension: one warning per process, then numpy."""
+    global _warned_missing_kernel
+    if not _warned_missing_kernel:
+        _warned_missing_kernel = True
+        _log.warning("planner: %s; using the numpy kernel (same numbers, slower); %s",
+                     compiled.MISSING, compiled.BUILD_HINT)
 
 
 @dataclass
@@ -97,10 +117,10 @@ class ObservationPlanner:
         if settings.kernel not in ("auto", "compiled", "numpy"):
             raise ValueError(f"planner kernel must be auto, compiled or numpy, not {settings.kernel!r}")
         if settings.kernel == "compiled" and not compiled.AVAILABLE:
-            raise ValueError("planner kernel 'compiled' needs numba, which is not installed")
+            raise ValueError(f"planner kernel 'compiled': {compiled.MISSING}; {compiled.BUILD_HINT}")
+        if settings.kernel == "auto" and not compiled.AVAILABLE:
+            _warn_missing_kernel()
         self.compiled = settings.kernel != "numpy" and compiled.AVAILABLE
-        if self.compiled:
-            compiled.warm_up()
 
     def _horizon_matrices(self, horizon: int) -> None:
         ts = self.time_step
@@ -243,7 +263,7 @@ class ObservationPlanner:
             total, candidate_gradient = self.evaluate_geometry(state, candidate[None], problem)
             candidate_closest = self._closest_approach(state, candidate, problem)
             iterations += 1
-            if total[0] < cost and compiled.keeps_apart(candidate_closest, closest, settings.min_separation):
+            if total[0] < cost and keeps_apart(candidate_closest, closest, settings.min_separation):
                 sequence, cost, gradient = candidate, float(total[0]), candidate_gradient[0]
                 closest = candidate_closest
                 accepted += 1
@@ -327,7 +347,7 @@ class ObservationPlanner:
             candidates = sequence[None] - lengths[:, None, None] * direction[None]
             costs, gradients = self.evaluate(state, candidates, problem)
             spacing = self._closest_approaches(state, candidates, neighbours)
-            better = np.flatnonzero((costs < cost) & compiled.keeps_apart(spacing, closest, min_separation))
+            better = np.flatnonzero((costs < cost) & keeps_apart(spacing, closest, min_separation))
             if better.size == 0:
                 iterations += count
                 step_length = lengths[-1] * 0.5

@@ -1,0 +1,347 @@
+# cython: language_level=3, boundscheck=False, wraparound=False, initializedcheck=False
+# cython: cdivision=False, infer_types=False
+"""The planner's compiled kernel (Cython, built ahead of time by setup.py; imported through
+:mod:`uav_tracking.core.compiled`).
+
+It runs the same Algorithm 1 as :meth:`~uav_tracking.core.planner.ObservationPlanner.solve`:
+the same closed-form 2x2 FIM terms (eqs. 7-9, 24, 27), the costate recursion (eqs. 19-23, 29),
+the sign switch (31)-(33), the normalised step (34) and the step halving of section 4.2, one
+candidate at a time. Only the order of floating-point sums differs from the numpy version, which
+stays the reference: the tests require the same iterations and the same objective to 1e-9 on
+captured instances.
+
+Floating point: every expression keeps the operation order of the numba kernel this replaced,
+so the numbers are the same to the bit; setup.py compiles it without fast-math and without FMA
+contraction, with libm's cos, sin and hypot. ``cdivision=False``: a zero divisor (a UAV exactly
+on the target's predicted position) raises ZeroDivisionError, as numba's default error model did.
+The work buffers are allocated once per solve; the inner functions allocate nothing.
+"""
+from libc.math cimport cos, sin, hypot, fabs, INFINITY
+from libc.stdlib cimport malloc, free
+from libc.string cimport memcpy
+
+import numpy as np
+
+
+cdef struct Work:
+    # One solve's buffers (horizon + 1 each): the rollout and the per-step position gradients.
+    double *xs
+    double *ys
+    double *headings
+    double *speeds
+    double *gx
+    double *gy
+
+
+cdef Work _allocate(Py_ssize_t steps, double **block) except *:
+    cdef Work work
+    block[0] = <double *> malloc(6 * steps * sizeof(double))
+    if block[0] == NULL:
+        raise MemoryError()
+    work.xs = block[0]
+    work.ys = block[0] + steps
+    work.headings = block[0] + 2 * steps
+    work.speeds = block[0] + 3 * steps
+    work.gx = block[0] + 4 * steps
+    work.gy = block[0] + 5 * steps
+    return work
+
+
+cdef inline bint _keeps_apart(double candidate_closest, double current_closest,
+                              double min_separation) noexcept:
+    """The separation rule of the standoff-geometry option (planner.keeps_apart's C copy): a step
+    may not bring the closest approach below ``min_separation``, nor lower it further once below."""
+    return (candidate_closest >= min_separation) | (candidate_closest >= current_closest)
+
+
+cdef inline void _rollout(const double *state, const double *sequence, Py_ssize_t horizon, double ts,
+                          double speed_gain, double turn_gain, Work work) noexcept:
+    """Positions, headings and speeds over the horizon under eq. (1); ``sequence`` is (horizon, 2)."""
+    cdef double x = state[0], y = state[1], heading = state[2], speed = state[3], turn = state[4]
+    cdef double nx, ny
+    cdef Py_ssize_t l
+    for l in range(horizon + 1):
+        work.xs[l] = x
+        work.ys[l] = y
+        work.headings[l] = heading
+        work.speeds[l] = speed
+        if l < horizon:
+            nx = x + ts * speed * cos(heading)
+            ny = y + ts * speed * sin(heading)
+            heading = heading + ts * turn
+            speed = speed + speed_gain * (sequence[2 * l] - speed)
+            turn = turn + turn_gain * (sequence[2 * l + 1] - turn)
+            x = nx
+            y = ny
+
+
+cdef inline double _closest(Work work, Py_ssize_t steps, const double[:, :, :] neighbours) noexcept:
+    """Smallest distance over the horizon to a neighbour's predicted position (inf without any)."""
+    cdef double closest = INFINITY, distance
+    cdef Py_ssize_t j, l
+    for j in range(neighbours.shape[0]):
+        for l in range(steps):
+            distance = hypot(work.xs[l] - neighbours[j, l, 0], work.ys[l] - neighbours[j, l, 1])
+            if distance < closest:              # min(closest, distance), as Python and numba take it
+                closest = distance
+    return closest
+
+
+cdef double _evaluate(const double *state, const double *sequence, Py_ssize_t horizon,
+                      const double[:, :] targets, const double[:] others_c, const double[:] others_x,
+                      const double[:] others_y, double a, double b, double rd2, double ts, double speed_gain,
+                      double turn_gain, bint want_gradient, double *gradient,
+                      const double[:, :, :] neighbours, Work work, double *closest) except? -1:
+    """J_i of eq. (10), its gradient (costate, eqs. 19-23, 29) into ``gradient`` (horizon, 2) and
+    the closest approach into ``closest``."""
+    cdef double total = 0.0
+    cdef double dx, dy, rho2, inv, cos2, sin2, bearing_term, s, big_c, big_x, big_y, k, radial, tangential
+    cdef double lam_x, lam_y, lam_heading, lam_speed, lam_turn, speed_decay, turn_decay
+    cdef double cos_h, sin_h, new_heading, new_speed, new_turn
+    cdef Py_ssize_t l
+    _rollout(state, sequence, horizon, ts, speed_gain, turn_gain, work)
+    for l in range(horizon + 1):
+        work.gx[l] = 0.0
+        work.gy[l] = 0.0
+    for l in range(horizon + 1):
+        dx = targets[l, 0] - work.xs[l]
+        dy = targets[l, 1] - work.ys[l]
+        rho2 = dx * dx + dy * dy
+        inv = 1.0 / rho2
+        cos2 = (dx * dx - dy * dy) * inv
+        sin2 = 2.0 * dx * dy * inv
+        bearing_term = b * inv
+        s = 0.5 * (a - bearing_term)
+        big_c = others_c[l] + 0.5 * (a + bearing_term)
+        big_x = others_x[l] + s * cos2
+        big_y = others_y[l] + s * sin2
+        k = bearing_term * inv
+        if rho2 >= rd2:
+            total += big_x * big_x + big_y * big_y - big_c * big_c
+            if want_gradient:
+                radial = 2.0 * k * (big_c + big_x * cos2 + big_y * sin2)
+                tangential = 4.0 * s * inv * (big_x * sin2 - big_y * cos2)
+                work.gx[l] = -(radial * dx + tangential * dy)
+                work.gy[l] = -(radial * dy - tangential * dx)
+        else:
+            total += a * bearing_term
+            if want_gradient:
+                work.gx[l] = 2.0 * a * k * dx
+                work.gy[l] = 2.0 * a * k * dy
+    if want_gradient:
+        lam_x = work.gx[horizon]
+        lam_y = work.gy[horizon]
+        lam_heading = 0.0
+        lam_speed = 0.0
+        lam_turn = 0.0
+        speed_decay = 1.0 - speed_gain
+        turn_decay = 1.0 - turn_gain
+        for l in range(horizon - 1, -1, -1):
+            gradient[2 * l] = speed_gain * lam_speed
+            gradient[2 * l + 1] = turn_gain * lam_turn
+            if l == 0:
+                break
+            cos_h = cos(work.headings[l])
+            sin_h = sin(work.headings[l])
+            new_heading = lam_heading + ts * work.speeds[l] * (cos_h * lam_y - sin_h * lam_x)
+            new_speed = speed_decay * lam_speed + ts * (cos_h * lam_x + sin_h * lam_y)
+            new_turn = turn_decay * lam_turn + ts * lam_heading
+            lam_x += work.gx[l]
+            lam_y += work.gy[l]
+            lam_heading = new_heading
+            lam_speed = new_speed
+            lam_turn = new_turn
+    closest[0] = _closest(work, horizon + 1, neighbours)
+    return total
+
+
+cdef int _check(Py_ssize_t horizon, const double[:] state, Py_ssize_t commands, const double[:, :] targets,
+                Py_ssize_t rows, const double[:, :, :] neighbours) except -1:
+    """The shapes the unchecked loops rely on."""
+    if horizon < 1 or commands < 2 or state.shape[0] < 5 or targets.shape[0] < horizon + 1 \
+            or targets.shape[1] < 2 or rows < horizon + 1:
+        raise ValueError(f"kernel: inconsistent shapes (horizon {horizon}, state {state.shape[0]}, "
+                         f"commands {commands}, targets {targets.shape[0]}x{targets.shape[1]}, "
+                         f"neighbour terms {rows})")
+    if neighbours.shape[0] > 0 and (neighbours.shape[1] < horizon + 1 or neighbours.shape[2] < 2):
+        raise ValueError(f"kernel: neighbour paths of {neighbours.shape[1]} steps for a horizon of {horizon}")
+    return 0
+
+
+def solve(const double[:] state, const double[:, :] warm, const double[:, :] targets, const double[:] others_c,
+          const double[:] others_x, const double[:] others_y, double a, double b, double rd2, double ts,
+          double speed_gain, double turn_gain, double cruise, double max_change, double max_turn,
+          bint normalised, double initial_step, double termination_step, long max_iterations,
+          const double[:, :, :] neighbours, double min_separation):
+    """Steps 3-7 of Algorithm 1 from ``warm``: (sequence (horizon, 2), cost, iterations, accepted)."""
+    cdef Py_ssize_t horizon = warm.shape[0], l
+    _check(horizon, state, warm.shape[1], targets,
+           min(others_c.shape[0], others_x.shape[0], others_y.shape[0]), neighbours)
+    result = np.empty((horizon, 2))
+    cdef double[:, ::1] out = result
+    cdef double *sequence = &out[0, 0]
+    cdef double initial[5]
+    cdef double cost, closest, candidate_cost, candidate_closest, eta_speed, step_length, scale
+    cdef double switch_v, switch_w, gv, gw, dv, dw
+    cdef long iterations = 0, accepted = 0
+    cdef double *block = NULL
+    cdef double *buffers = <double *> malloc(4 * horizon * sizeof(double))
+    if buffers == NULL:
+        raise MemoryError()
+    cdef double *gradient = buffers
+    cdef double *candidate = buffers + 2 * horizon
+    cdef Work work
+    try:
+        work = _allocate(horizon + 1, &block)
+        for l in range(5):
+            initial[l] = state[l]
+        for l in range(horizon):
+            sequence[2 * l] = warm[l, 0]
+            sequence[2 * l + 1] = warm[l, 1]
+        cost = _evaluate(initial, sequence, horizon, targets, others_c, others_x, others_y, a, b, rd2, ts,
+                         speed_gain, turn_gain, True, gradient, neighbours, work, &closest)
+        eta_speed = max_change / max_turn
+        step_length = initial_step
+        while step_length >= termination_step and iterations < max_iterations:
+            scale = 1.0
+            if not normalised:
+                scale = 0.0
+                for l in range(horizon):       # max(scale, |g_v|, |g_w|), left to right as Python's max
+                    if fabs(gradient[2 * l]) > scale:
+                        scale = fabs(gradient[2 * l])
+                    if fabs(gradient[2 * l + 1]) > scale:
+                        scale = fabs(gradient[2 * l + 1])
+                if scale == 0.0:
+                    scale = 1.0
+            for l in range(horizon):
+                switch_v = 1.0 if max_change - fabs(sequence[2 * l] - cruise) >= 0.0 else -1.0
+                switch_w = 1.0 if max_turn - fabs(sequence[2 * l + 1]) >= 0.0 else -1.0
+                gv = gradient[2 * l] * switch_v
+                gw = gradient[2 * l + 1] * switch_w
+                if normalised:
+                    dv = eta_speed * (1.0 if gv > 0.0 else (-1.0 if gv < 0.0 else 0.0))
+                    dw = 1.0 if gw > 0.0 else (-1.0 if gw < 0.0 else 0.0)
+                else:
+                    dv = gv / scale
+                    dw = gw / scale
+                candidate[2 * l] = sequence[2 * l] - step_length * dv
+                candidate[2 * l + 1] = sequence[2 * l + 1] - step_length * dw
+            candidate_cost = _evaluate(initial, candidate, horizon, targets, others_c, others_x, others_y, a, b,
+                                       rd2, ts, speed_gain, turn_gain, False, gradient, neighbours, work,
+                                       &candidate_closest)
+            iterations += 1
+            if candidate_cost < cost and _keeps_apart(candidate_closest, closest, min_separation):
+                memcpy(sequence, candidate, 2 * horizon * sizeof(double))
+                cost = _evaluate(initial, sequence, horizon, targets, others_c, others_x, others_y, a, b, rd2,
+                                 ts, speed_gain, turn_gain, True, gradient, neighbours, work, &closest)
+                accepted += 1
+            else:
+                step_length *= 0.5
+    finally:
+        free(buffers)
+        free(block)
+    return result, cost, iterations, accepted
+
+
+cdef double _geometry_evaluate(const double *state, const double *sequence, Py_ssize_t horizon,
+                               const double[:, :] targets, const double[:] others_re, const double[:] others_im,
+                               double weight, double ts, double speed_gain, double turn_gain, bint want_gradient,
+                               double *gradient, const double[:, :, :] neighbours, Work work,
+                               double *closest) except? -1:
+    """sum_l |Z_l|^2, its gradient with respect to the speed commands into ``gradient`` (horizon,)
+    (geometry pass), and the closest approach to a neighbour's predicted position into ``closest``."""
+    cdef double total = 0.0
+    cdef double dx, dy, rho2, e_re, e_im, z_re, z_im, k, lam_x, lam_y, lam_speed, speed_decay, cos_h, sin_h
+    cdef Py_ssize_t l
+    _rollout(state, sequence, horizon, ts, speed_gain, turn_gain, work)
+    closest[0] = _closest(work, horizon + 1, neighbours)
+    for l in range(horizon + 1):
+        work.gx[l] = 0.0
+        work.gy[l] = 0.0
+    for l in range(horizon + 1):
+        dx = targets[l, 0] - work.xs[l]
+        dy = targets[l, 1] - work.ys[l]
+        rho2 = dx * dx + dy * dy
+        e_re = (dx * dx - dy * dy) / rho2
+        e_im = 2.0 * dx * dy / rho2
+        z_re = others_re[l] + weight * e_re
+        z_im = others_im[l] + weight * e_im
+        total += z_re * z_re + z_im * z_im
+        if want_gradient:
+            k = -4.0 * weight * (z_re * e_im - z_im * e_re) / rho2
+            work.gx[l] = k * dy
+            work.gy[l] = -k * dx
+    if want_gradient:
+        lam_x = work.gx[horizon]
+        lam_y = work.gy[horizon]
+        lam_speed = 0.0
+        speed_decay = 1.0 - speed_gain
+        for l in range(horizon - 1, -1, -1):
+            gradient[l] = speed_gain * lam_speed
+            if l == 0:
+                break
+            cos_h = cos(work.headings[l])
+            sin_h = sin(work.headings[l])
+            lam_speed = speed_decay * lam_speed + ts * (cos_h * lam_x + sin_h * lam_y)
+            lam_x += work.gx[l]
+            lam_y += work.gy[l]
+    return total
+
+
+def geometry_solve(const double[:] state, const double[:, :] start, const double[:, :] targets,
+                   const double[:] others_re, const double[:] others_im, double weight, double ts,
+                   double speed_gain, double turn_gain, double lower, double upper, double eta_speed,
+                   double initial_step, double termination_step, long max_iterations, double good_enough,
+                   const double[:, :, :] neighbours, double min_separation):
+    """The geometry pass on the speed commands from ``start``: (sequence, cost, iterations, accepted)."""
+    cdef Py_ssize_t horizon = start.shape[0], l
+    _check(horizon, state, start.shape[1], targets, min(others_re.shape[0], others_im.shape[0]), neighbours)
+    result = np.empty((horizon, 2))
+    cdef double[:, ::1] out = result
+    cdef double *sequence = &out[0, 0]
+    cdef double initial[5]
+    cdef double cost, closest, candidate_cost, candidate_closest, step_length, g, direction, value
+    cdef long iterations = 0, accepted = 0
+    cdef double *block = NULL
+    cdef double *buffers = <double *> malloc(3 * horizon * sizeof(double))
+    if buffers == NULL:
+        raise MemoryError()
+    cdef double *gradient = buffers
+    cdef double *candidate = buffers + horizon
+    cdef Work work
+    try:
+        work = _allocate(horizon + 1, &block)
+        for l in range(5):
+            initial[l] = state[l]
+        for l in range(horizon):
+            sequence[2 * l] = start[l, 0]
+            sequence[2 * l + 1] = start[l, 1]
+        cost = _geometry_evaluate(initial, sequence, horizon, targets, others_re, others_im, weight, ts,
+                                  speed_gain, turn_gain, True, gradient, neighbours, work, &closest)
+        step_length = initial_step
+        while step_length >= termination_step and iterations < max_iterations and cost > good_enough:
+            for l in range(horizon):
+                g = gradient[l]
+                direction = 1.0 if g > 0.0 else (-1.0 if g < 0.0 else 0.0)
+                value = sequence[2 * l] - step_length * eta_speed * direction
+                if lower > value:               # min(max(value, lower), upper), as Python's max and min
+                    value = lower
+                if upper < value:
+                    value = upper
+                candidate[2 * l] = value
+                candidate[2 * l + 1] = sequence[2 * l + 1]
+            candidate_cost = _geometry_evaluate(initial, candidate, horizon, targets, others_re, others_im, weight,
+                                                ts, speed_gain, turn_gain, False, gradient, neighbours, work,
+                                                &candidate_closest)
+            iterations += 1
+            if candidate_cost < cost and _keeps_apart(candidate_closest, closest, min_separation):
+                memcpy(sequence, candidate, 2 * horizon * sizeof(double))
+                cost = _geometry_evaluate(initial, sequence, horizon, targets, others_re, others_im, weight, ts,
+                                          speed_gain, turn_gain, True, gradient, neighbours, work, &closest)
+                accepted += 1
+            else:
+                step_length *= 0.5
+    finally:
+        free(buffers)
+        free(block)
+    return result, cost, iterations, accepted
