@@ -118,3 +118,27 @@ def test_extrapolation_of_a_constant_velocity_target():
     positions = model.extrapolate_positions(state, 0.5, 9)
     expected = np.array([[2000.0 + 2.0 * k, 400.0 + 1.5 * k] for k in range(10)])
     np.testing.assert_allclose(positions, expected, rtol=1e-14)
+
+
+@pytest.mark.parametrize("model", [ConstantVelocity(noise_density=0.3), Singer(12.0, 2.0)])
+def test_cached_f_and_q_are_the_fresh_block_diagonal_matrices_and_read_only(model):
+    for dt in (0.5, 0.125, 0.5, 3.0):
+        size = model.axis_size
+        for cached, block in ((model.transition(dt), model.axis_transition(dt)),
+                              (model.process_noise(dt), model.axis_process_noise(dt))):
+            expected = np.zeros((2 * size, 2 * size))
+            expected[:size, :size] = expected[size:, size:] = block
+            assert np.array_equal(cached, expected)
+            with pytest.raises(ValueError):
+                cached[0, 0] = 1.0                 # shared between callers: nobody may change it
+    other = ConstantVelocity(noise_density=0.4)    # another model's Q is its own
+    assert not np.array_equal(other.process_noise(0.5), ConstantVelocity(noise_density=0.3).process_noise(0.5))
+
+
+@given(st.floats(-100, 100), st.floats(-2, 2))
+def test_clip_equals_numpy_clip_nan_included(speed, turn):
+    limits = UavLimits()
+    commands = np.array([[speed, turn], [math.nan, turn], [speed, math.nan]])
+    expected = np.stack([np.clip(commands[:, 0], 15.0, 25.0),
+                         np.clip(commands[:, 1], -limits.max_turn_rate, limits.max_turn_rate)], axis=1)
+    assert np.array_equal(limits.clip(commands), expected, equal_nan=True)

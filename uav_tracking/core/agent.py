@@ -228,8 +228,8 @@ class UavAgent:
                 estimate = self.tracker.estimate_at(stamp, tentative=True)
         except NUMERICAL_FAILURES:
             estimate = None
-        if estimate is not None and not (np.all(np.isfinite(estimate.mean))
-                                         and np.all(np.isfinite(estimate.covariance))):
+        if estimate is not None and not (np.isfinite(estimate.mean).all()
+                                         and np.isfinite(estimate.covariance).all()):
             estimate = None
         if estimate is None and self.tracker.track is not None:
             self.rejected.count("measurements", "numerical_failure")    # restart from the next scans
@@ -260,7 +260,7 @@ class UavAgent:
         """Remember this UAV's pose at ``stamp`` between steps (real time: every odometry message),
         so that scans sensed then are placed exactly; older than the newest remembered: ignored."""
         own_state = np.asarray(own_state, dtype=float)
-        if math.isfinite(stamp) and np.all(np.isfinite(own_state[:3])) and (
+        if math.isfinite(stamp) and np.isfinite(own_state[:3]).all() and (
                 not self._positions or stamp > self._positions[-1][0]):
             self._remember_position(stamp, own_state)
 
@@ -322,7 +322,7 @@ class UavAgent:
                 self.rejected.count("reports", "stale_state")
             elif report.state is not None:
                 state = np.asarray(report.state, dtype=float) if _is_numeric(report.state) else None
-                if state is not None and state.shape == (STATE_SIZE,) and np.all(np.isfinite(state)):
+                if state is not None and state.shape == (STATE_SIZE,) and np.isfinite(state).all():
                     clean.state = state
                 else:
                     self.rejected.count("reports", "malformed_state")
@@ -330,7 +330,7 @@ class UavAgent:
                 clean.estimate = self._neighbour_estimate(stamp, report.estimate, dim)
             if report.sequence is not None:
                 sequence = np.asarray(report.sequence, dtype=float) if _is_numeric(report.sequence) else None
-                if sequence is not None and sequence.shape == (self.horizon, 2) and np.all(np.isfinite(sequence)):
+                if sequence is not None and sequence.shape == (self.horizon, 2) and np.isfinite(sequence).all():
                     clean.sequence = sequence
                 else:
                     self.rejected.count("reports", "malformed_sequence")
@@ -394,7 +394,7 @@ class UavAgent:
         try:
             with np.errstate(all="ignore"):
                 fused = fallback if fallback is not None else (self._fuse(estimates) if estimates else None)
-                if fused is not None and not np.all(np.isfinite(fused.mean)):
+                if fused is not None and not np.isfinite(fused.mean).all():
                     fused = None
                 if fused is None:
                     sequence, mode, iterations = initial_sequence(self.profile.limits, self.horizon), "idle", 0
@@ -405,7 +405,7 @@ class UavAgent:
         except NUMERICAL_FAILURES:
             fused, sequence, mode, iterations = None, np.full((self.horizon, 2), np.nan), "fallback", 0
         elapsed = time.perf_counter() - started
-        if not np.all(np.isfinite(sequence)):        # e.g. an absurd own state: never publish it
+        if not np.isfinite(sequence).all():        # e.g. an absurd own state: never publish it
             self.rejected.count("plans", "non_finite_plan")
             sequence, mode = initial_sequence(self.profile.limits, self.horizon), "fallback"
         # The planner's own choice is its next warm start, whatever the separation layer makes
@@ -425,7 +425,7 @@ class UavAgent:
             path = rollout(own_state, sequence, self.profile.limits, self.settings.time_step)[:, :2]
             if self.wind.estimate.any():       # the ground track: the air path carried by the wind
                 path = path + self.settings.time_step * np.arange(len(path))[:, None] * self.wind.estimate
-        if not np.all(np.isfinite(path)):
+        if not np.isfinite(path).all():
             path = np.tile(np.nan_to_num(own_state[:2], nan=0.0, posinf=0.0, neginf=0.0), (self.horizon + 1, 1))
         return Decision(stamp, sequence, path, fused, self.team_direction, self.claim_time, mode,
                         iterations, elapsed, intervened)
@@ -532,7 +532,7 @@ class UavAgent:
         else:
             sent = stamp_of(report.sequence_stamp, self._stamp - ts)
             first = int(round((state_stamp - sent) / ts))          # index of the command for the state's step
-            index = np.clip(np.arange(first, first + steps), 0, self.horizon - 1)
+            index = [min(max(step, 0), self.horizon - 1) for step in range(first, first + steps)]
             commands = member.limits.clip(report.sequence[index])     # a real neighbour flies within its box
         path = rollout(report.state, commands, member.limits, ts)[lag:, :2]
         if self.wind.estimate.any() and self._stamp != state_stamp:

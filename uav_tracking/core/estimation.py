@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+import functools
 import math
 
 import numpy as np
@@ -23,7 +24,7 @@ class TargetEstimate:
     tentative: bool = False
 
     def position(self, model: LinearMotionModel) -> np.ndarray:
-        return self.mean[list(model.position_index)]
+        return self.mean[model.position_selector]
 
     def copy(self) -> "TargetEstimate":
         return TargetEstimate(self.stamp, self.mean.copy(), self.covariance.copy(), self.tentative)
@@ -44,10 +45,15 @@ def is_valid_estimate(estimate: TargetEstimate, dim: int) -> bool:
     cov = np.asarray(estimate.covariance)
     if mean.shape != (dim,) or cov.shape != (dim, dim):
         return False
-    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov)) and math.isfinite(estimate.stamp)):
+    if not (np.isfinite(mean).all() and np.isfinite(cov).all() and math.isfinite(estimate.stamp)):
         return False
-    with np.errstate(over="ignore", invalid="ignore"):    # entries near 1e308: overflow means "not symmetric"
-        symmetric = np.allclose(cov, cov.T, rtol=1e-9, atol=1e-9 * max(1.0, float(np.max(np.abs(cov)))))
+    # np.allclose(cov, cov.T, rtol=1e-9, atol=1e-9 max(1, max|P|)) for finite P, written out
+    # (allclose's own checks cost more than the whole test); entries near 1e308 overflow to inf,
+    # which means "not symmetric".
+    with np.errstate(over="ignore", invalid="ignore"):
+        magnitude = np.abs(cov)
+        tolerance = 1e-9 * max(1.0, float(magnitude.max()))
+        symmetric = bool((np.abs(cov - cov.T) <= tolerance + 1e-9 * magnitude.T).all())
     if not symmetric:
         return False
     try:
@@ -64,9 +70,16 @@ def kalman_update(mean, covariance, innovation, jacobian, noise_covariance):
     """
     s = jacobian @ covariance @ jacobian.T + noise_covariance
     gain = np.linalg.solve(s, jacobian @ covariance).T
-    i_kh = np.eye(len(mean)) - gain @ jacobian
+    i_kh = _identity(len(mean)) - gain @ jacobian
     cov = i_kh @ covariance @ i_kh.T + gain @ noise_covariance @ gain.T
     return mean + gain @ innovation, 0.5 * (cov + cov.T)
+
+
+@functools.lru_cache(maxsize=8)
+def _identity(size: int) -> np.ndarray:
+    out = np.eye(size)
+    out.flags.writeable = False
+    return out
 
 
 class TargetEkf:

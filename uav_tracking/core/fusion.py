@@ -33,6 +33,7 @@ def consistent_estimates(estimates, gate_probability: float, position_index) -> 
         return list(estimates)
     gamma = gate_threshold(gate_probability)
     index = list(position_index)
+    block = np.ix_(index, index)
     n = len(estimates)
     agree = np.eye(n, dtype=bool)
     for a in range(n):
@@ -41,7 +42,7 @@ def consistent_estimates(estimates, gate_probability: float, position_index) -> 
             if first.stamp != second.stamp:
                 continue
             difference = first.mean[index] - second.mean[index]
-            joint = first.covariance[np.ix_(index, index)] + second.covariance[np.ix_(index, index)]
+            joint = first.covariance[block] + second.covariance[block]
             agree[a, b] = agree[b, a] = float(difference @ np.linalg.solve(joint, difference)) <= gamma
     usable = [k for k in range(n) if not estimates[k].tentative or agree[k].sum() > 1]
     confirmed = [k for k in usable if not estimates[k].tentative]
@@ -49,7 +50,7 @@ def consistent_estimates(estimates, gate_probability: float, position_index) -> 
         return [estimates[k] for k in usable]
 
     def certainty(k):
-        return float(np.linalg.det(estimates[k].covariance[np.ix_(index, index)]))
+        return float(np.linalg.det(estimates[k].covariance[block]))
 
     pool = confirmed or usable
     anchor = min(pool, key=lambda k: (-int(agree[k, usable].sum()), certainty(k), k))

@@ -33,9 +33,10 @@ class UavLimits:
         """Project commands (shape ``(..., 2)``) onto the box of eqs. (2)-(3)."""
         command = np.asarray(command, dtype=float)
         out = np.empty_like(command)
-        out[..., 0] = np.clip(command[..., 0], self.cruise_speed - self.max_speed_change,
-                              self.cruise_speed + self.max_speed_change)
-        out[..., 1] = np.clip(command[..., 1], -self.max_turn_rate, self.max_turn_rate)
+        # np.minimum(np.maximum(...)) is np.clip (NaN stays NaN) without its dispatch overhead.
+        np.minimum(np.maximum(command[..., 0], self.cruise_speed - self.max_speed_change),
+                   self.cruise_speed + self.max_speed_change, out=out[..., 0])
+        np.minimum(np.maximum(command[..., 1], -self.max_turn_rate), self.max_turn_rate, out=out[..., 1])
         return out
 
     def within(self, command: np.ndarray, tolerance: float = 1e-9) -> bool:

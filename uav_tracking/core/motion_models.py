@@ -7,6 +7,7 @@ Both are linear, so one :class:`LinearMotionModel` interface serves prediction a
 from __future__ import annotations
 
 from dataclasses import dataclass
+import functools
 import math
 
 import numpy as np
@@ -37,19 +38,30 @@ class LinearMotionModel:
         raise NotImplementedError
 
     def transition(self, dt: float) -> np.ndarray:
-        """F(dt) for the full state (block diagonal over the axes)."""
-        return _block2(self.axis_transition(dt))
+        """F(dt) for the full state (block diagonal over the axes); read-only, computed once per dt."""
+        return _cached_block(self, "axis_transition", dt)
 
     def process_noise(self, dt: float) -> np.ndarray:
-        """Q(dt) for the full state (block diagonal over the axes)."""
-        return _block2(self.axis_process_noise(dt))
+        """Q(dt) for the full state (block diagonal over the axes); read-only, computed once per dt."""
+        return _cached_block(self, "axis_process_noise", dt)
+
+    @property
+    def position_selector(self) -> np.ndarray:
+        """``position_index`` as an index array (read-only), for ``mean[...]``."""
+        return _selectors(self.position_index)[0]
+
+    @property
+    def position_block(self) -> tuple:
+        """The ``np.ix_`` of ``position_index``: ``covariance[model.position_block]`` is the 2x2
+        position covariance."""
+        return _selectors(self.position_index)[1]
 
     def extrapolate_positions(self, state: np.ndarray, dt: float, steps: int) -> np.ndarray:
         """Mean positions at t, t+dt, ..., t+steps*dt (shape ``(steps+1, 2)``): Step 3 of Algorithm 1."""
         transition = self.transition(dt)
         out = np.empty((steps + 1, 2))
         current = np.asarray(state, dtype=float)
-        index = list(self.position_index)
+        index = self.position_selector
         out[0] = current[index]
         for row in range(1, steps + 1):
             current = transition @ current
@@ -62,6 +74,23 @@ class LinearMotionModel:
         state[list(self.position_index)] = position
         state[list(self.velocity_index)] = velocity
         return state
+
+
+@functools.lru_cache(maxsize=256)
+def _cached_block(model: LinearMotionModel, axis_matrix: str, dt: float) -> np.ndarray:
+    """The block-diagonal full-state matrix of ``model.<axis_matrix>(dt)``, cached: a mission
+    asks for the same few dt (the time step, the radar's scan offsets) thousands of times.
+    The models are frozen dataclasses, so (model, dt) determines the matrix."""
+    out = _block2(getattr(model, axis_matrix)(dt))
+    out.flags.writeable = False
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _selectors(index: tuple) -> tuple:
+    selector = np.array(index)
+    selector.flags.writeable = False
+    return selector, np.ix_(index, index)
 
 
 def _block2(block: np.ndarray) -> np.ndarray:

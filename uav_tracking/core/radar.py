@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+import functools
 import math
 
 import numpy as np
@@ -14,10 +15,12 @@ class RadarNoise:
     sigma_range: float = 60.0
     sigma_bearing: float = math.radians(1.0)
 
-    @property
+    @functools.cached_property
     def covariance(self) -> np.ndarray:
-        """R = diag(sigma_rho^2, sigma_beta^2)."""
-        return np.diag([self.sigma_range ** 2, self.sigma_bearing ** 2])
+        """R = diag(sigma_rho^2, sigma_beta^2) (read-only; computed once: every EKF update uses it)."""
+        out = np.diag([self.sigma_range ** 2, self.sigma_bearing ** 2])
+        out.flags.writeable = False
+        return out
 
     @property
     def range_information(self) -> float:

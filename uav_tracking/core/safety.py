@@ -135,7 +135,7 @@ class SeparationLayer:
         """``neighbours``: [(path (steps+1, 2) from now, neighbour's fastest speed, age in s)]."""
         near = []
         for path, their_fastest, age in neighbours:
-            if np.all(np.isfinite(path)) and self.may_conflict(own_state, path[0], their_fastest, age):
+            if np.isfinite(path).all() and self.may_conflict(own_state, path[0], their_fastest, age):
                 near.append((path, self.required(age)))
         if not near:
             return SafetyOutcome(planned, False, math.inf)

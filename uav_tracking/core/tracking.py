@@ -257,7 +257,7 @@ class Tracker:
         """(gated indices, their innovations, d^2, H, S) for ``ekf`` predicted to ``stamp``."""
         ekf.predict(stamp)
         model, estimate = ekf.model, ekf.estimate
-        index = list(model.position_index)
+        index = model.position_selector
         target = estimate.mean[index]
         jacobian = np.zeros((2, model.dim))
         jacobian[:, index] = measurement_jacobian(target, position)
@@ -294,8 +294,7 @@ class Tracker:
         else:
             self.consecutive_misses += 1
             self.counts.misses += 1
-        position_cov = track.estimate.covariance[np.ix_(list(track.model.position_index),
-                                                        list(track.model.position_index))]
+        position_cov = track.estimate.covariance[track.model.position_block]
         position_std = math.sqrt(max(0.0, float(np.max(np.linalg.eigvalsh(position_cov)))))
         if self.consecutive_misses >= settings.max_misses or not position_std <= settings.max_position_std:
             self.track = None

@@ -91,6 +91,7 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
         np.zeros((n_steps, n_uavs), dtype=int), np.empty((n_steps, n_uavs), dtype=object))
     record.allocate_estimator_arrays()
     position_index = list(scenario.agent.estimator.model.position_index)
+    position_block = scenario.agent.estimator.model.position_block
     link = LinkModel(scenario.faults, scenario.seed, ts)
     mail = Mailboxes(link, ids)
     stamps = {}
@@ -115,7 +116,7 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
                                          for _, sense_ns, detections, labels in due], states[i])
             if estimate is not None and not estimate.tentative:
                 record.local_estimates[k, i] = estimate.mean[position_index]
-                record.local_covariances[k, i] = estimate.covariance[np.ix_(position_index, position_index)]
+                record.local_covariances[k, i] = estimate.covariance[position_block]
             if estimate is not None and estimate.stamp != t:
                 estimate = None                  # as the ROS node: "no estimate at t_k"
             mail.send(ids[i], "state", k, transmitted_state(states[i]))
@@ -138,7 +139,7 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
             record.commands[k, i] = decision.command
             if decision.fused is not None:
                 record.estimates[k, i] = decision.fused.position(scenario.agent.estimator.model)
-                record.fused_covariances[k, i] = decision.fused.covariance[np.ix_(position_index, position_index)]
+                record.fused_covariances[k, i] = decision.fused.covariance[position_block]
             record.interventions[k, i] = decision.safety_intervened
             record.solve_times[k, i] = decision.solve_time_s
             record.iterations[k, i] = decision.iterations
