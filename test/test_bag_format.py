@@ -19,6 +19,7 @@ import yaml
 from uav_tracking import cli
 from uav_tracking.ros import topics
 from uav_tracking.ros.bag import TYPESTORE, BagRecorder, read_mission
+from uav_tracking.ros.bag_options import PeriodSlots
 from uav_tracking.ros.orchestrator import topic_qos
 from uav_tracking.ros.system import mission_nodes
 
@@ -40,7 +41,11 @@ def mission(tmp_path_factory):
     bag = folder / "bag"
     orchestrator = run_lockstep_mission(scenario_file, bag, DOMAIN)
     assert orchestrator.exit_code == 0
+    MISSION_SKIPPED.append(orchestrator.recorder.skipped)
     return scenario_file, bag
+
+
+MISSION_SKIPPED: list = []     # the mission's recorder's count of messages it left out
 
 
 def metadata(bag) -> dict:
@@ -151,6 +156,17 @@ def test_visualisation_topics_are_recorded_once_per_second_and_the_rest_every_st
     with AnyReader([bag], default_typestore=TYPESTORE) as reader:
         times = [t for c, t, _ in reader.messages() if c.topic == "/uav1/predicted_path"]
     assert len({t // 10 ** 9 for t in times}) == len(times) == 5                # one in each second
+    # The UAV nodes publish them by the recorder's rule (visualisation_period = 1 s by default):
+    # nothing was built only to be left out.
+    assert MISSION_SKIPPED == [0]
+
+
+def test_period_slots_take_the_first_stamp_of_each_slot_and_every_stamp_at_period_zero():
+    slots = PeriodSlots(1.0)
+    stamps = [0, 400_000_000, 990_000_000, 1_010_000_000, 1_500_000_000, 2_200_000_000, 4_000_000_000]
+    assert [t for t in stamps if slots.due(t)] == [0, 1_010_000_000, 2_200_000_000, 4_000_000_000]
+    every = PeriodSlots(0.0)
+    assert all(every.due(t) for t in stamps + stamps)
 
 
 def clock_bytes(stamp_ns):

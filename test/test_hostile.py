@@ -90,6 +90,21 @@ def test_sequence_conversion(names, points):
     assert claim is None or (math.isfinite(claim) and claim >= 0.0)
 
 
+@MANY
+@given(st.integers(-2 ** 31, 2 ** 31 - 1), st.integers(0, 2 ** 32 - 1), st.binary(max_size=40))
+def test_the_raw_header_stamp_is_the_deserialized_one_and_garbage_gives_none_or_an_int(sec, nanosec, garbage):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import serialize_message
+
+    for msg in (JointTrajectory(), DiagnosticArray()):
+        msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+        assert convert.header_stamp_ns(serialize_message(msg)) == sec * 1_000_000_000 + nanosec
+    big_endian = bytes([0, 0, 0, 0]) + sec.to_bytes(4, "big", signed=True) + nanosec.to_bytes(4, "big")
+    assert convert.header_stamp_ns(big_endian) == sec * 1_000_000_000 + nanosec
+    out = convert.header_stamp_ns(garbage)          # never raises
+    assert out is None or isinstance(out, int)
+
+
 def _matrix(values, size):
     values = (list(values) + [1.0] * size * size)[: size * size]
     return np.array(values).reshape(size, size)

@@ -142,3 +142,18 @@ def test_clip_equals_numpy_clip_nan_included(speed, turn):
     expected = np.stack([np.clip(commands[:, 0], 15.0, 25.0),
                          np.clip(commands[:, 1], -limits.max_turn_rate, limits.max_turn_rate)], axis=1)
     assert np.array_equal(limits.clip(commands), expected, equal_nan=True)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(-1e4, 1e4), min_size=5, max_size=5),
+       st.lists(st.tuples(st.floats(-50, 50), st.floats(-2, 2)), min_size=0, max_size=12),
+       st.sampled_from([0.1, 0.5, 1.0]))
+def test_the_compiled_rollout_is_the_python_one_bit_for_bit(state, commands, time_step):
+    from uav_tracking.core import compiled
+    from uav_tracking.core.kinematics import rollout_python
+
+    assert compiled.rollout_kernel is not None, compiled.MISSING
+    commands = np.array(commands, dtype=float).reshape(-1, 2)
+    expected = rollout_python(state, commands, time_step / LIMITS.speed_time_constant,
+                              time_step / LIMITS.turn_rate_time_constant, time_step)
+    assert rollout(np.array(state), commands, LIMITS, time_step).tobytes() == expected.tobytes()

@@ -345,3 +345,33 @@ def geometry_solve(const double[:] state, const double[:, :] start, const double
         free(buffers)
         free(block)
     return result, cost, iterations, accepted
+
+
+def rollout(const double[:] state, const double[:, :] commands, double ts, double speed_gain,
+            double turn_gain):
+    """States x_k .. x_{k+N} (shape (N+1, 5)) under the commands, eq. (1):
+    :func:`uav_tracking.core.kinematics.rollout`'s arithmetic in the same order, in C (it runs for
+    the own path, every neighbour's extrapolation and the separation layer at every step)."""
+    cdef Py_ssize_t steps = commands.shape[0], l
+    if state.shape[0] != 5 or (steps and commands.shape[1] != 2):
+        raise ValueError(f"rollout: state of shape ({state.shape[0]},) and commands of "
+                         f"({steps}, {commands.shape[1]}); expected (5,) and (N, 2)")
+    out = np.empty((steps + 1, 5))
+    cdef double[:, ::1] rows = out
+    cdef double x = state[0], y = state[1], heading = state[2], speed = state[3], turn = state[4]
+    cdef double nx, ny
+    for l in range(steps + 1):
+        rows[l, 0] = x
+        rows[l, 1] = y
+        rows[l, 2] = heading
+        rows[l, 3] = speed
+        rows[l, 4] = turn
+        if l < steps:
+            nx = x + ts * speed * cos(heading)
+            ny = y + ts * speed * sin(heading)
+            heading = heading + ts * turn
+            speed = speed + speed_gain * (commands[l, 0] - speed)
+            turn = turn + turn_gain * (commands[l, 1] - turn)
+            x = nx
+            y = ny
+    return out

@@ -1,18 +1,33 @@
 """Fusing neighbours' estimates that may disagree (beyond the paper's information fusion, eq. 5-6).
 
+- :func:`gate_threshold`: the chi-square gate of these tests and of the tracker's validation gate;
 - :func:`consistent_estimates`: which of the estimates a UAV holds agree with each other (a
   chi-square gate on position differences), so that a track started on clutter is fused by
   nobody;
 - :func:`covariance_intersection`: the fusion that stays consistent whatever the correlation
   between the estimates (Julier and Uhlmann 1997).
 
-Both are re-exported by :mod:`.tracking`, where they were first.
+All three are re-exported by :mod:`.tracking`, where they were first.
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
+
+
+def gate_threshold(probability: float, dof: int = 2) -> float:
+    """gamma with P(chi2_dof <= gamma) = probability; +inf for probability 1 (no gate).
+
+    For two degrees of freedom the chi-square quantile has the closed form -2 ln(1 - P).
+    """
+    if probability >= 1.0:
+        return math.inf
+    if dof == 2:
+        return -2.0 * math.log1p(-probability)
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(probability, dof))
 
 
 def consistent_estimates(estimates, gate_probability: float, position_index) -> list:
@@ -27,8 +42,6 @@ def consistent_estimates(estimates, gate_probability: float, position_index) -> 
     then the first (this UAV's own); only the estimates that agree with it are kept. Every runner
     applies the same rule to the same estimates, so it is deterministic.
     """
-    from .tracking import gate_threshold     # here: tracking imports this module
-
     if len(estimates) < 2 and not any(e.tentative for e in estimates):
         return list(estimates)
     gamma = gate_threshold(gate_probability)

@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 
+from . import compiled
+
 STATE_SIZE = 5
 X, Y, HEADING, SPEED, TURN_RATE = range(STATE_SIZE)
 
@@ -60,11 +62,21 @@ def rollout(state: np.ndarray, commands: np.ndarray, limits: UavLimits,
             time_step: float) -> np.ndarray:
     """States x_k .. x_{k+N} (shape ``(N+1, 5)``) under the commands u_k .. u_{k+N-1}, eq. (1).
 
-    Plain float arithmetic: the horizon is short and this runs in the planner's inner loop.
+    Plain float arithmetic, in C when the compiled kernel is built (the same operations in the
+    same order: the tests compare the two bit for bit); it runs several times every step.
     """
-    x, y, heading, speed, turn_rate = (float(v) for v in state)
     speed_gain = time_step / limits.speed_time_constant
     turn_gain = time_step / limits.turn_rate_time_constant
+    commands = np.asarray(commands, dtype=float)
+    if compiled.rollout_kernel is not None and commands.ndim == 2:
+        return compiled.rollout_kernel(np.asarray(state, dtype=float), commands, float(time_step),
+                                       speed_gain, turn_gain)
+    return rollout_python(state, commands, speed_gain, turn_gain, time_step)
+
+
+def rollout_python(state, commands, speed_gain: float, turn_gain: float, time_step: float) -> np.ndarray:
+    """:func:`rollout` in Python (where the compiled kernel is not built; the tests' reference)."""
+    x, y, heading, speed, turn_rate = (float(v) for v in state)
     rows = [(x, y, heading, speed, turn_rate)]
     for speed_command, turn_command in np.asarray(commands, dtype=float).tolist():
         x, y, heading, speed, turn_rate = (

@@ -321,8 +321,8 @@ class ObservationPlanner:
         return problem.neighbour_positions, self.settings.min_separation
 
     def _projected(self, state, sequence, cost, iterations, accepted, problem) -> SolveResult:
-        projected = np.clip(sequence, self._lower, self._upper)
-        if not np.array_equal(projected, sequence):
+        projected = np.minimum(np.maximum(sequence, self._lower), self._upper)    # np.clip, cheaper
+        if not (projected == sequence).all():
             cost = self.cost(state, projected, problem)
         return SolveResult(projected, float(cost), int(iterations), int(accepted))
 

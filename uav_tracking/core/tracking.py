@@ -32,24 +32,11 @@ import numpy as np
 
 from .estimation import TargetEkf, TargetEstimate, kalman_update, predicted
 from .fusion import consistent_estimates as consistent_estimates          # re-exported (agent, tests)
+from .fusion import gate_threshold as gate_threshold                      # re-exported (tests)
 from .fusion import covariance_intersection as covariance_intersection
 from .radar import measure, measurement_jacobian
 
 ASSOCIATIONS = ("pda", "nearest")
-
-
-def gate_threshold(probability: float, dof: int = 2) -> float:
-    """gamma with P(chi2_dof <= gamma) = probability; +inf for probability 1 (no gate).
-
-    For two degrees of freedom the chi-square quantile has the closed form -2 ln(1 - P).
-    """
-    if probability >= 1.0:
-        return math.inf
-    if dof == 2:
-        return -2.0 * math.log1p(-probability)
-    from scipy.stats import chi2
-
-    return float(chi2.ppf(probability, dof))
 
 
 def wrapped_innovations(detections: np.ndarray, predicted: np.ndarray) -> np.ndarray:
@@ -142,6 +129,12 @@ class _Tentative:
     ekf: TargetEkf
     hits: int
     scans: int
+
+
+def _position_std(ekf: TargetEkf) -> float:
+    """The largest standard deviation of the track's position, sqrt(max eig P_pos) (0 if NaN)."""
+    position_cov = ekf.estimate.covariance[ekf.model.position_block]
+    return math.sqrt(max(0.0, float(np.max(np.linalg.eigvalsh(position_cov)))))
 
 
 class Tracker:
@@ -294,9 +287,9 @@ class Tracker:
         else:
             self.consecutive_misses += 1
             self.counts.misses += 1
-        position_cov = track.estimate.covariance[track.model.position_block]
-        position_std = math.sqrt(max(0.0, float(np.max(np.linalg.eigvalsh(position_cov)))))
-        if self.consecutive_misses >= settings.max_misses or not position_std <= settings.max_position_std:
+        if self.consecutive_misses >= settings.max_misses or (
+                settings.max_position_std != math.inf            # (never exceeded: no eigenvalues needed)
+                and not _position_std(track) <= settings.max_position_std):
             self.track = None
             self.consecutive_misses = 0
             self.counts.track_losses += 1

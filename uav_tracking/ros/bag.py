@@ -42,7 +42,7 @@ from ..core.wire import seconds, step_stamp_ns
 from ..sim.record import MissionRecord
 from ..sim.scenario import ConfigError, load_yaml_text, parameters_section, scenario_from_parameters
 from . import convert, topics
-from .bag_options import COMPRESSIONS, DEFAULT_COMPRESSION
+from .bag_options import COMPRESSIONS, DEFAULT_COMPRESSION, PeriodSlots
 from .errors import BagError
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -162,13 +162,13 @@ class BagRecorder:
                  compression: str = DEFAULT_COMPRESSION, periods=None):
         self.path = Path(path)
         qos = dict(qos or {})
-        self.periods_ns = {}
+        self.slots = {}                       # {topic: PeriodSlots} of the topics kept once per period
         for topic, period in dict(periods or {}).items():
             period = float(period)
             if not np.isfinite(period) or period < 0.0:
                 raise ValueError(f"{topic}: recording period {period!r}: must be finite and >= 0")
             if period > 0.0:
-                self.periods_ns[topic] = int(round(period * 1e9))
+                self.slots[topic] = PeriodSlots(period)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.writer = JazzyWriter(self.path, compression)
         self.compression = compression
@@ -179,19 +179,15 @@ class BagRecorder:
                             for name, kind in topic_types.items()}
         self.count = 0
         self.skipped = 0                      # messages left out by ``periods``
-        self.last_slot: dict[str, int] = {}
         self.flush_every_ns = int(flush_every_ns)
         self.chunk_start_ns = None           # log time of the first message of the pending chunk
 
     def write(self, topic: str, log_time_ns: int, data: bytes) -> None:
         log_time_ns = int(log_time_ns)
-        period = self.periods_ns.get(topic)
-        if period is not None:
-            slot = log_time_ns // period
-            if self.last_slot.get(topic) == slot:
-                self.skipped += 1
-                return
-            self.last_slot[topic] = slot
+        slots = self.slots.get(topic)
+        if slots is not None and not slots.due(log_time_ns):
+            self.skipped += 1
+            return
         if self.chunk_start_ns is None:
             self.chunk_start_ns = log_time_ns
         elif abs(log_time_ns - self.chunk_start_ns) >= self.flush_every_ns:

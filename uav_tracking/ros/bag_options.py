@@ -20,3 +20,23 @@ DEFAULT_COMPRESSION = "zstd"
 # diagnostics included: `analyze` needs every step's) are recorded at every message.
 VISUALISATION_ONLY = ("predicted_path", "markers")
 DEFAULT_VISUALISATION_PERIOD = 1.0
+
+
+class PeriodSlots:
+    """Once per ``period`` of mission time: a stamp is due when it falls in a slot
+    floor(t / period) not seen before (0: every stamp). The recorder keeps the visualisation
+    topics by this rule and ``uav_node`` publishes them by it, so with the same period the node
+    builds only the messages the bag keeps (each costs more to build than the step's plan)."""
+
+    def __init__(self, period_s: float):
+        self.period_ns = int(round(float(period_s) * 1e9))
+        self.last_slot = None
+
+    def due(self, stamp_ns: int) -> bool:
+        if self.period_ns <= 0:
+            return True
+        slot = int(stamp_ns) // self.period_ns
+        if slot == self.last_slot:
+            return False
+        self.last_slot = slot
+        return True

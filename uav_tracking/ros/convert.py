@@ -31,7 +31,9 @@ Encodings (the README's topic contract):
 """
 from __future__ import annotations
 
+import functools
 import math
+import struct
 
 from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -60,6 +62,17 @@ def to_time(stamp_ns: int) -> Time:
 
 def to_ns(stamp: Time) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def header_stamp_ns(raw: bytes) -> int | None:
+    """The header stamp (ns) of a serialized message that starts with a ``std_msgs/Header``
+    (``JointTrajectory``, ``DiagnosticArray``, ...), read from the CDR bytes without
+    deserializing: the 4-byte encapsulation (its second byte 1 for little-endian), then int32 sec
+    and uint32 nanosec. None if too short or not CDR."""
+    if len(raw) < 12 or raw[0] != 0 or raw[1] not in (0, 1):
+        return None
+    sec, nanosec = struct.unpack_from("<iI" if raw[1] == 1 else ">iI", raw, 4)
+    return sec * 1_000_000_000 + nanosec
 
 
 def _finite(values, what: str) -> np.ndarray:
@@ -262,12 +275,19 @@ def sequence_to_msg(sequence, orbit_direction: int, stamp_ns: int, time_step_ns:
     msg.header.stamp = to_time(stamp_ns)
     msg.header.frame_id = f"uav{uav_id}/base_link"
     msg.joint_names = list(SEQUENCE_JOINTS)
-    for index, (speed, turn) in enumerate(np.asarray(sequence, dtype=float).tolist()):
-        offset = index * time_step_ns
-        msg.points.append(JointTrajectoryPoint(
-            positions=[speed, turn, float(orbit_direction), -1.0 if claim_time is None else float(claim_time)],
-            time_from_start=Duration(sec=offset // 1_000_000_000, nanosec=offset % 1_000_000_000)))
+    offsets = _step_offsets(int(time_step_ns), len(sequence))
+    direction, claim = float(orbit_direction), -1.0 if claim_time is None else float(claim_time)
+    msg.points = [JointTrajectoryPoint(positions=[speed, turn, direction, claim], time_from_start=offset)
+                  for (speed, turn), offset in zip(np.asarray(sequence, dtype=float).tolist(), offsets)]
     return msg
+
+
+@functools.lru_cache(maxsize=8)
+def _step_offsets(time_step_ns: int, count: int) -> tuple:
+    """time_from_start = l Ts of a control sequence's points, built once (read at serialization
+    only, so the messages may share them)."""
+    return tuple(Duration(sec=offset // 1_000_000_000, nanosec=offset % 1_000_000_000)
+                 for offset in (index * time_step_ns for index in range(count)))
 
 
 def msg_to_sequence(msg: JointTrajectory):

@@ -33,7 +33,6 @@ import sys
 import time
 
 import yaml
-from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
@@ -41,7 +40,6 @@ from rclpy.node import Node
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import String
-from trajectory_msgs.msg import JointTrajectory
 
 from ..core.faults import LinkModel
 from ..core.wire import step_stamp_ns
@@ -126,22 +124,23 @@ class OrchestratorNode(Node):
         self.pub_clock = self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
         self.pub_end = self.create_publisher(String, in_team(topics.MISSION_END), qos.MISSION_END)
         self.end_announced = False
+        # One subscription per topic, raw: the recorder's. The barrier reads the stamps of the
+        # control sequences and step reports from the same raw messages (one reader fewer per UAV
+        # and topic: at 5 UAVs a tenth of this node's messages).
+        stamped = {}
+        for uav_id in self.ids:
+            stamped[topics.uav_topic(uav_id, "control_sequence")] = lambda ns, i=uav_id: self.on_sequence(i, ns)
+            stamped[topics.uav_topic(uav_id, "step_report")] = lambda ns, i=uav_id: self.on_diagnostics(i, ns)
         for name, kind in self.topic_types.items():
             if name in (topics.CLOCK, topics.SCENARIO):
                 continue                                  # written directly when published
             self.create_subscription(topics.message_class(kind), in_team(name),
-                                     lambda data, name=name: self.record(name, data), topic_qos(name, self.link_qos),
-                                     raw=True, qos_overriding_options=qos.OVERRIDABLE)
+                                     lambda data, name=name, then=stamped.get(name): self.record(name, data, then),
+                                     topic_qos(name, self.link_qos), raw=True, qos_overriding_options=qos.OVERRIDABLE)
         self.ready: set[str] = set()
         self.create_subscription(String, in_team(topics.READY), lambda msg: self.ready.add(msg.data), qos.LATCHED)
         self.received: dict[int, set] = {}
         self.last_diagnostics = {i: -1 for i in self.ids}
-        for uav_id in self.ids:
-            self.create_subscription(JointTrajectory, topics.uav_topic(uav_id, "control_sequence", self.team),
-                                     lambda msg, i=uav_id: self.on_sequence(i, msg), self.link_qos,
-                                     qos_overriding_options=qos.OVERRIDABLE)
-            self.create_subscription(DiagnosticArray, topics.uav_topic(uav_id, "step_report", self.team),
-                                     lambda msg, i=uav_id: self.on_diagnostics(i, msg), qos.VISUALISATION)
         # Real time on its own clock: the clock starts once every node is up (as lockstep's step 0).
         self.phase = "recording" if self.wall_clock else "discovery"
         self.started = time.monotonic()
@@ -186,10 +185,14 @@ class OrchestratorNode(Node):
         return ({ready_identity("uav_node", i) for i in self.ids} | {ready_identity("vehicle_sim", i) for i in self.ids}
                 | {ready_identity("radar_node"), ready_identity("target_sim")})
 
-    def record(self, name, data):
+    def record(self, name, data, then=None):
         """Log a message at the time this recorder received it on the recording clock (lockstep:
-        the step's time)."""
+        the step's time); then ``then(header stamp ns)`` if given and the stamp is readable."""
         self.recorder.write(name, self.log_ns if self.mode == "lockstep" else self.recording_now_ns(), data)
+        if then is not None:
+            stamp_ns = convert.header_stamp_ns(data)
+            if stamp_ns is not None:
+                then(stamp_ns)
 
     def recording_now_ns(self) -> int:
         """The recording clock now: the /clock this node publishes (rate x wall time since the
@@ -209,8 +212,7 @@ class OrchestratorNode(Node):
         self.step_started = time.monotonic()
         self.try_advance()
 
-    def on_sequence(self, uav_id, msg):
-        stamp_ns = convert.to_ns(msg.header.stamp)
+    def on_sequence(self, uav_id, stamp_ns):
         self.received.setdefault(stamp_ns, set()).add(uav_id)
         if stamp_ns >= self.step * self.time_step_ns:      # a late sequence does not make it heard again
             self.silent[uav_id] = 0
@@ -220,8 +222,8 @@ class OrchestratorNode(Node):
         """The UAVs the barrier waits for at this step: not lost (faults), not silent twice in a row."""
         return {i for i in self.ids if self.link.alive(i, self.step) and self.silent[i] < 2}
 
-    def on_diagnostics(self, uav_id, msg):
-        self.last_diagnostics[uav_id] = max(self.last_diagnostics[uav_id], convert.to_ns(msg.header.stamp))
+    def on_diagnostics(self, uav_id, stamp_ns):
+        self.last_diagnostics[uav_id] = max(self.last_diagnostics[uav_id], stamp_ns)
 
     def try_advance(self, force=False):
         if self.phase != "running":

@@ -90,13 +90,13 @@ def message_class(type_name: str):
 def expected_subscribers(n_uavs: int, mode: str = "lockstep") -> dict:
     """Subscribers each publisher of a mission must have matched before step 0 (the clock's start).
 
-    The orchestrator records every topic (one subscription each) and also waits on the control
-    sequences; the radar and the UAV's node read its vehicle's odometry, the vehicle its node's
+    The orchestrator records every topic (one subscription each; its barrier reads the control
+    sequences' stamps from the same messages); the radar and the UAV's node read its vehicle's odometry, the vehicle its node's
     command; each UAV reads its neighbours' states, local estimates and control sequences (and, in
     real time only, their fused estimates).
     """
     others = n_uavs - 1
     return {"odom": 3, "cmd_vel": 2,
-            "state": 1 + others, "estimate/local": others + 1, "control_sequence": others + 2,
+            "state": 1 + others, "estimate/local": others + 1, "control_sequence": others + 1,
             "estimate/fused": 1 if mode == "lockstep" else 1 + others, "predicted_path": 1, "markers": 1, "step_report": 1,
             "measurement": 2, "truth": 2}

@@ -60,6 +60,7 @@ from ..core.vehicle import carried_forward
 from ..core.radar import RadarModel
 from ..core.wire import seconds, step_stamp_ns
 from . import convert, qos, topics
+from .bag_options import DEFAULT_VISUALISATION_PERIOD, VISUALISATION_ONLY, PeriodSlots
 from .common import (Diagnostics, DropCounter, ReadyAnnouncer, declare_tunable, declare_uav,
                      exit_on_mission_end, log_events, ready_identity, run_node)
 
@@ -71,6 +72,10 @@ class UavNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("uav_node", **kwargs)
+        declare_tunable(self, "visualisation_period", DEFAULT_VISUALISATION_PERIOD,
+                        f"s of mission time between published {'/'.join(VISUALISATION_ONLY)} messages (0: every "
+                        "step; the recorder keeps one per bag_visualisation_period; read-only)", 0.0, 1e6,
+                        read_only=True)
         declare_tunable(self, "odom_timeout", 0.0, "real time: odometry older than this (s) is no vehicle state "
                         "(0: two time steps; read-only)", 0.0, 3600.0, read_only=True)
         self.team, self.scenario, self.mode, self.uav_id, setup = declare_uav(self, "uav_node", MODES,
@@ -79,6 +84,8 @@ class UavNode(Node):
         self.odom_timeout_ns = int(round((float(self.get_parameter("odom_timeout").value)
                                           or 2.0 * self.scenario.time_step) * 1e9))
         self.agent = UavAgent(setup.profile, self.scenario.team, self.scenario.agent)
+        period = self.get_parameter("visualisation_period").value
+        self.marker_slots, self.path_slots = PeriodSlots(period), PeriodSlots(period)   # as the recorder: per topic
         self.model = self.scenario.agent.estimator.model
         self.limits = setup.profile.limits
         self.state: np.ndarray | None = None     # lockstep: x_k of the step being worked on
@@ -403,9 +410,11 @@ class UavNode(Node):
         self.latencies.append(time.perf_counter() - started)
         if decision.fused is not None:
             self.pub_fused.publish(convert.estimate_to_msg(decision.fused, self.model, stamp_ns))
-            self.pub_markers.publish(convert.markers_msg(
-                self.uav_id, decision.fused.position(self.model), self.scenario.standoff_radius, stamp_ns))
-        self.pub_path.publish(convert.path_msg(decision.predicted_path, stamp_ns, self.time_step_ns))
+            if self.marker_slots.due(stamp_ns):
+                self.pub_markers.publish(convert.markers_msg(
+                    self.uav_id, decision.fused.position(self.model), self.scenario.standoff_radius, stamp_ns))
+        if self.path_slots.due(stamp_ns):
+            self.pub_path.publish(convert.path_msg(decision.predicted_path, stamp_ns, self.time_step_ns))
         self.pub_report.publish(convert.diagnostics_msg(self.uav_id, decision, self.agent.rejected,
                                                              self.drops.total, stamp_ns,
                                                              self.agent.tracking_summary()))
