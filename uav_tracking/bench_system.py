@@ -5,6 +5,7 @@
 - Teams: ``simulate`` of the paper scenario with N UAVs in a line, the mission's wall time and
   the median time of one UAV's step (local track, fusion, planning, separation) from the agent's
   own clock, so that the growth with the team is seen per UAV.
+- The paper mission: ``uav-tracking simulate`` of the 1000 s, 2-UAV scenario, the whole command.
 - Start-up: ``uav-tracking --help`` in a fresh interpreter.
 
 Every figure is a median or a total from this one run (the machine is shared and noisy).
@@ -61,8 +62,14 @@ def ros_graph(config_for, sizes=(2, 5), duration=60.0, say=None) -> dict:
     return out
 
 
+PAPER_STEPS = 2000       # the paper mission: 1000 s at Ts = 0.5 s
+
+
 def team_sizes(config_for, sizes, duration=1000.0, say=None) -> dict:
-    """{n: {wall_s, step_ms_per_uav, solve_ms_median}} of ``simulate`` with n UAVs."""
+    """{n: {...}} of ``simulate`` with n UAVs: the mission's wall time and its time per UAV-step
+    (everything: radars, vehicles, links, records), the median agent step (one UAV's observe +
+    decide, from the simulator's clock: local track, fusion, planning, separation), the median
+    planner solve, and the wall time a 1000 s mission would take at this run's rate per step."""
     from .sim.engine import simulate
     from .sim.scenario import load_scenario
 
@@ -73,12 +80,29 @@ def team_sizes(config_for, sizes, duration=1000.0, say=None) -> dict:
         record = simulate(scenario)
         wall = time.perf_counter() - started
         solve = record.solve_times[np.isfinite(record.solve_times)]
-        out[str(n_uavs)] = {"wall_s": wall, "step_ms_per_uav": 1e3 * wall / (n_uavs * scenario.n_steps),
-                            "solve_ms_median": float(1e3 * np.median(solve)) if solve.size else None}
+        agent = record.agent_steps[np.isfinite(record.agent_steps)]
+        out[str(n_uavs)] = {"duration_s": duration, "wall_s": wall,
+                            "step_ms_per_uav": 1e3 * wall / (n_uavs * scenario.n_steps),
+                            "agent_step_us_median": float(1e6 * np.median(agent)) if agent.size else None,
+                            "solve_ms_median": float(1e3 * np.median(solve)) if solve.size else None,
+                            "projected_1000s_wall_s": wall * PAPER_STEPS / scenario.n_steps}
         if say:
+            r = out[str(n_uavs)]
             say(f"simulate, {n_uavs} UAVs, {duration:g} s: {wall:.1f} s wall, "
-                f"{out[str(n_uavs)]['step_ms_per_uav']:.3f} ms per UAV-step")
+                f"{r['step_ms_per_uav']:.3f} ms per UAV-step, agent step median {r['agent_step_us_median']:.0f} us")
     return out
+
+
+def paper_mission(config, repeats=3) -> dict:
+    """Median wall time of the whole command ``uav-tracking simulate --config CONFIG --seed 1``
+    (the 1000 s paper mission, start-up included) in a fresh interpreter."""
+    walls = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "uav_tracking.cli", "simulate", "--config", str(config), "--seed", "1"],
+                       capture_output=True, check=True)
+        walls.append(time.perf_counter() - started)
+    return {"median_s": statistics.median(walls), "runs": walls}
 
 
 def startup(repeats=5) -> dict:
@@ -100,10 +124,17 @@ def format_system(results) -> str:
             lines.append(f"  {n:>4} UAVs {r['duration_s']:11.0f} {r['wall_s']:9.1f} {r['cpu_s']:8.1f} "
                          f"{r['cpu_ms_per_uav_step']:14.2f} {r['wall_ms_per_step']:19.1f} {r['startup_cpu_s']:17.1f}")
     if "team_sizes" in results:
-        lines.append("simulate by team size:       team   wall (s)   per UAV-step (ms)   solve median (ms)")
+        lines.append("simulate by team size:  team  mission (s)  wall (s)  per UAV-step (ms)  agent step median (us)  "
+                     "solve median (ms)  1000 s mission at this rate (s)")
         for n, r in results["team_sizes"].items():
             solve = "-" if r["solve_ms_median"] is None else f"{r['solve_ms_median']:.3f}"
-            lines.append(f"  {n:>4} UAVs {r['wall_s']:10.1f} {r['step_ms_per_uav']:12.3f} {solve:>18}")
+            agent = "-" if r.get("agent_step_us_median") is None else f"{r['agent_step_us_median']:.0f}"
+            lines.append(f"  {n:>4} UAVs {r.get('duration_s', float('nan')):11.0f} {r['wall_s']:9.1f} "
+                         f"{r['step_ms_per_uav']:18.3f} {agent:>23} {solve:>18} "
+                         f"{r.get('projected_1000s_wall_s', float('nan')):31.1f}")
+    if "paper_mission" in results:
+        lines.append(f"uav-tracking simulate of the 1000 s paper mission (2 UAVs), whole command: "
+                     f"{results['paper_mission']['median_s']:.2f} s median of {len(results['paper_mission']['runs'])}")
     if "startup" in results:
         lines.append(f"start-up (uav-tracking --help): {results['startup']['median_s']:.2f} s median")
     return "\n".join(lines)

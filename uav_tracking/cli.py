@@ -363,6 +363,7 @@ def cmd_bench(args) -> int:
         if args.team_sizes:
             results["team_sizes"] = bench_system.team_sizes(config_for, args.team_sizes,
                                                             100.0 if args.quick else 200.0, say)
+            results["paper_mission"] = bench_system.paper_mission(config_for(2), 1 if args.quick else 3)
         if args.json:
             write_json(results, args.json)
         print(bench_system.format_system(results))

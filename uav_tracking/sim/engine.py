@@ -10,6 +10,8 @@ are apart from the agents, as the ``vehicle_sim`` nodes are apart from the ``uav
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from ..core.agent import UavAgent
@@ -90,6 +92,8 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
         np.full((n_steps, n_uavs, 2), np.nan), np.zeros((n_steps, n_uavs)),
         np.zeros((n_steps, n_uavs), dtype=int), np.empty((n_steps, n_uavs), dtype=object))
     record.allocate_estimator_arrays()
+    record.agent_steps = np.full((n_steps, n_uavs), np.nan)
+    clock = time.perf_counter
     position_index = list(scenario.agent.estimator.model.position_index)
     position_block = scenario.agent.estimator.model.position_block
     link = LinkModel(scenario.faults, scenario.seed, ts)
@@ -112,8 +116,10 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
             pending[i].extend(scans)
             due = sorted((scan for scan in pending[i] if scan[0] <= k), key=lambda scan: scan[1])
             pending[i] = [scan for scan in pending[i] if scan[0] > k]
-            estimate = agent.observe(t, [(seconds(sense_ns), detections, labels)
-                                         for _, sense_ns, detections, labels in due], states[i])
+            delivered = [(seconds(sense_ns), detections, labels) for _, sense_ns, detections, labels in due]
+            started = clock()
+            estimate = agent.observe(t, delivered, states[i])
+            record.agent_steps[k, i] = clock() - started
             if estimate is not None and not estimate.tentative:
                 record.local_estimates[k, i] = estimate.mean[position_index]
                 record.local_covariances[k, i] = estimate.covariance[position_block]
@@ -126,7 +132,9 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
             if not alive[i]:
                 continue
             reports = mail.deliver(ids[i], k).reports(stamps.__getitem__)
+            started = clock()
             decisions[i] = agent.decide(t, states[i], reports)
+            record.agent_steps[k, i] += clock() - started
         record.target[k] = truth
         previous_truth, previous_poses = truth, list(poses)
         for i, decision in enumerate(decisions):

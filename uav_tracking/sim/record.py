@@ -36,6 +36,7 @@ class MissionRecord:
     interventions: np.ndarray | None = None        # (K, N) bool: the separation layer changed the sequence
     tracking: dict = field(default_factory=dict)   # uav id -> {gated, false_detections_used, track_losses,
                                                    #            reacquisition_times}
+    agent_steps: np.ndarray | None = None          # (K, N) s of the agent's observe + decide (simulate only)
     headings_transmitted: bool = False   # True when read from a bag: headings came through the quaternion
 
     def allocate_estimator_arrays(self) -> None:
