@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -19,7 +17,6 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from uav_tracking.ros import convert, qos
 from uav_tracking.ros.bag import TYPESTORE, read_bag
 from uav_tracking.ros.system import Graph, mission_nodes, ros_environment
-from uav_tracking.sim.record import read_trace
 
 from conftest import CONFIG, ROOT
 from ros_helpers import add, ros_context, short_scenario, spin_until
