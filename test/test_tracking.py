@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
 from scipy.stats import chi2
@@ -287,6 +288,47 @@ def test_consistent_estimates_drop_the_one_that_disagrees():
     lone = estimate(10.0, tentative=True)
     assert consistent_estimates([lone, good], 0.999, index) == [lone, good]
     assert consistent_estimates([estimate(4000.0, tentative=True), good], 0.999, index) == [good]
+
+
+def _consistent_by_pairs(estimates, gamma, index):
+    """The agreement rule one pair at a time (the form consistent_estimates had before it was
+    batched): the reference for the batched one."""
+    n = len(estimates)
+    if n < 2 and not any(e.tentative for e in estimates):
+        return list(estimates)
+    agree = np.eye(n, dtype=bool)
+    for a in range(n):
+        for b in range(a + 1, n):
+            if estimates[a].stamp == estimates[b].stamp:
+                d = estimates[a].mean[index] - estimates[b].mean[index]
+                joint = estimates[a].covariance[np.ix_(index, index)] + estimates[b].covariance[np.ix_(index, index)]
+                agree[a, b] = agree[b, a] = float(d @ np.linalg.solve(joint, d)) <= gamma
+    usable = [k for k in range(n) if not estimates[k].tentative or agree[k].sum() > 1]
+    confirmed = [k for k in usable if not estimates[k].tentative]
+    if all(agree[a, b] for a in usable for b in usable):
+        return [estimates[k] for k in usable]
+    certainty = lambda k: float(np.linalg.det(estimates[k].covariance[np.ix_(index, index)]))  # noqa: E731
+    anchor = min(confirmed or usable, key=lambda k: (-int(agree[k, usable].sum()), certainty(k), k))
+    return [estimates[k] for k in usable if agree[anchor, k]]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(1, 12), st.integers(0, 2 ** 32 - 1))
+def test_the_batched_agreement_test_keeps_what_the_pairwise_one_keeps(n, seed):
+    from uav_tracking.core.estimation import TargetEstimate
+    from uav_tracking.core.fusion import consistent_estimates, gate_threshold
+
+    rng = np.random.default_rng(seed)
+    estimates = []
+    for _ in range(n):
+        root = rng.standard_normal((4, 4)) * rng.uniform(1.0, 60.0)
+        centre = rng.choice([0.0, 0.0, 0.0, 400.0])                 # a quarter are outliers
+        estimates.append(TargetEstimate(float(rng.choice([1.0, 1.0, 1.5])),
+                                        rng.normal(centre, 30.0, 4), root @ root.T + np.eye(4),
+                                        bool(rng.random() < 0.3)))
+    index = [0, 2]
+    assert consistent_estimates(estimates, 0.999, (0, 2)) == _consistent_by_pairs(
+        estimates, gate_threshold(0.999), index)
 
 
 def test_nees_series_and_band():

@@ -188,7 +188,7 @@ class UavAgent:
     def estimate(self, stamp: float, measurement, own_state) -> TargetEstimate | None:
         """Local track step on this UAV's own measurement ``[range, bearing]`` sensed at ``stamp``
         (or None): :meth:`observe` with one scan of one detection."""
-        if measurement is not None and not (_is_numeric(measurement) and np.shape(measurement) == (2,)):
+        if measurement is not None and not (_as_floats(measurement) is not None and np.shape(measurement) == (2,)):
             self.rejected.count("measurements", "malformed_measurement")
             measurement = None
         return self.observe(stamp, [] if measurement is None else [(stamp, measurement)], own_state)
@@ -241,7 +241,7 @@ class UavAgent:
         """(the (m, 2) finite detections with a positive range, their labels); the others are
         dropped and counted. ``labels`` (simulated radars only: True for the target) serve only
         to count the false detections the tracker used."""
-        array = np.asarray(detections, dtype=float) if _is_numeric(detections) else None
+        array = _as_floats(detections)
         if array is not None and array.shape == (2,):
             array = array[None, :]
         if array is None or array.ndim != 2 or array.shape[1:] != (2,):
@@ -321,7 +321,7 @@ class UavAgent:
                     0.0 <= stamp - report.state_stamp <= self.settings.neighbour_max_age):
                 self.rejected.count("reports", "stale_state")
             elif report.state is not None:
-                state = np.asarray(report.state, dtype=float) if _is_numeric(report.state) else None
+                state = _as_floats(report.state)
                 if state is not None and state.shape == (STATE_SIZE,) and np.isfinite(state).all():
                     clean.state = state
                 else:
@@ -329,7 +329,7 @@ class UavAgent:
             if report.estimate is not None:
                 clean.estimate = self._neighbour_estimate(stamp, report.estimate, dim)
             if report.sequence is not None:
-                sequence = np.asarray(report.sequence, dtype=float) if _is_numeric(report.sequence) else None
+                sequence = _as_floats(report.sequence)
                 if sequence is not None and sequence.shape == (self.horizon, 2) and np.isfinite(sequence).all():
                     clean.sequence = sequence
                 else:
@@ -584,9 +584,10 @@ def stamp_of(stamp, default):
     return default if stamp is None else stamp
 
 
-def _is_numeric(value) -> bool:
+def _as_floats(value) -> np.ndarray | None:
+    """``value`` as a float array, or None if it is not numbers (strings, objects, ragged lists)."""
     try:
         array = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        return False
-    return array.dtype.kind == "f"
+    except (TypeError, ValueError, OverflowError):      # OverflowError: an int beyond any float
+        return None
+    return array if array.dtype.kind == "f" else None

@@ -11,6 +11,7 @@ All three are re-exported by :mod:`.tracking`, where they were first.
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -28,6 +29,14 @@ def gate_threshold(probability: float, dof: int = 2) -> float:
     from scipy.stats import chi2
 
     return float(chi2.ppf(probability, dof))
+
+
+@functools.lru_cache(maxsize=64)
+def _pairs(n: int) -> tuple:
+    """(a, b) index arrays of the pairs a < b of n estimates (read-only)."""
+    first, second = np.triu_indices(n, 1)
+    first.flags.writeable = second.flags.writeable = False
+    return first, second
 
 
 def consistent_estimates(estimates, gate_probability: float, position_index) -> list:
@@ -49,17 +58,22 @@ def consistent_estimates(estimates, gate_probability: float, position_index) -> 
     block = np.ix_(index, index)
     n = len(estimates)
     agree = np.eye(n, dtype=bool)
-    for a in range(n):
-        for b in range(a + 1, n):
-            first, second = estimates[a], estimates[b]
-            if first.stamp != second.stamp:
-                continue
-            difference = first.mean[index] - second.mean[index]
-            joint = first.covariance[block] + second.covariance[block]
-            agree[a, b] = agree[b, a] = float(difference @ np.linalg.solve(joint, difference)) <= gamma
+    # Every pair at once (a team of 20 holds 190 pairs): one batched solve, one LAPACK call per pair.
+    first, second = _pairs(n)
+    stamps = [e.stamp for e in estimates]
+    if stamps.count(stamps[0]) != n:                # estimates of different times are never compared
+        stamps = np.array(stamps)
+        same = stamps[first] == stamps[second]
+        first, second = first[same], second[same]
+    if first.size:
+        positions = np.array([e.mean for e in estimates])[:, index]
+        covariances = np.array([e.covariance for e in estimates])[:, block[0], block[1]]
+        differences = positions[first] - positions[second]
+        solved = np.linalg.solve(covariances[first] + covariances[second], differences[..., None])[..., 0]
+        agree[first, second] = agree[second, first] = np.einsum("ij,ij->i", differences, solved) <= gamma
     usable = [k for k in range(n) if not estimates[k].tentative or agree[k].sum() > 1]
     confirmed = [k for k in usable if not estimates[k].tentative]
-    if all(agree[a, b] for a in usable for b in usable):
+    if (agree if len(usable) == n else agree[np.ix_(usable, usable)]).all():
         return [estimates[k] for k in usable]
 
     def certainty(k):

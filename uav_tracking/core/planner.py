@@ -382,17 +382,21 @@ class PlanningProblem:
         others = np.zeros((3, steps))
         others_z = None if standoff_radius is None else np.zeros(steps, dtype=complex)
         others_weight = 0.0
-        for positions, noise in zip(neighbour_positions, neighbour_noises):
-            c, x, y = fim_terms(target_positions, positions, noise.range_information,
-                                noise.bearing_information)
-            others += (c, x, y)
-            if others_z is not None:
-                d = np.asarray(target_positions) - positions
-                e2 = ((d[:, 0] ** 2 - d[:, 1] ** 2) + 2j * d[:, 0] * d[:, 1]) / (d[:, 0] ** 2 + d[:, 1] ** 2)
-                weight = float(standoff_terms(noise.range_information, noise.bearing_information,
-                                              standoff_radius))
-                others_z += weight * e2
-                others_weight += abs(weight)
+        if len(neighbour_positions):
+            # Every neighbour's terms in one broadcast (elementwise: the same numbers as one at a
+            # time), then summed in neighbour order as before.
+            terms = np.stack(fim_terms(
+                target_positions, np.asarray(neighbour_positions, dtype=float),
+                np.array([[noise.range_information] for noise in neighbour_noises]),
+                np.array([[noise.bearing_information] for noise in neighbour_noises])), axis=1)
+            for term in terms:
+                others += term
+        for positions, noise in zip(neighbour_positions, neighbour_noises) if others_z is not None else ():
+            d = np.asarray(target_positions) - positions
+            e2 = ((d[:, 0] ** 2 - d[:, 1] ** 2) + 2j * d[:, 0] * d[:, 1]) / (d[:, 0] ** 2 + d[:, 1] ** 2)
+            weight = float(standoff_terms(noise.range_information, noise.bearing_information, standoff_radius))
+            others_z += weight * e2
+            others_weight += abs(weight)
         paths = (None if standoff_radius is None
                  else np.asarray(neighbour_positions, dtype=float).reshape(len(neighbour_positions), steps, 2))
         return cls(np.asarray(target_positions, float), others[0], others[1], others[2], others_z,

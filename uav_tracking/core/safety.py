@@ -142,10 +142,12 @@ class SeparationLayer:
         # The planner's own sequence first: in the common case it is feasible and nothing else
         # is rolled out.
         planned_path = rollout_positions(np.asarray(own_state, dtype=float), self.steps_for(planned)[None],
-                                         self.limits, self.time_step)
-        approaches = [(float(closest_approach(planned_path, path)[0]), required) for path, required in near]
-        if all(approach >= required for approach, required in approaches):
-            return SafetyOutcome(planned, False, min(approach for approach, _ in approaches))
+                                         self.limits, self.time_step)[0]
+        # Against every near neighbour at once (the same elementwise arithmetic as one at a time;
+        # closest_approach is symmetric in its two paths).
+        approaches = closest_approach(np.array([path for path, _ in near]), planned_path)
+        if all(approach >= required for approach, (_, required) in zip(approaches.tolist(), near)):
+            return SafetyOutcome(planned, False, float(approaches.min()))
         # Candidates: the planner's sequence shifted by offsets over the whole box (clipped to
         # it), the unshifted one first; an offset of 2 reaches either edge from anywhere.
         candidates = self.limits.clip(self.steps_for(planned)[None, :, :] + self.offsets[:, None, :])
