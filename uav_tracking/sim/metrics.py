@@ -84,10 +84,11 @@ def nees_series(estimates: np.ndarray, covariances: np.ndarray, truth: np.ndarra
 
 
 def nees_upper_bound(probability: float = NEES_BAND, dof: int = 2) -> float:
-    """The upper edge of the two-sided ``probability`` band of a chi-square(dof) NEES."""
-    from scipy.stats import chi2
+    """The upper edge of the two-sided ``probability`` band of a chi-square(dof) NEES (the
+    closed-form quantile for 2 dof: importing scipy.stats costs a ``simulate`` 0.6 s)."""
+    from ..core.fusion import gate_threshold
 
-    return float(chi2.ppf(0.5 + probability / 2.0, dof))
+    return gate_threshold(0.5 + probability / 2.0, dof)
 
 
 def separation_series(record: MissionRecord) -> np.ndarray:
