@@ -382,14 +382,10 @@ class PlanningProblem:
         others = np.zeros((3, steps))
         others_z = None if standoff_radius is None else np.zeros(steps, dtype=complex)
         others_weight = 0.0
-        if len(neighbour_positions):
-            # Every neighbour's terms in one broadcast (elementwise: the same numbers as one at a
-            # time), then summed in neighbour order as before.
-            terms = np.stack(fim_terms(
-                target_positions, np.asarray(neighbour_positions, dtype=float),
-                np.array([[noise.range_information] for noise in neighbour_noises]),
-                np.array([[noise.bearing_information] for noise in neighbour_noises])), axis=1)
-            for term in terms:
+        if len(neighbour_positions):      # all neighbours in one broadcast, summed in their order
+            for term in np.stack(fim_terms(target_positions, np.asarray(neighbour_positions, dtype=float),
+                                           np.array([[n.range_information] for n in neighbour_noises]),
+                                           np.array([[n.bearing_information] for n in neighbour_noises])), axis=1):
                 others += term
         for positions, noise in zip(neighbour_positions, neighbour_noises) if others_z is not None else ():
             d = np.asarray(target_positions) - positions
