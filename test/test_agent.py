@@ -56,6 +56,18 @@ def test_bad_reports_are_dropped_and_counted(scenario):
     assert agent.profile.limits.within(decision.sequence)
 
 
+def test_a_report_of_numbers_beyond_any_float_is_malformed_not_a_crash(scenario):
+    agent = make_agent(scenario)
+    state = scenario.uavs[0].initial_state
+    agent.estimate(0.0, [2000.0, 0.2], state)
+    huge = [10 ** 400, 0, 0, 20, 0]                      # Python ints: no float holds the first
+    decision = agent.decide(0.0, state, [NeighbourReport(2, huge, sequence=[[10 ** 400, 0]] * 9)])
+    assert agent.rejected.by_reason == {"malformed_state": 1, "malformed_sequence": 1}
+    assert agent.profile.limits.within(decision.sequence)
+    assert agent.estimate(0.5, [10 ** 400, 0.2], state) is not None      # dropped, the track goes on
+    assert agent.rejected.by_reason["malformed_measurement"] == 1
+
+
 def test_fusion_uses_neighbour_estimates_at_the_same_stamp(scenario):
     agent = make_agent(scenario)
     state = scenario.uavs[0].initial_state
