@@ -64,6 +64,18 @@ def test_real_time_system_run_is_analysable_and_close_to_lockstep(tmp_path):
     assert metadata["duration"]["nanoseconds"] == pytest.approx(300e9, abs=1e9)
 
 
+def test_a_real_time_mission_off_the_step_grid_ends_at_its_last_step_and_logs_nothing_after(tmp_path):
+    """5.2 s at Ts = 0.5 s is 10 steps: the clock stops at 5.0 s and so must the mission (it used to
+    wait for 5.2 s forever); what came in before the clock started is logged at t = 0, not at a
+    discovery time the clock later goes back below."""
+    bag = tmp_path / "bag"
+    done = run_cli("system", "--config", PAPER, "--duration", "5.2", "--mode", "realtime", "--rate", "10",
+                   "--bag", str(bag), timeout=120)
+    assert done.returncode == 0, done.stderr[-3000:]
+    times = [log_ns for _, _, log_ns, _ in read_bag(bag)]
+    assert times and max(times) <= 5_000_000_000 and min(times) >= 0
+
+
 def log_times(bag, topic):
     return [log_ns for _, _, log_ns, _ in read_bag(bag, {topic})]
 

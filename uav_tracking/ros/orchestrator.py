@@ -97,6 +97,7 @@ class OrchestratorNode(Node):
         self.ids = [u.profile.uav_id for u in self.scenario.uavs]
         self.n_steps = self.scenario.n_steps
         self.time_step_ns = step_stamp_ns(1, self.scenario.time_step)
+        self.end_ns = step_stamp_ns(self.n_steps, self.scenario.time_step)   # the mission's end, all modes
         self.topic_types = topics.all_topics(self.ids)
         compression = self.get_parameter("bag_compression").value
         period = float(self.get_parameter("bag_visualisation_period").value)
@@ -128,7 +129,7 @@ class OrchestratorNode(Node):
         # control sequences and step reports from the same raw messages (one reader fewer per UAV
         # and topic: at 5 UAVs a tenth of this node's messages).
         stamped = {}
-        for uav_id in self.ids:
+        for uav_id in self.ids if self.mode == "lockstep" else ():
             stamped[topics.uav_topic(uav_id, "control_sequence")] = lambda ns, i=uav_id: self.on_sequence(i, ns)
             stamped[topics.uav_topic(uav_id, "step_report")] = lambda ns, i=uav_id: self.on_diagnostics(i, ns)
         for name, kind in self.topic_types.items():
@@ -188,7 +189,8 @@ class OrchestratorNode(Node):
     def record(self, name, data, then=None):
         """Log a message at the time this recorder received it on the recording clock (lockstep:
         the step's time); then ``then(header stamp ns)`` if given and the stamp is readable."""
-        self.recorder.write(name, self.log_ns if self.mode == "lockstep" else self.recording_now_ns(), data)
+        on_step = self.mode == "lockstep" or self.phase == "discovery"      # before the clock: t = 0
+        self.recorder.write(name, self.log_ns if on_step else self.recording_now_ns(), data)
         if then is not None:
             stamp_ns = convert.header_stamp_ns(data)
             if stamp_ns is not None:
@@ -198,14 +200,12 @@ class OrchestratorNode(Node):
         """The recording clock now: the /clock this node publishes (rate x wall time since the
         start), else the node clock (wall time, or a replayed /clock)."""
         if self.clock_rate > 0.0:       # it stops at the mission's end: no node runs past it
-            return min(int(round(self.clock_rate * (time.monotonic() - self.started) * 1e9)),
-                       step_stamp_ns(self.n_steps, self.scenario.time_step))
+            return min(int(round(self.clock_rate * (time.monotonic() - self.started) * 1e9)), self.end_ns)
         return self.get_clock().now().nanoseconds
 
     def publish_clock(self):
         stamp_ns = self.step * self.time_step_ns
         self.log_ns = stamp_ns
-        self.received[stamp_ns] = self.received.get(stamp_ns, set())
         msg = ClockMsg(clock=convert.to_time(stamp_ns))
         self.pub_clock.publish(msg)
         self.recorder.write(topics.CLOCK, stamp_ns, serialize_message(msg))
@@ -213,9 +213,10 @@ class OrchestratorNode(Node):
         self.try_advance()
 
     def on_sequence(self, uav_id, stamp_ns):
+        if stamp_ns < self.step * self.time_step_ns:        # late: not heard again, and held nowhere
+            return
         self.received.setdefault(stamp_ns, set()).add(uav_id)
-        if stamp_ns >= self.step * self.time_step_ns:      # a late sequence does not make it heard again
-            self.silent[uav_id] = 0
+        self.silent[uav_id] = 0
         self.try_advance()
 
     def awaited(self) -> set:
@@ -306,7 +307,7 @@ class OrchestratorNode(Node):
         if self.progress is not None:
             done = min(self.n_steps, int((now_ns - self.record_start_ns) // self.time_step_ns))
             self.progress.update(done - self.progress.n)
-        if now_ns - self.record_start_ns >= self.scenario.duration * 1e9:
+        if now_ns - self.record_start_ns >= self.end_ns:
             if self.end_reached_at is None:            # let the last step's messages in
                 self.end_reached_at = now
             elif now - self.end_reached_at >= self.drain_timeout:
