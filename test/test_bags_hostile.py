@@ -327,22 +327,30 @@ def test_bag_repair_of_something_that_is_not_a_bag(tmp_path, capsys, what, reaso
     assert sorted(p.name for p in tmp_path.iterdir()) == ([] if what == "nothing" else ["thing"])
 
 
-def test_a_bag_truncated_anywhere_keeps_the_messages_written_before_the_cut(recorded, tmp_path, capsys):
-    original = mcap_of(recorded[1])
-    records = message_records(original)
-    size = original.stat().st_size
-    assert len(records) > 500
+def repaired_cuts(recorded, size, tmp_path, capsys):
+    """(offset, bag) for copies of the bag cut at the middle of each tenth of its MCAP file, without
+    metadata.yaml, each repaired by bag-repair (exit 0; a cut inside the first records may leave
+    nothing to keep: then one line and exit 2, and that copy is not yielded)."""
     for tenth in range(10):
         offset = int(size * (tenth + 0.5) / 10)
         bag = copy_bag(recorded, tmp_path, f"cut{tenth}")
         file = mcap_of(bag)
         file.write_bytes(file.read_bytes()[:offset])
         (bag / "metadata.yaml").unlink()
-        code, out, err = run(["bag-repair", bag], capsys)
-        if tenth == 0 and code == 2:                      # cut inside the first records: nothing to keep
+        code, _, err = run(["bag-repair", bag], capsys)
+        if tenth == 0 and code == 2:
             assert_one_line_error(code, err, bag)
             continue
         assert code == 0, err
+        yield offset, bag
+
+
+def test_a_bag_truncated_anywhere_keeps_the_messages_written_before_the_cut(recorded, tmp_path, capsys):
+    original = mcap_of(recorded[1])
+    records = message_records(original)
+    size = original.stat().st_size
+    assert len(records) > 500
+    for offset, bag in repaired_cuts(recorded, size, tmp_path, capsys):
         before = [(topic, log) for topic, log, _, end in records if end <= offset]
         with AnyReader([bag], default_typestore=TYPESTORE) as reader:
             kept = [(c.topic, t) for c, t, _ in reader.messages()]
@@ -471,17 +479,7 @@ def test_a_zstd_bag_truncated_anywhere_keeps_the_chunks_written_before_the_cut(r
     chunks = zstd_message_chunks(original)
     size = original.stat().st_size
     assert len(chunks) >= 19
-    for tenth in range(10):
-        offset = int(size * (tenth + 0.5) / 10)
-        bag = copy_bag(recorded_zstd, tmp_path, f"cut{tenth}")
-        file = mcap_of(bag)
-        file.write_bytes(file.read_bytes()[:offset])
-        (bag / "metadata.yaml").unlink()
-        code, out, err = run(["bag-repair", bag], capsys)
-        if tenth == 0 and code == 2:                      # cut inside the first records: nothing to keep
-            assert_one_line_error(code, err, bag)
-            continue
-        assert code == 0, err
+    for offset, bag in repaired_cuts(recorded_zstd, size, tmp_path, capsys):
         before = Counter(m for end, messages in chunks if end <= offset for m in messages)
         started = Counter(m for i, (_, messages) in enumerate(chunks) if i == 0 or chunks[i - 1][0] < offset
                           for m in messages)

@@ -155,6 +155,22 @@ cdef double _evaluate(const double *state, const double *sequence, Py_ssize_t ho
     return total
 
 
+cdef inline double _sign(double value) noexcept:
+    """np.sign of a float (0 for 0; NaN gives 0 as the comparisons are false, like the numba kernel)."""
+    return 1.0 if value > 0.0 else (-1.0 if value < 0.0 else 0.0)
+
+
+cdef inline void _load(const double[:] state, const double[:, :] start, Py_ssize_t horizon, double *initial,
+                       double *sequence) noexcept:
+    """The solve's own copies of the state and of the starting sequence (interleaved v, omega)."""
+    cdef Py_ssize_t l
+    for l in range(5):
+        initial[l] = state[l]
+    for l in range(horizon):
+        sequence[2 * l] = start[l, 0]
+        sequence[2 * l + 1] = start[l, 1]
+
+
 cdef int _check(Py_ssize_t horizon, const double[:] state, Py_ssize_t commands, const double[:, :] targets,
                 Py_ssize_t rows, const double[:, :, :] neighbours) except -1:
     """The shapes the unchecked loops rely on."""
@@ -193,11 +209,7 @@ def solve(const double[:] state, const double[:, :] warm, const double[:, :] tar
     cdef Work work
     try:
         work = _allocate(horizon + 1, &block)
-        for l in range(5):
-            initial[l] = state[l]
-        for l in range(horizon):
-            sequence[2 * l] = warm[l, 0]
-            sequence[2 * l + 1] = warm[l, 1]
+        _load(state, warm, horizon, initial, sequence)
         cost = _evaluate(initial, sequence, horizon, targets, others_c, others_x, others_y, a, b, rd2, ts,
                          speed_gain, turn_gain, True, gradient, neighbours, work, &closest)
         eta_speed = max_change / max_turn
@@ -219,8 +231,8 @@ def solve(const double[:] state, const double[:, :] warm, const double[:, :] tar
                 gv = gradient[2 * l] * switch_v
                 gw = gradient[2 * l + 1] * switch_w
                 if normalised:
-                    dv = eta_speed * (1.0 if gv > 0.0 else (-1.0 if gv < 0.0 else 0.0))
-                    dw = 1.0 if gw > 0.0 else (-1.0 if gw < 0.0 else 0.0)
+                    dv = eta_speed * _sign(gv)
+                    dw = _sign(gw)
                 else:
                     dv = gv / scale
                     dw = gw / scale
@@ -311,18 +323,14 @@ def geometry_solve(const double[:] state, const double[:, :] start, const double
     cdef Work work
     try:
         work = _allocate(horizon + 1, &block)
-        for l in range(5):
-            initial[l] = state[l]
-        for l in range(horizon):
-            sequence[2 * l] = start[l, 0]
-            sequence[2 * l + 1] = start[l, 1]
+        _load(state, start, horizon, initial, sequence)
         cost = _geometry_evaluate(initial, sequence, horizon, targets, others_re, others_im, weight, ts,
                                   speed_gain, turn_gain, True, gradient, neighbours, work, &closest)
         step_length = initial_step
         while step_length >= termination_step and iterations < max_iterations and cost > good_enough:
             for l in range(horizon):
                 g = gradient[l]
-                direction = 1.0 if g > 0.0 else (-1.0 if g < 0.0 else 0.0)
+                direction = _sign(g)
                 value = sequence[2 * l] - step_length * eta_speed * direction
                 if lower > value:               # min(max(value, lower), upper), as Python's max and min
                     value = lower
