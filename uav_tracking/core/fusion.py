@@ -16,6 +16,8 @@ import math
 
 import numpy as np
 
+from .motion_models import index_selectors
+
 
 def gate_threshold(probability: float, dof: int = 2) -> float:
     """gamma with P(chi2_dof <= gamma) = probability; +inf for probability 1 (no gate).
@@ -54,8 +56,7 @@ def consistent_estimates(estimates, gate_probability: float, position_index) -> 
     if len(estimates) < 2 and not any(e.tentative for e in estimates):
         return list(estimates)
     gamma = gate_threshold(gate_probability)
-    index = list(position_index)
-    block = np.ix_(index, index)
+    index, block = index_selectors(tuple(position_index))
     n = len(estimates)
     agree = np.eye(n, dtype=bool)
     # Every pair at once (a team of 20 holds 190 pairs): one batched solve, one LAPACK call per pair.

@@ -32,7 +32,6 @@ class UavHealth:
         self.present = {j: True for j in neighbours}
         self.has_estimate = None
         self.has_vehicle = None
-        self.gated = self.misses = 0                         # running counts at the last report
         self._window = {"gated": 0, "missed": 0, "capped": 0, "steps": 0}
         self._last_counts = None
         self.events: list[tuple[int, str]] = []              # (level, text) to log once

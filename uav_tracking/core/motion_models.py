@@ -48,13 +48,13 @@ class LinearMotionModel:
     @property
     def position_selector(self) -> np.ndarray:
         """``position_index`` as an index array (read-only), for ``mean[...]``."""
-        return _selectors(self.position_index)[0]
+        return index_selectors(self.position_index)[0]
 
     @property
     def position_block(self) -> tuple:
         """The ``np.ix_`` of ``position_index``: ``covariance[model.position_block]`` is the 2x2
         position covariance."""
-        return _selectors(self.position_index)[1]
+        return index_selectors(self.position_index)[1]
 
     def extrapolate_positions(self, state: np.ndarray, dt: float, steps: int) -> np.ndarray:
         """Mean positions at t, t+dt, ..., t+steps*dt (shape ``(steps+1, 2)``): Step 3 of Algorithm 1."""
@@ -87,7 +87,8 @@ def _cached_block(model: LinearMotionModel, axis_matrix: str, dt: float) -> np.n
 
 
 @functools.lru_cache(maxsize=16)
-def _selectors(index: tuple) -> tuple:
+def index_selectors(index: tuple) -> tuple:
+    """(the index array, the np.ix_ block) of a tuple of state indices, built once (read-only)."""
     selector = np.array(index)
     selector.flags.writeable = False
     return selector, np.ix_(index, index)

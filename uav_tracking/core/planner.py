@@ -382,18 +382,19 @@ class PlanningProblem:
         others = np.zeros((3, steps))
         others_z = None if standoff_radius is None else np.zeros(steps, dtype=complex)
         others_weight = 0.0
-        if len(neighbour_positions):      # all neighbours in one broadcast, summed in their order
-            for term in np.stack(fim_terms(target_positions, np.asarray(neighbour_positions, dtype=float),
+        positions = np.asarray(neighbour_positions, dtype=float).reshape(len(neighbour_positions), steps, 2)
+        if len(positions):                # all neighbours in one broadcast, summed in their order
+            for term in np.stack(fim_terms(target_positions, positions,
                                            np.array([[n.range_information] for n in neighbour_noises]),
                                            np.array([[n.bearing_information] for n in neighbour_noises])), axis=1):
                 others += term
-        for positions, noise in zip(neighbour_positions, neighbour_noises) if others_z is not None else ():
-            d = np.asarray(target_positions) - positions
-            e2 = ((d[:, 0] ** 2 - d[:, 1] ** 2) + 2j * d[:, 0] * d[:, 1]) / (d[:, 0] ** 2 + d[:, 1] ** 2)
-            weight = float(standoff_terms(noise.range_information, noise.bearing_information, standoff_radius))
-            others_z += weight * e2
-            others_weight += abs(weight)
-        paths = (None if standoff_radius is None
-                 else np.asarray(neighbour_positions, dtype=float).reshape(len(neighbour_positions), steps, 2))
+        if others_z is not None:
+            for path, noise in zip(positions, neighbour_noises):
+                d = np.asarray(target_positions) - path
+                e2 = ((d[:, 0] ** 2 - d[:, 1] ** 2) + 2j * d[:, 0] * d[:, 1]) / (d[:, 0] ** 2 + d[:, 1] ** 2)
+                weight = float(standoff_terms(noise.range_information, noise.bearing_information, standoff_radius))
+                others_z += weight * e2
+                others_weight += abs(weight)
+        paths = None if standoff_radius is None else positions
         return cls(np.asarray(target_positions, float), others[0], others[1], others[2], others_z,
                    others_weight, paths)

@@ -41,13 +41,18 @@ class Odometry:
         return np.array([c * forward - s * left, s * forward + c * left, self.yaw_rate])
 
 
+CALM = np.zeros(2)                  # no wind (read-only: every calm-air vehicle shares it)
+CALM.flags.writeable = False
+
+
 def carried_forward(state, command, limits: UavLimits, dt: float, wind) -> np.ndarray:
     """A UAV's believed state ``dt`` s later under ``command`` (eq. 1) and the ``wind`` it uses:
     a real-time node's state between its odometry and its tick."""
     if dt <= 0.0:
         return np.asarray(state, dtype=float)
     ahead = step(state, command, limits, dt)
-    ahead[:2] += dt * np.asarray(wind, dtype=float)
+    if wind[0] != 0.0 or wind[1] != 0.0:          # calm air: the air path is the ground path
+        ahead[:2] += dt * np.asarray(wind, dtype=float)
     return ahead
 
 
@@ -85,7 +90,7 @@ class SimulatedVehicle:
         self.max_step = float(max_step)
 
     def wind_at(self, t: float) -> np.ndarray:
-        return np.zeros(2) if self.wind is None else self.wind.at(t)
+        return CALM if self.wind is None else self.wind.at(t)
 
     def advance(self, command, start: float, duration: float) -> np.ndarray:
         """Fly ``command`` (clipped to eqs. 2-3) from time ``start`` for ``duration`` s."""
@@ -95,10 +100,7 @@ class SimulatedVehicle:
         pieces = max(1, math.ceil(duration / self.max_step - 1e-9))
         dt = duration / pieces
         for piece in range(pieces):
-            wind = self.wind_at(start + piece * dt)
-            self.state = step(self.state, command, self.limits, dt)
-            if wind[0] != 0.0 or wind[1] != 0.0:
-                self.state[:2] += dt * wind
+            self.state = carried_forward(self.state, command, self.limits, dt, self.wind_at(start + piece * dt))
         return self.state
 
     def odometry(self, stamp: float) -> Odometry:

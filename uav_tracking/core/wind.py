@@ -71,6 +71,10 @@ class WindField:
         return self.mean + gust
 
 
+_IDENTITY = np.eye(2)
+_IDENTITY.flags.writeable = False
+
+
 class WindEstimator:
     """What one UAV believes the wind is (``compensation``), updated from each odometry message.
 
@@ -102,7 +106,7 @@ class WindEstimator:
         if self.mode != "estimated":
             return self.estimate
         if self._last_stamp is not None and stamp > self._last_stamp:
-            self.covariance = self.covariance + self._walk * (stamp - self._last_stamp) * np.eye(2)
+            self.covariance = self.covariance + self._walk * (stamp - self._last_stamp) * _IDENTITY
         self._last_stamp = stamp if self._last_stamp is None else max(stamp, self._last_stamp)
         if cross_velocity == 0.0 and not self.estimate.any():
             return self.estimate         # calm air: stays exactly zero (the paper's numbers)
