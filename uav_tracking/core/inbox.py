@@ -126,10 +126,15 @@ class NeighbourInbox:
         """{(j, kind): sent stamp} step t_k should deliver under the link faults."""
         return {key: step * self.time_step_ns for key, step in self.holdings.due(k_ns // self.time_step_ns).items()}
 
-    def missing(self, k_ns: int) -> list[str]:
-        """What step t_k still waits for (``uav2 state``...), silent neighbours left out."""
-        return [f"uav{j} {STEP_KINDS[kind]}" for (j, kind), sent_ns in self.expected(k_ns).items()
+    def missing_keys(self, k_ns: int) -> list[tuple[int, str]]:
+        """The (neighbour, kind) step t_k still waits for, silent neighbours left out (checked on
+        every message: no text built)."""
+        return [(j, kind) for (j, kind), sent_ns in self.expected(k_ns).items()
                 if sent_ns not in self.buffers[kind][j] and self.silent_steps[j] < 2]
+
+    def missing(self, k_ns: int) -> list[str]:
+        """What step t_k still waits for, as text (``uav2 state``...), silent neighbours left out."""
+        return [f"uav{j} {STEP_KINDS[kind]}" for j, kind in self.missing_keys(k_ns)]
 
     def waited_out(self, missing) -> None:
         """The barrier timed out on these (``missing`` entries): count the neighbours silent."""

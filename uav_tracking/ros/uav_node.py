@@ -312,7 +312,7 @@ class UavNode(Node):
             return
         if not self.estimated and self.scans.complete(self.pending_ns):
             self.run_estimate(self.pending_ns)
-        if self.estimated and not self.missing_inputs():
+        if self.estimated and not self.inbox.missing_keys(self.pending_ns):
             self.finish_step()
 
     def run_estimate(self, stamp_ns):
