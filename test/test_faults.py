@@ -79,3 +79,17 @@ def test_fault_keys_are_validated(tmp_path):
         load_scenario(CONFIG / "paper_2uav.yaml", faults)
     faults.write_text("faults:\n  link_drop_probability: 0.3\n")
     assert load_scenario(CONFIG / "paper_2uav.yaml", faults).faults.link_drop_probability == 0.3
+
+
+def test_a_mission_origin_puts_stamps_on_the_mission_time_and_back():
+    from uav_tracking.core.wire import MissionOrigin
+
+    sim_time = MissionOrigin(0)
+    assert sim_time.since_start(7_500_000_000) == 7_500_000_000 and sim_time.stamp_at(3) == 3
+    agreed = MissionOrigin(1_797_329_000 * 10**9)
+    stamp = 1_797_329_009_250_000_000
+    assert agreed.since_start(stamp) == 9_250_000_000 and agreed.stamp_at(9_250_000_000) == stamp
+    assert agreed.since_start(stamp - 10 * 10**9) < 0                 # before the agreed start
+    first_tick = MissionOrigin(None)                                  # no agreed start: the first reading
+    assert first_tick.since_start(stamp) == 250_000_000               # floored to a whole second
+    assert first_tick.since_start(stamp + 10**9) == 1_250_000_000     # and kept

@@ -1,8 +1,13 @@
-"""The uav_node's bookkeeping, apart from ROS: its radar's scans and its neighbours' messages."""
+"""The nodes' bookkeeping, apart from ROS: a uav_node's radar scans and neighbours' messages, the
+orchestrator's lockstep barrier."""
 from __future__ import annotations
 
+import numpy as np
+import pytest
+
+from uav_tracking.core.barrier import StepBarrier
 from uav_tracking.core.faults import FaultSettings, LinkModel
-from uav_tracking.core.inbox import NeighbourInbox, ScanBuffer
+from uav_tracking.core.inbox import NeighbourInbox, ScanBuffer, carried, hold
 from uav_tracking.core.radar import RadarModel
 
 SECOND = 1_000_000_000
@@ -55,3 +60,41 @@ def test_real_time_takes_the_newest_of_each_message():
     inbox.add("sequence", 2, 4 * SECOND, ("sequence", 1, 0.0))
     (j, stamp, state, estimate, latest), = inbox.newest(5 * SECOND)
     assert (j, stamp, state, estimate, latest[0]) == (2, 4 * SECOND, "new", None, 4 * SECOND)
+
+
+def test_a_buffer_by_stamp_keeps_its_newest_entries_whatever_the_order():
+    buffer = {}
+    for stamp in (5, 1, 9, 3, 7, 2):
+        hold(buffer, stamp, str(stamp), keep=3)
+    assert buffer == {5: "5", 9: "9", 7: "7"}
+
+
+def test_a_position_between_messages_is_linear_and_beyond_them_carried_by_the_velocity():
+    poses = {0: ([0.0, 0.0, 3.0], [10.0, 0.0, 0.0]), SECOND: ([10.0, 0.0, -3.0], [10.0, 0.0, 0.0])}
+    pose_of, velocity_of = (lambda value: value[0]), (lambda value: value[1])
+    assert np.array_equal(carried(poses, SECOND, pose_of, velocity_of), [10.0, 0.0, -3.0])     # exact
+    between = carried(poses, SECOND // 4, pose_of, velocity_of)
+    assert between[:2] == pytest.approx([2.5, 0.0])
+    assert abs(between[2]) == pytest.approx(3.0 + 0.25 * (2 * np.pi - 6.0))     # across +-pi, the short way
+    assert carried(poses, 3 * SECOND // 2, pose_of, velocity_of)[:2] == pytest.approx([15.0, 0.0])
+    assert carried(poses, -SECOND, pose_of, velocity_of)[0] == -10.0               # before the first: carried back
+
+
+def test_the_barrier_waits_for_every_live_uav_and_stops_waiting_for_one_silent_twice():
+    link = LinkModel(FaultSettings(lost_uavs=(3,), loss_times=(1.0,)), seed=1, time_step=0.5)
+    barrier = StepBarrier([1, 2, 3], link, SECOND // 2)
+    assert barrier.awaited(0) == {1, 2, 3} and barrier.awaited(2) == {1, 2}      # 3 lost at 1 s
+    barrier.heard(1, 0, step=0)
+    barrier.heard(2, 0, step=0)
+    assert not barrier.complete(0)
+    barrier.heard(3, 0, step=0)
+    assert barrier.complete(0) and barrier.close(0) == []
+    barrier.heard(1, 0, step=1)                                # late (step 0's): held nowhere
+    assert not barrier.complete(1) and barrier.heard_at == {}
+    barrier.heard(1, SECOND // 2, step=1)
+    assert barrier.close(1) == [2, 3]                          # timed out on 2 and 3
+    barrier.heard(1, SECOND, step=2)
+    assert barrier.close(2) == [2]                             # 3 is lost: not awaited
+    assert barrier.awaited(3) == {1} and barrier.timeouts == {1: 0, 2: 2, 3: 1}
+    barrier.heard(2, 3 * SECOND // 2, step=3)                  # back: awaited again
+    assert barrier.awaited(4) == {1, 2} and barrier.undelivered == {1: 0, 2: 2, 3: 2}

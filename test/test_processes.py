@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+import re
 import signal
 import subprocess
 import sys
@@ -229,3 +230,23 @@ def test_two_default_bags_claimed_in_the_same_second_differ(monkeypatch, tmp_pat
     assert first != second
     assert first.name == "paper_2uav_mpc_seed1_20260101-120000" and second.name == f"{first.name}-2"
     assert (tmp_path / "bags" / f"{first.name}.logs").is_dir() and (tmp_path / "bags" / f"{second.name}.logs").is_dir()
+
+
+def test_an_interrupted_real_time_mission_says_how_far_it_got_and_leaves_no_process(tmp_path):
+    """In real time the orchestrator's step follows the clock (it stayed at 0: "interrupted at
+    step 0 of 600" however far the mission had run)."""
+    bag = tmp_path / "bag"
+    process = subprocess.Popen([*CLI, "system", "--config", str(CONFIG / "paper_2uav.yaml"), "--duration", "300",
+                                "--mode", "realtime", "--rate", "10", "--bag", str(bag)], cwd=ROOT,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = tmp_path / "bag.logs" / "orchestrator.log"
+    try:
+        wait_for(lambda: log.exists() and "starting" in log.read_text(), 120, "the mission to start", process)
+        time.sleep(3.0)                                    # 30 s of mission at 10x: 60 steps
+        end_and_check(process, descendants(process.pid), signal.SIGTERM)
+    finally:
+        if process.poll() is None:
+            process.kill()
+        process.communicate(timeout=30)
+    steps = re.findall(r"interrupted at step (\d+) of 600", log.read_text())
+    assert steps and 20 <= int(steps[0]) < 600, log.read_text()[-2000:]

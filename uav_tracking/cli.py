@@ -260,7 +260,8 @@ def cmd_replay(args) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-    from .ros.common import _rcl_error_line, _stderr_held, reject_unknown_overrides
+    from .ros.common import _rcl_error_line, _stderr_held
+    from .ros.params import reject_unknown_overrides
     from .ros.replay import ReplayNode
 
     # Everything after --ros-args goes to rcl, as for a node: remappings (-r /clock:=/x), parameters

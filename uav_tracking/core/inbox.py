@@ -1,5 +1,7 @@
-"""What a UAV's node holds between messages, apart from ROS: its radar's scans and the step
-schedule they follow (used by ``uav_node``; tested alone in ``test/test_inbox.py``).
+"""What a node holds between messages, apart from ROS: bounded buffers by stamp (:func:`hold`)
+and a position read between their entries (:func:`carried`, the real-time radar's), a UAV's
+radar scans and the step schedule they follow, and its neighbours' messages (``uav_node``'s).
+All tested alone in ``test/test_inbox.py``.
 
 A radar publishes each scan, stamped at its sensing time s, when it senses it; the UAV takes it at
 the first step t_k at or after its delivery, s + latency (:func:`~.radar.delivery_step`), as the
@@ -7,8 +9,40 @@ in-process simulator does.
 """
 from __future__ import annotations
 
+import numpy as np
+
+from .kinematics import interpolate_heading
 from .radar import RadarModel, delivery_step, sensing_times_ns
-from .wire import seconds, step_stamp_ns
+from .wire import nanoseconds, seconds, step_stamp_ns
+
+
+def hold(buffer: dict, stamp_ns: int, value, keep: int) -> None:
+    """Put ``value`` at ``stamp_ns`` in a buffer by stamp that keeps its newest ``keep`` entries
+    (a node's memory of a topic: bounded whatever a sender floods it with)."""
+    buffer[stamp_ns] = value
+    while len(buffer) > keep:
+        del buffer[min(buffer)]
+
+
+def carried(buffer: dict, stamp_ns: int, position_of, velocity_of) -> np.ndarray:
+    """A position (or pose) at ``stamp_ns`` from messages by stamp: linear between the two around
+    it, else the newest one before it carried forward by its velocity."""
+    before = max((t for t in buffer if t <= stamp_ns), default=None)
+    after = min((t for t in buffer if t > stamp_ns), default=None)
+    if before is None:
+        before = after
+    start = np.asarray(position_of(buffer[before]), dtype=float)
+    if before == stamp_ns:
+        return start
+    if after is not None and before < stamp_ns:
+        end = np.asarray(position_of(buffer[after]), dtype=float)
+        fraction = (stamp_ns - before) / (after - before)
+        out = start + fraction * (end - start)
+        if len(out) == 3:
+            out[2] = interpolate_heading(float(start[2]), float(end[2]), fraction)
+        return out
+    velocity = np.asarray(velocity_of(buffer[before]), dtype=float)
+    return start + seconds(stamp_ns - before) * velocity[: len(start)]
 
 
 class ScanBuffer:
@@ -18,8 +52,8 @@ class ScanBuffer:
         self.radar = radar
         self.time_step = time_step
         self.time_step_ns = step_stamp_ns(1, time_step)
-        self.latency_ns = int(round(radar.latency * 1e9))
-        self.oos_window_ns = int(round(oos_window * 1e9))
+        self.latency_ns = nanoseconds(radar.latency)
+        self.oos_window_ns = nanoseconds(oos_window)
         period = radar.period or time_step
         # Held at most: the scans sensed over latency + a step + the re-filtering window, twice over.
         self.keep = max(200, int(2 * (radar.latency + time_step + oos_window) / period) + 10)
@@ -52,9 +86,7 @@ class ScanBuffer:
         return None
 
     def add(self, stamp_ns: int, detections, labels) -> None:
-        self.scans[stamp_ns] = (detections, labels)
-        while len(self.scans) > self.keep:
-            del self.scans[min(self.scans)]
+        hold(self.scans, stamp_ns, (detections, labels), self.keep)
 
     def due(self, k_ns: int) -> list[int]:
         """The sensing stamps (ns) of the scans delivered at step t_k = ``k_ns``: sensed at s with
@@ -112,10 +144,7 @@ class NeighbourInbox:
         self.barrier_waits = {j: 0 for j in self.neighbours}  # steps each neighbour made us wait out, in all
 
     def add(self, kind: str, j: int, stamp_ns: int, payload) -> None:
-        buffer = self.buffers[kind][j]
-        buffer[stamp_ns] = payload
-        while len(buffer) > KEEP:
-            del buffer[min(buffer)]
+        hold(self.buffers[kind][j], stamp_ns, payload, KEEP)
         if kind == "sequence":
             latest = self.latest_sequence[j]
             if latest is None or stamp_ns > latest[0]:

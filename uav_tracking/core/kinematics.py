@@ -31,6 +31,10 @@ class UavLimits:
     speed_time_constant: float = 1.0
     turn_rate_time_constant: float = 0.5
 
+    def cruise_command(self) -> np.ndarray:
+        """[v_c, 0]: straight ahead at cruise speed, what a UAV flies before its first command."""
+        return np.array([self.cruise_speed, 0.0])
+
     def clip(self, command: np.ndarray) -> np.ndarray:
         """Project commands (shape ``(..., 2)``) onto the box of eqs. (2)-(3)."""
         command = np.asarray(command, dtype=float)

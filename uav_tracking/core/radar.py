@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 
+from .wire import nanoseconds
+
 
 @dataclass(frozen=True)
 class RadarNoise:
@@ -176,8 +178,8 @@ def radar_scan(model: RadarModel, target_position, uav_position, noise_rng: np.r
 def sensing_times_ns(model: RadarModel, time_step: float, after_ns: int, until_ns: int) -> list[int]:
     """The radar's sensing times t in (after_ns, until_ns], t >= 0, in integer nanoseconds:
     phase + n * period (period None: the planning step), n >= 0."""
-    period_ns = int(round((time_step if model.period is None else model.period) * 1e9))
-    phase_ns = int(round(model.phase * 1e9))
+    period_ns = nanoseconds(time_step if model.period is None else model.period)
+    phase_ns = nanoseconds(model.phase)
     first = max(0, -((-(after_ns + 1 - phase_ns)) // period_ns))       # ceil((after + 1 - phase) / period)
     out = []
     t = phase_ns + first * period_ns
@@ -190,5 +192,5 @@ def sensing_times_ns(model: RadarModel, time_step: float, after_ns: int, until_n
 
 def delivery_step(sense_ns: int, latency: float, time_step_ns: int) -> int:
     """The first planning step whose time is at or after the scan's delivery (sense + latency)."""
-    delivered = sense_ns + int(round(latency * 1e9))
+    delivered = sense_ns + nanoseconds(latency)
     return -(-delivered // time_step_ns)

@@ -36,12 +36,41 @@ def transmitted_state(state: np.ndarray) -> np.ndarray:
     return out
 
 
+def nanoseconds(duration_s: float) -> int:
+    """Seconds as the nearest integer nanoseconds (the wire's stamps and durations)."""
+    return int(round(duration_s * 1e9))
+
+
 def step_stamp_ns(step: int, time_step: float) -> int:
     """t_k in integer nanoseconds."""
-    return int(step) * int(round(time_step * 1e9))
+    return int(step) * nanoseconds(time_step)
 
 
 def seconds(stamp_ns: int) -> float:
     """Integer nanoseconds as the nearest float of seconds (exact division: 123 s is 123.0, not the
     123.00000000000001 of ``ns * 1e-9``; Python's int / int is correctly rounded)."""
     return int(stamp_ns) / 1_000_000_000
+
+
+class MissionOrigin:
+    """Where the mission's t = 0 lies on a node's clock, in integer nanoseconds.
+
+    The scenario's times (a UAV's loss, a link outage, the wind's gusts, the radar's phase) count
+    from the mission's start. On sim time that is the clock's 0 (``start_ns`` 0). On wall time it
+    is an agreed epoch instant, the same for every node of a mission (``start_ns``); without one
+    (``start_ns`` None) it is the node's first reading floored to a whole second, so that nodes
+    started apart disagree by about their start-up times.
+    """
+
+    def __init__(self, start_ns: int | None = 0):
+        self.start_ns = None if start_ns is None else int(start_ns)
+
+    def since_start(self, stamp_ns: int) -> int:
+        """``stamp_ns`` on the mission's time (ns since its start; the first call may fix the start)."""
+        if self.start_ns is None:
+            self.start_ns = int(stamp_ns) - int(stamp_ns) % 1_000_000_000
+        return int(stamp_ns) - self.start_ns
+
+    def stamp_at(self, mission_ns: int) -> int:
+        """A mission time (ns since the start) as a stamp on the node clock."""
+        return (self.start_ns or 0) + int(mission_ns)

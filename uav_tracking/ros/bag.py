@@ -602,6 +602,11 @@ def _interpolated_states(by_stamp: dict, grid) -> dict:
     return out
 
 
+def _since(by_stamp: dict, origin_ns: int) -> dict:
+    """A table by stamp on the mission's time: stamps from ``origin_ns`` on, less ``origin_ns``."""
+    return {stamp - origin_ns: value for stamp, value in by_stamp.items() if stamp >= origin_ns}
+
+
 def _held(by_stamp: dict, grid, first=None) -> dict:
     """What was in force at each grid time (at or after ``first``): the newest message stamped at
     or before it (a command is flown, an estimate used, until the next)."""
@@ -629,7 +634,9 @@ def read_mission(path):
 
     A real-time bag (each UAV on its own timer, its stamps off the step grid) is read on the step
     grid: each UAV's state interpolated linearly between the two states around each step time,
-    its command, estimates and diagnostics those in force then (the newest at or before it).
+    its command, estimates and diagnostics those in force then (the newest at or before it). A
+    wall-time bag (its scenario holds ``mission_start``) is read on the mission's time: its stamps
+    less that start, the messages stamped before it left out.
 
     A damaged bag, a corrupt or malformed message: BagError naming the bag (and the message). A
     UAV topic without any message is recorded in ``record.missing`` (the metrics report it as
@@ -676,11 +683,18 @@ def read_mission(path):
         raise BagError(f"{path}: no {topics.SCENARIO} message: not recorded by the orchestrator")
     try:
         document = load_yaml_text(scenario_text, f"{path}:{topics.SCENARIO}")
-        scenario = scenario_from_parameters(parameters_section(document, str(path)), f"{path}:{topics.SCENARIO}")
+        parameters = dict(parameters_section(document, str(path)))
+        origin_ns = int(parameters.pop(topics.MISSION_START, 0)) * 1_000_000_000   # wall time: the mission's t = 0
+        scenario = scenario_from_parameters(parameters, f"{path}:{topics.SCENARIO}")
     except ConfigError as error:
         raise BagError(str(error)) from None
     except (yaml.YAMLError, ValueError, TypeError, KeyError, AttributeError) as error:
         raise BagError(f"{path}: the {topics.SCENARIO} message is not a scenario ({_one_line(error)})") from None
+    if origin_ns:
+        truth = _since(truth, origin_ns)
+        for tables in (states, sequences, fused, local, diagnostics):
+            for uav_id in tables:
+                tables[uav_id] = _since(tables[uav_id], origin_ns)
     ids = [u.profile.uav_id for u in scenario.uavs]
     step_ns = step_stamp_ns(1, scenario.time_step)
     if any(stamp % step_ns for table in states.values() for stamp in table):

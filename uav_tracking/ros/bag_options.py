@@ -29,7 +29,9 @@ class PeriodSlots:
     builds only the messages the bag keeps (each costs more to build than the step's plan)."""
 
     def __init__(self, period_s: float):
-        self.period_ns = int(round(float(period_s) * 1e9))
+        from ..core.wire import nanoseconds       # here: the command line imports this module for its choices
+
+        self.period_ns = nanoseconds(float(period_s))
         self.last_slot = None
 
     def due(self, stamp_ns: int) -> bool:

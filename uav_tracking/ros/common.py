@@ -2,8 +2,8 @@
 
 :func:`run_node` is every node's ``main``. Before ROS starts it checks each ``--params-file``
 (readable, YAML, and its ``/**`` section a scenario that ``simulate`` accepts), so that a bad file
-gives one line naming it and exit status 2; :func:`declare_mission` rejects parameter overrides
-the node does not declare (a misspelt key). SIGINT, SIGTERM and SIGHUP stop the node in order
+gives one line naming it and exit status 2; :func:`.params.declare_mission` rejects parameter
+overrides the node does not declare (a misspelt key). SIGINT, SIGTERM and SIGHUP stop the node in order
 (its ``close`` runs while ROS is still up, so its last log lines reach /rosout), and a node exits
 0 when the orchestrator announces the end of a lockstep mission on ``/mission/end``.
 """
@@ -41,94 +41,10 @@ class DropCounter:
                                        f"({self.total} dropped so far)", throttle_duration_sec=2.0)
 
 
-def declare_mission(node, role: str, modes=("lockstep", "realtime")):
-    """Declare ``mode`` and the scenario parameters ``role`` uses; (scenario, parameters mapping,
-    mode). All of them read-only: a mission does not change under way.
-
-    Call it once the node has declared its own parameters: any override left undeclared (from a
-    params file or ``-p``) that is not a scenario key is an unknown key, a ConfigError, as
-    ``simulate`` rejects it.
-    """
-    from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-
-    from .params import scenario_from_node
-
-    node.declare_parameter("mode", modes[0], ParameterDescriptor(
-        type=ParameterType.PARAMETER_STRING, read_only=True,
-        description=f"run mode, one of {', '.join(modes)} (read-only)"))
-    scenario, parameters = scenario_from_node(node, role)
-    mode = node.get_parameter("mode").value
-    if mode not in modes:
-        raise ConfigError(f"parameter mode: must be one of {', '.join(modes)}, not {mode!r}")
-    reject_unknown_overrides(node)
-    return scenario, parameters, mode
-
-
-def reject_unknown_overrides(node, argv=None) -> None:
-    """ConfigError naming the file (or ``-p``) and the key of an override ``node`` never declared.
-
-    rclpy keeps every override that applies to the node (``/**`` and the node's own sections of
-    each params file, ``-p``) in ``_parameter_overrides``; those the node did not declare would
-    otherwise be ignored silently. ``qos_overrides.*`` are rclpy's own.
-    """
-    from .params import is_scenario_key
-
-    overrides = getattr(node, "_parameter_overrides", {}) or {}
-    ids = overrides["uav_ids"].value if "uav_ids" in overrides else ()
-    unknown = sorted(name for name in overrides
-                     if not node.has_parameter(name) and not name.startswith("qos_overrides.")
-                     and not is_scenario_key(name, ids or ()))
-    if not unknown:
-        return
-    key = unknown[0]
-    where = f"not a parameter of {node.get_fully_qualified_name()}"
-    for path in params_files(sys.argv if argv is None else argv):
-        if key in _file_keys(path):
-            raise ConfigError(f"{path}: {key}: unknown key ({where})")
-    raise ConfigError(f"parameter {key}: unknown key ({where})")
-
-
 def ready_identity(role: str, uav_id=None) -> str:
     """How a node names itself on /mission/ready: its role and UAV id (e.g. ``uav_node 2``),
     never its node name or namespace, which a user may remap."""
     return role if uav_id is None else f"{role} {uav_id}"
-
-
-def declare_uav(node, role: str, modes, barrier_what: str):
-    """The parameters of a per-UAV node (``uav_node``, ``vehicle_sim``): ``uav_id`` (from the
-    namespace ``.../uavN``), ``barrier_timeout``, then the mission; (team, scenario, mode, uav_id,
-    this UAV's setup). Call it after the node's own other parameters are declared."""
-    from . import topics
-
-    team = topics.team_of(node.get_namespace(), uav=True)
-    declare_tunable(node, "uav_id", topics.uav_id_of(node.get_namespace()) or 0,
-                    f"which UAV of uav_ids this {role} is (default: N of the namespace .../uavN; read-only)",
-                    0, 1_000_000, read_only=True)
-    declare_tunable(node, "barrier_timeout", 5.0, f"lockstep: wall s to wait for {barrier_what}", 0.01, 3600.0)
-    scenario, _, mode = declare_mission(node, role, modes)
-    uav_id = node.get_parameter("uav_id").value
-    setup = next((u for u in scenario.uavs if u.profile.uav_id == uav_id), None)
-    if setup is None:
-        raise ConfigError(f"{scenario.source}: uav_id: {uav_id} is not in uav_ids "
-                          f"{[u.profile.uav_id for u in scenario.uavs]} (set -p uav_id:=N or the namespace /uavN)")
-    return team, scenario, mode, uav_id, setup
-
-
-def declare_tunable(node, name: str, default, description: str, low=None, high=None, read_only=False):
-    """A node parameter besides the scenario: typed, described, range-checked by rclpy (a value
-    outside it, set at start or by ``set_parameters``, is refused with the reason); its current
-    value is always ``node.get_parameter(name).value``."""
-    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-
-    descriptor = ParameterDescriptor(description=description, read_only=read_only)
-    if low is not None and isinstance(default, float):
-        descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
-    elif low is not None and isinstance(default, int) and not isinstance(default, bool):
-        descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
-    try:
-        return node.declare_parameter(name, default, descriptor).value
-    except (rclpy.exceptions.InvalidParameterValueException, rclpy.exceptions.InvalidParameterTypeException) as error:
-        raise ConfigError(f"parameter {name}: {error}") from None
 
 
 class Diagnostics:

@@ -8,13 +8,15 @@ its control sequence stamped t_k (each vehicle flies its command of t_k when it 
 publishes its odometry at t_{k+1}, which starts the UAV's next step). A UAV still missing after
 ``barrier_timeout`` s of wall time is logged and skipped; one silent twice in a row is no longer
 waited for, and is waited for again as soon as a control sequence of the current step comes from
-it (a restarted ``uav_node`` rejoins so). After the last step it waits (at most
+it (a restarted ``uav_node`` rejoins so; :class:`~uav_tracking.core.barrier.StepBarrier` keeps
+this bookkeeping apart from ROS). After the last step it waits (at most
 ``drain_timeout`` s) for every UAV's last diagnostics, then closes the bag.
 
 Real time: it publishes /clock free-running at ``clock_rate`` times real time (no barrier; every
 node runs on its own timers on that clock) and records until the clock has run the mission's
 duration; with ``clock_rate`` 0 it publishes no clock and records on its node clock (wall time,
-or a replayed /clock, whose end also ends the recording).
+or a replayed /clock, whose end also ends the recording). On wall time the mission's t = 0 is
+``mission_start`` (this node's start if unset), which the recorded scenario keeps.
 
 However it ends (mission over, discovery failed, interrupted), it announces the end on the
 latched ``/mission/end`` (std_msgs/String, the reason), on which every node exits 0, and waits
@@ -42,12 +44,14 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import String
 
 from ..core.faults import LinkModel
-from ..core.wire import step_stamp_ns
+from ..core.barrier import StepBarrier
+from ..core.wire import nanoseconds, seconds, step_stamp_ns
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
 from .bag import BagRecorder
 from .bag_options import COMPRESSIONS, DEFAULT_COMPRESSION, DEFAULT_VISUALISATION_PERIOD, VISUALISATION_ONLY
-from .common import Diagnostics, declare_mission, declare_tunable, ready_identity, run_node
+from .common import Diagnostics, ready_identity, run_node
+from .params import declare_mission, declare_tunable, mission_origin
 
 VISUAL_TOPICS = ("predicted_path", "markers", "step_report")
 CLOCK_PERIOD_S = 0.01       # real time: /clock published every 10 ms of wall time
@@ -114,12 +118,18 @@ class OrchestratorNode(Node):
         self.finished = False
         self.exit_code = 0
 
+        self.wall_clock = self.mode == "realtime" and self.clock_rate == 0.0
+        self.origin = mission_origin(self)
+        if self.wall_clock and not self.get_parameter("use_sim_time").value:
+            # The bag's stamps are on wall time: it keeps the mission's t = 0 (this node's start
+            # on the step grid if the launcher gave none).
+            self.origin.since_start(self.get_clock().now().nanoseconds)        # fixes t = 0 if unset
+            parameters = {**parameters, topics.MISSION_START: self.origin.stamp_at(0) // 1_000_000_000}
         scenario_msg = String(data=yaml.safe_dump({"/**": {"ros__parameters": parameters}}, sort_keys=False))
         in_team = lambda name: topics.team_topic(name, self.team)  # noqa: E731  (the bag keeps team-relative names)
         self.scenario_bytes = serialize_message(scenario_msg)
         self.pub_scenario = self.create_publisher(String, in_team(topics.SCENARIO), qos.LATCHED)
         self.pub_scenario.publish(scenario_msg)
-        self.wall_clock = self.mode == "realtime" and self.clock_rate == 0.0
         if not self.wall_clock:                # the mission starts at t = 0 of its clock
             self.recorder.write(topics.SCENARIO, 0, self.scenario_bytes)
         self.pub_clock = self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
@@ -140,7 +150,6 @@ class OrchestratorNode(Node):
                                      topic_qos(name, self.link_qos), raw=True, qos_overriding_options=qos.OVERRIDABLE)
         self.ready: set[str] = set()
         self.create_subscription(String, in_team(topics.READY), lambda msg: self.ready.add(msg.data), qos.LATCHED)
-        self.received: dict[int, set] = {}
         self.last_diagnostics = {i: -1 for i in self.ids}
         # Real time on its own clock: the clock starts once every node is up (as lockstep's step 0).
         self.phase = "recording" if self.wall_clock else "discovery"
@@ -150,10 +159,8 @@ class OrchestratorNode(Node):
         self.end_reached_at = None
         self.step = 0
         self.step_started = 0.0
-        self.skipped: dict[int, int] = {i: 0 for i in self.ids}          # barrier timeouts
-        self.undelivered: dict[int, int] = {i: 0 for i in self.ids}      # steps without its control sequence
-        self.link = LinkModel(self.scenario.faults, self.scenario.seed, self.scenario.time_step)
-        self.silent: dict[int, int] = {i: 0 for i in self.ids}    # consecutive barrier timeouts
+        self.barrier = StepBarrier(self.ids, LinkModel(self.scenario.faults, self.scenario.seed,
+                                                       self.scenario.time_step), self.time_step_ns)
         self.progress = None
         if self.get_parameter("progress").value:
             from tqdm import tqdm
@@ -168,7 +175,7 @@ class OrchestratorNode(Node):
 
     def health_report(self):
         """WARN once the barrier has timed out on a UAV (it names them), else OK."""
-        skipped = {i: n for i, n in self.skipped.items() if n}
+        skipped = {i: n for i, n in self.barrier.timeouts.items() if n}
         values = {"phase": self.phase, "step": self.step, "messages": self.recorder.count}
         if skipped:
             return 1, f"barrier timeouts per UAV: {skipped}", values
@@ -200,7 +207,7 @@ class OrchestratorNode(Node):
         """The recording clock now: the /clock this node publishes (rate x wall time since the
         start), else the node clock (wall time, or a replayed /clock)."""
         if self.clock_rate > 0.0:       # it stops at the mission's end: no node runs past it
-            return min(int(round(self.clock_rate * (time.monotonic() - self.started) * 1e9)), self.end_ns)
+            return min(nanoseconds(self.clock_rate * (time.monotonic() - self.started)), self.end_ns)
         return self.get_clock().now().nanoseconds
 
     def publish_clock(self):
@@ -213,15 +220,8 @@ class OrchestratorNode(Node):
         self.try_advance()
 
     def on_sequence(self, uav_id, stamp_ns):
-        if stamp_ns < self.step * self.time_step_ns:        # late: not heard again, and held nowhere
-            return
-        self.received.setdefault(stamp_ns, set()).add(uav_id)
-        self.silent[uav_id] = 0
+        self.barrier.heard(uav_id, stamp_ns, self.step)
         self.try_advance()
-
-    def awaited(self) -> set:
-        """The UAVs the barrier waits for at this step: not lost (faults), not silent twice in a row."""
-        return {i for i in self.ids if self.link.alive(i, self.step) and self.silent[i] < 2}
 
     def on_diagnostics(self, uav_id, stamp_ns):
         self.last_diagnostics[uav_id] = max(self.last_diagnostics[uav_id], stamp_ns)
@@ -229,23 +229,13 @@ class OrchestratorNode(Node):
     def try_advance(self, force=False):
         if self.phase != "running":
             return
-        stamp_ns = self.step * self.time_step_ns
-        got = self.received.get(stamp_ns, set())
-        awaited = self.awaited()
-        if not force and not got.issuperset(awaited):
+        if not force and not self.barrier.complete(self.step):
             return
-        if force:
-            missing = sorted(awaited - got)
-            for i in missing:
-                self.skipped[i] += 1
-                self.silent[i] += 1
-            self.get_logger().warning(f"t = {stamp_ns * 1e-9:.1f} s: no control sequence from UAV(s) "
-                                      f"{missing} after {self.barrier_timeout:.1f} s; going on without",
+        missing = self.barrier.close(self.step)
+        if missing:
+            self.get_logger().warning(f"t = {seconds(self.step * self.time_step_ns):.1f} s: no control sequence "
+                                      f"from UAV(s) {missing} after {self.barrier_timeout:.1f} s; going on without",
                                       throttle_duration_sec=5.0)
-        for i in self.ids:
-            if i not in got:
-                self.undelivered[i] += 1
-        self.received.pop(stamp_ns, None)
         if self.progress is not None:
             self.progress.update(1)
         if self.step + 1 >= self.n_steps:
@@ -279,7 +269,7 @@ class OrchestratorNode(Node):
                 self.try_advance(force=True)
         elif self.phase == "draining":
             last_ns = (self.n_steps - 1) * self.time_step_ns
-            if all(self.last_diagnostics[i] >= last_ns for i in self.awaited()) or now - self.step_started > self.drain_timeout:
+            if all(self.last_diagnostics[i] >= last_ns for i in self.barrier.awaited(self.step)) or now - self.step_started > self.drain_timeout:
                 self.finish(f"mission {self.scenario.name} complete: {self.n_steps} steps")
         elif self.phase == "recording":
             self.on_recording_timer(now)
@@ -300,13 +290,15 @@ class OrchestratorNode(Node):
         self.log_ns = max(self.log_ns, now_ns)
         if now_ns <= 0:
             return
+        if self.wall_clock and self.origin.since_start(now_ns) < 0:
+            return                                     # mission_start is still ahead
         if self.record_start_ns is None:
-            self.record_start_ns = 0 if not self.wall_clock else now_ns
+            self.record_start_ns = self.origin.stamp_at(0)
             if self.wall_clock:
                 self.recorder.write(topics.SCENARIO, now_ns, self.scenario_bytes)
+        self.step = min(self.n_steps, int((now_ns - self.record_start_ns) // self.time_step_ns))   # steps elapsed
         if self.progress is not None:
-            done = min(self.n_steps, int((now_ns - self.record_start_ns) // self.time_step_ns))
-            self.progress.update(done - self.progress.n)
+            self.progress.update(self.step - self.progress.n)
         if now_ns - self.record_start_ns >= self.end_ns:
             if self.end_reached_at is None:            # let the last step's messages in
                 self.end_reached_at = now
@@ -329,11 +321,14 @@ class OrchestratorNode(Node):
         if self.progress is not None:
             self.progress.close()
         self.recorder.close()
-        self.announce_end(f"mission {self.scenario.name} interrupted at step {self.step} of {self.n_steps}")
+        if not self.end_announced:
+            reason = f"mission {self.scenario.name} interrupted at step {self.step} of {self.n_steps}"
+            self.get_logger().warning(reason)
+            self.announce_end(reason)
         # The nodes exit on it: make sure they have it before this process (and its writer) ends.
         self.pub_end.wait_for_all_acked(Duration(seconds=1.0))
-        undelivered = {i: n for i, n in self.undelivered.items() if n}
-        skipped = {i: n for i, n in self.skipped.items() if n}
+        undelivered = {i: n for i, n in self.barrier.undelivered.items() if n}
+        skipped = {i: n for i, n in self.barrier.timeouts.items() if n}
         self.get_logger().info(f"bag closed: {self.recorder.count} messages in {self.recorder.path}"
                                + (f"; steps without a control sequence per UAV: {undelivered}"
                                   if undelivered else "")

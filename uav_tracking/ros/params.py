@@ -6,14 +6,26 @@ answers ``successful=False`` with rclpy's reason), with a description and, where
 bounds a value (``BOUNDS``), a ``FloatingPointRange``/``IntegerRange``. The keys a role does not
 use are still read from the same params file (rclpy holds every override that applies to the
 node) so that the whole scenario is validated by the CLI's schema, one schema in one place.
+
+The node parameters besides the scenario are declared here too: ``mode`` and ``mission_start``
+(:func:`declare_mission`), a per-UAV node's ``uav_id`` and ``barrier_timeout``
+(:func:`declare_uav`), and each node's own (:func:`declare_tunable`).
 """
 from __future__ import annotations
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import InvalidParameterValueException, ParameterUninitializedException
+import sys
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterUninitializedException)
 from rclpy.parameter import Parameter
 
-from ..sim.scenario import (BOUNDS, PER_UAV_KEYS, RADAR_KEYS, REQUIRED, SCHEMA, UAV_KEYS, scenario_from_parameters)
+from ..core.wire import MissionOrigin
+from ..sim.scenario import (BOUNDS, PER_UAV_KEYS, RADAR_KEYS, REQUIRED, SCHEMA, UAV_KEYS, ConfigError,
+                            scenario_from_parameters)
+from . import topics
+from .common import _file_keys, params_files
+from .topics import MISSION_START
 
 _TYPES = {float: Parameter.Type.DOUBLE, int: Parameter.Type.INTEGER, bool: Parameter.Type.BOOL,
           str: Parameter.Type.STRING}
@@ -157,3 +169,94 @@ def scenario_from_node(node, role: str = "orchestrator"):
     """(scenario, parameters mapping) from the node's parameters."""
     parameters = scenario_parameters(node, role)
     return scenario_from_parameters(parameters, f"parameters of {node.get_fully_qualified_name()}"), parameters
+
+
+def declare_mission(node, role: str, modes=("lockstep", "realtime")):
+    """Declare ``mode`` and the scenario parameters ``role`` uses; (scenario, parameters mapping,
+    mode). All of them read-only: a mission does not change under way.
+
+    Call it once the node has declared its own parameters: any override left undeclared (from a
+    params file or ``-p``) that is not a scenario key is an unknown key, a ConfigError, as
+    ``simulate`` rejects it.
+    """
+    node.declare_parameter("mode", modes[0], ParameterDescriptor(
+        type=ParameterType.PARAMETER_STRING, read_only=True,
+        description=f"run mode, one of {', '.join(modes)} (read-only)"))
+    declare_tunable(node, MISSION_START, 0, "wall time: the mission's t = 0, whole s since the epoch, the same "
+                    "for every node of the mission (0: this node's first tick, floored to a whole second; "
+                    "ignored on sim time, where t = 0 is the clock's; read-only)", 0, 10**11, read_only=True)
+    scenario, parameters = scenario_from_node(node, role)
+    mode = node.get_parameter("mode").value
+    if mode not in modes:
+        raise ConfigError(f"parameter mode: must be one of {', '.join(modes)}, not {mode!r}")
+    reject_unknown_overrides(node)
+    return scenario, parameters, mode
+
+
+def mission_origin(node) -> MissionOrigin:
+    """The mission's t = 0 on ``node``'s clock (:class:`~uav_tracking.core.wire.MissionOrigin`):
+    the clock's 0 on sim time and in lockstep (its stamps are /clock's), else the ``mission_start``
+    parameter (a warning if it is unset)."""
+    if node.get_parameter("use_sim_time").value or node.get_parameter("mode").value != "realtime":
+        return MissionOrigin(0)
+    start = node.get_parameter(MISSION_START).value
+    if start > 0:
+        return MissionOrigin(start * 1_000_000_000)
+    node.get_logger().warning("wall time without mission_start: the mission's t = 0 is this node's first tick "
+                              "(give every node of the mission the same -p mission_start:=<epoch s>)")
+    return MissionOrigin(None)
+
+
+def reject_unknown_overrides(node, argv=None) -> None:
+    """ConfigError naming the file (or ``-p``) and the key of an override ``node`` never declared.
+
+    rclpy keeps every override that applies to the node (``/**`` and the node's own sections of
+    each params file, ``-p``) in ``_parameter_overrides``; those the node did not declare would
+    otherwise be ignored silently. ``qos_overrides.*`` are rclpy's own.
+    """
+    overrides = getattr(node, "_parameter_overrides", {}) or {}
+    ids = overrides["uav_ids"].value if "uav_ids" in overrides else ()
+    unknown = sorted(name for name in overrides
+                     if not node.has_parameter(name) and not name.startswith("qos_overrides.")
+                     and not is_scenario_key(name, ids or ()))
+    if not unknown:
+        return
+    key = unknown[0]
+    where = f"not a parameter of {node.get_fully_qualified_name()}"
+    for path in params_files(sys.argv if argv is None else argv):
+        if key in _file_keys(path):
+            raise ConfigError(f"{path}: {key}: unknown key ({where})")
+    raise ConfigError(f"parameter {key}: unknown key ({where})")
+
+
+def declare_uav(node, role: str, modes, barrier_what: str):
+    """The parameters of a per-UAV node (``uav_node``, ``vehicle_sim``): ``uav_id`` (from the
+    namespace ``.../uavN``), ``barrier_timeout``, then the mission; (team, scenario, mode, uav_id,
+    this UAV's setup). Call it after the node's own other parameters are declared."""
+    team = topics.team_of(node.get_namespace(), uav=True)
+    declare_tunable(node, "uav_id", topics.uav_id_of(node.get_namespace()) or 0,
+                    f"which UAV of uav_ids this {role} is (default: N of the namespace .../uavN; read-only)",
+                    0, 1_000_000, read_only=True)
+    declare_tunable(node, "barrier_timeout", 5.0, f"lockstep: wall s to wait for {barrier_what}", 0.01, 3600.0)
+    scenario, _, mode = declare_mission(node, role, modes)
+    uav_id = node.get_parameter("uav_id").value
+    setup = next((u for u in scenario.uavs if u.profile.uav_id == uav_id), None)
+    if setup is None:
+        raise ConfigError(f"{scenario.source}: uav_id: {uav_id} is not in uav_ids "
+                          f"{[u.profile.uav_id for u in scenario.uavs]} (set -p uav_id:=N or the namespace /uavN)")
+    return team, scenario, mode, uav_id, setup
+
+
+def declare_tunable(node, name: str, default, description: str, low=None, high=None, read_only=False):
+    """A node parameter besides the scenario: typed, described, range-checked by rclpy (a value
+    outside it, set at start or by ``set_parameters``, is refused with the reason); its current
+    value is always ``node.get_parameter(name).value``."""
+    descriptor = ParameterDescriptor(description=description, read_only=read_only)
+    if low is not None and isinstance(default, float):
+        descriptor.floating_point_range = [FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)]
+    elif low is not None and isinstance(default, int) and not isinstance(default, bool):
+        descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+    try:
+        return node.declare_parameter(name, default, descriptor).value
+    except (InvalidParameterValueException, InvalidParameterTypeException) as error:
+        raise ConfigError(f"parameter {name}: {error}") from None

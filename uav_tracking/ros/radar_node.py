@@ -27,19 +27,18 @@ sensing time on the node clock (sim time or wall time).
 """
 from __future__ import annotations
 
-import numpy as np
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from ..core.kinematics import interpolate_heading
+from ..core.inbox import carried, hold
 from ..core.radar import RadarModel, clutter_stream, measurement_stream, radar_scan, sensing_times_ns
-from ..core.wire import seconds, step_stamp_ns
+from ..core.wire import nanoseconds, seconds, step_stamp_ns
 from ..sim.engine import radar_pose, sense
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
-from .common import (Diagnostics, DropCounter, ReadyAnnouncer, declare_mission, declare_tunable,
-                     exit_on_mission_end, ready_identity, run_node)
+from .common import Diagnostics, DropCounter, ReadyAnnouncer, exit_on_mission_end, ready_identity, run_node
+from .params import declare_mission, declare_tunable, mission_origin
 
 KEEP = 50            # truth and odometry messages held per source
 MAX_OUTBOX = 10_000  # real time: scans held for their latency at most
@@ -66,6 +65,7 @@ class RadarNode(Node):
         self.last_measured = {i: -1 for i in self.profiles}        # lockstep: last step sensed (ns)
         self.last_sensed = {i: None for i in self.profiles}        # real time: newest sensing time done
         self.outbox: list[tuple[int, int, JointState]] = []        # real time: (publish at ns, uav, msg)
+        self.origin = mission_origin(self)     # real time: the schedules' phases count from it
         self.scans_published = {i: 0 for i in self.profiles}
         self.publishers_ = {i: self.create_publisher(JointState, topics.uav_topic(i, "measurement", self.team),
                                                      qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE) for i in self.profiles}
@@ -92,12 +92,6 @@ class RadarNode(Node):
             return 1, f"no fresh odometry from UAV {', '.join(map(str, stale))}: not measured", values
         return 0, "sensing" if known else "waiting for odometry", values
 
-    @staticmethod
-    def _hold(buffer: dict, stamp_ns: int, value) -> None:
-        buffer[stamp_ns] = value
-        while len(buffer) > KEEP:
-            del buffer[min(buffer)]
-
     def on_truth(self, msg):
         try:
             stamp_ns, position, velocity = convert.odometry_to_truth(msg)
@@ -107,7 +101,7 @@ class RadarNode(Node):
         if self.mode == "lockstep" and stamp_ns % self.time_step_ns:
             self.drops.drop(topics.TARGET_TRUTH, "stamp not a multiple of the time step")
             return
-        self._hold(self.truth, stamp_ns, (position, velocity))
+        hold(self.truth, stamp_ns, (position, velocity), KEEP)
         if self.mode == "lockstep":
             for i in self.profiles:
                 self.try_measure(i, stamp_ns)
@@ -122,7 +116,7 @@ class RadarNode(Node):
         if self.mode == "lockstep" and stamp_ns % self.time_step_ns:
             self.drops.drop(topic, "stamp not a multiple of the time step")
             return
-        self._hold(self.poses[i], stamp_ns, (radar_pose(odometry), odometry))
+        hold(self.poses[i], stamp_ns, (radar_pose(odometry), odometry), KEEP)
         if self.mode == "lockstep":
             self.try_measure(i, stamp_ns)
 
@@ -162,9 +156,10 @@ class RadarNode(Node):
                 if now_ns <= after_ns:
                     continue
                 self.last_sensed[i] = now_ns
-                period_ns = int(round((radar.period or self.scenario.time_step) * 1e9))
-                for sense_ns in sensing_times_ns(radar, self.scenario.time_step, after_ns, now_ns):
-                    self.sense_one(i, radar, sense_ns, period_ns)
+                period_ns = nanoseconds(radar.period or self.scenario.time_step)
+                for sense_ns in sensing_times_ns(radar, self.scenario.time_step, self.origin.since_start(after_ns),
+                                                 self.origin.since_start(now_ns)):
+                    self.sense_one(i, radar, self.origin.stamp_at(sense_ns), period_ns)
         self.flush_outbox(now_ns)
 
     def sense_one(self, i, radar, sense_ns, period_ns):
@@ -181,7 +176,7 @@ class RadarNode(Node):
             self.publishers_[i].publish(msg)
             self.scans_published[i] += 1
         elif len(self.outbox) < MAX_OUTBOX:
-            self.outbox.append((sense_ns + int(round(radar.latency * 1e9)), i, msg))
+            self.outbox.append((sense_ns + nanoseconds(radar.latency), i, msg))
         else:
             self.drops.drop(topics.uav_topic(i, "measurement"), "too many scans held for their latency")
 
@@ -194,27 +189,6 @@ class RadarNode(Node):
         for _, i, msg in sorted(due, key=lambda item: item[0]):
             self.publishers_[i].publish(msg)
             self.scans_published[i] += 1
-
-
-def carried(buffer: dict, stamp_ns: int, position_of, velocity_of) -> np.ndarray:
-    """A position (or pose) at ``stamp_ns`` from messages by stamp: linear between the two around
-    it, else the newest one before it carried forward by its velocity."""
-    before = max((t for t in buffer if t <= stamp_ns), default=None)
-    after = min((t for t in buffer if t > stamp_ns), default=None)
-    if before is None:
-        before = after
-    start = np.asarray(position_of(buffer[before]), dtype=float)
-    if before == stamp_ns:
-        return start
-    if after is not None and before < stamp_ns:
-        end = np.asarray(position_of(buffer[after]), dtype=float)
-        fraction = (stamp_ns - before) / (after - before)
-        out = start + fraction * (end - start)
-        if len(out) == 3:
-            out[2] = interpolate_heading(float(start[2]), float(end[2]), fraction)
-        return out
-    velocity = np.asarray(velocity_of(buffer[before]), dtype=float)
-    return start + seconds(stamp_ns - before) * velocity[: len(start)]
 
 
 def main(args=None):

@@ -30,6 +30,7 @@ import time
 import yaml
 
 from ..sim.processes import parent_death_preexec, signals_raise
+from . import topics
 
 NODE_MODULES = {
     "target_sim": "uav_tracking.ros.target_sim",
@@ -154,18 +155,21 @@ def ros_environment(domain_id=None, localhost_only=True) -> dict:
 
 def mission_nodes(scenario_file, uav_ids, bag_path, mode="lockstep", progress=True, use_sim_time=None,
                   uav_args=(), include=("target_sim", "radar_node", "uavs", "vehicles", "orchestrator"),
-                  compression=None, namespace="", rate=1.0) -> dict:
+                  compression=None, namespace="", rate=1.0, mission_start=None) -> dict:
     """name -> (module, ROS arguments) for the nodes of a mission (``compression``: the bag's,
     the orchestrator's default if None).
 
     ``namespace`` (e.g. ``/team_a``): the ground nodes run in it, each UAV's ``uav_node`` and
     ``vehicle_sim`` in ``<namespace>/uav<N>``, and /clock is remapped to ``<namespace>/clock`` so
     that two missions share a domain. Real time (``mode`` realtime): the orchestrator publishes
-    /clock at ``rate`` times real time and every node runs on it (``rate`` 0: wall time).
+    /clock at ``rate`` times real time and every node runs on it (``rate`` 0: wall time, every
+    node given ``mission_start``, the mission's t = 0 in whole epoch seconds: now if None).
     """
     if use_sim_time is None:
         use_sim_time = mode == "lockstep" or rate > 0.0
     common = ["--params-file", str(scenario_file), "-p", f"mode:={mode}"]
+    if not use_sim_time:            # wall time: one t = 0 for the whole mission (its fault times count from it)
+        common += ["-p", f"{topics.MISSION_START}:={int(time.time()) if mission_start is None else int(mission_start)}"]
     if namespace:
         common += ["-r", f"/clock:={namespace}/clock"]
     ground = ["-r", f"__ns:={namespace}"] if namespace else []

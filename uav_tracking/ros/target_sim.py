@@ -15,7 +15,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from ..core.wire import step_stamp_ns
 from ..sim.target import make_target
 from . import convert, qos, topics
-from .common import Diagnostics, ReadyAnnouncer, declare_mission, exit_on_mission_end, ready_identity, run_node
+from .common import Diagnostics, ReadyAnnouncer, exit_on_mission_end, ready_identity, run_node
+from .params import declare_mission, mission_origin
 
 
 class TargetSimNode(Node):
@@ -27,7 +28,7 @@ class TargetSimNode(Node):
         self.time_step_ns = step_stamp_ns(1, self.scenario.time_step)
         self.step = 0
         self.published = -1
-        self.origin_ns = None if self.mode == "realtime" else 0
+        self.origin = mission_origin(self)
         self.publisher = self.create_publisher(Odometry, topics.team_topic(topics.TARGET_TRUTH, self.team),
                                                qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
         if self.mode == "lockstep":
@@ -60,18 +61,16 @@ class TargetSimNode(Node):
 
     def on_tick(self):
         """Real time: the truth at the newest step time the clock has passed (a late tick skips
-        the steps it missed: the target is where the clock says, stamped at that step). On sim
-        time the mission starts at the clock's t = 0; on wall time at this node's first tick."""
-        now_ns = self.get_clock().now().nanoseconds
-        if self.origin_ns is None:
-            self.origin_ns = 0 if self.get_parameter("use_sim_time").value else now_ns - now_ns % self.time_step_ns
-        if now_ns >= self.origin_ns:
-            self.publish_step((now_ns - self.origin_ns) // self.time_step_ns)
+        the steps it missed: the target is where the clock says, stamped at that step), on the
+        mission's time (:func:`.common.mission_origin`)."""
+        since_start_ns = self.origin.since_start(self.get_clock().now().nanoseconds)
+        if since_start_ns >= 0:
+            self.publish_step(since_start_ns // self.time_step_ns)
 
     def publish(self, stamp_ns):
-        """The truth stamped ``stamp_ns`` after the mission's origin."""
+        """The truth ``stamp_ns`` after the mission's start (stamped on the node clock)."""
         self.publisher.publish(convert.truth_to_odometry(self.target.position, self.target.velocity,
-                                                         (self.origin_ns or 0) + stamp_ns))
+                                                         self.origin.stamp_at(stamp_ns)))
 
 
 def main(args=None):

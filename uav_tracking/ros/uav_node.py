@@ -55,14 +55,15 @@ from visualization_msgs.msg import MarkerArray
 from ..core.agent import NeighbourReport, UavAgent
 from ..core.faults import LinkModel
 from ..core.health import UavHealth
-from ..core.inbox import NeighbourInbox, ScanBuffer
+from ..core.inbox import NeighbourInbox, ScanBuffer, hold
 from ..core.vehicle import carried_forward
 from ..core.radar import RadarModel
-from ..core.wire import seconds, step_stamp_ns
+from ..core.wire import nanoseconds, seconds, step_stamp_ns
 from . import convert, qos, topics
 from .bag_options import DEFAULT_VISUALISATION_PERIOD, VISUALISATION_ONLY, PeriodSlots
-from .common import (Diagnostics, DropCounter, ReadyAnnouncer, declare_tunable, declare_uav,
-                     exit_on_mission_end, log_events, ready_identity, run_node)
+from .common import (Diagnostics, DropCounter, ReadyAnnouncer, exit_on_mission_end, log_events, ready_identity,
+                     run_node)
+from .params import declare_tunable, declare_uav, mission_origin
 
 MODES = ("lockstep", "realtime", "estimate_only")
 
@@ -81,8 +82,8 @@ class UavNode(Node):
         self.team, self.scenario, self.mode, self.uav_id, setup = declare_uav(self, "uav_node", MODES,
                                                                               "a step's inputs")
         # Real time: odometry older than this is no vehicle state (0: two planning steps).
-        self.odom_timeout_ns = int(round((float(self.get_parameter("odom_timeout").value)
-                                          or 2.0 * self.scenario.time_step) * 1e9))
+        self.odom_timeout_ns = nanoseconds(float(self.get_parameter("odom_timeout").value)
+                                           or 2.0 * self.scenario.time_step)
         self.agent = UavAgent(setup.profile, self.scenario.team, self.scenario.agent)
         period = self.get_parameter("visualisation_period").value
         self.marker_slots, self.path_slots = PeriodSlots(period), PeriodSlots(period)   # as the recorder: per topic
@@ -90,13 +91,14 @@ class UavNode(Node):
         self.limits = setup.profile.limits
         self.state: np.ndarray | None = None     # lockstep: x_k of the step being worked on
         self.odom: tuple[int, np.ndarray] | None = None   # real time: newest (stamp, state) from odom
-        self.command = np.array([self.limits.cruise_speed, 0.0])   # the command in force
+        self.command = self.limits.cruise_command()   # the command in force
         self.time_step_ns = step_stamp_ns(1, self.scenario.time_step)
         self.radar = setup.profile.radar or RadarModel(setup.profile.noise)
         self.scans = ScanBuffer(self.radar, self.scenario.time_step, self.scenario.agent.estimator.oos_window)
         self.neighbours = [u.profile.uav_id for u in self.scenario.uavs if u.profile.uav_id != self.uav_id]
         self.link = LinkModel(self.scenario.faults, self.scenario.seed, self.scenario.time_step)
         self.loss_step = self.link.loss_step(self.uav_id)
+        self.origin = mission_origin(self)    # the scenario's fault times count from it
         # What this UAV holds of each neighbour, by the same rule as the simulator.
         self.inbox = NeighbourInbox(self.link, self.uav_id, self.neighbours, self.scenario.time_step)
         self.drops = DropCounter(self)
@@ -223,7 +225,7 @@ class UavNode(Node):
         this message on the radio, by the same draw as lockstep's (counted apart from drops)."""
         if self.mode != "realtime" or not self.scenario.faults.active:
             return False
-        lost = self.link.dropped(j, self.uav_id, kind, stamp_ns // self.time_step_ns)
+        lost = self.link.dropped(j, self.uav_id, kind, self.origin.since_start(stamp_ns) // self.time_step_ns)
         self.radio_losses += int(lost)
         return lost
 
@@ -255,11 +257,6 @@ class UavNode(Node):
         self.inbox.add("sequence", j, stamp_ns, (sequence, direction, claim))
         self.try_lockstep()
 
-    @staticmethod
-    def _trim(buffer: dict, keep: int = 200) -> None:
-        while len(buffer) > keep:
-            del buffer[min(buffer)]
-
     # -- lockstep -----------------------------------------------------------------------------
     def start_step(self, stamp_ns, odometry):
         """The vehicle's odometry at t_k starts step k (the orchestrator published /clock t_k)."""
@@ -287,8 +284,10 @@ class UavNode(Node):
         self.try_lockstep()
 
     def check_loss(self, stamp_ns):
-        if self.loss_step is not None and stamp_ns >= self.loss_step * self.time_step_ns:
-            self.get_logger().warning(f"UAV {self.uav_id} is lost at {seconds(stamp_ns):.1f} s (faults.lost_uavs): SIGKILL")
+        """A UAV of ``faults.lost_uavs`` kills its own process at its loss time (mission time)."""
+        mission_ns = self.origin.since_start(stamp_ns)
+        if self.loss_step is not None and mission_ns >= self.loss_step * self.time_step_ns:
+            self.get_logger().warning(f"UAV {self.uav_id} is lost at {seconds(mission_ns):.1f} s (faults.lost_uavs): SIGKILL")
             os.kill(os.getpid(), signal.SIGKILL)
 
     def check_timeout(self):
@@ -370,7 +369,7 @@ class UavNode(Node):
         self.agent.observe(seconds(stamp_ns), self.scans.take_sensed_by(stamp_ns), state)
         if self.agent.local_estimate is not None:
             self.pub_local.publish(convert.estimate_to_msg(self.agent.local_estimate, self.model,
-                                                           int(round(self.agent.local_estimate.stamp * 1e9))))
+                                                           nanoseconds(self.agent.local_estimate.stamp)))
         reports = [NeighbourReport(                 # the newest of everything, with its age
             j, state, estimate, None if latest is None else latest[1], 0 if latest is None else latest[2],
             None if latest is None else latest[3], state_stamp=None if state_ns is None else seconds(state_ns),
@@ -384,8 +383,7 @@ class UavNode(Node):
     def on_own_recorded_odometry(self, stamp_ns, odometry):
         state = self.agent.vehicle_state(odometry)
         if state is not None:
-            self.recorded_states[stamp_ns] = state
-            self._trim(self.recorded_states)
+            hold(self.recorded_states, stamp_ns, state, 200)
             self._estimate_from_recording()
 
     def _estimate_from_recording(self):

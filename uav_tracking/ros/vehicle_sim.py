@@ -30,12 +30,13 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from ..core.faults import LinkModel
+from ..core.inbox import hold
 from ..core.wire import seconds, step_stamp_ns
 from ..sim.engine import build_vehicle
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
-from .common import (Diagnostics, DropCounter, ReadyAnnouncer, declare_tunable, declare_uav,
-                     exit_on_mission_end, ready_identity, run_node)
+from .common import Diagnostics, DropCounter, ReadyAnnouncer, exit_on_mission_end, ready_identity, run_node
+from .params import declare_tunable, declare_uav, mission_origin
 
 MODES = ("lockstep", "realtime")
 
@@ -58,7 +59,8 @@ class VehicleSimNode(Node):
         self.time_step_ns = step_stamp_ns(1, self.scenario.time_step)
         link = LinkModel(self.scenario.faults, self.scenario.seed, self.scenario.time_step)
         loss_step = link.loss_step(self.uav_id)
-        self.loss_ns = None if loss_step is None else loss_step * self.time_step_ns
+        self.loss_ns = None if loss_step is None else loss_step * self.time_step_ns   # mission time
+        self.origin = mission_origin(self)
         self.drops = DropCounter(self)
         self.finished = False
         self.commands: dict[int, np.ndarray] = {}        # stamp ns -> command
@@ -102,15 +104,13 @@ class VehicleSimNode(Node):
         except convert.Malformed as error:
             self.drops.drop(f"uav{self.uav_id}/cmd_vel", str(error))
             return
-        self.commands[stamp_ns] = command
-        while len(self.commands) > 50:
-            del self.commands[min(self.commands)]
+        hold(self.commands, stamp_ns, command, 50)
         if self.newest is None or stamp_ns >= self.newest[0]:
             self.newest = (stamp_ns, command)
         self.try_step()
 
     def lost(self, stamp_ns: int) -> bool:
-        if self.loss_ns is None or stamp_ns < self.loss_ns:
+        if self.loss_ns is None or self.origin.since_start(stamp_ns) < self.loss_ns:
             return False
         if not self.lost_logged:
             self.get_logger().warning(f"UAV {self.uav_id} is lost at {seconds(self.loss_ns):.1f} s "
@@ -119,17 +119,15 @@ class VehicleSimNode(Node):
         return True
 
     def publish(self, stamp_ns: int) -> None:
-        self.pub_odom.publish(convert.vehicle_odometry_msg(self.vehicle.state, self.vehicle.wind_at(seconds(stamp_ns)),
+        self.pub_odom.publish(convert.vehicle_odometry_msg(self.vehicle.state, self.vehicle.wind_at(seconds(self.origin.since_start(stamp_ns))),
                                                            stamp_ns, self.uav_id))
 
     def fly_to(self, stamp_ns: int, command) -> None:
         """Fly ``command`` from the vehicle's time to ``stamp_ns``."""
         if self.flown_ns is not None and stamp_ns > self.flown_ns:
-            self.vehicle.advance(command, seconds(self.flown_ns), seconds(stamp_ns - self.flown_ns))
+            self.vehicle.advance(command, seconds(self.origin.since_start(self.flown_ns)),
+                                 seconds(stamp_ns - self.flown_ns))
         self.flown_ns = stamp_ns if self.flown_ns is None else max(self.flown_ns, stamp_ns)
-
-    def cruise(self) -> np.ndarray:
-        return np.array([self.limits.cruise_speed, 0.0])
 
     # -- lockstep -----------------------------------------------------------------------------
     def on_clock(self, msg):
@@ -155,7 +153,7 @@ class VehicleSimNode(Node):
         if self.flown_ns is not None:
             wanted = self.commands.get(stamp_ns - self.time_step_ns)
             if wanted is None:
-                wanted = self.newest[1] if self.newest is not None else self.cruise()
+                wanted = self.newest[1] if self.newest is not None else self.limits.cruise_command()
             self.fly_to(stamp_ns, wanted)
         else:
             self.flown_ns = stamp_ns
@@ -176,7 +174,7 @@ class VehicleSimNode(Node):
             return
         if self.lost(stamp_ns):
             return
-        self.fly_to(stamp_ns, self.newest[1] if self.newest is not None else self.cruise())
+        self.fly_to(stamp_ns, self.newest[1] if self.newest is not None else self.limits.cruise_command())
         self.publish(stamp_ns)
 
     def close(self):

@@ -1,0 +1,52 @@
+"""Lockstep's barrier at the orchestrator, apart from ROS (used by ``orchestrator``; tested alone
+in ``test/test_inbox.py``).
+
+Step k ends once every awaited UAV's control sequence stamped t_k is in, or when the barrier
+times out. A UAV is awaited while it is alive by the scenario's faults (``faults.lost_uavs``) and
+not silent: one that made the barrier time out twice in a row is no longer waited for, until a
+control sequence of it comes in again.
+"""
+from __future__ import annotations
+
+from .faults import LinkModel
+
+
+class StepBarrier:
+    """Which UAVs' control sequences step k has heard, and the counts the orchestrator reports."""
+
+    def __init__(self, ids, link: LinkModel, time_step_ns: int):
+        self.ids = list(ids)
+        self.link = link
+        self.time_step_ns = int(time_step_ns)
+        self.heard_at: dict[int, set] = {}                     # stamp ns -> UAVs heard
+        self.silent = dict.fromkeys(self.ids, 0)              # consecutive timeouts
+        self.timeouts = dict.fromkeys(self.ids, 0)            # timeouts, in all
+        self.undelivered = dict.fromkeys(self.ids, 0)         # steps without its control sequence
+
+    def heard(self, uav_id: int, stamp_ns: int, step: int) -> None:
+        """A control sequence stamped ``stamp_ns`` from ``uav_id`` (one of an earlier step is late:
+        held nowhere)."""
+        if stamp_ns < step * self.time_step_ns:
+            return
+        self.heard_at.setdefault(stamp_ns, set()).add(uav_id)
+        self.silent[uav_id] = 0
+
+    def awaited(self, step: int) -> set:
+        """The UAVs the barrier waits for at ``step``: not lost, not silent twice in a row."""
+        return {i for i in self.ids if self.link.alive(i, step) and self.silent[i] < 2}
+
+    def complete(self, step: int) -> bool:
+        return self.heard_at.get(step * self.time_step_ns, set()).issuperset(self.awaited(step))
+
+    def close(self, step: int) -> list[int]:
+        """End ``step`` (complete or timed out); the awaited UAVs it did not hear, each counted as
+        a timeout."""
+        heard = self.heard_at.pop(step * self.time_step_ns, set())
+        missing = sorted(self.awaited(step) - heard)
+        for i in missing:
+            self.timeouts[i] += 1
+            self.silent[i] += 1
+        for i in self.ids:
+            if i not in heard:
+                self.undelivered[i] += 1
+        return missing
