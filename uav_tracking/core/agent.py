@@ -260,13 +260,12 @@ class UavAgent:
         """Remember this UAV's pose at ``stamp`` between steps (real time: every odometry message),
         so that scans sensed then are placed exactly; older than the newest remembered: ignored."""
         own_state = np.asarray(own_state, dtype=float)
-        if math.isfinite(stamp) and np.isfinite(own_state[:3]).all() and (
-                not self._positions or stamp > self._positions[-1][0]):
+        if math.isfinite(stamp) and np.isfinite(own_state[:3]).all():
             self._remember_position(stamp, own_state)
 
     def _remember_position(self, stamp: float, own_state: np.ndarray) -> None:
-        if self._positions and stamp < self._positions[-1][0]:
-            return                      # a pose from before the newest one remembered (real time)
+        if self._positions and stamp <= self._positions[-1][0]:
+            return                      # not after the newest pose remembered (real time: one per stamp)
         self._positions.append((stamp, own_state[:2].copy(), float(own_state[2])))
         horizon = stamp - self.tracker.settings.oos_window - self.settings.time_step
         while len(self._positions) > 2 and self._positions[1][0] <= horizon:
@@ -424,7 +423,7 @@ class UavAgent:
         with np.errstate(all="ignore"):
             path = rollout(own_state, sequence, self.profile.limits, self.settings.time_step)[:, :2]
             if self.wind.estimate.any():       # the ground track: the air path carried by the wind
-                path = path + self.settings.time_step * np.arange(len(path))[:, None] * self.wind.estimate
+                path = path + self._wind_drift(len(path))
         if not np.isfinite(path).all():
             path = np.tile(np.nan_to_num(own_state[:2], nan=0.0, posinf=0.0, neginf=0.0), (self.horizon + 1, 1))
         return Decision(stamp, sequence, path, fused, self.team_direction, self.claim_time, mode,
@@ -453,8 +452,11 @@ class UavAgent:
         """Ground positions at t_k, t_k + Ts, ... as seen from the air mass (anchored at t_k)."""
         if not self.wind.estimate.any():
             return positions
-        lead = self.settings.time_step * np.arange(len(positions))[:, None]
-        return positions - lead * self.wind.estimate
+        return positions - self._wind_drift(len(positions))
+
+    def _wind_drift(self, n: int) -> np.ndarray:
+        """(n, 2): how far the air mass carries a point in 0, Ts, ..., (n - 1) Ts (this UAV's wind)."""
+        return self.settings.time_step * np.arange(n)[:, None] * self.wind.estimate
 
     def _adopt_team_direction(self, reports) -> None:
         """The team direction is that of the first UAV to come within r_d + r_turn (section 4.4):

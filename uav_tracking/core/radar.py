@@ -124,18 +124,20 @@ def clutter_stream(seed: int, uav_id: int) -> np.random.Generator:
 def world_to_body(detections: np.ndarray, heading: float) -> np.ndarray:
     """Bearings of eq. (4) (world frame, from east) as an airborne radar reports them: relative to
     the body x-axis (REP 103: x forward, counter-clockwise positive), wrapped to (-pi, pi]."""
-    out = np.array(detections, dtype=float).reshape(-1, 2)
-    if len(out) and heading != 0.0:
-        bearing = out[:, 1] - heading
-        out[:, 1] = np.arctan2(np.sin(bearing), np.cos(bearing))
-    return out
+    return _turned(detections, -heading)
 
 
 def body_to_world(detections: np.ndarray, heading: float) -> np.ndarray:
     """The inverse of :func:`world_to_body`: body-frame bearings back to eq. (4)'s world bearing."""
+    return _turned(detections, heading)
+
+
+def _turned(detections, angle: float) -> np.ndarray:
+    """[range, bearing] rows with ``angle`` added to each bearing, wrapped to (-pi, pi]
+    (x - h and x + (-h) are the same float: both frames share this one rule)."""
     out = np.array(detections, dtype=float).reshape(-1, 2)
-    if len(out) and heading != 0.0:
-        bearing = out[:, 1] + heading
+    if len(out) and angle != 0.0:
+        bearing = out[:, 1] + angle
         out[:, 1] = np.arctan2(np.sin(bearing), np.cos(bearing))
     return out
 
