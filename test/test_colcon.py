@@ -133,3 +133,18 @@ def test_colcon_build_installs_and_an_installed_executable_starts(workspace, tmp
     assert "lib/python" in package_file, where
     assert Path(kernel_file).parent == Path(package_file).parent / "core", where
     assert kernel_file.endswith(".so") and Path(kernel_file).is_relative_to(workspace / "install"), where
+
+
+def test_pip_builds_the_package_in_isolation_with_its_kernel(tmp_path):
+    """`pip install .` builds in an isolated environment: pyproject.toml's [build-system] names
+    Cython (it failed without: setup.py imports it). The wheel holds the compiled kernel."""
+    source = tmp_path / PACKAGE
+    shutil.copytree(ROOT, source, ignore=IGNORED)
+    built = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", str(tmp_path / "dist"),
+                            str(source)], capture_output=True, text=True, timeout=600)
+    assert built.returncode == 0, built.stdout[-3000:] + built.stderr[-3000:]
+    import zipfile
+
+    (wheel,) = (tmp_path / "dist").glob("uav_tracking-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    assert any(name.startswith("uav_tracking/core/_kernel.") and name.endswith(".so") for name in names), names
