@@ -133,14 +133,17 @@ def test_a_signal_stops_a_node_in_order_without_rosout_errors(tmp_path, signum):
     assert (bag / "metadata.yaml").exists()
 
 
-def test_nodes_run_by_hand_in_lockstep_exit_0_when_the_mission_ends(tmp_path):
+@pytest.mark.parametrize("sim_time", [True, False])
+def test_nodes_run_by_hand_in_lockstep_exit_0_when_the_mission_ends(tmp_path, sim_time):
+    """With or without use_sim_time (the README's by-hand run has it; lockstep's stamps are /clock's
+    either way)."""
     from uav_tracking.ros.system import claim_domain
 
     scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", tmp_path / "s.yaml", duration=10.0)
     claim = claim_domain()
     graph = Graph(tmp_path / "logs", ros_environment(claim.domain_id))
     try:
-        graph.start(mission_nodes(scenario_file, [1, 2], tmp_path / "bag", progress=False))
+        graph.start(mission_nodes(scenario_file, [1, 2], tmp_path / "bag", progress=False, use_sim_time=sim_time))
         deadline = time.monotonic() + 120
         while any(process.poll() is None for process in graph.processes.values()):
             assert time.monotonic() < deadline, {n: p.poll() for n, p in graph.processes.items()}
@@ -155,3 +158,23 @@ def test_nodes_run_by_hand_in_lockstep_exit_0_when_the_mission_ends(tmp_path):
         assert "the orchestrator ended the mission (mission paper_2uav complete: 20 steps)" in log, log
         assert "Failed to publish log message to rosout" not in log, log
     assert (tmp_path / "bag" / "metadata.yaml").exists()
+
+
+def test_a_lost_uav_run_by_hand_in_lockstep_without_sim_time_dies_at_its_loss_time(tmp_path):
+    """Its vehicle stops at the loss; the uav_node dies on /clock. It used to die on its node clock,
+    which without use_sim_time is the epoch: at once, long before its loss time."""
+    from uav_tracking.ros.system import claim_domain
+
+    scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", tmp_path / "s.yaml", duration=8.0,
+                                   faults={"lost_uavs": [2], "loss_times": [4.0]})
+    claim = claim_domain()
+    graph = Graph(tmp_path / "logs", ros_environment(claim.domain_id))
+    try:
+        graph.start(mission_nodes(scenario_file, [1, 2], tmp_path / "bag", progress=False, use_sim_time=False))
+        assert graph.wait_for_exit(120), {n: p.poll() for n, p in graph.processes.items()}
+    finally:
+        graph.stop(timeout=5)
+        claim.release()
+    codes = {name: process.returncode for name, process in graph.processes.items()}
+    assert codes.pop("uav2") == -signal.SIGKILL and set(codes.values()) == {0}, codes
+    assert "UAV 2 is lost at 4.0 s" in (tmp_path / "logs" / "uav2.log").read_text()

@@ -46,6 +46,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry, Path
+from rosgraph_msgs.msg import Clock as ClockMsg
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -151,6 +152,9 @@ class UavNode(Node):
                 (self.pub_report, needs["step_report"])], ready_identity("uav_node", self.uav_id), self.team)
         if self.mode == "lockstep":
             self.create_timer(0.05, self.check_timeout, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            if self.loss_step is not None:   # its vehicle reports nothing from the loss on: it dies on /clock
+                self.create_subscription(ClockMsg, topics.CLOCK, lambda msg: self.check_loss(convert.to_ns(msg.clock)),
+                                         qos.CLOCK)
         elif self.mode == "realtime":
             self.create_timer(self.scenario.time_step, self.on_tick)
         else:
@@ -291,8 +295,6 @@ class UavNode(Node):
             os.kill(os.getpid(), signal.SIGKILL)
 
     def check_timeout(self):
-        if self.loss_step is not None:          # a lost UAV's vehicle reports nothing more: die on the clock
-            self.check_loss(self.get_clock().now().nanoseconds)
         if self.pending_ns is not None and time.monotonic() - self.pending_since > self.barrier_timeout:
             missing = self.missing_inputs()
             self.inbox.waited_out(missing)
