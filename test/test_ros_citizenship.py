@@ -90,7 +90,7 @@ def test_renamed_nodes_complete_a_lockstep_mission_equal_to_simulate(tmp_path):
         orchestrator = add(executor, nodes, OrchestratorNode(context=context, cli_args=args(
             "-p", f"bag_path:={bag}", "-p", "progress:=false")))
         spin_until(executor, lambda: orchestrator.finished, 120, "the mission")
-    assert orchestrator.exit_code == 0 and not any(orchestrator.skipped.values())
+    assert orchestrator.exit_code == 0 and not any(orchestrator.barrier.timeouts.values())
     _, record = read_mission(bag)
     expected = simulate(load_scenario(scenario_file))
     assert (record.states[:, :, :2] == expected.states[:, :, :2]).all()

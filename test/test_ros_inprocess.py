@@ -39,7 +39,7 @@ def lockstep_bag(tmp_path_factory):
     bag = folder / "bag"
     orchestrator = run_lockstep_mission(scenario_file, bag, DOMAIN)
     assert orchestrator.exit_code == 0
-    assert not any(orchestrator.skipped.values())
+    assert not any(orchestrator.barrier.timeouts.values())
     return scenario_file, bag
 
 
@@ -186,9 +186,9 @@ def test_a_uav_missing_at_the_barrier_is_logged_and_skipped(tmp_path):
         spin_until(executor, lambda: orchestrator.finished, 60, "the mission to go on and finish")
         # Two timeouts in a row, then the barrier stops waiting for the silent UAV. UAV 2's last
         # control sequence (step 2, used by UAV 1 at step 3) does not make UAV 1 wait a third time.
-        assert orchestrator.skipped == {1: 0, 2: 2}                # barrier timeouts
-        assert orchestrator.silent[2] >= 2
+        assert orchestrator.barrier.timeouts == {1: 0, 2: 2}                # barrier timeouts
+        assert orchestrator.barrier.silent[2] >= 2
         assert uav1.inbox.barrier_waits == {2: 2}
-        assert orchestrator.undelivered == {1: 0, 2: 12 - 3}       # steps 3..11 without its sequence
+        assert orchestrator.barrier.undelivered == {1: 0, 2: 12 - 3}       # steps 3..11 without its sequence
         assert uav1.planned_steps == 12             # UAV 1 planned every step without its neighbour
         spin_until(executor, lambda: uav1.finished, 10, "UAV 1 to hear the end of the mission")

@@ -171,7 +171,7 @@ def non_ideal(tmp_path_factory):
     bag = folder / "bag"
     orchestrator = run_lockstep_mission(path, bag, DOMAIN, timeout=300.0)
     assert orchestrator.exit_code == 0
-    assert not any(orchestrator.skipped.values())
+    assert not any(orchestrator.barrier.timeouts.values())
     return path, bag
 
 
@@ -209,7 +209,7 @@ def test_ideal_radar_through_ros_equals_simulate(tmp_path):
     path = scenario_file(tmp_path / "s.yaml", duration=20.0, seed=6)
     bag = tmp_path / "bag"
     orchestrator = run_lockstep_mission(path, bag, DOMAIN + 1)
-    assert orchestrator.exit_code == 0 and not any(orchestrator.skipped.values())
+    assert orchestrator.exit_code == 0 and not any(orchestrator.barrier.timeouts.values())
     scenario, from_bag = read_mission(bag)
     reference = simulate(load_scenario(path))
     assert not np.isnan(reference.local_estimates[1:]).any()
@@ -227,7 +227,7 @@ def test_a_radar_slower_than_the_step_with_a_late_delivery_equals_simulate(tmp_p
         "estimator.max_misses": 2})
     bag = tmp_path / "bag"
     orchestrator = run_lockstep_mission(path, bag, DOMAIN + 2)
-    assert orchestrator.exit_code == 0 and not any(orchestrator.skipped.values())
+    assert orchestrator.exit_code == 0 and not any(orchestrator.barrier.timeouts.values())
     scenario, from_bag = read_mission(bag)
     reference = simulate(load_scenario(path))
     assert reference.tracking[1]["track_losses"] >= 1 and reference.tracking[1]["reacquisition_times"]
