@@ -76,3 +76,12 @@ def run_lockstep_mission(scenario_file, bag, domain_id: int, uav_ids=(1, 2), tim
             scenario_file, "-p", f"bag_path:={bag}", "-p", "progress:=false", *orchestrator_args)))
         spin_until(executor, lambda: orchestrator.finished, timeout, "the lockstep mission to finish")
     return orchestrator
+
+
+def recorded_mission(scenario_file, bag, domain_id: int, timeout=120.0):
+    """:func:`run_lockstep_mission` for a module's fixture: the mission ended well (exit 0, no
+    barrier timeout); returns the orchestrator."""
+    orchestrator = run_lockstep_mission(scenario_file, bag, domain_id, timeout=timeout)
+    assert orchestrator.exit_code == 0
+    assert not any(orchestrator.barrier.timeouts.values())
+    return orchestrator

@@ -24,7 +24,7 @@ from uav_tracking.ros.orchestrator import topic_qos
 from uav_tracking.ros.system import mission_nodes
 
 from conftest import CONFIG, ROOT
-from ros_helpers import ros_context, run_lockstep_mission, short_scenario, spin_until
+from ros_helpers import recorded_mission, ros_context, short_scenario, spin_until
 
 DOMAIN = 85
 # The keys of one offered profile, as rosbag2_storage's qos.cpp writes them (metadata version 9).
@@ -39,9 +39,7 @@ def mission(tmp_path_factory):
     folder = tmp_path_factory.mktemp("bag_format")
     scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", folder / "s.yaml", duration=5.0, seed=2)
     bag = folder / "bag"
-    orchestrator = run_lockstep_mission(scenario_file, bag, DOMAIN)
-    assert orchestrator.exit_code == 0
-    MISSION_SKIPPED.append(orchestrator.recorder.skipped)
+    MISSION_SKIPPED.append(recorded_mission(scenario_file, bag, DOMAIN).recorder.skipped)
     return scenario_file, bag
 
 

@@ -26,7 +26,7 @@ from uav_tracking.sim.engine import simulate
 from uav_tracking.sim.scenario import load_scenario
 
 from conftest import CONFIG
-from ros_helpers import add, node_args, ros_context, run_lockstep_mission, short_scenario, spin_until
+from ros_helpers import add, node_args, recorded_mission, ros_context, short_scenario, spin_until
 
 DOMAIN = 41
 
@@ -37,9 +37,7 @@ def lockstep_bag(tmp_path_factory):
     folder = tmp_path_factory.mktemp("inprocess")
     scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", folder / "s.yaml", duration=15.0, seed=4)
     bag = folder / "bag"
-    orchestrator = run_lockstep_mission(scenario_file, bag, DOMAIN)
-    assert orchestrator.exit_code == 0
-    assert not any(orchestrator.barrier.timeouts.values())
+    recorded_mission(scenario_file, bag, DOMAIN)
     return scenario_file, bag
 
 

@@ -20,7 +20,7 @@ from uav_tracking.ros.vehicle_sim import VehicleSimNode
 from uav_tracking.sim.scenario import load_scenario
 
 from conftest import CONFIG, ROOT
-from ros_helpers import add, node_args, ros_context, run_lockstep_mission, short_scenario, spin_until
+from ros_helpers import add, node_args, recorded_mission, ros_context, short_scenario, spin_until
 
 DOMAIN = 43
 
@@ -31,7 +31,7 @@ def recorded(tmp_path_factory):
     folder = tmp_path_factory.mktemp("replay")
     scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", folder / "s.yaml", duration=20.0, seed=3)
     bag = folder / "recorded"
-    run_lockstep_mission(scenario_file, bag, DOMAIN)
+    recorded_mission(scenario_file, bag, DOMAIN)
     return folder, scenario_file, bag
 
 

@@ -19,7 +19,7 @@ from uav_tracking.sim.metrics import compute_metrics
 from uav_tracking.sim.scenario import load_scenario
 
 from conftest import CONFIG
-from ros_helpers import run_lockstep_mission
+from ros_helpers import recorded_mission, run_lockstep_mission
 
 DOMAIN = 75
 
@@ -169,9 +169,7 @@ def non_ideal(tmp_path_factory):
     folder = tmp_path_factory.mktemp("sensing")
     path = scenario_file(folder / "s.yaml", duration=40.0, seed=5, **NON_IDEAL)
     bag = folder / "bag"
-    orchestrator = run_lockstep_mission(path, bag, DOMAIN, timeout=300.0)
-    assert orchestrator.exit_code == 0
-    assert not any(orchestrator.barrier.timeouts.values())
+    recorded_mission(path, bag, DOMAIN, timeout=300.0)
     return path, bag
 
 
