@@ -138,6 +138,13 @@ def test_colcon_build_installs_and_an_installed_executable_starts(workspace, tmp
 def test_pip_builds_the_package_in_isolation_with_its_kernel(tmp_path):
     """`pip install .` builds in an isolated environment: pyproject.toml's [build-system] names
     Cython (it failed without: setup.py imports it). The wheel holds the compiled kernel."""
+    import tomllib
+
+    requirements = tomllib.loads((ROOT / "pyproject.toml").read_text())["build-system"]["requires"]
+    fetched = subprocess.run([sys.executable, "-m", "pip", "download", "--no-deps", "--quiet", "-d", str(tmp_path / "req"),
+                              *requirements], capture_output=True, text=True, timeout=300)
+    if fetched.returncode != 0:
+        pytest.skip(f"no package index offers the build requirements {requirements}: {fetched.stderr[-300:]}")
     source = tmp_path / PACKAGE
     shutil.copytree(ROOT, source, ignore=IGNORED)
     built = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", str(tmp_path / "dist"),

@@ -82,7 +82,7 @@ def test_fault_keys_are_validated(tmp_path):
 
 
 def test_a_mission_origin_puts_stamps_on_the_mission_time_and_back():
-    from uav_tracking.core.wire import MissionOrigin
+    from uav_tracking.core.wire import MissionOrigin, wall_time_origin_ns
 
     sim_time = MissionOrigin(0)
     assert sim_time.since_start(7_500_000_000) == 7_500_000_000 and sim_time.stamp_at(3) == 3
@@ -90,6 +90,7 @@ def test_a_mission_origin_puts_stamps_on_the_mission_time_and_back():
     stamp = 1_797_329_009_250_000_000
     assert agreed.since_start(stamp) == 9_250_000_000 and agreed.stamp_at(9_250_000_000) == stamp
     assert agreed.since_start(stamp - 10 * 10**9) < 0                 # before the agreed start
-    first_tick = MissionOrigin(None)                                  # no agreed start: the first reading
-    assert first_tick.since_start(stamp) == 250_000_000               # floored to a whole second
-    assert first_tick.since_start(stamp + 10**9) == 1_250_000_000     # and kept
+    # Without an agreed start: floored to whole seconds and whole steps at once.
+    assert wall_time_origin_ns(stamp, 500_000_000) == 1_797_329_009 * 10**9
+    assert wall_time_origin_ns(stamp, 300_000_000) == 1_797_329_007 * 10**9    # a multiple of 3 s
+    assert wall_time_origin_ns(1_797_329_007 * 10**9, 300_000_000) == 1_797_329_007 * 10**9

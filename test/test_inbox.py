@@ -75,7 +75,7 @@ def test_a_position_between_messages_is_linear_and_beyond_them_carried_by_the_ve
     assert np.array_equal(carried(poses, SECOND, pose_of, velocity_of), [10.0, 0.0, -3.0])     # exact
     between = carried(poses, SECOND // 4, pose_of, velocity_of)
     assert between[:2] == pytest.approx([2.5, 0.0])
-    assert abs(between[2]) == pytest.approx(3.0 + 0.25 * (2 * np.pi - 6.0))     # across +-pi, the short way
+    assert between[2] == pytest.approx(3.0 + 0.25 * (2 * np.pi - 6.0))          # across +-pi, the short way
     assert carried(poses, 3 * SECOND // 2, pose_of, velocity_of)[:2] == pytest.approx([15.0, 0.0])
     assert carried(poses, -SECOND, pose_of, velocity_of)[0] == -10.0               # before the first: carried back
 

@@ -250,3 +250,17 @@ def test_an_interrupted_real_time_mission_says_how_far_it_got_and_leaves_no_proc
         process.communicate(timeout=30)
     steps = re.findall(r"interrupted at step (\d+) of 600", log.read_text())
     assert steps and 20 <= int(steps[0]) < 600, log.read_text()[-2000:]
+
+
+def test_the_supervisor_forgives_a_lost_uav_its_sigkill_and_nothing_else(tmp_path):
+    """A UAV of faults.lost_uavs ends by SIGKILL on purpose; any other error of it (a traceback
+    before its loss time) fails the run, as any node's does (it used to be ignored)."""
+    from uav_tracking.ros.system import Graph
+
+    graph = Graph(tmp_path, dict(os.environ))
+    graph.start_command("uav2", [sys.executable, "-c", "import os, signal; os.kill(os.getpid(), signal.SIGKILL)"])
+    assert graph.wait_for_exit(30)
+    assert graph.failed_early(killed={"uav2"}) is None and graph.failed_early() == ("uav2", -signal.SIGKILL)
+    graph.start_command("uav3", [sys.executable, "-c", "raise SystemExit(1)"])
+    assert graph.wait_for_exit(30)
+    assert graph.failed_early(killed={"uav2", "uav3"}) == ("uav3", 1)

@@ -214,27 +214,30 @@ def test_five_uavs_in_real_time_command_every_time_step_on_time(tmp_path):
 
 
 def test_on_wall_time_the_fault_times_count_from_the_mission_start(tmp_path):
-    """No /clock (``--rate 0``): stamps are epoch times, the faults' times mission times. UAV 2 is
-    lost at 8 s (it used to kill itself on its first tick: 8 s is long past on the epoch), and the
-    outage from 3 s to 5 s (4 steps) loses UAV 2's state, estimate and sequence on the way to
-    UAV 1 (it used to lose nothing: the steps were counted from 1970). The bag is read on the
-    mission's time, as a sim-time bag."""
+    """No /clock (``--rate 0``): stamps are epoch times, the faults' times mission times, from the
+    mission's start (5 s after the launch: the nodes start meanwhile). UAV 2 is lost at 11 s (it
+    used to kill itself on its first tick: 11 s is long past on the epoch), and the outage from
+    7 s to 9 s (4 steps) loses UAV 2's state, estimate and sequence on the way to UAV 1 (it used
+    to lose nothing: the steps were counted from 1970). The bag is read on the mission's time, as
+    a sim-time bag."""
     faults = tmp_path / "faults.yaml"
-    faults.write_text(yaml.safe_dump({"faults": {"lost_uavs": [2], "loss_times": [8.0],
-                                                 "outage_start": 3.0, "outage_end": 5.0}}))
+    faults.write_text(yaml.safe_dump({"faults": {"lost_uavs": [2], "loss_times": [11.0], "outage_start": 7.0,
+                                                 "outage_end": 9.0, "link_drop_probability": 0.01}}))
     bag = tmp_path / "bag"
-    done = run_cli("system", "--config", PAPER, "--duration", "12", "--mode", "realtime", "--rate", "0",
+    done = run_cli("system", "--config", PAPER, "--duration", "15", "--mode", "realtime", "--rate", "0",
                    "--faults", str(faults), "--bag", str(bag), "--json", str(tmp_path / "wall.json"), timeout=120)
     assert done.returncode == 0, done.stderr[-3000:]
     lost_at = re.findall(r"UAV 2 is lost at ([0-9.]+) s", (tmp_path / "bag.logs" / "uav2.log").read_text())
-    assert lost_at and 8.0 <= float(lost_at[0]) <= 8.6, lost_at       # its first tick from 8 s on
+    assert lost_at and 11.0 <= float(lost_at[0]) <= 11.6, lost_at     # its first tick from 11 s on
     losses = [line for line in (tmp_path / "bag.logs" / "uav1.log").read_text().splitlines()
               if "lost on the radio" in line]
-    assert losses and 9 <= int(losses[-1].rsplit(" ", 1)[-1]) <= 15, losses      # 3 kinds x 4 steps
+    # 3 kinds x 4 steps, and about one of the rest at 1% (none drawn for a message sent before the
+    # start: a negative step used to crash the node's random draw)
+    assert losses and 9 <= int(losses[-1].rsplit(" ", 1)[-1]) <= 18, losses
     from uav_tracking.ros.bag import read_mission
 
     _, record = read_mission(bag)
-    assert 0.0 <= record.times[0] < 8.0 and record.times[-1] == pytest.approx(11.5)
+    assert 0.0 <= record.times[0] < 7.0 and record.times[-1] == pytest.approx(14.5)
     flying = ~np.isnan(record.states[:, :, 0])
-    assert flying[record.times <= 7.0, 1].any() and not flying[record.times >= 8.5, 1].any()
-    assert flying[record.times >= 8.5, 0].all()                     # UAV 1 flies on
+    assert flying[record.times <= 10.0, 1].any() and not flying[record.times >= 11.5, 1].any()
+    assert flying[record.times >= 11.5, 0].all()                    # UAV 1 flies on

@@ -258,7 +258,7 @@ class UavAgent:
 
     def note_pose(self, stamp: float, own_state) -> None:
         """Remember this UAV's pose at ``stamp`` between steps (real time: every odometry message),
-        so that scans sensed then are placed exactly; older than the newest remembered: ignored."""
+        so that scans sensed then are placed exactly; one not after the newest remembered: ignored."""
         own_state = np.asarray(own_state, dtype=float)
         if math.isfinite(stamp) and np.isfinite(own_state[:3]).all():
             self._remember_position(stamp, own_state)

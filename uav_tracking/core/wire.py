@@ -53,24 +53,28 @@ def seconds(stamp_ns: int) -> float:
 
 
 class MissionOrigin:
-    """Where the mission's t = 0 lies on a node's clock, in integer nanoseconds.
+    """Where the mission's t = 0 lies on a node's clock, ``start_ns`` (integer nanoseconds).
 
     The scenario's times (a UAV's loss, a link outage, the wind's gusts, the radar's phase) count
-    from the mission's start. On sim time that is the clock's 0 (``start_ns`` 0). On wall time it
-    is an agreed epoch instant, the same for every node of a mission (``start_ns``); without one
-    (``start_ns`` None) it is the node's first reading floored to a whole second, so that nodes
-    started apart disagree by about their start-up times.
+    from the mission's start: on sim time the clock's 0, on wall time an agreed epoch instant, the
+    same for every node of the mission (:func:`wall_time_origin_ns` when none is agreed).
     """
 
-    def __init__(self, start_ns: int | None = 0):
-        self.start_ns = None if start_ns is None else int(start_ns)
+    def __init__(self, start_ns: int = 0):
+        self.start_ns = int(start_ns)
 
     def since_start(self, stamp_ns: int) -> int:
-        """``stamp_ns`` on the mission's time (ns since its start; the first call may fix the start)."""
-        if self.start_ns is None:
-            self.start_ns = int(stamp_ns) - int(stamp_ns) % 1_000_000_000
+        """``stamp_ns`` on the mission's time (ns since its start; negative before it)."""
         return int(stamp_ns) - self.start_ns
 
     def stamp_at(self, mission_ns: int) -> int:
         """A mission time (ns since the start) as a stamp on the node clock."""
-        return (self.start_ns or 0) + int(mission_ns)
+        return self.start_ns + int(mission_ns)
+
+
+def wall_time_origin_ns(now_ns: int, time_step_ns: int) -> int:
+    """A mission's t = 0 on wall time when none was agreed: ``now_ns`` floored to a multiple of
+    both a whole second and the time step, so that nodes started within one such period agree, and
+    nodes that do not still agree on the step grid (their stamps differ by whole steps)."""
+    period = math.lcm(1_000_000_000, int(time_step_ns))
+    return int(now_ns) - int(now_ns) % period

@@ -43,9 +43,9 @@ from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import String
 
-from ..core.faults import LinkModel
 from ..core.barrier import StepBarrier
-from ..core.wire import nanoseconds, seconds, step_stamp_ns
+from ..core.faults import LinkModel
+from ..core.wire import MissionOrigin, nanoseconds, seconds, step_stamp_ns
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
 from .bag import BagRecorder
@@ -118,13 +118,12 @@ class OrchestratorNode(Node):
         self.finished = False
         self.exit_code = 0
 
-        self.wall_clock = self.mode == "realtime" and self.clock_rate == 0.0
-        self.origin = mission_origin(self)
-        if self.wall_clock and not self.get_parameter("use_sim_time").value:
-            # The bag's stamps are on wall time: it keeps the mission's t = 0 (this node's start
-            # on the step grid if the launcher gave none).
-            self.origin.since_start(self.get_clock().now().nanoseconds)        # fixes t = 0 if unset
-            parameters = {**parameters, topics.MISSION_START: self.origin.stamp_at(0) // 1_000_000_000}
+        self.wall_clock = self.mode == "realtime" and self.clock_rate == 0.0    # no /clock of its own
+        self.on_wall_time = self.wall_clock and not self.get_parameter("use_sim_time").value
+        self.origin = mission_origin(self, self.time_step_ns) if self.on_wall_time else MissionOrigin(0)
+        if self.on_wall_time:
+            # The bag's stamps are epoch times: it keeps the mission's t = 0 (whole seconds).
+            parameters = {**parameters, topics.MISSION_START: self.origin.start_ns // 1_000_000_000}
         scenario_msg = String(data=yaml.safe_dump({"/**": {"ros__parameters": parameters}}, sort_keys=False))
         in_team = lambda name: topics.team_topic(name, self.team)  # noqa: E731  (the bag keeps team-relative names)
         self.scenario_bytes = serialize_message(scenario_msg)
@@ -290,10 +289,12 @@ class OrchestratorNode(Node):
         self.log_ns = max(self.log_ns, now_ns)
         if now_ns <= 0:
             return
-        if self.wall_clock and self.origin.since_start(now_ns) < 0:
-            return                                     # mission_start is still ahead
+        if self.origin.since_start(now_ns) < 0:
+            return                                     # wall time: mission_start is still ahead
         if self.record_start_ns is None:
-            self.record_start_ns = self.origin.stamp_at(0)
+            # The mission's t = 0: the clock's on its own /clock, mission_start on wall time, the
+            # first reading of a replayed /clock.
+            self.record_start_ns = now_ns if self.wall_clock and not self.on_wall_time else self.origin.stamp_at(0)
             if self.wall_clock:
                 self.recorder.write(topics.SCENARIO, now_ns, self.scenario_bytes)
         self.step = min(self.n_steps, int((now_ns - self.record_start_ns) // self.time_step_ns))   # steps elapsed

@@ -20,7 +20,7 @@ from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterVal
                               ParameterUninitializedException)
 from rclpy.parameter import Parameter
 
-from ..core.wire import MissionOrigin
+from ..core.wire import MissionOrigin, wall_time_origin_ns
 from ..sim.scenario import (BOUNDS, PER_UAV_KEYS, RADAR_KEYS, REQUIRED, SCHEMA, UAV_KEYS, ConfigError,
                             scenario_from_parameters)
 from . import topics
@@ -183,7 +183,7 @@ def declare_mission(node, role: str, modes=("lockstep", "realtime")):
         type=ParameterType.PARAMETER_STRING, read_only=True,
         description=f"run mode, one of {', '.join(modes)} (read-only)"))
     declare_tunable(node, MISSION_START, 0, "wall time: the mission's t = 0, whole s since the epoch, the same "
-                    "for every node of the mission (0: this node's first tick, floored to a whole second; "
+                    "for every node of the mission (0: this node's start, floored to whole seconds and steps; "
                     "ignored on sim time, where t = 0 is the clock's; read-only)", 0, 10**11, read_only=True)
     scenario, parameters = scenario_from_node(node, role)
     mode = node.get_parameter("mode").value
@@ -193,18 +193,21 @@ def declare_mission(node, role: str, modes=("lockstep", "realtime")):
     return scenario, parameters, mode
 
 
-def mission_origin(node) -> MissionOrigin:
+def mission_origin(node, time_step_ns: int) -> MissionOrigin:
     """The mission's t = 0 on ``node``'s clock (:class:`~uav_tracking.core.wire.MissionOrigin`):
     the clock's 0 on sim time and in lockstep (its stamps are /clock's), else the ``mission_start``
-    parameter (a warning if it is unset)."""
+    parameter; without it, this node's start on a grid of whole seconds and steps
+    (:func:`~uav_tracking.core.wire.wall_time_origin_ns`), with a warning."""
     if node.get_parameter("use_sim_time").value or node.get_parameter("mode").value != "realtime":
         return MissionOrigin(0)
     start = node.get_parameter(MISSION_START).value
     if start > 0:
         return MissionOrigin(start * 1_000_000_000)
-    node.get_logger().warning("wall time without mission_start: the mission's t = 0 is this node's first tick "
-                              "(give every node of the mission the same -p mission_start:=<epoch s>)")
-    return MissionOrigin(None)
+    origin = MissionOrigin(wall_time_origin_ns(node.get_clock().now().nanoseconds, time_step_ns))
+    node.get_logger().warning(f"wall time without mission_start: the mission's t = 0 is this node's start, "
+                              f"{origin.start_ns // 1_000_000_000} s since the epoch (give every node of "
+                              "the mission the same -p mission_start:=<epoch s>)")
+    return origin
 
 
 def reject_unknown_overrides(node, argv=None) -> None:

@@ -65,7 +65,7 @@ class RadarNode(Node):
         self.last_measured = {i: -1 for i in self.profiles}        # lockstep: last step sensed (ns)
         self.last_sensed = {i: None for i in self.profiles}        # real time: newest sensing time done
         self.outbox: list[tuple[int, int, JointState]] = []        # real time: (publish at ns, uav, msg)
-        self.origin = mission_origin(self)     # real time: the schedules' phases count from it
+        self.origin = mission_origin(self, self.time_step_ns)     # real time: the schedules' phases count from it
         self.scans_published = {i: 0 for i in self.profiles}
         self.publishers_ = {i: self.create_publisher(JointState, topics.uav_topic(i, "measurement", self.team),
                                                      qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE) for i in self.profiles}

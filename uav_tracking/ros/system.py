@@ -153,6 +153,9 @@ def ros_environment(domain_id=None, localhost_only=True) -> dict:
     return env
 
 
+WALL_TIME_START_DELAY_S = 5    # wall time: the mission starts this long after the launch (the nodes' start-up)
+
+
 def mission_nodes(scenario_file, uav_ids, bag_path, mode="lockstep", progress=True, use_sim_time=None,
                   uav_args=(), include=("target_sim", "radar_node", "uavs", "vehicles", "orchestrator"),
                   compression=None, namespace="", rate=1.0, mission_start=None) -> dict:
@@ -163,13 +166,15 @@ def mission_nodes(scenario_file, uav_ids, bag_path, mode="lockstep", progress=Tr
     ``vehicle_sim`` in ``<namespace>/uav<N>``, and /clock is remapped to ``<namespace>/clock`` so
     that two missions share a domain. Real time (``mode`` realtime): the orchestrator publishes
     /clock at ``rate`` times real time and every node runs on it (``rate`` 0: wall time, every
-    node given ``mission_start``, the mission's t = 0 in whole epoch seconds: now if None).
+    node given ``mission_start``, the mission's t = 0 in whole epoch seconds: if None,
+    ``WALL_TIME_START_DELAY_S`` after now, the nodes' start-up).
     """
     if use_sim_time is None:
         use_sim_time = mode == "lockstep" or rate > 0.0
     common = ["--params-file", str(scenario_file), "-p", f"mode:={mode}"]
     if not use_sim_time:            # wall time: one t = 0 for the whole mission (its fault times count from it)
-        common += ["-p", f"{topics.MISSION_START}:={int(time.time()) if mission_start is None else int(mission_start)}"]
+        start = int(time.time()) + WALL_TIME_START_DELAY_S if mission_start is None else int(mission_start)
+        common += ["-p", f"{topics.MISSION_START}:={start}"]
     if namespace:
         common += ["-r", f"/clock:={namespace}/clock"]
     ground = ["-r", f"__ns:={namespace}"] if namespace else []
@@ -226,13 +231,12 @@ class Graph:
                                                     start_new_session=True, pass_fds=self.keep_fds,
                                                     preexec_fn=parent_death_preexec(signal.SIGTERM))
 
-    def failed_early(self, ignore=()):
-        """(name, code) of a child that exited with an error, if any."""
+    def failed_early(self, killed=()):
+        """(name, code) of a child that exited with an error, if any (a child of ``killed`` may end
+        by SIGKILL: a lost UAV kills itself so; any other error of it is a failure)."""
         for name, process in self.processes.items():
-            if name in ignore:
-                continue
             code = process.poll()
-            if code not in (None, 0):
+            if code not in (None, 0) and not (name in killed and code == -signal.SIGKILL):
                 return name, code
         return None
 
@@ -332,7 +336,7 @@ def _supervise(graph: Graph, scenario) -> None:
     orchestrator = graph.processes["orchestrator"]
     lost = {f"uav{i}" for i in scenario.faults.lost_uavs}      # they die by SIGKILL on purpose
     while orchestrator.poll() is None:
-        failure = graph.failed_early(ignore=lost)
+        failure = graph.failed_early(killed=lost)
         if failure is not None:
             raise RuntimeError(f"{failure[0]} exited with status {failure[1]}:\n{graph.log_tail(failure[0])}")
         time.sleep(0.1)

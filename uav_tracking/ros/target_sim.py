@@ -28,7 +28,7 @@ class TargetSimNode(Node):
         self.time_step_ns = step_stamp_ns(1, self.scenario.time_step)
         self.step = 0
         self.published = -1
-        self.origin = mission_origin(self)
+        self.origin = mission_origin(self, self.time_step_ns)
         self.publisher = self.create_publisher(Odometry, topics.team_topic(topics.TARGET_TRUTH, self.team),
                                                qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
         if self.mode == "lockstep":
@@ -62,7 +62,7 @@ class TargetSimNode(Node):
     def on_tick(self):
         """Real time: the truth at the newest step time the clock has passed (a late tick skips
         the steps it missed: the target is where the clock says, stamped at that step), on the
-        mission's time (:func:`.common.mission_origin`)."""
+        mission's time (:func:`.params.mission_origin`)."""
         since_start_ns = self.origin.since_start(self.get_clock().now().nanoseconds)
         if since_start_ns >= 0:
             self.publish_step(since_start_ns // self.time_step_ns)

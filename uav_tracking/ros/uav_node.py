@@ -99,7 +99,7 @@ class UavNode(Node):
         self.neighbours = [u.profile.uav_id for u in self.scenario.uavs if u.profile.uav_id != self.uav_id]
         self.link = LinkModel(self.scenario.faults, self.scenario.seed, self.scenario.time_step)
         self.loss_step = self.link.loss_step(self.uav_id)
-        self.origin = mission_origin(self)    # the scenario's fault times count from it
+        self.origin = mission_origin(self, self.time_step_ns)    # the scenario's fault times count from it
         # What this UAV holds of each neighbour, by the same rule as the simulator.
         self.inbox = NeighbourInbox(self.link, self.uav_id, self.neighbours, self.scenario.time_step)
         self.drops = DropCounter(self)
@@ -229,7 +229,10 @@ class UavNode(Node):
         this message on the radio, by the same draw as lockstep's (counted apart from drops)."""
         if self.mode != "realtime" or not self.scenario.faults.active:
             return False
-        lost = self.link.dropped(j, self.uav_id, kind, self.origin.since_start(stamp_ns) // self.time_step_ns)
+        sent_step = self.origin.since_start(stamp_ns) // self.time_step_ns
+        if sent_step < 0:
+            return False                 # sent before the mission's start (wall time): no faults yet
+        lost = self.link.dropped(j, self.uav_id, kind, sent_step)
         self.radio_losses += int(lost)
         return lost
 

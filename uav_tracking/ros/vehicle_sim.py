@@ -60,7 +60,7 @@ class VehicleSimNode(Node):
         link = LinkModel(self.scenario.faults, self.scenario.seed, self.scenario.time_step)
         loss_step = link.loss_step(self.uav_id)
         self.loss_ns = None if loss_step is None else loss_step * self.time_step_ns   # mission time
-        self.origin = mission_origin(self)
+        self.origin = mission_origin(self, self.time_step_ns)
         self.drops = DropCounter(self)
         self.finished = False
         self.commands: dict[int, np.ndarray] = {}        # stamp ns -> command
