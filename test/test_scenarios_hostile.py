@@ -90,6 +90,10 @@ MEANINGLESS = [
     ({"uav1.initial_state": [0.0, 0.0, 0.0, 20.0, 3.0]}, "uav1.initial_state", "turn rate"),
     ({"standoff_radius": 10.0}, "standoff_radius", "turning radius"),
     ({"planner.termination_step": 0.5}, "planner.termination_step", "initial_step"),
+    ({"uav.max_range": 100.0}, "uav.max_range", "never sees the target"),
+    ({"uav2.max_range": 499.0}, "uav2.max_range", "never sees the target"),
+    ({"uav.measurement_latency": 2.5}, "uav.measurement_latency", "too late"),
+    ({"safety.min_separation": 1000.0}, "safety.min_separation", "spacing of 2 UAVs"),
 ]
 
 
@@ -191,6 +195,13 @@ def test_yaml_attacks_are_refused_quickly(tmp_path, capsys):
         "ctrlkey.yaml": (_paper_text().replace("    seed: 1\n", '    seed: 1\n    "a\\x1eb": 1\n'),
                          "'a\\x1eb': unknown key"),      # a control character must not split the line
         "big.yaml": (_paper_text() + "#" * 2_000_000 + "\n", "larger than"),
+        "bell.yaml": (_paper_text() + "# a bell: \x07\n", "control character U+0007"),      # in a comment too
+        "nul.yaml": (_paper_text().replace("    seed: 1\n", "    seed: 1\x00\n"), "control character U+0000"),
+        # YAML 1.1 number forms rcl's parser refuses (only canonical ints and floats): 1:30 was 90
+        "base60.yaml": (_paper_text().replace("    seed: 1\n", "    seed: 1:30\n"), "seed: expected an integer"),
+        "binary.yaml": (_paper_text().replace("    seed: 1\n", "    seed: 0b101\n"), "seed: expected an integer"),
+        "octal.yaml": (_paper_text().replace("    seed: 1\n", "    seed: 010\n"), "seed: expected an integer"),
+        "underscore.yaml": (_paper_text().replace("    seed: 1\n", "    seed: 1_000\n"), "seed: expected an integer"),
         "empty.yaml": ("", "'/**'"),
     }
     for name, (text, needle) in cases.items():
@@ -212,6 +223,8 @@ def test_non_utf8_files(tmp_path, capsys):
 
 def test_one_loader_for_text_too():
     assert load_yaml_text("a: 1.0e308\nb: 1e5\n", "x") == {"a": 1e308, "b": 1e5}    # floats, as ROS reads them
+    assert load_yaml_text("a: [-7, .5, 5., -.inf, 1.0e-3, 0x10, 16:40.0, 1_0.0]", "x") == {
+        "a": [-7, 0.5, 5.0, -np.inf, 1e-3, "0x10", "16:40.0", "1_0.0"]}              # canonical forms only
     with pytest.raises(ConfigError, match="x: a: duplicate key"):
         load_yaml_text("a: 1\na: 2\n", "x")
 
@@ -241,8 +254,13 @@ def test_hostile_inputs_as_processes(tmp_path):
 # -- item 13: faults files --------------------------------------------------------------------
 @pytest.mark.parametrize("text,needle", [
     ("faults:\n  lost_uavs: [2, 2]\n  loss_times: [10.0, 20.0]\n", "faults.lost_uavs: each id at most once"),
-    ("faults:\n  lost_uavs: [2]\n  loss_times: [-5.0]\n", "faults.loss_times: must be positive"),
-    ("faults:\n  lost_uavs: [1, 2]\n  loss_times: [0.0, 0.0]\n", "faults.loss_times: must be positive"),
+    ("faults:\n  lost_uavs: [2]\n  loss_times: [-5.0]\n", "faults.loss_times: must be at least one time step"),
+    ("faults:\n  lost_uavs: [1, 2]\n  loss_times: [0.0, 0.0]\n", "faults.loss_times: must be at least one time step"),
+    # faults that mean nothing in the mission (1000 s of Ts = 0.5 s)
+    ("faults:\n  lost_uavs: [2]\n  loss_times: [1.0e-300]\n", "faults.loss_times: must be at least one time step"),
+    ("faults:\n  lost_uavs: [2]\n  loss_times: [5000.0]\n", "that loss never happens"),
+    ("faults:\n  outage_start: 5000.0\n  outage_end: 6000.0\n", "that outage never happens"),
+    ("faults:\n  link_delay_steps: 2000\n", "no message would ever arrive"),
     ("faults:\n  link_drop_probabilty: 0.3\n", "faults.link_drop_probabilty: unknown key"),
     ("faults:\n  link_drop_probability: 0.3\nextra: true\n", "extra: unknown key"),
     ("faults:\n  outage_start: 10.0\n  outage_end: 1.0e+308\n", "faults.outage_end:"),

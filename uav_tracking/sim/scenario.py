@@ -77,10 +77,18 @@ class StrictLoader(yaml.SafeLoader):
             self._depth -= 1
 
 
-# YAML 1.1 reads 1e5 and 1.0e308 as strings; ROS (rcl's parser, strtod) as doubles: read them as floats
-StrictLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float", re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
-    list("-+0123456789."))
+# Numbers as ROS reads them: rcl's parameter parser takes only canonical ints and floats. YAML 1.1
+# would also read 1:30 as 90 (base 60), 0b101, 0x10, 010 (octal 8) and 1_000 as numbers, which a
+# node then refuses as strings, and reads 1e5 as a string, which a node takes as a double. So the
+# plain decimal forms only (and .inf, .nan): anything else stays a string and the schema refuses it.
+_INT, _FLOAT = "tag:yaml.org,2002:int", "tag:yaml.org,2002:float"
+StrictLoader.yaml_implicit_resolvers = {
+    first: [(tag, pattern) for tag, pattern in resolvers if tag not in (_INT, _FLOAT)]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+StrictLoader.add_implicit_resolver(_INT, re.compile(r"^[-+]?(?:0|[1-9][0-9]*)$"), list("-+0123456789"))
+StrictLoader.add_implicit_resolver(_FLOAT, re.compile(
+    r"^[-+]?(?:(?:[0-9]+\.[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?|[0-9]+[eE][-+]?[0-9]+|\.(?:inf|Inf|INF))$"
+    r"|^\.(?:nan|NaN|NAN)$"), list("-+0123456789."))
 
 _SCENARIO_PREFIX = ("/**", "ros__parameters")
 
@@ -121,7 +129,12 @@ def load_yaml_text(text: str, source: str):
     """Parse YAML text with :class:`StrictLoader`; any problem is a :class:`ConfigError` naming ``source``."""
     if len(text) > MAX_FILE_BYTES:
         raise ConfigError(f"{source}: larger than {MAX_FILE_BYTES // 1024} KiB (a scenario file is a few KB)")
-    loader = StrictLoader(text)
+    try:
+        loader = StrictLoader(text)
+    except yaml.reader.ReaderError as error:           # a control character, even in a comment
+        line = text.count("\n", 0, max(0, error.position)) + 1
+        raise ConfigError(f"{source}: line {line}: control character U+{error.character:04X} is not allowed "
+                          "in YAML") from None
     try:
         node = loader.get_single_node()
         if node is None:
@@ -643,6 +656,32 @@ def _radar_model(key, noise, merged, origin, time_step, source) -> RadarModel:
                       merged["measurement_latency"], merged["radar_period"], merged["radar_phase"])
 
 
+def _check_radar_reach(radar, origin, values, source) -> None:
+    """A radar must see the target from the standoff circle, and its scans must arrive within the
+    tracker's out-of-sequence window (a later scan is dropped: with every scan late there is
+    never a track)."""
+    if radar.max_range < values["standoff_radius"]:
+        raise ConfigError(f"{source}: {origin['max_range']}: {radar.max_range:g} m is below standoff_radius "
+                          f"({values['standoff_radius']:g} m): from the standoff circle the radar never sees the target")
+    window = values["estimator"]["oos_window"]
+    if radar.latency > window:
+        raise ConfigError(f"{source}: {origin['measurement_latency']}: {radar.latency:g} s is beyond "
+                          f"estimator.oos_window ({window:g} s): every scan would arrive too late to be used")
+
+
+def _check_separation(values, n_uavs: int, source) -> None:
+    """The separation layer's distance must fit the team on the standoff circle: n UAVs evenly
+    spread on it are 2 r_d sin(pi / n) apart."""
+    safety = values["safety"]
+    if not safety["enabled"] or n_uavs < 2:
+        return
+    spacing = 2.0 * values["standoff_radius"] * math.sin(math.pi / n_uavs)
+    if safety["min_separation"] >= spacing:
+        raise ConfigError(f"{source}: safety.min_separation: {safety['min_separation']:g} m is not below the "
+                          f"spacing of {n_uavs} UAVs evenly spread on the standoff circle ({spacing:.0f} m): "
+                          "they could never all hold it there")
+
+
 def _safety(values, time_step, source) -> SafetySettings:
     if values["enabled"] and values["look_ahead"] < time_step:
         raise ConfigError(f"{source}: safety.look_ahead: must be at least one time step ({time_step:g} s), "
@@ -753,7 +792,10 @@ def _wind(values, uavs, source) -> WindSettings:
                         values["compensation"])
 
 
-def _faults(values, ids, source) -> FaultSettings:
+def _faults(values, ids, time_step, duration, source) -> FaultSettings:
+    """The link model's settings; a fault that cannot happen in the mission is refused (a loss or
+    an outage after its end, a delay as long as the mission), and so is a loss before the first
+    step (that UAV never flies)."""
     lost, times = values["lost_uavs"] or [], values["loss_times"] or []
     if len(lost) != len(times):
         raise ConfigError(f"{source}: faults.loss_times: needs one time per entry of faults.lost_uavs")
@@ -761,12 +803,23 @@ def _faults(values, ids, source) -> FaultSettings:
         if uav_id not in ids:
             raise ConfigError(f"{source}: faults.lost_uavs: {_show(uav_id)} is not in uav_ids")
     for when in times:
-        if not when > 0.0:
-            raise ConfigError(f"{source}: faults.loss_times: must be positive, got {when:g} (a UAV lost at "
-                              "t = 0 never flies: leave it out of uav_ids instead)")
+        if not when >= time_step:
+            raise ConfigError(f"{source}: faults.loss_times: must be at least one time step ({time_step:g} s), "
+                              f"got {when:g} (a UAV lost before its first step never flies: leave it out "
+                              "of uav_ids instead)")
+        if when >= duration:
+            raise ConfigError(f"{source}: faults.loss_times: {when:g} s is not before the mission's end "
+                              f"({duration:g} s): that loss never happens")
     start, end = values["outage_start"], values["outage_end"]
     if (start is None) != (end is None) or (start is not None and end <= start):
         raise ConfigError(f"{source}: faults.outage_end: give outage_start and a later outage_end, or neither")
+    if start is not None and start >= duration:
+        raise ConfigError(f"{source}: faults.outage_start: {start:g} s is not before the mission's end "
+                          f"({duration:g} s): that outage never happens")
+    if values["link_delay_steps"] * time_step >= duration:
+        raise ConfigError(f"{source}: faults.link_delay_steps: {values['link_delay_steps']} steps "
+                          f"({values['link_delay_steps'] * time_step:g} s) is not shorter than the mission "
+                          f"({duration:g} s): no message would ever arrive")
     return FaultSettings(values["link_drop_probability"], values["link_delay_steps"], start, end,
                          tuple(lost), tuple(float(t) for t in times))
 
@@ -819,12 +872,13 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
         limits = UavLimits(merged["cruise_speed"], merged["max_speed_change"], merged["max_turn_rate"],
                            merged["speed_time_constant"], merged["turn_rate_time_constant"])
         noise = RadarNoise(merged["sigma_range"], merged["sigma_bearing"])
+        origin_of_radar = {name: f"{key}.{name}" if own[name] is not None else f"uav.{name}" for name in RADAR_KEYS}
         radar = _radar_model(key, noise, {name: (own[name] if own[name] is not None else values["uav"][name])
-                                          for name in RADAR_KEYS},
-                             {name: f"{key}.{name}" if own[name] is not None else f"uav.{name}"
-                              for name in RADAR_KEYS}, ts, source)
+                                          for name in RADAR_KEYS}, origin_of_radar, ts, source)
         uavs.append(UavSetup(UavProfile(uav_id, limits, noise, radar), np.array(own["initial_state"])))
+        _check_radar_reach(radar, origin_of_radar, values, source)
     _check_starts(uavs, values, source)
+    _check_separation(values, len(uavs), source)
 
     target = values["target"]
     for section in ("target", "estimator"):
@@ -864,7 +918,7 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
         raise ConfigError(f"{source}: estimator.initial_covariance_diagonal: expected {model.dim} "
                           f"numbers for the {model.name} model, got {len(diagonal)}")
     planner = PlannerSettings(**values["planner"])
-    faults = _faults(values["faults"], values["uav_ids"], source)
+    faults = _faults(values["faults"], values["uav_ids"], ts, values["duration"], source)
     lvfg_values = dict(values["lvfg"])
     lvfg_values["orbit_direction"] = 1 if lvfg_values["orbit_direction"] == "ccw" else -1
     agent = AgentSettings(
