@@ -84,6 +84,14 @@ def test_unwritable_folder(tmp_path):
     (["experiment", "table2", "--workers", "-3"], "--workers"),
     (["report", "--out", "out/x", "--workers", "0"], "--workers"),
     (["montecarlo", "--config", PAPER, "--runs", "two"], "--runs"),
+    # counts and numbers that would run for ever or fill the memory; digits of other scripts
+    (["montecarlo", "--config", PAPER, "--runs", "1000000000"], "at most 100000"),
+    (["sweep", "--config", PAPER, "--set", "duration=10.0,12.0", "--runs", "60000", "--out", "/tmp/uav_sw"],
+     "more than 100000 missions"),
+    (["replay", "bags", "--rate", "1e-300"], "from 0.01"),
+    (["replay", "bags", "--wait", "1e300"], "at most 3600"),
+    (["simulate", "--config", PAPER, "--seed", "\u0661\u0662"], "--seed"),
+    (["simulate", "--config", PAPER, "--duration", "\uff11\uff10"], "--duration"),
 ])
 def test_non_positive_counts(args, name):
     assert_refused(args, [name])
@@ -140,7 +148,52 @@ def test_a_closed_pipe_is_no_traceback():
     assert "Traceback" not in done.stderr
 
 
-@pytest.mark.parametrize("rate,fragment", [("1e9", "at most 1000"), ("nan", "--rate"), ("-3", "--rate"),
-                                           ("inf", "--rate")])
+@pytest.mark.parametrize("rate,fragment", [("1e9", "to 1000"), ("nan", "--rate"), ("-3", "--rate"),
+                                           ("inf", "--rate"), ("1e-9", "from 0.01")])
 def test_a_real_time_rate_no_clock_can_run_is_refused_before_any_node_starts(rate, fragment):
     assert_refused(["system", "--config", PAPER, "--mode", "realtime", "--rate", rate], ["--rate", fragment])
+
+
+def test_an_output_never_overwrites_an_input_or_another_output(tmp_path):
+    """An output path equal to an input, inside an input bag folder, inside the bag being recorded
+    or equal to another output is refused before any work (it destroyed the input, exit 0)."""
+    config = tmp_path / "x.yaml"
+    config.write_text(open(PAPER).read())
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("x")
+    for args, names in [
+        (["simulate", "--config", config, "--json", config], ["--json", "input --config"]),
+        (["simulate", "--config", PAPER, "--json", tmp_path / "a", "--trace", tmp_path / "a"], ["--trace", "output --json"]),
+        (["analyze", bag, "--json", bag / "metadata.yaml"], ["--json", "the input the bag"]),
+        (["analyze", bag, "--trace", bag / "bag.mcap"], ["--trace", "the input the bag"]),
+        (["system", "--config", PAPER, "--bag", tmp_path / "new", "--json", tmp_path / "new"], ["--json", "--bag"]),
+        (["system", "--config", PAPER, "--bag", tmp_path / "new", "--trace", tmp_path / "new" / "t.csv"],
+         ["--trace", "--bag"]),
+    ]:
+        assert_refused([str(a) for a in args], names)
+    assert config.read_text() == open(PAPER).read() and (bag / "metadata.yaml").read_text() == "x"
+
+
+def test_an_output_the_system_refuses_is_one_line(tmp_path):
+    """A full disk, /proc, a name too long: exit 2 with the reason (they were tracebacks, some only
+    after the whole run)."""
+    for option, path, reason in [("--json", "/dev/full", "No space left"), ("--trace", "/proc/x.csv", "No such file"),
+                                 ("--json", str(tmp_path / ("a" * 300)), "File name too long")]:
+        code, err, _ = run_cli("simulate", "--config", PAPER, "--duration", "2", option, path)
+        assert code == 2 and "Traceback" not in err and reason in err, err
+
+
+def test_system_reads_the_trajectory_file_before_it_starts_any_node(tmp_path):
+    """A bad .plt: exit 2 before any node starts and no bag folder left behind (it was exit 1 from
+    target_sim, with a partial bag)."""
+    track = tmp_path / "track.plt"
+    track.write_text("Geolife trajectory\r\nWGS 84\r\nAltitude is in Feet\r\nReserved 3\r\n"
+                     "0,2,255,My Track,0,0,2,8421376\r\n0\r\n91.0,116.3,0,100,39744.0,2008-10-23,00:00:00\r\n")
+    config = tmp_path / "recorded.yaml"
+    config.write_text((CONFIG / "real_trajectory_2uav.yaml").read_text().replace(
+        "../shared/data/geolife/20090521231053.plt", str(track)).replace("first_fix: 160", "first_fix: 0")
+        .replace("last_fix: 1002", "last_fix: -1"))
+    assert_refused(["system", "--config", str(config), "--duration", "10", "--bag", str(tmp_path / "bag")],
+                   [str(track)], limit=20.0)
+    assert not (tmp_path / "bag").exists()

@@ -18,14 +18,42 @@ from pathlib import Path
 from .errors import ConfigError
 
 
-def positive_int(text: str) -> int:
-    """An argparse type: an integer >= 1 (a count of runs or workers)."""
+def _plain_number(text: str, kind):
+    """``kind(text)`` for a number written in ASCII (Python's int and float also read other
+    scripts' digits: ``--seed ١٢`` would be 12); ArgumentTypeError otherwise."""
     try:
-        value = int(text)
+        if not text.isascii():
+            raise ValueError
+        return kind(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+
+
+def integer(text: str) -> int:
+    """An argparse type: an integer in ASCII digits (``--seed``)."""
+    return _plain_number(text, int)
+
+
+def number(text: str) -> float:
+    """An argparse type: a number in ASCII digits (``--duration``; its range is the scenario's)."""
+    return _plain_number(text, float)
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1 (a count of workers)."""
+    value = _plain_number(text, int)
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def run_count(text: str) -> int:
+    """An argparse type: a number of runs, 1 to :data:`~uav_tracking.sim.sweep.MAX_RUNS`."""
+    from .sim.sweep import MAX_RUNS
+
+    value = positive_int(text)
+    if value > MAX_RUNS:
+        raise argparse.ArgumentTypeError(f"at most {MAX_RUNS} runs, got {value}")
     return value
 
 
@@ -58,6 +86,13 @@ def check_output(path, option: str, kind: str = "file", must_not_exist: bool = F
         return
     path = Path(path)
     where = f"{option} {path}"
+    try:
+        _check_output_path(path, where, kind, must_not_exist)
+    except OSError as error:                      # e.g. a name longer than the file system allows
+        raise ConfigError(f"{where}: {error.strerror or error}") from None
+
+
+def _check_output_path(path: Path, where: str, kind: str, must_not_exist: bool) -> None:
     if must_not_exist and path.exists():
         raise ConfigError(f"{where}: exists already (outputs are never overwritten; choose another)")
     if kind == "file" and path.is_dir():
@@ -88,12 +123,37 @@ OUTPUTS = {
 }
 
 
+# command -> [(argument attribute, option name)] of the files and bag folders it reads
+INPUTS = {
+    "simulate": [("config", "--config"), ("faults", "--faults")],
+    "system": [("config", "--config"), ("faults", "--faults")],
+    "analyze": [("bag", "the bag")],
+    "montecarlo": [("config", "--config"), ("faults", "--faults")],
+    "sweep": [("config", "--config"), ("faults", "--faults")],
+    "experiment": [("plt", "--plt")],
+    "report": [("plt", "--plt")],
+}
+
+
 def check_outputs(args) -> None:
-    """Every output path of the command, checked before it starts (item: fail before the work)."""
-    for attribute, option, kind in OUTPUTS.get(args.command, []):
-        check_output(getattr(args, attribute, None), option, kind)
+    """Every output path of the command, checked before it starts (item: fail before the work):
+    writable, and neither one of the command's inputs, inside an input bag folder, inside the bag
+    ``system`` records, nor another output of the same command (it would overwrite it)."""
+    outputs = [(getattr(args, attribute, None), option, kind) for attribute, option, kind in OUTPUTS.get(args.command, [])]
+    for path, option, kind in outputs:
+        check_output(path, option, kind)
+    taken = [(getattr(args, attribute, None), f"the input {option}") for attribute, option in INPUTS.get(args.command, [])]
     if args.command == "system":
         check_output(getattr(args, "bag", None), "--bag", "dir", must_not_exist=True)
+        taken.append((getattr(args, "bag", None), "the bag being recorded (--bag)"))
+    for path, option, _ in outputs:
+        if path is None:
+            continue
+        where = Path(path).absolute()
+        for other, what in taken:
+            if other is not None and (where == Path(other).absolute() or Path(other).absolute() in where.parents):
+                raise ConfigError(f"{option} {path}: is or lies inside {what} {other}: it would be overwritten")
+        taken.append((path, f"the output {option}"))
 
 
 def _progress_bar(total: int, description: str, unit: str = "step"):
@@ -301,14 +361,29 @@ def cmd_replay(args) -> int:
 
 
 def _clock_rate(text: str) -> float:
-    """--rate: finite, 0 (wall time) up to the orchestrator's fastest clock, refused before any
-    node starts."""
-    from .ros.topics import MAX_CLOCK_RATE
-
+    """system --rate: 0 (wall time), or a clock from the slowest to the fastest the orchestrator
+    runs, refused before any node starts."""
     rate = _non_negative_finite(text)
-    if rate > MAX_CLOCK_RATE:
-        raise argparse.ArgumentTypeError(f"{text!r}: at most {MAX_CLOCK_RATE:g} times real time")
+    return rate if rate == 0.0 else _replay_rate(text)
+
+
+def _replay_rate(text: str) -> float:
+    """A /clock rate: from ``MIN_CLOCK_RATE`` (a 1000 s mission in a day) to ``MAX_CLOCK_RATE``
+    times real time."""
+    from .ros.topics import MAX_CLOCK_RATE, MIN_CLOCK_RATE
+
+    rate = _positive_finite(text)
+    if not MIN_CLOCK_RATE <= rate <= MAX_CLOCK_RATE:
+        raise argparse.ArgumentTypeError(f"{text!r}: from {MIN_CLOCK_RATE:g} to {MAX_CLOCK_RATE:g} times real time")
     return rate
+
+
+def _wait_time(text: str) -> float:
+    """replay --wait: 0 to an hour of wall time."""
+    wait = _non_negative_finite(text)
+    if wait > 3600.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: at most 3600 s")
+    return wait
 
 
 def _namespace(text: str) -> str:
@@ -324,10 +399,7 @@ def _namespace(text: str) -> str:
 
 def _positive_finite(text: str) -> float:
     """argparse type: a finite number > 0 (``--rate``)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    value = number(text)
     if not math.isfinite(value) or value <= 0.0:
         raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
     return value
@@ -335,10 +407,7 @@ def _positive_finite(text: str) -> float:
 
 def _non_negative_finite(text: str) -> float:
     """argparse type: a finite number >= 0 (``--wait``)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    value = number(text)
     if not math.isfinite(value) or value < 0.0:
         raise argparse.ArgumentTypeError(f"{text!r} must be a finite number >= 0")
     return value
@@ -478,9 +547,9 @@ class OneLineParser(argparse.ArgumentParser):
 
 def _add_fix_range(parser) -> None:
     """--first-fix/--last-fix of the GeoLife experiment (default: see experiments.geolife_fixes)."""
-    parser.add_argument("--first-fix", type=int, help="geolife: first fix of the .plt to fly (0-based; default: "
+    parser.add_argument("--first-fix", type=integer, help="geolife: first fix of the .plt to fly (0-based; default: "
                         "the config's for the default file, else the longest stretch without a gap > 10 s)")
-    parser.add_argument("--last-fix", type=int, help="geolife: last fix (inclusive; -1 = the file's last)")
+    parser.add_argument("--last-fix", type=integer, help="geolife: last fix (inclusive; -1 = the file's last)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -490,18 +559,18 @@ def build_parser() -> argparse.ArgumentParser:
     sim = commands.add_parser("simulate", help="run a mission in-process (no ROS)")
     sim.add_argument("--config", required=True, help="scenario file (config/*.yaml)")
     sim.add_argument("--method", choices=("mpc", "lvfg"), help="override the scenario's method")
-    sim.add_argument("--seed", type=int, help="override the scenario's seed")
-    sim.add_argument("--duration", type=float, help="override the mission length (s)")
+    sim.add_argument("--seed", type=integer, help="override the scenario's seed")
+    sim.add_argument("--duration", type=number, help="override the mission length (s)")
     _add_outputs(sim, faults=True)
     sim.set_defaults(handler=cmd_simulate)
 
     system = commands.add_parser("system", help="run a mission through the ROS graph (one process per node)")
     system.add_argument("--config", required=True, help="scenario file (config/*.yaml)")
     system.add_argument("--method", choices=("mpc", "lvfg"))
-    system.add_argument("--seed", type=int)
-    system.add_argument("--duration", type=float)
+    system.add_argument("--seed", type=integer)
+    system.add_argument("--duration", type=number)
     system.add_argument("--bag", help="bag folder to create (default bags/<scenario>_<method>_seed<N>_<time>)")
-    system.add_argument("--domain-id", type=int,
+    system.add_argument("--domain-id", type=integer,
                         help="ROS_DOMAIN_ID 0..232 (default: one of 100..230 no other `system` here holds)")
     from .ros.bag_options import COMPRESSIONS, DEFAULT_COMPRESSION
 
@@ -529,10 +598,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     replay = commands.add_parser("replay", help="play a bag's messages on a /clock taken from the bag")
     replay.add_argument("bag", help="bag folder")
-    replay.add_argument("--rate", type=_positive_finite, default=1.0,
+    replay.add_argument("--rate", type=_replay_rate, default=1.0,
                         help="speed relative to real time, finite and > 0 (default 1)")
     replay.add_argument("--topics", nargs="+", help="only these topics (default: all but /clock)")
-    replay.add_argument("--wait", type=_non_negative_finite, default=10.0,
+    replay.add_argument("--wait", type=_wait_time, default=10.0,
                         help="seconds to wait for a subscriber on every topic before playing (default 10)")
     replay.add_argument("--ros-args", dest="ros_args", nargs=argparse.REMAINDER, metavar="ARG",
                         help="everything after it goes to the replay node's rclpy init, as for a node "
@@ -552,7 +621,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     experiment = commands.add_parser("experiment", help="one of the paper's experiments")
     experiment.add_argument("name", choices=sorted(EXPERIMENT_NAMES))
-    experiment.add_argument("--runs", type=positive_int, help="Monte Carlo runs (table2; default 100, 4 with --quick)")
+    experiment.add_argument("--runs", type=run_count, help="Monte Carlo runs (table2; default 100, 4 with --quick)")
     experiment.add_argument("--workers", type=positive_int, default=2,
                             help="worker processes (table2; at most the CPU count and the run count)")
     experiment.add_argument("--quick", action="store_true", help="few runs, short missions")
@@ -566,7 +635,7 @@ def build_parser() -> argparse.ArgumentParser:
     montecarlo = commands.add_parser("montecarlo", help="Monte Carlo runs of a scenario over seeds 1..N")
     montecarlo.add_argument("--config", required=True)
     montecarlo.add_argument("--method", choices=("mpc", "lvfg"))
-    montecarlo.add_argument("--runs", type=positive_int, default=100, help="runs (seeds 1..N)")
+    montecarlo.add_argument("--runs", type=run_count, default=100, help="runs (seeds 1..N)")
     montecarlo.add_argument("--workers", type=positive_int, default=2,
                             help="worker processes (at most the CPU count and the run count)")
     montecarlo.add_argument("--json")
@@ -588,7 +657,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--config", required=True, help="scenario file (config/*.yaml)")
     sweep.add_argument("--set", action="append", required=True, metavar="KEY=V1,V2,...",
                        help="a scenario key (dotted) and its values; repeatable: the grid is the product")
-    sweep.add_argument("--runs", type=positive_int, required=True, help="runs per grid point (seeds 1..N)")
+    sweep.add_argument("--runs", type=run_count, required=True, help="runs per grid point (seeds 1..N)")
     sweep.add_argument("--out", required=True, help="output folder: sweep.csv and figures/")
     sweep.add_argument("--workers", type=positive_int, default=2,
                        help="worker processes (at most the CPU count and the run count)")
@@ -611,6 +680,10 @@ def main(argv=None) -> int:
     except BrokenPipeError:                 # the reader went away (e.g. `| head`): nothing to say
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+    except OSError as error:                # an output the system refused: disk full, /proc, ...
+        where = f"{error.filename}: " if error.filename else ""
+        print(f"uav-tracking: error: {where}{error.strerror or error}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt as stop:
         from .sim.processes import Terminated
 

@@ -301,8 +301,10 @@ def run_system(config, method=None, seed=None, duration=None, bag=None, progress
     :class:`~uav_tracking.sim.processes.Terminated`.
     """
     from ..sim.scenario import load_scenario
+    from ..sim.target import make_target
 
     scenario = load_scenario(config, faults, settings).with_overrides(method, seed, duration)
+    make_target(scenario)              # a bad trajectory file: a ConfigError before any node or bag
     with signals_raise():
         claim = claim_domain(domain_id, namespace)
         try:

@@ -60,6 +60,7 @@ GLOBAL_TOPICS = {
 
 
 MAX_CLOCK_RATE = 1000.0     # real time: the fastest /clock, times real time (a 1000 s mission in 1 s)
+MIN_CLOCK_RATE = 0.01       # ... and the slowest (a 1000 s mission in 28 h)
 MISSION_START = "mission_start"   # wall time: the parameter (and /mission/scenario key) of the mission's t = 0, epoch s
 
 INTER_UAV = ("state", "estimate/local", "estimate/fused", "control_sequence")   # over the radio links

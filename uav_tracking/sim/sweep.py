@@ -31,6 +31,7 @@ from .scenario import ConfigError, load_scenario
 CSV_NAME = "sweep.csv"
 FIGURES = "figures"
 MAX_POINTS = 10_000
+MAX_RUNS = 100_000     # missions of one command (montecarlo --runs, a sweep in all): a day of this machine
 _TEAM_SKIP = {"uavs", "seed", "missing_topics"}
 _UAV_SKIP = {"id", "missing_topics"}
 _TIMING = {"elapsed_s", "solve_time_ms"}
@@ -101,6 +102,9 @@ class Grid:
 
     def tasks(self, runs: int) -> list:
         """(scenario, seed) of every run: point by point, seeds 1..runs."""
+        if len(self.points) * runs > MAX_RUNS:
+            raise ConfigError(f"--runs {runs}: {len(self.points)} grid points x {runs} runs is more than "
+                              f"{MAX_RUNS} missions")
         return [(scenario, seed) for scenario in self.scenarios for seed in range(1, runs + 1)]
 
 
