@@ -172,6 +172,24 @@ def corrupt_state_payload(how):
     return damage
 
 
+def set_byte(offset, value):
+    """The byte at ``offset`` of the MCAP file set to ``value``."""
+    def damage(bag):
+        file = mcap_of(bag)
+        data = bytearray(file.read_bytes())
+        data[offset] = value
+        file.write_bytes(bytes(data))
+    return damage
+
+
+def pad_metadata(size):
+    """metadata.yaml made ``size`` bytes longer by a comment: still valid YAML, and the same bag."""
+    def damage(bag):
+        file = bag / "metadata.yaml"
+        file.write_text(file.read_text() + "#" + "x" * size + "\n")
+    return damage
+
+
 REPAIR = "run `uav-tracking bag-repair {bag}`"
 DAMAGES = {
     "truncated at 10%": (truncate(0.10), ["truncated", REPAIR]),
@@ -185,8 +203,13 @@ DAMAGES = {
     "malformed metadata": (set_metadata("rosbag2_bagfile_information: [version: 9\n  files: }\n"),
                            ["not valid YAML", REPAIR]),
     "metadata a list": (set_metadata("- 1\n- 2\n"), ["no rosbag2_bagfile_information"]),
+    "deeply nested metadata": (set_metadata("[" * 5000), ["not valid YAML (nested too deeply)", REPAIR]),
+    "metadata over 1 MiB": (pad_metadata(1024 * 1024), ["larger than 1 MiB", "refused before parsing", REPAIR]),
+    "negative message count": (edit_metadata("message_count: 40\n", "message_count: -5\n"),
+                               ["message_count -5", "is negative", REPAIR]),
     "version 99": (edit_metadata("version: 9", "version: 99"), ["version 99 is not supported"]),
     "missing file": (lambda bag: mcap_of(bag).rename(bag / "elsewhere.bin"), ["which is missing"]),
+    "header record length flipped": (set_byte(16, 0xFF), ["damaged bag", REPAIR]),   # its highest byte
     "more messages listed than held": (edit_metadata("message_count: 40\n", "message_count: 80\n"),
                                        ["lists 80 messages", "holds 40", REPAIR]),
     "corrupt string length": (corrupt_state_payload("string length"), ["/uav1/state", "5.000 s", "corrupt"]),
@@ -440,22 +463,28 @@ def test_bag_repair_of_a_truncated_zstd_bag_keeps_its_compression_and_qos(record
     assert 5.0 < json.loads((tmp_path / "m.json").read_text())["duration_s"] < 20.0
 
 
-def zstd_message_chunks(path):
-    """[(chunk record end, [(topic, log time)])] of an MCAP file with compressed chunks, in file order."""
-    from mcap.records import Channel
-
+def chunk_offsets(path):
+    """[(record start, record end)] of the Chunk records of an MCAP file, in file order."""
     data = path.read_bytes()
-    with open(path, "rb") as handle:
-        stream = StreamReader(handle, emit_chunks=True)
-        records = list(stream.records)
-    channels = {r.id: r.topic for r in records if isinstance(r, Channel)}
     out, position = [], len(MAGIC)
     while position + 9 <= len(data):
         opcode = data[position]
         (length,) = struct.unpack_from("<Q", data, position + 1)
         if opcode == 0x06:
-            out.append(position + 9 + length)
+            out.append((position, position + 9 + length))
         position += 9 + length
+    return out
+
+
+def zstd_message_chunks(path):
+    """[(chunk record end, [(topic, log time)])] of an MCAP file with compressed chunks, in file order."""
+    from mcap.records import Channel
+
+    with open(path, "rb") as handle:
+        stream = StreamReader(handle, emit_chunks=True)
+        records = list(stream.records)
+    channels = {r.id: r.topic for r in records if isinstance(r, Channel)}
+    out = [end for _, end in chunk_offsets(path)]
     chunks = [r for r in records if isinstance(r, Chunk)]
     assert len(chunks) == len(out)
     result = []
@@ -512,6 +541,64 @@ def test_bag_repair_salvages_the_part_of_a_large_zstd_chunk_before_the_cut(tmp_p
     assert kept[: len(first)] == [t for _, t in first]
     assert len(first) < len(kept) < len(first) + len(second), (len(first), len(kept), len(second))
     assert kept == list(range(len(kept)))                  # in order, nothing made up
+
+
+def break_zstd_chunk(number):
+    """The chunk ``number`` of a bag with zstd chunks made undecompressable: its zstd frame's magic
+    number overwritten (a flipped byte elsewhere in the frame may decode to wrong bytes unnoticed:
+    the chunks carry no CRC)."""
+    def damage(bag):
+        file = mcap_of(bag)
+        data = bytearray(file.read_bytes())
+        start, _ = chunk_offsets(file)[number]
+        frame = start + 9 + 28 + 4 + len("zstd") + 8                  # past the chunk's header
+        assert data[frame: frame + 4] == b"\x28\xb5\x2f\xfd"
+        data[frame: frame + 4] = b"\0\0\0\0"
+        file.write_bytes(bytes(data))
+    return damage
+
+
+@pytest.mark.parametrize("command", ["analyze", "replay"])
+def test_a_zstd_chunk_that_does_not_decompress_is_one_line_naming_it_and_where(recorded_zstd, tmp_path, capsys,
+                                                                                command):
+    bag = copy_bag(recorded_zstd, tmp_path)
+    break_zstd_chunk(3)(bag)
+    start, _ = chunk_offsets(mcap_of(bag))[3]
+    extra = ["--wait", "0"] if command == "replay" else ["--json", tmp_path / "m.json"]
+    code, _, err = run([command, bag, *extra], capsys)
+    line = assert_one_line_error(code, err, bag, f"{mcap_of(bag).name}: the chunk at byte {start} does not "
+                                 "decompress", "Zstandard", REPAIR.format(bag=bag))
+    assert line.endswith("(it keeps the other chunks)"), line
+    assert not (tmp_path / "m.json").exists()
+
+
+@pytest.mark.parametrize("broken", [0, 3])
+def test_bag_repair_skips_a_chunk_that_does_not_decompress_and_keeps_every_other(recorded_zstd, tmp_path, capsys,
+                                                                                 broken):
+    """Chunk 0 also holds the schemas and channels: they are found again in the file's summary."""
+    bag = copy_bag(recorded_zstd, tmp_path)
+    chunks = zstd_message_chunks(mcap_of(bag))
+    break_zstd_chunk(broken)(bag)
+    code, out, err = run(["bag-repair", bag], capsys)
+    assert code == 0, err
+    assert "repaired" in out and (tmp_path / "bag.damaged").is_dir()
+    expected = Counter(m for number, (_, messages) in enumerate(chunks) if number != broken for m in messages)
+    with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+        kept = Counter((c.topic, t) for c, t, _ in reader.messages())
+    assert kept == expected
+    assert sum(expected.values()) > 0.9 * sum(len(messages) for _, messages in chunks)
+
+
+@pytest.mark.parametrize("second", ["a copy of the same file", "another recording"])
+def test_bag_repair_refuses_a_folder_of_two_mcap_files(recorded, recorded_zstd, tmp_path, capsys, second):
+    """Merging them would make one bag of two missions' messages (or each message twice)."""
+    bag = copy_bag(recorded, tmp_path)
+    (bag / "metadata.yaml").unlink()
+    shutil.copy(mcap_of(recorded[1] if second.startswith("a copy") else recorded_zstd[1]), bag / "second.mcap")
+    before = snapshot(tmp_path)
+    code, _, err = run(["bag-repair", bag], capsys)
+    assert_one_line_error(code, err, bag, "holds 2 MCAP files", "second.mcap", "move the others")
+    assert snapshot(tmp_path) == before
 
 
 # -- item 7: missing data is missing, not zero -------------------------------------------------

@@ -33,6 +33,9 @@ from rosbags.rosbag2 import CompressionFormat, CompressionMode, ReaderError, Sto
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.rosbag2.storage_mcap import Channel as StorageChannel
 from rosbags.rosbag2.storage_mcap import McapWriter, decompress, write_channel, write_string
+# The zstd module rosbags decompresses with (the standard library's compression.zstd from Python
+# 3.14, its backport before), taken from rosbags so that its error class is the one raised.
+from rosbags.rosbag2.storage_mcap import zstd as rosbags_zstd
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 import zstandard
@@ -49,10 +52,13 @@ TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 SUPPORTED_VERSIONS = range(1, 10)           # rosbag2 metadata versions rosbags reads
+MAX_METADATA_BYTES = 1024 * 1024             # rosbag2 writes a few KB; PyYAML parses ~7 s per MB
+# What zstd data that does not decompress raises: rosbags' zstd (reading), zstandard (bag-repair).
+DECOMPRESSION_ERRORS = (rosbags_zstd.ZstdError, zstandard.ZstdError)
 # What rosbags, the mcap library and the CDR decoder raise on damaged input: each becomes a BagError.
 READ_ERRORS = (AnyReaderError, ReaderError, SerdeError, McapError, struct.error, UnicodeDecodeError,
                yaml.YAMLError, KeyError, IndexError, TypeError, ValueError, AttributeError, EOFError,
-               OSError, AssertionError, OverflowError, MemoryError)
+               OSError, AssertionError, OverflowError, MemoryError, *DECOMPRESSION_ERRORS)
 MISSION_FLUSH_NS = 1_000_000_000             # close the MCAP chunk after this much log (mission) time
 
 
@@ -238,10 +244,14 @@ def bag_metadata(path) -> dict:
         hint = f"; if its recorder was killed, {_repair_hint(path)}" if any(path.glob("*.mcap")) else ""
         raise BagError(f"{path}: not a rosbag2 bag (no metadata.yaml{hint})")
     try:
-        raw = file.read_bytes()
+        with open(file, "rb") as handle:
+            raw = handle.read(MAX_METADATA_BYTES + 1)
     except OSError as error:
         raise BagError(f"{path}: metadata.yaml cannot be read: {error.strerror or error}") from None
     rebuild = f"to rebuild it from the MCAP file, {_repair_hint(path)}"
+    if len(raw) > MAX_METADATA_BYTES:
+        raise BagError(f"{path}: metadata.yaml is larger than {MAX_METADATA_BYTES // (1024 * 1024)} MiB "
+                       f"(rosbag2 writes a few KB): refused before parsing; {rebuild}")
     if not raw.strip():
         raise BagError(f"{path}: metadata.yaml is empty; {rebuild}")
     try:
@@ -255,6 +265,8 @@ def bag_metadata(path) -> dict:
         where = f" at line {mark.line + 1}" if mark is not None else ""
         problem = getattr(error, "problem", None) or "malformed"
         raise BagError(f"{path}: metadata.yaml is not valid YAML{where} ({problem}); {rebuild}") from None
+    except RecursionError:                          # PyYAML composes nested collections recursively
+        raise BagError(f"{path}: metadata.yaml is not valid YAML (nested too deeply); {rebuild}") from None
     info = document.get("rosbag2_bagfile_information") if isinstance(document, dict) else None
     if not isinstance(info, dict):
         raise BagError(f"{path}: metadata.yaml has no rosbag2_bagfile_information mapping; {rebuild}")
@@ -275,8 +287,12 @@ def bag_metadata(path) -> dict:
     if not isinstance(counts, list) or not all(
             isinstance(c, dict) and isinstance(c.get("topic_metadata"), dict)
             and isinstance(c["topic_metadata"].get("name"), str) and isinstance(c.get("message_count"), int)
-            for c in counts):
+            and not isinstance(c["message_count"], bool) for c in counts):
         raise BagError(f"{path}: metadata.yaml: topics_with_message_count is malformed; {rebuild}")
+    for c in counts:
+        if c["message_count"] < 0:
+            raise BagError(f"{path}: metadata.yaml: message_count {c['message_count']} of "
+                           f"{c['topic_metadata']['name']} is negative; {rebuild}")
     return info
 
 
@@ -310,7 +326,39 @@ def bag_topics(path) -> dict:
         with AnyReader([path], default_typestore=TYPESTORE) as reader:
             return {c.topic: c.msgtype for c in reader.connections}
     except READ_ERRORS as error:
-        raise BagError(f"{path}: unreadable bag: {_one_line(error)}") from None
+        raise _unreadable(path, error) from None
+
+
+def _unreadable(path: Path, error) -> BagError:
+    """The BagError of a bag that rosbags (or a decompressor under it) fails to read.
+
+    Past :func:`bag_metadata`'s checks that is damage inside the MCAP file (a flipped byte, a chunk
+    that does not decompress), which bag-repair gets around by keeping every intact record; so the
+    line says so, and for a chunk names where it is. A file that cannot be read at all (OSError) is
+    not damage bag-repair mends.
+    """
+    if isinstance(error, OSError):
+        return BagError(f"{path}: unreadable bag: {error.strerror or _one_line(error)}")
+    if isinstance(error, DECOMPRESSION_ERRORS):
+        chunk = _chunk_not_decompressing(path)
+        what, kept = (chunk, " (it keeps the other chunks)") if chunk else ("its compressed data", "")
+        return BagError(f"{path}: damaged bag: {what} does not decompress ({_one_line(error)}); "
+                        f"{_repair_hint(path)}{kept}")
+    return BagError(f"{path}: damaged bag ({_one_line(error)}); {_repair_hint(path)}")
+
+
+def _chunk_not_decompressing(path: Path) -> str | None:
+    """Where the bag's first MCAP chunk that does not decompress is ("<file>: the chunk at byte N"),
+    found as bag-repair finds it; None if every chunk does (a file-level compression failed)."""
+    for file in sorted(path.glob("*.mcap")):
+        bad_chunks = []
+        try:
+            _salvage(file.read_bytes(), {}, {}, [], bad_chunks=bad_chunks, start=len(MCAP_MAGIC))
+        except OSError:
+            continue
+        if bad_chunks:
+            return f"{file.name}: the chunk at byte {bad_chunks[0]}"
+    return None
 
 
 def read_bag(path, wanted=None):
@@ -333,7 +381,7 @@ def read_bag(path, wanted=None):
     except BagError:
         raise
     except READ_ERRORS as error:
-        raise BagError(f"{path}: unreadable bag: {_one_line(error)}") from None
+        raise _unreadable(path, error) from None
     short = sorted(t for t in topics_read if seen.get(t, 0) < listed.get(t, 0))
     if short:
         t = short[0]
@@ -377,41 +425,57 @@ def _partial_zstd(data: bytes) -> bytes:
         return b""
 
 
-def _salvage(data: bytes, schemas: dict, channels: dict, messages: list, inside=False, compressions=None) -> None:
-    """Every complete Schema, Channel and Message record of MCAP bytes, in order (chunks included,
-    and the complete records of a chunk the end of the file cuts, compressed or not); stops at the
-    first incomplete one. ``channels``: id -> (topic, schema id, channel metadata);
-    ``compressions``: the chunk compressions seen are added to it."""
+def _chunk_parts(data: bytes, body: int, end: int):
+    """(compression, start and end of its records, uncompressed size) of the MCAP Chunk record whose
+    body starts at ``body``; None if ``end`` (of the file) cuts its header."""
+    header = 8 + 8 + 8 + 4                                       # start, end time, size, CRC
+    if body + header + 4 > end:
+        return None
+    (name_length,) = struct.unpack_from("<I", data, body + header)
+    records = body + header + 4 + name_length + 8
+    if records > end:
+        return None
+    compression = data[body + header + 4: records - 8].decode("utf-8", "replace")
+    (records_length,) = struct.unpack_from("<Q", data, records - 8)
+    (size,) = struct.unpack_from("<Q", data, body + 16)
+    return compression, records, min(records + records_length, end), size
+
+
+def _salvage(data: bytes, schemas: dict, channels: dict, messages: list, inside=False, compressions=None,
+             bad_chunks=None, start=0) -> None:
+    """Every complete Schema, Channel and Message record of MCAP bytes from ``start`` on, in order
+    (chunks included, and the complete records of a chunk the end of the file cuts, compressed or
+    not); stops at the first incomplete one. A complete chunk that does not decompress is skipped,
+    so that the chunks after it are kept (and the schemas and channels it held are found again in
+    the file's summary). ``channels``: id -> (topic, schema id, channel metadata); ``compressions``:
+    the chunk compressions seen are added to it; ``bad_chunks``: the offsets of skipped chunks."""
     from mcap.data_stream import ReadDataStream
     from mcap.records import Channel, Message, Schema
 
-    position, end = 0, len(data)
+    position, end = start, len(data)
     while position + 9 <= end:
         opcode = data[position]
         (length,) = struct.unpack_from("<Q", data, position + 1)
         body = position + 9
         complete = body + length <= end
         if opcode == 0x06 and not inside:                        # Chunk
-            header = 8 + 8 + 8 + 4
-            if body + header + 4 > end:
+            parts = _chunk_parts(data, body, end)
+            if parts is None:
                 return
-            (name_length,) = struct.unpack_from("<I", data, body + header)
-            records = body + header + 4 + name_length + 8
-            if records > end:
-                return
-            compression = data[body + header + 4: body + header + 4 + name_length].decode("utf-8", "replace")
+            compression, records, stop, size = parts
             if compressions is not None:
                 compressions.add(compression)
-            (records_length,) = struct.unpack_from("<Q", data, records - 8)
-            stop = min(records + records_length, end)
             if not compression:
                 raw = data[records:stop]
             elif complete:
-                (size,) = struct.unpack_from("<Q", data, body + 16)
                 try:
                     raw = decompress(data[records:stop], compression, size, 0)
-                except Exception:                                  # noqa: BLE001 - a damaged chunk
-                    return
+                except (*DECOMPRESSION_ERRORS, ReaderError, RuntimeError, MemoryError):
+                    # A damaged chunk (ReaderError: rosbags' size check; RuntimeError: lz4.frame's
+                    # only error): skip it.
+                    if bad_chunks is not None:
+                        bad_chunks.append(position)
+                    raw = b""
             elif compression == "zstd":                            # cut by the end of the file
                 raw = _partial_zstd(data[records:stop])
             else:
@@ -460,10 +524,15 @@ def repair_bag(path) -> Repair:
     metadata.yaml or MCAP file is damaged; a healthy bag is left untouched (``damaged`` None).
 
     Every complete record of the MCAP file is read in order, including those of a chunk the end of
-    the file cuts (compressed or not), and written into a new, complete bag with the channels'
-    recorded QoS profiles and, if the original's chunks were zstd-compressed, zstd chunks; a
-    message whose payload does not deserialize is dropped. The damaged folder is kept beside it as ``<bag>.damaged`` (or
+    the file cuts (compressed or not) and those after a chunk that does not decompress (skipped),
+    and written into a new, complete bag with the channels' recorded QoS profiles and, if the
+    original's chunks were zstd-compressed, zstd chunks; a message whose payload does not
+    deserialize is dropped. The damaged folder is kept beside it as ``<bag>.damaged`` (or
     ``<bag>.damaged.N``, the first free name: an earlier one is never overwritten).
+
+    A folder holding more than one MCAP file is refused: the orchestrator records one per bag
+    (``<bag>.mcap``), so the others belong to other recordings, which a repair would merge into one
+    mixed bag (or, for a copy of the same file, record twice).
     """
     path = Path(path)
     _check_folder(path)
@@ -472,26 +541,25 @@ def repair_bag(path) -> Repair:
     files = sorted(f for f in path.glob("*.mcap") if f.is_file())
     if not files:
         raise BagError(f"{path}: no MCAP file to repair")
-    schemas, channels, messages, empty, compressions = {}, {}, [], [], set()
-    for file in files:
-        try:
-            data = file.read_bytes()
-        except OSError as error:
-            raise BagError(f"{path}: {file.name} cannot be read: {error.strerror or error}") from None
-        if not data:
-            empty.append(file.name)
-            continue
-        if not data.startswith(MCAP_MAGIC):
-            raise BagError(f"{path}: {file.name} is not an MCAP file (no MCAP magic at its start): "
-                           f"nothing to recover")
-        _salvage(data[len(MCAP_MAGIC):], schemas, channels, messages, compressions=compressions)
+    if len(files) > 1:
+        raise BagError(f"{path}: holds {len(files)} MCAP files ({', '.join(f.name for f in files)}); a bag "
+                       f"recorded by uav-tracking has one: move the others out of the folder, then repair it")
+    (file,) = files
+    try:
+        data = file.read_bytes()
+    except OSError as error:
+        raise BagError(f"{path}: {file.name} cannot be read: {error.strerror or error}") from None
+    if not data:
+        raise BagError(f"{path}: {file.name} is empty (0 bytes): nothing to recover")
+    if not data.startswith(MCAP_MAGIC):
+        raise BagError(f"{path}: {file.name} is not an MCAP file (no MCAP magic at its start): "
+                       f"nothing to recover")
+    schemas, channels, messages, compressions = {}, {}, [], set()
+    _salvage(data, schemas, channels, messages, compressions=compressions, start=len(MCAP_MAGIC))
     kinds = {cid: (topic, schemas.get(schema_id), metadata) for cid, (topic, schema_id, metadata) in channels.items()}
     kinds = {cid: value for cid, value in kinds.items() if value[1]}
-    if not kinds and len(empty) == len(files):
-        raise BagError(f"{path}: {', '.join(empty)} {'is' if len(empty) == 1 else 'are'} empty (0 bytes): "
-                       f"nothing to recover")
     if not kinds:
-        raise BagError(f"{path}: no readable channel in {', '.join(f.name for f in files)}: nothing to recover")
+        raise BagError(f"{path}: no readable channel in {file.name}: nothing to recover")
     try:
         workspace = Path(tempfile.mkdtemp(prefix=f"{path.name}.repairing.", dir=path.parent))
     except OSError as error:
