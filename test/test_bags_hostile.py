@@ -255,6 +255,18 @@ def test_a_truncated_bag_through_the_real_command_line(recorded, tmp_path):
         assert line.endswith(REPAIR.format(bag=bag))
 
 
+def test_analyze_of_a_bag_cut_short_says_the_mission_ended_early(recorded, tmp_path, capsys):
+    """A repaired bag holds the first part of the mission: the metrics are of that part, and analyze
+    says so (it reported the shorter duration without a word)."""
+    bag = copy_bag(recorded, tmp_path)
+    truncate(0.3)(bag)
+    assert run(["bag-repair", bag], capsys)[0] == 0
+    code, _, err = run(["analyze", bag], capsys)
+    assert code == 0 and "it stopped early" in err, err
+    code, _, err = run(["analyze", recorded[1]], capsys)
+    assert code == 0 and "stopped early" not in err, err
+
+
 # -- item 5: replay's topics and rates ---------------------------------------------------------
 def test_replay_of_a_topic_the_bag_lacks_is_refused_with_the_bags_topics(recorded, tmp_path):
     bag = copy_bag(recorded, tmp_path)

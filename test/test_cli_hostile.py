@@ -175,6 +175,14 @@ def test_an_output_never_overwrites_an_input_or_another_output(tmp_path):
     assert config.read_text() == open(PAPER).read() and (bag / "metadata.yaml").read_text() == "x"
 
 
+def test_an_empty_path_or_a_file_name_ending_in_a_slash_is_refused(tmp_path):
+    for args, names in [(["simulate", "--config", ""], ["--config: an empty path"]),
+                        (["analyze", ""], ["an empty path"]),
+                        (["simulate", "--config", PAPER, "--json", ""], ["--json: an empty path"]),
+                        (["simulate", "--config", PAPER, "--json", f"{tmp_path}/new/"], ["--json", "ends with '/'"])]:
+        assert_refused(args, names)
+
+
 def test_an_output_the_system_refuses_is_one_line(tmp_path):
     """A full disk, /proc, a name too long: exit 2 with the reason (they were tracebacks, some only
     after the whole run)."""

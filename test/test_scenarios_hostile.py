@@ -90,6 +90,7 @@ MEANINGLESS = [
     ({"uav1.initial_state": [0.0, 0.0, 0.0, 20.0, 3.0]}, "uav1.initial_state", "turn rate"),
     ({"standoff_radius": 10.0}, "standoff_radius", "turning radius"),
     ({"planner.termination_step": 0.5}, "planner.termination_step", "initial_step"),
+    ({"target.model": "recorded"}, "target.trajectory_file", "missing"),     # not a start-position error
     ({"uav.max_range": 100.0}, "uav.max_range", "never sees the target"),
     ({"uav2.max_range": 499.0}, "uav2.max_range", "never sees the target"),
     ({"uav.measurement_latency": 2.5}, "uav.measurement_latency", "too late"),

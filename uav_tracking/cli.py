@@ -84,6 +84,10 @@ def check_output(path, option: str, kind: str = "file", must_not_exist: bool = F
     """
     if path is None:
         return
+    if str(path) == "":
+        raise ConfigError(f"{option}: an empty path")
+    if kind == "file" and str(path).endswith("/"):
+        raise ConfigError(f"{option} {path}: ends with '/', a folder (expected a file name)")
     path = Path(path)
     where = f"{option} {path}"
     try:
@@ -143,6 +147,9 @@ def check_outputs(args) -> None:
     for path, option, kind in outputs:
         check_output(path, option, kind)
     taken = [(getattr(args, attribute, None), f"the input {option}") for attribute, option in INPUTS.get(args.command, [])]
+    for path, what in taken:
+        if path is not None and str(path) == "":
+            raise ConfigError(f"{what.removeprefix('the input ')}: an empty path")
     if args.command == "system":
         check_output(getattr(args, "bag", None), "--bag", "dir", must_not_exist=True)
         taken.append((getattr(args, "bag", None), "the bag being recorded (--bag)"))
@@ -278,6 +285,9 @@ def cmd_analyze(args) -> int:
     from .ros.bag import missing_topics, read_mission
 
     scenario, record = read_mission(args.bag)
+    if record.planned_duration is not None and scenario.duration < record.planned_duration - 1e-9:
+        print(f"uav-tracking: warning: {args.bag}: the recording holds {scenario.duration:g} s of the mission's "
+              f"{record.planned_duration:g} s (it stopped early): the metrics cover what it holds", file=sys.stderr)
     absent = missing_topics(record)
     if absent:
         print(f"uav-tracking: warning: {args.bag}: no messages on {', '.join(absent)}: what depends on "

@@ -833,6 +833,7 @@ def read_mission(path):
                 record.tracking[uav_id] = last[max(last)][5]
     if any(uav_id not in diagnostics or any(v[4] is None for v in diagnostics[uav_id].values()) for uav_id in ids):
         record.interventions = None              # not recorded for every UAV: missing, not "never"
+    record.planned_duration = scenario.n_steps * scenario.time_step
     return scenario.with_overrides(duration=k * scenario.time_step), record
 
 

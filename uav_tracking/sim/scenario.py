@@ -860,6 +860,8 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
                           f"not starting with '.' or '-' (it names the bag folder), got {_show(values['name'])}")
     ts = values["time_step"]
     check_mission_length(values["duration"], ts, len(ids), f"{source}: duration")
+    if values["target"]["model"] == "recorded" and not values["target"]["trajectory_file"]:
+        raise ConfigError(f"{source}: target.trajectory_file: missing (needed by model recorded)")
     uavs = []
     for uav_id in values["uav_ids"]:
         key = f"uav{uav_id}"
@@ -898,8 +900,6 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
                           f"({values['planner']['initial_step']:g}), got {values['planner']['termination_step']:g}")
     trajectory = None
     if target["model"] == "recorded":
-        if not target["trajectory_file"]:
-            raise ConfigError(f"{source}: target.trajectory_file: missing (needed by model recorded)")
         truth = target_state = None
         trajectory = (target["trajectory_file"], target["first_fix"], target["last_fix"])
     else:
