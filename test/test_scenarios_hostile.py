@@ -93,7 +93,7 @@ MEANINGLESS = [
     ({"target.model": "recorded"}, "target.trajectory_file", "missing"),     # not a start-position error
     ({"uav.max_range": 100.0}, "uav.max_range", "never sees the target"),
     ({"uav2.max_range": 499.0}, "uav2.max_range", "never sees the target"),
-    ({"uav.measurement_latency": 2.5}, "uav.measurement_latency", "too late"),
+    ({"uav.measurement_latency": 2.6}, "uav.measurement_latency", "too late"),   # 2.5 s (2 s + Ts) still tracks
     ({"safety.min_separation": 1000.0}, "safety.min_separation", "spacing of 2 UAVs"),
 ]
 
@@ -105,9 +105,11 @@ def test_meaningless_values_are_refused_with_the_reason(tmp_path, capsys, edits,
 
 
 def test_the_bounds_that_pass_mean_something(tmp_path):
-    """At each bound the mission works: Ts = tau_w (deadbeat), horizon 3, the sigma ratio 0.1."""
+    """At each bound the mission works: Ts = tau_w (deadbeat), horizon 3, the sigma ratio 0.1, a
+    latency of oos_window + Ts."""
     for edits in ({"time_step": 0.5, "uav.turn_rate_time_constant": 0.5}, {"planner.horizon": 3},
-                  {"uav.sigma_range": 1.0}):          # 1 m at 1 deg: ratio 0.115, just above 0.1
+                  {"uav.sigma_range": 1.0},           # 1 m at 1 deg: ratio 0.115, just above 0.1
+                  {"uav.measurement_latency": 2.5}):
         scenario = load_scenario(edited(tmp_path, edits)).with_overrides(duration=600.0)
         record = simulate(scenario)
         rho = np.linalg.norm(record.states[600:, :, :2] - record.target[600:, None, :], axis=2)
@@ -255,10 +257,10 @@ def test_hostile_inputs_as_processes(tmp_path):
 # -- item 13: faults files --------------------------------------------------------------------
 @pytest.mark.parametrize("text,needle", [
     ("faults:\n  lost_uavs: [2, 2]\n  loss_times: [10.0, 20.0]\n", "faults.lost_uavs: each id at most once"),
-    ("faults:\n  lost_uavs: [2]\n  loss_times: [-5.0]\n", "faults.loss_times: must be at least one time step"),
-    ("faults:\n  lost_uavs: [1, 2]\n  loss_times: [0.0, 0.0]\n", "faults.loss_times: must be at least one time step"),
+    ("faults:\n  lost_uavs: [2]\n  loss_times: [-5.0]\n", "faults.loss_times: -5 s is before the first step"),
+    ("faults:\n  lost_uavs: [1, 2]\n  loss_times: [0.0, 0.0]\n", "faults.loss_times: 0 s is before the first step"),
     # faults that mean nothing in the mission (1000 s of Ts = 0.5 s)
-    ("faults:\n  lost_uavs: [2]\n  loss_times: [1.0e-300]\n", "faults.loss_times: must be at least one time step"),
+    ("faults:\n  lost_uavs: [2]\n  loss_times: [1.0e-300]\n", "faults.loss_times: 1e-300 s is before the first step"),
     ("faults:\n  lost_uavs: [2]\n  loss_times: [5000.0]\n", "that loss never happens"),
     ("faults:\n  outage_start: 5000.0\n  outage_end: 6000.0\n", "that outage never happens"),
     ("faults:\n  link_delay_steps: 2000\n", "no message would ever arrive"),

@@ -18,7 +18,7 @@ import numpy as np
 import yaml
 
 from ..core.agent import AgentSettings, EstimatorSettings, UavProfile
-from ..core.faults import FaultSettings
+from ..core.faults import FaultSettings, LinkModel
 from ..core.kinematics import UavLimits
 from ..core.lvfg import LvfgSettings
 from ..core.motion_models import ConstantVelocity, LinearMotionModel, Singer
@@ -657,16 +657,19 @@ def _radar_model(key, noise, merged, origin, time_step, source) -> RadarModel:
 
 
 def _check_radar_reach(radar, origin, values, source) -> None:
-    """A radar must see the target from the standoff circle, and its scans must arrive within the
-    tracker's out-of-sequence window (a later scan is dropped: with every scan late there is
-    never a track)."""
+    """A radar must see the target from the standoff circle, and its scans must arrive while the
+    agent still remembers where it was when they were sensed, oos_window + Ts back (a later scan
+    is dropped: with every scan that late there is never a track; measured: 2.5 s tracks at
+    Ts = 0.5 s and the default 2 s window, 2.6 s never does)."""
     if radar.max_range < values["standoff_radius"]:
         raise ConfigError(f"{source}: {origin['max_range']}: {radar.max_range:g} m is below standoff_radius "
                           f"({values['standoff_radius']:g} m): from the standoff circle the radar never sees the target")
-    window = values["estimator"]["oos_window"]
-    if radar.latency > window:
+    # The agent remembers its poses back to oos_window + Ts (to place a late scan where it was sensed).
+    window = values["estimator"]["oos_window"] + values["time_step"]
+    if radar.latency > window + 1e-9:
         raise ConfigError(f"{source}: {origin['measurement_latency']}: {radar.latency:g} s is beyond "
-                          f"estimator.oos_window ({window:g} s): every scan would arrive too late to be used")
+                          f"estimator.oos_window + time_step ({window:g} s): every scan would arrive too late to "
+                          "be placed and used")
 
 
 def _check_separation(values, n_uavs: int, source) -> None:
@@ -802,11 +805,11 @@ def _faults(values, ids, time_step, duration, source) -> FaultSettings:
     for uav_id in lost:
         if uav_id not in ids:
             raise ConfigError(f"{source}: faults.lost_uavs: {_show(uav_id)} is not in uav_ids")
-    for when in times:
-        if not when >= time_step:
-            raise ConfigError(f"{source}: faults.loss_times: must be at least one time step ({time_step:g} s), "
-                              f"got {when:g} (a UAV lost before its first step never flies: leave it out "
-                              "of uav_ids instead)")
+    for uav_id, when in zip(lost, times):
+        if not when > 0.0 or LinkModel(FaultSettings(lost_uavs=(uav_id,), loss_times=(when,)), 0,
+                                       time_step).loss_step(uav_id) < 1:
+            raise ConfigError(f"{source}: faults.loss_times: {when:g} s is before the first step (a UAV lost "
+                              "then never flies: leave it out of uav_ids instead)")
         if when >= duration:
             raise ConfigError(f"{source}: faults.loss_times: {when:g} s is not before the mission's end "
                               f"({duration:g} s): that loss never happens")
