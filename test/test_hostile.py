@@ -207,3 +207,34 @@ def test_a_live_node_keeps_planning_through_random_messages(tmp_path):
     assert uav.odom is not None and np.all(np.isfinite(uav.odom[1]))
     assert np.all(np.isfinite(vehicle.vehicle.state)) and vehicle.drops.total > 0
     assert limits.within(vehicle.newest[1])               # what it flies is always within eqs. (2)-(3)
+
+
+def test_a_message_from_the_future_takes_over_nothing(tmp_path):
+    """One well-formed odometry stamped 2**31 - 1 s made a real-time uav_node refuse every real one
+    after it ("not after the newest") and plan from the hostile pose for ever; one command so stamped
+    made the vehicle fly it for ever. Both are dropped now, counted with the reason, and the nodes go on."""
+    from uav_tracking.core.wire import StampGuard
+
+    with ros_context(46) as (context, executor, nodes):
+        vehicle = add(executor, nodes, VehicleSimNode(context=context, cli_args=node_args(
+            CONFIG / "paper_2uav.yaml", "-r", "__ns:=/uav1", "-p", "mode:=realtime")))
+        uav = add(executor, nodes, UavNode(context=context, cli_args=node_args(
+            CONFIG / "paper_2uav.yaml", "-r", "__ns:=/uav1", "-p", "mode:=realtime")))
+        fuzzer = add(executor, nodes, Fuzzer(context, seed=3))
+        spin_until(executor, lambda: all(p.get_subscription_count() > 0 for p in fuzzer.publishers_), 20, "discovery")
+        spin_until(executor, lambda: uav.odom is not None, 20, "the vehicle's odometry")
+        future_ns = (2**31 - 1) * 1_000_000_000
+        fuzzer.publishers_[4].publish(convert.vehicle_odometry_msg(np.array([5000.0, 5000.0, 0.0, 20.0, 0.0]),
+                                                                   np.zeros(2), future_ns, 1))
+        fuzzer.publishers_[5].publish(convert.command_msg(np.array([24.0, 0.5]), future_ns, 1))
+        spin_until(executor, lambda: uav.drops.total >= 1 and vehicle.drops.total >= 1, 20, "the drops")
+        stamp = uav.odom[0]
+        spin_until(executor, lambda: uav.odom[0] > stamp, 20, "real odometry after the hostile one")
+    assert uav.odom[0] < future_ns and abs(uav.odom[1][0]) < 4000.0
+    assert vehicle.newest is None or vehicle.newest[0] < future_ns
+    assert any("ahead of this node's clock" in reason for reason in uav.drops.by_reason)
+    assert any("ahead of this node's clock" in reason for reason in vehicle.drops.by_reason)
+    # Lockstep: nothing after the mission's last step (a /clock there hung target_sim and vehicle_sim).
+    guard = StampGuard(True, 1000 * 10**9, 10**9)
+    assert guard.refusal(1000 * 10**9, 0) is None and "last step" in guard.refusal(1000 * 10**9 + 1, 0)
+    assert StampGuard(False, 10, 10**9).refusal(5 * 10**9, 0) is None        # no clock yet: nothing to compare

@@ -24,9 +24,9 @@ class StepBarrier:
         self.undelivered = dict.fromkeys(self.ids, 0)         # steps without its control sequence
 
     def heard(self, uav_id: int, stamp_ns: int, step: int) -> None:
-        """A control sequence stamped ``stamp_ns`` from ``uav_id`` (one of an earlier step is late:
-        held nowhere)."""
-        if stamp_ns < step * self.time_step_ns:
+        """A control sequence stamped ``stamp_ns`` from ``uav_id`` (one of an earlier step is late,
+        one beyond the next step cannot be the UAV's: both held nowhere, so what is held is bounded)."""
+        if not step * self.time_step_ns <= stamp_ns <= (step + 1) * self.time_step_ns:
             return
         self.heard_at.setdefault(stamp_ns, set()).add(uav_id)
         self.silent[uav_id] = 0

@@ -78,3 +78,22 @@ def wall_time_origin_ns(now_ns: int, time_step_ns: int) -> int:
     nodes that do not still agree on the step grid (their stamps differ by whole steps)."""
     period = math.lcm(1_000_000_000, int(time_step_ns))
     return int(now_ns) - int(now_ns) % period
+
+
+class StampGuard:
+    """Which message stamps a node takes. A stamp from the future would stay the newest for ever
+    (a UAV's state, the command in force, a buffer that keeps its newest entries), so: in
+    lockstep, where stamps are the mission's steps, none after its last step; in real time none
+    more than ``ahead_ns`` ahead of the node's clock (once it has one: on sim time it reads 0
+    until the first /clock)."""
+
+    def __init__(self, lockstep: bool, end_ns: int, ahead_ns: int):
+        self.lockstep, self.end_ns, self.ahead_ns = lockstep, int(end_ns), int(ahead_ns)
+
+    def refusal(self, stamp_ns: int, now_ns: int) -> str | None:
+        """Why ``stamp_ns`` is refused when the node clock reads ``now_ns`` (None: it is taken)."""
+        if self.lockstep:
+            return f"stamp after the mission's last step ({seconds(self.end_ns):g} s)" if stamp_ns > self.end_ns else None
+        if now_ns > 0 and stamp_ns > now_ns + self.ahead_ns:
+            return f"stamp {seconds(stamp_ns - now_ns):.3g} s ahead of this node's clock"
+        return None

@@ -41,6 +41,29 @@ class DropCounter:
                                        f"({self.total} dropped so far)", throttle_duration_sec=2.0)
 
 
+class StampCheck:
+    """A node's :class:`~uav_tracking.core.wire.StampGuard` at its message callbacks: a stamp it
+    refuses is dropped and counted (``drops``) with the reason. Real time allows a stamp up to
+    max(1 s, 2 Ts) ahead of the node clock (odometry is stamped when measured, clocks of two hosts
+    differ by their synchronisation)."""
+
+    def __init__(self, node, scenario, mode: str, drops):
+        from ..core.wire import StampGuard, step_stamp_ns
+
+        self.node, self.drops = node, drops
+        self.enabled = mode in ("lockstep", "realtime")        # a replay's stamps are the recording's
+        self.guard = StampGuard(mode == "lockstep", step_stamp_ns(scenario.n_steps, scenario.time_step),
+                                max(1_000_000_000, step_stamp_ns(2, scenario.time_step)))
+
+    def refused(self, topic: str, stamp_ns: int) -> bool:
+        if not self.enabled:
+            return False
+        reason = self.guard.refusal(stamp_ns, self.node.get_clock().now().nanoseconds)
+        if reason is not None:
+            self.drops.drop(topic, reason)
+        return reason is not None
+
+
 def ready_identity(role: str, uav_id=None) -> str:
     """How a node names itself on /mission/ready: its role and UAV id (e.g. ``uav_node 2``),
     never its node name or namespace, which a user may remap."""

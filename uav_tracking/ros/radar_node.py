@@ -37,11 +37,13 @@ from ..core.wire import nanoseconds, seconds, step_stamp_ns
 from ..sim.engine import radar_pose, sense
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
-from .common import Diagnostics, DropCounter, ReadyAnnouncer, exit_on_mission_end, ready_identity, run_node
+from .common import (Diagnostics, DropCounter, ReadyAnnouncer, StampCheck, exit_on_mission_end, ready_identity,
+                     run_node)
 from .params import declare_mission, declare_tunable, mission_origin
 
 KEEP = 50            # truth and odometry messages held per source
 MAX_OUTBOX = 10_000  # real time: scans held for their latency at most
+MAX_CATCH_UP_STEPS = 10   # real time: a sensing pass looks this far back at most (a jump of the clock)
 
 
 class RadarNode(Node):
@@ -55,6 +57,7 @@ class RadarNode(Node):
         if not 0.0 < self.sense_period <= 10.0:
             raise ConfigError(f"parameter sense_period: must be in (0, 10] s, got {self.sense_period!r}")
         self.drops = DropCounter(self)
+        self.stamps = StampCheck(self, self.scenario, self.mode, self.drops)
         self.time_step_ns = step_stamp_ns(1, self.scenario.time_step)
         self.profiles = {u.profile.uav_id: u.profile for u in self.scenario.uavs}
         self.radars = {i: p.radar or RadarModel(p.noise) for i, p in self.profiles.items()}
@@ -101,6 +104,8 @@ class RadarNode(Node):
         if self.mode == "lockstep" and stamp_ns % self.time_step_ns:
             self.drops.drop(topics.TARGET_TRUTH, "stamp not a multiple of the time step")
             return
+        if self.stamps.refused(topics.TARGET_TRUTH, stamp_ns):
+            return
         hold(self.truth, stamp_ns, (position, velocity), KEEP)
         if self.mode == "lockstep":
             for i in self.profiles:
@@ -115,6 +120,8 @@ class RadarNode(Node):
             return
         if self.mode == "lockstep" and stamp_ns % self.time_step_ns:
             self.drops.drop(topic, "stamp not a multiple of the time step")
+            return
+        if self.stamps.refused(topic, stamp_ns):
             return
         hold(self.poses[i], stamp_ns, (radar_pose(odometry), odometry), KEEP)
         if self.mode == "lockstep":
@@ -151,8 +158,8 @@ class RadarNode(Node):
         if self.truth:
             for i, radar in self.radars.items():
                 after_ns = self.last_sensed[i]
-                if after_ns is None:
-                    after_ns = now_ns - self.time_step_ns          # the first call: from one step before
+                if after_ns is None or now_ns - after_ns > MAX_CATCH_UP_STEPS * self.time_step_ns:
+                    after_ns = now_ns - self.time_step_ns          # the first call, or after a jump of the clock
                 if now_ns <= after_ns:
                     continue
                 self.last_sensed[i] = now_ns

@@ -29,6 +29,7 @@ class TargetSimNode(Node):
         self.step = 0
         self.published = -1
         self.origin = mission_origin(self, self.time_step_ns)
+        self.end_ns = step_stamp_ns(self.scenario.n_steps, self.scenario.time_step)
         self.publisher = self.create_publisher(Odometry, topics.team_topic(topics.TARGET_TRUTH, self.team),
                                                qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
         if self.mode == "lockstep":
@@ -45,8 +46,8 @@ class TargetSimNode(Node):
 
     def on_clock(self, msg):
         stamp_ns = convert.to_ns(msg.clock)
-        if stamp_ns % self.time_step_ns:
-            return
+        if stamp_ns % self.time_step_ns or stamp_ns > self.end_ns:
+            return                  # off the step grid, or after the mission's end (a hostile clock)
         self.publish_step(stamp_ns // self.time_step_ns)
 
     def publish_step(self, wanted: int) -> None:
@@ -64,7 +65,7 @@ class TargetSimNode(Node):
         the steps it missed: the target is where the clock says, stamped at that step), on the
         mission's time (:func:`.params.mission_origin`)."""
         since_start_ns = self.origin.since_start(self.get_clock().now().nanoseconds)
-        if since_start_ns >= 0:
+        if 0 <= since_start_ns <= self.end_ns:       # a clock beyond the end would advance it for hours
             self.publish_step(since_start_ns // self.time_step_ns)
 
     def publish(self, stamp_ns):

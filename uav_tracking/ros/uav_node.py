@@ -62,8 +62,8 @@ from ..core.radar import RadarModel
 from ..core.wire import nanoseconds, seconds, step_stamp_ns
 from . import convert, qos, topics
 from .bag_options import DEFAULT_VISUALISATION_PERIOD, VISUALISATION_ONLY, PeriodSlots
-from .common import (Diagnostics, DropCounter, ReadyAnnouncer, exit_on_mission_end, log_events, ready_identity,
-                     run_node)
+from .common import (Diagnostics, DropCounter, ReadyAnnouncer, StampCheck, exit_on_mission_end, log_events,
+                     ready_identity, run_node)
 from .params import declare_tunable, declare_uav, mission_origin
 
 MODES = ("lockstep", "realtime", "estimate_only")
@@ -103,6 +103,7 @@ class UavNode(Node):
         # What this UAV holds of each neighbour, by the same rule as the simulator.
         self.inbox = NeighbourInbox(self.link, self.uav_id, self.neighbours, self.scenario.time_step)
         self.drops = DropCounter(self)
+        self.stamps = StampCheck(self, self.scenario, self.mode, self.drops)
         self.finished = False
         self.health = UavHealth(self.uav_id, self.neighbours, self.scenario.agent.neighbour_max_age,
                                 self.scenario.agent.planner.max_iterations)
@@ -153,8 +154,7 @@ class UavNode(Node):
         if self.mode == "lockstep":
             self.create_timer(0.05, self.check_timeout, clock=Clock(clock_type=ClockType.STEADY_TIME))
             if self.loss_step is not None:   # its vehicle reports nothing from the loss on: it dies on /clock
-                self.create_subscription(ClockMsg, topics.CLOCK, lambda msg: self.check_loss(convert.to_ns(msg.clock)),
-                                         qos.CLOCK)
+                self.create_subscription(ClockMsg, topics.CLOCK, self.on_clock_of_a_lost_uav, qos.CLOCK)
         elif self.mode == "realtime":
             self.create_timer(self.scenario.time_step, self.on_tick)
         else:
@@ -176,6 +176,8 @@ class UavNode(Node):
         if out is None:
             return
         stamp_ns, detections, labels = out
+        if self.stamps.refused("measurement", stamp_ns):
+            return
         if msg.header.frame_id != f"uav{self.uav_id}/base_link":
             self.drops.drop("measurement", f"frame {msg.header.frame_id!r}, expected 'uav{self.uav_id}/base_link'")
             return
@@ -194,6 +196,8 @@ class UavNode(Node):
         if out is None:
             return
         stamp_ns, odometry = out
+        if self.stamps.refused("odom", stamp_ns):
+            return
         if self.mode == "estimate_only":
             self.on_own_recorded_odometry(stamp_ns, odometry)
             return
@@ -219,7 +223,7 @@ class UavNode(Node):
         if not self._from(j, msg.child_frame_id, f"uav{j}/state"):
             return
         out = self._convert(f"uav{j}/state", convert.odometry_to_state, msg)
-        if out is not None and not self.radio_lost(j, "state", out[0]):
+        if out is not None and not self.stamps.refused(f"uav{j}/state", out[0]) and not self.radio_lost(j, "state", out[0]):
             self.health.heard(j, seconds(out[0]))
             self.inbox.add("state", j, out[0], out[1])
             self.try_lockstep()
@@ -238,7 +242,7 @@ class UavNode(Node):
 
     def on_neighbour_estimate(self, j, msg):
         stamp_ns = convert.to_ns(msg.header.stamp)
-        if self.radio_lost(j, "estimate", stamp_ns):
+        if self.stamps.refused(f"uav{j}/estimate/local", stamp_ns) or self.radio_lost(j, "estimate", stamp_ns):
             return
         if convert.is_no_estimate(msg):        # j had no estimate at this stamp: hold none, as the simulator
             self.inbox.add("estimate", j, stamp_ns, None)
@@ -256,7 +260,7 @@ class UavNode(Node):
         if out is None:
             return
         stamp_ns, sequence, direction, claim = out
-        if self.radio_lost(j, "sequence", stamp_ns):
+        if self.stamps.refused(f"uav{j}/control_sequence", stamp_ns) or self.radio_lost(j, "sequence", stamp_ns):
             return
         if sequence.shape != (self.agent.horizon, 2):
             self.drops.drop(f"uav{j}/control_sequence", f"expected {self.agent.horizon} points")
@@ -296,6 +300,11 @@ class UavNode(Node):
         if self.loss_step is not None and mission_ns >= self.loss_step * self.time_step_ns:
             self.get_logger().warning(f"UAV {self.uav_id} is lost at {seconds(mission_ns):.1f} s (faults.lost_uavs): SIGKILL")
             os.kill(os.getpid(), signal.SIGKILL)
+
+    def on_clock_of_a_lost_uav(self, msg):
+        stamp_ns = convert.to_ns(msg.clock)
+        if not self.stamps.refused(topics.CLOCK, stamp_ns):
+            self.check_loss(stamp_ns)
 
     def check_timeout(self):
         if self.pending_ns is not None and time.monotonic() - self.pending_since > self.barrier_timeout:
@@ -339,7 +348,7 @@ class UavNode(Node):
 
     # -- real time ----------------------------------------------------------------------------
     def on_neighbour_fused(self, j, msg):
-        if convert.is_no_estimate(msg):
+        if convert.is_no_estimate(msg) or self.stamps.refused(f"uav{j}/estimate/fused", convert.to_ns(msg.header.stamp)):
             return
         estimate = self._convert(f"uav{j}/estimate/fused", lambda m: convert.msg_to_estimate(m, self.model), msg)
         if estimate is not None and (self.latest_fused[j] is None or estimate.stamp > self.latest_fused[j].stamp):

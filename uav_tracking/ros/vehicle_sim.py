@@ -35,7 +35,8 @@ from ..core.wire import seconds, step_stamp_ns
 from ..sim.engine import build_vehicle
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
-from .common import Diagnostics, DropCounter, ReadyAnnouncer, exit_on_mission_end, ready_identity, run_node
+from .common import (Diagnostics, DropCounter, ReadyAnnouncer, StampCheck, exit_on_mission_end, ready_identity,
+                     run_node)
 from .params import declare_tunable, declare_uav, mission_origin
 
 MODES = ("lockstep", "realtime")
@@ -62,6 +63,9 @@ class VehicleSimNode(Node):
         self.loss_ns = None if loss_step is None else loss_step * self.time_step_ns   # mission time
         self.origin = mission_origin(self, self.time_step_ns)
         self.drops = DropCounter(self)
+        self.stamps = StampCheck(self, self.scenario, self.mode, self.drops)
+        # The longest the vehicle flies at once (10 s, or 4 steps): a longer gap is a jump of the clock.
+        self.max_flight_ns = max(10_000_000_000, 4 * self.time_step_ns)
         self.finished = False
         self.commands: dict[int, np.ndarray] = {}        # stamp ns -> command
         self.newest: tuple[int, np.ndarray] | None = None
@@ -104,6 +108,8 @@ class VehicleSimNode(Node):
         except convert.Malformed as error:
             self.drops.drop(f"uav{self.uav_id}/cmd_vel", str(error))
             return
+        if self.stamps.refused(f"uav{self.uav_id}/cmd_vel", stamp_ns):
+            return
         hold(self.commands, stamp_ns, command, 50)
         if self.newest is None or stamp_ns >= self.newest[0]:
             self.newest = (stamp_ns, command)
@@ -123,7 +129,12 @@ class VehicleSimNode(Node):
                                                            stamp_ns, self.uav_id))
 
     def fly_to(self, stamp_ns: int, command) -> None:
-        """Fly ``command`` from the vehicle's time to ``stamp_ns``."""
+        """Fly ``command`` from the vehicle's time to ``stamp_ns`` (after a jump of the clock, at most
+        the last ``max_flight_ns``: the vehicle cannot have flown through a jump)."""
+        if self.flown_ns is not None and stamp_ns - self.flown_ns > self.max_flight_ns:
+            self.get_logger().warning(f"the clock jumped {seconds(stamp_ns - self.flown_ns):.3g} s ahead: flying the "
+                                      f"last {seconds(self.max_flight_ns):g} s of it", throttle_duration_sec=5.0)
+            self.flown_ns = stamp_ns - self.max_flight_ns
         if self.flown_ns is not None and stamp_ns > self.flown_ns:
             self.vehicle.advance(command, seconds(self.origin.since_start(self.flown_ns)),
                                  seconds(stamp_ns - self.flown_ns))
@@ -133,6 +144,8 @@ class VehicleSimNode(Node):
     def on_clock(self, msg):
         stamp_ns = convert.to_ns(msg.clock)
         if stamp_ns % self.time_step_ns or (self.flown_ns is not None and stamp_ns <= self.flown_ns):
+            return
+        if self.stamps.refused(topics.CLOCK, stamp_ns):
             return
         if self.pending_ns is not None:           # the orchestrator moved on: fly what we hold
             self.finish(force=True)
