@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 from hypothesis import HealthCheck, given, settings, strategies as st
+import pytest
 import numpy as np
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
@@ -238,3 +239,39 @@ def test_a_message_from_the_future_takes_over_nothing(tmp_path):
     guard = StampGuard(True, 1000 * 10**9, 10**9)
     assert guard.refusal(1000 * 10**9, 0) is None and "last step" in guard.refusal(1000 * 10**9 + 1, 0)
     assert StampGuard(False, 10, 10**9).refusal(5 * 10**9, 0) is None        # no clock yet: nothing to compare
+
+
+def test_drop_reasons_stay_bounded_whatever_the_senders_write():
+    """Reasons quoting a sender's frame id, 1000 distinct ones of 10 kB: the counter kept them all
+    (RSS 76 -> 192 MB) and the closing summary became one 200 MB line."""
+    from uav_tracking.ros.common import DropCounter
+
+    class Quiet:
+        def get_logger(self):
+            return self
+
+        def warning(self, *args, **kwargs):
+            pass
+
+    drops = DropCounter(Quiet())
+    for k in range(1000):
+        drops.drop("uav2/state", f"unknown UAV id in frame {'x' * 10_000 + str(k)!r}")
+    assert drops.total == 1000 == sum(drops.by_reason.values())
+    assert len(drops.by_reason) <= DropCounter.MAX_REASONS + 1
+    assert all(len(reason) <= DropCounter.MAX_REASON_CHARS for reason in drops.by_reason)
+
+
+@pytest.mark.parametrize("field,value", [("position.x", 1e308), ("linear.y", 1e308), ("linear.x", -2000.0),
+                                         ("angular.z", 100.0)])
+def test_odometry_beyond_any_vehicle_is_dropped(field, value):
+    """Finite but absurd: 1e308 m/s of drift made the wind estimate 1e308, then NaN for good."""
+    msg = convert.vehicle_odometry_msg(np.array([10.0, 20.0, 0.3, 20.0, 0.0]), np.zeros(2), 5 * 10**9, 1)
+    part, name = field.split(".")
+    target = msg.pose.pose.position if part == "position" else getattr(msg.twist.twist, part)
+    setattr(target, name, value)
+    with pytest.raises(convert.Malformed, match="odometry: a "):
+        convert.msg_to_vehicle_odometry(msg, 1)
+    state = convert.state_to_odometry(np.array([10.0, 20.0, 0.3, 20.0, 0.0]), 5 * 10**9, 1)
+    state.twist.twist.linear.x = 1e308
+    with pytest.raises(convert.Malformed, match="UAV state: a speed"):
+        convert.odometry_to_state(state)

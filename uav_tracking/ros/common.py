@@ -26,7 +26,13 @@ from ..sim.scenario import ConfigError
 
 
 class DropCounter:
-    """Counts dropped messages by reason and logs them with throttling."""
+    """Counts dropped messages by reason and logs them with throttling. The reasons kept are
+    bounded (a reason can quote what a sender wrote, e.g. a frame id: distinct ones by the
+    thousand grew the node and its closing summary without end): at most ``MAX_REASONS`` of at
+    most ``MAX_REASON_CHARS`` characters, the rest counted as "other reasons"."""
+
+    MAX_REASONS = 100
+    MAX_REASON_CHARS = 200
 
     def __init__(self, node):
         self.node = node
@@ -35,9 +41,11 @@ class DropCounter:
 
     def drop(self, topic: str, reason: str) -> None:
         self.total += 1
-        key = f"{topic}: {reason}"
+        key = f"{topic}: {reason}"[: self.MAX_REASON_CHARS]
+        if key not in self.by_reason and len(self.by_reason) >= self.MAX_REASONS:
+            key = "other reasons"
         self.by_reason[key] = self.by_reason.get(key, 0) + 1
-        self.node.get_logger().warning(f"dropped a message on {topic}: {reason} "
+        self.node.get_logger().warning(f"dropped a message on {topic}: {reason[: self.MAX_REASON_CHARS]} "
                                        f"({self.total} dropped so far)", throttle_duration_sec=2.0)
 
 

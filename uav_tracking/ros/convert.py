@@ -98,10 +98,28 @@ def state_to_odometry(state, stamp_ns: int, uav_id: int) -> Odometry:
     return msg
 
 
+# What a UAV's pose and motion can be (a larger finite value is a fault, not a vehicle: 1e308 m/s
+# of drift made the wind estimate 1e308, then NaN with its opposite): within 10 000 km of the
+# local frame's origin, 1000 m/s (the bound on a target's speed), a turn a second.
+MAX_POSITION_M = 1e7
+MAX_SPEED = 1000.0
+MAX_TURN_RATE = 2.0 * math.pi
+
+
+def _physical(position, velocity, turn_rate, what: str) -> None:
+    if max(abs(position[0]), abs(position[1])) > MAX_POSITION_M:
+        raise Malformed(f"{what}: a position beyond {MAX_POSITION_M:g} m")
+    if math.hypot(*velocity) > MAX_SPEED:
+        raise Malformed(f"{what}: a speed above {MAX_SPEED:g} m/s")
+    if abs(turn_rate) > MAX_TURN_RATE:
+        raise Malformed(f"{what}: a turn rate above {MAX_TURN_RATE:.3g} rad/s")
+
+
 def odometry_to_state(msg: Odometry) -> tuple[int, np.ndarray]:
     q = msg.pose.pose.orientation
     values = _finite([msg.pose.pose.position.x, msg.pose.pose.position.y, q.z, q.w,
                       msg.twist.twist.linear.x, msg.twist.twist.angular.z], "UAV state")
+    _physical(values[:2], (values[4], 0.0), values[5], "UAV state")
     if abs(q.z * q.z + q.w * q.w - 1.0) > 1e-6:
         raise Malformed("orientation is not a unit yaw quaternion")
     heading = quaternion_to_heading(values[2], values[3])
@@ -133,6 +151,7 @@ def msg_to_vehicle_odometry(msg: Odometry, uav_id: int):
                      "odometry")
     if abs(q.z * q.z + q.w * q.w - 1.0) > 1e-6 or q.x != 0.0 or q.y != 0.0:
         raise Malformed("orientation is not a unit yaw quaternion")
+    _physical(values[:2], values[4:6], values[6], "odometry")
     stamp_ns = to_ns(msg.header.stamp)
     heading = quaternion_to_heading(values[2], values[3])
     return stamp_ns, VehicleOdometry(seconds(stamp_ns), (values[0], values[1]), heading,
