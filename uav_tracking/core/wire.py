@@ -36,6 +36,25 @@ def transmitted_state(state: np.ndarray) -> np.ndarray:
     return out
 
 
+# What a UAV's pose and motion can be on the wire (a larger finite value is a fault, not a vehicle:
+# 1e308 m/s of drift made the wind estimate 1e308, then NaN with its opposite): within 10 000 km
+# of the local frame's origin, 1000 m/s (the bound on a target's speed), a turn a second.
+MAX_POSITION_M = 1e7
+MAX_SPEED = 1000.0
+MAX_TURN_RATE = 2.0 * math.pi
+
+
+def beyond_any_vehicle(position, velocity, turn_rate) -> str | None:
+    """Why a pose and motion (m, m/s, rad/s) are no vehicle's; None if they may be."""
+    if max(abs(position[0]), abs(position[1])) > MAX_POSITION_M:
+        return f"a position beyond {MAX_POSITION_M:g} m"
+    if math.hypot(*velocity) > MAX_SPEED:
+        return f"a speed above {MAX_SPEED:g} m/s"
+    if abs(turn_rate) > MAX_TURN_RATE:
+        return f"a turn rate above {MAX_TURN_RATE:.3g} rad/s"
+    return None
+
+
 def nanoseconds(duration_s: float) -> int:
     """Seconds as the nearest integer nanoseconds (the wire's stamps and durations)."""
     return int(round(duration_s * 1e9))

@@ -45,7 +45,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.estimation import TargetEstimate, is_valid_estimate
-from ..core.wire import heading_to_quaternion, quaternion_to_heading, seconds
+from ..core.wire import beyond_any_vehicle, heading_to_quaternion, quaternion_to_heading, seconds
 
 WORLD_FRAME = "map"
 MEASUREMENT_NAMES = ["range", "bearing"]
@@ -98,21 +98,10 @@ def state_to_odometry(state, stamp_ns: int, uav_id: int) -> Odometry:
     return msg
 
 
-# What a UAV's pose and motion can be (a larger finite value is a fault, not a vehicle: 1e308 m/s
-# of drift made the wind estimate 1e308, then NaN with its opposite): within 10 000 km of the
-# local frame's origin, 1000 m/s (the bound on a target's speed), a turn a second.
-MAX_POSITION_M = 1e7
-MAX_SPEED = 1000.0
-MAX_TURN_RATE = 2.0 * math.pi
-
-
 def _physical(position, velocity, turn_rate, what: str) -> None:
-    if max(abs(position[0]), abs(position[1])) > MAX_POSITION_M:
-        raise Malformed(f"{what}: a position beyond {MAX_POSITION_M:g} m")
-    if math.hypot(*velocity) > MAX_SPEED:
-        raise Malformed(f"{what}: a speed above {MAX_SPEED:g} m/s")
-    if abs(turn_rate) > MAX_TURN_RATE:
-        raise Malformed(f"{what}: a turn rate above {MAX_TURN_RATE:.3g} rad/s")
+    reason = beyond_any_vehicle(position, velocity, turn_rate)
+    if reason is not None:
+        raise Malformed(f"{what}: {reason}")
 
 
 def odometry_to_state(msg: Odometry) -> tuple[int, np.ndarray]:
