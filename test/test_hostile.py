@@ -185,14 +185,18 @@ class Fuzzer(Node):
         self.sent += 1
 
 
+def real_time_uav1(context, executor, nodes, seed):
+    """UAV 1's vehicle_sim and uav_node in real time and a Fuzzer that reaches both (discovered)."""
+    vehicle, uav = (add(executor, nodes, kind(context=context, cli_args=node_args(
+        CONFIG / "paper_2uav.yaml", "-r", "__ns:=/uav1", "-p", "mode:=realtime"))) for kind in (VehicleSimNode, UavNode))
+    fuzzer = add(executor, nodes, Fuzzer(context, seed=seed))
+    spin_until(executor, lambda: all(p.get_subscription_count() > 0 for p in fuzzer.publishers_), 20, "discovery")
+    return vehicle, uav, fuzzer
+
+
 def test_a_live_node_keeps_planning_through_random_messages(tmp_path):
     with ros_context(45) as (context, executor, nodes):
-        vehicle = add(executor, nodes, VehicleSimNode(context=context, cli_args=node_args(
-            CONFIG / "paper_2uav.yaml", "-r", "__ns:=/uav1", "-p", "mode:=realtime")))
-        uav = add(executor, nodes, UavNode(context=context, cli_args=node_args(
-            CONFIG / "paper_2uav.yaml", "-r", "__ns:=/uav1", "-p", "mode:=realtime")))
-        fuzzer = add(executor, nodes, Fuzzer(context, seed=11))
-        spin_until(executor, lambda: all(p.get_subscription_count() > 0 for p in fuzzer.publishers_), 20, "discovery")
+        vehicle, uav, fuzzer = real_time_uav1(context, executor, nodes, seed=11)
         for _ in range(400):
             fuzzer.send(uav.get_clock().now().nanoseconds)
             executor.spin_once(timeout_sec=0.0)
@@ -217,12 +221,7 @@ def test_a_message_from_the_future_takes_over_nothing(tmp_path):
     from uav_tracking.core.wire import StampGuard
 
     with ros_context(46) as (context, executor, nodes):
-        vehicle = add(executor, nodes, VehicleSimNode(context=context, cli_args=node_args(
-            CONFIG / "paper_2uav.yaml", "-r", "__ns:=/uav1", "-p", "mode:=realtime")))
-        uav = add(executor, nodes, UavNode(context=context, cli_args=node_args(
-            CONFIG / "paper_2uav.yaml", "-r", "__ns:=/uav1", "-p", "mode:=realtime")))
-        fuzzer = add(executor, nodes, Fuzzer(context, seed=3))
-        spin_until(executor, lambda: all(p.get_subscription_count() > 0 for p in fuzzer.publishers_), 20, "discovery")
+        vehicle, uav, fuzzer = real_time_uav1(context, executor, nodes, seed=3)
         spin_until(executor, lambda: uav.odom is not None, 20, "the vehicle's odometry")
         future_ns = (2**31 - 1) * 1_000_000_000
         fuzzer.publishers_[4].publish(convert.vehicle_odometry_msg(np.array([5000.0, 5000.0, 0.0, 20.0, 0.0]),

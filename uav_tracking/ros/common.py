@@ -66,7 +66,8 @@ class StampCheck:
     def refused(self, topic: str, stamp_ns: int) -> bool:
         if not self.enabled:
             return False
-        reason = self.guard.refusal(stamp_ns, self.node.get_clock().now().nanoseconds)
+        now_ns = 0 if self.guard.lockstep else self.node.get_clock().now().nanoseconds   # lockstep: not needed
+        reason = self.guard.refusal(stamp_ns, now_ns)
         if reason is not None:
             self.drops.drop(topic, reason)
         return reason is not None

@@ -145,34 +145,37 @@ def _check_track(path, times, latitudes, longitudes, line_numbers) -> None:
     MAX_TARGET_SPEED; a fix farther than MAX_PLANE_DISTANCE_M from the first, where the tangent
     plane no longer holds; a gap longer than MAX_GAP_S."""
     steps = np.diff(times)                                                 # s
-    backwards = np.flatnonzero(steps <= 0.0)
-    if backwards.size:
-        k = backwards[0]
+    if (k := _first(steps <= 0.0)) is not None:
         raise TrajectoryError(f"{path}: line {line_numbers[k + 1]}: fix times do not increase "
                               f"({steps[k]:g} s after the previous fix, times rounded to 1 ms)")
     points = geodetic_to_ecef(latitudes, longitudes)
-    distances = np.linalg.norm(np.diff(points, axis=0), axis=1)            # m, between consecutive fixes
+    distances = _step_distances(points)                                    # m, between consecutive fixes
     speeds = distances / steps                                             # m/s
-    too_fast = np.flatnonzero(speeds > MAX_TARGET_SPEED)
-    if too_fast.size:
-        k = too_fast[0]
+    ranges = np.linalg.norm(points - points[0], axis=1)                    # m, from the first kept fix
+    if (k := _first(speeds > MAX_TARGET_SPEED)) is not None:
         raise TrajectoryError(f"{path}: line {line_numbers[k + 1]}: {distances[k] / 1000.0:.3g} km in {steps[k]:g} s "
                               f"from the previous fix ({speeds[k]:.3g} m/s): faster than {MAX_TARGET_SPEED:g} m/s, "
                               "the bound on a target's speed (target.initial_velocity): a GPS glitch, not a vehicle")
-    ranges = np.linalg.norm(points - points[0], axis=1)                    # m, from the first kept fix
-    too_far = np.flatnonzero(ranges > MAX_PLANE_DISTANCE_M)
-    if too_far.size:
-        k = too_far[0]
+    if (k := _first(ranges > MAX_PLANE_DISTANCE_M)) is not None:
         raise TrajectoryError(f"{path}: line {line_numbers[k]}: {ranges[k] / 1000.0:.0f} km from the first selected "
                               f"fix (line {line_numbers[0]}): beyond {MAX_PLANE_DISTANCE_M / 1000.0:g} km the local "
                               "tangent plane distorts fixes by kilometres, and farther it folds back; choose "
                               "first_fix/last_fix")
-    long_gaps = np.flatnonzero(steps > MAX_GAP_S)
-    if long_gaps.size:
-        k = long_gaps[0]
+    if (k := _first(steps > MAX_GAP_S)) is not None:
         raise TrajectoryError(f"{path}: line {line_numbers[k + 1]}: {steps[k]:.0f} s after the previous fix: a gap "
                               f"of more than {MAX_GAP_S:g} s separates two trips, and interpolating across it "
                               "invents a straight drive; choose first_fix/last_fix within one trip")
+
+
+def _first(mask) -> int | None:
+    """The index of the first True of ``mask`` (None if there is none)."""
+    hits = np.flatnonzero(mask)
+    return int(hits[0]) if hits.size else None
+
+
+def _step_distances(points) -> np.ndarray:
+    """(n - 1,) m between consecutive ECEF points, straight through the Earth."""
+    return np.linalg.norm(np.diff(points, axis=0), axis=1)
 
 
 def longest_gapless_stretch(path, gap_s: float = GAP_S) -> tuple[int, int]:
@@ -186,7 +189,7 @@ def longest_gapless_stretch(path, gap_s: float = GAP_S) -> tuple[int, int]:
     data = np.array(rows)
     times = np.round(data[:, 0] - data[0, 0], TIME_DECIMALS)          # as read_plt uses them
     steps = np.diff(times)
-    distances = np.linalg.norm(np.diff(geodetic_to_ecef(data[:, 1], data[:, 2]), axis=0), axis=1)
+    distances = _step_distances(geodetic_to_ecef(data[:, 1], data[:, 2]))
     with np.errstate(divide="ignore", invalid="ignore"):
         glitch = distances > MAX_TARGET_SPEED * steps        # a GPS glitch: faster than a target may be
     best, start = (0.0, 0, 0), 0
