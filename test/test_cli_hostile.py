@@ -165,8 +165,8 @@ def test_an_output_never_overwrites_an_input_or_another_output(tmp_path):
     for args, names in [
         (["simulate", "--config", config, "--json", config], ["--json", "input --config"]),
         (["simulate", "--config", PAPER, "--json", tmp_path / "a", "--trace", tmp_path / "a"], ["--trace", "output --json"]),
-        (["analyze", bag, "--json", bag / "metadata.yaml"], ["--json", "the input the bag"]),
-        (["analyze", bag, "--trace", bag / "bag.mcap"], ["--trace", "the input the bag"]),
+        (["analyze", bag, "--json", bag / "metadata.yaml"], ["--json", "lies inside the input bag"]),
+        (["analyze", bag, "--trace", bag / "bag.mcap"], ["--trace", "lies inside the input bag"]),
         (["system", "--config", PAPER, "--bag", tmp_path / "new", "--json", tmp_path / "new"], ["--json", "--bag"]),
         (["system", "--config", PAPER, "--bag", tmp_path / "new", "--trace", tmp_path / "new" / "t.csv"],
          ["--trace", "--bag"]),

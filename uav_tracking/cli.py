@@ -146,21 +146,26 @@ def check_outputs(args) -> None:
     outputs = [(getattr(args, attribute, None), option, kind) for attribute, option, kind in OUTPUTS.get(args.command, [])]
     for path, option, kind in outputs:
         check_output(path, option, kind)
-    taken = [(getattr(args, attribute, None), f"the input {option}") for attribute, option in INPUTS.get(args.command, [])]
-    for path, what in taken:
+    inputs = [(getattr(args, attribute, None), option) for attribute, option in INPUTS.get(args.command, [])]
+    for path, option in inputs:
         if path is not None and str(path) == "":
-            raise ConfigError(f"{what.removeprefix('the input ')}: an empty path")
-    if args.command == "system":
-        check_output(getattr(args, "bag", None), "--bag", "dir", must_not_exist=True)
-        taken.append((getattr(args, "bag", None), "the bag being recorded (--bag)"))
+            raise ConfigError(f"{option}: an empty path")
+    # (path, what it is, named with its path)
+    taken = [(path, f"the input bag {path}" if option == "the bag" else f"the input {option} {path}")
+             for path, option in inputs if path is not None]
+    if args.command == "system" and getattr(args, "bag", None) is not None:
+        check_output(args.bag, "--bag", "dir", must_not_exist=True)
+        taken.append((args.bag, f"the bag being recorded, --bag {args.bag}"))
     for path, option, _ in outputs:
         if path is None:
             continue
         where = Path(path).absolute()
         for other, what in taken:
-            if other is not None and (where == Path(other).absolute() or Path(other).absolute() in where.parents):
-                raise ConfigError(f"{option} {path}: is or lies inside {what} {other}: it would be overwritten")
-        taken.append((path, f"the output {option}"))
+            if where == Path(other).absolute():
+                raise ConfigError(f"{option} {path}: is {what}: writing it would overwrite it")
+            if Path(other).absolute() in where.parents:
+                raise ConfigError(f"{option} {path}: lies inside {what}: writing it would overwrite what it holds")
+        taken.append((path, f"the output {option} {path}"))
 
 
 def _progress_bar(total: int, description: str, unit: str = "step"):
@@ -191,17 +196,38 @@ def _json_ready(value):
     return value
 
 
+def writing(option: str, path, write) -> None:
+    """Run ``write()``, the writing of an output; an error of the system (a full disk: /dev/full
+    fails at the flush, where Python names no file) becomes a ConfigError naming the option and the
+    path."""
+    try:
+        write()
+    except OSError as error:
+        raise ConfigError(f"{option} {path}: cannot write: {error.strerror or error}") from None
+
+
+def write_json_output(path, value, option: str = "--json") -> None:
+    """``value`` as strict JSON at ``path`` (its folder made), named on failure."""
+    def write():
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(_json_ready(value), indent=2) + "\n")
+
+    writing(option, path, write)
+
+
 def write_outputs(record, scenario, metrics, json_path=None, trace_path=None, plots_dir=None) -> None:
     if json_path:
-        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(json_path).write_text(json.dumps(_json_ready(metrics), indent=2) + "\n")
+        write_json_output(json_path, metrics)
     if trace_path:
-        Path(trace_path).parent.mkdir(parents=True, exist_ok=True)
-        record.write_trace(trace_path)
+        def trace():
+            Path(trace_path).parent.mkdir(parents=True, exist_ok=True)
+            record.write_trace(trace_path)
+
+        writing("--trace", trace_path, trace)
     if plots_dir:
         from .sim.plots import plot_mission
 
-        plot_mission(record, scenario, plots_dir)
+        writing("--plots", plots_dir, lambda: plot_mission(record, scenario, plots_dir))
 
 
 def format_metrics(metrics: dict) -> str:
@@ -242,11 +268,28 @@ def report_mission(record, scenario, args) -> int:
     return 0
 
 
+def warn_about(scenario) -> None:
+    """Warnings on stderr, before a mission runs: keys set where they have no effect
+    (``Scenario.ignored_keys``), and gaps of the recorded target's flown stretch that the
+    interpolation bridges as a straight drive (longer ones are refused: sim/trajectory.py)."""
+    for said in scenario.ignored_keys:
+        print(f"uav-tracking: warning: {scenario.source}: {said}", file=sys.stderr)
+    if scenario.target_trajectory is None:
+        return
+    from .sim.trajectory import bridged_gaps_warning, read_plt
+
+    path, first_fix, last_fix = scenario.target_trajectory
+    warning = bridged_gaps_warning(path, read_plt(path, first_fix, last_fix), scenario.duration)
+    if warning:
+        print(f"uav-tracking: warning: {warning}", file=sys.stderr)
+
+
 def cmd_simulate(args) -> int:
     from .sim.engine import simulate
     from .sim.scenario import load_scenario
 
     scenario = load_scenario(args.config, args.faults, args.set).with_overrides(args.method, args.seed, args.duration)
+    warn_about(scenario)
     record = simulate(scenario, progress=_progress_bar(scenario.n_steps, f"simulate {scenario.name}"))
     return report_mission(record, scenario, args)
 
@@ -257,7 +300,10 @@ def cmd_system(args) -> int:
     from .ros.bag import read_mission
     from .ros.system import run_system
     from .sim.processes import Terminated
+    from .sim.scenario import load_scenario
 
+    warn_about(load_scenario(args.config, args.faults, args.set).with_overrides(
+        args.method, args.seed, args.duration))
     chosen = {}
 
     def announce(domain_id, bag):
@@ -445,12 +491,12 @@ def cmd_bench(args) -> int:
                                                             100.0 if args.quick else 200.0, say)
             results["paper_mission"] = bench_system.paper_mission(config_for(2), 1 if args.quick else 3)
         if args.json:
-            write_json(results, args.json)
+            writing("--json", args.json, lambda: write_json(results, args.json))
         print(bench_system.format_system(results))
         return 0
     results = run_benchmarks(config_dir, quick=args.quick, progress=say)
     if args.json:
-        write_json(results, args.json)
+        writing("--json", args.json, lambda: write_json(results, args.json))
     print(format_results(results))
     return 0
 
@@ -490,12 +536,12 @@ def cmd_montecarlo(args) -> int:
     from .sim.scenario import load_scenario
 
     scenario = load_scenario(args.config, settings=args.set).with_overrides(args.method)
+    warn_about(scenario)
     workers = usable_workers(args.workers, args.runs)
     with missions_on(args.scheduler, workers):
         summary, _ = montecarlo(scenario, args.runs, workers, _bar(args.runs, f"montecarlo {scenario.name}"))
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(_json_ready(summary), indent=2) + "\n")
+        write_json_output(args.json, summary)
     print(json.dumps(_json_ready(summary), indent=2))
     return 0
 
@@ -518,6 +564,8 @@ def cmd_sweep(args) -> int:
     from .sim.sweep import Grid, run_sweep
 
     grid = Grid(args.config, args.set)             # every value validated before any run
+    for scenario in {(s.target_trajectory, s.duration, s.ignored_keys): s for s in grid.scenarios}.values():
+        warn_about(scenario)          # once per track, mission length and ignored keys
     total = len(grid.points) * args.runs
     workers = usable_workers(args.workers, total)
     with missions_on(args.scheduler, workers):

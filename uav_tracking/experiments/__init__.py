@@ -22,8 +22,8 @@ from .common import (CONFIG_DIR, DEFAULT_PLT, GEOMETRY, PAPER_CRLB_IMPROVEMENT, 
                      montecarlo_summary, with_safety)
 from .distances import experiment_distances, report_distances
 from .faults import FAULT_CASES, experiment_faults, fault_row, pair_phase_after, report_faults
-from .real_trajectory import (_ratio_summary, experiment_geolife, geolife_fixes, geolife_scenario, motion_labels,
-                      report_geolife)
+from .real_trajectory import (_ratio_summary, experiment_geolife, geolife_fixes, geolife_scenario, geolife_track,
+                              motion_labels, report_geolife)
 from .iterations import experiment_iterations, report_iterations
 from .phase_bound import experiment_phase_bound, mission_bound, report_phase_bound
 from .report import EXPERIMENTS, REPORTERS, run_experiment, write_report
@@ -47,7 +47,7 @@ __all__ = [
     "compute_metrics", "crlb_series", "experiment_distances", "experiment_faults", "experiment_geolife",
     "experiment_iterations", "experiment_phase_bound", "experiment_sensing", "experiment_sensors",
     "experiment_separation", "experiment_table2", "experiment_team_size", "experiment_timing", "fault_row",
-    "geolife_fixes", "geolife_scenario", "load_scenario", "method_scenario", "mission_bound", "montecarlo",
+    "geolife_fixes", "geolife_scenario", "geolife_track", "load_scenario", "method_scenario", "mission_bound", "montecarlo",
     "montecarlo_summary", "motion_labels", "nees_band", "pair_phase_after", "report_distances", "report_faults",
     "report_geolife", "report_iterations", "report_phase_bound", "report_sensing", "report_sensors",
     "report_separation", "report_table2", "report_team", "report_timing", "run_experiment", "run_missions",

@@ -55,19 +55,31 @@ def geolife_fixes(plt_path, first_fix=None, last_fix=None):
     return first, last, f"the longest stretch without a gap of more than {GAP_S:g} s between fixes"
 
 
-def experiment_geolife(out: Path, plt_path=None, quick=False, first_fix=None, last_fix=None):
+def geolife_track(plt_path=None, first_fix=None, last_fix=None):
+    """(path, first, last, how, track): the experiment's .plt read and checked, which
+    :func:`~uav_tracking.experiments.report.run_experiment` does before it makes any output."""
     from ..sim.trajectory import RecordedTarget
 
     plt_path = Path(plt_path) if plt_path else DEFAULT_PLT
     if not plt_path.is_file():
         raise ConfigError(f"{plt_path}: no GeoLife file (give --plt PATH; the data is never shipped with the project)")
     first, last, how = geolife_fixes(plt_path, first_fix, last_fix)
+    track = RecordedTarget.from_plt(plt_path, geolife_scenario(plt_path, fixes=(first, last)).time_step, first, last)
+    return plt_path, first, last, how, track
+
+
+def experiment_geolife(out: Path, plt_path=None, quick=False, first_fix=None, last_fix=None):
+    from ..sim.trajectory import bridged_gaps_warning, read_plt
+
+    plt_path, first, last, how, track = geolife_track(plt_path, first_fix, last_fix)
     probe = geolife_scenario(plt_path, fixes=(first, last))
-    track = RecordedTarget.from_plt(plt_path, probe.time_step, first, last)
     duration = min(track.duration, 1200.0 if quick else track.duration)
     shown_last = last if last >= 0 else "the last"
     _say(f"geolife: {plt_path.name}: fixes {first} to {shown_last} ({how}), {track.duration:.0f} s"
          + (f", flying the first {duration:.0f} s" if duration < track.duration else ""))
+    warning = bridged_gaps_warning(plt_path, read_plt(plt_path, first, last), duration)
+    if warning:
+        _say(f"geolife: warning: {warning}")
     records, metrics = {}, {}
     for method in ("mpc", "lvfg", GEOMETRY, SAFE):
         scenario = method_scenario(geolife_scenario(plt_path, duration=duration, fixes=(first, last)), method)

@@ -51,6 +51,8 @@ def run_experiment(name, out, runs=None, workers=2, quick=False, plt_path=None, 
     the same run, for phase-bound's points (the report passes it)."""
     package = _package()
     out = Path(out)
+    if name == "geolife":
+        package.geolife_track(plt_path, first_fix, last_fix)     # a bad .plt: refused before OUT exists
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     if name == "table2":

@@ -10,8 +10,11 @@ shared by the CLI and the nodes (one schema, one place).
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+import errno
 import math
+import os
 import re
+import stat
 from pathlib import Path
 
 import numpy as np
@@ -159,8 +162,19 @@ def read_text_file(path, source=None, max_bytes: int = MAX_FILE_BYTES) -> str:
     path = Path(path)
     source = str(path) if source is None else source
     try:
-        with open(path, "rb") as handle:
-            data = handle.read(max_bytes + 1)
+        # Opened without blocking and checked before reading: a FIFO with no writer blocked open()
+        # for ever, a device (/dev/zero) reads without end.
+        descriptor = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+        try:
+            mode = os.fstat(descriptor).st_mode
+            if stat.S_ISDIR(mode):
+                raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR))
+            if not stat.S_ISREG(mode):
+                raise ConfigError(f"{source}: not a regular file (a pipe, device or socket)")
+            with open(descriptor, "rb", closefd=False) as handle:
+                data = handle.read(max_bytes + 1)
+        finally:
+            os.close(descriptor)
     except OSError as error:
         raise ConfigError(f"{source}: cannot read: {error.strerror or error}") from None
     if len(data) > max_bytes:
@@ -293,6 +307,47 @@ SCHEMA = {
         "loss_times": (list, "float_list", None),
     },
 }
+# Keys that only mean something with X: dotted key -> (the key that chooses, the choices with
+# which it acts). Set to anything but its default under another choice, the key is ignored
+# (planner.min_separation of 100 km with the paper's objective, a trajectory_file for a
+# constant-velocity target): :func:`_inert_keys` says so, and the CLI prints it as a warning. Not
+# refused: switching the choice with --set on a shipped file (a recorded target made constant-
+# velocity, the geometry objective turned back to the paper's) leaves the other choice's values
+# there, meaning nothing but harmless. Left out: a method's keys under the other method (--method
+# switches it on the same file), safety.* with safety.enabled false (how the paper's method runs
+# every shipped file), the estimator's model keys (the sensing experiment switches estimator.model).
+ONLY_WITH = {
+    "target.trajectory_file": ("target.model", ("recorded",)),
+    "target.first_fix": ("target.model", ("recorded",)),
+    "target.last_fix": ("target.model", ("recorded",)),
+    "target.initial_position": ("target.model", ("constant_velocity", "singer")),  # recorded: the first fix
+    "target.initial_velocity": ("target.model", ("constant_velocity", "singer")),
+    "target.maneuver_time_constant": ("target.model", ("singer",)),
+    "target.acceleration_std": ("target.model", ("singer",)),
+    "planner.geometry_tolerance": ("planner.objective", ("standoff_geometry",)),
+    "planner.min_separation": ("planner.objective", ("standoff_geometry",)),
+}
+
+
+def _dotted(values, key):
+    for part in key.split("."):
+        values = values[part]
+    return values
+
+
+def _inert_keys(values) -> tuple[str, ...]:
+    """What is said of each key of :data:`ONLY_WITH` set to other than its default where its
+    choice excludes it (the key, its value, and the choice it acts with)."""
+    said = []
+    for key, (choosing, acting) in ONLY_WITH.items():
+        choice = _dotted(values, choosing)
+        section, name = key.split(".")
+        if choice not in acting and _dotted(values, key) != SCHEMA[section][name][2]:
+            said.append(f"{key}: {_show(_dotted(values, key))} has no effect with {choosing} {choice} "
+                        f"(it acts only with {' or '.join(acting)})")
+    return tuple(said)
+
+
 PER_UAV_KEYS = {"initial_state": (list, 5, REQUIRED),
                 **{key: (kind, rule, None) for key, (kind, rule, _) in {**UAV_KEYS, **RADAR_KEYS}.items()}}
 
@@ -329,6 +384,7 @@ class Scenario:
     faults: FaultSettings = FaultSettings()
     source: str = "<dict>"
     qos: QosSettings = QosSettings()
+    ignored_keys: tuple[str, ...] = ()      # keys set where they have no effect (:data:`ONLY_WITH`)
 
     @property
     def n_steps(self) -> int:
@@ -664,12 +720,81 @@ def _check_radar_reach(radar, origin, values, source) -> None:
     if radar.max_range < values["standoff_radius"]:
         raise ConfigError(f"{source}: {origin['max_range']}: {radar.max_range:g} m is below standoff_radius "
                           f"({values['standoff_radius']:g} m): from the standoff circle the radar never sees the target")
+    tracker = values["estimator"]
+    hits, window, misses = tracker["confirm_hits"], tracker["confirm_window"], tracker["max_misses"]
+    if hits <= window and not holds_a_track(radar.detection_probability, hits, window, misses):
+        floor = lowest_tracking_detection_probability(hits, window, misses)
+        raise ConfigError(f"{source}: {origin['detection_probability']}: {radar.detection_probability:g} is below "
+                          f"{floor:.3g}: with {hits}-of-{window} initiation and {misses} misses to lose a track "
+                          "(estimator.confirm_hits, confirm_window, max_misses) the tracker would hold a track "
+                          "less than half the time (it takes longer to confirm one than it is kept)")
     # The agent remembers its poses back to oos_window + Ts (to place a late scan where it was sensed).
     window = values["estimator"]["oos_window"] + values["time_step"]
     if radar.latency > window + 1e-9:
         raise ConfigError(f"{source}: {origin['measurement_latency']}: {radar.latency:g} s is beyond "
                           f"estimator.oos_window + time_step ({window:g} s): every scan would arrive too late to "
                           "be placed and used")
+
+
+def holds_a_track(detection_probability, confirm_hits, confirm_window, max_misses) -> bool:
+    """Whether the tracker's track management (core/tracking.py) keeps a track at least half the time.
+
+    With P_D = p and q = 1 - p per scan: a detection starts a tentative track, which is confirmed
+    when at least confirm_hits - 1 of the next confirm_window - 1 scans detect too, with probability
+    P_c = P(Binomial(confirm_window - 1, p) >= confirm_hits - 1); so a track is confirmed after about
+    1 / (p P_c) scans. A confirmed track is lost at max_misses = K misses in a row, the first run of
+    K failures, after (1 - q^K) / (p q^K) scans on average. Held at least as long as it takes to
+    confirm it: (1 - q^K) P_c >= q^K (no division: P_D = 1e-300 gives q = 1 and is refused)."""
+    p = float(detection_probability)
+    q = 1.0 - p
+    confirmed = sum(math.comb(confirm_window - 1, j) * p ** j * q ** (confirm_window - 1 - j)
+                    for j in range(confirm_hits - 1, confirm_window))
+    run = q ** max_misses
+    return (1.0 - run) * confirmed >= run
+
+
+def lowest_tracking_detection_probability(confirm_hits, confirm_window, max_misses) -> float:
+    """The smallest P_D with :func:`holds_a_track` (bisection: holding grows with P_D). Defaults
+    (2 of 3, 10 misses): 0.144; the imperfect radar's 3 of 4: 0.206."""
+    low, high = 0.0, 1.0
+    for _ in range(60):
+        middle = 0.5 * (low + high)
+        low, high = (low, middle) if holds_a_track(middle, confirm_hits, confirm_window, max_misses) else (middle, high)
+    return high
+
+
+def _check_initial_uncertainty(estimator, model, uavs, values, source) -> None:
+    """The first estimate's uncertainty (initial_covariance_diagonal, or initial_velocity_std and
+    initial_acceleration_std where they are used) must not be finer than the whole mission can ever
+    resolve: the N detections of the team (duration / radar period each) over the duration T, of
+    the finest radar at the standoff radius, s = min(sigma_range, r_d sigma_bearing), fitted by least
+    squares, give a position to s / sqrt(N), a velocity to s sqrt(12 / N) / T and an acceleration to
+    s sqrt(720 / N) / T^2. A prior tighter than that outweighs every detection of the mission
+    together: the track follows its prior, not the radar (measured, paper scenario: 1e-300 on the
+    whole diagonal took the RMSE from 1.7 m to 97 m; initial_velocity_std 1e-300: 89 m)."""
+    duration, r_d = values["duration"], values["standoff_radius"]
+    finest = min(min(u.profile.noise.sigma_range, r_d * u.profile.noise.sigma_bearing) for u in uavs)
+    detections = sum(duration / (values["time_step"] if u.profile.radar.period is None else u.profile.radar.period)
+                     for u in uavs)
+    floors = (finest / math.sqrt(detections), finest * math.sqrt(12.0 / detections) / duration,
+              finest * math.sqrt(720.0 / detections) / duration ** 2)       # std: position, velocity, acceleration
+    names = ("position", "velocity", "acceleration")
+    units = ("m", "m/s", "m/s^2")
+    where = (f"the {len(uavs)} radars' {detections:.0f} detections in {duration:g} s at sigma {finest:.3g} m "
+             "(the finest at the standoff radius) resolve no finer; below it the prior outweighs them all")
+    diagonal = estimator["initial_covariance_diagonal"]
+    if diagonal is not None:
+        for index, variance in enumerate(diagonal):
+            order = index % model.axis_size
+            if variance < floors[order] ** 2:
+                raise ConfigError(f"{source}: estimator.initial_covariance_diagonal: entry {index} ({names[order]}) "
+                                  f"is {variance:g}, below {floors[order] ** 2:.3g} {units[order]} squared: {where}")
+        return
+    used = [("initial_velocity_std", 1)] + ([("initial_acceleration_std", 2)] if model.axis_size == 3 else [])
+    for key, order in used:
+        if estimator[key] < floors[order]:
+            raise ConfigError(f"{source}: estimator.{key}: {estimator[key]:g} {units[order]} is below "
+                              f"{floors[order]:.3g} {units[order]}: {where}")
 
 
 def _check_separation(values, n_uavs: int, source) -> None:
@@ -920,6 +1045,7 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
     if diagonal is not None and len(diagonal) != model.dim:
         raise ConfigError(f"{source}: estimator.initial_covariance_diagonal: expected {model.dim} "
                           f"numbers for the {model.name} model, got {len(diagonal)}")
+    _check_initial_uncertainty(est, model, uavs, values, source)
     planner = PlannerSettings(**values["planner"])
     faults = _faults(values["faults"], values["uav_ids"], ts, values["duration"], source)
     lvfg_values = dict(values["lvfg"])
@@ -936,4 +1062,5 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
         wind=_wind(values["wind"], uavs, source))
     return Scenario(values["name"], values["time_step"], values["duration"], values["seed"],
                     values["standoff_radius"], values["arrival_tolerance"], truth, target_state,
-                    trajectory, agent, tuple(uavs), faults, source, QosSettings(**values["qos"]))
+                    trajectory, agent, tuple(uavs), faults, source, QosSettings(**values["qos"]),
+                    _inert_keys(values))

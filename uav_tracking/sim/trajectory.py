@@ -6,7 +6,9 @@ Positions are converted to local ENU metres about the first kept fix (WGS 84, ge
 ECEF -> ENU; the altitude is dropped since the target moves on the ground plane) and
 interpolated linearly to the time step; the velocity is the slope of each interpolated segment.
 The selected fixes must make that model mean something: no faster than a target may be, close
-enough to the first kept fix for the tangent plane, no gap long enough to hide a trip.
+enough to the first kept fix for the tangent plane, no gap long enough to hide a trip; a shorter
+gap (a pause of the logger) is bridged as a straight drive, which :func:`bridged_gaps_warning`
+says in one line.
 The data's licence forbids redistributing it or anything derived from it: this module reads a
 file the user names and writes nothing.
 """
@@ -60,6 +62,7 @@ class Fixes:
     times: np.ndarray        # s since the first kept fix
     latitudes: np.ndarray    # deg
     longitudes: np.ndarray   # deg
+    line_numbers: np.ndarray  # of each fix in its file (1-based)
 
 
 def _check_header(path, lines) -> None:
@@ -135,8 +138,25 @@ def read_plt(path, first_fix: int = 0, last_fix: int | None = None) -> Fixes:
     data = np.array(rows)
     # The day fractions carry about 1e-5 s of rounding; GeoLife times are whole seconds.
     times = np.round(data[:, 0] - data[0, 0], TIME_DECIMALS)
-    _check_track(path, times, data[:, 1], data[:, 2], data[:, 3].astype(int))
-    return Fixes(times, data[:, 1], data[:, 2])
+    line_numbers = data[:, 3].astype(int)
+    _check_track(path, times, data[:, 1], data[:, 2], line_numbers)
+    return Fixes(times, data[:, 1], data[:, 2], line_numbers)
+
+
+def bridged_gaps_warning(path, fixes: Fixes, flown_s: float = math.inf) -> str | None:
+    """One line on the gaps of more than GAP_S (up to MAX_GAP_S: longer ones are refused) between
+    the fixes a mission of ``flown_s`` seconds flies, or None: the target is interpolated across
+    each as a straight drive at constant speed, which the logger did not record (a pause, a tunnel)."""
+    steps = np.diff(fixes.times)
+    gaps = np.flatnonzero((steps > GAP_S) & (fixes.times[:-1] < flown_s))
+    if not gaps.size:
+        return None
+    longest = int(gaps[np.argmax(steps[gaps])])
+    lines = fixes.line_numbers
+    count = f"{gaps.size} gap{'s' if gaps.size != 1 else ''}"
+    return (f"{path}: {count} of more than {GAP_S:g} s between the fixes flown (the first before line "
+            f"{lines[gaps[0] + 1]}), the longest {steps[longest]:.0f} s before line {lines[longest + 1]}: the target "
+            "is interpolated across them as a straight drive at constant speed")
 
 
 def _check_track(path, times, latitudes, longitudes, line_numbers) -> None:

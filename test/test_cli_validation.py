@@ -1,0 +1,162 @@
+"""The last gaps of the command line's and the scenario loader's validation (found by a hostile
+probe): keys that cannot act, bounds that mean nothing, gaps bridged without a word, outputs
+created before a refusal, writes and reads that fail without naming the file."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+from uav_tracking.cli import main
+from uav_tracking.sim.scenario import holds_a_track, load_scenario, lowest_tracking_detection_probability
+
+from conftest import ROOT
+from test_scenarios_hostile import HEADER, PAPER, edited, one_line_error, write_plt
+
+
+# -- keys that only mean something with another choice --------------------------------------
+@pytest.mark.parametrize("edits,key,choice", [
+    ({"planner.min_separation": 50.0}, "planner.min_separation", "planner.objective paper"),
+    ({"planner.geometry_tolerance": 0.01}, "planner.geometry_tolerance", "planner.objective paper"),
+    ({"target.trajectory_file": "track.plt"}, "target.trajectory_file", "target.model constant_velocity"),
+    ({"target.first_fix": 3}, "target.first_fix", "target.model constant_velocity"),
+    ({"target.acceleration_std": 0.5}, "target.acceleration_std", "target.model constant_velocity"),
+    ({"target.maneuver_time_constant": 5.0}, "target.maneuver_time_constant", "target.model constant_velocity"),
+    # a recorded target starts at its first fix: the paper's initial_position would be ignored
+    ({"target.model": "recorded", "target.trajectory_file": "track.plt", "target.initial_velocity": None,
+      "uav1.initial_state": [0.0, -300.0, 0.0, 20.0, 0.0], "uav2.initial_state": [-100.0, -300.0, 0.0, 20.0, 0.0]},
+     "target.initial_position",
+     "target.model recorded"),
+])
+def test_a_key_that_cannot_act_is_said_to_be_ignored(tmp_path, edits, key, choice):
+    said = load_scenario(edited(tmp_path, edits)).ignored_keys
+    assert len(said) == 1 and said[0].startswith(f"{key}:") and "has no effect" in said[0], said
+    assert choice in said[0], said
+
+
+def test_the_cli_warns_of_an_ignored_key_and_runs(tmp_path, capsys):
+    """Warned, not refused: --set switching a shipped file's choice leaves the other's keys there."""
+    path = edited(tmp_path, {"planner.min_separation": 50.0})
+    assert main(["simulate", "--config", str(path), "--duration", "5.0"]) == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert warnings == [f"uav-tracking: warning: {path}: planner.min_separation: 50.0 has no effect with "
+                        "planner.objective paper (it acts only with standoff_geometry)"], warnings
+
+
+def test_the_same_keys_load_where_they_act_or_at_their_default(tmp_path):
+    geometry = load_scenario(edited(tmp_path, {"planner.objective": "standoff_geometry",
+                                               "planner.min_separation": 50.0}))
+    assert geometry.agent.planner.min_separation == 50.0 and geometry.ignored_keys == ()
+    singer = load_scenario(edited(tmp_path, {"target.model": "singer", "target.acceleration_std": 0.05}))
+    assert singer.target_model.name == "singer"
+    assert load_scenario(edited(tmp_path, {"planner.min_separation": 100.0})).ignored_keys == ()   # the default
+    recorded = load_scenario(edited(tmp_path, {"target.model": "recorded", "target.trajectory_file": "t.plt",
+                                               "target.initial_position": [0.0, 0.0], "target.initial_velocity": None,
+                                               "uav1.initial_state": [0.0, -300.0, 0.0, 20.0, 0.0]}))
+    assert recorded.target_trajectory[0] == "t.plt"      # read only when flown
+
+
+# -- lower bounds that mean something -------------------------------------------------------
+def test_the_lowest_detection_probability_follows_the_track_management():
+    assert lowest_tracking_detection_probability(2, 3, 10) == pytest.approx(0.1441, abs=1e-4)
+    assert lowest_tracking_detection_probability(3, 4, 10) == pytest.approx(0.2063, abs=1e-4)
+    assert not holds_a_track(1e-300, 2, 3, 10) and holds_a_track(1.0, 2, 3, 10)
+    assert holds_a_track(0.5, 2, 3, 10)              # the sensing experiment's lowest
+
+
+@pytest.mark.parametrize("edits,key,needle", [
+    ({"uav.detection_probability": 1.0e-300}, "uav.detection_probability", "below 0.144"),
+    ({"uav2.detection_probability": 0.1}, "uav2.detection_probability", "half the time"),
+    ({"uav.detection_probability": 0.25, "estimator.confirm_hits": 3, "estimator.confirm_window": 4,
+      "estimator.max_misses": 3}, "uav.detection_probability", "3-of-4 initiation and 3 misses"),
+    ({"estimator.initial_covariance_diagonal": [1.0e-300] * 4}, "estimator.initial_covariance_diagonal",
+     "entry 0 (position)"),
+    ({"estimator.initial_covariance_diagonal": [100.0, 1.0e-300, 100.0, 1.0e-300]},
+     "estimator.initial_covariance_diagonal", "entry 1 (velocity)"),
+    ({"estimator.initial_velocity_std": 1.0e-300}, "estimator.initial_velocity_std", "outweighs them all"),
+])
+def test_lower_bounds_refuse_what_means_nothing(tmp_path, capsys, edits, key, needle):
+    path = edited(tmp_path, edits)
+    one_line_error(capsys, ["simulate", "--config", path, "--duration", "5.0"], path, f"{key}:", needle)
+
+
+def test_values_just_inside_the_lower_bounds_load(tmp_path):
+    for edits in ({"uav.detection_probability": 0.15},
+                  {"estimator.initial_covariance_diagonal": [1.0, 0.01, 1.0, 0.01]},
+                  {"estimator.initial_velocity_std": 0.01}):
+        load_scenario(edited(tmp_path, edits))
+
+
+# -- .plt gaps bridged as a straight drive --------------------------------------------------
+def recorded_scenario(tmp_path, track, duration=600.0):
+    return edited(tmp_path, {"target.model": "recorded", "target.trajectory_file": str(track),
+                             "target.initial_position": None, "target.initial_velocity": None,
+                             "duration": duration, "uav1.initial_state": [0.0, -300.0, 0.0, 20.0, 0.0],
+                             "uav2.initial_state": [-100.0, -300.0, 0.0, 20.0, 0.0]}, "recorded.yaml")
+
+
+def test_gaps_in_the_flown_stretch_are_warned_about(tmp_path, capsys):
+    # fixes every 5 s, a 60 s and a 300 s pause (line 7 + 20 + 1 and line 7 + 40 + 1), then on
+    times = [5.0 * k for k in range(21)]
+    times += [times[-1] + 60.0 + 5.0 * k for k in range(20)]
+    times += [times[-1] + 300.0 + 5.0 * k for k in range(20)]
+    track = write_plt(tmp_path / "paused.plt", times)
+    assert main(["simulate", "--config", str(recorded_scenario(tmp_path, track)), "--duration", "600.0"]) == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert len(warnings) == 1, warnings
+    assert str(track) in warnings[0] and "2 gaps" in warnings[0] and "300 s" in warnings[0], warnings
+    assert "line 48" in warnings[0] and "straight" in warnings[0], warnings
+    # the same line from the commands that run many missions, once
+    config = recorded_scenario(tmp_path, track, duration=300.0)
+    for argv in (["montecarlo", "--config", config, "--runs", "1", "--workers", "1"],
+                 ["sweep", "--config", config, "--set", "uav.sigma_range=60.0", "--runs", "1", "--workers", "1",
+                  "--out", tmp_path / "sweep"]):
+        assert main([str(a) for a in argv]) == 0
+        warnings = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+        assert len(warnings) == 1 and "2 gaps" in warnings[0], (argv[0], warnings)
+    # a mission that ends before the gaps flies none of them: nothing to say
+    assert main(["simulate", "--config", str(recorded_scenario(tmp_path, track)), "--duration", "90.0"]) == 0
+    assert "warning" not in capsys.readouterr().err
+
+
+def test_system_warns_before_it_starts_the_graph(tmp_path, capsys, monkeypatch):
+    from uav_tracking.ros import system
+
+    def no_graph(*args, **kwargs):
+        raise RuntimeError("no graph in this test")
+
+    monkeypatch.setattr(system, "run_system", no_graph)
+    track = write_plt(tmp_path / "paused.plt", [5.0 * k for k in range(21)] + [160.0 + 5.0 * k for k in range(20)])
+    assert main(["system", "--config", str(recorded_scenario(tmp_path, track)), "--bag", str(tmp_path / "bag")]) == 1
+    err = capsys.readouterr().err
+    assert "warning" in err and "1 gap " in err and "60 s before line 28" in err, err
+
+
+# -- outputs: created only after every input is read; their failures named ------------------
+def test_geolife_refuses_a_bad_track_before_it_creates_its_output_folder(tmp_path, capsys):
+    bad = tmp_path / "bad.plt"
+    bad.write_text(HEADER + "91.0,116.3,0,100,39744.0,2008-10-23,00:00:00\r\n"
+                   "40.0,116.3,0,100,39744.1,2008-10-23,00:00:00\r\n")
+    out = tmp_path / "out"
+    one_line_error(capsys, ["experiment", "geolife", "--quick", "--plt", bad, "--out", out], bad, "line 7")
+    assert not out.exists()
+
+
+def test_a_failed_write_names_the_file(capsys):
+    one_line_error(capsys, ["simulate", "--config", PAPER, "--duration", "2.0", "--json", "/dev/full"],
+                   "--json /dev/full", "No space left")
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs named pipes")
+def test_a_fifo_as_config_is_refused_at_once(tmp_path):
+    fifo = tmp_path / "scenario.yaml"
+    os.mkfifo(fifo)
+    started = time.monotonic()
+    done = subprocess.run([sys.executable, "-m", "uav_tracking.cli", "simulate", "--config", str(fifo)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=30)
+    assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
+    assert str(fifo) in done.stderr and "not a regular file" in done.stderr, done.stderr
+    assert time.monotonic() - started < 20.0
