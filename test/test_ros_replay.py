@@ -172,3 +172,57 @@ def test_replay_refuses_bad_ros_args_with_one_line(recorded, ros_args, fragment)
     assert len(lines) == 1 and lines[0].startswith("uav-tracking: error: "), done.stderr
     assert fragment in lines[0], lines[0]
     assert "Traceback" not in done.stderr and "replayed" not in done.stdout
+
+
+def _as_wall_time_bag(recorded_bag, out, mission_start):
+    """``recorded_bag``'s scenario and truth in a new bag whose scenario holds ``mission_start``
+    (as the orchestrator writes it on wall time)."""
+    import yaml
+    from std_msgs.msg import String
+    from rclpy.serialization import serialize_message
+
+    from uav_tracking.ros.bag import BagRecorder
+
+    messages = bag_messages(recorded_bag, {"/mission/scenario", "/target/truth"})
+    recorder = BagRecorder(out, {"/mission/scenario": "std_msgs/msg/String", "/target/truth": "nav_msgs/msg/Odometry"})
+    for log_ns, topic, msgtype, raw in messages:
+        if topic == "/mission/scenario":
+            document = yaml.safe_load(TYPESTORE.deserialize_cdr(raw, msgtype).data)
+            document["/**"]["ros__parameters"]["mission_start"] = mission_start
+            raw = bytes(serialize_message(String(data=yaml.safe_dump(document))))
+        recorder.write(topic, log_ns, raw)
+    recorder.close()
+    return out
+
+
+def test_replay_of_a_wall_time_bag_says_its_mission_start_and_nodes_on_sim_time_take_it(recorded, tmp_path):
+    """A wall-time bag's replayed /clock is the epoch: the nodes flying on it count the scenario's
+    fault and schedule times from the bag's mission_start when given it (on sim time too), and
+    replay says which; a bag on its own clock has none."""
+    from uav_tracking.ros.replay import recorded_mission_start
+    from uav_tracking.ros.target_sim import TargetSimNode
+
+    folder, scenario_file, bag = recorded
+    start = 1_797_329_000
+    wall_bag = _as_wall_time_bag(bag, tmp_path / "wall", start)
+    assert recorded_mission_start(wall_bag) == start
+    assert recorded_mission_start(bag) == 0
+    with ros_context(DOMAIN + 50) as (context, executor, nodes):
+        on_replay = add(executor, nodes, TargetSimNode(context=context, cli_args=node_args(
+            scenario_file, "-p", "mode:=realtime", "-p", "use_sim_time:=true", "-p", f"mission_start:={start}")))
+        own_clock = add(executor, nodes, TargetSimNode(context=context, cli_args=node_args(
+            scenario_file, "-p", "mode:=realtime", "-p", "use_sim_time:=true", "-r", "__node:=other")))
+        lockstep = add(executor, nodes, TargetSimNode(context=context, cli_args=node_args(
+            scenario_file, "-p", f"mission_start:={start}", "-r", "__node:=third")))
+        assert on_replay.origin.start_ns == start * 10**9
+        assert own_clock.origin.start_ns == 0 and lockstep.origin.start_ns == 0
+    env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN + 51))
+    done = subprocess.run([sys.executable, "-m", "uav_tracking.cli", "replay", str(wall_bag), "--rate", "1000",
+                           "--wait", "0"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert f"-p mission_start:={start}" in done.stderr
+    plain = subprocess.run([sys.executable, "-m", "uav_tracking.cli", "replay", str(bag), "--rate", "1000",
+                            "--wait", "0", "--topics", "/target/truth"], cwd=ROOT, env=env,
+                           capture_output=True, text=True, timeout=120)
+    assert plain.returncode == 0, plain.stderr
+    assert "mission_start" not in plain.stderr

@@ -184,7 +184,8 @@ def declare_mission(node, role: str, modes=("lockstep", "realtime")):
         description=f"run mode, one of {', '.join(modes)} (read-only)"))
     declare_tunable(node, MISSION_START, 0, "wall time: the mission's t = 0, whole s since the epoch, the same "
                     "for every node of the mission (0: this node's start, floored to whole seconds and steps; "
-                    "ignored on sim time, where t = 0 is the clock's; read-only)", 0, 10**11, read_only=True)
+                    "on sim time, the clock's 0: give a replayed wall-time bag's, which replay prints; "
+                    "ignored in lockstep; read-only)", 0, 10**11, read_only=True)
     scenario, parameters = scenario_from_node(node, role)
     mode = node.get_parameter("mode").value
     if mode not in modes:
@@ -195,14 +196,18 @@ def declare_mission(node, role: str, modes=("lockstep", "realtime")):
 
 def mission_origin(node, time_step_ns: int) -> MissionOrigin:
     """The mission's t = 0 on ``node``'s clock (:class:`~uav_tracking.core.wire.MissionOrigin`):
-    the clock's 0 on sim time and in lockstep (its stamps are /clock's), else the ``mission_start``
-    parameter; without it, this node's start on a grid of whole seconds and steps
+    the clock's 0 in lockstep (its stamps are /clock's); in real time the ``mission_start``
+    parameter if given (also on sim time: a replayed wall-time bag's /clock is the epoch, and
+    ``replay`` prints the bag's mission_start to give), else the clock's 0 on sim time and, on
+    wall time, this node's start on a grid of whole seconds and steps
     (:func:`~uav_tracking.core.wire.wall_time_origin_ns`), with a warning."""
-    if node.get_parameter("use_sim_time").value or node.get_parameter("mode").value != "realtime":
+    if node.get_parameter("mode").value != "realtime":
         return MissionOrigin(0)
     start = node.get_parameter(MISSION_START).value
     if start > 0:
         return MissionOrigin(start * 1_000_000_000)
+    if node.get_parameter("use_sim_time").value:
+        return MissionOrigin(0)
     origin = MissionOrigin(wall_time_origin_ns(node.get_clock().now().nanoseconds, time_step_ns))
     node.get_logger().warning(f"wall time without mission_start: the mission's t = 0 is this node's start, "
                               f"{origin.start_ns // 1_000_000_000} s since the epoch (give every node of "

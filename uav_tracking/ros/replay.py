@@ -19,8 +19,10 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
+from ..sim.scenario import ConfigError, load_yaml_text, parameters_section
 from . import convert, qos, topics
 from .bag import deserialize, read_bag
+from .errors import BagError
 from .orchestrator import topic_qos
 
 
@@ -35,6 +37,20 @@ def bag_messages(path, wanted=None, check=False):
         out.append((log_ns, topic, msgtype, raw))
     out.sort(key=lambda item: item[0])
     return out
+
+
+def recorded_mission_start(path) -> int:
+    """The ``mission_start`` (epoch s) in a bag's /mission/scenario: a wall-time mission's t = 0;
+    0 for a bag on its own clock, or without a readable scenario."""
+    try:
+        for topic, msgtype, log_ns, raw in read_bag(path, {topics.SCENARIO}):
+            text = deserialize(path, topic, msgtype, log_ns, raw).data
+            start = parameters_section(load_yaml_text(text, f"{path}:{topics.SCENARIO}"), str(path)).get(
+                topics.MISSION_START, 0)
+            return start if isinstance(start, int) and start > 0 else 0
+    except (BagError, ConfigError, AttributeError, TypeError):
+        pass
+    return 0
 
 
 class ReplayNode(Node):
@@ -53,6 +69,12 @@ class ReplayNode(Node):
         if not self.messages:
             raise ValueError(f"{bag}: no messages on the selected topics")
         self.rate = rate
+        start = recorded_mission_start(bag)
+        if start:       # the replayed /clock is the epoch: nodes flying on it need the mission's t = 0
+            self.get_logger().info(
+                f"{bag} was recorded on wall time, its mission starting at {start} s since the epoch: start "
+                f"the nodes that fly on this replay with -p {topics.MISSION_START}:={start}, so that the "
+                "scenario's fault and schedule times count from it")
         self.publishers_ = {}
         for _, name, kind, _ in self.messages:
             if name not in self.publishers_:
