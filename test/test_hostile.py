@@ -70,9 +70,13 @@ def test_state_conversion(values):
 @given(st.one_of(st.just(["x", "vx", "y", "vy"]), NAMES), st.lists(WILD, max_size=6), st.lists(WILD, max_size=20))
 def test_estimate_conversion(names, mean, covariance):
     msg = JointState(name=names, position=mean, effort=covariance)
+    msg.header.frame_id = convert.WORLD_FRAME
     try:
         estimate = convert.msg_to_estimate(msg, MODEL)
     except convert.Malformed:
+        return
+    if estimate is None:                 # "no estimate at this stamp"
+        assert not (names or mean or covariance)
         return
     check_finite(estimate.mean, estimate.covariance)
     np.linalg.cholesky(estimate.covariance)
@@ -94,15 +98,25 @@ def test_sequence_conversion(names, points):
 @MANY
 @given(st.integers(-2 ** 31, 2 ** 31 - 1), st.integers(0, 2 ** 32 - 1), st.binary(max_size=40))
 def test_the_raw_header_stamp_is_the_deserialized_one_and_garbage_gives_none_or_an_int(sec, nanosec, garbage):
+    """The raw reading follows the rule of every stamp (:func:`convert.to_ns`): None where that
+    one is Malformed (nanosec >= 1e9)."""
+    from builtin_interfaces.msg import Time
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.serialization import serialize_message
 
+    from uav_tracking.core.wire import header_stamp_ns
+
+    try:
+        expected = convert.to_ns(Time(sec=sec, nanosec=nanosec))
+    except convert.Malformed:
+        expected = None
+    assert expected == (sec * 1_000_000_000 + nanosec if nanosec < 1_000_000_000 else None)
     for msg in (JointTrajectory(), DiagnosticArray()):
         msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
-        assert convert.header_stamp_ns(serialize_message(msg)) == sec * 1_000_000_000 + nanosec
+        assert header_stamp_ns(serialize_message(msg)) == expected
     big_endian = bytes([0, 0, 0, 0]) + sec.to_bytes(4, "big", signed=True) + nanosec.to_bytes(4, "big")
-    assert convert.header_stamp_ns(big_endian) == sec * 1_000_000_000 + nanosec
-    out = convert.header_stamp_ns(garbage)          # never raises
+    assert header_stamp_ns(big_endian) == expected
+    out = header_stamp_ns(garbage)          # never raises
     assert out is None or isinstance(out, int)
 
 
@@ -162,11 +176,11 @@ class Fuzzer(Node):
             msg = JointState(name=list(self.rng.choice(["range", "bearing", "x"], size=int(self.rng.integers(0, 3)))),
                              position=[self.value() for _ in range(int(self.rng.integers(0, 4)))])
         elif kind == 1:
-            msg = Odometry(child_frame_id=f"uav{int(self.rng.choice([2, 7]))}/base_link")
+            msg = Odometry(child_frame_id=f"uav{int(self.rng.choice([2, 7]))}/base_link", header=Header(frame_id="map"))
             (msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.orientation.z,
              msg.pose.pose.orientation.w, msg.twist.twist.linear.x) = [self.value() for _ in range(5)]
         elif kind == 2:
-            msg = JointState(name=["x", "vx", "y", "vy"], position=[self.value() for _ in range(4)],
+            msg = JointState(header=Header(frame_id="map"), name=["x", "vx", "y", "vy"], position=[self.value() for _ in range(4)],
                              effort=[self.value() for _ in range(int(self.rng.choice([16, 9])))])
         elif kind == 3:
             msg = convert.sequence_to_msg(np.array([[self.value(), self.value()] for _ in range(9)]), 1, 0,

@@ -56,6 +56,19 @@ def carried_forward(state, command, limits: UavLimits, dt: float, wind) -> np.nd
     return ahead
 
 
+def max_flight_ns(time_step_ns: int) -> int:
+    """The longest a vehicle flies at once, 10 s or 4 steps (ns): a longer gap since its last
+    flight is a jump of the clock, not time it flew."""
+    return max(10_000_000_000, 4 * int(time_step_ns))
+
+
+def flight_start_ns(flown_ns: int, until_ns: int, time_step_ns: int) -> int:
+    """Where a flight from the vehicle's time ``flown_ns`` to ``until_ns`` starts: ``flown_ns``,
+    or after a jump of the clock the last :func:`max_flight_ns` of it (the vehicle cannot have
+    flown through the jump)."""
+    return max(int(flown_ns), int(until_ns) - max_flight_ns(time_step_ns))
+
+
 def body_velocity(state, wind) -> tuple[float, float]:
     """The ground velocity (airspeed along the heading + wind) along the body x and y axes."""
     heading = float(state[HEADING])

@@ -9,6 +9,7 @@ runners the same float times.
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 
@@ -63,6 +64,42 @@ def nanoseconds(duration_s: float) -> int:
 def step_stamp_ns(step: int, time_step: float) -> int:
     """t_k in integer nanoseconds."""
     return int(step) * nanoseconds(time_step)
+
+
+def stamp_to_ns(sec: int, nanosec: int) -> int:
+    """A stamp or duration on the wire (builtin_interfaces Time or Duration: int32 ``sec``, uint32
+    ``nanosec``) as integer nanoseconds; ValueError unless ``0 <= nanosec < 1e9``. The one rule for
+    every stamp a node takes: a nanosec of 1e9 or more is no normalized time (2**32 - 1 read as
+    sec + nanosec is 4.3 s later than its sec says, and rclpy's Time refuses it)."""
+    if not 0 <= int(nanosec) < 1_000_000_000:
+        raise ValueError(f"stamp nanosec {int(nanosec)} is not in [0, 1e9)")
+    return int(sec) * 1_000_000_000 + int(nanosec)
+
+
+def header_stamp_ns(raw: bytes) -> int | None:
+    """The header stamp (ns) of a serialized message that starts with a ``std_msgs/Header``
+    (``JointTrajectory``, ``DiagnosticArray``, ...), read from the CDR bytes without
+    deserializing: the 4-byte encapsulation (its second byte 1 for little-endian), then int32 sec
+    and uint32 nanosec. None if too short, not CDR, or not a stamp by :func:`stamp_to_ns`'s rule."""
+    if len(raw) < 12 or raw[0] != 0 or raw[1] not in (0, 1):
+        return None
+    sec, nanosec = struct.unpack_from("<iI" if raw[1] == 1 else ">iI", raw, 4)
+    return sec * 1_000_000_000 + nanosec if nanosec < 1_000_000_000 else None
+
+
+# A scan holds the target's detection (the scenario has one target) and its radar's clutter, a
+# Poisson count of mean ``clutter_rate`` (core/radar.py RadarModel): no scan the radar model can
+# produce holds more than the mean plus ten standard deviations plus ten (the ten more for a radar
+# that sees a little clutter its model does not; at the scenario's largest rate, 100 per scan,
+# 211 detections, a chance below 1e-15 per scan). A larger scan is a fault or an attack: 1e5
+# detections stalled a uav_node for 2-3 s (the tracker scores every one).
+TARGETS = 1
+
+
+def max_scan_detections(clutter_rate: float) -> int:
+    """The most detections a plausible scan of a radar with this clutter rate holds (see above)."""
+    rate = max(0.0, float(clutter_rate))
+    return TARGETS + math.ceil(rate + 10.0 * math.sqrt(rate)) + 10
 
 
 def seconds(stamp_ns: int) -> float:

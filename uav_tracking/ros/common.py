@@ -48,6 +48,11 @@ class DropCounter:
         self.node.get_logger().warning(f"dropped a message on {topic}: {reason[: self.MAX_REASON_CHARS]} "
                                        f"({self.total} dropped so far)", throttle_duration_sec=2.0)
 
+    def log_summary(self) -> None:
+        """At close: every reason and its count, if anything was dropped."""
+        if self.total:
+            self.node.get_logger().warning(f"dropped messages: {self.by_reason}")
+
 
 class StampCheck:
     """A node's :class:`~uav_tracking.core.wire.StampGuard` at its message callbacks: a stamp it
@@ -71,6 +76,36 @@ class StampCheck:
         if reason is not None:
             self.drops.drop(topic, reason)
         return reason is not None
+
+
+class SizeLimit:
+    """Serialized messages of one kind, deserialized only up to twice the size of the largest
+    well-formed one (``largest``): a 1e4-point control sequence took 0.1 s to deserialize and a
+    1e5-detection scan 30 ms, before any check on their fields could refuse them."""
+
+    def __init__(self, largest, what: str):
+        from rclpy.serialization import serialize_message
+
+        self.msg_type, self.what = type(largest), what
+        self.max_bytes = 2 * len(serialize_message(largest))
+
+    def read(self, raw: bytes):
+        """The message of ``raw``; Malformed, unread, if it is larger than the limit."""
+        from rclpy.serialization import deserialize_message
+
+        from .convert import Malformed
+
+        if len(raw) > self.max_bytes:
+            raise Malformed(f"{len(raw)} bytes, more than {self.what}")
+        return deserialize_message(raw, self.msg_type)
+
+
+def sequence_size_limit(horizon: int, uav_id: int) -> SizeLimit:
+    """The :class:`SizeLimit` of UAV ``uav_id``'s control sequences (``horizon`` points)."""
+    from .convert import sequence_to_msg
+
+    return SizeLimit(sequence_to_msg([[0.0, 0.0]] * horizon, 0, 0, 1, uav_id, 0.0),
+                     f"a control sequence of {horizon} points")
 
 
 def ready_identity(role: str, uav_id=None) -> str:

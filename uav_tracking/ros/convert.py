@@ -33,19 +33,17 @@ from __future__ import annotations
 
 import functools
 import math
-import struct
 
 from builtin_interfaces.msg import Duration, Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Point, PoseStamped, TwistStamped
-from nav_msgs.msg import Odometry, Path
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry
 import numpy as np
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
-from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.estimation import TargetEstimate, is_valid_estimate
-from ..core.wire import beyond_any_vehicle, heading_to_quaternion, quaternion_to_heading, seconds
+from ..core.wire import beyond_any_vehicle, heading_to_quaternion, quaternion_to_heading, seconds, stamp_to_ns
 
 WORLD_FRAME = "map"
 MEASUREMENT_NAMES = ["range", "bearing"]
@@ -60,19 +58,13 @@ def to_time(stamp_ns: int) -> Time:
     return Time(sec=int(stamp_ns // 1_000_000_000), nanosec=int(stamp_ns % 1_000_000_000))
 
 
-def to_ns(stamp: Time) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-
-
-def header_stamp_ns(raw: bytes) -> int | None:
-    """The header stamp (ns) of a serialized message that starts with a ``std_msgs/Header``
-    (``JointTrajectory``, ``DiagnosticArray``, ...), read from the CDR bytes without
-    deserializing: the 4-byte encapsulation (its second byte 1 for little-endian), then int32 sec
-    and uint32 nanosec. None if too short or not CDR."""
-    if len(raw) < 12 or raw[0] != 0 or raw[1] not in (0, 1):
-        return None
-    sec, nanosec = struct.unpack_from("<iI" if raw[1] == 1 else ">iI", raw, 4)
-    return sec * 1_000_000_000 + nanosec
+def to_ns(stamp) -> int:
+    """A Time or Duration as integer nanoseconds; Malformed if its nanosec is not in [0, 1e9)
+    (:func:`~uav_tracking.core.wire.stamp_to_ns`, the rule for every stamp a node takes)."""
+    try:
+        return stamp_to_ns(stamp.sec, stamp.nanosec)
+    except ValueError as error:
+        raise Malformed(str(error)) from None
 
 
 def _finite(values, what: str) -> np.ndarray:
@@ -80,6 +72,16 @@ def _finite(values, what: str) -> np.ndarray:
     if not np.all(np.isfinite(array)):
         raise Malformed(f"non-finite {what}")
     return array
+
+
+def _all_finite(msg: Odometry, what: str) -> None:
+    """Malformed unless every number of an Odometry is finite, the ones this encoding does not
+    use (position.z, the covariances, ...) too: a non-finite field is a broken sender."""
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    linear, angular = msg.twist.twist.linear, msg.twist.twist.angular
+    _finite([p.x, p.y, p.z, q.x, q.y, q.z, q.w, linear.x, linear.y, linear.z, angular.x, angular.y, angular.z], what)
+    _finite(msg.pose.covariance, f"{what} pose covariance")
+    _finite(msg.twist.covariance, f"{what} twist covariance")
 
 
 # -- UAV state -------------------------------------------------------------------------------
@@ -105,6 +107,9 @@ def _physical(position, velocity, turn_rate, what: str) -> None:
 
 
 def odometry_to_state(msg: Odometry) -> tuple[int, np.ndarray]:
+    if msg.header.frame_id != WORLD_FRAME:
+        raise Malformed(f"UAV state in frame {msg.header.frame_id[:100]!r}, expected {WORLD_FRAME!r}")
+    _all_finite(msg, "UAV state")
     q = msg.pose.pose.orientation
     values = _finite([msg.pose.pose.position.x, msg.pose.pose.position.y, q.z, q.w,
                       msg.twist.twist.linear.x, msg.twist.twist.angular.z], "UAV state")
@@ -134,6 +139,7 @@ def msg_to_vehicle_odometry(msg: Odometry, uav_id: int):
     if msg.header.frame_id != WORLD_FRAME or msg.child_frame_id != f"uav{uav_id}/base_link":
         raise Malformed(f"odometry frames {msg.header.frame_id!r} -> {msg.child_frame_id!r}, expected "
                         f"{WORLD_FRAME!r} -> 'uav{uav_id}/base_link'")
+    _all_finite(msg, "odometry")
     q = msg.pose.pose.orientation
     values = _finite([msg.pose.pose.position.x, msg.pose.pose.position.y, q.z, q.w,
                       msg.twist.twist.linear.x, msg.twist.twist.linear.y, msg.twist.twist.angular.z],
@@ -187,6 +193,7 @@ def truth_to_odometry(position, velocity, stamp_ns: int) -> Odometry:
 
 
 def odometry_to_truth(msg: Odometry):
+    _all_finite(msg, "target truth")
     values = _finite([msg.pose.pose.position.x, msg.pose.pose.position.y,
                       msg.twist.twist.linear.x, msg.twist.twist.linear.y], "target truth")
     return to_ns(msg.header.stamp), values[:2], values[2:]
@@ -210,12 +217,16 @@ def measurement_to_msg(detections, stamp_ns: int, uav_id: int, labels=None) -> J
     return msg
 
 
-def msg_to_measurement(msg: JointState):
+def msg_to_measurement(msg: JointState, max_detections: int | None = None):
     """(stamp ns, detections (m, 2) of [range, bearing], labels (m,) booleans or None).
 
     The agent itself rejects (and counts) non-finite or non-positive detections; a message whose
-    layout is wrong is :class:`Malformed`.
+    layout is wrong, or with more than ``max_detections`` detections (counted on the message's
+    fields before anything is copied: :func:`~uav_tracking.core.wire.max_scan_detections`), is
+    :class:`Malformed`.
     """
+    if max_detections is not None and max(len(msg.name), len(msg.position), len(msg.effort)) > 2 * max_detections:
+        raise Malformed(f"a scan of more than {max_detections} detections (no radar of the scenario's makes one)")
     names, values, effort = list(msg.name), list(msg.position), list(msg.effort)
     count = len(names) // 2
     if len(names) % 2 or names != MEASUREMENT_NAMES * count or len(values) != len(names):
@@ -260,20 +271,34 @@ def is_no_estimate(msg) -> bool:
     return not (len(msg.name) or len(msg.position) or len(msg.effort) or len(msg.velocity))
 
 
-def msg_to_estimate(msg: JointState, model) -> TargetEstimate:
-    dim = model.dim
-    if list(msg.name) != state_names(model):
-        raise Malformed(f"estimate components {list(msg.name)} are not {state_names(model)}")
+def msg_to_estimate(msg: JointState, model) -> TargetEstimate | None:
+    """The target estimate of a ``estimate/local`` or ``estimate/fused`` message, None for "no
+    estimate at this stamp"; Malformed unless it holds the model's components, in ``map``."""
+    stamp = seconds(to_ns(msg.header.stamp))
+    if is_no_estimate(msg):
+        _estimate_frame(msg)
+        return None
+    dim, names = model.dim, state_names(model)
+    if len(msg.name) != dim or list(msg.name) != names:
+        raise Malformed(f"estimate components {list(msg.name[: dim + 1])} are not {names}")
     if len(msg.position) != dim or len(msg.effort) != dim * dim:
         raise Malformed("estimate has the wrong number of values")
-    flag = list(msg.velocity)
+    flag = list(msg.velocity[:2])
     if flag not in ([], [1.0]):
         raise Malformed("estimate velocity must be [] (confirmed) or [1.0] (tentative)")
-    estimate = TargetEstimate(seconds(to_ns(msg.header.stamp)), np.asarray(msg.position, dtype=float),
+    estimate = TargetEstimate(stamp, np.asarray(msg.position, dtype=float),
                               np.asarray(msg.effort, dtype=float).reshape(dim, dim), flag == [1.0])
     if not is_valid_estimate(estimate, dim):
         raise Malformed("estimate is non-finite or its covariance is not positive definite")
+    axis = model.axis_size                 # x, vx, [ax,] y, vy, [ay]
+    _physical(estimate.mean[[0, axis]], estimate.mean[[1, axis + 1]], 0.0, "estimate")
+    _estimate_frame(msg)
     return estimate
+
+
+def _estimate_frame(msg: JointState) -> None:
+    if msg.header.frame_id != WORLD_FRAME:
+        raise Malformed(f"estimate in frame {msg.header.frame_id[:100]!r}, expected {WORLD_FRAME!r}")
 
 
 # -- control sequence -------------------------------------------------------------------------
@@ -298,12 +323,24 @@ def _step_offsets(time_step_ns: int, count: int) -> tuple:
                  for offset in (index * time_step_ns for index in range(count)))
 
 
-def msg_to_sequence(msg: JointTrajectory):
-    """(stamp ns, sequence (N, 2), orbit direction, claim time or None)."""
+def msg_to_sequence(msg: JointTrajectory, uav_id: int | None = None, horizon: int | None = None):
+    """(stamp ns, sequence (N, 2), orbit direction, claim time or None) of a control sequence;
+    with ``uav_id`` it must be in that UAV's frame, with ``horizon`` hold that many points (both
+    checked first, before any per-point work: a 1e4-point sequence cost 83 ms). Its points carry
+    positions only, at time_from_start >= 0 strictly increasing (l Ts)."""
+    if uav_id is not None and msg.header.frame_id != f"uav{uav_id}/base_link":
+        raise Malformed(f"unknown UAV id in frame {msg.header.frame_id[:100]!r}, expected 'uav{uav_id}/base_link'")
+    if horizon is not None and len(msg.points) != horizon:
+        raise Malformed(f"expected {horizon} points")
     if list(msg.joint_names) != SEQUENCE_JOINTS:
         raise Malformed(f"control sequence joints {list(msg.joint_names)} are not {SEQUENCE_JOINTS}")
     if not msg.points or any(len(p.positions) != 4 for p in msg.points):
         raise Malformed("control sequence points need four positions each")
+    if any(len(p.velocities) or len(p.accelerations) or len(p.effort) for p in msg.points):
+        raise Malformed("control sequence points carry positions only (no velocities, accelerations or effort)")
+    offsets = [to_ns(p.time_from_start) for p in msg.points]
+    if offsets[0] < 0 or any(later <= earlier for earlier, later in zip(offsets, offsets[1:])):
+        raise Malformed("control sequence time_from_start must be >= 0 and increasing")
     values = _finite([list(p.positions) for p in msg.points], "control sequence")
     direction = values[0, 2]
     if direction not in (-1.0, 0.0, 1.0):
@@ -312,45 +349,6 @@ def msg_to_sequence(msg: JointTrajectory):
     if claim != -1.0 and claim < 0.0:
         raise Malformed("orbit_claim_time must be -1 (none) or a time >= 0")
     return to_ns(msg.header.stamp), values[:, :2], int(direction), None if claim == -1.0 else claim
-
-
-# -- what a person looks at -------------------------------------------------------------------
-def path_msg(positions, stamp_ns: int, time_step_ns: int) -> Path:
-    msg = Path()
-    msg.header.stamp = to_time(stamp_ns)
-    msg.header.frame_id = WORLD_FRAME
-    for index, (x, y) in enumerate(np.asarray(positions, dtype=float).tolist()):
-        pose = PoseStamped()
-        pose.header.stamp = to_time(stamp_ns + index * time_step_ns)
-        pose.header.frame_id = WORLD_FRAME
-        pose.pose.position.x = x
-        pose.pose.position.y = y
-        pose.pose.orientation.w = 1.0
-        msg.poses.append(pose)
-    return msg
-
-
-def markers_msg(uav_id: int, fused_position, standoff_radius: float, stamp_ns: int) -> MarkerArray:
-    """The standoff circle around this UAV's fused estimate, and the estimate itself."""
-    stamp = to_time(stamp_ns)
-    circle = Marker(type=Marker.LINE_STRIP, action=Marker.ADD, ns=f"uav{uav_id}/standoff_circle", id=0)
-    circle.header.stamp = stamp
-    circle.header.frame_id = WORLD_FRAME
-    circle.pose.orientation.w = 1.0
-    circle.scale.x = 3.0
-    circle.color.r, circle.color.g, circle.color.b, circle.color.a = 0.2, 0.6, 1.0, 0.8
-    for angle in np.linspace(0.0, 2.0 * math.pi, 73):
-        circle.points.append(Point(x=float(fused_position[0] + standoff_radius * math.cos(angle)),
-                                   y=float(fused_position[1] + standoff_radius * math.sin(angle))))
-    estimate = Marker(type=Marker.SPHERE, action=Marker.ADD, ns=f"uav{uav_id}/fused_estimate", id=1)
-    estimate.header.stamp = stamp
-    estimate.header.frame_id = WORLD_FRAME
-    estimate.pose.position.x = float(fused_position[0])
-    estimate.pose.position.y = float(fused_position[1])
-    estimate.pose.orientation.w = 1.0
-    estimate.scale.x = estimate.scale.y = estimate.scale.z = 30.0
-    estimate.color.r, estimate.color.a = 1.0, 1.0
-    return MarkerArray(markers=[circle, estimate])
 
 
 TRACKING_KEYS = ("gated", "false_detections_used", "track_losses", "late_refiltered", "late_dropped")

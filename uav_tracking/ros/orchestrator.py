@@ -5,7 +5,9 @@ Lockstep: it publishes the scenario (latched), waits until every node has announ
 ``target_sim``, whatever the node names), that its publishers are matched (and its own /clock has
 its subscribers), then publishes /clock t_0 and advances to t_{k+1} once every UAV has published
 its control sequence stamped t_k (each vehicle flies its command of t_k when it has it and
-publishes its odometry at t_{k+1}, which starts the UAV's next step). A UAV still missing after
+publishes its odometry at t_{k+1}, which starts the UAV's next step). The barrier hears only a
+sequence its neighbours would take (:func:`.convert.msg_to_sequence`: frame, joints, horizon
+points, finite values); any other is recorded all the same, and dropped and counted. A UAV still missing after
 ``barrier_timeout`` s of wall time is logged and skipped; one silent twice in a row is no longer
 waited for, and is waited for again as soon as a control sequence of the current step comes from
 it (a restarted ``uav_node`` rejoins so; :class:`~uav_tracking.core.barrier.StepBarrier` keeps
@@ -21,7 +23,8 @@ or a replayed /clock, whose end also ends the recording). On wall time the missi
 However it ends (mission over, discovery failed, interrupted), it announces the end on the
 latched ``/mission/end`` (std_msgs/String, the reason), on which every node exits 0, and waits
 briefly for every subscriber to acknowledge it. Its closing summary gives, per UAV, the steps
-whose control sequence it never received (lost, silent, or late) and the barrier timeouts.
+whose control sequence it never received (lost, silent, late or malformed) and the barrier
+timeouts, then the messages it dropped from the barrier, by reason.
 
 Every topic is recorded through a raw subscription: the bytes go to the bag untouched, logged at
 the time they were received on the recording clock (lockstep: the step's time), under their
@@ -45,12 +48,12 @@ from std_msgs.msg import String
 
 from ..core.barrier import StepBarrier
 from ..core.faults import LinkModel
-from ..core.wire import MissionOrigin, nanoseconds, seconds, step_stamp_ns
+from ..core.wire import MissionOrigin, header_stamp_ns, nanoseconds, seconds, step_stamp_ns
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
 from .bag import BagRecorder
 from .bag_options import COMPRESSIONS, DEFAULT_COMPRESSION, DEFAULT_VISUALISATION_PERIOD, VISUALISATION_ONLY
-from .common import Diagnostics, ready_identity, run_node
+from .common import Diagnostics, DropCounter, ready_identity, run_node, sequence_size_limit
 from .params import declare_mission, declare_tunable, mission_origin
 
 VISUAL_TOPICS = ("predicted_path", "markers", "step_report")
@@ -117,6 +120,9 @@ class OrchestratorNode(Node):
         self.log_ns = 0
         self.finished = False
         self.exit_code = 0
+        self.drops = DropCounter(self)
+        self.horizon = self.scenario.agent.planner.horizon
+        self.sequence_sizes = {i: sequence_size_limit(self.horizon, i) for i in self.ids}
 
         self.wall_clock = self.mode == "realtime" and self.clock_rate == 0.0    # no /clock of its own
         self.on_wall_time = self.wall_clock and not self.get_parameter("use_sim_time").value
@@ -134,13 +140,13 @@ class OrchestratorNode(Node):
         self.pub_clock = self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
         self.pub_end = self.create_publisher(String, in_team(topics.MISSION_END), qos.MISSION_END)
         self.end_announced = False
-        # One subscription per topic, raw: the recorder's. The barrier reads the stamps of the
-        # control sequences and step reports from the same raw messages (one reader fewer per UAV
+        # One subscription per topic, raw: the recorder's. The barrier reads the control sequences
+        # and the stamps of the step reports from the same raw messages (one reader fewer per UAV
         # and topic: at 5 UAVs a tenth of this node's messages).
         stamped = {}
         for uav_id in self.ids if self.mode == "lockstep" else ():
-            stamped[topics.uav_topic(uav_id, "control_sequence")] = lambda ns, i=uav_id: self.on_sequence(i, ns)
-            stamped[topics.uav_topic(uav_id, "step_report")] = lambda ns, i=uav_id: self.on_diagnostics(i, ns)
+            stamped[topics.uav_topic(uav_id, "control_sequence")] = lambda raw, i=uav_id: self.on_sequence(i, raw)
+            stamped[topics.uav_topic(uav_id, "step_report")] = lambda raw, i=uav_id: self.on_diagnostics(i, raw)
         for name, kind in self.topic_types.items():
             if name in (topics.CLOCK, topics.SCENARIO):
                 continue                                  # written directly when published
@@ -194,13 +200,11 @@ class OrchestratorNode(Node):
 
     def record(self, name, data, then=None):
         """Log a message at the time this recorder received it on the recording clock (lockstep:
-        the step's time); then ``then(header stamp ns)`` if given and the stamp is readable."""
+        the step's time), whatever it holds; then ``then(data)`` if given."""
         on_step = self.mode == "lockstep" or self.phase == "discovery"      # before the clock: t = 0
         self.recorder.write(name, self.log_ns if on_step else self.recording_now_ns(), data)
         if then is not None:
-            stamp_ns = convert.header_stamp_ns(data)
-            if stamp_ns is not None:
-                then(stamp_ns)
+            then(data)
 
     def recording_now_ns(self) -> int:
         """The recording clock now: the /clock this node publishes (rate x wall time since the
@@ -218,12 +222,22 @@ class OrchestratorNode(Node):
         self.step_started = time.monotonic()
         self.try_advance()
 
-    def on_sequence(self, uav_id, stamp_ns):
+    def on_sequence(self, uav_id, raw):
+        """A UAV's control sequence (serialized) closes its step only if a neighbour's uav_node
+        would take it (:func:`convert.msg_to_sequence`: its frame, horizon points, finite...);
+        the rest is dropped and counted, so a UAV sending only garbage times the barrier out."""
+        try:
+            stamp_ns = convert.msg_to_sequence(self.sequence_sizes[uav_id].read(raw), uav_id, self.horizon)[0]
+        except convert.Malformed as error:
+            self.drops.drop(topics.uav_topic(uav_id, "control_sequence"), str(error))
+            return
         self.barrier.heard(uav_id, stamp_ns, self.step)
         self.try_advance()
 
-    def on_diagnostics(self, uav_id, stamp_ns):
-        self.last_diagnostics[uav_id] = max(self.last_diagnostics[uav_id], stamp_ns)
+    def on_diagnostics(self, uav_id, raw):
+        stamp_ns = header_stamp_ns(raw)
+        if stamp_ns is not None:
+            self.last_diagnostics[uav_id] = max(self.last_diagnostics[uav_id], stamp_ns)
 
     def try_advance(self, force=False):
         if self.phase != "running":
@@ -334,6 +348,7 @@ class OrchestratorNode(Node):
                                + (f"; steps without a control sequence per UAV: {undelivered}"
                                   if undelivered else "")
                                + (f"; barrier timeouts per UAV: {skipped}" if skipped else ""))
+        self.drops.log_summary()          # recorded, but not heard by the barrier
 
 
 def main(args=None):

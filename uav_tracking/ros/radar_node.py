@@ -197,6 +197,9 @@ class RadarNode(Node):
             self.publishers_[i].publish(msg)
             self.scans_published[i] += 1
 
+    def close(self):
+        self.drops.log_summary()
+
 
 def main(args=None):
     return run_node(RadarNode, args)

@@ -15,7 +15,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from ..core.wire import step_stamp_ns
 from ..sim.target import make_target
 from . import convert, qos, topics
-from .common import Diagnostics, ReadyAnnouncer, exit_on_mission_end, ready_identity, run_node
+from .common import Diagnostics, DropCounter, ReadyAnnouncer, exit_on_mission_end, ready_identity, run_node
 from .params import declare_mission, mission_origin
 
 
@@ -29,6 +29,7 @@ class TargetSimNode(Node):
         self.step = 0
         self.published = -1
         self.origin = mission_origin(self, self.time_step_ns)
+        self.drops = DropCounter(self)
         self.end_ns = step_stamp_ns(self.scenario.n_steps, self.scenario.time_step)
         self.publisher = self.create_publisher(Odometry, topics.team_topic(topics.TARGET_TRUTH, self.team),
                                                qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
@@ -44,8 +45,15 @@ class TargetSimNode(Node):
         Diagnostics(self, "target", lambda: (0, "publishing" if self.published >= 0 else "waiting for the clock",
                                              {"step": self.published}))
 
+    def close(self):
+        self.drops.log_summary()
+
     def on_clock(self, msg):
-        stamp_ns = convert.to_ns(msg.clock)
+        try:
+            stamp_ns = convert.to_ns(msg.clock)
+        except convert.Malformed as error:
+            self.drops.drop(topics.CLOCK, str(error))
+            return
         if stamp_ns % self.time_step_ns or stamp_ns > self.end_ns:
             return                  # off the step grid, or after the mission's end (a hostile clock)
         self.publish_step(stamp_ns // self.time_step_ns)

@@ -59,11 +59,11 @@ from ..core.health import UavHealth
 from ..core.inbox import NeighbourInbox, ScanBuffer, hold
 from ..core.vehicle import carried_forward
 from ..core.radar import RadarModel
-from ..core.wire import nanoseconds, seconds, step_stamp_ns
-from . import convert, qos, topics
+from ..core.wire import max_scan_detections, nanoseconds, seconds, step_stamp_ns
+from . import convert, qos, topics, visualisation
 from .bag_options import DEFAULT_VISUALISATION_PERIOD, VISUALISATION_ONLY, PeriodSlots
-from .common import (Diagnostics, DropCounter, ReadyAnnouncer, StampCheck, exit_on_mission_end, log_events,
-                     ready_identity, run_node)
+from .common import (Diagnostics, DropCounter, ReadyAnnouncer, SizeLimit, StampCheck, exit_on_mission_end,
+                     log_events, ready_identity, run_node, sequence_size_limit)
 from .params import declare_tunable, declare_uav, mission_origin
 
 MODES = ("lockstep", "realtime", "estimate_only")
@@ -95,8 +95,13 @@ class UavNode(Node):
         self.command = self.limits.cruise_command()   # the command in force
         self.time_step_ns = step_stamp_ns(1, self.scenario.time_step)
         self.radar = setup.profile.radar or RadarModel(setup.profile.noise)
+        self.max_detections = max_scan_detections(self.radar.clutter_rate)   # a larger scan is dropped unread
+        self.scan_size = SizeLimit(convert.measurement_to_msg(np.zeros((self.max_detections, 2)), 0, self.uav_id,
+                                                              np.ones(self.max_detections, dtype=bool)),
+                                   f"a scan of {self.max_detections} detections")
         self.scans = ScanBuffer(self.radar, self.scenario.time_step, self.scenario.agent.estimator.oos_window)
         self.neighbours = [u.profile.uav_id for u in self.scenario.uavs if u.profile.uav_id != self.uav_id]
+        self.sequence_sizes = {j: sequence_size_limit(self.agent.horizon, j) for j in self.neighbours}
         self.link = LinkModel(self.scenario.faults, self.scenario.seed, self.scenario.time_step)
         self.loss_step = self.link.loss_step(self.uav_id)
         self.origin = mission_origin(self, self.time_step_ns)    # the scenario's fault times count from it
@@ -130,7 +135,9 @@ class UavNode(Node):
         self.radio_losses = 0                    # real time: neighbour messages the link faults lost
         self.latencies: list[float] = []
 
-        self.create_subscription(JointState, own("measurement"), self.on_measurement, qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
+        # Scans and control sequences arrive serialized: one too large is dropped before it is read.
+        self.create_subscription(JointState, own("measurement"), self.on_measurement, qos.MISSION_DATA,
+                                 raw=True, qos_overriding_options=qos.OVERRIDABLE)
         self.create_subscription(Odometry, own("odom"), self.on_odom, qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
         for j in self.neighbours:
             theirs = lambda name, j=j: topics.uav_topic(j, name, self.team)  # noqa: E731
@@ -139,7 +146,8 @@ class UavNode(Node):
             self.create_subscription(JointState, theirs("estimate/local"),
                                      lambda msg, j=j: self.on_neighbour_estimate(j, msg), link, qos_overriding_options=qos.OVERRIDABLE)
             self.create_subscription(JointTrajectory, theirs("control_sequence"),
-                                     lambda msg, j=j: self.on_neighbour_sequence(j, msg), link, qos_overriding_options=qos.OVERRIDABLE)
+                                     lambda raw, j=j: self.on_neighbour_sequence(j, raw), link, raw=True,
+                                     qos_overriding_options=qos.OVERRIDABLE)
             if self.mode == "realtime":
                 self.create_subscription(JointState, theirs("estimate/fused"),
                                          lambda msg, j=j: self.on_neighbour_fused(j, msg), link, qos_overriding_options=qos.OVERRIDABLE)
@@ -171,8 +179,10 @@ class UavNode(Node):
             self.drops.drop(topic, str(error))
             return None
 
-    def on_measurement(self, msg):
-        out = self._convert("measurement", convert.msg_to_measurement, msg)
+    def on_measurement(self, raw):
+        msg = self._convert("measurement", self.scan_size.read, raw)
+        out = None if msg is None else self._convert(
+            "measurement", lambda m: convert.msg_to_measurement(m, self.max_detections), msg)
         if out is None:
             return
         stamp_ns, detections, labels = out
@@ -241,29 +251,23 @@ class UavNode(Node):
         return lost
 
     def on_neighbour_estimate(self, j, msg):
-        stamp_ns = convert.to_ns(msg.header.stamp)
-        if self.stamps.refused(f"uav{j}/estimate/local", stamp_ns) or self.radio_lost(j, "estimate", stamp_ns):
+        topic = f"uav{j}/estimate/local"
+        out = self._convert(topic, lambda m: (convert.to_ns(m.header.stamp), convert.msg_to_estimate(m, self.model)), msg)
+        if out is None:
             return
-        if convert.is_no_estimate(msg):        # j had no estimate at this stamp: hold none, as the simulator
-            self.inbox.add("estimate", j, stamp_ns, None)
-            self.try_lockstep()
+        stamp_ns, estimate = out             # estimate None: j had none at this stamp; held so, as the simulator
+        if self.stamps.refused(topic, stamp_ns) or self.radio_lost(j, "estimate", stamp_ns):
             return
-        estimate = self._convert(f"uav{j}/estimate/local", lambda m: convert.msg_to_estimate(m, self.model), msg)
-        if estimate is not None:
-            self.inbox.add("estimate", j, stamp_ns, estimate)
-            self.try_lockstep()
+        self.inbox.add("estimate", j, stamp_ns, estimate)
+        self.try_lockstep()
 
-    def on_neighbour_sequence(self, j, msg):
-        if not self._from(j, msg.header.frame_id, f"uav{j}/control_sequence"):
-            return
-        out = self._convert(f"uav{j}/control_sequence", convert.msg_to_sequence, msg)
+    def on_neighbour_sequence(self, j, raw):
+        out = self._convert(f"uav{j}/control_sequence",      # the orchestrator's barrier applies the same rule
+                            lambda r: convert.msg_to_sequence(self.sequence_sizes[j].read(r), j, self.agent.horizon), raw)
         if out is None:
             return
         stamp_ns, sequence, direction, claim = out
         if self.stamps.refused(f"uav{j}/control_sequence", stamp_ns) or self.radio_lost(j, "sequence", stamp_ns):
-            return
-        if sequence.shape != (self.agent.horizon, 2):
-            self.drops.drop(f"uav{j}/control_sequence", f"expected {self.agent.horizon} points")
             return
         self.inbox.add("sequence", j, stamp_ns, (sequence, direction, claim))
         self.try_lockstep()
@@ -302,8 +306,8 @@ class UavNode(Node):
             os.kill(os.getpid(), signal.SIGKILL)
 
     def on_clock_of_a_lost_uav(self, msg):
-        stamp_ns = convert.to_ns(msg.clock)
-        if not self.stamps.refused(topics.CLOCK, stamp_ns):
+        stamp_ns = self._convert(topics.CLOCK, lambda m: convert.to_ns(m.clock), msg)
+        if stamp_ns is not None and not self.stamps.refused(topics.CLOCK, stamp_ns):
             self.check_loss(stamp_ns)
 
     def check_timeout(self):
@@ -348,10 +352,12 @@ class UavNode(Node):
 
     # -- real time ----------------------------------------------------------------------------
     def on_neighbour_fused(self, j, msg):
-        if convert.is_no_estimate(msg) or self.stamps.refused(f"uav{j}/estimate/fused", convert.to_ns(msg.header.stamp)):
+        topic = f"uav{j}/estimate/fused"
+        out = self._convert(topic, lambda m: (convert.to_ns(m.header.stamp), convert.msg_to_estimate(m, self.model)), msg)
+        if out is None or out[1] is None or self.stamps.refused(topic, out[0]):
             return
-        estimate = self._convert(f"uav{j}/estimate/fused", lambda m: convert.msg_to_estimate(m, self.model), msg)
-        if estimate is not None and (self.latest_fused[j] is None or estimate.stamp > self.latest_fused[j].stamp):
+        estimate = out[1]
+        if self.latest_fused[j] is None or estimate.stamp > self.latest_fused[j].stamp:
             self.latest_fused[j] = estimate
 
     def state_now(self, stamp_ns):
@@ -423,10 +429,10 @@ class UavNode(Node):
         if decision.fused is not None:
             self.pub_fused.publish(convert.estimate_to_msg(decision.fused, self.model, stamp_ns))
             if self.marker_slots.due(stamp_ns):
-                self.pub_markers.publish(convert.markers_msg(
+                self.pub_markers.publish(visualisation.markers_msg(
                     self.uav_id, decision.fused.position(self.model), self.scenario.standoff_radius, stamp_ns))
         if self.path_slots.due(stamp_ns):
-            self.pub_path.publish(convert.path_msg(decision.predicted_path, stamp_ns, self.time_step_ns))
+            self.pub_path.publish(visualisation.path_msg(decision.predicted_path, stamp_ns, self.time_step_ns))
         self.pub_report.publish(convert.diagnostics_msg(self.uav_id, decision, self.agent.rejected,
                                                              self.drops.total, stamp_ns,
                                                              self.agent.tracking_summary()))
@@ -451,8 +457,7 @@ class UavNode(Node):
             ms = 1e3 * np.array(self.latencies)
             self.get_logger().info(f"planner latency over {len(ms)} steps: median {np.median(ms):.3f} ms, "
                                    f"p99 {np.percentile(ms, 99):.3f} ms, max {ms.max():.3f} ms")
-        if self.drops.total:
-            self.get_logger().warning(f"dropped messages: {self.drops.by_reason}")
+        self.drops.log_summary()
         if self.radio_losses:
             self.get_logger().info(f"neighbour messages lost on the radio (the scenario's link faults): "
                                    f"{self.radio_losses}")

@@ -31,6 +31,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 from ..core.faults import LinkModel
 from ..core.inbox import hold
+from ..core.vehicle import flight_start_ns
 from ..core.wire import seconds, step_stamp_ns
 from ..sim.engine import build_vehicle
 from ..sim.scenario import ConfigError
@@ -64,8 +65,6 @@ class VehicleSimNode(Node):
         self.origin = mission_origin(self, self.time_step_ns)
         self.drops = DropCounter(self)
         self.stamps = StampCheck(self, self.scenario, self.mode, self.drops)
-        # The longest the vehicle flies at once (10 s, or 4 steps): a longer gap is a jump of the clock.
-        self.max_flight_ns = max(10_000_000_000, 4 * self.time_step_ns)
         self.finished = False
         self.commands: dict[int, np.ndarray] = {}        # stamp ns -> command
         self.newest: tuple[int, np.ndarray] | None = None
@@ -110,6 +109,9 @@ class VehicleSimNode(Node):
             return
         if self.stamps.refused(f"uav{self.uav_id}/cmd_vel", stamp_ns):
             return
+        if self.mode == "realtime" and self.newest is not None and stamp_ns < self.newest[0]:
+            self.drops.drop(f"uav{self.uav_id}/cmd_vel", "stamp before the newest command (real time flies only the newest)")
+            return
         hold(self.commands, stamp_ns, command, 50)
         if self.newest is None or stamp_ns >= self.newest[0]:
             self.newest = (stamp_ns, command)
@@ -129,12 +131,14 @@ class VehicleSimNode(Node):
                                                            stamp_ns, self.uav_id))
 
     def fly_to(self, stamp_ns: int, command) -> None:
-        """Fly ``command`` from the vehicle's time to ``stamp_ns`` (after a jump of the clock, at most
-        the last ``max_flight_ns``: the vehicle cannot have flown through a jump)."""
-        if self.flown_ns is not None and stamp_ns - self.flown_ns > self.max_flight_ns:
-            self.get_logger().warning(f"the clock jumped {seconds(stamp_ns - self.flown_ns):.3g} s ahead: flying the "
-                                      f"last {seconds(self.max_flight_ns):g} s of it", throttle_duration_sec=5.0)
-            self.flown_ns = stamp_ns - self.max_flight_ns
+        """Fly ``command`` from the vehicle's time to ``stamp_ns`` (after a jump of the clock, only
+        its end: :func:`~uav_tracking.core.vehicle.flight_start_ns`)."""
+        if self.flown_ns is not None:
+            start_ns = flight_start_ns(self.flown_ns, stamp_ns, self.time_step_ns)
+            if start_ns > self.flown_ns:
+                self.get_logger().warning(f"the clock jumped {seconds(stamp_ns - self.flown_ns):.3g} s ahead: flying the "
+                                          f"last {seconds(stamp_ns - start_ns):g} s of it", throttle_duration_sec=5.0)
+                self.flown_ns = start_ns
         if self.flown_ns is not None and stamp_ns > self.flown_ns:
             self.vehicle.advance(command, seconds(self.origin.since_start(self.flown_ns)),
                                  seconds(stamp_ns - self.flown_ns))
@@ -142,7 +146,11 @@ class VehicleSimNode(Node):
 
     # -- lockstep -----------------------------------------------------------------------------
     def on_clock(self, msg):
-        stamp_ns = convert.to_ns(msg.clock)
+        try:
+            stamp_ns = convert.to_ns(msg.clock)
+        except convert.Malformed as error:
+            self.drops.drop(topics.CLOCK, str(error))
+            return
         if stamp_ns % self.time_step_ns or (self.flown_ns is not None and stamp_ns <= self.flown_ns):
             return
         if self.stamps.refused(topics.CLOCK, stamp_ns):
@@ -191,8 +199,7 @@ class VehicleSimNode(Node):
         self.publish(stamp_ns)
 
     def close(self):
-        if self.drops.total:
-            self.get_logger().warning(f"dropped messages: {self.drops.by_reason}")
+        self.drops.log_summary()
 
 
 def main(args=None):

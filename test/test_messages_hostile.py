@@ -1,0 +1,376 @@
+"""Hostile messages a node must drop, counted with the reason, before they cost it anything:
+oversized scans and control sequences, malformed sequences at the orchestrator's barrier, fields
+the conversions did not check (stamps' nanosec, time_from_start, frames, odometry's unused
+fields), and the drops vehicle_sim and radar_node did not count or summarize.
+
+The node tests build the nodes in a private context and call their callbacks directly (no
+discovery, no spinning): each takes a fraction of a second.
+"""
+from __future__ import annotations
+
+import time
+
+from builtin_interfaces.msg import Duration, Time
+import numpy as np
+import pytest
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from uav_tracking.core.estimation import TargetEstimate
+from uav_tracking.core import vehicle as core_vehicle, wire
+from uav_tracking.ros import convert
+from uav_tracking.sim.scenario import load_scenario
+
+from conftest import CONFIG
+from ros_helpers import node_args, ros_context
+
+DOMAIN = 33
+PAPER = CONFIG / "paper_2uav.yaml"
+SCENARIO = load_scenario(PAPER)
+MODEL = SCENARIO.agent.estimator.model
+HORIZON = SCENARIO.agent.planner.horizon
+TS_NS = 500_000_000
+
+
+class Logs:
+    """A node's logger, kept: ``lines`` holds what it logged."""
+
+    def __init__(self):
+        self.lines = []
+
+    def log(self, text, **_):
+        self.lines.append(text)
+
+    info = warning = error = debug = log
+
+
+def reasons(node) -> str:
+    return " | ".join(node.drops.by_reason)
+
+
+def good_sequence(stamp_ns=0, uav_id=2, points=HORIZON):
+    return convert.sequence_to_msg(np.tile([20.0, 0.0], (points, 1)), 1, stamp_ns, TS_NS, uav_id, 3.0)
+
+
+def good_estimate(stamp_ns=0):
+    estimate = TargetEstimate(stamp_ns / 1e9, np.array([2000.0, 4.0, 400.0, 3.0]), np.diag([100.0, 4.0, 90.0, 3.0]))
+    return convert.estimate_to_msg(estimate, MODEL, stamp_ns)
+
+
+# -- 1. oversized messages ----------------------------------------------------------------------
+def test_the_scan_bound_follows_the_radar_model():
+    """One target plus a Poisson clutter count: its mean + 10 sigma + 10 (the scenario allows at most 100 per scan)."""
+    assert wire.max_scan_detections(0.0) == 11
+    assert wire.max_scan_detections(2.0) == 1 + 17 + 10
+    assert wire.max_scan_detections(100.0) == 211
+    rng = np.random.default_rng(0)
+    assert rng.poisson(100.0, 100_000).max() + 1 < wire.max_scan_detections(100.0)
+
+
+def test_an_oversized_scan_is_refused_before_its_fields_are_read():
+    """1e5 detections stalled a uav_node 2-3 s. The count is checked first: the layout of this scan is
+    also wrong, and the reason given is its size (it used to be the layout, read detection by detection)."""
+    bound = wire.max_scan_detections(2.0)
+    fine = convert.measurement_to_msg(np.tile([2000.0, 0.1], (bound, 1)), 10**9, 1)
+    assert convert.msg_to_measurement(fine, bound)[1].shape == (bound, 2)
+    huge = JointState(name=["bearing", "range"] * 100_000, position=[1.0] * 200_000)
+    started = time.perf_counter()
+    with pytest.raises(convert.Malformed, match=f"more than {bound} detections"):
+        convert.msg_to_measurement(huge, bound)
+    assert time.perf_counter() - started < 0.01        # the full conversion of it takes about 20 ms
+
+
+def test_a_sequence_of_other_than_horizon_points_is_refused_before_its_points_are_read():
+    """A 1e4-point sequence cost 83 ms to convert. The point count is checked first: these points
+    are also malformed (three positions), and the reason given is the count."""
+    msg = JointTrajectory(joint_names=convert.SEQUENCE_JOINTS,
+                          points=[JointTrajectoryPoint(positions=[1.0, 2.0, 3.0])] * 10_000)
+    msg.header.frame_id = "uav2/base_link"
+    with pytest.raises(convert.Malformed, match=f"expected {HORIZON} points"):
+        convert.msg_to_sequence(msg, 2, HORIZON)
+    with pytest.raises(convert.Malformed, match="unknown UAV id"):
+        convert.msg_to_sequence(good_sequence(uav_id=3), 2, HORIZON)
+    assert convert.msg_to_sequence(good_sequence(), 2, HORIZON)[1].shape == (HORIZON, 2)
+
+
+def test_a_uav_node_drops_oversized_scans_and_sequences_unread(tmp_path):
+    """Both topics arrive serialized: far too large a message is dropped by its size before it is
+    deserialized (0.1 s for a 1e4-point sequence), a little too large one by its count of
+    detections or points, before anything else is read."""
+    from uav_tracking.ros.uav_node import UavNode
+
+    with ros_context(DOMAIN) as (context, _, _nodes):
+        uav = UavNode(context=context, cli_args=node_args(PAPER, "-r", "__ns:=/uav1", "-p", "mode:=realtime"))
+        try:
+            now = uav.get_clock().now().nanoseconds
+            for count in (100_000, 20):
+                uav.on_measurement(serialize_message(convert.measurement_to_msg(
+                    np.tile([2000.0, 0.1], (count, 1)), now, 1)))
+            long_frame = convert.measurement_to_msg([2000.0, 0.1], now, 1)
+            long_frame.header.frame_id = "x" * 1_000_000
+            uav.on_measurement(serialize_message(long_frame))
+            assert not uav.scans.scans
+            for points in (10_000, HORIZON + 1):
+                sequence = JointTrajectory(joint_names=convert.SEQUENCE_JOINTS,
+                                           points=[JointTrajectoryPoint(positions=[1.0, 2.0, 3.0])] * points)
+                sequence.header.frame_id = "uav2/base_link"
+                uav.on_neighbour_sequence(2, serialize_message(sequence))
+            assert uav.inbox.buffers["sequence"][2] == {}
+            text = reasons(uav)
+            for reason in ("measurement: 4", "bytes, more than a scan of 11 detections",
+                           "measurement: a scan of more than 11 detections",
+                           "bytes, more than a control sequence of 9 points",
+                           f"uav2/control_sequence: expected {HORIZON} points"):
+                assert reason in text, (reason, text)
+            assert uav.drops.total == 5
+            uav.on_measurement(serialize_message(convert.measurement_to_msg([2000.0, 0.1], now, 1)))
+            uav.on_neighbour_sequence(2, serialize_message(good_sequence(now - 10**9)))
+            assert uav.drops.total == 5 and len(uav.scans.scans) == 1 and len(uav.inbox.buffers["sequence"][2]) == 1
+        finally:
+            uav.destroy_node()
+
+
+# -- 2. the orchestrator's barrier hears only what a uav_node would take --------------------------
+def test_the_barrier_does_not_hear_malformed_control_sequences(tmp_path):
+    """Empty JointTrajectory messages stamped t_k closed UAV 1's steps after its node was gone
+    (probe e15: timeouts {1: 1} instead of {1: 2}). Now they are dropped and counted."""
+    from uav_tracking.ros.orchestrator import OrchestratorNode
+
+    with ros_context(DOMAIN + 1) as (context, _, _nodes):
+        orchestrator = OrchestratorNode(context=context, cli_args=node_args(
+            PAPER, "-p", f"bag_path:={tmp_path / 'bag'}", "-p", "progress:=false"))
+        try:
+            empty = JointTrajectory()
+            empty.header.frame_id = "uav1/base_link"
+            nan = good_sequence(0, 1)
+            nan.points[4].positions[0] = float("nan")
+            foreign = good_sequence(0, 2)                   # UAV 2's, on UAV 1's topic
+            short = good_sequence(0, 1, points=HORIZON - 1)
+            huge = good_sequence(0, 1, points=1000)
+            [subscription] = [s for s in orchestrator.subscriptions if s.topic_name == "/uav1/control_sequence"]
+            recorded = orchestrator.recorder.count
+            for msg in (empty, nan, foreign, short, huge):          # as the raw subscription delivers them
+                subscription.callback(serialize_message(msg))
+            assert orchestrator.recorder.count == recorded + 5      # recorded all the same
+            assert not orchestrator.barrier.heard_at, orchestrator.barrier.heard_at
+            assert orchestrator.drops.total == 5
+            text = reasons(orchestrator)
+            for reason in (f"expected {HORIZON} points", "non-finite", "unknown UAV id", "bytes, more than"):
+                assert reason in text, (reason, text)
+            subscription.callback(serialize_message(good_sequence(0, 1)))
+            assert orchestrator.barrier.heard_at == {0: {1}}
+        finally:
+            orchestrator.recorder.close()
+            orchestrator.destroy_node()
+
+
+# -- 3. unchecked fields ------------------------------------------------------------------------
+@pytest.mark.parametrize("nanosec", [1_000_000_000, 1_500_000_000, 2**32 - 1])
+def test_a_stamp_whose_nanosec_is_not_below_1e9_is_malformed_everywhere(nanosec):
+    with pytest.raises(convert.Malformed, match="nanosec"):
+        convert.to_ns(Time(sec=5, nanosec=nanosec))
+    msg = good_sequence()
+    msg.header.stamp = Time(sec=5, nanosec=nanosec)
+    assert wire.header_stamp_ns(serialize_message(msg)) is None       # the orchestrator's raw reading
+    for bad in (msg, convert.measurement_to_msg([2000.0, 0.1], 0, 1), good_estimate(),
+                convert.state_to_odometry([0.0, 0.0, 0.0, 20.0, 0.0], 0, 2),
+                convert.vehicle_odometry_msg([0.0, 0.0, 0.0, 20.0, 0.0], (0.0, 0.0), 0, 1)):
+        bad.header.stamp = Time(sec=5, nanosec=nanosec)
+        with pytest.raises(convert.Malformed, match="nanosec"):
+            if isinstance(bad, JointTrajectory):
+                convert.msg_to_sequence(bad)
+            elif isinstance(bad, JointState) and bad.name and bad.name[0] == "range":
+                convert.msg_to_measurement(bad)
+            elif isinstance(bad, JointState):
+                convert.msg_to_estimate(bad, MODEL)
+            elif bad.child_frame_id == "uav2/base_link":
+                convert.odometry_to_state(bad)
+            else:
+                convert.msg_to_vehicle_odometry(bad, 1)
+    assert convert.to_ns(Time(sec=5, nanosec=999_999_999)) == 5_999_999_999
+
+
+def test_nodes_drop_stamps_with_a_bad_nanosec_and_go_on(tmp_path):
+    """uav_node's neighbour estimates and /clock, vehicle_sim's and target_sim's /clock: converted
+    outside any check before (an estimate so stamped was held, 4.3 s after its sec)."""
+    from rosgraph_msgs.msg import Clock as ClockMsg
+
+    from uav_tracking.ros.target_sim import TargetSimNode
+    from uav_tracking.ros.uav_node import UavNode
+    from uav_tracking.ros.vehicle_sim import VehicleSimNode
+
+    with ros_context(DOMAIN + 2) as (context, _, _nodes):
+        uav = UavNode(context=context, cli_args=node_args(PAPER, "-r", "__ns:=/uav1"))
+        vehicle = VehicleSimNode(context=context, cli_args=node_args(PAPER, "-r", "__ns:=/uav1"))
+        target = TargetSimNode(context=context, cli_args=node_args(PAPER))
+        try:
+            estimate = good_estimate()
+            estimate.header.stamp = Time(sec=0, nanosec=2**32 - 1)
+            uav.on_neighbour_estimate(2, estimate)
+            fused = good_estimate()
+            fused.header.stamp = Time(sec=0, nanosec=2**32 - 1)
+            uav.on_neighbour_fused(2, fused)
+            uav.on_clock_of_a_lost_uav(ClockMsg(clock=Time(sec=0, nanosec=2**32 - 1)))
+            assert uav.drops.total == 3 and "nanosec" in reasons(uav), reasons(uav)
+            assert uav.inbox.buffers["estimate"][2] == {}
+            assert all(e is None for e in uav.latest_fused.values())
+            vehicle.on_clock(ClockMsg(clock=Time(sec=0, nanosec=2**32 - 1)))
+            assert vehicle.drops.total == 1 and "nanosec" in reasons(vehicle) and vehicle.pending_ns is None
+            target.on_clock(ClockMsg(clock=Time(sec=0, nanosec=2**32 - 1)))
+            assert target.drops.total == 1 and "nanosec" in reasons(target) and target.published == -1
+            target.on_clock(ClockMsg(clock=Time(sec=0, nanosec=500_000_000)))      # and it goes on
+            assert target.published == 1
+        finally:
+            uav.destroy_node()
+            vehicle.destroy_node()
+            target.destroy_node()
+
+
+def test_sequences_with_bad_offsets_or_velocities_are_malformed():
+    for change, reason in ((lambda m: setattr(m.points[3], "time_from_start", Duration(sec=-7)), "time_from_start"),
+                           (lambda m: setattr(m.points[0], "time_from_start", Duration(sec=-1)), "time_from_start"),
+                           (lambda m: setattr(m.points[2], "time_from_start", m.points[1].time_from_start), "time_from_start"),
+                           (lambda m: setattr(m.points[2], "time_from_start", Duration(sec=0, nanosec=2**32 - 1)), "nanosec"),
+                           (lambda m: setattr(m.points[0], "velocities", [float("nan")] * 4), "positions only"),
+                           (lambda m: setattr(m.points[5], "accelerations", [0.0] * 4), "positions only")):
+        msg = good_sequence()
+        change(msg)
+        with pytest.raises(convert.Malformed, match=reason):
+            convert.msg_to_sequence(msg)
+
+
+def test_a_neighbour_state_off_its_frame_or_with_a_non_finite_field_is_malformed():
+    for change, reason in ((lambda m: setattr(m.header, "frame_id", "odom"), "frame 'odom'"),
+                           (lambda m: setattr(m.pose.pose.position, "z", float("nan")), "non-finite"),
+                           (lambda m: setattr(m.twist.twist.linear, "y", float("inf")), "non-finite")):
+        msg = convert.state_to_odometry([10.0, 20.0, 0.3, 20.0, 0.0], 10**9, 2)
+        change(msg)
+        with pytest.raises(convert.Malformed, match=reason):
+            convert.odometry_to_state(msg)
+
+
+def test_an_estimate_off_the_map_frame_is_malformed_and_no_estimate_is_none():
+    for frame in ("uav7/base_link", "odom", "x" * 100_000):
+        for msg in (good_estimate(), convert.no_estimate_msg(0)):
+            msg.header.frame_id = frame
+            with pytest.raises(convert.Malformed, match="expected 'map'"):
+                convert.msg_to_estimate(msg, MODEL)
+    assert convert.msg_to_estimate(convert.no_estimate_msg(0), MODEL) is None
+    assert convert.msg_to_estimate(good_estimate(), MODEL).mean[0] == 2000.0
+
+
+@pytest.mark.parametrize("index,value,reason", [(0, 1e308, "a position"), (2, -1e308, "a position"),
+                                                (1, 2000.0, "a speed"), (3, -1e300, "a speed")])
+def test_an_estimate_of_no_target_is_malformed(index, value, reason):
+    """Finite and positive definite, but no target is 1e308 m away or flies 2 km/s (probe e14)."""
+    msg = good_estimate()
+    msg.position[index] = value
+    with pytest.raises(convert.Malformed, match=f"estimate: {reason}"):
+        convert.msg_to_estimate(msg, MODEL)
+
+
+def test_a_uav_node_drops_neighbour_messages_off_their_frames(tmp_path):
+    from uav_tracking.ros.uav_node import UavNode
+
+    with ros_context(DOMAIN + 3) as (context, _, _nodes):
+        uav = UavNode(context=context, cli_args=node_args(PAPER, "-r", "__ns:=/uav1"))
+        try:
+            estimate = good_estimate()
+            estimate.header.frame_id = "uav7/base_link"
+            uav.on_neighbour_estimate(2, estimate)
+            nothing = convert.no_estimate_msg(0)
+            nothing.header.frame_id = "odom"
+            uav.on_neighbour_estimate(2, nothing)
+            state = convert.state_to_odometry([10.0, 20.0, 0.3, 20.0, 0.0], 0, 2)
+            state.header.frame_id = "odom"
+            uav.on_neighbour_state(2, state)
+            assert uav.drops.total == 3, reasons(uav)
+            assert "uav2/estimate/local: estimate in frame" in reasons(uav)
+            assert "uav2/state: UAV state in frame 'odom'" in reasons(uav)
+            assert uav.inbox.buffers["estimate"][2] == {} and uav.inbox.buffers["state"][2] == {}
+        finally:
+            uav.destroy_node()
+
+
+@pytest.mark.parametrize("field", ["pose.pose.position.z", "twist.twist.linear.z", "twist.twist.angular.x",
+                                   "twist.twist.angular.y", "pose.covariance", "twist.covariance"])
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_odometry_with_any_non_finite_field_is_dropped(field, value):
+    """The docs say non-finite odometry is dropped: these fields were accepted (probe e08)."""
+    msg = convert.vehicle_odometry_msg([10.0, 20.0, 0.3, 20.0, 0.0], (0.0, 0.0), 10**9, 1)
+    *path, name = field.split(".")
+    target = msg
+    for part in path:
+        target = getattr(target, part)
+    if name == "covariance":
+        covariance = np.zeros(36)
+        covariance[7] = value
+        target.covariance = covariance
+    else:
+        setattr(target, name, value)
+    with pytest.raises(convert.Malformed, match="non-finite odometry"):
+        convert.msg_to_vehicle_odometry(msg, 1)
+    target_truth = convert.truth_to_odometry([1.0, 2.0], [3.0, 4.0], 0)
+    target_truth.pose.pose.position.z = value
+    with pytest.raises(convert.Malformed, match="non-finite target truth"):
+        convert.odometry_to_truth(target_truth)
+
+
+# -- 4. drops vehicle_sim did not count, and radar_node did not summarize -------------------------
+def test_vehicle_sim_counts_commands_older_than_its_newest_in_real_time(tmp_path):
+    from uav_tracking.ros.vehicle_sim import VehicleSimNode
+
+    with ros_context(DOMAIN + 4) as (context, _, _nodes):
+        vehicle = VehicleSimNode(context=context, cli_args=node_args(PAPER, "-r", "__ns:=/uav1", "-p", "mode:=realtime"))
+        try:
+            vehicle.on_command(convert.command_msg([22.0, 0.1], 2 * 10**9, 1))
+            vehicle.on_command(convert.command_msg([18.0, -0.1], 1 * 10**9, 1))     # older: never flown
+            vehicle.on_command(convert.command_msg([21.0, 0.0], 2 * 10**9, 1))      # the same stamp: replaces it
+            assert vehicle.drops.total == 1 and "before the newest command" in reasons(vehicle)
+            assert vehicle.newest[0] == 2 * 10**9 and vehicle.newest[1][0] == 21.0
+        finally:
+            vehicle.destroy_node()
+
+
+def test_radar_node_summarizes_its_drops_at_close(tmp_path):
+    from uav_tracking.ros.radar_node import RadarNode
+
+    with ros_context(DOMAIN + 5) as (context, _, _nodes):
+        radar = RadarNode(context=context, cli_args=node_args(PAPER))
+        try:
+            logs = Logs()
+            radar.get_logger = lambda: logs
+            radar.on_truth(convert.truth_to_odometry([float("nan"), 0.0], [0.0, 0.0], 0))
+            radar.close()
+            assert radar.drops.total == 1
+            assert any(line.startswith("dropped messages: {'/target/truth: non-finite") for line in logs.lines), logs.lines
+        finally:
+            radar.destroy_node()
+
+
+# -- 5. the clock-jump cap, ROS-free -------------------------------------------------------------
+def test_a_vehicle_flies_at_most_the_last_10_s_or_4_steps_of_a_clock_jump():
+    assert core_vehicle.max_flight_ns(TS_NS) == 10 * 10**9 and core_vehicle.max_flight_ns(5 * 10**9) == 20 * 10**9
+    assert core_vehicle.flight_start_ns(3 * 10**9, 5 * 10**9, TS_NS) == 3 * 10**9              # no jump: from the vehicle's time
+    assert core_vehicle.flight_start_ns(3 * 10**9, 13 * 10**9, TS_NS) == 3 * 10**9             # exactly the cap: all of it
+    assert core_vehicle.flight_start_ns(3 * 10**9, 10**6 * 10**9, TS_NS) == (10**6 - 10) * 10**9
+    assert core_vehicle.flight_start_ns(0, 100 * 10**9, 5 * 10**9) == 80 * 10**9
+
+
+def test_vehicle_sim_flies_only_the_end_of_a_clock_jump(tmp_path):
+    """The node calls the core rule (behaviour unchanged: 10 s flown of a 1000 s jump)."""
+    from uav_tracking.ros.vehicle_sim import VehicleSimNode
+
+    with ros_context(DOMAIN + 6) as (context, _, _nodes):
+        vehicle = VehicleSimNode(context=context, cli_args=node_args(PAPER, "-r", "__ns:=/uav1", "-p", "mode:=realtime"))
+        try:
+            vehicle.flown_ns = 0
+            start = vehicle.vehicle.state.copy()
+            vehicle.fly_to(1000 * 10**9, vehicle.limits.cruise_command())
+            flown = float(np.hypot(*(vehicle.vehicle.state[:2] - start[:2])))
+            assert vehicle.flown_ns == 1000 * 10**9
+            top_speed = vehicle.limits.cruise_speed + vehicle.limits.max_speed_change
+            assert 0.5 * 10 * start[3] < flown <= 10 * top_speed + 1e-6, flown        # not 1000 s of it
+        finally:
+            vehicle.destroy_node()
