@@ -226,3 +226,56 @@ def test_replay_of_a_wall_time_bag_says_its_mission_start_and_nodes_on_sim_time_
                            capture_output=True, text=True, timeout=120)
     assert plain.returncode == 0, plain.stderr
     assert "mission_start" not in plain.stderr
+
+
+def _on_the_epoch(recorded_bag, out, start_s):
+    """``recorded_bag``'s scenario and truth as a wall-time recording started at ``start_s`` (epoch s)
+    would hold them: stamps and log times shifted to the epoch, mission_start in the scenario."""
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    start_ns = start_s * 10**9
+    _as_wall_time_bag(recorded_bag, out / "scenario_only", start_s)
+    recorder_messages = bag_messages(out / "scenario_only")
+    from uav_tracking.ros.bag import BagRecorder
+
+    recorder = BagRecorder(out / "bag", {"/mission/scenario": "std_msgs/msg/String",
+                                         "/target/truth": "nav_msgs/msg/Odometry"})
+    for log_ns, topic, _, raw in recorder_messages:
+        if topic == "/target/truth":
+            msg = deserialize_message(raw, Odometry)
+            msg.header.stamp = convert.to_time(convert.to_ns(msg.header.stamp) + start_ns)
+            raw = bytes(serialize_message(msg))
+        recorder.write(topic, log_ns + start_ns, raw)
+    recorder.close()
+    return out / "bag"
+
+
+def test_a_closed_loop_replay_of_a_wall_time_bag_keeps_the_mission_time(recorded, tmp_path):
+    """A wall-time bag replayed (its /clock the epoch), nodes and recorder given its mission_start:
+    the scenario's outage happens at its mission time (before: never, its steps 1.8e8 long past)
+    and the new bag analyses on the mission's time."""
+    folder, scenario_file, bag = recorded
+    start = 1_797_329_000
+    wall_bag = _on_the_epoch(bag, tmp_path, start)
+    faulty = short_scenario(scenario_file, tmp_path / "outage.yaml", duration=20.0, seed=3,
+                            faults={"outage_start": 6.0, "outage_end": 12.0})
+    new_bag = tmp_path / "closed_loop"
+    with ros_context(DOMAIN + 60) as (context, executor, nodes):
+        realtime = lambda *extra: node_args(faulty, "-p", "mode:=realtime", "-p", "use_sim_time:=true",  # noqa: E731
+                                            "-p", f"mission_start:={start}", *extra)
+        add(executor, nodes, RadarNode(context=context, cli_args=realtime()))
+        uavs = []
+        for uav_id in (1, 2):
+            add(executor, nodes, VehicleSimNode(context=context, cli_args=realtime("-r", f"__ns:=/uav{uav_id}")))
+            uavs.append(add(executor, nodes, UavNode(context=context, cli_args=realtime("-r", f"__ns:=/uav{uav_id}"))))
+        recorder = add(executor, nodes, OrchestratorNode(context=context, cli_args=realtime(
+            "-p", f"bag_path:={new_bag}", "-p", "progress:=false", "-p", "clock_rate:=0.0")))
+        replay = add(executor, nodes, ReplayNode(wall_bag, rate=5.0, topic_names=["/target/truth"],
+                                                 wait_for_subscribers=60.0, context=context))
+        spin_until(executor, lambda: replay.finished, 60, "the replay")
+        spin_until(executor, lambda: recorder.finished, 30, "the recorder to stop at the replay's end")
+        assert all(uav.radio_losses > 0 for uav in uavs), [uav.radio_losses for uav in uavs]
+    _, record = read_mission(new_bag)
+    assert record.times[0] <= 1.0 and 30 <= len(record.times) <= 40, record.times     # on the mission time
+    assert np.isfinite(record.states[-1]).all()

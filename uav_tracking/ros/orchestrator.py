@@ -126,8 +126,12 @@ class OrchestratorNode(Node):
 
         self.wall_clock = self.mode == "realtime" and self.clock_rate == 0.0    # no /clock of its own
         self.on_wall_time = self.wall_clock and not self.get_parameter("use_sim_time").value
-        self.origin = mission_origin(self, self.time_step_ns) if self.on_wall_time else MissionOrigin(0)
-        if self.on_wall_time:
+        # The mission's t = 0: on wall time mission_start (or this node's start); on a replayed
+        # /clock mission_start if given (a wall-time bag's replay: its clock is the epoch), else
+        # the clock's first reading; on its own /clock, 0.
+        given = self.wall_clock and self.get_parameter(topics.MISSION_START).value > 0
+        self.origin = mission_origin(self, self.time_step_ns) if self.on_wall_time or given else MissionOrigin(0)
+        if self.origin.start_ns:
             # The bag's stamps are epoch times: it keeps the mission's t = 0 (whole seconds).
             parameters = {**parameters, topics.MISSION_START: self.origin.start_ns // 1_000_000_000}
         scenario_msg = String(data=yaml.safe_dump({"/**": {"ros__parameters": parameters}}, sort_keys=False))
@@ -308,7 +312,7 @@ class OrchestratorNode(Node):
         if self.record_start_ns is None:
             # The mission's t = 0: the clock's on its own /clock, mission_start on wall time, the
             # first reading of a replayed /clock.
-            self.record_start_ns = now_ns if self.wall_clock and not self.on_wall_time else self.origin.stamp_at(0)
+            self.record_start_ns = now_ns if self.wall_clock and not self.origin.start_ns else self.origin.stamp_at(0)
             if self.wall_clock:
                 self.recorder.write(topics.SCENARIO, now_ns, self.scenario_bytes)
         self.step = min(self.n_steps, int((now_ns - self.record_start_ns) // self.time_step_ns))   # steps elapsed
