@@ -2,7 +2,9 @@
 bag and what is wrong (exit 2, no traceback), replay refuses unknown topics and meaningless rates,
 bag-repair leaves a healthy bag alone and is idempotent, a truncated bag keeps what was written
 before the cut, the recorder closes its chunk by mission time, missing data is reported as
-missing, and times are exact. The same for bags with zstd-compressed chunks (the default)."""
+missing, and times are exact. The same for bags with zstd-compressed chunks (the default).
+Integrity (the hostile probe's S8, S9): each chunk carries its CRC, a chunk failing it is refused
+by analyze and replay and dropped by bag-repair, which also resumes after a damaged record."""
 from __future__ import annotations
 
 from collections import Counter
@@ -14,6 +16,7 @@ import struct
 import subprocess
 import sys
 import warnings
+import zlib
 
 from mcap.reader import make_reader
 from mcap.records import Chunk, Message
@@ -154,7 +157,7 @@ def edit_metadata(old, new):
 
 
 def corrupt_state_payload(how):
-    """Flip bytes inside the CDR payload of /uav1/state at t = 5 s."""
+    """Flip bytes inside the CDR payload of /uav1/state at t = 5 s, the chunk's CRC made to match."""
     def damage(bag):
         file = mcap_of(bag)
         data = bytearray(file.read_bytes())
@@ -168,7 +171,7 @@ def corrupt_state_payload(how):
             w = struct.pack("<d", msg.pose.pose.orientation.w)
             at = bytes(data[start:end]).index(w)
             data[start + at: start + at + 8] = struct.pack("<d", 0.25)
-        file.write_bytes(bytes(data))
+        file.write_bytes(bytes(reseal_chunks(data)))       # as if recorded so: past the chunk's CRC
     return damage
 
 
@@ -557,8 +560,7 @@ def test_bag_repair_salvages_the_part_of_a_large_zstd_chunk_before_the_cut(tmp_p
 
 def break_zstd_chunk(number):
     """The chunk ``number`` of a bag with zstd chunks made undecompressable: its zstd frame's magic
-    number overwritten (a flipped byte elsewhere in the frame may decode to wrong bytes unnoticed:
-    the chunks carry no CRC)."""
+    number overwritten (so that it fails before its CRC is checked)."""
     def damage(bag):
         file = mcap_of(bag)
         data = bytearray(file.read_bytes())
@@ -580,7 +582,7 @@ def test_a_zstd_chunk_that_does_not_decompress_is_one_line_naming_it_and_where(r
     code, _, err = run([command, bag, *extra], capsys)
     line = assert_one_line_error(code, err, bag, f"{mcap_of(bag).name}: the chunk at byte {start} does not "
                                  "decompress", "Zstandard", REPAIR.format(bag=bag))
-    assert line.endswith("(it keeps the other chunks)"), line
+    assert line.endswith("(it drops that chunk and keeps the others)"), line
     assert not (tmp_path / "m.json").exists()
 
 
@@ -601,15 +603,33 @@ def test_bag_repair_skips_a_chunk_that_does_not_decompress_and_keeps_every_other
     assert sum(expected.values()) > 0.9 * sum(len(messages) for _, messages in chunks)
 
 
-@pytest.mark.parametrize("second", ["a copy of the same file", "another recording"])
+def other_mission_mcap(tmp_path):
+    """An MCAP file whose /mission/scenario differs from the recorded one's."""
+    from rosbags.typesys.stores.ros2_jazzy import std_msgs__msg__String as String
+
+    recorder = BagRecorder(tmp_path / "other", {"/mission/scenario": "std_msgs/msg/String"})
+    recorder.write("/mission/scenario", 0, TYPESTORE.serialize_cdr(String(data="name: other"), String.__msgtype__))
+    recorder.close()
+    return mcap_of(tmp_path / "other")
+
+
+@pytest.mark.parametrize("second", ["a copy of the same file", "another recording", "another mission"])
 def test_bag_repair_refuses_a_folder_of_two_mcap_files(recorded, recorded_zstd, tmp_path, capsys, second):
-    """Merging them would make one bag of two missions' messages (or each message twice)."""
+    """Merging them would make one bag of two missions' messages (or each message twice); the line
+    says which is a copy, that they hold different missions (the hostile probe's
+    bag_two_missions_nometa), or that they overlap (the same scenario recorded twice)."""
     bag = copy_bag(recorded, tmp_path)
     (bag / "metadata.yaml").unlink()
-    shutil.copy(mcap_of(recorded[1] if second.startswith("a copy") else recorded_zstd[1]), bag / "second.mcap")
+    source = {"a copy of the same file": mcap_of(recorded[1]), "another recording": mcap_of(recorded_zstd[1]),
+              "another mission": other_mission_mcap(tmp_path)}[second]
+    shutil.copy(source, bag / "second.mcap")
     before = snapshot(tmp_path)
     code, _, err = run(["bag-repair", bag], capsys)
-    assert_one_line_error(code, err, bag, "holds 2 MCAP files", "second.mcap", "move the others")
+    how = {"a copy of the same file": "second.mcap is a copy of recorded.mcap",
+           "another recording": "recorded.mcap and second.mcap are two recordings of the same log times",
+           "another mission": "recorded.mcap and second.mcap hold different missions (their /mission/scenario "
+                              "messages differ)"}[second]
+    assert_one_line_error(code, err, bag, "holds 2 MCAP files", how, "move the others")
     assert snapshot(tmp_path) == before
 
 
@@ -723,3 +743,291 @@ def test_bag_times_equal_the_simulators_and_the_json_is_exact(recorded, tmp_path
     assert json.loads((tmp_path / "m.json").read_text())["duration_s"] == 20.0
     times = {line.split(",")[0] for line in (tmp_path / "t.csv").read_text().splitlines()[1:]}
     assert "19.5" in times and not any("0000000" in t for t in times)
+
+
+# -- integrity: chunk CRCs, resynchronisation, honest counts ----------------------------------------
+def chunk_records(data):
+    """[(record start, compression, CRC offset, records start, records end)] of the Chunk records of
+    MCAP bytes, in file order."""
+    out = []
+    for start, _ in chunk_offsets_of(data):
+        body = start + 9
+        (name_length,) = struct.unpack_from("<I", data, body + 28)
+        compression = bytes(data[body + 32: body + 32 + name_length]).decode()
+        records = body + 32 + name_length + 8
+        (records_length,) = struct.unpack_from("<Q", data, records - 8)
+        out.append((start, compression, body + 24, records, records + records_length))
+    return out
+
+
+def chunk_offsets_of(data):
+    out, position = [], len(MAGIC)
+    while position + 9 <= len(data):
+        (length,) = struct.unpack_from("<Q", data, position + 1)
+        if data[position] == 0x06:
+            out.append((position, position + 9 + length))
+        position += 9 + length
+    return out
+
+
+def reseal_chunks(data: bytearray) -> bytearray:
+    """Each uncompressed chunk's CRC recomputed: the bytes as if they had been recorded so (a
+    message written corrupt, which only its deserialization can catch)."""
+    for _, compression, crc_at, records, end in chunk_records(data):
+        assert compression == "", "reseal_chunks handles uncompressed chunks"
+        data[crc_at: crc_at + 4] = struct.pack("<I", zlib.crc32(bytes(data[records:end])))
+    return data
+
+
+def messages_of(bag):
+    with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+        return Counter((c.topic, t, bytes(raw)) for c, t, raw in reader.messages())
+
+
+def chunk_messages(bag, number):
+    """Counter of (topic, log time) of the messages in chunk ``number`` of an uncompressed bag."""
+    records = message_records(mcap_of(bag))
+    start, _, _, first, end = chunk_records(mcap_of(bag).read_bytes())[number]
+    return Counter((topic, log) for topic, log, at, stop in records if first <= at < end)
+
+
+def flip_truth_x(bag, log_time_ns):
+    """One byte of the x position of the /target/truth message at ``log_time_ns`` changed (the
+    payload only: its chunk's CRC no longer matches). Returns the chunk's record start."""
+    file = mcap_of(bag)
+    data = bytearray(file.read_bytes())
+    (_, _, start, end), = [r for r in message_records(file) if r[0] == "/target/truth" and r[1] == log_time_ns]
+    msg = TYPESTORE.deserialize_cdr(bytes(data[start:end]), "nav_msgs/msg/Odometry")
+    at = start + bytes(data[start:end]).index(struct.pack("<d", msg.pose.pose.position.x))
+    data[at + 6] ^= 0x40                                   # an exponent bit: hundreds of metres off
+    file.write_bytes(bytes(data))
+    return next(c[0] for c in chunk_records(data) if c[3] <= at < c[4])
+
+
+@pytest.mark.parametrize("fixture", ["recorded", "recorded_zstd"])
+def test_the_recorder_writes_each_chunks_crc(request, fixture):
+    """uncompressed_crc: the CRC-32 of the chunk's uncompressed records (the MCAP spec's Chunk)."""
+    chunks = chunks_of(request.getfixturevalue(fixture)[1])
+    assert len(chunks) >= 19
+    for chunk in chunks:
+        raw = (zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+               if chunk.compression else chunk.data)
+        assert chunk.uncompressed_crc == zlib.crc32(raw) != 0
+
+
+def test_the_mcap_librarys_validating_reader_reads_the_recorded_bags(recorded, recorded_zstd):
+    for bag in (recorded[1], recorded_zstd[1]):
+        with open(mcap_of(bag), "rb") as handle:
+            assert sum(1 for _ in make_reader(handle, validate_crcs=True).iter_messages()) > 500
+
+
+@pytest.mark.parametrize("command", ["analyze", "replay"])
+def test_a_chunk_failing_its_crc_is_refused_naming_it(recorded, tmp_path, capsys, command):
+    """The hostile probe's S8: x of /target/truth changed in the file, RMSE 17.85 -> 1013 m, exit 0."""
+    bag = copy_bag(recorded, tmp_path)
+    start = flip_truth_x(bag, 7 * 10 ** 9)
+    extra = ["--wait", "0"] if command == "replay" else ["--json", tmp_path / "m.json"]
+    code, out, err = run([command, bag, *extra], capsys)
+    line = assert_one_line_error(code, err, bag, f"{mcap_of(bag).name}: the chunk at byte {start} fails its CRC",
+                                 REPAIR.format(bag=bag))
+    assert line.endswith("(it drops that chunk and keeps the others)"), line
+    assert not (tmp_path / "m.json").exists() and "RMSE" not in out
+
+
+def test_bag_repair_drops_the_chunk_failing_its_crc_and_keeps_the_others(recorded, tmp_path, capsys):
+    from uav_tracking.ros.bag import repair_bag
+
+    bag = copy_bag(recorded, tmp_path)
+    expected = Counter((topic, t) for topic, t, _ in messages_of(recorded[1]).elements())
+    lost = chunk_messages(bag, 7)
+    flip_truth_x(bag, 7 * 10 ** 9)
+    result = repair_bag(bag)
+    assert result.damaged is not None and result.bad_chunks == 1
+    assert result.recovered == sum((expected - lost).values())
+    assert Counter((topic, t) for topic, t, _ in messages_of(bag).elements()) == expected - lost
+    code, _, err = run(["analyze", bag], capsys)
+    assert code == 0, err
+
+
+def test_a_chunk_without_a_crc_still_reads(recorded, tmp_path, capsys):
+    """CRC 0 means "not computed" (the MCAP spec): older bags of this recorder, other writers'."""
+    bag = copy_bag(recorded, tmp_path)
+    file = mcap_of(bag)
+    data = bytearray(file.read_bytes())
+    for _, _, crc_at, _, _ in chunk_records(data):
+        data[crc_at: crc_at + 4] = b"\0\0\0\0"
+    file.write_bytes(bytes(data))
+    assert messages_of(bag) == messages_of(recorded[1])
+    code, out, err = run(["bag-repair", bag], capsys)
+    assert code == 0 and "nothing to repair" in out, err
+    assert run(["analyze", bag], capsys)[0] == 0
+
+
+@pytest.mark.parametrize("offset", [12, 16])                 # bytes of the Header record's length
+@pytest.mark.parametrize("fixture", ["recorded", "recorded_zstd"])
+def test_bag_repair_resyncs_after_a_damaged_header_length(request, tmp_path, capsys, fixture, offset):
+    """The hostile probe's S9 (bag_flip_12): "nothing to recover" although only the header is hit."""
+    recorded_bag = request.getfixturevalue(fixture)
+    bag = copy_bag(recorded_bag, tmp_path)
+    set_byte(offset, 0xA5)(bag)
+    code, _, err = run(["analyze", bag], capsys)
+    assert_one_line_error(code, err, bag, f"{mcap_of(bag).name}: the record at byte 8", REPAIR.format(bag=bag))
+    code, out, err = run(["bag-repair", bag], capsys)
+    assert code == 0, err
+    assert messages_of(bag) == messages_of(recorded_bag[1])
+
+
+@pytest.mark.parametrize("payload_too", [False, True])
+def test_bag_repair_resyncs_after_a_damaged_chunk_length(recorded_zstd, tmp_path, capsys, payload_too):
+    """A chunk whose record length is damaged is kept when its records' length and CRC vouch for it,
+    and lost if its data is damaged too; the chunks after it are kept either way."""
+    bag = copy_bag(recorded_zstd, tmp_path)
+    chunks = zstd_message_chunks(mcap_of(bag))
+    start, end = chunk_offsets(mcap_of(bag))[4]
+    set_byte(start + 8, 0x7F)(bag)                           # the length's highest byte
+    if payload_too:
+        set_byte(end - 20, mcap_of(bag).read_bytes()[end - 20] ^ 0x01)(bag)
+    (bag / "metadata.yaml").unlink()                      # rosbags reads past the length by the index
+    code, out, err = run(["bag-repair", bag], capsys)
+    assert code == 0, err
+    expected = Counter(m for number, (_, messages) in enumerate(chunks) if number != 4 or not payload_too
+                       for m in messages)
+    assert Counter((topic, t) for topic, t, _ in messages_of(bag).elements()) == expected
+
+
+def test_a_bag_holding_more_messages_than_its_metadata_lists_is_damaged(recorded, tmp_path, capsys):
+    """The hostile probe's bag_two_mcaps_listed: metadata.yaml lists a second copy of the MCAP file,
+    analyze read every message twice and bag-repair said "all 807 messages are readable" (1614)."""
+    bag = copy_bag(recorded, tmp_path)
+    shutil.copy(mcap_of(bag), bag / "second.mcap")
+    edit_metadata("relative_file_paths:\n  - recorded.mcap\n",
+                  "relative_file_paths:\n  - recorded.mcap\n  - second.mcap\n")(bag)
+    code, _, err = run(["analyze", bag], capsys)
+    assert_one_line_error(code, err, bag, "metadata.yaml lists 40 messages on /clock but the bag holds 80",
+                          REPAIR.format(bag=bag))
+    code, _, err = run(["bag-repair", bag], capsys)
+    assert_one_line_error(code, err, bag, "holds 2 MCAP files")
+
+
+def test_bag_repair_says_when_the_scenario_is_lost(recorded_zstd, tmp_path, capsys):
+    """The first chunk holds /mission/scenario: a repair without it gives a bag analyze cannot read."""
+    from uav_tracking.ros.bag import repair_bag
+
+    bag = copy_bag(recorded_zstd, tmp_path)
+    break_zstd_chunk(0)(bag)
+    twin = tmp_path / "twin"
+    shutil.copytree(bag, twin)
+    result = repair_bag(bag)
+    assert result.damaged is not None and result.bad_chunks == 1
+    assert result.scenario_lost and "/mission/scenario" in result.empty_topics
+    code, out, err = run(["bag-repair", twin], capsys)          # the command says both
+    assert code == 0 and "1 damaged chunks dropped" in out, out
+    assert err.strip() == (f"uav-tracking: warning: {twin}: no /mission/scenario message survived the repair (it was "
+                           "in a damaged chunk): analyze cannot read this bag; replay can"), err
+    code, _, err = run(["analyze", bag], capsys)
+    assert_one_line_error(code, err, bag, "no /mission/scenario message")
+    bag = copy_bag(recorded_zstd, tmp_path, "other")
+    break_zstd_chunk(3)(bag)
+    result = repair_bag(bag)
+    assert not result.scenario_lost and "/mission/scenario" not in result.empty_topics
+
+
+def lz4_copy(recorded, tmp_path):
+    """The recorded bag rewritten by the mcap library with lz4 chunks (rosbag2's other chunk
+    compression; rosbags reads it), in chunks of 16 KiB."""
+    from mcap.writer import CompressionType, Writer as McapLibraryWriter
+
+    bag = copy_bag(recorded, tmp_path, "lz4")
+    file = mcap_of(bag)
+    with open(mcap_of(recorded[1]), "rb") as source, open(file, "wb") as target:
+        reader = make_reader(source)
+        summary = reader.get_summary()
+        writer = McapLibraryWriter(target, compression=CompressionType.LZ4, chunk_size=16384)
+        writer.start(profile="ros2", library="test")
+        schemas = {sid: writer.register_schema(s.name, s.encoding, s.data) for sid, s in sorted(summary.schemas.items())}
+        channels = {cid: writer.register_channel(c.topic, c.message_encoding, schemas[c.schema_id], c.metadata)
+                    for cid, c in sorted(summary.channels.items())}
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            writer.add_message(channels[channel.id], message.log_time, message.data, message.publish_time)
+        writer.finish()
+    return bag
+
+
+@pytest.mark.parametrize("command", ["analyze", "replay"])
+def test_an_lz4_chunk_that_does_not_decompress_is_one_line_naming_it(recorded, tmp_path, capsys, command):
+    bag = lz4_copy(recorded, tmp_path)
+    assert run(["analyze", bag], capsys)[0] == 0          # the lz4 copy itself reads
+    file = mcap_of(bag)
+    data = bytearray(file.read_bytes())
+    start, compression, _, records, _ = chunk_records(data)[3]
+    assert compression == "lz4" and data[records: records + 4] == b"\x04\x22\x4d\x18"
+    data[records: records + 4] = b"\0\0\0\0"
+    file.write_bytes(bytes(data))
+    extra = ["--wait", "0"] if command == "replay" else []
+    code, _, err = run([command, bag, *extra], capsys)
+    line = assert_one_line_error(code, err, bag, f"{file.name}: the chunk at byte {start} does not decompress",
+                                 REPAIR.format(bag=bag))
+    assert line.endswith("(it drops that chunk and keeps the others)"), line
+    if command == "analyze":
+        from uav_tracking.ros.bag import repair_bag
+
+        before = sum(messages_of(lz4_copy(recorded, tmp_path / "again")).values())
+        result = repair_bag(bag)
+        assert result.bad_chunks == 1 and 0.8 * before < result.recovered < before
+
+
+def test_a_control_character_in_metadata_is_named_with_its_line_and_column(recorded, tmp_path, capsys):
+    bag = copy_bag(recorded, tmp_path)
+    text = (bag / "metadata.yaml").read_text()
+    line_number = text[: text.index("ros_distro: jazzy")].count("\n") + 1
+    (bag / "metadata.yaml").write_text(text.replace("ros_distro: jazzy", "ros_distro: jaz\x00zy"))
+    code, _, err = run(["analyze", bag], capsys)
+    assert_one_line_error(code, err, bag, f"metadata.yaml is not valid YAML at line {line_number}, column 18",
+                          "control character U+0000", REPAIR.format(bag=bag))
+
+
+def summary_records(path, opcode):
+    """[(record start, record end)] of the records with ``opcode`` after the DataEnd record."""
+    data = path.read_bytes()
+    out, position, summary = [], len(MAGIC), False
+    while position + 9 <= len(data):
+        (length,) = struct.unpack_from("<Q", data, position + 1)
+        if summary and data[position] == opcode:
+            out.append((position, position + 9 + length))
+        summary = summary or data[position] == 0x0F
+        position += 9 + length
+    return out
+
+
+@pytest.mark.parametrize("damage", ["schema text", "footer summary offset"])
+def test_damage_outside_the_chunks_is_named_by_its_record_and_repaired(recorded, tmp_path, capsys, damage):
+    """The summary holds no CRC (rosbags writes none): a damaged Schema record there gave the raw
+    "'utf-8' codec can't decode byte" of the hostile probe's bag_flip_109629, a damaged footer
+    "Invalid MCAP summary offset"; both name the record now, and bag-repair keeps every message."""
+    bag = copy_bag(recorded, tmp_path)
+    file = mcap_of(bag)
+    if damage == "schema text":
+        start, end = summary_records(file, 0x03)[0]
+        set_byte(end - 10, 0x8B)(bag)                        # inside its message definition text
+        what = f"the Schema record at byte {start} is damaged"
+    else:
+        (start, end), = summary_records(file, 0x02)
+        set_byte(start + 9 + 2, 0x44)(bag)                   # the summary start's third byte
+        what = f"the Footer record at byte {start} is damaged"
+    code, _, err = run(["analyze", bag], capsys)
+    assert_one_line_error(code, err, bag, f"damaged bag: {file.name}: {what}", REPAIR.format(bag=bag))
+    code, _, err = run(["bag-repair", bag], capsys)
+    assert code == 0, err
+    assert messages_of(bag) == messages_of(recorded[1])
+
+
+def test_bag_repair_of_a_bag_whose_every_chunk_fails_its_crc_recovers_nothing(recorded, tmp_path, capsys):
+    """A chunk is the CRC's unit (a second of mission): a byte changed in each leaves no intact message;
+    the repair says so and leaves the bag as it is (it wrote an empty bag in its place)."""
+    bag = copy_bag(recorded, tmp_path)
+    for k in range(0, 40, 2):
+        flip_truth_x(bag, k * 500_000_000)
+    before = snapshot(tmp_path)
+    code, _, err = run(["bag-repair", bag], capsys)
+    assert_one_line_error(code, err, bag, "no intact message", "20 chunks fail their CRC check", "nothing to recover")
+    assert snapshot(tmp_path) == before

@@ -348,9 +348,15 @@ def cmd_bag_repair(args) -> int:
     if result.damaged is None:
         print(f"{result.path}: nothing to repair (metadata.yaml and all {result.recovered} messages are readable)")
         return 0
-    dropped = f", {result.dropped} unreadable messages dropped" if result.dropped else ""
-    print(f"repaired {result.path}: {result.recovered} messages recovered{dropped}; "
+    losses = [f"{result.dropped} unreadable messages dropped" if result.dropped else "",
+              f"{result.bad_chunks} damaged chunks dropped (CRC mismatch or not decompressing)"
+              if result.bad_chunks else "",
+              f"{result.damaged_records} damaged records skipped" if result.damaged_records else ""]
+    print(f"repaired {result.path}: {', '.join([f'{result.recovered} messages recovered', *filter(None, losses)])}; "
           f"the damaged folder is {result.damaged}")
+    if result.scenario_lost:
+        print(f"uav-tracking: warning: {result.path}: no /mission/scenario message survived the repair (it was "
+              "in a damaged chunk): analyze cannot read this bag; replay can", file=sys.stderr)
     return 0
 
 

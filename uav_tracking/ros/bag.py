@@ -10,19 +10,24 @@ latched topics latched.
 
 Reading a bag never shows a traceback: :func:`bag_metadata` checks the folder, its metadata.yaml
 and its MCAP files first, and :func:`read_bag` and :func:`deserialize` turn whatever rosbags, the
-mcap library or the CDR decoder raise into a :class:`BagError` naming the bag and what is wrong.
+mcap library or the CDR decoder raise into a :class:`BagError` naming the bag and what is wrong
+(for damage inside an MCAP file, the first damaged chunk or record as bag-repair finds it).
+Every chunk the recorder writes carries the CRC-32 of its records, which rosbags checks on reading:
+a bag changed after recording is refused, not analysed.
 
 Over 400 lines because writing, reading back, validating and repairing a rosbag2 bag share
 one set of format details (metadata, MCAP chunks, QoS, compression) that must not drift apart.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import io
 from pathlib import Path, PurePath
+import re
 import shutil
 import struct
 import tempfile
+import zlib
 
 from mcap.exceptions import McapError
 import numpy as np
@@ -37,7 +42,7 @@ from rosbags.rosbag2.storage_mcap import McapWriter, decompress, write_channel, 
 # 3.14, its backport before), taken from rosbags so that its error class is the one raised.
 from rosbags.rosbag2.storage_mcap import zstd as rosbags_zstd
 from rosbags.serde import SerdeError
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
 import zstandard
 
 from ..core.kinematics import interpolate_heading
@@ -51,6 +56,8 @@ from .errors import BagError
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+CHUNK_HEADER = 8 + 8 + 8 + 4                 # a Chunk record's start and end time, size, CRC
+CHUNK_CRC_AT = 9 + 8 + 8 + 8                 # its uncompressed_crc, from the record's opcode
 SUPPORTED_VERSIONS = range(1, 10)           # rosbag2 metadata versions rosbags reads
 MAX_METADATA_BYTES = 1024 * 1024             # rosbag2 writes a few KB; PyYAML parses ~7 s per MB
 # What zstd data that does not decompress raises: rosbags' zstd (reading), zstandard (bag-repair).
@@ -58,7 +65,8 @@ DECOMPRESSION_ERRORS = (rosbags_zstd.ZstdError, zstandard.ZstdError)
 # What rosbags, the mcap library and the CDR decoder raise on damaged input: each becomes a BagError.
 READ_ERRORS = (AnyReaderError, ReaderError, SerdeError, McapError, struct.error, UnicodeDecodeError,
                yaml.YAMLError, KeyError, IndexError, TypeError, ValueError, AttributeError, EOFError,
-               OSError, AssertionError, OverflowError, MemoryError, *DECOMPRESSION_ERRORS)
+               OSError, AssertionError, OverflowError, MemoryError, RuntimeError, *DECOMPRESSION_ERRORS)
+# (RuntimeError: what lz4.frame raises on an lz4 chunk that does not decompress.)
 MISSION_FLUSH_NS = 1_000_000_000             # close the MCAP chunk after this much log (mission) time
 
 
@@ -112,7 +120,21 @@ def _with_ros_distro(text: str) -> str:
 class _JazzyMcapWriter(McapWriter):
     """rosbags' MCAP storage writer with the channel metadata and the ``rosbag2`` metadata record
     that rosbag2_storage_mcap (Jazzy) writes: ``offered_qos_profiles`` and ``topic_type_hash`` per
-    channel, ``ros_distro: jazzy``. (Mirrors ``McapWriter.add_connection`` of rosbags 0.11.9, pinned.)"""
+    channel, ``ros_distro: jazzy``; and with each chunk's ``uncompressed_crc`` (rosbags writes 0,
+    "not computed"). (Mirrors ``McapWriter.add_connection`` and ``close_chunk`` of rosbags 0.11.9,
+    pinned.)"""
+
+    def close_chunk(self) -> None:
+        """rosbags' chunk, then its CRC-32 of the uncompressed records written into the Chunk record's
+        ``uncompressed_crc`` (the MCAP spec's field after start, end time and size), which every
+        reader then checks: rosbags' (any non-zero CRC), the mcap library's (``validate_crcs``)."""
+        crc = zlib.crc32(self.chunk.bio.getbuffer())
+        super().close_chunk()
+        (chunk_start,) = struct.unpack_from("<Q", self.chunks[-1].getbuffer(), 16)   # its ChunkIndex
+        end = self.bio.tell()
+        self.bio.seek(chunk_start + CHUNK_CRC_AT)
+        self.bio.write(struct.pack("<I", crc))
+        self.bio.seek(end)
 
     def add_connection(self, connection, offered_qos_profiles: str) -> None:
         metadata = io.BytesIO()
@@ -260,6 +282,13 @@ def bag_metadata(path) -> dict:
         raise BagError(f"{path}: metadata.yaml is not UTF-8 text (byte {error.start}); {rebuild}") from None
     try:
         document = yaml.safe_load(text)
+    except yaml.reader.ReaderError as error:           # a character YAML does not allow, before parsing
+        line = text.count("\n", 0, error.position) + 1
+        column = error.position - (text.rfind("\n", 0, error.position) + 1) + 1
+        code = int(error.character)
+        kind = "control character" if code < 0x20 or 0x7F <= code < 0xA0 else "character"
+        raise BagError(f"{path}: metadata.yaml is not valid YAML at line {line}, column {column} "
+                       f"({kind} U+{code:04X} not allowed); {rebuild}") from None
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
@@ -333,38 +362,46 @@ def _unreadable(path: Path, error) -> BagError:
     """The BagError of a bag that rosbags (or a decompressor under it) fails to read.
 
     Past :func:`bag_metadata`'s checks that is damage inside the MCAP file (a flipped byte, a chunk
-    that does not decompress), which bag-repair gets around by keeping every intact record; so the
-    line says so, and for a chunk names where it is. A file that cannot be read at all (OSError) is
-    not damage bag-repair mends.
+    whose CRC does not match or that does not decompress, a damaged record), which bag-repair gets
+    around by keeping every intact record; so the line says where the first damage is, as
+    bag-repair finds it, and what bag-repair will do. A file that cannot be read at all (OSError)
+    is not damage bag-repair mends.
     """
     if isinstance(error, OSError):
         return BagError(f"{path}: unreadable bag: {error.strerror or _one_line(error)}")
+    where = _first_damage(path)
+    if where is not None:
+        file, (_, what) = where
+        kept = ("it drops that chunk and keeps the others" if what.startswith("the chunk")
+                else "it keeps the records before it" if "no intact record follows" in what
+                else "it keeps every intact record" if what.startswith("no intact Footer")
+                else "it resumes at the next intact record")
+        return BagError(f"{path}: damaged bag: {file.name}: {what}; {_repair_hint(path)} ({kept})")
     if isinstance(error, DECOMPRESSION_ERRORS):
-        chunk = _chunk_not_decompressing(path)
-        what, kept = (chunk, " (it keeps the other chunks)") if chunk else ("its compressed data", "")
-        return BagError(f"{path}: damaged bag: {what} does not decompress ({_one_line(error)}); "
-                        f"{_repair_hint(path)}{kept}")
+        return BagError(f"{path}: damaged bag: its compressed data does not decompress ({_one_line(error)}); "
+                        f"{_repair_hint(path)}")
     return BagError(f"{path}: damaged bag ({_one_line(error)}); {_repair_hint(path)}")
 
 
-def _chunk_not_decompressing(path: Path) -> str | None:
-    """Where the bag's first MCAP chunk that does not decompress is ("<file>: the chunk at byte N"),
-    found as bag-repair finds it; None if every chunk does (a file-level compression failed)."""
+def _first_damage(path: Path):
+    """(MCAP file, (offset, what)) of the first damage bag-repair finds in the bag's MCAP files,
+    in name order; None if it finds none."""
     for file in sorted(path.glob("*.mcap")):
-        bad_chunks = []
         try:
-            _salvage(file.read_bytes(), {}, {}, [], bad_chunks=bad_chunks, start=len(MCAP_MAGIC))
+            found = _salvage(file.read_bytes())
         except OSError:
             continue
-        if bad_chunks:
-            return f"{file.name}: the chunk at byte {bad_chunks[0]}"
+        if found.damage:
+            return file, found.damage[0]
     return None
 
 
 def read_bag(path, wanted=None):
     """Yield (topic, message type, log time ns, raw CDR bytes) of a bag's messages on ``wanted``
-    topics (all when None), in the bag's order. Every failure of the bag is a BagError naming it,
-    and so is a bag holding fewer messages on a topic than its metadata.yaml lists (truncated)."""
+    topics (all when None), in the bag's order. Every failure of the bag is a BagError naming it
+    (a chunk whose CRC does not match included: rosbags checks every non-zero one), and so is a
+    bag holding fewer messages on a topic than its metadata.yaml lists (truncated), or more (a
+    second copy of its MCAP file, say)."""
     path = Path(path)
     info = bag_metadata(path)
     listed = _topic_counts(info)
@@ -382,11 +419,12 @@ def read_bag(path, wanted=None):
         raise
     except READ_ERRORS as error:
         raise _unreadable(path, error) from None
-    short = sorted(t for t in topics_read if seen.get(t, 0) < listed.get(t, 0))
-    if short:
-        t = short[0]
-        raise BagError(f"{path}: metadata.yaml lists {listed[t]} messages on {t} but the bag holds "
-                       f"{seen.get(t, 0)} (truncated?); {_repair_hint(path)}")
+    differing = sorted(t for t in topics_read if seen.get(t, 0) != listed.get(t, 0))
+    if differing:
+        t = differing[0]
+        why = " (truncated?)" if seen.get(t, 0) < listed.get(t, 0) else ""
+        raise BagError(f"{path}: metadata.yaml lists {listed.get(t, 0)} messages on {t} but the bag holds "
+                       f"{seen.get(t, 0)}{why}; {_repair_hint(path)}")
 
 
 def deserialize(path, topic: str, msgtype: str, log_ns: int, raw: bytes):
@@ -401,20 +439,56 @@ def deserialize(path, topic: str, msgtype: str, log_ns: int, raw: bytes):
 def bag_problem(path):
     """None if the bag is healthy (metadata.yaml readable, every message readable), else the reason."""
     try:
-        for topic, msgtype, log_ns, raw in read_bag(path):
-            deserialize(path, topic, msgtype, log_ns, raw)
+        _read_every_message(path)
     except BagError as error:
         return str(error)
     return None
+
+
+def _read_every_message(path) -> int:
+    """How many messages the bag holds, each read and deserialized; BagError at the first failure."""
+    count = 0
+    for topic, msgtype, log_ns, raw in read_bag(path):
+        deserialize(path, topic, msgtype, log_ns, raw)
+        count += 1
+    return count
 
 
 # -- bag-repair --------------------------------------------------------------------------------
 @dataclass
 class Repair:
     path: Path
-    recovered: int = 0                # messages in the rebuilt bag
+    recovered: int = 0                # messages in the rebuilt bag (a healthy bag: the messages read)
     dropped: int = 0                  # complete records whose payload does not deserialize
     damaged: Path | None = None       # where the original folder went (None: nothing repaired)
+    bad_chunks: int = 0               # chunks dropped: CRC mismatch, or they do not decompress
+    damaged_records: int = 0          # damaged records skipped (the salvage resumed after each)
+    empty_topics: tuple = ()          # topics of the rebuilt bag without any message left
+
+    @property
+    def scenario_lost(self) -> bool:
+        """The rebuilt bag has no /mission/scenario message: analyze cannot read it (replay can)."""
+        return self.damaged is not None and topics.SCENARIO in self.empty_topics
+
+
+@dataclass
+class _Salvaged:
+    """What :func:`_salvage` finds in MCAP bytes."""
+    schemas: dict = field(default_factory=dict)        # id -> message type
+    channels: dict = field(default_factory=dict)       # id -> (topic, schema id, channel metadata)
+    messages: list = field(default_factory=list)       # (channel id, log time, payload), in file order
+    compressions: set = field(default_factory=set)     # the chunk compressions seen
+    damage: list = field(default_factory=list)         # (offset, what) of each damaged chunk or record skipped
+    bad_chunks: int = 0
+    data_end: int = 0                                  # where the summary starts (past the DataEnd record)
+    footer: bool = False                               # an intact Footer reached
+
+
+RECORDS = {0x01: "Header", 0x02: "Footer", 0x03: "Schema", 0x04: "Channel", 0x05: "Message", 0x06: "Chunk",
+           0x07: "MessageIndex", 0x08: "ChunkIndex", 0x09: "Attachment", 0x0A: "AttachmentIndex",
+           0x0B: "Statistics", 0x0C: "Metadata", 0x0D: "MetadataIndex", 0x0E: "SummaryOffset", 0x0F: "DataEnd"}
+_OPCODE = re.compile(rb"[\x01-\x0f]")                  # the MCAP record opcodes (0x01 Header .. 0x0F DataEnd)
+_RESYNC_RECORDS = 3                                     # well-formed records in a row that resume a salvage
 
 
 def _partial_zstd(data: bytes) -> bytes:
@@ -426,80 +500,177 @@ def _partial_zstd(data: bytes) -> bytes:
 
 
 def _chunk_parts(data: bytes, body: int, end: int):
-    """(compression, start and end of its records, uncompressed size) of the MCAP Chunk record whose
-    body starts at ``body``; None if ``end`` (of the file) cuts its header."""
-    header = 8 + 8 + 8 + 4                                       # start, end time, size, CRC
-    if body + header + 4 > end:
+    """(compression, CRC, start and end of its records, uncompressed size) of the MCAP Chunk record
+    whose body starts at ``body`` (the end as its records' length says, maybe beyond ``end``); None
+    if ``end`` (of the file) cuts its header."""
+    if body + CHUNK_HEADER + 4 > end:
         return None
-    (name_length,) = struct.unpack_from("<I", data, body + header)
-    records = body + header + 4 + name_length + 8
+    (name_length,) = struct.unpack_from("<I", data, body + CHUNK_HEADER)
+    records = body + CHUNK_HEADER + 4 + name_length + 8
     if records > end:
         return None
-    compression = data[body + header + 4: records - 8].decode("utf-8", "replace")
+    compression = bytes(data[body + CHUNK_HEADER + 4: records - 8]).decode("utf-8", "replace")
     (records_length,) = struct.unpack_from("<Q", data, records - 8)
-    (size,) = struct.unpack_from("<Q", data, body + 16)
-    return compression, records, min(records + records_length, end), size
+    size, crc = struct.unpack_from("<QI", data, body + 16)
+    return compression, crc, records, records + records_length, size
 
 
-def _salvage(data: bytes, schemas: dict, channels: dict, messages: list, inside=False, compressions=None,
-             bad_chunks=None, start=0) -> None:
-    """Every complete Schema, Channel and Message record of MCAP bytes from ``start`` on, in order
-    (chunks included, and the complete records of a chunk the end of the file cuts, compressed or
-    not); stops at the first incomplete one. A complete chunk that does not decompress is skipped,
-    so that the chunks after it are kept (and the schemas and channels it held are found again in
-    the file's summary). ``channels``: id -> (topic, schema id, channel metadata); ``compressions``:
-    the chunk compressions seen are added to it; ``bad_chunks``: the offsets of skipped chunks."""
+def _chunk_content(records: bytes, compression: str, crc: int, size: int):
+    """(the uncompressed records of a complete chunk, None), or (None, what is wrong with it). A CRC
+    of 0 is "not computed" (the MCAP spec): older bags of this recorder, other writers'."""
+    try:
+        raw = decompress(records, compression, size, 0) if compression else bytes(records)
+    except (*DECOMPRESSION_ERRORS, ReaderError, RuntimeError, MemoryError) as error:
+        # ReaderError: rosbags' size check or an unknown compression; RuntimeError: lz4.frame's only error.
+        return None, f"does not decompress ({_one_line(error)})"
+    if len(raw) != size:
+        return None, f"holds {len(raw)} bytes, not the {size} its header says"
+    if crc and zlib.crc32(raw) != crc:
+        return None, "fails its CRC check (its data changed after it was recorded)"
+    return raw, None
+
+
+def _salvage_chunk(data: bytes, position: int, length: int, found: _Salvaged):
+    """Salvage the Chunk record at ``position``: where the next record starts, None if the end of the
+    file cuts the chunk (its complete records are kept), -1 if its header is damaged (resync).
+
+    A chunk is kept when its content checks (size, and CRC when it has one), so one whose record
+    length is damaged but whose records' length is right is kept, and the other way round; a
+    complete chunk that fails is dropped (``found.damage``, ``found.bad_chunks``) and the salvage
+    goes on after it."""
+    end = len(data)
+    body = position + 9
+    parts = _chunk_parts(data, body, end)
+    if parts is None:
+        return None if body + length > end else -1
+    compression, crc, records, stop, size = parts
+    found.compressions.add(compression)
+    declared = body + length
+    problem = None
+    for candidate in dict.fromkeys(e for e in (stop, declared) if records <= e <= end):
+        raw, problem = _chunk_content(data[records:candidate], compression, crc, size)
+        if raw is not None:
+            _salvage_records(raw, position, found)
+            return declared if declared <= end else candidate
+    if problem is not None:                                 # complete, and damaged
+        found.damage.append((position, f"the chunk at byte {position} {problem}"))
+        found.bad_chunks += 1
+        return declared if declared <= end else -1
+    # Cut by the end of the file: the complete records before the cut.
+    if not compression:
+        _salvage_records(data[records:end], position, found)
+    elif compression == "zstd":
+        _salvage_records(_partial_zstd(data[records:end]), position, found)
+    return None
+
+
+def _salvage_records(raw: bytes, position: int, found: _Salvaged) -> None:
+    """:func:`_salvage` of the records of the chunk at ``position``, its damage named by the chunk
+    (a chunk without a CRC: the intact records around a damaged one are kept)."""
+    first = len(found.damage)
+    _salvage(raw, found, inside=True)
+    found.damage[first:] = [(position, f"in the chunk at byte {position}, {what}") for _, what in found.damage[first:]]
+
+
+def _read_record(data: bytes, opcode: int, body: int, length: int, found: _Salvaged) -> bool:
+    """Keep a complete Schema, Channel or Message record (others are skipped but the Header,
+    DataEnd and Footer, checked); False if it is damaged (malformed, its text not UTF-8, a message
+    definition rosbags does not parse, a footer not pointing at the summary)."""
     from mcap.data_stream import ReadDataStream
-    from mcap.records import Channel, Message, Schema
+    from mcap.records import Channel, Header, Message, Schema
 
-    position, end = start, len(data)
-    while position + 9 <= end:
+    stream = ReadDataStream(io.BytesIO(data[body: body + length]))
+    try:
+        if opcode == 0x01:
+            if Header.read(stream).profile != "ros2":        # rosbags reads nothing else
+                return False
+        elif opcode == 0x03:
+            schema = Schema.read(stream)
+            _check_definition(schema)
+            found.schemas[schema.id] = schema.name
+        elif opcode == 0x04:
+            channel = Channel.read(stream)
+            found.channels[channel.id] = (channel.topic, channel.schema_id, dict(channel.metadata))
+        elif opcode == 0x05:
+            message = Message.read(stream, length)
+            found.messages.append((message.channel_id, message.log_time, bytes(message.data)))
+        elif opcode == 0x0F:
+            found.data_end = body + length                  # the summary starts here
+        elif opcode == 0x02:
+            (summary_start,) = struct.unpack_from("<Q", data, body)
+            if length != 20 or data[body + length:] != MCAP_MAGIC or summary_start not in (0, found.data_end):
+                return False                                 # (rosbags refuses a footer that is not so)
+            found.footer = True
+    except (*READ_ERRORS, TypesysError):
+        return False
+    return True
+
+
+def _check_definition(schema) -> None:
+    """TypesysError (or UnicodeDecodeError) if a schema's message definition is not one rosbags parses."""
+    text = bytes(schema.data).decode("utf-8")
+    if schema.encoding == "ros2msg":
+        get_types_from_msg(text, schema.name)
+    elif schema.encoding == "ros2idl":
+        get_types_from_idl(text)
+
+
+def _next_record(data: bytes, start: int):
+    """The first offset from ``start`` on where ``_RESYNC_RECORDS`` well-formed records follow one
+    another (known opcodes, lengths within the data; fewer if they reach its end or the file's
+    closing magic); None if there is none."""
+    end = len(data)
+    for match in _OPCODE.finditer(data, start):
+        position = match.start()
+        for _ in range(_RESYNC_RECORDS):
+            if position + 9 > end or not 0x01 <= data[position] <= 0x0F:
+                break
+            position += 9 + struct.unpack_from("<Q", data, position + 1)[0]
+            if position > end:
+                break
+            if position == end or data[position:] == MCAP_MAGIC:
+                return match.start()
+        else:
+            return match.start()
+    return None
+
+
+def _salvage(data: bytes, found: _Salvaged | None = None, inside=False) -> _Salvaged:
+    """Every complete Schema, Channel and Message record of MCAP bytes (a file, from past its magic
+    on, or a chunk's records), in order: chunks included, and the complete records of a chunk the
+    end of the file cuts (compressed or not). A chunk whose CRC does not match or that does not
+    decompress is dropped (the schemas and channels it held are found again in the file's summary);
+    after a damaged record (a flipped length, say) the salvage resumes at the next offset where
+    well-formed records follow one another. Stops at the Footer or the end; ``damage`` also says
+    when a file that ends with the MCAP magic has no intact Footer before it."""
+    found = _Salvaged() if found is None else found
+    position, end = (0 if inside else len(MCAP_MAGIC)), len(data)
+    while position + 9 <= end and not (found.footer and not inside):
         opcode = data[position]
         (length,) = struct.unpack_from("<Q", data, position + 1)
         body = position + 9
-        complete = body + length <= end
-        if opcode == 0x06 and not inside:                        # Chunk
-            parts = _chunk_parts(data, body, end)
-            if parts is None:
-                return
-            compression, records, stop, size = parts
-            if compressions is not None:
-                compressions.add(compression)
-            if not compression:
-                raw = data[records:stop]
-            elif complete:
-                try:
-                    raw = decompress(data[records:stop], compression, size, 0)
-                except (*DECOMPRESSION_ERRORS, ReaderError, RuntimeError, MemoryError):
-                    # A damaged chunk (ReaderError: rosbags' size check; RuntimeError: lz4.frame's
-                    # only error): skip it.
-                    if bad_chunks is not None:
-                        bad_chunks.append(position)
-                    raw = b""
-            elif compression == "zstd":                            # cut by the end of the file
-                raw = _partial_zstd(data[records:stop])
-            else:
-                return
-            _salvage(raw, schemas, channels, messages, inside=True)
-            if not complete:
-                return
-        elif not complete:
-            return
+        if opcode == 0x06 and not inside:
+            after = _salvage_chunk(data, position, length, found)
+            if after is None:
+                break                                         # the end of the file cuts this chunk
+        elif 0x01 <= opcode <= 0x0F and body + length <= end and _read_record(data, opcode, body, length, found):
+            after = body + length
         else:
-            stream = ReadDataStream(io.BytesIO(data[body: body + length]))
-            try:
-                if opcode == 0x03:
-                    schema = Schema.read(stream)
-                    schemas[schema.id] = schema.name
-                elif opcode == 0x04:
-                    channel = Channel.read(stream)
-                    channels[channel.id] = (channel.topic, channel.schema_id, dict(channel.metadata))
-                elif opcode == 0x05:
-                    message = Message.read(stream, length)
-                    messages.append((message.channel_id, message.log_time, bytes(message.data)))
-            except READ_ERRORS:
-                return                                            # a damaged record: stop here
-        position = body + length
+            after = -1
+        if after < 0:                                         # damaged: resume at the next good record
+            after = _next_record(data, position + 1)
+            what = f"the {RECORDS[opcode]} record" if opcode in RECORDS and body + length <= end else "the record"
+            what += f" at byte {position}" + (" of its records" if inside else "")
+            if after is None:
+                if not inside and data.endswith(MCAP_MAGIC):   # not merely cut by the end of the file
+                    found.damage.append((position, f"{what} is damaged, and no intact record follows"))
+                break
+            found.damage.append((position, f"{what} is damaged (resumed at byte {after})"))
+        position = after
+    if not inside and not found.footer and data.endswith(MCAP_MAGIC) and not found.damage:
+        found.damage.append((position, f"no intact Footer record before its closing magic (what follows "
+                                       f"byte {position} is cut short)"))
+    return found
 
 
 def _recorded_qos(metadata: dict) -> list:
@@ -519,15 +690,49 @@ def _free_name(parent: Path, base: str) -> Path:
     return candidate
 
 
+def _how_they_differ(files) -> str:
+    """What bag-repair says of the MCAP files of one folder: which are copies of another, or that
+    they hold different missions (their first /mission/scenario messages differ); "" otherwise."""
+    try:
+        contents = [file.read_bytes() for file in files]
+    except OSError:
+        return ""
+    first = {}
+    copies = [f"{file.name} is a copy of {first.setdefault(data, file).name}"
+              for file, data in zip(files, contents) if first.setdefault(data, file) is not file]
+    if copies:
+        return f": {', '.join(copies)}"
+    scenarios, spans = {}, {}
+    for file, data in zip(files, contents):
+        found = _salvage(data)
+        ids = {cid for cid, (topic, _, _) in found.channels.items() if topic == topics.SCENARIO}
+        scenarios[file.name] = next((payload for cid, _, payload in found.messages if cid in ids), None)
+        if found.messages:
+            spans[file.name] = (min(m[1] for m in found.messages), max(m[1] for m in found.messages))
+    held = {name: text for name, text in scenarios.items() if text is not None}
+    if len(set(held.values())) > 1:
+        return f": {' and '.join(held)} hold different missions (their {topics.SCENARIO} messages differ)"
+    overlapping = [(a, b) for a in spans for b in spans if a < b
+                   and spans[a][0] <= spans[b][1] and spans[b][0] <= spans[a][1]]
+    if overlapping:
+        a, b = overlapping[0]
+        return f": {a} and {b} are two recordings of the same log times"
+    return ""
+
+
 def repair_bag(path) -> Repair:
     """Rebuild a bag whose recorder died (no metadata.yaml, MCAP without its summary) or whose
     metadata.yaml or MCAP file is damaged; a healthy bag is left untouched (``damaged`` None).
 
-    Every complete record of the MCAP file is read in order, including those of a chunk the end of
-    the file cuts (compressed or not) and those after a chunk that does not decompress (skipped),
-    and written into a new, complete bag with the channels' recorded QoS profiles and, if the
-    original's chunks were zstd-compressed, zstd chunks; a message whose payload does not
-    deserialize is dropped. The damaged folder is kept beside it as ``<bag>.damaged`` (or
+    Every complete record of the MCAP file is read in order (:func:`_salvage`), including those of
+    a chunk the end of the file cuts (compressed or not), those after a chunk whose CRC does not
+    match or that does not decompress (dropped, ``bad_chunks``) and those after a damaged record
+    (resumed at the next intact one, ``damaged_records``), and written into a new, complete bag
+    (its chunks with CRCs) with the channels' recorded QoS profiles and, if the original's chunks
+    were zstd-compressed, zstd chunks; a message whose payload does not deserialize is dropped.
+    ``empty_topics`` lists the topics left without a message (``scenario_lost``: analyze cannot
+    read the result). A healthy bag's ``recovered`` is the count of messages read, not the one
+    metadata.yaml lists. The damaged folder is kept beside it as ``<bag>.damaged`` (or
     ``<bag>.damaged.N``, the first free name: an earlier one is never overwritten).
 
     A folder holding more than one MCAP file is refused: the orchestrator records one per bag
@@ -536,14 +741,17 @@ def repair_bag(path) -> Repair:
     """
     path = Path(path)
     _check_folder(path)
-    if bag_problem(path) is None:
-        return Repair(path, sum(_topic_counts(bag_metadata(path)).values()))
+    try:
+        return Repair(path, _read_every_message(path))            # healthy: left untouched
+    except BagError:
+        pass
     files = sorted(f for f in path.glob("*.mcap") if f.is_file())
     if not files:
         raise BagError(f"{path}: no MCAP file to repair")
     if len(files) > 1:
-        raise BagError(f"{path}: holds {len(files)} MCAP files ({', '.join(f.name for f in files)}); a bag "
-                       f"recorded by uav-tracking has one: move the others out of the folder, then repair it")
+        names = ", ".join(f.name for f in files)
+        raise BagError(f"{path}: holds {len(files)} MCAP files ({names}){_how_they_differ(files)}; a bag recorded "
+                       f"by uav-tracking has one: move the others out of the folder, then repair it")
     (file,) = files
     try:
         data = file.read_bytes()
@@ -554,12 +762,16 @@ def repair_bag(path) -> Repair:
     if not data.startswith(MCAP_MAGIC):
         raise BagError(f"{path}: {file.name} is not an MCAP file (no MCAP magic at its start): "
                        f"nothing to recover")
-    schemas, channels, messages, compressions = {}, {}, [], set()
-    _salvage(data, schemas, channels, messages, compressions=compressions, start=len(MCAP_MAGIC))
-    kinds = {cid: (topic, schemas.get(schema_id), metadata) for cid, (topic, schema_id, metadata) in channels.items()}
+    found = _salvage(data)
+    kinds = {cid: (topic, found.schemas.get(schema_id), metadata)
+             for cid, (topic, schema_id, metadata) in found.channels.items()}
     kinds = {cid: value for cid, value in kinds.items() if value[1]}
     if not kinds:
         raise BagError(f"{path}: no readable channel in {file.name}: nothing to recover")
+    if not any(cid in kinds for cid, _, _ in found.messages):
+        lost = (f" ({found.bad_chunks} chunks fail their CRC check or do not decompress)" if found.bad_chunks
+                else "")
+        raise BagError(f"{path}: no intact message in {file.name}{lost}: nothing to recover; the bag is left as it is")
     try:
         workspace = Path(tempfile.mkdtemp(prefix=f"{path.name}.repairing.", dir=path.parent))
     except OSError as error:
@@ -567,7 +779,7 @@ def repair_bag(path) -> Repair:
     rebuilt = workspace / path.name
     count = dropped = 0
     try:
-        writer = JazzyWriter(rebuilt, "zstd" if "zstd" in compressions else "none")
+        writer = JazzyWriter(rebuilt, "zstd" if "zstd" in found.compressions else "none")
         writer.open()
         connections = {}
         for cid, (topic, kind, metadata) in sorted(kinds.items()):
@@ -578,7 +790,8 @@ def repair_bag(path) -> Repair:
                                                          offered_qos_profiles=_recorded_qos(metadata))
             except Exception:                                      # noqa: BLE001 - an unknown type
                 continue
-        for cid, log_time, data in messages:
+        written = dict.fromkeys((c.topic for c in connections.values()), 0)
+        for cid, log_time, data in found.messages:
             connection = connections.get(cid)
             if connection is None:
                 continue
@@ -588,6 +801,7 @@ def repair_bag(path) -> Repair:
                 dropped += 1
                 continue
             writer.write(connection, log_time, data)
+            written[connection.topic] += 1
             count += 1
         writer.close()
         damaged = _free_name(path.parent, f"{path.name}.damaged")
@@ -601,7 +815,8 @@ def repair_bag(path) -> Repair:
         raise BagError(f"{path}: cannot write the repaired bag: {_one_line(error)}") from None
     finally:
         shutil.rmtree(workspace, ignore_errors=True)
-    return Repair(path, count, dropped, damaged)
+    return Repair(path, count, dropped, damaged, found.bad_chunks, len(found.damage) - found.bad_chunks,
+                  tuple(sorted(topic for topic, n in written.items() if n == 0)))
 
 
 # -- reading a mission back --------------------------------------------------------------------
@@ -748,7 +963,8 @@ def read_mission(path):
             raise BagError(f"{path}: the message on {topic} at log time {seconds(log_ns):.3f} s is malformed "
                            f"({_one_line(error)})") from None
     if scenario_text is None:
-        raise BagError(f"{path}: no {topics.SCENARIO} message: not recorded by the orchestrator")
+        raise BagError(f"{path}: no {topics.SCENARIO} message: not recorded by the orchestrator, or lost with "
+                       f"a damaged chunk (bag-repair drops those); analyze needs it, replay does not")
     try:
         document = load_yaml_text(scenario_text, f"{path}:{topics.SCENARIO}")
         parameters = dict(parameters_section(document, str(path)))
