@@ -215,8 +215,15 @@ DAMAGES = {
     "header record length flipped": (set_byte(16, 0xFF), ["damaged bag", REPAIR]),   # its highest byte
     "more messages listed than held": (edit_metadata("message_count: 40\n", "message_count: 80\n"),
                                        ["lists 80 messages", "holds 40", REPAIR]),
+}
+# Recorded so (their chunk's CRC holds): what a faulty sender published. analyze leaves them out
+# with a warning; replay refuses to put one that does not deserialize on the wire (a malformed one
+# goes out as recorded: the nodes drop it).
+GARBLED = {
     "corrupt string length": (corrupt_state_payload("string length"), ["/uav1/state", "5.000 s", "corrupt"]),
     "corrupt encapsulation": (corrupt_state_payload("encapsulation"), ["/uav1/state", "5.000 s", "corrupt"]),
+    "malformed quaternion": (corrupt_state_payload("quaternion"), ["/uav1/state", "5.000 s", "malformed",
+                                                                   "quaternion"]),
 }
 
 
@@ -240,11 +247,24 @@ def check_damaged_bag(recorded, tmp_path, capsys, case, command):
     assert not (tmp_path / "m.json").exists()
 
 
-def test_a_malformed_message_is_named_by_analyze(recorded, tmp_path, capsys):
+@pytest.mark.parametrize("case", sorted(GARBLED))
+def test_a_message_recorded_garbled_is_left_out_by_analyze_and_refused_by_replay(recorded, tmp_path, capsys, case):
+    """A sender's garbage, recorded as it came, must not make the rest of the mission unreadable:
+    analyze leaves that message out, says so and analyses the rest (it refused the whole bag)."""
+    damage, fragments = GARBLED[case]
     bag = copy_bag(recorded, tmp_path)
-    corrupt_state_payload("quaternion")(bag)              # deserializes, but is not a yaw quaternion
-    code, _, err = run(["analyze", bag], capsys)
-    assert_one_line_error(code, err, bag, "/uav1/state", "5.000 s", "malformed", "quaternion")
+    damage(bag)
+    code, out, err = run(["analyze", bag], capsys)
+    warnings = [line for line in err.splitlines() if line.startswith("uav-tracking: warning:")]
+    assert code == 0 and "RMSE" in out, err
+    assert len(warnings) == 1 and "1 message on /uav1/state left out of the analysis" in warnings[0], warnings
+    assert str(bag) in warnings[0] and all(f in warnings[0] for f in fragments), warnings
+    _, record = read_mission(bag)
+    assert record.skipped_messages["/uav1/state"][0] == 1
+    assert record.modes[list(record.times).index(5.0), 0] == "lost"     # that step of UAV 1 is not made up
+    if "corrupt" in fragments:
+        code, _, err = run(["replay", bag, "--wait", "0"], capsys)
+        assert_one_line_error(code, err, bag, *fragments)
 
 
 def test_a_truncated_bag_through_the_real_command_line(recorded, tmp_path):
@@ -446,7 +466,7 @@ def test_the_default_zstd_bag_is_smaller_and_reads_back_the_same_mission(recorde
     assert outputs["none"] == outputs["zstd"]
 
 
-ZSTD_DAMAGES = sorted(case for case in DAMAGES if not case.startswith("corrupt"))
+ZSTD_DAMAGES = sorted(DAMAGES)
 
 
 @pytest.mark.parametrize("command", ["analyze", "replay"])

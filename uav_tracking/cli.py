@@ -334,6 +334,9 @@ def cmd_analyze(args) -> int:
     if record.planned_duration is not None and scenario.duration < record.planned_duration - 1e-9:
         print(f"uav-tracking: warning: {args.bag}: the recording holds {scenario.duration:g} s of the mission's "
               f"{record.planned_duration:g} s (it stopped early): the metrics cover what it holds", file=sys.stderr)
+    for topic, (count, first) in sorted(record.skipped_messages.items()):
+        print(f"uav-tracking: warning: {args.bag}: {count} message{'s' if count > 1 else ''} on {topic} left out "
+              f"of the analysis (the first: {first})", file=sys.stderr)
     absent = missing_topics(record)
     if absent:
         print(f"uav-tracking: warning: {args.bag}: no messages on {', '.join(absent)}: what depends on "

@@ -921,18 +921,26 @@ def read_mission(path):
     wall-time bag (its scenario holds ``mission_start``) is read on the mission's time: its stamps
     less that start, the messages stamped before it left out.
 
-    A damaged bag, a corrupt or malformed message: BagError naming the bag (and the message). A
-    UAV topic without any message is recorded in ``record.missing`` (the metrics report it as
-    missing, never as zeros).
+    A damaged bag: BagError naming the bag. A message that does not deserialize or convert (what a
+    faulty or hostile sender published, recorded as it came; damage on disk fails the chunk's CRC
+    first) is left out and counted in ``record.skipped_messages`` (topic -> [count, the first one's
+    reason]), which analyze reports; a malformed /mission/scenario is a BagError. A UAV topic
+    without any message is recorded in ``record.missing`` (the metrics report it as missing, never
+    as zeros).
     """
     path = Path(path)
     scenario_text = None
     states, sequences, fused, truth, diagnostics, local = {}, {}, {}, {}, {}, {}
+    skipped = {}
     for topic, msgtype, log_ns, raw in read_bag(path):
         uav_topic = _uav_topic(topic)
         if topic not in (topics.SCENARIO, topics.TARGET_TRUTH) and uav_topic is None:
             continue
-        msg = deserialize(path, topic, msgtype, log_ns, raw)
+        try:
+            msg = deserialize(path, topic, msgtype, log_ns, raw)
+        except BagError as error:          # recorded so (the chunk's CRC holds): a sender's garbage
+            _skip(skipped, topic, str(error).removeprefix(f"{path}: "))
+            continue
         try:
             if topic == topics.SCENARIO:
                 scenario_text = str(msg.data)
@@ -960,8 +968,11 @@ def read_mission(path):
                 elif name == "step_report":
                     diagnostics.setdefault(uav_id, {})[convert.to_ns(msg.header.stamp)] = _diagnostic_values(msg)
         except (convert.Malformed, ValueError, KeyError, IndexError, TypeError, AttributeError) as error:
-            raise BagError(f"{path}: the message on {topic} at log time {seconds(log_ns):.3f} s is malformed "
-                           f"({_one_line(error)})") from None
+            if topic == topics.SCENARIO:
+                raise BagError(f"{path}: the {topics.SCENARIO} message at log time {seconds(log_ns):.3f} s is "
+                               f"malformed ({_one_line(error)})") from None
+            _skip(skipped, topic, f"the message on {topic} at log time {seconds(log_ns):.3f} s is malformed "
+                                  f"({_one_line(error)})")
     if scenario_text is None:
         raise BagError(f"{path}: no {topics.SCENARIO} message: not recorded by the orchestrator, or lost with "
                        f"a damaged chunk (bag-repair drops those); analyze needs it, replay does not")
@@ -1050,7 +1061,14 @@ def read_mission(path):
     if any(uav_id not in diagnostics or any(v[4] is None for v in diagnostics[uav_id].values()) for uav_id in ids):
         record.interventions = None              # not recorded for every UAV: missing, not "never"
     record.planned_duration = scenario.n_steps * scenario.time_step
+    record.skipped_messages = skipped
     return scenario.with_overrides(duration=k * scenario.time_step), record
+
+
+def _skip(skipped: dict, topic: str, reason: str) -> None:
+    """Count a message the analysis leaves out: topic -> [count, the first one's reason]."""
+    entry = skipped.setdefault(topic, [0, reason])
+    entry[0] += 1
 
 
 def missing_topics(record) -> list[str]:

@@ -39,6 +39,7 @@ class MissionRecord:
     agent_steps: np.ndarray | None = None          # (K, N) s of the agent's observe + decide (simulate only)
     headings_transmitted: bool = False   # True when read from a bag: headings came through the quaternion
     planned_duration: float | None = None   # bags: the recorded scenario's steps x Ts (s), which a cut bag falls short of
+    skipped_messages: dict = field(default_factory=dict)   # bags: topic -> [count, first reason], left out
 
     def allocate_estimator_arrays(self) -> None:
         """NaN-filled local estimate and covariance arrays, no intervention (simulator and bags)."""
