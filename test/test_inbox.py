@@ -98,3 +98,18 @@ def test_the_barrier_waits_for_every_live_uav_and_stops_waiting_for_one_silent_t
     assert barrier.awaited(3) == {1} and barrier.timeouts == {1: 0, 2: 2, 3: 1}
     barrier.heard(2, 3 * SECOND // 2, step=3)                  # back: awaited again
     assert barrier.awaited(4) == {1, 2} and barrier.undelivered == {1: 0, 2: 2, 3: 2}
+
+
+def test_the_barrier_also_waits_for_the_truth_so_it_paces_the_clock_when_every_uav_is_lost():
+    link = LinkModel(FaultSettings(lost_uavs=(1,), loss_times=(1.0,)), seed=1, time_step=0.5)
+    barrier = StepBarrier([1], link, SECOND // 2, wait_for_truth=True)
+    barrier.heard(1, 0, step=0)
+    assert not barrier.complete(0)                             # the truth of t_0 not in yet
+    barrier.heard_truth(0, step=0)
+    assert barrier.complete(0) and barrier.close(0) == []
+    assert barrier.awaited(2) == set() and not barrier.complete(2)    # nobody alive: still the truth
+    barrier.heard_truth(SECOND, step=2)
+    assert barrier.complete(2)
+    barrier.heard_truth(5 * SECOND, step=2)                    # beyond the next step: held nowhere
+    assert set(barrier.heard_at) == {SECOND}
+    assert StepBarrier([1], link, SECOND // 2).complete(2)     # without: nothing to wait for

@@ -143,3 +143,30 @@ def test_system_with_link_loss_and_a_uav_killed_equals_simulate(tmp_path):
         np.testing.assert_array_equal(np.isnan(a[uav][:, 2]), np.isnan(b[uav][:, 2]))
         np.testing.assert_allclose(b[uav][:, 2:4], a[uav][:, 2:4], atol=1e-6, rtol=0)
     assert np.isnan(b[2][40:, 2]).all() and not np.isnan(b[2][:40, 2]).any()
+
+
+def test_with_every_uav_lost_system_still_flies_the_target_to_the_end_as_simulate_does(tmp_path):
+    """Once every UAV is lost nothing but the truth paces the lockstep clock: it raced to the end
+    (measured: the truth of 3-14.5 s never recorded, the rest logged at 19.5 s), and the bag read
+    3 s where simulate says 20 s."""
+    faults = tmp_path / "faults.yaml"
+    faults.write_text("faults:\n  lost_uavs: [1, 2]\n  loss_times: [3.0, 3.0]\n")
+    common = ["--config", str(CONFIG / "paper_2uav.yaml"), "--duration", "20", "--faults", str(faults)]
+    system = run_cli("system", *common, "--bag", str(tmp_path / "bag"), "--json", str(tmp_path / "b.json"),
+                     timeout=300)
+    assert system.returncode == 0, system.stderr[-2000:]
+    from uav_tracking.ros.bag import TYPESTORE
+    from uav_tracking.ros.replay import bag_messages
+
+    truth = [(log_ns, convert.to_ns(TYPESTORE.deserialize_cdr(raw, kind).header.stamp))
+             for log_ns, _, kind, raw in bag_messages(tmp_path / "bag", {"/target/truth"})]
+    assert truth == [(k * 500_000_000, k * 500_000_000) for k in range(40)], truth      # each at its step
+    simulate = run_cli("simulate", *common, "--json", str(tmp_path / "a.json"), timeout=120)
+    assert simulate.returncode == 0, simulate.stderr[-2000:]
+    scenario, record = read_mission(tmp_path / "bag")
+    assert scenario.duration == 20.0 and len(record.times) == 40
+    assert (record.modes[6:] == "lost").all() and not np.isnan(record.target).any()
+    import json
+
+    a, b = (json.loads((tmp_path / f"{x}.json").read_text()) for x in "ab")
+    assert a["duration_s"] == b["duration_s"] == 20.0, (a.get("duration_s"), b.get("duration_s"))

@@ -1,8 +1,9 @@
 """Lockstep's barrier at the orchestrator, apart from ROS (used by ``orchestrator``; tested alone
 in ``test/test_inbox.py``).
 
-Step k ends once every awaited UAV's control sequence stamped t_k is in, or when the barrier
-times out. A UAV is awaited while it is alive by the scenario's faults (``faults.lost_uavs``) and
+Step k ends once every awaited UAV's control sequence stamped t_k is in (and, with
+``wait_for_truth``, the target's truth stamped t_k: with every UAV lost, nothing else paces the
+clock, which then raced past the target simulator), or when the barrier times out. A UAV is awaited while it is alive by the scenario's faults (``faults.lost_uavs``) and
 not silent: one that made the barrier time out twice in a row is no longer waited for, until a
 control sequence of it comes in again.
 """
@@ -14,11 +15,14 @@ from .faults import LinkModel
 class StepBarrier:
     """Which UAVs' control sequences step k has heard, and the counts the orchestrator reports."""
 
-    def __init__(self, ids, link: LinkModel, time_step_ns: int):
+    TRUTH = "truth"                                           # the target's truth, among the heard
+
+    def __init__(self, ids, link: LinkModel, time_step_ns: int, wait_for_truth: bool = False):
         self.ids = list(ids)
         self.link = link
         self.time_step_ns = int(time_step_ns)
-        self.heard_at: dict[int, set] = {}                     # stamp ns -> UAVs heard
+        self.wait_for_truth = wait_for_truth
+        self.heard_at: dict[int, set] = {}                     # stamp ns -> UAVs (and TRUTH) heard
         self.silent = dict.fromkeys(self.ids, 0)              # consecutive timeouts
         self.timeouts = dict.fromkeys(self.ids, 0)            # timeouts, in all
         self.undelivered = dict.fromkeys(self.ids, 0)         # steps without its control sequence
@@ -31,12 +35,18 @@ class StepBarrier:
         self.heard_at.setdefault(stamp_ns, set()).add(uav_id)
         self.silent[uav_id] = 0
 
+    def heard_truth(self, stamp_ns: int, step: int) -> None:
+        """The target's truth stamped ``stamp_ns`` (held only for the current and next step)."""
+        if step * self.time_step_ns <= stamp_ns <= (step + 1) * self.time_step_ns:
+            self.heard_at.setdefault(stamp_ns, set()).add(self.TRUTH)
+
     def awaited(self, step: int) -> set:
         """The UAVs the barrier waits for at ``step``: not lost, not silent twice in a row."""
         return {i for i in self.ids if self.link.alive(i, step) and self.silent[i] < 2}
 
     def complete(self, step: int) -> bool:
-        return self.heard_at.get(step * self.time_step_ns, set()).issuperset(self.awaited(step))
+        heard = self.heard_at.get(step * self.time_step_ns, set())
+        return heard.issuperset(self.awaited(step)) and (not self.wait_for_truth or self.TRUTH in heard)
 
     def close(self, step: int) -> list[int]:
         """End ``step`` (complete or timed out); the awaited UAVs it did not hear, each counted as

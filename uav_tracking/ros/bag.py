@@ -45,6 +45,7 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
 import zstandard
 
+from ..core.faults import LinkModel
 from ..core.kinematics import interpolate_heading
 from ..core.wire import seconds, step_stamp_ns
 from ..sim.record import MissionRecord
@@ -1012,9 +1013,16 @@ def read_mission(path):
         held = [set(table[uav_id]) for table in (states, sequences) if uav_id in table]
         return set.intersection(*held) if held else set()
 
-    # The mission's steps: stamps with the truth and at least one UAV's state and command
-    # (a lost UAV's rows are NaN from its loss on, as in the simulator).
-    stamps = sorted(set(truth) & set().union(*(flown(i) for i in ids)))
+    # The mission's steps: stamps with the truth and at least one UAV's state and command, and the
+    # steps of the truth once every UAV is lost by the scenario's faults (a lost UAV's rows are NaN
+    # from its loss on, as in the simulator, which goes on to the mission's end).
+    link = LinkModel(scenario.faults, scenario.seed, scenario.time_step)
+
+    def everyone_lost(stamp):
+        return stamp % step_ns == 0 and stamp < scenario.n_steps * step_ns and not any(
+            link.alive(i, stamp // step_ns) for i in ids)
+
+    stamps = sorted(set(truth) & set().union(*(flown(i) for i in ids)) | {s for s in truth if everyone_lost(s)})
     if not stamps:
         absent = [topics.TARGET_TRUTH] if not truth else []
         absent += [topics.uav_topic(i, name) for i in ids for name in ("state", "control_sequence")

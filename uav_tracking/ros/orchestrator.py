@@ -4,8 +4,9 @@ Lockstep: it publishes the scenario (latched), waits until every node has announ
 /mission/ready, by role and UAV id (``uav_node 2``, ``vehicle_sim 2``, ``radar_node``,
 ``target_sim``, whatever the node names), that its publishers are matched (and its own /clock has
 its subscribers), then publishes /clock t_0 and advances to t_{k+1} once every UAV has published
-its control sequence stamped t_k (each vehicle flies its command of t_k when it has it and
-publishes its odometry at t_{k+1}, which starts the UAV's next step). The barrier hears only a
+its control sequence stamped t_k and the target's truth of t_k is in (each vehicle flies its
+command of t_k when it has it and publishes its odometry at t_{k+1}, which starts the UAV's next
+step; the truth paces the clock once every UAV is lost). The barrier hears only a
 sequence its neighbours would take (:func:`.convert.msg_to_sequence`: frame, joints, horizon
 points, finite values); any other is recorded all the same, and dropped and counted. A UAV still missing after
 ``barrier_timeout`` s of wall time is logged and skipped; one silent twice in a row is no longer
@@ -151,6 +152,8 @@ class OrchestratorNode(Node):
         for uav_id in self.ids if self.mode == "lockstep" else ():
             stamped[topics.uav_topic(uav_id, "control_sequence")] = lambda raw, i=uav_id: self.on_sequence(i, raw)
             stamped[topics.uav_topic(uav_id, "step_report")] = lambda raw, i=uav_id: self.on_diagnostics(i, raw)
+        if self.mode == "lockstep":
+            stamped[topics.TARGET_TRUTH] = self.on_truth
         for name, kind in self.topic_types.items():
             if name in (topics.CLOCK, topics.SCENARIO):
                 continue                                  # written directly when published
@@ -169,7 +172,8 @@ class OrchestratorNode(Node):
         self.step = 0
         self.step_started = 0.0
         self.barrier = StepBarrier(self.ids, LinkModel(self.scenario.faults, self.scenario.seed,
-                                                       self.scenario.time_step), self.time_step_ns)
+                                                       self.scenario.time_step), self.time_step_ns,
+                                   wait_for_truth=True)
         self.progress = None
         if self.get_parameter("progress").value:
             from tqdm import tqdm
@@ -238,6 +242,14 @@ class OrchestratorNode(Node):
         self.barrier.heard(uav_id, stamp_ns, self.step)
         self.try_advance()
 
+    def on_truth(self, raw):
+        """The target's truth of a step: it closes the step too (with every UAV lost, nothing else
+        would pace the clock)."""
+        stamp_ns = header_stamp_ns(raw)
+        if stamp_ns is not None:
+            self.barrier.heard_truth(stamp_ns, self.step)
+            self.try_advance()
+
     def on_diagnostics(self, uav_id, raw):
         stamp_ns = header_stamp_ns(raw)
         if stamp_ns is not None:
@@ -248,6 +260,9 @@ class OrchestratorNode(Node):
             return
         if not force and not self.barrier.complete(self.step):
             return
+        if force and StepBarrier.TRUTH not in self.barrier.heard_at.get(self.step * self.time_step_ns, set()):
+            self.get_logger().warning(f"t = {seconds(self.step * self.time_step_ns):.1f} s: no target truth after "
+                                      f"{self.barrier_timeout:.1f} s; going on without", throttle_duration_sec=5.0)
         missing = self.barrier.close(self.step)
         if missing:
             self.get_logger().warning(f"t = {seconds(self.step * self.time_step_ns):.1f} s: no control sequence "
