@@ -274,6 +274,31 @@ def test_drop_reasons_stay_bounded_whatever_the_senders_write():
     assert all(len(reason) <= DropCounter.MAX_REASON_CHARS for reason in drops.by_reason)
 
 
+def test_a_flood_of_one_drop_reason_does_not_hide_the_others():
+    """One throttle for every reason: during a flood of one, no other was ever logged."""
+    from uav_tracking.ros.common import DropCounter
+
+    class Lines:
+        def __init__(self):
+            self.lines = []
+
+        def get_logger(self):
+            return self
+
+        def warning(self, text, **kwargs):
+            self.lines.append(text)
+
+    node = Lines()
+    drops = DropCounter(node)
+    for k in range(10_000):
+        drops.drop("uav2/state", "frame 'odom'")
+        if k == 5000:
+            drops.drop("uav2/control_sequence", "expected 9 points, got 0")
+    assert drops.total == 10_001
+    assert len(node.lines) == 2, node.lines                 # each reason once in the period
+    assert "uav2/control_sequence" in node.lines[1] and "(1 so, 5002 dropped in all)" in node.lines[1]
+
+
 @pytest.mark.parametrize("field,value", [("position.x", 1e308), ("linear.y", 1e308), ("linear.x", -2000.0),
                                          ("angular.z", 100.0)])
 def test_odometry_beyond_any_vehicle_is_dropped(field, value):

@@ -10,12 +10,14 @@ overrides the node does not declare (a misspelt key). SIGINT, SIGTERM and SIGHUP
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 from pathlib import Path
 import re
 import signal
 import sys
 import tempfile
+import time
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -26,18 +28,21 @@ from ..sim.scenario import ConfigError
 
 
 class DropCounter:
-    """Counts dropped messages by reason and logs them with throttling. The reasons kept are
-    bounded (a reason can quote what a sender wrote, e.g. a frame id: distinct ones by the
-    thousand grew the node and its closing summary without end): at most ``MAX_REASONS`` of at
-    most ``MAX_REASON_CHARS`` characters, the rest counted as "other reasons"."""
+    """Counts dropped messages by reason and logs them, each reason at most once per
+    ``LOG_PERIOD_S`` (one throttle for all had a flood of one reason hide every other). The
+    reasons kept are bounded (a reason can quote what a sender wrote, e.g. a frame id: distinct
+    ones by the thousand grew the node and its closing summary without end): at most
+    ``MAX_REASONS`` of at most ``MAX_REASON_CHARS`` characters, the rest counted as "other reasons"."""
 
     MAX_REASONS = 100
     MAX_REASON_CHARS = 200
+    LOG_PERIOD_S = 2.0
 
     def __init__(self, node):
         self.node = node
         self.total = 0
         self.by_reason: dict[str, int] = {}
+        self._logged_at: dict[str, float] = {}      # reason -> monotonic time of its last log line
 
     def drop(self, topic: str, reason: str) -> None:
         self.total += 1
@@ -45,8 +50,11 @@ class DropCounter:
         if key not in self.by_reason and len(self.by_reason) >= self.MAX_REASONS:
             key = "other reasons"
         self.by_reason[key] = self.by_reason.get(key, 0) + 1
-        self.node.get_logger().warning(f"dropped a message on {topic}: {reason[: self.MAX_REASON_CHARS]} "
-                                       f"({self.total} dropped so far)", throttle_duration_sec=2.0)
+        now = time.monotonic()
+        if now - self._logged_at.get(key, -math.inf) >= self.LOG_PERIOD_S:
+            self._logged_at[key] = now
+            self.node.get_logger().warning(f"dropped a message on {topic}: {reason[: self.MAX_REASON_CHARS]} "
+                                           f"({self.by_reason[key]} so, {self.total} dropped in all)")
 
     def log_summary(self) -> None:
         """At close: every reason and its count, if anything was dropped."""
