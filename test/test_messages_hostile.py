@@ -59,13 +59,14 @@ def good_estimate(stamp_ns=0):
 
 
 # -- 1. oversized messages ----------------------------------------------------------------------
-def test_the_scan_bound_follows_the_radar_model():
-    """One target plus a Poisson clutter count: its mean + 10 sigma + 10 (the scenario allows at most 100 per scan)."""
-    assert wire.max_scan_detections(0.0) == 11
-    assert wire.max_scan_detections(2.0) == 1 + 17 + 10
-    assert wire.max_scan_detections(100.0) == 211
+def test_the_scan_bound_holds_what_a_radar_model_or_a_real_radar_reports():
+    """One target plus a Poisson clutter count (mean + 10 sigma + 10; the scenario allows at most
+    100 per scan), and never below the few hundred returns a real radar's driver reports (a bound
+    of 11 at no clutter dropped a real radar's 12-detection scan whole)."""
+    assert wire.max_scan_detections(0.0) == wire.max_scan_detections(100.0) == wire.REAL_RADAR_RETURNS == 1000
+    assert wire.max_scan_detections(1e4) == 1 + 10_000 + 1000 + 10
     rng = np.random.default_rng(0)
-    assert rng.poisson(100.0, 100_000).max() + 1 < wire.max_scan_detections(100.0)
+    assert rng.poisson(100.0, 100_000).max() + 1 < 1 + 100 + 100 + 10
 
 
 def test_an_oversized_scan_is_refused_before_its_fields_are_read():
@@ -104,7 +105,7 @@ def test_a_uav_node_drops_oversized_scans_and_sequences_unread(tmp_path):
         uav = UavNode(context=context, cli_args=node_args(PAPER, "-r", "__ns:=/uav1", "-p", "mode:=realtime"))
         try:
             now = uav.get_clock().now().nanoseconds
-            for count in (100_000, 20):
+            for count in (100_000, 1001):
                 uav.on_measurement(serialize_message(convert.measurement_to_msg(
                     np.tile([2000.0, 0.1], (count, 1)), now, 1)))
             long_frame = convert.measurement_to_msg([2000.0, 0.1], now, 1)
@@ -118,15 +119,19 @@ def test_a_uav_node_drops_oversized_scans_and_sequences_unread(tmp_path):
                 uav.on_neighbour_sequence(2, serialize_message(sequence))
             assert uav.inbox.buffers["sequence"][2] == {}
             text = reasons(uav)
-            for reason in ("measurement: 4", "bytes, more than a scan of 11 detections",
-                           "measurement: a scan of more than 11 detections",
+            for reason in ("measurement: 4", "bytes, more than a scan of 1000 detections",
+                           "measurement: a scan of more than 1000 detections",
                            "bytes, more than a control sequence of 9 points",
                            f"uav2/control_sequence: expected {HORIZON} points"):
                 assert reason in text, (reason, text)
             assert uav.drops.total == 5
+            # bytes that are not the type: rclpy's RMWError escaped the callback and ended the node
+            uav.on_measurement(bytes(serialize_message(convert.measurement_to_msg([2000.0, 0.1], now, 1)))[:30])
+            uav.on_neighbour_sequence(2, b"\x00\x01\x00\x00" + b"\xff" * 40)
+            assert uav.drops.total == 7 and reasons(uav).count("does not deserialize") == 2, reasons(uav)
             uav.on_measurement(serialize_message(convert.measurement_to_msg([2000.0, 0.1], now, 1)))
             uav.on_neighbour_sequence(2, serialize_message(good_sequence(now - 10**9)))
-            assert uav.drops.total == 5 and len(uav.scans.scans) == 1 and len(uav.inbox.buffers["sequence"][2]) == 1
+            assert uav.drops.total == 7 and len(uav.scans.scans) == 1 and len(uav.inbox.buffers["sequence"][2]) == 1
         finally:
             uav.destroy_node()
 
@@ -152,11 +157,14 @@ def test_the_barrier_does_not_hear_malformed_control_sequences(tmp_path):
             recorded = orchestrator.recorder.count
             for msg in (empty, nan, foreign, short, huge):          # as the raw subscription delivers them
                 subscription.callback(serialize_message(msg))
-            assert orchestrator.recorder.count == recorded + 5      # recorded all the same
+            # bytes that are no JointTrajectory (rclpy's RMWError escaped and ended the orchestrator)
+            subscription.callback(bytes(serialize_message(good_sequence(0, 1)))[:40])
+            assert orchestrator.recorder.count == recorded + 6      # recorded all the same
             assert not orchestrator.barrier.heard_at, orchestrator.barrier.heard_at
-            assert orchestrator.drops.total == 5
+            assert orchestrator.drops.total == 6
             text = reasons(orchestrator)
-            for reason in (f"expected {HORIZON} points", "non-finite", "unknown UAV id", "bytes, more than"):
+            for reason in (f"expected {HORIZON} points", "non-finite", "unknown UAV id", "bytes, more than",
+                           "does not deserialize as JointTrajectory"):
                 assert reason in text, (reason, text)
             subscription.callback(serialize_message(good_sequence(0, 1)))
             assert orchestrator.barrier.heard_at == {0: {1}}

@@ -89,17 +89,19 @@ def header_stamp_ns(raw: bytes) -> int | None:
 
 # A scan holds the target's detection (the scenario has one target) and its radar's clutter, a
 # Poisson count of mean ``clutter_rate`` (core/radar.py RadarModel): no scan the radar model can
-# produce holds more than the mean plus ten standard deviations plus ten (the ten more for a radar
-# that sees a little clutter its model does not; at the scenario's largest rate, 100 per scan,
-# 211 detections, a chance below 1e-15 per scan). A larger scan is a fault or an attack: 1e5
-# detections stalled a uav_node for 2-3 s (the tracker scores every one).
+# produce holds more than the mean plus ten standard deviations plus ten (at the scenario's largest
+# rate, 100 per scan, 211 detections, a chance below 1e-15 per scan). A real radar's driver reports
+# every return above its threshold, which its clutter model does not bound: a few hundred in
+# clutter. So the bound is at least REAL_RADAR_RETURNS, 1000, which the tracker scores in about
+# 4 ms; a larger scan is a fault or an attack (1e5 detections stalled a uav_node for 2-3 s).
 TARGETS = 1
+REAL_RADAR_RETURNS = 1000
 
 
 def max_scan_detections(clutter_rate: float) -> int:
     """The most detections a plausible scan of a radar with this clutter rate holds (see above)."""
     rate = max(0.0, float(clutter_rate))
-    return TARGETS + math.ceil(rate + 10.0 * math.sqrt(rate)) + 10
+    return max(TARGETS + math.ceil(rate + 10.0 * math.sqrt(rate)) + 10, REAL_RADAR_RETURNS)
 
 
 def seconds(stamp_ns: int) -> float:

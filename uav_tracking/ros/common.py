@@ -98,14 +98,20 @@ class SizeLimit:
         self.max_bytes = 2 * len(serialize_message(largest))
 
     def read(self, raw: bytes):
-        """The message of ``raw``; Malformed, unread, if it is larger than the limit."""
+        """The message of ``raw``; Malformed, unread, if it is larger than the limit, and Malformed
+        if it does not deserialize (a typed subscription's rmw drops such bytes; raw, rclpy raises
+        its RMWError, which escaped the callbacks and ended the node)."""
         from rclpy.serialization import deserialize_message
 
         from .convert import Malformed
 
         if len(raw) > self.max_bytes:
             raise Malformed(f"{len(raw)} bytes, more than {self.what}")
-        return deserialize_message(raw, self.msg_type)
+        try:
+            return deserialize_message(raw, self.msg_type)
+        except Exception as error:          # whatever the C layer raises on bytes that are not the type
+            raise Malformed(f"does not deserialize as {self.msg_type.__name__} "
+                            f"({type(error).__name__}: {str(error).splitlines()[0][:100] if str(error) else ''})") from None
 
 
 def sequence_size_limit(horizon: int, uav_id: int) -> SizeLimit:

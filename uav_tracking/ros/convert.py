@@ -226,7 +226,7 @@ def msg_to_measurement(msg: JointState, max_detections: int | None = None):
     :class:`Malformed`.
     """
     if max_detections is not None and max(len(msg.name), len(msg.position), len(msg.effort)) > 2 * max_detections:
-        raise Malformed(f"a scan of more than {max_detections} detections (no radar of the scenario's makes one)")
+        raise Malformed(f"a scan of more than {max_detections} detections (more than any radar reports)")
     names, values, effort = list(msg.name), list(msg.position), list(msg.effort)
     count = len(names) // 2
     if len(names) % 2 or names != MEASUREMENT_NAMES * count or len(values) != len(names):
