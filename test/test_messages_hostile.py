@@ -304,21 +304,24 @@ def test_a_uav_node_drops_neighbour_messages_off_their_frames(tmp_path):
 @pytest.mark.parametrize("field", ["pose.pose.position.z", "twist.twist.linear.z", "twist.twist.angular.x",
                                    "twist.twist.angular.y", "pose.covariance", "twist.covariance"])
 @pytest.mark.parametrize("value", [float("nan"), float("inf")])
-def test_odometry_with_any_non_finite_field_is_dropped(field, value):
-    """The docs say non-finite odometry is dropped: these fields were accepted (probe e08)."""
+def test_a_vehicles_unused_odometry_fields_may_hold_anything_and_the_truths_may_not(field, value):
+    """A flight-controller bridge copies MAVLink's ODOMETRY, whose unknown covariance is NaN (and
+    an altitude it may not have): the fields the agent does not use are ignored, whatever they hold
+    (e3f8635 dropped every such odom, leaving the UAV without a state). The target_sim's truth and
+    the team's states, our own contracts, stay finite in every field."""
     msg = convert.vehicle_odometry_msg([10.0, 20.0, 0.3, 20.0, 0.0], (0.0, 0.0), 10**9, 1)
+    clean = convert.msg_to_vehicle_odometry(msg, 1)
     *path, name = field.split(".")
     target = msg
     for part in path:
         target = getattr(target, part)
     if name == "covariance":
         covariance = np.zeros(36)
-        covariance[7] = value
+        covariance[0] = value
         target.covariance = covariance
     else:
         setattr(target, name, value)
-    with pytest.raises(convert.Malformed, match="non-finite odometry"):
-        convert.msg_to_vehicle_odometry(msg, 1)
+    assert convert.msg_to_vehicle_odometry(msg, 1) == clean
     target_truth = convert.truth_to_odometry([1.0, 2.0], [3.0, 4.0], 0)
     target_truth.pose.pose.position.z = value
     with pytest.raises(convert.Malformed, match="non-finite target truth"):

@@ -139,7 +139,8 @@ def msg_to_vehicle_odometry(msg: Odometry, uav_id: int):
     if msg.header.frame_id != WORLD_FRAME or msg.child_frame_id != f"uav{uav_id}/base_link":
         raise Malformed(f"odometry frames {msg.header.frame_id!r} -> {msg.child_frame_id!r}, expected "
                         f"{WORLD_FRAME!r} -> 'uav{uav_id}/base_link'")
-    _all_finite(msg, "odometry")
+    # Only the fields used are checked: a flight-controller bridge copies MAVLink's ODOMETRY, whose
+    # unknown covariance is NaN, and may have no altitude (the team's states are held to all finite).
     q = msg.pose.pose.orientation
     values = _finite([msg.pose.pose.position.x, msg.pose.pose.position.y, q.z, q.w,
                       msg.twist.twist.linear.x, msg.twist.twist.linear.y, msg.twist.twist.angular.z],
