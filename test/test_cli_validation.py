@@ -32,7 +32,7 @@ from test_scenarios_hostile import HEADER, PAPER, edited, one_line_error, write_
      "target.model recorded"),
 ])
 def test_a_key_that_cannot_act_is_said_to_be_ignored(tmp_path, edits, key, choice):
-    said = load_scenario(edited(tmp_path, edits)).ignored_keys
+    said = load_scenario(edited(tmp_path, edits)).warnings
     assert len(said) == 1 and said[0].startswith(f"{key}:") and "has no effect" in said[0], said
     assert choice in said[0], said
 
@@ -49,10 +49,10 @@ def test_the_cli_warns_of_an_ignored_key_and_runs(tmp_path, capsys):
 def test_the_same_keys_load_where_they_act_or_at_their_default(tmp_path):
     geometry = load_scenario(edited(tmp_path, {"planner.objective": "standoff_geometry",
                                                "planner.min_separation": 50.0}))
-    assert geometry.agent.planner.min_separation == 50.0 and geometry.ignored_keys == ()
+    assert geometry.agent.planner.min_separation == 50.0 and geometry.warnings == ()
     singer = load_scenario(edited(tmp_path, {"target.model": "singer", "target.acceleration_std": 0.05}))
     assert singer.target_model.name == "singer"
-    assert load_scenario(edited(tmp_path, {"planner.min_separation": 100.0})).ignored_keys == ()   # the default
+    assert load_scenario(edited(tmp_path, {"planner.min_separation": 100.0})).warnings == ()   # the default
     recorded = load_scenario(edited(tmp_path, {"target.model": "recorded", "target.trajectory_file": "t.plt",
                                                "target.initial_position": [0.0, 0.0], "target.initial_velocity": None,
                                                "uav1.initial_state": [0.0, -300.0, 0.0, 20.0, 0.0]}))
@@ -68,26 +68,37 @@ def test_the_lowest_detection_probability_follows_the_track_management():
 
 
 @pytest.mark.parametrize("edits,key,needle", [
-    ({"uav.detection_probability": 1.0e-300}, "uav.detection_probability", "below 0.144"),
-    ({"uav2.detection_probability": 0.1}, "uav2.detection_probability", "half the time"),
-    ({"uav.detection_probability": 0.25, "estimator.confirm_hits": 3, "estimator.confirm_window": 4,
-      "estimator.max_misses": 3}, "uav.detection_probability", "3-of-4 initiation and 3 misses"),
+    ({"uav.detection_probability": 1.0e-300}, "uav.detection_probability", "practically never tracks"),
+    ({"uav2.detection_probability": 1.0e-4}, "uav2.detection_probability", "about 5e+07 scans to confirm"),
     ({"estimator.initial_covariance_diagonal": [1.0e-300] * 4}, "estimator.initial_covariance_diagonal",
      "entry 0 (position)"),
     ({"estimator.initial_covariance_diagonal": [100.0, 1.0e-300, 100.0, 1.0e-300]},
      "estimator.initial_covariance_diagonal", "entry 1 (velocity)"),
-    ({"estimator.initial_velocity_std": 1.0e-300}, "estimator.initial_velocity_std", "outweighs them all"),
+    ({"estimator.initial_covariance_diagonal": [1.0e-14, 1.0, 1.0, 1.0]},      # just below (1.3e-7 m)^2
+     "estimator.initial_covariance_diagonal", "below 1.69e-14 m squared"),
+    ({"estimator.initial_velocity_std": 1.0e-300}, "estimator.initial_velocity_std", "by nothing in floating point"),
 ])
 def test_lower_bounds_refuse_what_means_nothing(tmp_path, capsys, edits, key, needle):
     path = edited(tmp_path, edits)
     one_line_error(capsys, ["simulate", "--config", path, "--duration", "5.0"], path, f"{key}:", needle)
 
 
-def test_values_just_inside_the_lower_bounds_load(tmp_path):
-    for edits in ({"uav.detection_probability": 0.15},
-                  {"estimator.initial_covariance_diagonal": [1.0, 0.01, 1.0, 0.01]},
-                  {"estimator.initial_velocity_std": 0.01}):
-        load_scenario(edited(tmp_path, edits))
+@pytest.mark.parametrize("edits,warned", [
+    ({"uav2.detection_probability": 0.1}, "uav2.detection_probability: 0.1 is below 0.144"),   # reviewer: flies
+    ({"uav.detection_probability": 0.3, "estimator.max_misses": 3}, "3 misses to lose a track"),
+    ({"uav.detection_probability": 0.15}, None),                                             # just above 0.144
+    ({"estimator.initial_covariance_diagonal": [2.0e-14, 1.0, 1.0, 1.0]}, None),               # just above the floor
+    ({"estimator.initial_velocity_std": 0.01}, None),
+    ({"duration": 1.0}, None),                               # a short mission: any sane prior (the first floor refused it)
+    ({"duration": 5.0, "estimator.model": "singer", "estimator.noise_density": 0.0}, None),
+])
+def test_values_that_mean_something_load_a_weak_radar_with_a_warning(tmp_path, edits, warned):
+    scenario = load_scenario(edited(tmp_path, edits))
+    if warned is None:
+        assert scenario.warnings == (), scenario.warnings
+    else:
+        assert len(scenario.warnings) == 1 and warned in scenario.warnings[0], scenario.warnings
+        assert "half the time" in scenario.warnings[0]
 
 
 # -- .plt gaps bridged as a straight drive --------------------------------------------------

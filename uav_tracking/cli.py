@@ -269,10 +269,10 @@ def report_mission(record, scenario, args) -> int:
 
 
 def warn_about(scenario) -> None:
-    """Warnings on stderr, before a mission runs: keys set where they have no effect
-    (``Scenario.ignored_keys``), and gaps of the recorded target's flown stretch that the
+    """Warnings on stderr, before a mission runs: the scenario's (``Scenario.warnings``: keys set
+    where they have no effect, a radar too weak to hold a track alone), and gaps of the recorded target's flown stretch that the
     interpolation bridges as a straight drive (longer ones are refused: sim/trajectory.py)."""
-    for said in scenario.ignored_keys:
+    for said in scenario.warnings:
         print(f"uav-tracking: warning: {scenario.source}: {said}", file=sys.stderr)
     if scenario.target_trajectory is None:
         return
@@ -573,7 +573,7 @@ def cmd_sweep(args) -> int:
     from .sim.sweep import Grid, run_sweep
 
     grid = Grid(args.config, args.set)             # every value validated before any run
-    for scenario in {(s.target_trajectory, s.duration, s.ignored_keys): s for s in grid.scenarios}.values():
+    for scenario in {(s.target_trajectory, s.duration, s.warnings): s for s in grid.scenarios}.values():
         warn_about(scenario)          # once per track, mission length and ignored keys
     total = len(grid.points) * args.runs
     workers = usable_workers(args.workers, total)

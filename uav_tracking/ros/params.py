@@ -187,6 +187,8 @@ def declare_mission(node, role: str, modes=("lockstep", "realtime")):
                     "on sim time, the clock's 0: give a replayed wall-time bag's, which replay prints; "
                     "ignored in lockstep; read-only)", 0, 10**11, read_only=True)
     scenario, parameters = scenario_from_node(node, role)
+    for said in scenario.warnings:        # as the CLI warns of them (a weak radar, a key without effect)
+        node.get_logger().warning(said)
     mode = node.get_parameter("mode").value
     if mode not in modes:
         raise ConfigError(f"parameter mode: must be one of {', '.join(modes)}, not {mode!r}")

@@ -384,7 +384,7 @@ class Scenario:
     faults: FaultSettings = FaultSettings()
     source: str = "<dict>"
     qos: QosSettings = QosSettings()
-    ignored_keys: tuple[str, ...] = ()      # keys set where they have no effect (:data:`ONLY_WITH`)
+    warnings: tuple[str, ...] = ()          # what the CLI warns of: keys without effect (:data:`ONLY_WITH`), a weak radar
 
     @property
     def n_steps(self) -> int:
@@ -712,7 +712,7 @@ def _radar_model(key, noise, merged, origin, time_step, source) -> RadarModel:
                       merged["measurement_latency"], merged["radar_period"], merged["radar_phase"])
 
 
-def _check_radar_reach(radar, origin, values, source) -> None:
+def _check_radar_reach(radar, origin, values, source, warnings=None) -> None:
     """A radar must see the target from the standoff circle, and its scans must arrive while the
     agent still remembers where it was when they were sensed, oos_window + Ts back (a later scan
     is dropped: with every scan that late there is never a track; measured: 2.5 s tracks at
@@ -722,12 +722,19 @@ def _check_radar_reach(radar, origin, values, source) -> None:
                           f"({values['standoff_radius']:g} m): from the standoff circle the radar never sees the target")
     tracker = values["estimator"]
     hits, window, misses = tracker["confirm_hits"], tracker["confirm_window"], tracker["max_misses"]
-    if hits <= window and not holds_a_track(radar.detection_probability, hits, window, misses):
-        floor = lowest_tracking_detection_probability(hits, window, misses)
-        raise ConfigError(f"{source}: {origin['detection_probability']}: {radar.detection_probability:g} is below "
-                          f"{floor:.3g}: with {hits}-of-{window} initiation and {misses} misses to lose a track "
-                          "(estimator.confirm_hits, confirm_window, max_misses) the tracker would hold a track "
-                          "less than half the time (it takes longer to confirm one than it is kept)")
+    p_d = radar.detection_probability
+    if hits <= window:
+        scans = scans_to_confirm(p_d, hits, window)
+        if not scans <= MAX_SCANS_TO_CONFIRM:
+            raise ConfigError(f"{source}: {origin['detection_probability']}: {p_d:g}: with {hits}-of-{window} "
+                              f"initiation (estimator.confirm_hits, confirm_window) a track would take about "
+                              f"{scans:.3g} scans to confirm, more than {MAX_SCANS_TO_CONFIRM:.0e}: this radar "
+                              "practically never tracks")
+        if warnings is not None and not holds_a_track(p_d, hits, window, misses):
+            warnings.append(f"{origin['detection_probability']}: {p_d:g} is below "
+                            f"{lowest_tracking_detection_probability(hits, window, misses):.3g}: with {hits}-of-"
+                            f"{window} initiation and {misses} misses to lose a track, one radar alone holds a "
+                            "track less than half the time (the team's fusion may still track)")
     # The agent remembers its poses back to oos_window + Ts (to place a late scan where it was sensed).
     window = values["estimator"]["oos_window"] + values["time_step"]
     if radar.latency > window + 1e-9:
@@ -736,21 +743,35 @@ def _check_radar_reach(radar, origin, values, source) -> None:
                           "be placed and used")
 
 
-def holds_a_track(detection_probability, confirm_hits, confirm_window, max_misses) -> bool:
-    """Whether the tracker's track management (core/tracking.py) keeps a track at least half the time.
+# A P_D with which the tracker would take more scans than this to confirm a track (1e6 scans:
+# almost six days at Ts = 0.5 s) practically never tracks: refused. Below holds_a_track's floor a
+# lone radar loses its track more than it holds it, which a team's fusion may bridge: a warning.
+MAX_SCANS_TO_CONFIRM = 1e6
 
-    With P_D = p and q = 1 - p per scan: a detection starts a tentative track, which is confirmed
-    when at least confirm_hits - 1 of the next confirm_window - 1 scans detect too, with probability
-    P_c = P(Binomial(confirm_window - 1, p) >= confirm_hits - 1); so a track is confirmed after about
-    1 / (p P_c) scans. A confirmed track is lost at max_misses = K misses in a row, the first run of
-    K failures, after (1 - q^K) / (p q^K) scans on average. Held at least as long as it takes to
-    confirm it: (1 - q^K) P_c >= q^K (no division: P_D = 1e-300 gives q = 1 and is refused)."""
+
+def confirmation_probability(detection_probability, confirm_hits, confirm_window) -> float:
+    """P_c: the chance that a tentative track (started on a detection) is confirmed, at least
+    confirm_hits - 1 detections in the next confirm_window - 1 scans, P(Binomial(N - 1, p) >= M - 1)."""
     p = float(detection_probability)
-    q = 1.0 - p
-    confirmed = sum(math.comb(confirm_window - 1, j) * p ** j * q ** (confirm_window - 1 - j)
-                    for j in range(confirm_hits - 1, confirm_window))
-    run = q ** max_misses
-    return (1.0 - run) * confirmed >= run
+    return sum(math.comb(confirm_window - 1, j) * p ** j * (1.0 - p) ** (confirm_window - 1 - j)
+               for j in range(confirm_hits - 1, confirm_window))
+
+
+def scans_to_confirm(detection_probability, confirm_hits, confirm_window) -> float:
+    """About 1 / (p P_c) scans until a track is confirmed (inf if it never is)."""
+    rate = float(detection_probability) * confirmation_probability(detection_probability, confirm_hits, confirm_window)
+    return math.inf if rate <= 0.0 else 1.0 / rate
+
+
+def holds_a_track(detection_probability, confirm_hits, confirm_window, max_misses) -> bool:
+    """Whether one tracker's track management (core/tracking.py) keeps a track at least half the time.
+
+    With P_D = p and q = 1 - p per scan: a track is confirmed after about 1 / (p P_c) scans
+    (:func:`confirmation_probability`). A confirmed track is lost at max_misses = K misses in a
+    row, the first run of K failures, after (1 - q^K) / (p q^K) scans on average. Held at least as
+    long as it takes to confirm it: (1 - q^K) P_c >= q^K."""
+    run = (1.0 - float(detection_probability)) ** max_misses
+    return (1.0 - run) * confirmation_probability(detection_probability, confirm_hits, confirm_window) >= run
 
 
 def lowest_tracking_detection_probability(confirm_hits, confirm_window, max_misses) -> float:
@@ -765,23 +786,21 @@ def lowest_tracking_detection_probability(confirm_hits, confirm_window, max_miss
 
 def _check_initial_uncertainty(estimator, model, uavs, values, source) -> None:
     """The first estimate's uncertainty (initial_covariance_diagonal, or initial_velocity_std and
-    initial_acceleration_std where they are used) must not be finer than the whole mission can ever
-    resolve: the N detections of the team (duration / radar period each) over the duration T, of
-    the finest radar at the standoff radius, s = min(sigma_range, r_d sigma_bearing), fitted by least
-    squares, give a position to s / sqrt(N), a velocity to s sqrt(12 / N) / T and an acceleration to
-    s sqrt(720 / N) / T^2. A prior tighter than that outweighs every detection of the mission
-    together: the track follows its prior, not the radar (measured, paper scenario: 1e-300 on the
-    whole diagonal took the RMSE from 1.7 m to 97 m; initial_velocity_std 1e-300: 89 m)."""
-    duration, r_d = values["duration"], values["standoff_radius"]
+    initial_acceleration_std where they are used) must leave the measurements an effect at all:
+    a prior variance below eps times a measurement's (s, the finest radar at the standoff radius,
+    min(sigma_range, r_d sigma_bearing), eps = 2.2e-16) gives the Kalman update a gain of exactly
+    zero in floating point, and so does a velocity (acceleration) whose one-step growth Ts sigma
+    (Ts^2 sigma) lies below that: the track then follows its prior for good (measured, paper
+    scenario: 1e-300 on the whole diagonal took the RMSE from 1.7 m to 97 m). A merely confident
+    prior, however short the mission, is the user's to choose."""
+    ts, r_d = values["time_step"], values["standoff_radius"]
     finest = min(min(u.profile.noise.sigma_range, r_d * u.profile.noise.sigma_bearing) for u in uavs)
-    detections = sum(duration / (values["time_step"] if u.profile.radar.period is None else u.profile.radar.period)
-                     for u in uavs)
-    floors = (finest / math.sqrt(detections), finest * math.sqrt(12.0 / detections) / duration,
-              finest * math.sqrt(720.0 / detections) / duration ** 2)       # std: position, velocity, acceleration
+    resolvable = math.sqrt(np.finfo(float).eps) * finest
+    floors = (resolvable, resolvable / ts, resolvable / ts ** 2)       # std: position, velocity, acceleration
     names = ("position", "velocity", "acceleration")
     units = ("m", "m/s", "m/s^2")
-    where = (f"the {len(uavs)} radars' {detections:.0f} detections in {duration:g} s at sigma {finest:.3g} m "
-             "(the finest at the standoff radius) resolve no finer; below it the prior outweighs them all")
+    where = (f"below it a measurement (sigma {finest:.3g} m, the finest radar at the standoff radius) changes "
+             "the estimate by nothing in floating point, so the track never follows the radar")
     diagonal = estimator["initial_covariance_diagonal"]
     if diagonal is not None:
         for index, variance in enumerate(diagonal):
@@ -991,6 +1010,7 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
     if values["target"]["model"] == "recorded" and not values["target"]["trajectory_file"]:
         raise ConfigError(f"{source}: target.trajectory_file: missing (needed by model recorded)")
     uavs = []
+    said = []                                   # warnings: meaningful, but likely not what was meant
     for uav_id in values["uav_ids"]:
         key = f"uav{uav_id}"
         if key not in parameters:
@@ -1006,7 +1026,7 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
         radar = _radar_model(key, noise, {name: (own[name] if own[name] is not None else values["uav"][name])
                                           for name in RADAR_KEYS}, origin_of_radar, ts, source)
         uavs.append(UavSetup(UavProfile(uav_id, limits, noise, radar), np.array(own["initial_state"])))
-        _check_radar_reach(radar, origin_of_radar, values, source)
+        _check_radar_reach(radar, origin_of_radar, values, source, said)
     _check_starts(uavs, values, source)
     _check_separation(values, len(uavs), source)
 
@@ -1063,4 +1083,4 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
     return Scenario(values["name"], values["time_step"], values["duration"], values["seed"],
                     values["standoff_radius"], values["arrival_tolerance"], truth, target_state,
                     trajectory, agent, tuple(uavs), faults, source, QosSettings(**values["qos"]),
-                    _inert_keys(values))
+                    tuple(dict.fromkeys(said)) + _inert_keys(values))     # a shared uav.* key once
