@@ -162,12 +162,31 @@ def test_a_failed_write_names_the_file(capsys):
 
 
 @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs named pipes")
-def test_a_fifo_as_config_is_refused_at_once(tmp_path):
+def test_a_fifo_nobody_writes_to_is_refused_after_a_wait(tmp_path, monkeypatch):
+    """It blocked open() for ever."""
+    from uav_tracking.sim import scenario as scenario_module
+    from uav_tracking.sim.scenario import ConfigError
+
+    monkeypatch.setattr(scenario_module, "PIPE_WAIT_S", 0.5)
     fifo = tmp_path / "scenario.yaml"
     os.mkfifo(fifo)
     started = time.monotonic()
-    done = subprocess.run([sys.executable, "-m", "uav_tracking.cli", "simulate", "--config", str(fifo)],
+    with pytest.raises(ConfigError, match="a pipe that gave 0 bytes and no end in 0.5 s"):
+        load_scenario(fifo)
+    assert time.monotonic() - started < 5.0
+
+
+def test_a_scenario_from_a_pipe_runs_and_a_device_is_refused(tmp_path):
+    """`--config <(...)` and `--config /dev/stdin` are common idioms (the first fix refused every
+    non-regular file); a device reads without end (/dev/zero) and stays refused."""
+    with open(PAPER, "rb") as scenario:
+        done = subprocess.run([sys.executable, "-m", "uav_tracking.cli", "simulate", "--config", "/dev/stdin",
+                               "--duration", "2.0"], stdin=scenario, capture_output=True, text=True, cwd=ROOT,
+                              timeout=60)
+    assert done.returncode == 0 and "UAVs 2" in done.stdout, done.stderr
+    done = subprocess.run(["bash", "-c", f"{sys.executable} -m uav_tracking.cli simulate --config <(cat {PAPER}) "
+                                         "--duration 2.0"], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert done.returncode == 0 and "UAVs 2" in done.stdout, done.stderr
+    done = subprocess.run([sys.executable, "-m", "uav_tracking.cli", "simulate", "--config", "/dev/zero"],
                           capture_output=True, text=True, cwd=ROOT, timeout=30)
-    assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
-    assert str(fifo) in done.stderr and "not a regular file" in done.stderr, done.stderr
-    assert time.monotonic() - started < 20.0
+    assert done.returncode == 2 and "/dev/zero: not a regular file or a pipe" in done.stderr, done.stderr

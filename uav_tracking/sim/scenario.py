@@ -157,26 +157,66 @@ def load_yaml_text(text: str, source: str):
         loader.dispose()
 
 
-def read_text_file(path, source=None, max_bytes: int = MAX_FILE_BYTES) -> str:
-    """The UTF-8 text of a small file (scenario, faults, .plt), refused before parsing if too large."""
-    path = Path(path)
-    source = str(path) if source is None else source
+PIPE_WAIT_S = 10.0          # a named pipe (``--config <(...)``, /dev/stdin) must deliver within this
+_PIPED: dict[str, bytes] = {}  # what a pipe gave, by path: a pipe reads once, a command may read its file twice
+
+
+def _read_bytes(path: Path, source: str, max_bytes: int) -> bytes:
+    """Up to ``max_bytes + 1`` bytes of a regular file or a pipe. Opened without blocking and
+    checked before reading: a FIFO with no writer blocked open() for ever, a device (/dev/zero)
+    reads without end, so a device or socket is refused, and a pipe is read until its end for at
+    most :data:`PIPE_WAIT_S` (and kept, for the next read of the same path)."""
     try:
-        # Opened without blocking and checked before reading: a FIFO with no writer blocked open()
-        # for ever, a device (/dev/zero) reads without end.
         descriptor = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
         try:
             mode = os.fstat(descriptor).st_mode
             if stat.S_ISDIR(mode):
                 raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR))
+            if stat.S_ISFIFO(mode):
+                data = _read_pipe(descriptor, source, max_bytes)
+                _PIPED[str(path)] = data
+                return data
             if not stat.S_ISREG(mode):
-                raise ConfigError(f"{source}: not a regular file (a pipe, device or socket)")
+                raise ConfigError(f"{source}: not a regular file or a pipe (a device or socket)")
             with open(descriptor, "rb", closefd=False) as handle:
-                data = handle.read(max_bytes + 1)
+                return handle.read(max_bytes + 1)
         finally:
             os.close(descriptor)
     except OSError as error:
         raise ConfigError(f"{source}: cannot read: {error.strerror or error}") from None
+
+
+def _read_pipe(descriptor: int, source: str, max_bytes: int) -> bytes:
+    import select
+    import time
+
+    deadline = time.monotonic() + PIPE_WAIT_S
+    chunks, size = [], 0
+    while size <= max_bytes:
+        remaining = deadline - time.monotonic()
+        ready, _, _ = select.select([descriptor], [], [], max(0.0, remaining))
+        if not ready:
+            raise ConfigError(f"{source}: a pipe that gave {size} bytes and no end in {PIPE_WAIT_S:g} s "
+                              "(nobody writing to it?)")
+        try:
+            chunk = os.read(descriptor, 65536)
+        except BlockingIOError:
+            continue
+        if not chunk:
+            break
+        chunks.append(chunk)
+        size += len(chunk)
+    return b"".join(chunks)
+
+
+def read_text_file(path, source=None, max_bytes: int = MAX_FILE_BYTES) -> str:
+    """The UTF-8 text of a small file (scenario, faults, .plt), refused before parsing if too large."""
+    path = Path(path)
+    source = str(path) if source is None else source
+    if str(path) in _PIPED:
+        data = _PIPED[str(path)]
+    else:
+        data = _read_bytes(path, source, max_bytes)
     if len(data) > max_bytes:
         size = f"{max_bytes // (1024 * 1024)} MiB" if max_bytes >= 1024 * 1024 else f"{max_bytes // 1024} KiB"
         raise ConfigError(f"{source}: larger than {size}: refused before parsing")
