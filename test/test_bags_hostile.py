@@ -867,6 +867,37 @@ def test_bag_repair_drops_the_chunk_failing_its_crc_and_keeps_the_others(recorde
     assert Counter((topic, t) for topic, t, _ in messages_of(bag).elements()) == expected - lost
     code, _, err = run(["analyze", bag], capsys)
     assert code == 0, err
+    # a hole, not an early end (it said "it stopped early")
+    assert "steps are missing inside the recording" in err and "stopped early" not in err, err
+
+
+@pytest.mark.parametrize("header_damage, payload_changed", [("opcode", True), ("length shorter", False)])
+def test_bag_repair_keeps_only_what_was_recorded_when_a_chunk_header_is_damaged(recorded, tmp_path, header_damage,
+                                                                                payload_changed):
+    """A chunk whose header is damaged and whose payload changed: the resync landed on its own
+    Message records, kept with no CRC check (reviewer: truth x 38 km off, and with a shortened
+    length 36 duplicates). Whatever bag-repair keeps is a subset of what was recorded."""
+    from uav_tracking.ros.bag import repair_bag
+
+    bag = copy_bag(recorded, tmp_path)
+    original = messages_of(recorded[1])
+    if payload_changed:
+        chunk = flip_truth_x(bag, 7 * 10 ** 9)
+    else:
+        chunk = chunk_records(mcap_of(bag).read_bytes())[7][0]
+    file = mcap_of(bag)
+    data = bytearray(file.read_bytes())
+    if header_damage == "opcode":
+        data[chunk] = 0x00
+    else:
+        (length,) = struct.unpack_from("<Q", data, chunk + 1)
+        struct.pack_into("<Q", data, chunk + 1, length // 2)
+    file.write_bytes(bytes(data))
+    (bag / "metadata.yaml").unlink()                      # counts from the file only
+    result = repair_bag(bag)
+    repaired = messages_of(bag)
+    assert not repaired - original, sorted(repaired - original)[:3]       # nothing made up, nothing twice
+    assert result.recovered == sum(repaired.values()) > 0.8 * sum(original.values())
 
 
 def test_a_chunk_without_a_crc_still_reads(recorded, tmp_path, capsys):

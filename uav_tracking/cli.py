@@ -332,8 +332,16 @@ def cmd_analyze(args) -> int:
 
     scenario, record = read_mission(args.bag)
     if record.planned_duration is not None and scenario.duration < record.planned_duration - 1e-9:
-        print(f"uav-tracking: warning: {args.bag}: the recording holds {scenario.duration:g} s of the mission's "
-              f"{record.planned_duration:g} s (it stopped early): the metrics cover what it holds", file=sys.stderr)
+        ended = float(record.times[-1]) + scenario.time_step
+        if ended < record.planned_duration - 1e-9:
+            print(f"uav-tracking: warning: {args.bag}: the recording holds {scenario.duration:g} s of the mission's "
+                  f"{record.planned_duration:g} s (it stopped early, at {ended:g} s): the metrics cover what it "
+                  "holds", file=sys.stderr)
+        else:               # a hole: steps inside the mission missing (chunks bag-repair dropped)
+            missing = int(round((record.planned_duration - scenario.duration) / scenario.time_step))
+            print(f"uav-tracking: warning: {args.bag}: {missing} of the mission's "
+                  f"{int(round(record.planned_duration / scenario.time_step))} steps are missing inside the "
+                  "recording (damaged chunks bag-repair dropped?): the metrics cover what it holds", file=sys.stderr)
     for topic, (count, first) in sorted(record.skipped_messages.items()):
         print(f"uav-tracking: warning: {args.bag}: {count} message{'s' if count > 1 else ''} on {topic} left out "
               f"of the analysis (the first: {first})", file=sys.stderr)

@@ -552,7 +552,7 @@ def _salvage_chunk(data: bytes, position: int, length: int, found: _Salvaged):
         raw, problem = _chunk_content(data[records:candidate], compression, crc, size)
         if raw is not None:
             _salvage_records(raw, position, found)
-            return declared if declared <= end else candidate
+            return candidate                   # where its verified records end (a damaged length lies)
     if problem is not None:                                 # complete, and damaged
         found.damage.append((position, f"the chunk at byte {position} {problem}"))
         found.bad_chunks += 1
@@ -573,10 +573,13 @@ def _salvage_records(raw: bytes, position: int, found: _Salvaged) -> None:
     found.damage[first:] = [(position, f"in the chunk at byte {position}, {what}") for _, what in found.damage[first:]]
 
 
-def _read_record(data: bytes, opcode: int, body: int, length: int, found: _Salvaged) -> bool:
+def _read_record(data: bytes, opcode: int, body: int, length: int, found: _Salvaged, inside=True) -> bool:
     """Keep a complete Schema, Channel or Message record (others are skipped but the Header,
     DataEnd and Footer, checked); False if it is damaged (malformed, its text not UTF-8, a message
-    definition rosbags does not parse, a footer not pointing at the summary)."""
+    definition rosbags does not parse, a footer not pointing at the summary). A Message outside a
+    chunk (``inside`` False) is checked but not kept: rosbag2 and rosbags write messages only in
+    chunks, so one there is a resync that landed in a chunk whose header is damaged, whose
+    records no CRC vouches for (the reviewer's flipped opcode kept a truth 36 km off)."""
     from mcap.data_stream import ReadDataStream
     from mcap.records import Channel, Header, Message, Schema
 
@@ -594,12 +597,14 @@ def _read_record(data: bytes, opcode: int, body: int, length: int, found: _Salva
             found.channels[channel.id] = (channel.topic, channel.schema_id, dict(channel.metadata))
         elif opcode == 0x05:
             message = Message.read(stream, length)
-            found.messages.append((message.channel_id, message.log_time, bytes(message.data)))
+            if inside:
+                found.messages.append((message.channel_id, message.log_time, bytes(message.data)))
         elif opcode == 0x0F:
             found.data_end = body + length                  # the summary starts here
         elif opcode == 0x02:
             (summary_start,) = struct.unpack_from("<Q", data, body)
-            if length != 20 or data[body + length:] != MCAP_MAGIC or summary_start not in (0, found.data_end):
+            closed = len(data) - (body + length) == len(MCAP_MAGIC) and data.startswith(MCAP_MAGIC, body + length)
+            if length != 20 or not closed or summary_start not in (0, found.data_end):
                 return False                                 # (rosbags refuses a footer that is not so)
             found.footer = True
     except (*READ_ERRORS, TypesysError):
@@ -613,7 +618,12 @@ def _check_definition(schema) -> None:
     if schema.encoding == "ros2msg":
         get_types_from_msg(text, schema.name)
     elif schema.encoding == "ros2idl":
-        get_types_from_idl(text)
+        separator = "=" * 80 + "\n"                     # rosbag2's concatenated IDLs, split as AnyReader does
+        if text.startswith(f"{separator}IDL: "):
+            for part in text.split(separator)[1:]:
+                get_types_from_idl(part.split("\n", 1)[1])
+        else:
+            get_types_from_idl(text)
 
 
 def _next_record(data: bytes, start: int):
@@ -629,7 +639,7 @@ def _next_record(data: bytes, start: int):
             position += 9 + struct.unpack_from("<Q", data, position + 1)[0]
             if position > end:
                 break
-            if position == end or data[position:] == MCAP_MAGIC:
+            if position == end or (end - position == len(MCAP_MAGIC) and data.startswith(MCAP_MAGIC, position)):
                 return match.start()
         else:
             return match.start()
@@ -654,7 +664,8 @@ def _salvage(data: bytes, found: _Salvaged | None = None, inside=False) -> _Salv
             after = _salvage_chunk(data, position, length, found)
             if after is None:
                 break                                         # the end of the file cuts this chunk
-        elif 0x01 <= opcode <= 0x0F and body + length <= end and _read_record(data, opcode, body, length, found):
+        elif 0x01 <= opcode <= 0x0F and body + length <= end and _read_record(data, opcode, body, length, found,
+                                                                              inside):
             after = body + length
         else:
             after = -1
