@@ -68,6 +68,17 @@ def test_a_report_of_numbers_beyond_any_float_is_malformed_not_a_crash(scenario)
     assert agent.rejected.by_reason["malformed_measurement"] == 1
 
 
+@pytest.mark.parametrize("mean", [[2e7, 0.0, 400.0, 0.0], [2000.0, 1500.0, 400.0, 0.0]])
+def test_a_neighbour_estimate_no_target_has_is_dropped_as_the_nodes_drop_it(scenario, mean):
+    """Beyond 1e7 m or above 1000 m/s (core.wire.beyond_any_vehicle): the ROS conversion drops such
+    an estimate, so the agent does too, or lockstep and the simulator would differ."""
+    agent = make_agent(scenario)
+    state = scenario.uavs[0].initial_state
+    estimate = TargetEstimate(0.0, np.array(mean), np.diag([100.0, 4.0, 90.0, 3.0]))
+    decision = agent.decide(0.0, state, [NeighbourReport(2, scenario.uavs[1].initial_state, estimate)])
+    assert decision.fused is None and agent.rejected.by_reason == {"malformed_estimate": 1}
+
+
 def test_fusion_uses_neighbour_estimates_at_the_same_stamp(scenario):
     agent = make_agent(scenario)
     state = scenario.uavs[0].initial_state

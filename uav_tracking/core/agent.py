@@ -36,6 +36,7 @@ from .planner import (ObservationPlanner, PlannerSettings, PlanningProblem, init
 from .radar import RadarModel, RadarNoise, body_to_world
 from .safety import SafetySettings, SeparationLayer
 from .vehicle import Odometry
+from .wire import beyond_any_vehicle
 from .wind import WindEstimator, WindSettings
 
 DIRECTIONS = {"auto": 0, "ccw": 1, "cw": -1}
@@ -347,14 +348,20 @@ class UavAgent:
         return sorted(unique.values(), key=lambda r: r.uav_id)
 
     def _neighbour_estimate(self, stamp, estimate, dim):
-        """A neighbour's estimate brought to ``stamp``, or None (counted) if unusable."""
-        if not is_valid_estimate(estimate, dim):
+        """A neighbour's estimate brought to ``stamp``, or None (counted) if unusable: malformed, or
+        a mean no target has (:func:`~.wire.beyond_any_vehicle`, the bound the ROS conversion
+        applies too, so that lockstep and the simulator drop the same estimates)."""
+        if not is_valid_estimate(estimate, dim) or self._beyond_any_target(estimate):
             self.rejected.count("reports", "malformed_estimate")
             return None
         brought, reason = self._estimate_at(stamp, estimate)
         if brought is None:
             self.rejected.count("reports", reason)
         return brought
+
+    def _beyond_any_target(self, estimate) -> bool:
+        axis = self.settings.estimator.model.axis_size
+        return beyond_any_vehicle(estimate.mean[[0, axis]], estimate.mean[[1, axis + 1]], 0.0) is not None
 
     def _estimate_at(self, stamp, estimate):
         """(estimate predicted to ``stamp``, None) or (None, reason) if from the future or too old."""
