@@ -170,3 +170,19 @@ def test_with_every_uav_lost_system_still_flies_the_target_to_the_end_as_simulat
 
     a, b = (json.loads((tmp_path / f"{x}.json").read_text()) for x in "ab")
     assert a["duration_s"] == b["duration_s"] == 20.0, (a.get("duration_s"), b.get("duration_s"))
+
+
+@pytest.mark.parametrize("where, message", [("existing", "exists already (bags are never overwritten"),
+                                            ("under_a_file", "cannot record there")])
+def test_an_orchestrator_given_a_bag_path_it_cannot_record_to_exits_2_with_one_line(tmp_path, where, message):
+    """A by-hand run repeated (README step 6): a traceback and exit 1 (the other nodes left waiting)."""
+    (tmp_path / "existing").mkdir()
+    (tmp_path / "file").write_text("")
+    bag = tmp_path / "existing" if where == "existing" else tmp_path / "file" / "bag"
+    result = subprocess.run([sys.executable, "-m", "uav_tracking.ros.orchestrator", "--ros-args", "--params-file",
+                             str(CONFIG / "paper_2uav.yaml"), "-p", f"bag_path:={bag}"],
+                            capture_output=True, text=True, cwd=ROOT, timeout=60,
+                            env=dict(os.environ, ROS_DOMAIN_ID="48"))
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and f"parameter bag_path: {bag}" in lines[0], lines

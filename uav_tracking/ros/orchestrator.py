@@ -35,6 +35,7 @@ compressed (``bag_compression``: zstd or none) and the visualisation topics reco
 """
 from __future__ import annotations
 
+from pathlib import Path
 import sys
 import time
 
@@ -45,6 +46,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
+from rosbags.rosbag2 import WriterError
 from std_msgs.msg import String
 
 from ..core.barrier import StepBarrier
@@ -115,9 +117,16 @@ class OrchestratorNode(Node):
         if not 0.0 <= period < 1e6:                       # also refuses nan and inf
             raise ConfigError(f"parameter bag_visualisation_period: must be in [0, 1e6) s, not {period!r}")
         visual = [name for name in self.topic_types if name.rsplit("/", 1)[-1] in VISUALISATION_ONLY]
-        self.recorder = BagRecorder(bag_path, self.topic_types, compression=compression,
-                                    qos={name: topic_qos(name, self.link_qos) for name in self.topic_types},
-                                    periods=dict.fromkeys(visual, period))
+        if Path(bag_path).exists():        # (a traceback, and every other node of a by-hand run left waiting)
+            raise ConfigError(f"parameter bag_path: {bag_path} exists already (bags are never overwritten; "
+                              "choose another)")
+        try:
+            self.recorder = BagRecorder(bag_path, self.topic_types, compression=compression,
+                                        qos={name: topic_qos(name, self.link_qos) for name in self.topic_types},
+                                        periods=dict.fromkeys(visual, period))
+        except (OSError, WriterError) as error:
+            raise ConfigError(f"parameter bag_path: {bag_path}: cannot record there "
+                              f"({getattr(error, 'strerror', None) or error})") from None
         self.log_ns = 0
         self.finished = False
         self.exit_code = 0
