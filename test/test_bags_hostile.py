@@ -868,7 +868,7 @@ def test_bag_repair_drops_the_chunk_failing_its_crc_and_keeps_the_others(recorde
     code, _, err = run(["analyze", bag], capsys)
     assert code == 0, err
     # a hole, not an early end (it said "it stopped early")
-    assert "steps are missing inside the recording" in err and "stopped early" not in err, err
+    assert "steps are missing from the recording (inside it" in err and "stopped early" not in err, err
 
 
 @pytest.mark.parametrize("header_damage, payload_changed", [("opcode", True), ("length shorter", False)])

@@ -251,7 +251,7 @@ def _on_the_epoch(recorded_bag, out, start_s):
     return out / "bag"
 
 
-def test_a_closed_loop_replay_of_a_wall_time_bag_keeps_the_mission_time(recorded, tmp_path):
+def test_a_closed_loop_replay_of_a_wall_time_bag_keeps_the_mission_time(recorded, tmp_path, capsys):
     """A wall-time bag replayed (its /clock the epoch), nodes and recorder given its mission_start:
     the scenario's outage happens at its mission time (before: never, its steps 1.8e8 long past)
     and the new bag analyses on the mission's time."""
@@ -279,3 +279,8 @@ def test_a_closed_loop_replay_of_a_wall_time_bag_keeps_the_mission_time(recorded
     _, record = read_mission(new_bag)
     assert record.times[0] <= 1.0 and 30 <= len(record.times) <= 40, record.times     # on the mission time
     assert np.isfinite(record.states[-1]).all()
+    if record.times[0] > 0.0:             # the nodes came up after t = 0: analyze says where the steps went
+        from uav_tracking.cli import main
+
+        assert main(["analyze", str(new_bag)]) == 0
+        assert f"it begins at {record.times[0]:g} s: its UAVs started after" in capsys.readouterr().err

@@ -337,11 +337,14 @@ def cmd_analyze(args) -> int:
             print(f"uav-tracking: warning: {args.bag}: the recording holds {scenario.duration:g} s of the mission's "
                   f"{record.planned_duration:g} s (it stopped early, at {ended:g} s): the metrics cover what it "
                   "holds", file=sys.stderr)
-        else:               # a hole: steps inside the mission missing (chunks bag-repair dropped)
+        else:               # steps missing at its start (nodes started late) or inside it
             missing = int(round((record.planned_duration - scenario.duration) / scenario.time_step))
+            first = float(record.times[0])
+            where = (f"it begins at {first:g} s: its UAVs started after the mission's t = 0" if first > 0.0 else
+                     "inside it: a recorder that missed messages, or chunks bag-repair dropped")
             print(f"uav-tracking: warning: {args.bag}: {missing} of the mission's "
-                  f"{int(round(record.planned_duration / scenario.time_step))} steps are missing inside the "
-                  "recording (damaged chunks bag-repair dropped?): the metrics cover what it holds", file=sys.stderr)
+                  f"{int(round(record.planned_duration / scenario.time_step))} steps are missing from the "
+                  f"recording ({where}): the metrics cover what it holds", file=sys.stderr)
     for topic, (count, first) in sorted(record.skipped_messages.items()):
         print(f"uav-tracking: warning: {args.bag}: {count} message{'s' if count > 1 else ''} on {topic} left out "
               f"of the analysis (the first: {first})", file=sys.stderr)
