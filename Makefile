@@ -29,7 +29,7 @@ DEMO := bags/demo_$(shell date +%Y%m%d-%H%M%S)
 demo: $(STAMP)
 	$(BIN)/uav-tracking system --config config/paper_2uav.yaml --seed 1 --bag $(DEMO) \
 	    --json $(DEMO).metrics.json --trace $(DEMO).trace.csv --plots $(DEMO).plots
-	@echo "bag: $(DEMO)  metrics: $(DEMO).metrics.json  figures: $(DEMO).plots/"
+	@echo "metrics: $(DEMO).metrics.json  trace: $(DEMO).trace.csv  figures: $(DEMO).plots/"
 
 # The planner beside its references, then the ROS graph's CPU per UAV-step and the team sizes.
 bench: $(STAMP)
