@@ -900,6 +900,35 @@ def test_bag_repair_keeps_only_what_was_recorded_when_a_chunk_header_is_damaged(
     assert result.recovered == sum(repaired.values()) > 0.8 * sum(original.values())
 
 
+def test_bag_repair_recovers_a_bag_written_without_chunks(recorded, tmp_path):
+    """rosbag2's fastwrite preset writes no chunks: every message is a top-level record, which
+    0823309 stopped keeping (it recovered nothing). A recorder killed so leaves no summary."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer as McapFileWriter
+
+    from uav_tracking.ros.bag import repair_bag
+
+    bag = tmp_path / "unchunked"
+    bag.mkdir()
+    with open(mcap_of(recorded[1]), "rb") as source, open(bag / "unchunked.mcap", "wb") as out:
+        reader = make_reader(source)
+        writer = McapFileWriter(out, use_chunking=False)
+        writer.start(profile="ros2", library="fastwrite-like")
+        summary = reader.get_summary()
+        for schema in summary.schemas.values():
+            writer.register_schema(schema.name, schema.encoding, schema.data)
+        for channel in summary.channels.values():
+            writer.register_channel(channel.topic, channel.message_encoding, channel.schema_id, channel.metadata)
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            writer.add_message(channel.id, message.log_time, message.data, message.publish_time)
+        writer.finish()
+    data = (bag / "unchunked.mcap").read_bytes()
+    (bag / "unchunked.mcap").write_bytes(data[: int(0.95 * len(data))])     # killed: no summary, no footer
+    result = repair_bag(bag)
+    repaired, original = messages_of(bag), messages_of(recorded[1])
+    assert not repaired - original and sum(repaired.values()) > 0.8 * sum(original.values()), result
+
+
 def test_a_chunk_without_a_crc_still_reads(recorded, tmp_path, capsys):
     """CRC 0 means "not computed" (the MCAP spec): older bags of this recorder, other writers'."""
     bag = copy_bag(recorded, tmp_path)

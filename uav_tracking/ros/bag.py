@@ -478,6 +478,8 @@ class _Salvaged:
     schemas: dict = field(default_factory=dict)        # id -> message type
     channels: dict = field(default_factory=dict)       # id -> (topic, schema id, channel metadata)
     messages: list = field(default_factory=list)       # (channel id, log time, payload), in file order
+    loose: list = field(default_factory=list)          # the same of Messages outside any chunk
+    chunks: int = 0                                    # Chunk records whose header parsed
     compressions: set = field(default_factory=set)     # the chunk compressions seen
     damage: list = field(default_factory=list)         # (offset, what) of each damaged chunk or record skipped
     bad_chunks: int = 0
@@ -545,6 +547,7 @@ def _salvage_chunk(data: bytes, position: int, length: int, found: _Salvaged):
     if parts is None:
         return None if body + length > end else -1
     compression, crc, records, stop, size = parts
+    found.chunks += 1
     found.compressions.add(compression)
     declared = body + length
     problem = None
@@ -577,9 +580,10 @@ def _read_record(data: bytes, opcode: int, body: int, length: int, found: _Salva
     """Keep a complete Schema, Channel or Message record (others are skipped but the Header,
     DataEnd and Footer, checked); False if it is damaged (malformed, its text not UTF-8, a message
     definition rosbags does not parse, a footer not pointing at the summary). A Message outside a
-    chunk (``inside`` False) is checked but not kept: rosbag2 and rosbags write messages only in
-    chunks, so one there is a resync that landed in a chunk whose header is damaged, whose
-    records no CRC vouches for (the reviewer's flipped opcode kept a truth 36 km off)."""
+    chunk (``inside`` False) is held apart (``found.loose``): kept only if the file has no chunk
+    at all (rosbag2's ``fastwrite`` preset writes none), since in a chunked file it is a resync that
+    landed in a chunk whose header is damaged, whose records no CRC vouches for (the reviewer's
+    flipped opcode kept a truth 36 km off)."""
     from mcap.data_stream import ReadDataStream
     from mcap.records import Channel, Header, Message, Schema
 
@@ -597,8 +601,8 @@ def _read_record(data: bytes, opcode: int, body: int, length: int, found: _Salva
             found.channels[channel.id] = (channel.topic, channel.schema_id, dict(channel.metadata))
         elif opcode == 0x05:
             message = Message.read(stream, length)
-            if inside:
-                found.messages.append((message.channel_id, message.log_time, bytes(message.data)))
+            (found.messages if inside else found.loose).append((message.channel_id, message.log_time,
+                                                                bytes(message.data)))
         elif opcode == 0x0F:
             found.data_end = body + length                  # the summary starts here
         elif opcode == 0x02:
@@ -682,6 +686,8 @@ def _salvage(data: bytes, found: _Salvaged | None = None, inside=False) -> _Salv
     if not inside and not found.footer and data.endswith(MCAP_MAGIC) and not found.damage:
         found.damage.append((position, f"no intact Footer record before its closing magic (what follows "
                                        f"byte {position} is cut short)"))
+    if not inside and not found.chunks:               # a file without chunks: its messages are these
+        found.messages.extend(found.loose)
     return found
 
 
