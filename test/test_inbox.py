@@ -104,12 +104,14 @@ def test_the_barrier_also_waits_for_the_truth_so_it_paces_the_clock_when_every_u
     link = LinkModel(FaultSettings(lost_uavs=(1,), loss_times=(1.0,)), seed=1, time_step=0.5)
     barrier = StepBarrier([1], link, SECOND // 2, wait_for_truth=True)
     barrier.heard(1, 0, step=0)
-    assert not barrier.complete(0)                             # the truth of t_0 not in yet
-    barrier.heard_truth(0, step=0)
-    assert barrier.complete(0) and barrier.close(0) == []
-    assert barrier.awaited(2) == set() and not barrier.complete(2)    # nobody alive: still the truth
+    assert barrier.complete(0) and barrier.close(0) == []      # a UAV awaited: its sequence paces
+    assert barrier.awaited(2) == set() and not barrier.complete(2)    # nobody alive: the truth
     barrier.heard_truth(SECOND, step=2)
     assert barrier.complete(2)
     barrier.heard_truth(5 * SECOND, step=2)                    # beyond the next step: held nowhere
     assert set(barrier.heard_at) == {SECOND}
+    barrier.close(2)
+    assert barrier.truth_timeouts == 0
+    barrier.close(3)                                           # timed out without it: counted
+    assert barrier.truth_timeouts == 1
     assert StepBarrier([1], link, SECOND // 2).complete(2)     # without: nothing to wait for

@@ -4,9 +4,9 @@ Lockstep: it publishes the scenario (latched), waits until every node has announ
 /mission/ready, by role and UAV id (``uav_node 2``, ``vehicle_sim 2``, ``radar_node``,
 ``target_sim``, whatever the node names), that its publishers are matched (and its own /clock has
 its subscribers), then publishes /clock t_0 and advances to t_{k+1} once every UAV has published
-its control sequence stamped t_k and the target's truth of t_k is in (each vehicle flies its
-command of t_k when it has it and publishes its odometry at t_{k+1}, which starts the UAV's next
-step; the truth paces the clock once every UAV is lost). The barrier hears only a
+its control sequence stamped t_k (each vehicle flies its command of t_k when it has it and
+publishes its odometry at t_{k+1}, which starts the UAV's next step; once every UAV is lost, the
+target's truth of t_k paces the clock instead). The barrier hears only a
 sequence its neighbours would take (:func:`.convert.msg_to_sequence`: frame, joints, horizon
 points, finite values); any other is recorded all the same, and dropped and counted. A UAV still missing after
 ``barrier_timeout`` s of wall time is logged and skipped; one silent twice in a row is no longer
@@ -269,7 +269,8 @@ class OrchestratorNode(Node):
             return
         if not force and not self.barrier.complete(self.step):
             return
-        if force and StepBarrier.TRUTH not in self.barrier.heard_at.get(self.step * self.time_step_ns, set()):
+        if force and self.barrier.awaits_truth(self.step) and \
+                StepBarrier.TRUTH not in self.barrier.heard_at.get(self.step * self.time_step_ns, set()):
             self.get_logger().warning(f"t = {seconds(self.step * self.time_step_ns):.1f} s: no target truth after "
                                       f"{self.barrier_timeout:.1f} s; going on without", throttle_duration_sec=5.0)
         missing = self.barrier.close(self.step)
@@ -375,7 +376,9 @@ class OrchestratorNode(Node):
         self.get_logger().info(f"bag closed: {self.recorder.count} messages in {self.recorder.path}"
                                + (f"; steps without a control sequence per UAV: {undelivered}"
                                   if undelivered else "")
-                               + (f"; barrier timeouts per UAV: {skipped}" if skipped else ""))
+                               + (f"; barrier timeouts per UAV: {skipped}" if skipped else "")
+                               + (f"; steps without the target's truth: {self.barrier.truth_timeouts}"
+                                  if self.barrier.truth_timeouts else ""))
         self.drops.log_summary()          # recorded, but not heard by the barrier
 
 
