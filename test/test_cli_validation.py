@@ -4,6 +4,7 @@ created before a refusal, writes and reads that fail without naming the file."""
 from __future__ import annotations
 
 import os
+from pathlib import Path
 import subprocess
 import sys
 import time
@@ -171,18 +172,42 @@ def test_a_fifo_nobody_writes_to_is_refused_after_a_wait(tmp_path, monkeypatch):
     fifo = tmp_path / "scenario.yaml"
     os.mkfifo(fifo)
     started = time.monotonic()
-    with pytest.raises(ConfigError, match="a pipe that gave 0 bytes and no end in 0.5 s"):
+    with pytest.raises(ConfigError, match="a pipe that gave 0 bytes, then nothing for 0.5 s"):
         load_scenario(fifo)
     assert time.monotonic() - started < 5.0
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs named pipes")
+def test_a_named_fifo_is_read_afresh_each_time_and_an_anonymous_pipe_once(tmp_path):
+    """Only an anonymous pipe is kept (it reads once; system reads its config twice): a named
+    FIFO's next writer may send another scenario, which a cache by path served stale (second review)."""
+    import threading
+
+    fifo = tmp_path / "scenario.yaml"
+    os.mkfifo(fifo)
+    names = []
+    for name in ("first", "second"):
+        text = Path(PAPER).read_text().replace("name: paper_2uav", f"name: {name}")
+        writer = threading.Thread(target=lambda t=text: fifo.write_text(t))
+        writer.start()
+        names.append(load_scenario(fifo).name)
+        writer.join(10)
+    assert names == ["first", "second"]
+    read, write = os.pipe()                  # an anonymous pipe (<(...)): read once, kept for the next read
+    os.write(write, Path(PAPER).read_bytes())
+    os.close(write)
+    try:
+        assert load_scenario(f"/dev/fd/{read}").name == load_scenario(f"/dev/fd/{read}").name == "paper_2uav"
+    finally:
+        os.close(read)
 
 
 def test_a_scenario_from_a_pipe_runs_and_a_device_is_refused(tmp_path):
     """`--config <(...)` and `--config /dev/stdin` are common idioms (the first fix refused every
     non-regular file); a device reads without end (/dev/zero) and stays refused."""
-    with open(PAPER, "rb") as scenario:
-        done = subprocess.run([sys.executable, "-m", "uav_tracking.cli", "simulate", "--config", "/dev/stdin",
-                               "--duration", "2.0"], stdin=scenario, capture_output=True, text=True, cwd=ROOT,
-                              timeout=60)
+    done = subprocess.run([sys.executable, "-m", "uav_tracking.cli", "simulate", "--config", "/dev/stdin",
+                           "--duration", "2.0"], input=Path(PAPER).read_text(), capture_output=True, text=True,
+                          cwd=ROOT, timeout=60)                 # a pipe on stdin (a file there is a regular file)
     assert done.returncode == 0 and "UAVs 2" in done.stdout, done.stderr
     done = subprocess.run(["bash", "-c", f"{sys.executable} -m uav_tracking.cli simulate --config <(cat {PAPER}) "
                                          "--duration 2.0"], capture_output=True, text=True, cwd=ROOT, timeout=60)

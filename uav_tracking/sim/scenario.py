@@ -157,24 +157,33 @@ def load_yaml_text(text: str, source: str):
         loader.dispose()
 
 
-PIPE_WAIT_S = 10.0          # a named pipe (``--config <(...)``, /dev/stdin) must deliver within this
-_PIPED: dict[str, bytes] = {}  # what a pipe gave, by path: a pipe reads once, a command may read its file twice
+PIPE_WAIT_S = 30.0          # a pipe (``--config <(...)``, /dev/stdin) silent this long is refused
+_PIPED: dict[tuple, bytes] = {}  # what an anonymous pipe gave, by (device, inode): it reads once, and a
+                                 # command may read its file twice (system); a named FIFO is read afresh
 
 
 def _read_bytes(path: Path, source: str, max_bytes: int) -> bytes:
     """Up to ``max_bytes + 1`` bytes of a regular file or a pipe. Opened without blocking and
     checked before reading: a FIFO with no writer blocked open() for ever, a device (/dev/zero)
-    reads without end, so a device or socket is refused, and a pipe is read until its end for at
-    most :data:`PIPE_WAIT_S` (and kept, for the next read of the same path)."""
+    reads without end, so a device or socket is refused, and a pipe is read until its end, refused
+    if silent for :data:`PIPE_WAIT_S`. An anonymous pipe (``<(...)``, a shell's ``|``: no name, so
+    read once only) is kept by its inode for the process's next read of it; a named FIFO is read
+    afresh each time (another writer, other content)."""
     try:
         descriptor = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
         try:
-            mode = os.fstat(descriptor).st_mode
+            status = os.fstat(descriptor)
+            mode = status.st_mode
             if stat.S_ISDIR(mode):
                 raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR))
             if stat.S_ISFIFO(mode):
+                key = (status.st_dev, status.st_ino)
+                anonymous = status.st_dev == _pipe_device()
+                if anonymous and key in _PIPED:
+                    return _PIPED[key]
                 data = _read_pipe(descriptor, source, max_bytes)
-                _PIPED[str(path)] = data
+                if anonymous:
+                    _PIPED[key] = data
                 return data
             if not stat.S_ISREG(mode):
                 raise ConfigError(f"{source}: not a regular file or a pipe (a device or socket)")
@@ -184,6 +193,19 @@ def _read_bytes(path: Path, source: str, max_bytes: int) -> bytes:
             os.close(descriptor)
     except OSError as error:
         raise ConfigError(f"{source}: cannot read: {error.strerror or error}") from None
+
+
+def _pipe_device() -> int:
+    """The device of anonymous pipes (Linux's pipefs), which no named FIFO shares."""
+    if "device" not in _PIPE_DEVICE:
+        read, write = os.pipe()
+        _PIPE_DEVICE["device"] = os.fstat(read).st_dev
+        os.close(read)
+        os.close(write)
+    return _PIPE_DEVICE["device"]
+
+
+_PIPE_DEVICE: dict = {}
 
 
 def _read_pipe(descriptor: int, source: str, max_bytes: int) -> bytes:
@@ -196,7 +218,7 @@ def _read_pipe(descriptor: int, source: str, max_bytes: int) -> bytes:
         remaining = deadline - time.monotonic()
         ready, _, _ = select.select([descriptor], [], [], max(0.0, remaining))
         if not ready:
-            raise ConfigError(f"{source}: a pipe that gave {size} bytes and no end in {PIPE_WAIT_S:g} s "
+            raise ConfigError(f"{source}: a pipe that gave {size} bytes, then nothing for {PIPE_WAIT_S:g} s "
                               "(nobody writing to it?)")
         try:
             chunk = os.read(descriptor, 65536)
@@ -206,6 +228,7 @@ def _read_pipe(descriptor: int, source: str, max_bytes: int) -> bytes:
             break
         chunks.append(chunk)
         size += len(chunk)
+        deadline = time.monotonic() + PIPE_WAIT_S       # silent that long after its last bytes: refused
     return b"".join(chunks)
 
 
@@ -213,10 +236,7 @@ def read_text_file(path, source=None, max_bytes: int = MAX_FILE_BYTES) -> str:
     """The UTF-8 text of a small file (scenario, faults, .plt), refused before parsing if too large."""
     path = Path(path)
     source = str(path) if source is None else source
-    if str(path) in _PIPED:
-        data = _PIPED[str(path)]
-    else:
-        data = _read_bytes(path, source, max_bytes)
+    data = _read_bytes(path, source, max_bytes)
     if len(data) > max_bytes:
         size = f"{max_bytes // (1024 * 1024)} MiB" if max_bytes >= 1024 * 1024 else f"{max_bytes // 1024} KiB"
         raise ConfigError(f"{source}: larger than {size}: refused before parsing")
