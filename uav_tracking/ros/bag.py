@@ -995,9 +995,8 @@ def read_mission(path):
         raise BagError(f"{path}: no {topics.SCENARIO} message: not recorded by the orchestrator, or lost with "
                        f"a damaged chunk (bag-repair drops those); analyze needs it, replay does not")
     try:
-        document = load_yaml_text(scenario_text, f"{path}:{topics.SCENARIO}")
-        parameters = dict(parameters_section(document, str(path)))
-        origin_ns = int(parameters.pop(topics.MISSION_START, 0)) * 1_000_000_000   # wall time: the mission's t = 0
+        parameters, mission_start = recorded_parameters(scenario_text, path)
+        origin_ns = mission_start * 1_000_000_000          # wall time: the mission's t = 0
         scenario = scenario_from_parameters(parameters, f"{path}:{topics.SCENARIO}")
     except ConfigError as error:
         raise BagError(str(error)) from None
@@ -1088,6 +1087,13 @@ def read_mission(path):
     record.planned_duration = scenario.n_steps * scenario.time_step
     record.skipped_messages = skipped
     return scenario.with_overrides(duration=k * scenario.time_step), record
+
+
+def recorded_parameters(scenario_text: str, path) -> tuple[dict, int]:
+    """(the scenario parameters, mission_start in epoch s, 0 if none) of a bag's /mission/scenario
+    text (the orchestrator adds mission_start on wall time); ConfigError if it is not a parameters file."""
+    parameters = dict(parameters_section(load_yaml_text(scenario_text, f"{path}:{topics.SCENARIO}"), str(path)))
+    return parameters, int(parameters.pop(topics.MISSION_START, 0))
 
 
 def _skip(skipped: dict, topic: str, reason: str) -> None:

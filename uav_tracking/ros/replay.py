@@ -19,9 +19,9 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from ..sim.scenario import ConfigError, load_yaml_text, parameters_section
+from ..sim.scenario import ConfigError
 from . import convert, qos, topics
-from .bag import deserialize, read_bag
+from .bag import deserialize, read_bag, recorded_parameters
 from .errors import BagError
 from .orchestrator import topic_qos
 
@@ -44,11 +44,9 @@ def recorded_mission_start(path) -> int:
     0 for a bag on its own clock, or without a readable scenario."""
     try:
         for topic, msgtype, log_ns, raw in read_bag(path, {topics.SCENARIO}):
-            text = deserialize(path, topic, msgtype, log_ns, raw).data
-            start = parameters_section(load_yaml_text(text, f"{path}:{topics.SCENARIO}"), str(path)).get(
-                topics.MISSION_START, 0)
-            return start if isinstance(start, int) and start > 0 else 0
-    except (BagError, ConfigError, AttributeError, TypeError):
+            _, start = recorded_parameters(deserialize(path, topic, msgtype, log_ns, raw).data, path)
+            return max(start, 0)
+    except (BagError, ConfigError, AttributeError, TypeError, ValueError):
         pass
     return 0
 

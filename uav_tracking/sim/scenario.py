@@ -14,7 +14,9 @@ import errno
 import math
 import os
 import re
+import select
 import stat
+import time
 from pathlib import Path
 
 import numpy as np
@@ -209,9 +211,6 @@ _PIPE_DEVICE: dict = {}
 
 
 def _read_pipe(descriptor: int, source: str, max_bytes: int) -> bytes:
-    import select
-    import time
-
     deadline = time.monotonic() + PIPE_WAIT_S
     chunks, size = [], 0
     while size <= max_bytes:
