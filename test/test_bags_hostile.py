@@ -871,6 +871,24 @@ def test_bag_repair_drops_the_chunk_failing_its_crc_and_keeps_the_others(recorde
     assert "steps are missing from the recording (inside it" in err and "stopped early" not in err, err
 
 
+def test_system_warns_of_a_hole_in_its_recording_as_analyze_does(recorded, tmp_path, capsys, monkeypatch):
+    """A mission whose target_sim stalled has steps without the truth: ``system`` printed its metrics
+    with no word of it (only ``analyze`` of the same bag warned)."""
+    from uav_tracking.ros import system
+    from uav_tracking.ros.bag import repair_bag
+
+    bag = copy_bag(recorded, tmp_path)
+    flip_truth_x(bag, 7 * 10 ** 9)
+    repair_bag(bag)                       # a bag with a hole of whole steps inside it
+    monkeypatch.setattr(system, "run_system", lambda *args, **kwargs: bag)
+    code, out, err = run(["system", "--config", recorded[0]], capsys)
+    assert code == 0 and f"bag: {bag}" in out, err
+    assert "steps are missing from the recording (inside it: steps without the target's truth" in err, err
+    _, _, analyzed = run(["analyze", bag], capsys)
+    assert [line for line in err.splitlines() if "warning" in line] == \
+        [line for line in analyzed.splitlines() if "warning" in line]
+
+
 @pytest.mark.parametrize("header_damage, payload_changed", [("opcode", True), ("length shorter", False)])
 def test_bag_repair_keeps_only_what_was_recorded_when_a_chunk_header_is_damaged(recorded, tmp_path, header_damage,
                                                                                 payload_changed):

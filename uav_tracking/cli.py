@@ -294,6 +294,35 @@ def cmd_simulate(args) -> int:
     return report_mission(record, scenario, args)
 
 
+def warn_about_recording(bag, scenario, record) -> None:
+    """What a mission's recording lacks, on stderr (``analyze`` and ``system`` alike): an early end, a
+    late start or a hole, messages left out of the analysis, topics with no messages at all."""
+    from .ros.bag import missing_topics
+
+    if record.planned_duration is not None and scenario.duration < record.planned_duration - 1e-9:
+        ended = float(record.times[-1]) + scenario.time_step
+        if ended < record.planned_duration - 1e-9:
+            print(f"uav-tracking: warning: {bag}: the recording holds {scenario.duration:g} s of the mission's "
+                  f"{record.planned_duration:g} s (it stopped early, at {ended:g} s): the metrics cover what it "
+                  "holds", file=sys.stderr)
+        else:               # steps missing at its start (nodes started late) or inside it
+            missing = int(round((record.planned_duration - scenario.duration) / scenario.time_step))
+            first = float(record.times[0])
+            where = (f"it begins at {first:g} s: its UAVs started after the mission's t = 0" if first > 0.0 else
+                     "inside it: steps without the target's truth (a target_sim that stalled), a recorder that "
+                     "missed messages, or chunks bag-repair dropped")
+            print(f"uav-tracking: warning: {bag}: {missing} of the mission's "
+                  f"{int(round(record.planned_duration / scenario.time_step))} steps are missing from the "
+                  f"recording ({where}): the metrics cover what it holds", file=sys.stderr)
+    for topic, (count, first) in sorted(record.skipped_messages.items()):
+        print(f"uav-tracking: warning: {bag}: {count} message{'s' if count > 1 else ''} on {topic} left out "
+              f"of the analysis (the first: {first})", file=sys.stderr)
+    absent = missing_topics(record)
+    if absent:
+        print(f"uav-tracking: warning: {bag}: no messages on {', '.join(absent)}: what depends on "
+              f"them is reported as n/a (null in the JSON)", file=sys.stderr)
+
+
 def cmd_system(args) -> int:
     import signal
 
@@ -322,36 +351,18 @@ def cmd_system(args) -> int:
         where = f"; the bag so far: {chosen['bag']}" if "bag" in chosen else ""
         print(f"uav-tracking: stopped by {signal.Signals(stop.signum).name}{where}", file=sys.stderr)
         return stop.exit_status
-    code = report_mission(*reversed(read_mission(bag)), args)
+    scenario, record = read_mission(bag)
+    warn_about_recording(bag, scenario, record)
+    code = report_mission(record, scenario, args)
     print(f"bag: {bag}")
     return code
 
 
 def cmd_analyze(args) -> int:
-    from .ros.bag import missing_topics, read_mission
+    from .ros.bag import read_mission
 
     scenario, record = read_mission(args.bag)
-    if record.planned_duration is not None and scenario.duration < record.planned_duration - 1e-9:
-        ended = float(record.times[-1]) + scenario.time_step
-        if ended < record.planned_duration - 1e-9:
-            print(f"uav-tracking: warning: {args.bag}: the recording holds {scenario.duration:g} s of the mission's "
-                  f"{record.planned_duration:g} s (it stopped early, at {ended:g} s): the metrics cover what it "
-                  "holds", file=sys.stderr)
-        else:               # steps missing at its start (nodes started late) or inside it
-            missing = int(round((record.planned_duration - scenario.duration) / scenario.time_step))
-            first = float(record.times[0])
-            where = (f"it begins at {first:g} s: its UAVs started after the mission's t = 0" if first > 0.0 else
-                     "inside it: a recorder that missed messages, or chunks bag-repair dropped")
-            print(f"uav-tracking: warning: {args.bag}: {missing} of the mission's "
-                  f"{int(round(record.planned_duration / scenario.time_step))} steps are missing from the "
-                  f"recording ({where}): the metrics cover what it holds", file=sys.stderr)
-    for topic, (count, first) in sorted(record.skipped_messages.items()):
-        print(f"uav-tracking: warning: {args.bag}: {count} message{'s' if count > 1 else ''} on {topic} left out "
-              f"of the analysis (the first: {first})", file=sys.stderr)
-    absent = missing_topics(record)
-    if absent:
-        print(f"uav-tracking: warning: {args.bag}: no messages on {', '.join(absent)}: what depends on "
-              f"them is reported as n/a (null in the JSON)", file=sys.stderr)
+    warn_about_recording(args.bag, scenario, record)
     return report_mission(record, scenario, args)
 
 
