@@ -107,3 +107,63 @@ def test_estimate_validation_of_huge_entries_warns_nothing(recwarn):
     huge = np.array([[1e308, 1e308], [-1e308, 1e308]])
     assert not is_valid_estimate(TargetEstimate(0.0, np.zeros(2), huge), 2)
     assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+
+
+def _candidates(rng, n):
+    """Estimates of every kind the check meets: valid, wrong shape, non-finite (mean, covariance,
+    stamp), asymmetric, indefinite, near-overflow, integer stamps, lists instead of arrays."""
+    out = []
+    for k in range(n):
+        a = rng.normal(size=(4, 4)) * 10.0 ** rng.integers(-3, 4)
+        cov, mean, stamp = a @ a.T + 1e-6 * np.eye(4), rng.normal(size=4), float(k)
+        kind = rng.integers(0, 10)
+        if kind == 1:
+            cov = cov.copy(); cov[0, 1] += abs(cov[0, 1]) * 1e-3 + 1e-3      # asymmetric
+        elif kind == 2:
+            cov = -cov                                                          # negative definite
+        elif kind == 3:
+            mean = mean.copy(); mean[rng.integers(0, 4)] = rng.choice([np.nan, np.inf])
+        elif kind == 4:
+            cov = cov.copy(); cov[2, 2] = np.nan
+        elif kind == 5:
+            stamp = math.inf
+        elif kind == 6:
+            cov = np.eye(3)                                                     # wrong shape
+        elif kind == 7:
+            cov = np.full((4, 4), 1e308)                                        # overflows the test
+        elif kind == 8:
+            cov, mean, stamp = cov.tolist(), mean.tolist(), k                  # lists, an int stamp
+        elif kind == 9:
+            v = rng.normal(size=4)
+            cov = np.outer(v, v)                                                # singular: not PD
+        out.append(TargetEstimate(stamp, mean, cov))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_the_batched_estimate_check_answers_as_the_check_of_each(seed):
+    from uav_tracking.core.estimation import valid_estimates
+
+    rng = np.random.default_rng(seed)
+    for n in (0, 1, 2, 3, 7, 19):
+        estimates = _candidates(rng, n)
+        with np.errstate(all="ignore"):
+            expected = [is_valid_estimate(e, 4) for e in estimates]
+        assert valid_estimates(estimates, 4) == expected
+
+
+def test_fusion_with_its_batched_inverse_gives_the_same_bits_as_one_inverse_each():
+    rng = np.random.default_rng(3)
+    estimates = []
+    for _ in range(6):
+        a = rng.normal(size=(4, 4))
+        estimates.append(TargetEstimate(1.0, rng.normal(size=4), a @ a.T + np.eye(4)))
+    information, vector = np.zeros((4, 4)), np.zeros(4)
+    for e in estimates:                  # eqs. (5)-(6) one matrix at a time, as fuse() had it
+        inverse = np.linalg.inv(e.covariance)
+        information += inverse
+        vector += inverse @ e.mean
+    cov = np.linalg.inv(information)
+    cov = 0.5 * (cov + cov.T)
+    fused = fuse(estimates)
+    assert np.array_equal(fused.covariance, cov) and np.array_equal(fused.mean, cov @ vector)

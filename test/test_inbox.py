@@ -2,6 +2,7 @@
 orchestrator's lockstep barrier."""
 from __future__ import annotations
 
+from hypothesis import given, strategies as st
 import numpy as np
 import pytest
 
@@ -67,6 +68,19 @@ def test_a_buffer_by_stamp_keeps_its_newest_entries_whatever_the_order():
     for stamp in (5, 1, 9, 3, 7, 2):
         hold(buffer, stamp, str(stamp), keep=3)
     assert buffer == {5: "5", 9: "9", 7: "7"}
+
+
+@given(st.lists(st.integers(0, 60), max_size=80), st.integers(1, 8))
+def test_a_buffer_by_stamp_keeps_what_evicting_the_oldest_each_time_keeps(stamps, keep):
+    """hold() keeps its keys sorted to evict in O(1): the same entries as the plain rule (delete
+    the smallest stamp while over ``keep``), whatever the order, repeats included."""
+    buffer, reference = {}, {}
+    for index, stamp in enumerate(stamps):
+        hold(buffer, stamp, index, keep)
+        reference[stamp] = index
+        while len(reference) > keep:
+            del reference[min(reference)]
+        assert buffer == reference and list(buffer) == sorted(buffer)
 
 
 def test_a_position_between_messages_is_linear_and_beyond_them_carried_by_the_velocity():

@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from . import lvfg
-from .estimation import TargetEkf, TargetEstimate, fuse, is_valid_estimate, predicted
+from .estimation import TargetEkf, TargetEstimate, fuse, is_valid_estimate, predicted, valid_estimates
 from .tracking import Scan, Tracker, TrackerSettings, consistent_estimates, covariance_intersection
 from .kinematics import STATE_SIZE, UavLimits, interpolate_heading, rollout
 from .lvfg import LvfgSettings
@@ -311,10 +311,15 @@ class UavAgent:
         """Reports with their invalid parts removed (each removal counted)."""
         out = []
         dim = self.settings.estimator.model.dim
+        known = []
         for report in reports:
             if report.uav_id not in self.team or report.uav_id == self.uav_id:
                 self.rejected.count("reports", "unknown_uav")
-                continue
+            else:
+                known.append(report)
+        with_estimate = [r for r in known if r.estimate is not None]
+        valid = dict(zip(map(id, with_estimate), valid_estimates([r.estimate for r in with_estimate], dim)))
+        for report in known:
             clean = NeighbourReport(report.uav_id, state_stamp=report.state_stamp,
                                     sequence_stamp=report.sequence_stamp)
             if report.state is not None and report.state_stamp is not None and not (
@@ -327,7 +332,7 @@ class UavAgent:
                 else:
                     self.rejected.count("reports", "malformed_state")
             if report.estimate is not None:
-                clean.estimate = self._neighbour_estimate(stamp, report.estimate, dim)
+                clean.estimate = self._neighbour_estimate(stamp, report.estimate, dim, valid[id(report)])
             if report.sequence is not None:
                 sequence = _as_floats(report.sequence)
                 if sequence is not None and sequence.shape == (self.horizon, 2) and np.isfinite(sequence).all():
@@ -347,11 +352,11 @@ class UavAgent:
             self.rejected.count("reports", "duplicate_uav")
         return sorted(unique.values(), key=lambda r: r.uav_id)
 
-    def _neighbour_estimate(self, stamp, estimate, dim):
+    def _neighbour_estimate(self, stamp, estimate, dim, valid=None):
         """A neighbour's estimate brought to ``stamp``, or None (counted) if unusable: malformed, or
         a mean no target has (:func:`~.wire.beyond_any_vehicle`, the bound the ROS conversion
         applies too, so that lockstep and the simulator drop the same estimates)."""
-        if not is_valid_estimate(estimate, dim) or self._beyond_any_target(estimate):
+        if not (is_valid_estimate(estimate, dim) if valid is None else valid) or self._beyond_any_target(estimate):
             self.rejected.count("reports", "malformed_estimate")
             return None
         brought, reason = self._estimate_at(stamp, estimate)
@@ -541,7 +546,7 @@ class UavAgent:
         else:
             sent = stamp_of(report.sequence_stamp, self._stamp - ts)
             first = int(round((state_stamp - sent) / ts))          # index of the command for the state's step
-            index = [min(max(step, 0), self.horizon - 1) for step in range(first, first + steps)]
+            index = np.clip(np.arange(first, first + steps), 0, self.horizon - 1)
             commands = member.limits.clip(report.sequence[index])     # a real neighbour flies within its box
         path = rollout(report.state, commands, member.limits, ts)[lag:, :2]
         if self.wind.estimate.any() and self._stamp != state_stamp:

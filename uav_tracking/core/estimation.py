@@ -63,6 +63,44 @@ def is_valid_estimate(estimate: TargetEstimate, dim: int) -> bool:
     return True
 
 
+def valid_estimates(estimates, dim: int) -> list[bool]:
+    """:func:`is_valid_estimate` of each estimate, the answers the same, in one batched test of
+    the float ones of the right shapes (a team of 20 tested 19 neighbours' one by one: 18% of its
+    step); the others are tested alone."""
+    out = [False] * len(estimates)
+    batch = []
+    for k, estimate in enumerate(estimates):
+        mean, cov = np.asarray(estimate.mean), np.asarray(estimate.covariance)
+        if mean.dtype == np.float64 and cov.dtype == np.float64 and mean.shape == (dim,) \
+                and cov.shape == (dim, dim) and isinstance(estimate.stamp, float):
+            batch.append(k)
+        else:
+            out[k] = is_valid_estimate(estimate, dim)
+    if len(batch) < 2:
+        for k in batch:
+            out[k] = is_valid_estimate(estimates[k], dim)
+        return out
+    means = np.array([estimates[k].mean for k in batch])
+    covs = np.array([estimates[k].covariance for k in batch])
+    with np.errstate(over="ignore", invalid="ignore"):
+        finite = np.isfinite(means).all(axis=1) & np.isfinite(covs).all(axis=(1, 2)) \
+            & np.array([math.isfinite(estimates[k].stamp) for k in batch])
+        magnitude = np.abs(covs)
+        tolerance = 1e-9 * np.maximum(1.0, magnitude.max(axis=(1, 2)))
+        symmetric = (np.abs(covs - covs.transpose(0, 2, 1))
+                     <= tolerance[:, None, None] + 1e-9 * magnitude.transpose(0, 2, 1)).all(axis=(1, 2))
+    candidates = [k for k, ok in zip(batch, finite & symmetric) if ok]
+    try:
+        if candidates:
+            np.linalg.cholesky(covs[[batch.index(k) for k in candidates]])
+        for k in candidates:
+            out[k] = True
+    except np.linalg.LinAlgError:          # one of them is not positive definite: test each
+        for k in candidates:
+            out[k] = is_valid_estimate(estimates[k], dim)
+    return out
+
+
 def kalman_update(mean, covariance, innovation, jacobian, noise_covariance):
     """Kalman measurement update with the Joseph-form covariance (symmetrised).
 
@@ -172,8 +210,9 @@ def fuse(estimates: list[TargetEstimate]) -> TargetEstimate:
         return estimates[0].copy()
     information = np.zeros_like(estimates[0].covariance)
     information_vector = np.zeros_like(estimates[0].mean)
-    for estimate in estimates:
-        inverse = np.linalg.inv(estimate.covariance)
+    # One batched inverse (LAPACK on each matrix, as one call each did: the same numbers).
+    inverses = np.linalg.inv(np.array([estimate.covariance for estimate in estimates]))
+    for estimate, inverse in zip(estimates, inverses):
         information += inverse
         information_vector += inverse @ estimate.mean
     cov = np.linalg.inv(information)

@@ -18,10 +18,20 @@ from .wire import nanoseconds, seconds, step_stamp_ns
 
 def hold(buffer: dict, stamp_ns: int, value, keep: int) -> None:
     """Put ``value`` at ``stamp_ns`` in a buffer by stamp that keeps its newest ``keep`` entries
-    (a node's memory of a topic: bounded whatever a sender floods it with)."""
+    (a node's memory of a topic: bounded whatever a sender floods it with).
+
+    The buffer's keys stay in increasing order (a dict keeps its insertion order): messages come
+    in stamp order, so the oldest is the first key and the eviction costs nothing; one that comes
+    late re-sorts the buffer. (``min`` over 200 keys, per message, was 3% of a lockstep step.)"""
+    if buffer and stamp_ns not in buffer and stamp_ns < next(reversed(buffer)):
+        buffer[stamp_ns] = value
+        ordered = sorted(buffer.items())
+        buffer.clear()
+        buffer.update(ordered[-keep:])
+        return
     buffer[stamp_ns] = value
     while len(buffer) > keep:
-        del buffer[min(buffer)]
+        del buffer[next(iter(buffer))]
 
 
 def carried(buffer: dict, stamp_ns: int, position_of, velocity_of) -> np.ndarray:
@@ -142,6 +152,7 @@ class NeighbourInbox:
         self.latest_sequence = {j: None for j in self.neighbours}   # (stamp, sequence, direction, claim)
         self.silent_steps = {j: 0 for j in self.neighbours}   # consecutive steps a neighbour made us wait out
         self.barrier_waits = {j: 0 for j in self.neighbours}  # steps each neighbour made us wait out, in all
+        self._expected = None             # (k_ns, expected(k_ns)) until the holdings change
 
     def add(self, kind: str, j: int, stamp_ns: int, payload) -> None:
         hold(self.buffers[kind][j], stamp_ns, payload, KEEP)
@@ -152,8 +163,12 @@ class NeighbourInbox:
 
     # -- lockstep -----------------------------------------------------------------------------
     def expected(self, k_ns: int) -> dict:
-        """{(j, kind): sent stamp} step t_k should deliver under the link faults."""
-        return {key: step * self.time_step_ns for key, step in self.holdings.due(k_ns // self.time_step_ns).items()}
+        """{(j, kind): sent stamp} step t_k should deliver under the link faults (read-only: it is
+        kept until the step is taken, as every message asks it again)."""
+        if self._expected is None or self._expected[0] != k_ns:
+            self._expected = (k_ns, {key: step * self.time_step_ns
+                                     for key, step in self.holdings.due(k_ns // self.time_step_ns).items()})
+        return self._expected[1]
 
     def missing_keys(self, k_ns: int) -> list[tuple[int, str]]:
         """The (neighbour, kind) step t_k still waits for, silent neighbours left out (checked on
@@ -181,6 +196,7 @@ class NeighbourInbox:
                 delivered.add(j)
             else:
                 short.add(j)
+        self._expected = None
         # A neighbour is heard again only once it delivers a whole step: a message it sent before
         # falling silent (its last control sequence, used a step later) must not reset the count,
         # or the node would wait it out a third time; nor does a step with nothing due (an outage).
