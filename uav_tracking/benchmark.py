@@ -260,11 +260,16 @@ def run_benchmarks(config_dir, quick=False, progress=None) -> dict:
 
 
 def _team_config(config_dir, n_uavs):
-    """The paper scenario with ``n_uavs`` UAVs in a line to the west (a temporary file for 6+)."""
+    """The paper scenario with ``n_uavs`` UAVs in a line to the west (a temporary file for 6+).
+    Where the separation layer's default 100 m does not fit the team on the standoff circle (more
+    than 31 UAVs at r_d = 500 m, which the scenario check refuses), it is half their spacing."""
+    import math
     from pathlib import Path
     import tempfile
 
     import yaml
+
+    from .sim.scenario import SCHEMA
 
     path = Path(config_dir) / f"paper_{n_uavs}uav.yaml"
     if path.exists():
@@ -276,6 +281,10 @@ def _team_config(config_dir, n_uavs):
         del params[key]
     for i in range(1, n_uavs + 1):
         params[f"uav{i}"] = {"initial_state": [-100.0 * (i - 1), 0.0, 0.0, 20.0, 0.0]}
+    safety = params.setdefault("safety", {})
+    spacing = 2.0 * params["standoff_radius"] * math.sin(math.pi / n_uavs)
+    if safety.get("min_separation", SCHEMA["safety"]["min_separation"][2]) >= spacing:
+        safety["min_separation"] = float(math.floor(spacing / 2.0))
     handle = tempfile.NamedTemporaryFile("w", suffix=f"_{n_uavs}uav.yaml", delete=False)
     yaml.safe_dump(document, handle)
     handle.close()
