@@ -47,3 +47,26 @@ def test_the_paper_mission_figure_is_the_whole_command(tmp_path):
     out = bench_system.paper_mission(config, repeats=1)
     assert len(out["runs"]) == 1 and out["median_s"] == out["runs"][0] > 0.0
     assert "whole command" in bench_system.format_system({"paper_mission": out})
+
+
+def test_every_team_of_the_bench_is_a_scenario_the_check_accepts():
+    """`make bench` stopped at its 50-UAV team: 100 m of separation does not fit 50 UAVs on the
+    500 m standoff circle (63 m apart), which the scenario check refuses since 369c1b6."""
+    import math
+
+    for n in (2, 5, 10, 20, 31, 32, 50):
+        scenario = load_scenario(_team_config(CONFIG, n))
+        spacing = 2.0 * scenario.standoff_radius * math.sin(math.pi / n)
+        assert len(scenario.uavs) == n and scenario.agent.safety.min_separation < spacing
+        assert scenario.agent.safety.min_separation == (100.0 if n <= 31 else float(math.floor(spacing / 2.0)))
+
+
+def test_the_ros_graph_figure_is_the_median_over_repeated_pairs_of_missions():
+    import statistics
+
+    out = bench_system.ros_graph(lambda n: _team_config(CONFIG, n), (2,), 5.0, processes="one", repeats=2)["2"]
+    assert out["repeats"] == 2 and len(out["cpu_ms_per_uav_step_runs"]) == 2
+    assert out["cpu_ms_per_uav_step"] == statistics.median(out["cpu_ms_per_uav_step_runs"])
+    assert out["steps"] == 20 and out["wall_s"] > 0.0 and out["cpu_s"] > 0.0
+    text = bench_system.format_system({"ros_graph": {"2": out}})
+    assert "ROS graph (lockstep system, one process)" in text and "   2 UAVs" in text

@@ -215,10 +215,10 @@ def test_nodes_drop_stamps_with_a_bad_nanosec_and_go_on(tmp_path):
         try:
             estimate = good_estimate()
             estimate.header.stamp = Time(sec=0, nanosec=2**32 - 1)
-            uav.on_neighbour_estimate(2, estimate)
+            uav.on_neighbour_estimate(2, serialize_message(estimate))
             fused = good_estimate()
             fused.header.stamp = Time(sec=0, nanosec=2**32 - 1)
-            uav.on_neighbour_fused(2, fused)
+            uav.on_neighbour_fused(2, serialize_message(fused))
             uav.on_clock_of_a_lost_uav(ClockMsg(clock=Time(sec=0, nanosec=2**32 - 1)))
             assert uav.drops.total == 3 and "nanosec" in reasons(uav), reasons(uav)
             assert uav.inbox.buffers["estimate"][2] == {}
@@ -286,13 +286,13 @@ def test_a_uav_node_drops_neighbour_messages_off_their_frames(tmp_path):
         try:
             estimate = good_estimate()
             estimate.header.frame_id = "uav7/base_link"
-            uav.on_neighbour_estimate(2, estimate)
+            uav.on_neighbour_estimate(2, serialize_message(estimate))
             nothing = convert.no_estimate_msg(0)
             nothing.header.frame_id = "odom"
-            uav.on_neighbour_estimate(2, nothing)
+            uav.on_neighbour_estimate(2, serialize_message(nothing))
             state = convert.state_to_odometry([10.0, 20.0, 0.3, 20.0, 0.0], 0, 2)
             state.header.frame_id = "odom"
-            uav.on_neighbour_state(2, state)
+            uav.on_neighbour_state(2, serialize_message(state))
             assert uav.drops.total == 3, reasons(uav)
             assert "uav2/estimate/local: estimate in frame" in reasons(uav)
             assert "uav2/state: UAV state in frame 'odom'" in reasons(uav)
@@ -335,9 +335,9 @@ def test_vehicle_sim_counts_commands_older_than_its_newest_in_real_time(tmp_path
     with ros_context(DOMAIN + 4) as (context, _, _nodes):
         vehicle = VehicleSimNode(context=context, cli_args=node_args(PAPER, "-r", "__ns:=/uav1", "-p", "mode:=realtime"))
         try:
-            vehicle.on_command(convert.command_msg([22.0, 0.1], 2 * 10**9, 1))
-            vehicle.on_command(convert.command_msg([18.0, -0.1], 1 * 10**9, 1))     # older: never flown
-            vehicle.on_command(convert.command_msg([21.0, 0.0], 2 * 10**9, 1))      # the same stamp: replaces it
+            vehicle.on_command(serialize_message(convert.command_msg([22.0, 0.1], 2 * 10**9, 1)))
+            vehicle.on_command(serialize_message(convert.command_msg([18.0, -0.1], 1 * 10**9, 1)))     # older: never flown
+            vehicle.on_command(serialize_message(convert.command_msg([21.0, 0.0], 2 * 10**9, 1)))      # the same stamp: replaces it
             assert vehicle.drops.total == 1 and "before the newest command" in reasons(vehicle)
             assert vehicle.newest[0] == 2 * 10**9 and vehicle.newest[1][0] == 21.0
         finally:
@@ -352,7 +352,7 @@ def test_radar_node_summarizes_its_drops_at_close(tmp_path):
         try:
             logs = Logs()
             radar.get_logger = lambda: logs
-            radar.on_truth(convert.truth_to_odometry([float("nan"), 0.0], [0.0, 0.0], 0))
+            radar.on_truth(serialize_message(convert.truth_to_odometry([float("nan"), 0.0], [0.0, 0.0], 0)))
             radar.close()
             assert radar.drops.total == 1
             assert any(line.startswith("dropped messages: {'/target/truth: non-finite") for line in logs.lines), logs.lines

@@ -85,18 +85,23 @@ def end_and_check(process, processes: dict[int, int], signum: int) -> None:
     assert left == [], f"{len(left)} of {len(processes)} processes survived {signal.Signals(signum).name}"
 
 
+LAYOUTS = [("one", "mission.log", 1),              # every node in one process
+           ("per-node", "orchestrator.log", 7)]      # target_sim, radar_node, orchestrator, 2 x (uav, vehicle)
+
+
+@pytest.mark.parametrize("processes, log_name, n_processes", LAYOUTS)
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP, signal.SIGKILL])
-def test_system_leaves_no_process_alive_and_a_readable_bag(tmp_path, signum):
+def test_system_leaves_no_process_alive_and_a_readable_bag(tmp_path, signum, processes, log_name, n_processes):
     bag = tmp_path / "bag"
     process = subprocess.Popen([*CLI, "system", "--config", str(CONFIG / "paper_2uav.yaml"), "--duration", "1000",
-                                "--bag", str(bag)], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True)
-    log = tmp_path / "bag.logs" / "orchestrator.log"
+                                "--bag", str(bag), "--processes", processes], cwd=ROOT, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    log = tmp_path / "bag.logs" / log_name
     try:
         wait_for(lambda: log.exists() and "starting" in log.read_text(), 120, "the mission to start", process)
         time.sleep(1.0)
         processes = descendants(process.pid)
-        assert len(processes) >= 5           # target_sim, radar_node, orchestrator, two uav_nodes
+        assert len(processes) >= n_processes
         end_and_check(process, processes, signum)
     finally:
         if process.poll() is None:
@@ -239,7 +244,7 @@ def test_an_interrupted_real_time_mission_says_how_far_it_got_and_leaves_no_proc
     process = subprocess.Popen([*CLI, "system", "--config", str(CONFIG / "paper_2uav.yaml"), "--duration", "300",
                                 "--mode", "realtime", "--rate", "10", "--bag", str(bag)], cwd=ROOT,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    log = tmp_path / "bag.logs" / "orchestrator.log"
+    log = tmp_path / "bag.logs" / "orchestrator.log"          # real time: a process per node
     try:
         wait_for(lambda: log.exists() and "starting" in log.read_text(), 120, "the mission to start", process)
         time.sleep(3.0)                                    # 30 s of mission at 10x: 60 steps

@@ -52,14 +52,15 @@ def test_system_equals_simulate_within_a_micrometre(tmp_path):
     assert analyze.stdout.splitlines()[:4] == simulate.stdout.splitlines()[:4]
 
 
-def test_ctrl_c_stops_every_child_and_leaves_a_readable_bag(tmp_path):
+@pytest.mark.parametrize("processes, log_name", [("one", "mission.log"), ("per-node", "orchestrator.log")])
+def test_ctrl_c_stops_every_child_and_leaves_a_readable_bag(tmp_path, processes, log_name):
     bag = tmp_path / "bag"
     env = dict(os.environ)
     process = subprocess.Popen([*CLI, "system", "--config", str(CONFIG / "paper_2uav.yaml"),
-                                "--duration", "1000", "--bag", str(bag)], cwd=ROOT, env=env,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                "--duration", "1000", "--bag", str(bag), "--processes", processes], cwd=ROOT,
+                               env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
-    log = tmp_path / "bag.logs" / "orchestrator.log"
+    log = tmp_path / "bag.logs" / log_name
     while not (log.exists() and "starting" in log.read_text()):
         assert time.monotonic() < deadline and process.poll() is None, "the mission did not start"
         time.sleep(0.2)
@@ -126,16 +127,19 @@ def test_a_node_with_bad_parameters_exits_2_with_one_clear_line(extra, message):
     assert message in result.stderr and "Traceback" not in result.stderr
 
 
-def test_system_with_link_loss_and_a_uav_killed_equals_simulate(tmp_path):
+@pytest.mark.parametrize("processes, log_name", [("one", "mission.log"), ("per-node", "uav2.log")])
+def test_system_with_link_loss_and_a_uav_killed_equals_simulate(tmp_path, processes, log_name):
+    """A lost UAV's node ends (alone in its process, by SIGKILL; in one process with the others,
+    just that node) and the rest fly on as simulate has them."""
     faults = tmp_path / "faults.yaml"
     faults.write_text("faults:\n  link_drop_probability: 0.3\n  lost_uavs: [2]\n  loss_times: [20.0]\n")
     config = str(CONFIG / "paper_3uav.yaml")
     common = ["--config", config, "--duration", "40", "--faults", str(faults)]
     system = run_cli("system", *common, "--bag", str(tmp_path / "bag"), "--trace", str(tmp_path / "b.csv"),
-                     timeout=300)
+                     "--processes", processes, timeout=300)
     assert system.returncode == 0, system.stderr[-2000:]
-    log = (tmp_path / "bag.logs" / "uav2.log").read_text()
-    assert "SIGKILL" in log
+    log = (tmp_path / "bag.logs" / log_name).read_text()
+    assert "UAV 2 is lost at 20.0 s (faults.lost_uavs)" in log
     simulate = run_cli("simulate", *common, "--trace", str(tmp_path / "a.csv"), timeout=120)
     assert simulate.returncode == 0, simulate.stderr[-2000:]
     a, b = read_trace(tmp_path / "a.csv"), read_trace(tmp_path / "b.csv")

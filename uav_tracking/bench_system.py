@@ -1,7 +1,8 @@
 """``uav-tracking bench --ros`` and ``--team-sizes``: where the time goes beyond the planner kernel.
 
 - The ROS graph: lockstep ``system`` missions per team size, their wall time and the CPU time of
-  every node process (the launcher's children, from ``getrusage``), per UAV-step in steady state.
+  every node process (the launcher's children, from ``getrusage``), per UAV-step in steady state;
+  the nodes in one process (``system``'s default) and in a process each.
 - Teams: ``simulate`` of the paper scenario with N UAVs in a line, the mission's wall time and
   the median time of one UAV's step (local track, fusion, planning, separation) from the agent's
   own clock, so that the growth with the team is seen per UAV.
@@ -28,36 +29,46 @@ def _children_cpu_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def _system_run(config, duration):
+def _system_run(config, duration, processes):
     """(wall s, CPU s of every node process) of one lockstep ``system`` run."""
     from .ros.system import run_system
 
     with tempfile.TemporaryDirectory() as folder:
         before, started = _children_cpu_s(), time.perf_counter()
-        run_system(config, seed=1, duration=duration, bag=Path(folder) / "bag", progress=False)
+        run_system(config, seed=1, duration=duration, bag=Path(folder) / "bag", progress=False,
+                   processes=processes)
         return time.perf_counter() - started, _children_cpu_s() - before
 
 
-def ros_graph(config_for, sizes=(2, 5), duration=60.0, say=None) -> dict:
-    """{n: {...}} per team size: a lockstep ``system`` run of ``duration`` and one of twice it.
-    The CPU per UAV-step is the difference of the two over the difference of their UAV-steps:
-    the steady cost of a step, without the processes' start-up (imports, discovery), which is
-    reported apart (the short run's CPU less its steps at the steady rate)."""
+def ros_graph(config_for, sizes=(2, 5), duration=60.0, say=None, processes="one", repeats=3) -> dict:
+    """{n: {...}} per team size: a lockstep ``system`` run of ``duration`` and one of twice it, its
+    nodes in one process or a process each (``processes``, as ``system --processes``), each pair
+    ``repeats`` times. The CPU per UAV-step is the difference of a pair over the difference of
+    their UAV-steps: the steady cost of a step, without the processes' start-up (imports,
+    discovery), which is reported apart (the short run's CPU less its steps at the steady rate);
+    every figure is the median over the pairs (one pair moved by 10-20% from run to run here)."""
     from .sim.scenario import load_scenario
 
     out = {}
     for n_uavs in sizes:
         config = config_for(n_uavs)
         steps = [load_scenario(config).with_overrides(duration=d).n_steps for d in (duration, 2 * duration)]
-        (wall_short, cpu_short), (wall_long, cpu_long) = (_system_run(config, d) for d in (duration, 2 * duration))
-        per_step = (cpu_long - cpu_short) / (n_uavs * (steps[1] - steps[0]))
-        out[str(n_uavs)] = {"duration_s": 2 * duration, "wall_s": wall_long, "cpu_s": cpu_long,
+        pairs = [[_system_run(config, d, processes) for d in (duration, 2 * duration)] for _ in range(repeats)]
+        per_step = statistics.median((long[1] - short[1]) / (n_uavs * (steps[1] - steps[0])) for short, long in pairs)
+        out[str(n_uavs)] = {"duration_s": 2 * duration, "repeats": repeats,
+                            "wall_s": statistics.median(long[0] for _, long in pairs),
+                            "cpu_s": statistics.median(long[1] for _, long in pairs),
                             "steps": steps[1], "cpu_ms_per_uav_step": 1e3 * per_step,
-                            "wall_ms_per_step": 1e3 * (wall_long - wall_short) / (steps[1] - steps[0]),
-                            "startup_cpu_s": cpu_short - per_step * n_uavs * steps[0]}
+                            "cpu_ms_per_uav_step_runs": [1e3 * (long[1] - short[1]) / (n_uavs * (steps[1] - steps[0]))
+                                                         for short, long in pairs],
+                            "wall_ms_per_step": 1e3 * statistics.median(
+                                (long[0] - short[0]) / (steps[1] - steps[0]) for short, long in pairs),
+                            "startup_cpu_s": statistics.median(short[1] for short, _ in pairs)
+                            - per_step * n_uavs * steps[0]}
         if say:
             r = out[str(n_uavs)]
-            say(f"system, {n_uavs} UAVs, {2 * duration:g} s: {wall_long:.1f} s wall, {cpu_long:.1f} s CPU; "
+            say(f"system --processes {processes}, {n_uavs} UAVs, {2 * duration:g} s (median of {repeats}): "
+                f"{r['wall_s']:.1f} s wall, {r['cpu_s']:.1f} s CPU; "
                 f"{r['cpu_ms_per_uav_step']:.2f} ms CPU per UAV-step, start-up {r['startup_cpu_s']:.1f} s CPU")
     return out
 
@@ -117,10 +128,12 @@ def startup(repeats=5) -> dict:
 
 def format_system(results) -> str:
     lines = []
-    if "ros_graph" in results:
-        lines.append("ROS graph (lockstep system): team  mission (s)  wall (s)  CPU (s)  CPU per UAV-step (ms)  "
-                     "wall per step (ms)  start-up CPU (s)")
-        for n, r in results["ros_graph"].items():
+    for key, layout in (("ros_graph", "one process"), ("ros_graph_per_node", "a process per node")):
+        if key not in results:
+            continue
+        lines.append(f"ROS graph (lockstep system, {layout}): team  mission (s)  wall (s)  CPU (s)  "
+                     "CPU per UAV-step (ms)  wall per step (ms)  start-up CPU (s)")
+        for n, r in results[key].items():
             lines.append(f"  {n:>4} UAVs {r['duration_s']:11.0f} {r['wall_s']:9.1f} {r['cpu_s']:8.1f} "
                          f"{r['cpu_ms_per_uav_step']:14.2f} {r['wall_ms_per_step']:19.1f} {r['startup_cpu_s']:17.1f}")
     if "team_sizes" in results:

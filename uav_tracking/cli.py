@@ -342,7 +342,7 @@ def cmd_system(args) -> int:
     try:
         bag = run_system(args.config, args.method, args.seed, args.duration, args.bag, faults=args.faults,
                          domain_id=args.domain_id, announce=announce, settings=args.set,
-                         compression=args.compression, mode=args.mode, rate=args.rate,
+                         compression=args.compression, mode=args.mode, rate=args.rate, processes=args.processes,
                          namespace=args.namespace)
     except RuntimeError as error:
         print(f"uav-tracking: error: {error}", file=sys.stderr)
@@ -407,7 +407,7 @@ def cmd_replay(args) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-    from .ros.common import _rcl_error_line, _stderr_held
+    from .ros.host import _rcl_error_line, _stderr_held
     from .ros.params import reject_unknown_overrides
     from .ros.replay import ReplayNode
 
@@ -516,7 +516,10 @@ def cmd_bench(args) -> int:
         results = {"startup": bench_system.startup()}
         config_for = lambda n: _team_config(config_dir, n)  # noqa: E731
         if args.ros:
-            results["ros_graph"] = bench_system.ros_graph(config_for, (2, 5), 30.0 if args.quick else 120.0, say)
+            duration = 30.0 if args.quick else 120.0
+            results["ros_graph"] = bench_system.ros_graph(config_for, (2, 5), duration, say, processes="one")
+            results["ros_graph_per_node"] = bench_system.ros_graph(config_for, (2, 5), duration, say,
+                                                                   processes="per-node")
         if args.team_sizes:
             results["team_sizes"] = bench_system.team_sizes(config_for, args.team_sizes,
                                                             100.0 if args.quick else 200.0, say)
@@ -662,12 +665,17 @@ def build_parser() -> argparse.ArgumentParser:
     system.add_argument("--domain-id", type=integer,
                         help="ROS_DOMAIN_ID 0..232 (default: one of 100..230 no other `system` here holds)")
     from .ros.bag_options import COMPRESSIONS, DEFAULT_COMPRESSION
+    from .ros.system import PROCESS_LAYOUTS
 
     system.add_argument("--compression", choices=COMPRESSIONS, default=DEFAULT_COMPRESSION,
                         help=f"MCAP chunk compression of the bag (default {DEFAULT_COMPRESSION})")
     system.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                         help="lockstep (a barrier per step, equal to `simulate`) or realtime (every node on "
                              "its own timers on a free-running /clock)")
+    system.add_argument("--processes", choices=PROCESS_LAYOUTS,
+                        help="one: every node in one process, sharing one DDS participant (less than half "
+                             "the CPU; lockstep's default); per-node: a process per node, as deployed (real "
+                             "time's default: no node's work delays another's timers)")
     system.add_argument("--rate", type=_clock_rate, default=1.0,
                         help="realtime: the /clock's speed, times real time (default 1; 0: wall time)")
     system.add_argument("--namespace", type=_namespace, default="",
@@ -701,7 +709,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", help="write the results here")
     bench.add_argument("--quick", action="store_true", help="short missions, few instances (a smoke run)")
     bench.add_argument("--ros", action="store_true",
-                       help="the ROS graph instead: lockstep system wall time and CPU per UAV-step, 2 and 5 UAVs")
+                       help="the ROS graph instead: lockstep system wall time and CPU per UAV-step, 2 and 5 UAVs, "
+                            "its nodes in one process and in a process each")
     bench.add_argument("--team-sizes", type=_team_sizes, metavar="N,N,...",
                        help="simulate by team size: mission wall time and time per UAV-step (e.g. 2,5,10,20,50)")
     bench.set_defaults(handler=cmd_bench)

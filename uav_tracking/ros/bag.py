@@ -42,7 +42,7 @@ from rosbags.rosbag2.storage_mcap import McapWriter, decompress, write_channel, 
 # 3.14, its backport before), taken from rosbags so that its error class is the one raised.
 from rosbags.rosbag2.storage_mcap import zstd as rosbags_zstd
 from rosbags.serde import SerdeError
-from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
+from rosbags.typesys import TypesysError, get_types_from_idl, get_types_from_msg
 import zstandard
 
 from ..core.faults import LinkModel
@@ -54,7 +54,7 @@ from . import convert, topics
 from .bag_options import COMPRESSIONS, DEFAULT_COMPRESSION, PeriodSlots
 from .errors import BagError
 
-TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+TYPESTORE = topics.typestore()
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 CHUNK_HEADER = 8 + 8 + 8 + 4                 # a Chunk record's start and end time, size, CRC

@@ -1,30 +1,13 @@
-"""What every node shares: the main() idiom, dropped-message accounting, mode parameters.
-
-:func:`run_node` is every node's ``main``. Before ROS starts it checks each ``--params-file``
-(readable, YAML, and its ``/**`` section a scenario that ``simulate`` accepts), so that a bad file
-gives one line naming it and exit status 2; :func:`.params.declare_mission` rejects parameter
-overrides the node does not declare (a misspelt key). SIGINT, SIGTERM and SIGHUP stop the node in order
-(its ``close`` runs while ROS is still up, so its last log lines reach /rosout), and a node exits
-0 when the orchestrator announces the end of a lockstep mission on ``/mission/end``.
+"""What every node shares: dropped-message accounting, stamp checks, the size limit of what it
+reads, its status on /diagnostics, its readiness and the end of the mission (how a node runs in
+its process, alone or with others: :mod:`.host`).
 """
 from __future__ import annotations
 
-import contextlib
 import math
-import os
-from pathlib import Path
-import re
-import signal
-import sys
-import tempfile
 import time
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
-from rclpy.experimental import EventsExecutor
-from rclpy.signals import SignalHandlerOptions
 
-from ..sim.scenario import ConfigError
 
 
 class DropCounter:
@@ -86,30 +69,44 @@ class StampCheck:
         return reason is not None
 
 
+FRAME_ID_BYTES = 1024       # room beyond twice the largest message: another sender's frame ids
+
+
 class SizeLimit:
     """Serialized messages of one kind, deserialized only up to twice the size of the largest
     well-formed one (``largest``): a 1e4-point control sequence took 0.1 s to deserialize and a
-    1e5-detection scan 30 ms, before any check on their fields could refuse them."""
+    1e5-detection scan 30 ms, before any check on their fields could refuse them.
+
+    Read with the rosbags type store (:func:`.topics.typestore`, what reads the bags): the same
+    field names as rclpy's classes (numpy arrays for the arrays), 4-5 times faster for an
+    Odometry (8 against 38 us), and every subscription of a node's hot path is raw."""
 
     def __init__(self, largest, what: str):
         from rclpy.serialization import serialize_message
 
+        from . import topics
+
         self.msg_type, self.what = type(largest), what
-        self.max_bytes = 2 * len(serialize_message(largest))
+        self.typestore = topics.typestore()
+        self.definition = self.typestore.get_msgdef(topics.type_name(self.msg_type))
+        self.max_bytes = 2 * len(serialize_message(largest)) + FRAME_ID_BYTES
 
     def read(self, raw: bytes):
         """The message of ``raw``; Malformed, unread, if it is larger than the limit, and Malformed
-        if it does not deserialize (a typed subscription's rmw drops such bytes; raw, rclpy raises
+        if it does not deserialize (a typed subscription's rmw drops such bytes; raw, rclpy raised
         its RMWError, which escaped the callbacks and ended the node)."""
-        from rclpy.serialization import deserialize_message
-
         from .convert import Malformed
 
         if len(raw) > self.max_bytes:
             raise Malformed(f"{len(raw)} bytes, more than {self.what}")
         try:
-            return deserialize_message(raw, self.msg_type)
-        except Exception as error:          # whatever the C layer raises on bytes that are not the type
+            # TypeStore.deserialize_cdr without its test of the length: rclpy's serialize_message
+            # (a sender's publish of serialized bytes) leaves trailing bytes, which rclpy ignores too.
+            if len(raw) < 4 or raw[0] != 0 or raw[1] not in (0, 1):
+                raise ValueError("not a CDR encapsulation")
+            read = self.definition.deserialize_cdr_le if raw[1] else self.definition.deserialize_cdr_be
+            return read(raw[4:], 0, self.definition.cls, self.typestore)[0]
+        except Exception as error:          # whatever the reader raises on bytes that are not the type
             raise Malformed(f"does not deserialize as {self.msg_type.__name__} "
                             f"({type(error).__name__}: {str(error).splitlines()[0][:100] if str(error) else ''})") from None
 
@@ -209,176 +206,3 @@ def _steady_clock():
     from rclpy.clock import Clock, ClockType
 
     return Clock(clock_type=ClockType.STEADY_TIME)
-
-
-def ros_arguments(argv) -> list[str]:
-    """The arguments between each ``--ros-args`` and the next ``--`` (rcl's rule)."""
-    out, inside = [], False
-    for argument in list(argv or [])[1:]:
-        if argument == "--ros-args":
-            inside = True
-        elif argument == "--":
-            inside = False
-        elif inside:
-            out.append(argument)
-    return out
-
-
-def params_files(argv) -> list[str]:
-    """The ``--params-file`` paths of a command line, in order."""
-    arguments = ros_arguments(argv)
-    return [arguments[i + 1] for i, argument in enumerate(arguments[:-1]) if argument == "--params-file"]
-
-
-def _file_keys(path) -> set:
-    """Every dotted parameter name under any ``ros__parameters`` of a params file (none if unreadable)."""
-    from ..sim.scenario import load_yaml_file
-
-    try:
-        document = load_yaml_file(path)
-    except ConfigError:
-        return set()
-    keys = set()
-
-    def walk(mapping, prefix, parameters):
-        if not isinstance(mapping, dict):
-            return
-        for key, value in mapping.items():
-            key = str(key)
-            if parameters:
-                if isinstance(value, dict):
-                    walk(value, f"{prefix}{key}.", True)
-                else:
-                    keys.add(prefix + key)
-            elif key == "ros__parameters":
-                walk(value, "", True)
-            else:
-                walk(value, "", False)
-
-    walk(document, "", False)
-    return keys
-
-
-def check_params_file(path) -> None:
-    """ConfigError (one line naming ``path``) unless ROS can read it and ``simulate`` would accept
-    its ``/**`` section: the nodes and the CLI accept exactly the same scenario files."""
-    from ..sim import scenario as scenario_files
-
-    document = scenario_files.load_yaml_file(path)      # the CLI's reader, with its limits
-    if not isinstance(document, dict) or not all(isinstance(v, dict) for v in document.values()):
-        raise ConfigError(f"{path}: not a ROS 2 parameters file (a mapping of node names, e.g. "
-                          "'/**', each holding 'ros__parameters')")
-    if "/**" in document:
-        scenario_files.load_scenario(path)
-
-
-@contextlib.contextmanager
-def _stderr_held():
-    """Hold what is written on file descriptor 2 (rcl logs there before it raises); yields a
-    function that writes the held output out (for when it was not an error)."""
-    sys.stderr.flush()
-    saved = os.dup(2)
-    held = tempfile.TemporaryFile()
-    os.dup2(held.fileno(), 2)
-
-    def release():
-        held.seek(0)
-        data = held.read()
-        if data:
-            os.write(2, data)
-
-    try:
-        yield release
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-        held.close()
-
-
-def _rcl_error_line(error) -> str:
-    """One line from an RCLError of ``rcl_init`` (it names the params file and the reason)."""
-    text = str(error)
-    match = re.search(r"--params-file (.*?)'.*?Error: (.*?)(?:, at |$)", text)
-    if match:
-        return f"{match.group(1)}: not a valid ROS 2 parameters file: {match.group(2)}"
-    return f"invalid ROS arguments: {text.split(', at ')[0]}"
-
-
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-STOP_DEADLINE_S = 4          # after a stop signal, SIGALRM ends a node that has not exited by then
-
-
-class StopRequest:
-    """SIGINT, SIGTERM and SIGHUP set ``requested`` (the spin loop then ends and the node closes
-    in order); a node still running ``STOP_DEADLINE_S`` later is ended by SIGALRM."""
-
-    def __init__(self):
-        self.requested = None
-        self.previous = {s: signal.signal(s, self.handle) for s in STOP_SIGNALS}
-
-    def handle(self, signum, _frame):
-        if self.requested is None:
-            self.requested = signum
-            signal.alarm(STOP_DEADLINE_S)
-
-    def restore(self):
-        """Put the previous handlers back and cancel the deadline (the node has closed)."""
-        signal.alarm(0)
-        for s, old in self.previous.items():
-            signal.signal(s, old)
-
-
-def _program() -> str:
-    return Path(sys.argv[0]).stem if sys.argv and sys.argv[0] else "node"
-
-
-def run_node(factory, args=None) -> int:
-    """Create a node, spin it, and shut down the Jazzy way; a bad params file, scenario or
-    parameter exits with status 2 and one line on stderr."""
-    program = _program()
-    argv = sys.argv if args is None else args
-    for path in params_files(argv):
-        try:
-            check_params_file(path)
-        except ConfigError as error:
-            print(f"{program}: error: {error}", file=sys.stderr)
-            return 2
-        except Exception as error:     # whatever a reader lets through: still one line naming the file
-            print(f"{program}: error: {path}: {type(error).__name__}: {error}".splitlines()[0], file=sys.stderr)
-            return 2
-    stop = StopRequest()
-    try:
-        with _stderr_held() as release:
-            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-            release()
-    except RuntimeError as error:          # rclpy's RCLError: the arguments or a params file
-        stop.restore()
-        print(f"{program}: error: {_rcl_error_line(error)}", file=sys.stderr)
-        return 2
-    node = None
-    code = 0
-    try:
-        if stop.requested is None:
-            node = factory()
-            executor = EventsExecutor()      # rclpy 7's C++-driven executor: half the CPU of the single-threaded one
-            executor.add_node(node)
-            while rclpy.ok() and stop.requested is None and not getattr(node, "finished", False):
-                executor.spin_once(timeout_sec=0.1)
-            code = getattr(node, "exit_code", 0)
-    except ConfigError as error:
-        print(f"{program}: error: {error}", file=sys.stderr)
-        code = 2
-    except rclpy.exceptions.InvalidParameterTypeException as error:
-        print(f"{program}: error: {error}", file=sys.stderr)
-        code = 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            closer = getattr(node, "close", None)
-            if closer is not None:
-                closer()
-            node.destroy_node()
-        rclpy.try_shutdown()
-        stop.restore()
-    return code

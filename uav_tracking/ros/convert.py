@@ -43,6 +43,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ..core.estimation import TargetEstimate, is_valid_estimate
+from ..core.vehicle import Odometry as VehicleOdometry
 from ..core.wire import beyond_any_vehicle, heading_to_quaternion, quaternion_to_heading, seconds, stamp_to_ns
 
 WORLD_FRAME = "map"
@@ -134,8 +135,6 @@ def vehicle_odometry_msg(state, wind, stamp_ns: int, uav_id: int) -> Odometry:
 
 def msg_to_vehicle_odometry(msg: Odometry, uav_id: int):
     """(stamp ns, :class:`~uav_tracking.core.vehicle.Odometry`) of UAV ``uav_id``'s ``odom``."""
-    from ..core.vehicle import Odometry as VehicleOdometry
-
     if msg.header.frame_id != WORLD_FRAME or msg.child_frame_id != f"uav{uav_id}/base_link":
         raise Malformed(f"odometry frames {msg.header.frame_id!r} -> {msg.child_frame_id!r}, expected "
                         f"{WORLD_FRAME!r} -> 'uav{uav_id}/base_link'")
@@ -232,7 +231,7 @@ def msg_to_measurement(msg: JointState, max_detections: int | None = None):
     count = len(names) // 2
     if len(names) % 2 or names != MEASUREMENT_NAMES * count or len(values) != len(names):
         raise Malformed("a scan needs name [range, bearing] once per detection and two positions each")
-    if msg.velocity:
+    if len(msg.velocity):
         raise Malformed("a scan has no velocity values")
     labels = None
     if effort:

@@ -56,7 +56,8 @@ from ..sim.scenario import ConfigError
 from . import convert, qos, topics
 from .bag import BagRecorder
 from .bag_options import COMPRESSIONS, DEFAULT_COMPRESSION, DEFAULT_VISUALISATION_PERIOD, VISUALISATION_ONLY
-from .common import Diagnostics, DropCounter, ready_identity, run_node, sequence_size_limit
+from .common import Diagnostics, DropCounter, ready_identity, sequence_size_limit
+from .host import run_node
 from .params import declare_mission, declare_tunable, mission_origin
 
 VISUAL_TOPICS = ("predicted_path", "markers", "step_report")

@@ -24,7 +24,7 @@ from ..core.wire import MissionOrigin, wall_time_origin_ns
 from ..sim.scenario import (BOUNDS, PER_UAV_KEYS, RADAR_KEYS, REQUIRED, SCHEMA, UAV_KEYS, ConfigError,
                             scenario_from_parameters)
 from . import topics
-from .common import _file_keys, params_files
+from .host import _file_keys, params_files
 from .topics import MISSION_START
 
 _TYPES = {float: Parameter.Type.DOUBLE, int: Parameter.Type.INTEGER, bool: Parameter.Type.BOOL,

@@ -28,6 +28,7 @@ sensing time on the node clock (sim time or wall time).
 from __future__ import annotations
 
 from nav_msgs.msg import Odometry
+import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -37,8 +38,9 @@ from ..core.wire import nanoseconds, seconds, step_stamp_ns
 from ..sim.engine import radar_pose, sense
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
-from .common import (Diagnostics, DropCounter, ReadyAnnouncer, StampCheck, exit_on_mission_end, ready_identity,
-                     run_node)
+from .common import (Diagnostics, DropCounter, ReadyAnnouncer, SizeLimit, StampCheck, exit_on_mission_end,
+                     ready_identity)
+from .host import run_node
 from .params import declare_mission, declare_tunable, mission_origin
 
 KEEP = 50            # truth and odometry messages held per source
@@ -72,8 +74,12 @@ class RadarNode(Node):
         self.scans_published = {i: 0 for i in self.profiles}
         self.publishers_ = {i: self.create_publisher(JointState, topics.uav_topic(i, "measurement", self.team),
                                                      qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE) for i in self.profiles}
+        # Serialized, as every message a node takes (:class:`~.common.SizeLimit`).
+        self.truth_size = SizeLimit(convert.truth_to_odometry(np.zeros(2), np.zeros(2), 0), "a truth message")
+        self.odom_sizes = {i: SizeLimit(convert.vehicle_odometry_msg(np.zeros(5), np.zeros(2), 0, i),
+                                        "an odometry message") for i in self.profiles}
         self.create_subscription(Odometry, topics.team_topic(topics.TARGET_TRUTH, self.team), self.on_truth,
-                                 qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
+                                 qos.MISSION_DATA, raw=True, qos_overriding_options=qos.OVERRIDABLE)
         needed = topics.expected_subscribers(len(self.profiles))["measurement"]
         self.ready = ReadyAnnouncer(self, [(p, needed) for p in self.publishers_.values()],
                                     ready_identity("radar_node"), self.team)
@@ -83,7 +89,8 @@ class RadarNode(Node):
         Diagnostics(self, "radar", self.health_report)
         for i in self.profiles:
             self.create_subscription(Odometry, topics.uav_topic(i, "odom", self.team),
-                                     lambda msg, i=i: self.on_odom(i, msg), qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
+                                     lambda raw, i=i: self.on_odom(i, raw), qos.MISSION_DATA, raw=True,
+                                     qos_overriding_options=qos.OVERRIDABLE)
 
     def health_report(self):
         """WARN while a UAV's odometry is missing (it is not measured), else OK."""
@@ -95,9 +102,9 @@ class RadarNode(Node):
             return 1, f"no fresh odometry from UAV {', '.join(map(str, stale))}: not measured", values
         return 0, "sensing" if known else "waiting for odometry", values
 
-    def on_truth(self, msg):
+    def on_truth(self, raw):
         try:
-            stamp_ns, position, velocity = convert.odometry_to_truth(msg)
+            stamp_ns, position, velocity = convert.odometry_to_truth(self.truth_size.read(raw))
         except convert.Malformed as error:
             self.drops.drop(topics.TARGET_TRUTH, str(error))
             return
@@ -111,10 +118,10 @@ class RadarNode(Node):
             for i in self.profiles:
                 self.try_measure(i, stamp_ns)
 
-    def on_odom(self, i, msg):
+    def on_odom(self, i, raw):
         topic = topics.uav_topic(i, "odom")
         try:
-            stamp_ns, odometry = convert.msg_to_vehicle_odometry(msg, i)
+            stamp_ns, odometry = convert.msg_to_vehicle_odometry(self.odom_sizes[i].read(raw), i)
         except convert.Malformed as error:
             self.drops.drop(topic, str(error))
             return

@@ -18,6 +18,7 @@ it, so it is released when the last process of the run ends, however it ends).
 from __future__ import annotations
 
 import fcntl
+import json
 import os
 from pathlib import Path
 import random
@@ -32,6 +33,8 @@ import yaml
 from ..sim.processes import parent_death_preexec, signals_raise
 from . import topics
 
+PROCESS_LAYOUTS = ("one", "per-node")     # every node in one process (the default), or each in its own
+CONTAINER = "mission"                     # the one process's name (its log: <bag>.logs/mission.log)
 NODE_MODULES = {
     "target_sim": "uav_tracking.ros.target_sim",
     "radar_node": "uav_tracking.ros.radar_node",
@@ -218,10 +221,19 @@ class Graph:
         for name, (module, ros_args) in nodes.items():
             self.start_command(name, [sys.executable, "-m", module, "--ros-args", *ros_args])
 
+    def start_container(self, nodes: dict, name: str = CONTAINER):
+        """``nodes`` (as :meth:`start` takes them) in one process (:mod:`.host`), its nodes
+        file and log in ``log_dir``."""
+        roles = {module: role for role, module in NODE_MODULES.items()}
+        listing = self.log_dir / f"{name}.nodes.json"
+        listing.write_text(json.dumps([{"name": node, "role": roles[module], "ros_args": list(ros_args)}
+                                       for node, (module, ros_args) in nodes.items()], indent=1))
+        self.start_command(name, [sys.executable, "-m", "uav_tracking.ros.host", str(listing)])
+
     def start_command(self, name, command):
         log = open(self.log_dir / f"{name}.log", "w")
         env = dict(self.env)
-        if name == "orchestrator":         # logs to its file, its progress bar to the terminal
+        if name in ("orchestrator", CONTAINER):    # logs to its file, the progress bar to the terminal
             env["RCUTILS_LOGGING_USE_STDOUT"] = "1"
             stderr = None
         else:
@@ -290,13 +302,22 @@ def claim_default_bag(scenario, stamp=None) -> Path:
     raise RuntimeError(f"{folder / base}: no free bag name")
 
 
+def default_layout(mode: str) -> str:
+    """Lockstep's nodes share one process (the barrier makes the layout irrelevant to the numbers,
+    and one process costs less than half the CPU); real time's run a process each, as deployed, so
+    that no node's work delays another's timers."""
+    return "one" if mode == "lockstep" else "per-node"
+
+
 def run_system(config, method=None, seed=None, duration=None, bag=None, progress=True,
                domain_id=None, faults=None, announce=None, settings=(), compression=None,
-               mode="lockstep", rate=1.0, namespace="") -> Path:
+               mode="lockstep", rate=1.0, namespace="", processes=None) -> Path:
     """Run one mission through the ROS graph; returns the bag folder. Raises RuntimeError on failure.
 
     ``domain_id`` None: a free domain of :data:`DOMAIN_POOL` (see :func:`claim_domain`);
-    ``announce(domain_id, bag)`` is called once both are chosen. A SIGTERM or SIGHUP stops the
+    ``announce(domain_id, bag)`` is called once both are chosen. ``processes``: "one" hosts every
+    node in one process (:mod:`.host`), "per-node" starts a process per node; None: "one" in
+    lockstep, "per-node" in real time (:func:`default_layout`). A SIGTERM or SIGHUP stops the
     graph as Ctrl-C does (the bag is closed) and raises
     :class:`~uav_tracking.sim.processes.Terminated`.
     """
@@ -321,9 +342,13 @@ def run_system(config, method=None, seed=None, duration=None, bag=None, progress
                                                    faults, settings)
             graph = Graph(log_dir, ros_environment(claim.domain_id), keep_fds=(claim.fd,))
             try:
-                graph.start(mission_nodes(scenario_file, [u.profile.uav_id for u in scenario.uavs], bag,
-                                          progress=progress, compression=compression, namespace=namespace,
-                                          mode=mode, rate=rate))
+                nodes = mission_nodes(scenario_file, [u.profile.uav_id for u in scenario.uavs], bag,
+                                      progress=progress, compression=compression, namespace=namespace,
+                                      mode=mode, rate=rate)
+                if (processes or default_layout(mode)) == "one":
+                    graph.start_container(nodes)
+                else:
+                    graph.start(nodes)
                 _supervise(graph, scenario)
                 graph.wait_for_exit(5.0)    # the nodes exit by themselves on /mission/end
             finally:
@@ -335,7 +360,8 @@ def run_system(config, method=None, seed=None, duration=None, bag=None, progress
 
 def _supervise(graph: Graph, scenario) -> None:
     """Wait for the orchestrator's end; RuntimeError if it or another node fails."""
-    orchestrator = graph.processes["orchestrator"]
+    name = "orchestrator" if "orchestrator" in graph.processes else CONTAINER
+    orchestrator = graph.processes[name]
     lost = {f"uav{i}" for i in scenario.faults.lost_uavs}      # they die by SIGKILL on purpose
     while orchestrator.poll() is None:
         failure = graph.failed_early(killed=lost)
@@ -343,5 +369,4 @@ def _supervise(graph: Graph, scenario) -> None:
             raise RuntimeError(f"{failure[0]} exited with status {failure[1]}:\n{graph.log_tail(failure[0])}")
         time.sleep(0.1)
     if orchestrator.returncode != 0:
-        raise RuntimeError(f"orchestrator exited with status {orchestrator.returncode}:\n"
-                           f"{graph.log_tail('orchestrator')}")
+        raise RuntimeError(f"{name} exited with status {orchestrator.returncode}:\n{graph.log_tail(name)}")

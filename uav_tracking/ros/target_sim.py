@@ -15,7 +15,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from ..core.wire import step_stamp_ns
 from ..sim.target import make_target
 from . import convert, qos, topics
-from .common import Diagnostics, DropCounter, ReadyAnnouncer, exit_on_mission_end, ready_identity, run_node
+from .common import Diagnostics, DropCounter, ReadyAnnouncer, exit_on_mission_end, ready_identity
+from .host import run_node
 from .params import declare_mission, mission_origin
 
 

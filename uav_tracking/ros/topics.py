@@ -5,6 +5,7 @@ Every name lives in the team's namespace (``team`` "" or e.g. "/team_a"): a UAV'
 ``<team>``. Only ``/clock`` is global, as ROS keeps it (a team with its own clock remaps it).
 Bags store the names relative to the team, so a bag reads the same whatever namespace made it.
 """
+import functools
 import re
 
 CLOCK = "/clock"
@@ -87,6 +88,20 @@ def message_class(type_name: str):
 
     package, _, name = type_name.split("/")
     return getattr(importlib.import_module(f"{package}.msg"), name)
+
+
+def type_name(message_class) -> str:
+    """The type name (``nav_msgs/msg/Odometry``) of an rclpy message class."""
+    return f"{message_class.__module__.split('.')[0]}/msg/{message_class.__name__}"
+
+
+@functools.lru_cache(maxsize=1)
+def typestore():
+    """The rosbags type store of ROS 2 Jazzy: how a bag is read, and how a node reads the
+    serialized messages of its raw subscriptions (4-5 times faster than rclpy for an Odometry)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
 
 
 def expected_subscribers(n_uavs: int, mode: str = "lockstep") -> dict:

@@ -38,8 +38,6 @@ open-loop replay); their bookkeeping lives in ROS-free classes (core/inbox.py, c
 """
 from __future__ import annotations
 
-import os
-import signal
 import time
 
 import numpy as np
@@ -54,6 +52,7 @@ from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from ..core.agent import NeighbourReport, UavAgent
+from ..core.estimation import TargetEstimate
 from ..core.faults import LinkModel
 from ..core.health import UavHealth
 from ..core.inbox import NeighbourInbox, ScanBuffer, hold
@@ -63,7 +62,8 @@ from ..core.wire import max_scan_detections, nanoseconds, seconds, step_stamp_ns
 from . import convert, qos, topics, visualisation
 from .bag_options import DEFAULT_VISUALISATION_PERIOD, VISUALISATION_ONLY, PeriodSlots
 from .common import (Diagnostics, DropCounter, ReadyAnnouncer, SizeLimit, StampCheck, exit_on_mission_end,
-                     log_events, ready_identity, run_node, sequence_size_limit)
+                     log_events, ready_identity, sequence_size_limit)
+from .host import lose, run_node
 from .params import declare_tunable, declare_uav, mission_origin
 
 MODES = ("lockstep", "realtime", "estimate_only")
@@ -102,6 +102,13 @@ class UavNode(Node):
         self.scans = ScanBuffer(self.radar, self.scenario.time_step, self.scenario.agent.estimator.oos_window)
         self.neighbours = [u.profile.uav_id for u in self.scenario.uavs if u.profile.uav_id != self.uav_id]
         self.sequence_sizes = {j: sequence_size_limit(self.agent.horizon, j) for j in self.neighbours}
+        self.odom_size = SizeLimit(convert.vehicle_odometry_msg(np.zeros(5), np.zeros(2), 0, self.uav_id),
+                                   "an odometry message")
+        self.state_size = SizeLimit(convert.state_to_odometry(np.zeros(5), 0, self.uav_id), "a UAV state")
+        dim = self.scenario.agent.estimator.model.dim
+        self.estimate_size = SizeLimit(convert.estimate_to_msg(TargetEstimate(0.0, np.zeros(dim), np.eye(dim)),
+                                                               self.scenario.agent.estimator.model, 0),
+                                       "a target estimate")
         self.link = LinkModel(self.scenario.faults, self.scenario.seed, self.scenario.time_step)
         self.loss_step = self.link.loss_step(self.uav_id)
         self.origin = mission_origin(self, self.time_step_ns)    # the scenario's fault times count from it
@@ -135,22 +142,27 @@ class UavNode(Node):
         self.radio_losses = 0                    # real time: neighbour messages the link faults lost
         self.latencies: list[float] = []
 
-        # Scans and control sequences arrive serialized: one too large is dropped before it is read.
+        # Every message arrives serialized (:class:`~.common.SizeLimit`): one too large is dropped
+        # before it is read, and the rest is read by rosbags, 4-5 times faster than rclpy.
         self.create_subscription(JointState, own("measurement"), self.on_measurement, qos.MISSION_DATA,
                                  raw=True, qos_overriding_options=qos.OVERRIDABLE)
-        self.create_subscription(Odometry, own("odom"), self.on_odom, qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
+        self.create_subscription(Odometry, own("odom"), self.on_odom, qos.MISSION_DATA, raw=True,
+                                 qos_overriding_options=qos.OVERRIDABLE)
         for j in self.neighbours:
             theirs = lambda name, j=j: topics.uav_topic(j, name, self.team)  # noqa: E731
             self.create_subscription(Odometry, theirs("state"),
-                                     lambda msg, j=j: self.on_neighbour_state(j, msg), link, qos_overriding_options=qos.OVERRIDABLE)
+                                     lambda raw, j=j: self.on_neighbour_state(j, raw), link, raw=True,
+                                     qos_overriding_options=qos.OVERRIDABLE)
             self.create_subscription(JointState, theirs("estimate/local"),
-                                     lambda msg, j=j: self.on_neighbour_estimate(j, msg), link, qos_overriding_options=qos.OVERRIDABLE)
+                                     lambda raw, j=j: self.on_neighbour_estimate(j, raw), link, raw=True,
+                                     qos_overriding_options=qos.OVERRIDABLE)
             self.create_subscription(JointTrajectory, theirs("control_sequence"),
                                      lambda raw, j=j: self.on_neighbour_sequence(j, raw), link, raw=True,
                                      qos_overriding_options=qos.OVERRIDABLE)
             if self.mode == "realtime":
                 self.create_subscription(JointState, theirs("estimate/fused"),
-                                         lambda msg, j=j: self.on_neighbour_fused(j, msg), link, qos_overriding_options=qos.OVERRIDABLE)
+                                         lambda raw, j=j: self.on_neighbour_fused(j, raw), link, raw=True,
+                                         qos_overriding_options=qos.OVERRIDABLE)
         if self.mode != "estimate_only":
             needs = topics.expected_subscribers(len(self.scenario.uavs), self.mode)
             self.ready = ReadyAnnouncer(self, [
@@ -201,8 +213,10 @@ class UavNode(Node):
         else:
             self.try_lockstep()
 
-    def on_odom(self, msg):
-        out = self._convert("odom", lambda m: convert.msg_to_vehicle_odometry(m, self.uav_id), msg)
+    def on_odom(self, raw):
+        msg = self._convert("odom", self.odom_size.read, raw)
+        out = None if msg is None else self._convert(
+            "odom", lambda m: convert.msg_to_vehicle_odometry(m, self.uav_id), msg)
         if out is None:
             return
         stamp_ns, odometry = out
@@ -229,8 +243,9 @@ class UavNode(Node):
             return False
         return True
 
-    def on_neighbour_state(self, j, msg):
-        if not self._from(j, msg.child_frame_id, f"uav{j}/state"):
+    def on_neighbour_state(self, j, raw):
+        msg = self._convert(f"uav{j}/state", self.state_size.read, raw)
+        if msg is None or not self._from(j, msg.child_frame_id, f"uav{j}/state"):
             return
         out = self._convert(f"uav{j}/state", convert.odometry_to_state, msg)
         if out is not None and not self.stamps.refused(f"uav{j}/state", out[0]) and not self.radio_lost(j, "state", out[0]):
@@ -250,9 +265,11 @@ class UavNode(Node):
         self.radio_losses += int(lost)
         return lost
 
-    def on_neighbour_estimate(self, j, msg):
+    def on_neighbour_estimate(self, j, raw):
         topic = f"uav{j}/estimate/local"
-        out = self._convert(topic, lambda m: (convert.to_ns(m.header.stamp), convert.msg_to_estimate(m, self.model)), msg)
+        msg = self._convert(topic, self.estimate_size.read, raw)
+        out = None if msg is None else self._convert(
+            topic, lambda m: (convert.to_ns(m.header.stamp), convert.msg_to_estimate(m, self.model)), msg)
         if out is None:
             return
         stamp_ns, estimate = out             # estimate None: j had none at this stamp; held so, as the simulator
@@ -299,11 +316,12 @@ class UavNode(Node):
         self.try_lockstep()
 
     def check_loss(self, stamp_ns):
-        """A UAV of ``faults.lost_uavs`` kills its own process at its loss time (mission time)."""
+        """A UAV of ``faults.lost_uavs`` is lost at its loss time (mission time): nothing more runs
+        (:func:`~.host.lose`: alone in its process, the node kills it)."""
         mission_ns = self.origin.since_start(stamp_ns)
         if self.loss_step is not None and mission_ns >= self.loss_step * self.time_step_ns:
-            self.get_logger().warning(f"UAV {self.uav_id} is lost at {seconds(mission_ns):.1f} s (faults.lost_uavs): SIGKILL")
-            os.kill(os.getpid(), signal.SIGKILL)
+            self.get_logger().warning(f"UAV {self.uav_id} is lost at {seconds(mission_ns):.1f} s (faults.lost_uavs)")
+            lose(self)
 
     def on_clock_of_a_lost_uav(self, msg):
         stamp_ns = self._convert(topics.CLOCK, lambda m: convert.to_ns(m.clock), msg)
@@ -351,9 +369,11 @@ class UavNode(Node):
         self.plan_and_publish(k_ns, self.state, reports)
 
     # -- real time ----------------------------------------------------------------------------
-    def on_neighbour_fused(self, j, msg):
+    def on_neighbour_fused(self, j, raw):
         topic = f"uav{j}/estimate/fused"
-        out = self._convert(topic, lambda m: (convert.to_ns(m.header.stamp), convert.msg_to_estimate(m, self.model)), msg)
+        msg = self._convert(topic, self.estimate_size.read, raw)
+        out = None if msg is None else self._convert(
+            topic, lambda m: (convert.to_ns(m.header.stamp), convert.msg_to_estimate(m, self.model)), msg)
         if out is None or out[1] is None or self.stamps.refused(topic, out[0]):
             return
         estimate = out[1]

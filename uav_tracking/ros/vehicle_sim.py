@@ -36,8 +36,9 @@ from ..core.wire import seconds, step_stamp_ns
 from ..sim.engine import build_vehicle
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
-from .common import (Diagnostics, DropCounter, ReadyAnnouncer, StampCheck, exit_on_mission_end, ready_identity,
-                     run_node)
+from .common import (Diagnostics, DropCounter, ReadyAnnouncer, SizeLimit, StampCheck, exit_on_mission_end,
+                     ready_identity)
+from .host import run_node
 from .params import declare_tunable, declare_uav, mission_origin
 
 MODES = ("lockstep", "realtime")
@@ -75,8 +76,10 @@ class VehicleSimNode(Node):
 
         self.pub_odom = self.create_publisher(Odometry, topics.uav_topic(self.uav_id, "odom", self.team),
                                               qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
+        # Serialized, as every message a node takes (:class:`~.common.SizeLimit`).
+        self.command_size = SizeLimit(convert.command_msg([0.0, 0.0], 0, self.uav_id), "a command")
         self.create_subscription(TwistStamped, topics.uav_topic(self.uav_id, "cmd_vel", self.team),
-                                 self.on_command, qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
+                                 self.on_command, qos.MISSION_DATA, raw=True, qos_overriding_options=qos.OVERRIDABLE)
         if self.mode == "lockstep":
             clock = self.create_subscription(ClockMsg, topics.CLOCK, self.on_clock, qos.CLOCK)
             self.create_timer(0.05, self.check_timeout, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -101,9 +104,9 @@ class VehicleSimNode(Node):
             return 1, f"{dropped} commands dropped", state
         return 0, "flying" if self.newest is not None else "cruising, no command yet", state
 
-    def on_command(self, msg):
+    def on_command(self, raw):
         try:
-            stamp_ns, command = convert.msg_to_command(msg, self.uav_id, self.limits)
+            stamp_ns, command = convert.msg_to_command(self.command_size.read(raw), self.uav_id, self.limits)
         except convert.Malformed as error:
             self.drops.drop(f"uav{self.uav_id}/cmd_vel", str(error))
             return
