@@ -4,6 +4,7 @@ not asserted here)."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from uav_tracking import bench_system
 from uav_tracking.benchmark import _team_config
@@ -54,8 +55,15 @@ def test_every_team_of_the_bench_is_a_scenario_the_check_accepts():
     500 m standoff circle (63 m apart), which the scenario check refuses since 369c1b6."""
     import math
 
+    import yaml
+
+    from uav_tracking.ros.host import check_params_file
+
     for n in (2, 5, 10, 20, 31, 32, 50):
-        scenario = load_scenario(_team_config(CONFIG, n))
+        path = _team_config(CONFIG, n)
+        check_params_file(path)                   # what the nodes accept too (an empty safety: {} was not)
+        assert yaml.safe_load(open(path))["/**"]["ros__parameters"].get("safety", {"x": 1}) != {}
+        scenario = load_scenario(path)
         spacing = 2.0 * scenario.standoff_radius * math.sin(math.pi / n)
         assert len(scenario.uavs) == n and scenario.agent.safety.min_separation < spacing
         assert scenario.agent.safety.min_separation == (100.0 if n <= 31 else float(math.floor(spacing / 2.0)))
@@ -66,7 +74,7 @@ def test_the_ros_graph_figure_is_the_median_over_repeated_pairs_of_missions():
 
     out = bench_system.ros_graph(lambda n: _team_config(CONFIG, n), (2,), 5.0, processes="one", repeats=2)["2"]
     assert out["repeats"] == 2 and len(out["cpu_ms_per_uav_step_runs"]) == 2
-    assert out["cpu_ms_per_uav_step"] == statistics.median(out["cpu_ms_per_uav_step_runs"])
+    assert out["cpu_ms_per_uav_step"] == pytest.approx(statistics.median(out["cpu_ms_per_uav_step_runs"]), rel=1e-12)
     assert out["steps"] == 20 and out["wall_s"] > 0.0 and out["cpu_s"] > 0.0
     text = bench_system.format_system({"ros_graph": {"2": out}})
     assert "ROS graph (lockstep system, one process)" in text and "   2 UAVs" in text

@@ -5,6 +5,7 @@ process fly as ``simulate`` does, and end on every signal, is tested with ``syst
 from __future__ import annotations
 
 import json
+import time
 import os
 import subprocess
 import sys
@@ -51,3 +52,88 @@ def test_a_bad_params_file_of_any_node_is_named(tmp_path):
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and str(bad) in lines[0] and "uav_ids: missing" in lines[0], lines
+
+
+def test_the_orchestrator_hears_every_ready_announcement_of_a_large_team_in_one_process():
+    """50 UAVs in one process: 102 nodes announce at once, before anything spins; a depth of 100
+    lost two of them and the mission never started ("nodes not ready after 60 s")."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import String
+
+    from uav_tracking.ros import qos
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=50)
+    try:
+        node = rclpy.create_node("ready_test", context=context)
+        heard = set()
+        node.create_subscription(String, "/mission/ready", lambda msg: heard.add(msg.data), qos.READY_LISTENER)
+        publishers = [node.create_publisher(String, "/mission/ready", qos.LATCHED) for _ in range(130)]
+        for index, publisher in enumerate(publishers):
+            publisher.publish(String(data=f"node {index}"))
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        deadline = time.monotonic() + 20.0
+        while len(heard) < len(publishers) and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        assert len(heard) == len(publishers), len(heard)
+    finally:
+        rclpy.shutdown(context=context)
+
+
+LOST_SCRIPT = '''
+import sys
+from rclpy.node import Node
+from std_msgs.msg import String
+from uav_tracking.ros import host
+
+
+class Lost(Node):                         # lost on "go", while its 1 ms timer keeps events queued
+    def __init__(self, **kwargs):
+        super().__init__("lost", **kwargs)
+        self.pub = self.create_publisher(String, "out", 10)
+        self.create_subscription(String, "go", lambda msg: host.lose(self), 10)
+        self.create_timer(0.001, lambda: self.pub.publish(String(data="x")))
+
+
+class Other(Node):                        # says "go" at 0.3 s, ends at 1.5 s
+    def __init__(self, **kwargs):
+        super().__init__("other", **kwargs)
+        self.finished = False
+        self.go = self.create_publisher(String, "go", 10)
+        self.ticks = 0
+        self.create_timer(0.1, self.tick)
+
+    def tick(self):
+        self.ticks += 1
+        if self.ticks == 3:
+            self.go.publish(String(data="go"))
+        self.finished = self.ticks >= 15
+
+
+sys.exit(host.run_nodes([(Lost, None), (Other, None)], ["lost_test"]))
+'''
+
+
+def test_a_node_lost_in_a_shared_process_is_removed_and_the_others_run_on(tmp_path):
+    """The lost node's timer had events queued when it was destroyed: their InvalidHandle ended
+    every node of the process (the reviewer's probe)."""
+    script = tmp_path / "lost.py"
+    script.write_text(LOST_SCRIPT)
+    for _ in range(3):
+        result = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, cwd=ROOT,
+                                timeout=60, env=dict(os.environ, ROS_DOMAIN_ID="51"))
+        assert result.returncode == 0, result.stderr[-3000:]
+        assert "InvalidHandle" not in result.stderr
+
+
+def test_a_hosted_node_whose_arguments_rcl_refuses_fails_the_process_with_one_line(tmp_path):
+    """rcl parses a hosted node's own arguments when it is built: a traceback and exit 1, where
+    the same arguments to the node alone give one line and exit 2."""
+    params = ["--params-file", str(CONFIG / "paper_2uav.yaml")]
+    result = run_container(tmp_path, [{"role": "target_sim", "ros_args": params},
+                                      {"role": "radar_node", "ros_args": [*params, "-p", "no_assignment"]}])
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("host: error: ") and "Traceback" not in result.stderr, lines

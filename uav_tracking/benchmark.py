@@ -281,10 +281,9 @@ def _team_config(config_dir, n_uavs):
         del params[key]
     for i in range(1, n_uavs + 1):
         params[f"uav{i}"] = {"initial_state": [-100.0 * (i - 1), 0.0, 0.0, 20.0, 0.0]}
-    safety = params.setdefault("safety", {})
     spacing = 2.0 * params["standoff_radius"] * math.sin(math.pi / n_uavs)
-    if safety.get("min_separation", SCHEMA["safety"]["min_separation"][2]) >= spacing:
-        safety["min_separation"] = float(math.floor(spacing / 2.0))
+    if params.get("safety", {}).get("min_separation", SCHEMA["safety"]["min_separation"][2]) >= spacing:
+        params.setdefault("safety", {})["min_separation"] = float(math.floor(spacing / 2.0))
     handle = tempfile.NamedTemporaryFile("w", suffix=f"_{n_uavs}uav.yaml", delete=False)
     yaml.safe_dump(document, handle)
     handle.close()

@@ -656,7 +656,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_outputs(sim, faults=True)
     sim.set_defaults(handler=cmd_simulate)
 
-    system = commands.add_parser("system", help="run a mission through the ROS graph (one process per node)")
+    system = commands.add_parser("system", help="run a mission through the ROS graph")
     system.add_argument("--config", required=True, help="scenario file (config/*.yaml)")
     system.add_argument("--method", choices=("mpc", "lvfg"))
     system.add_argument("--seed", type=integer)
@@ -673,7 +673,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="lockstep (a barrier per step, equal to `simulate`) or realtime (every node on "
                              "its own timers on a free-running /clock)")
     system.add_argument("--processes", choices=PROCESS_LAYOUTS,
-                        help="one: every node in one process, sharing one DDS participant (less than half "
+                        help="one: every node in one process, sharing one DDS participant (about half "
                              "the CPU; lockstep's default); per-node: a process per node, as deployed (real "
                              "time's default: no node's work delays another's timers)")
     system.add_argument("--rate", type=_clock_rate, default=1.0,

@@ -11,7 +11,8 @@ announces the end of a lockstep mission on ``/mission/end``.
 Several nodes in one process stay the rclpy nodes they are alone (the same classes, topics,
 parameters and QoS); they share one DDS participant, so a message between them is handed over
 inside it, not through the shared-memory transport and a semaphore per reader: with 5 UAVs a
-lockstep step costs a third of the CPU of one process per node (docs/performance.md).
+lockstep step costs about half the CPU of one process per node (3.23 against 6.40 ms per UAV-step
+with 5 UAVs, docs/performance.md).
 ``python -m uav_tracking.ros.host NODES.json`` is what ``system`` runs, the file a JSON list of
 ``{"role": ROLE, "ros_args": [...]}``, ROLE one of :data:`NODE_CLASSES` and ``ros_args`` the
 arguments after that node's ``--ros-args``.
@@ -32,6 +33,7 @@ import time
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
+from rclpy._rclpy_pybind11 import InvalidHandle, RCLError
 from rclpy.signals import SignalHandlerOptions
 
 from ..sim.scenario import ConfigError
@@ -158,6 +160,10 @@ def _program() -> str:
     return Path(sys.argv[0]).stem if sys.argv and sys.argv[0] else "node"
 
 
+class _ArgumentsRefused(Exception):
+    """A hosted node's own ROS arguments that rcl refuses (one line, exit status 2)."""
+
+
 class NodeLost(Exception):
     """Raised by :func:`lose` in a callback of a node hosted with others: nothing after it runs,
     and :func:`run_nodes` removes just that node."""
@@ -228,11 +234,15 @@ def run_nodes(specs, args=None) -> int:
             global _hosted
             _hosted = len(specs)
             for factory, node_args in specs:
-                node = factory() if node_args is None else factory(cli_args=list(node_args))
+                try:
+                    node = factory() if node_args is None else factory(cli_args=list(node_args))
+                except RCLError as error:       # rcl parses a hosted node's own arguments here
+                    raise _ArgumentsRefused(_rcl_error_line(error)) from None
                 nodes.append(node)
                 executor.add_node(node)
             first_finished = None
             checked = 0.0
+            lost_nodes = 0
             while stop.requested is None:
                 try:
                     executor.spin_once(timeout_sec=0.1)
@@ -240,6 +250,11 @@ def run_nodes(specs, args=None) -> int:
                     executor.remove_node(lost.node)
                     nodes.remove(lost.node)
                     lost.node.destroy_node()
+                    lost_nodes += 1
+                except InvalidHandle:
+                    if not lost_nodes:
+                        raise
+                    # an event the executor had queued for a lost node (a timer's, before its removal)
                 now = time.monotonic()
                 if now - checked < END_CHECK_S:        # one callback per turn: check now and then
                     continue
@@ -252,7 +267,7 @@ def run_nodes(specs, args=None) -> int:
                     if now - first_finished > END_GRACE_S:
                         break
             code = next((c for c in (getattr(node, "exit_code", 0) for node in nodes) if c), 0)
-    except ConfigError as error:
+    except (ConfigError, _ArgumentsRefused) as error:
         print(f"{program}: error: {error}", file=sys.stderr)
         code = 2
     except rclpy.exceptions.InvalidParameterTypeException as error:
@@ -261,10 +276,13 @@ def run_nodes(specs, args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        for node in nodes:
+        # Every close() before any destroy, the last node built first: the orchestrator (its bag)
+        # closes before the stop deadline however many nodes share the process.
+        for node in reversed(nodes):
             closer = getattr(node, "close", None)
             if closer is not None:
                 closer()
+        for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
         stop.restore()

@@ -171,7 +171,8 @@ class OrchestratorNode(Node):
                                      lambda data, name=name, then=stamped.get(name): self.record(name, data, then),
                                      topic_qos(name, self.link_qos), raw=True, qos_overriding_options=qos.OVERRIDABLE)
         self.ready: set[str] = set()
-        self.create_subscription(String, in_team(topics.READY), lambda msg: self.ready.add(msg.data), qos.LATCHED)
+        self.create_subscription(String, in_team(topics.READY), lambda msg: self.ready.add(msg.data),
+                                 qos.READY_LISTENER)
         self.last_diagnostics = {i: -1 for i in self.ids}
         # Real time on its own clock: the clock starts once every node is up (as lockstep's step 0).
         self.phase = "recording" if self.wall_clock else "discovery"
@@ -289,6 +290,8 @@ class OrchestratorNode(Node):
         self.publish_clock()
 
     def on_timer(self):
+        if self.finished:             # hosted with the others, it may spin while they hear the end
+            return
         now = time.monotonic()
         if now - self.last_flush >= self.flush_interval:
             self.recorder.flush()          # a SIGKILL loses at most this much recording

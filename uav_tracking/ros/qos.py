@@ -15,6 +15,10 @@ VISUALISATION = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20,
                            reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# /mission/ready as the orchestrator hears it: every announcement kept (the nodes of one process
+# announce at once: 102 of a 50-UAV team overflowed a depth of 100 and the mission never started).
+READY_LISTENER = QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                            reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # /mission/end: one latched announcement, so a node that (re)connects late still hears it.
 MISSION_END = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -1,8 +1,9 @@
-"""``uav-tracking system``: the whole graph as separate OS processes on a private ROS domain.
+"""``uav-tracking system``: the whole graph on a private ROS domain.
 
-One process per node (target_sim, radar_node, orchestrator, and per UAV a uav_node and its
-vehicle_sim), each in its own session so that a Ctrl-C reaches each exactly once, through this
-launcher. The orchestrator waits for discovery, runs the mission (lockstep, or real time on a
+The nodes (target_sim, radar_node, orchestrator, and per UAV a uav_node and its vehicle_sim) run
+in one child process (:mod:`.host`; lockstep's default) or one child each (``per-node``; real
+time's default), each child in its own session so that a Ctrl-C reaches it exactly once, through
+this launcher. The orchestrator waits for discovery, runs the mission (lockstep, or real time on a
 free-running /clock), closes the bag and announces the end on ``mission/end``, on which every
 node exits; the launcher then stops any node left and returns the bag's path. With a namespace
 the whole team lives under it and its /clock is remapped there.
@@ -204,7 +205,8 @@ def mission_nodes(scenario_file, uav_ids, bag_path, mode="lockstep", progress=Tr
 
 
 class Graph:
-    """Child processes, one per node, each in its own session with its log in ``log_dir``.
+    """Child processes (one per node, or one hosting them all), each in its own session with its
+    log in ``log_dir``.
 
     Each child gets SIGTERM from the kernel when the thread that started it ends (start them
     from the main thread); ``keep_fds`` are descriptors the children inherit (a domain lock).
@@ -304,7 +306,7 @@ def claim_default_bag(scenario, stamp=None) -> Path:
 
 def default_layout(mode: str) -> str:
     """Lockstep's nodes share one process (the barrier makes the layout irrelevant to the numbers,
-    and one process costs less than half the CPU); real time's run a process each, as deployed, so
+    and one process costs about half the CPU); real time's run a process each, as deployed, so
     that no node's work delays another's timers."""
     return "one" if mode == "lockstep" else "per-node"
 
@@ -369,4 +371,5 @@ def _supervise(graph: Graph, scenario) -> None:
             raise RuntimeError(f"{failure[0]} exited with status {failure[1]}:\n{graph.log_tail(failure[0])}")
         time.sleep(0.1)
     if orchestrator.returncode != 0:
-        raise RuntimeError(f"{name} exited with status {orchestrator.returncode}:\n{graph.log_tail(name)}")
+        where = " (its error is on stderr above)" if name == CONTAINER else ""
+        raise RuntimeError(f"{name} exited with status {orchestrator.returncode}{where}:\n{graph.log_tail(name)}")
