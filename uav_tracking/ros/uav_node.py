@@ -191,6 +191,15 @@ class UavNode(Node):
             self.drops.drop(topic, str(error))
             return None
 
+    def _read(self, topic, size, conversion, raw):
+        """``conversion`` of a raw message read within its size limit; None (dropped and counted)
+        if it is too large, does not deserialize or is malformed."""
+        return self._convert(topic, lambda r: conversion(size.read(r)), raw)
+
+    def _read_estimate(self, topic, raw):
+        """(stamp ns, estimate or None) of a neighbour's local or fused estimate, or None (dropped)."""
+        return self._read(topic, self.estimate_size, lambda m: (convert.to_ns(m.header.stamp), convert.msg_to_estimate(m, self.model)), raw)
+
     def on_measurement(self, raw):
         msg = self._convert("measurement", self.scan_size.read, raw)
         out = None if msg is None else self._convert(
@@ -214,9 +223,7 @@ class UavNode(Node):
             self.try_lockstep()
 
     def on_odom(self, raw):
-        msg = self._convert("odom", self.odom_size.read, raw)
-        out = None if msg is None else self._convert(
-            "odom", lambda m: convert.msg_to_vehicle_odometry(m, self.uav_id), msg)
+        out = self._read("odom", self.odom_size, lambda m: convert.msg_to_vehicle_odometry(m, self.uav_id), raw)
         if out is None:
             return
         stamp_ns, odometry = out
@@ -267,9 +274,7 @@ class UavNode(Node):
 
     def on_neighbour_estimate(self, j, raw):
         topic = f"uav{j}/estimate/local"
-        msg = self._convert(topic, self.estimate_size.read, raw)
-        out = None if msg is None else self._convert(
-            topic, lambda m: (convert.to_ns(m.header.stamp), convert.msg_to_estimate(m, self.model)), msg)
+        out = self._read_estimate(topic, raw)
         if out is None:
             return
         stamp_ns, estimate = out             # estimate None: j had none at this stamp; held so, as the simulator
@@ -371,9 +376,7 @@ class UavNode(Node):
     # -- real time ----------------------------------------------------------------------------
     def on_neighbour_fused(self, j, raw):
         topic = f"uav{j}/estimate/fused"
-        msg = self._convert(topic, self.estimate_size.read, raw)
-        out = None if msg is None else self._convert(
-            topic, lambda m: (convert.to_ns(m.header.stamp), convert.msg_to_estimate(m, self.model)), msg)
+        out = self._read_estimate(topic, raw)
         if out is None or out[1] is None or self.stamps.refused(topic, out[0]):
             return
         estimate = out[1]
