@@ -173,6 +173,88 @@ def test_the_barrier_does_not_hear_malformed_control_sequences(tmp_path):
             orchestrator.destroy_node()
 
 
+# -- 2b. one process's nodes share what they read --------------------------------------------------
+CONVERSIONS = []
+
+
+def counted_sequence(msg, uav_id, horizon):
+    """msg_to_sequence, counted (a module-level function: a stable key for read_as)."""
+    CONVERSIONS.append(uav_id)
+    return convert.msg_to_sequence(msg, uav_id, horizon)
+
+
+def test_two_readers_of_the_same_bytes_deserialize_and_convert_them_once():
+    """As the nodes of one process: a second reader of the same bytes, alike converted, gets the
+    first one's outcome (a value or the same Malformed reason) without the work; another conversion
+    or other arguments are worked out apart; the arrays given out are read-only."""
+    from uav_tracking.ros.common import sequence_size_limit
+
+    first, second = sequence_size_limit(HORIZON, 2), sequence_size_limit(HORIZON, 2)
+    assert first.recent is second.recent
+    first.recent.clear()
+    CONVERSIONS.clear()
+    raw = serialize_message(good_sequence(10**9, 2))
+    copy = bytes(bytearray(raw))                      # another object, as another subscription gets
+    assert copy is not raw
+    out = first.read_as(raw, counted_sequence, 2, HORIZON)
+    assert second.read_as(copy, counted_sequence, 2, HORIZON) is out
+    assert second.read(copy) is first.read(raw)
+    assert CONVERSIONS == [2] and out[0] == 10**9
+    with pytest.raises(ValueError, match="read-only"):
+        out[1][0, 0] = 1.0
+    with pytest.raises(convert.Malformed, match="unknown UAV id"):       # other arguments: converted again
+        first.read_as(raw, counted_sequence, 3, HORIZON)
+    with pytest.raises(convert.Malformed, match="unknown UAV id"):       # the same reason, not worked out again
+        second.read_as(copy, counted_sequence, 3, HORIZON)
+    assert CONVERSIONS == [2, 3]
+    assert first.read_as(bytearray(raw), counted_sequence, 2, HORIZON)[0] == 10**9   # not bytes: not kept
+    assert CONVERSIONS == [2, 3, 2]
+    with pytest.raises(convert.Malformed, match="does not deserialize"):
+        first.read_as(raw[:40], counted_sequence, 2, HORIZON)
+
+
+def test_the_shared_reads_keep_a_bounded_number_of_messages():
+    from uav_tracking.ros.common import SizeLimit, sequence_size_limit
+
+    size = sequence_size_limit(HORIZON, 2)
+    size.recent.clear()                   # shared by the process's readers: other tests' reads too
+    CONVERSIONS.clear()
+    raws = [serialize_message(good_sequence(k * TS_NS, 2)) for k in range(3 * SizeLimit.RECENT)]
+    for raw in raws:
+        size.read_as(raw, counted_sequence, 2, HORIZON)
+    assert len(size.recent) <= 2 * SizeLimit.RECENT
+    size.read_as(raws[-1], counted_sequence, 2, HORIZON)            # the newest: kept
+    assert len(CONVERSIONS) == len(raws)
+    size.read_as(raws[0], counted_sequence, 2, HORIZON)             # the oldest: forgotten, read again
+    assert len(CONVERSIONS) == len(raws) + 1
+
+
+def test_uav_nodes_of_one_process_each_count_a_malformed_message_they_share(tmp_path):
+    """Two UAVs' nodes in one context (one process) get the same malformed state of UAV 3: the
+    conversion runs once, and each node drops and counts it with the reason; a good one, each keeps."""
+    from uav_tracking.ros.uav_node import UavNode
+
+    three = CONFIG / "paper_3uav.yaml"
+    with ros_context(DOMAIN + 4) as (context, _, _nodes):
+        uavs = [UavNode(context=context, cli_args=node_args(three, "-r", f"__ns:=/uav{i}")) for i in (1, 2)]
+        try:
+            state = convert.state_to_odometry([10.0, 20.0, 0.3, 20.0, 0.0], 0, 3)
+            state.twist.twist.linear.x = 1e6                      # beyond any vehicle
+            bad, good = serialize_message(state), serialize_message(convert.state_to_odometry(
+                [10.0, 20.0, 0.3, 20.0, 0.0], TS_NS, 3))
+            for uav in uavs:
+                uav.on_neighbour_state(3, bytes(bytearray(bad)))
+                uav.on_neighbour_state(3, bytes(bytearray(good)))
+            for uav in uavs:
+                assert uav.drops.total == 1 and "uav3/state: UAV state" in reasons(uav), reasons(uav)
+                assert list(uav.inbox.buffers["state"][3]) == [TS_NS]
+            kept = [uav.inbox.buffers["state"][3][TS_NS] for uav in uavs]
+            assert kept[0] is kept[1] and not kept[0].flags.writeable
+        finally:
+            for uav in uavs:
+                uav.destroy_node()
+
+
 # -- 3. unchecked fields ------------------------------------------------------------------------
 @pytest.mark.parametrize("nanosec", [1_000_000_000, 1_500_000_000, 2**32 - 1])
 def test_a_stamp_whose_nanosec_is_not_below_1e9_is_malformed_everywhere(nanosec):

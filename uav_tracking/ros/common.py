@@ -4,8 +4,11 @@ its process, alone or with others: :mod:`.host`).
 """
 from __future__ import annotations
 
+from collections import OrderedDict
 import math
 import time
+
+import numpy as np
 
 
 
@@ -79,7 +82,17 @@ class SizeLimit:
 
     Read with the rosbags type store (:func:`.topics.typestore`, what reads the bags): the same
     field names as rclpy's classes (numpy arrays for the arrays), 4-5 times faster for an
-    Odometry (8 against 38 us), and every subscription of a node's hot path is raw."""
+    Odometry (8 against 38 us), and every subscription of a node's hot path is raw.
+
+    Nodes in one process (``system --processes one``) receive the same bytes several times (a
+    control sequence: every other UAV and the orchestrator); the last ``RECENT`` messages read of
+    each type, and their conversions (:meth:`read_as`), are kept, shared by the process's readers,
+    and a repeat is neither deserialized nor converted again. Nothing writes a message read or a
+    conversion (their arrays are read-only)."""
+
+    RECENT = 64
+    # type name -> {raw bytes: message, (raw, conversion, args): outcome}, oldest first
+    _recent: dict[str, OrderedDict] = {}
 
     def __init__(self, largest, what: str):
         from rclpy.serialization import serialize_message
@@ -88,7 +101,9 @@ class SizeLimit:
 
         self.msg_type, self.what = type(largest), what
         self.typestore = topics.typestore()
-        self.definition = self.typestore.get_msgdef(topics.type_name(self.msg_type))
+        name = topics.type_name(self.msg_type)
+        self.definition = self.typestore.get_msgdef(name)
+        self.recent = SizeLimit._recent.setdefault(name, OrderedDict())
         self.max_bytes = 2 * len(serialize_message(largest)) + FRAME_ID_BYTES
 
     def read(self, raw: bytes):
@@ -99,6 +114,42 @@ class SizeLimit:
 
         if len(raw) > self.max_bytes:
             raise Malformed(f"{len(raw)} bytes, more than {self.what}")
+        shared = type(raw) is bytes
+        if shared and raw in self.recent:
+            return self.recent[raw]
+        msg = self._deserialize(raw)
+        if shared:
+            self._keep(raw, msg)
+        return msg
+
+    def read_as(self, raw: bytes, conversion, *args):
+        """``conversion(message, *args)`` of ``raw`` (read as :meth:`read`), a pure function of its
+        arguments: the same bytes converted alike by another node of the process give the same
+        outcome, the value (its arrays read-only) or the same Malformed reason, without the work."""
+        from .convert import Malformed
+
+        if type(raw) is not bytes:
+            return conversion(self.read(raw), *args)
+        key = (raw, conversion, args)
+        outcome = self.recent.get(key)
+        if outcome is None:
+            try:
+                outcome = (True, _read_only(conversion(self.read(raw), *args)))
+            except Malformed as error:
+                outcome = (False, str(error))
+            self._keep(key, outcome)
+        if outcome[0]:
+            return outcome[1]
+        raise Malformed(outcome[1])
+
+    def _keep(self, key, value):
+        self.recent[key] = value
+        if len(self.recent) > 2 * self.RECENT:
+            self.recent.popitem(last=False)
+
+    def _deserialize(self, raw):
+        from .convert import Malformed
+
         try:
             # TypeStore.deserialize_cdr without its test of the length: rclpy's serialize_message
             # (a sender's publish of serialized bytes) leaves trailing bytes, which rclpy ignores too.
@@ -109,6 +160,19 @@ class SizeLimit:
         except Exception as error:          # whatever the reader raises on bytes that are not the type
             raise Malformed(f"does not deserialize as {self.msg_type.__name__} "
                             f"({type(error).__name__}: {str(error).splitlines()[0][:100] if str(error) else ''})") from None
+
+
+def _read_only(value):
+    """``value`` with every numpy array in it (in tuples, or fields of an object) made read-only."""
+    if isinstance(value, np.ndarray):
+        value.flags.writeable = False
+    elif isinstance(value, tuple):
+        for item in value:
+            _read_only(item)
+    elif hasattr(value, "__dict__"):
+        for item in vars(value).values():
+            _read_only(item)
+    return value
 
 
 def sequence_size_limit(horizon: int, uav_id: int) -> SizeLimit:

@@ -296,6 +296,11 @@ def msg_to_estimate(msg: JointState, model) -> TargetEstimate | None:
     return estimate
 
 
+def msg_to_stamped_estimate(msg: JointState, model) -> tuple[int, TargetEstimate | None]:
+    """(stamp ns, :func:`msg_to_estimate`) of a local or fused estimate message."""
+    return to_ns(msg.header.stamp), msg_to_estimate(msg, model)
+
+
 def _estimate_frame(msg: JointState) -> None:
     if msg.header.frame_id != WORLD_FRAME:
         raise Malformed(f"estimate in frame {msg.header.frame_id[:100]!r}, expected {WORLD_FRAME!r}")

@@ -246,7 +246,7 @@ class OrchestratorNode(Node):
         would take it (:func:`convert.msg_to_sequence`: its frame, horizon points, finite...);
         the rest is dropped and counted, so a UAV sending only garbage times the barrier out."""
         try:
-            stamp_ns = convert.msg_to_sequence(self.sequence_sizes[uav_id].read(raw), uav_id, self.horizon)[0]
+            stamp_ns = self.sequence_sizes[uav_id].read_as(raw, convert.msg_to_sequence, uav_id, self.horizon)[0]
         except convert.Malformed as error:
             self.drops.drop(topics.uav_topic(uav_id, "control_sequence"), str(error))
             return

@@ -121,7 +121,7 @@ class RadarNode(Node):
     def on_odom(self, i, raw):
         topic = topics.uav_topic(i, "odom")
         try:
-            stamp_ns, odometry = convert.msg_to_vehicle_odometry(self.odom_sizes[i].read(raw), i)
+            stamp_ns, odometry = self.odom_sizes[i].read_as(raw, convert.msg_to_vehicle_odometry, i)
         except convert.Malformed as error:
             self.drops.drop(topic, str(error))
             return

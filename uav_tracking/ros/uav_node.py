@@ -191,14 +191,15 @@ class UavNode(Node):
             self.drops.drop(topic, str(error))
             return None
 
-    def _read(self, topic, size, conversion, raw):
-        """``conversion`` of a raw message read within its size limit; None (dropped and counted)
-        if it is too large, does not deserialize or is malformed."""
-        return self._convert(topic, lambda r: conversion(size.read(r)), raw)
+    def _read(self, topic, size, conversion, raw, *args):
+        """``conversion(message, *args)`` of a raw message read within its size limit (shared with
+        the process's other nodes: :meth:`.SizeLimit.read_as`); None (dropped and counted) if it is
+        too large, does not deserialize or is malformed."""
+        return self._convert(topic, lambda r: size.read_as(r, conversion, *args), raw)
 
     def _read_estimate(self, topic, raw):
         """(stamp ns, estimate or None) of a neighbour's local or fused estimate, or None (dropped)."""
-        return self._read(topic, self.estimate_size, lambda m: (convert.to_ns(m.header.stamp), convert.msg_to_estimate(m, self.model)), raw)
+        return self._read(topic, self.estimate_size, convert.msg_to_stamped_estimate, raw, self.model)
 
     def on_measurement(self, raw):
         msg = self._convert("measurement", self.scan_size.read, raw)
@@ -223,7 +224,7 @@ class UavNode(Node):
             self.try_lockstep()
 
     def on_odom(self, raw):
-        out = self._read("odom", self.odom_size, lambda m: convert.msg_to_vehicle_odometry(m, self.uav_id), raw)
+        out = self._read("odom", self.odom_size, convert.msg_to_vehicle_odometry, raw, self.uav_id)
         if out is None:
             return
         stamp_ns, odometry = out
@@ -254,7 +255,7 @@ class UavNode(Node):
         msg = self._convert(f"uav{j}/state", self.state_size.read, raw)
         if msg is None or not self._from(j, msg.child_frame_id, f"uav{j}/state"):
             return
-        out = self._convert(f"uav{j}/state", convert.odometry_to_state, msg)
+        out = self._read(f"uav{j}/state", self.state_size, convert.odometry_to_state, raw)
         if out is not None and not self.stamps.refused(f"uav{j}/state", out[0]) and not self.radio_lost(j, "state", out[0]):
             self.health.heard(j, seconds(out[0]))
             self.inbox.add("state", j, out[0], out[1])
@@ -284,8 +285,8 @@ class UavNode(Node):
         self.try_lockstep()
 
     def on_neighbour_sequence(self, j, raw):
-        out = self._convert(f"uav{j}/control_sequence",      # the orchestrator's barrier applies the same rule
-                            lambda r: convert.msg_to_sequence(self.sequence_sizes[j].read(r), j, self.agent.horizon), raw)
+        out = self._read(f"uav{j}/control_sequence", self.sequence_sizes[j],   # the orchestrator's barrier applies the same rule
+                         convert.msg_to_sequence, raw, j, self.agent.horizon)
         if out is None:
             return
         stamp_ns, sequence, direction, claim = out
