@@ -25,7 +25,7 @@ lint: $(STAMP)
 
 DEMO := bags/demo_$(shell date +%Y%m%d-%H%M%S)
 
-# The full ROS graph on the paper scenario (2 UAVs, 1000 s), one process per node.
+# The full ROS graph on the paper scenario (2 UAVs, 1000 s), lockstep, its nodes in one process (system's default).
 demo: $(STAMP)
 	$(BIN)/uav-tracking system --config config/paper_2uav.yaml --seed 1 --bag $(DEMO) \
 	    --json $(DEMO).metrics.json --trace $(DEMO).trace.csv --plots $(DEMO).plots

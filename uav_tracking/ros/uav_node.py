@@ -88,6 +88,7 @@ class UavNode(Node):
         self.agent = UavAgent(setup.profile, self.scenario.team, self.scenario.agent)
         period = self.get_parameter("visualisation_period").value
         self.marker_slots, self.path_slots = PeriodSlots(period), PeriodSlots(period)   # as the recorder: per topic
+        self.visuals = visualisation.Visuals(self.uav_id, self.scenario.standoff_radius)
         self.model = self.scenario.agent.estimator.model
         self.limits = setup.profile.limits
         self.state: np.ndarray | None = None     # lockstep: x_k of the step being worked on
@@ -453,10 +454,9 @@ class UavNode(Node):
         if decision.fused is not None:
             self.pub_fused.publish(convert.estimate_to_msg(decision.fused, self.model, stamp_ns))
             if self.marker_slots.due(stamp_ns):
-                self.pub_markers.publish(visualisation.markers_msg(
-                    self.uav_id, decision.fused.position(self.model), self.scenario.standoff_radius, stamp_ns))
+                self.pub_markers.publish(self.visuals.markers(decision.fused.position(self.model), stamp_ns))
         if self.path_slots.due(stamp_ns):
-            self.pub_path.publish(visualisation.path_msg(decision.predicted_path, stamp_ns, self.time_step_ns))
+            self.pub_path.publish(self.visuals.path(decision.predicted_path, stamp_ns, self.time_step_ns))
         self.pub_report.publish(convert.diagnostics_msg(self.uav_id, decision, self.agent.rejected,
                                                              self.drops.total, stamp_ns,
                                                              self.agent.tracking_summary()))

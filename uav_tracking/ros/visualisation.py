@@ -1,5 +1,10 @@
 """What a person looks at (Foxglove, RViz): a UAV's predicted path and the markers of its standoff
-circle, built by ``uav_node`` (once per ``visualisation_period``); ENU, frame ``map``."""
+circle, built by ``uav_node`` (once per ``visualisation_period``); ENU, frame ``map``.
+
+Each is one message per UAV (:class:`Visuals`), built once and updated in place: rclpy's publish
+serializes a message before it returns, so an update cannot change what was sent, and a Marker
+takes 20 us to construct, a Path of 11 poses 76 us (serialized, a MarkerArray of the
+73-point circle it had took 66 us, a Path 47)."""
 from __future__ import annotations
 
 import math
@@ -11,40 +16,53 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from .convert import WORLD_FRAME, to_time
 
-
-def path_msg(positions, stamp_ns: int, time_step_ns: int) -> Path:
-    msg = Path()
-    msg.header.stamp = to_time(stamp_ns)
-    msg.header.frame_id = WORLD_FRAME
-    for index, (x, y) in enumerate(np.asarray(positions, dtype=float).tolist()):
-        pose = PoseStamped()
-        pose.header.stamp = to_time(stamp_ns + index * time_step_ns)
-        pose.header.frame_id = WORLD_FRAME
-        pose.pose.position.x = x
-        pose.pose.position.y = y
-        pose.pose.orientation.w = 1.0
-        msg.poses.append(pose)
-    return msg
+CIRCLE_POINTS = 37          # every 10 degrees, closed: 1.9 m from the true circle at 500 m, 9 us less to serialize
 
 
-def markers_msg(uav_id: int, fused_position, standoff_radius: float, stamp_ns: int) -> MarkerArray:
-    """The standoff circle around this UAV's fused estimate, and the estimate itself."""
-    stamp = to_time(stamp_ns)
-    circle = Marker(type=Marker.LINE_STRIP, action=Marker.ADD, ns=f"uav{uav_id}/standoff_circle", id=0)
-    circle.header.stamp = stamp
-    circle.header.frame_id = WORLD_FRAME
-    circle.pose.orientation.w = 1.0
-    circle.scale.x = 3.0
-    circle.color.r, circle.color.g, circle.color.b, circle.color.a = 0.2, 0.6, 1.0, 0.8
-    for angle in np.linspace(0.0, 2.0 * math.pi, 73):
-        circle.points.append(Point(x=float(fused_position[0] + standoff_radius * math.cos(angle)),
-                                   y=float(fused_position[1] + standoff_radius * math.sin(angle))))
-    estimate = Marker(type=Marker.SPHERE, action=Marker.ADD, ns=f"uav{uav_id}/fused_estimate", id=1)
-    estimate.header.stamp = stamp
-    estimate.header.frame_id = WORLD_FRAME
-    estimate.pose.position.x = float(fused_position[0])
-    estimate.pose.position.y = float(fused_position[1])
-    estimate.pose.orientation.w = 1.0
-    estimate.scale.x = estimate.scale.y = estimate.scale.z = 30.0
-    estimate.color.r, estimate.color.a = 1.0, 1.0
-    return MarkerArray(markers=[circle, estimate])
+class Visuals:
+    """UAV ``uav_id``'s ``predicted_path`` and ``markers`` messages. Each call returns the same
+    message object, updated: publish it before the next call."""
+
+    def __init__(self, uav_id: int, standoff_radius: float):
+        self._path = Path()
+        self._path.header.frame_id = WORLD_FRAME
+        circle = Marker(type=Marker.LINE_STRIP, action=Marker.ADD, ns=f"uav{uav_id}/standoff_circle", id=0)
+        circle.header.frame_id = WORLD_FRAME
+        circle.pose.orientation.w = 1.0
+        circle.scale.x = 3.0
+        circle.color.r, circle.color.g, circle.color.b, circle.color.a = 0.2, 0.6, 1.0, 0.8
+        # In the marker's frame, whose pose is the estimate (as RViz and Foxglove draw a LINE_STRIP).
+        circle.points = [Point(x=standoff_radius * math.cos(angle), y=standoff_radius * math.sin(angle))
+                         for angle in np.linspace(0.0, 2.0 * math.pi, CIRCLE_POINTS).tolist()]
+        estimate = Marker(type=Marker.SPHERE, action=Marker.ADD, ns=f"uav{uav_id}/fused_estimate", id=1)
+        estimate.header.frame_id = WORLD_FRAME
+        estimate.pose.orientation.w = 1.0
+        estimate.scale.x = estimate.scale.y = estimate.scale.z = 30.0
+        estimate.color.r, estimate.color.a = 1.0, 1.0
+        self._markers = MarkerArray(markers=[circle, estimate])
+
+    def path(self, positions, stamp_ns: int, time_step_ns: int) -> Path:
+        """The predicted positions, the l-th stamped t_k + l Ts."""
+        points = np.asarray(positions, dtype=float).tolist()
+        poses = self._path.poses
+        while len(poses) < len(points):
+            pose = PoseStamped()
+            pose.header.frame_id = WORLD_FRAME
+            pose.pose.orientation.w = 1.0
+            poses.append(pose)
+        del poses[len(points):]
+        self._path.header.stamp = to_time(stamp_ns)
+        for index, (pose, (x, y)) in enumerate(zip(poses, points)):
+            pose.header.stamp = to_time(stamp_ns + index * time_step_ns)
+            pose.pose.position.x = x
+            pose.pose.position.y = y
+        return self._path
+
+    def markers(self, fused_position, stamp_ns: int) -> MarkerArray:
+        """The standoff circle around this UAV's fused estimate, and the estimate itself."""
+        stamp, x, y = to_time(stamp_ns), float(fused_position[0]), float(fused_position[1])
+        for marker in self._markers.markers:
+            marker.header.stamp = stamp
+            marker.pose.position.x = x
+            marker.pose.position.y = y
+        return self._markers
