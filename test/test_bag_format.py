@@ -196,6 +196,21 @@ def test_the_recorder_keeps_the_first_message_of_each_period_slot(tmp_path):
     assert topic_metadata(metadata(tmp_path / "bag"))["/a/markers"][1] == 4
 
 
+def test_a_bag_folder_named_like_a_ros1_bag_file_is_read(tmp_path):
+    """``--bag run.bag`` made a readable rosbag2 folder that every reader took for a ROS 1 bag
+    file (rosbags' AnyReader goes by the suffix) and called damaged, with a bag-repair hint."""
+    from uav_tracking.ros.bag import bag_topics, read_bag
+
+    bag = tmp_path / "run.bag"
+    recorder = BagRecorder(bag, {"/clock": "rosgraph_msgs/msg/Clock"})
+    for stamp in (0, 500_000_000):
+        recorder.write("/clock", stamp, clock_bytes(stamp))
+    recorder.close()
+    assert bag.is_dir()
+    assert bag_topics(bag) == {"/clock": "rosgraph_msgs/msg/Clock"}
+    assert [t for _, _, t, _ in read_bag(bag)] == [0, 500_000_000]
+
+
 @pytest.mark.parametrize("period", [-1.0, float("nan"), float("inf")])
 def test_the_recorder_refuses_a_meaningless_period(tmp_path, period):
     with pytest.raises(ValueError, match="period"):

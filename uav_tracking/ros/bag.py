@@ -32,9 +32,10 @@ import zlib
 from mcap.exceptions import McapError
 import numpy as np
 import yaml
-from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, ReaderError, StoragePlugin, Writer, WriterError
+# rosbag2's own reader, not AnyReader: AnyReader takes a folder named *.bag for a ROS 1 bag file.
+from rosbags.rosbag2 import Reader as Rosbag2Reader
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.rosbag2.storage_mcap import Channel as StorageChannel
 from rosbags.rosbag2.storage_mcap import McapWriter, decompress, write_channel, write_string
@@ -64,7 +65,7 @@ MAX_METADATA_BYTES = 1024 * 1024             # rosbag2 writes a few KB; PyYAML p
 # What zstd data that does not decompress raises: rosbags' zstd (reading), zstandard (bag-repair).
 DECOMPRESSION_ERRORS = (rosbags_zstd.ZstdError, zstandard.ZstdError)
 # What rosbags, the mcap library and the CDR decoder raise on damaged input: each becomes a BagError.
-READ_ERRORS = (AnyReaderError, ReaderError, SerdeError, McapError, struct.error, UnicodeDecodeError,
+READ_ERRORS = (ReaderError, SerdeError, McapError, struct.error, UnicodeDecodeError,
                yaml.YAMLError, KeyError, IndexError, TypeError, ValueError, AttributeError, EOFError,
                OSError, AssertionError, OverflowError, MemoryError, RuntimeError, *DECOMPRESSION_ERRORS)
 # (RuntimeError: what lz4.frame raises on an lz4 chunk that does not decompress.)
@@ -353,7 +354,7 @@ def bag_topics(path) -> dict:
     path = Path(path)
     bag_metadata(path)
     try:
-        with AnyReader([path], default_typestore=TYPESTORE) as reader:
+        with Rosbag2Reader(path) as reader:
             return {c.topic: c.msgtype for c in reader.connections}
     except READ_ERRORS as error:
         raise _unreadable(path, error) from None
@@ -408,7 +409,7 @@ def read_bag(path, wanted=None):
     listed = _topic_counts(info)
     seen: dict[str, int] = {}
     try:
-        with AnyReader([path], default_typestore=TYPESTORE) as reader:
+        with Rosbag2Reader(path) as reader:
             connections = [c for c in reader.connections if wanted is None or c.topic in wanted]
             if not connections:
                 return                           # an empty list would mean "every topic" to rosbags
