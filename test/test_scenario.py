@@ -50,6 +50,9 @@ BAD = [
     (_delete("uav.sigma_range"), "uav.sigma_range: missing"),
     (_set("bogus", 1.0), "bogus: unknown key"),
     (_set("planner.horizn", 9), "planner.horizn: unknown key"),
+    # rcl reads `safety: {}` as a parameter named safety, which every node then refuses
+    (_set("safety", {}), "safety: an empty section"),
+    (_set("wind", {}), "wind: an empty section"),
     (_set("time_step", "fast"), "time_step: expected a number"),
     (_set("time_step", 0.0), "time_step: must be positive"),
     (_set("time_step", 1), "time_step: write 1.0, not 1"),

@@ -735,6 +735,9 @@ def _validate(mapping, schema, prefix, source, extra_sections=()):
     out = {}
     for key, spec in schema.items():
         if isinstance(spec, dict):
+            if mapping.get(key, None) == {}:
+                raise ConfigError(f"{source}: {prefix}{key}: an empty section ({{}}), which ROS 2 reads as a "
+                                  "parameter, not a section: leave it out, or give it keys")
             out[key] = _validate(mapping.get(key, {}), spec, f"{prefix}{key}.", source)
             continue
         kind, rule, default = spec
