@@ -229,6 +229,27 @@ def test_the_shared_reads_keep_a_bounded_number_of_messages():
     assert len(CONVERSIONS) == len(raws) + 1
 
 
+def test_an_oversized_message_is_refused_by_each_reader_unread_and_not_kept():
+    """The size limit comes first: 10 MB is neither hashed nor kept, and two readers of one type
+    with different limits each apply their own (the first reader's outcome is not the second's)."""
+    from uav_tracking.ros.common import sequence_size_limit
+
+    small, large = sequence_size_limit(HORIZON, 2), sequence_size_limit(4 * HORIZON, 2)
+    small.recent.clear()
+    huge = b"\x00\x01\x00\x00" + bytes(10_000_000)
+    started = time.perf_counter()
+    for _ in range(100):
+        with pytest.raises(convert.Malformed, match="bytes, more than"):
+            small.read_as(huge, counted_sequence, 2, HORIZON)
+    assert time.perf_counter() - started < 0.05 and not small.recent    # 100 refusals, nothing kept
+    longer = serialize_message(good_sequence(0, 2, points=4 * HORIZON))
+    assert small.max_bytes < len(longer) <= large.max_bytes
+    with pytest.raises(convert.Malformed, match=f"expected {HORIZON} points"):
+        large.read_as(longer, counted_sequence, 2, HORIZON)           # read, then refused by its count
+    with pytest.raises(convert.Malformed, match="bytes, more than"):
+        small.read_as(longer, counted_sequence, 2, HORIZON)           # its own limit, not the outcome kept
+
+
 def test_uav_nodes_of_one_process_each_count_a_malformed_message_they_share(tmp_path):
     """Two UAVs' nodes in one context (one process) get the same malformed state of UAV 3: the
     conversion runs once, and each node drops and counts it with the reason; a good one, each keeps."""

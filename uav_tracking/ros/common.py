@@ -85,10 +85,12 @@ class SizeLimit:
     Odometry (8 against 38 us), and every subscription of a node's hot path is raw.
 
     Nodes in one process (``system --processes one``) receive the same bytes several times (a
-    control sequence: every other UAV and the orchestrator); the last ``RECENT`` messages read of
-    each type, and their conversions (:meth:`read_as`), are kept, shared by the process's readers,
-    and a repeat is neither deserialized nor converted again. Nothing writes a message read or a
-    conversion (their arrays are read-only)."""
+    control sequence: every other UAV and the orchestrator); per type, the last ``2 * RECENT``
+    messages read and conversions (:meth:`read_as`) are kept, oldest out first, shared by the
+    process's readers, and a repeat is neither deserialized nor converted again. Only bytes within
+    this reader's limit are looked up or kept (each reader's limit holds, and an oversized message
+    costs nothing). Nothing writes a message read or a conversion (their arrays are read-only; a
+    TargetEstimate's fields could be set, and nothing does)."""
 
     RECENT = 64
     # type name -> {raw bytes: message, (raw, conversion, args): outcome}, oldest first
@@ -128,7 +130,7 @@ class SizeLimit:
         outcome, the value (its arrays read-only) or the same Malformed reason, without the work."""
         from .convert import Malformed
 
-        if type(raw) is not bytes:
+        if type(raw) is not bytes or len(raw) > self.max_bytes:    # too large: refused, never kept
             return conversion(self.read(raw), *args)
         key = (raw, conversion, args)
         outcome = self.recent.get(key)
