@@ -8,6 +8,8 @@ discovery, no spinning): each takes a fraction of a second.
 """
 from __future__ import annotations
 
+from copy import deepcopy
+import math
 import time
 
 from builtin_interfaces.msg import Duration, Time
@@ -429,6 +431,41 @@ def test_a_vehicles_unused_odometry_fields_may_hold_anything_and_the_truths_may_
     target_truth.pose.pose.position.z = value
     with pytest.raises(convert.Malformed, match="non-finite target truth"):
         convert.odometry_to_truth(target_truth)
+
+
+def test_a_banked_vehicles_odometry_is_read_by_its_full_attitude(tmp_path):
+    """A real fixed wing turns banked, and its bridge sends the full attitude: such odometry was
+    dropped as "not a unit yaw quaternion", every message of every turn, leaving the UAV without a
+    state. Now its heading, ground velocity and yaw rate come from the full rotation (the
+    arithmetic: test_vehicle.py); it then needs twist.linear.z and angular.x/y, and a unit norm."""
+    from uav_tracking.ros.uav_node import UavNode
+
+    phi, omega = math.radians(25.0), 0.08                 # a level coordinated turn on heading 0.3
+    msg = convert.vehicle_odometry_msg([10.0, 20.0, 0.3, 20.0, 0.0], (0.0, 0.0), 10**9, 1)
+    q = msg.pose.pose.orientation
+    q.x, q.y, q.z, q.w = (math.sin(phi / 2) * math.cos(0.15), math.sin(phi / 2) * math.sin(0.15),
+                          math.cos(phi / 2) * math.sin(0.15), math.cos(phi / 2) * math.cos(0.15))
+    msg.twist.twist.angular.y, msg.twist.twist.angular.z = omega * math.sin(phi), omega * math.cos(phi)
+    stamp_ns, odometry = convert.msg_to_vehicle_odometry(msg, 1)
+    assert math.isclose(odometry.heading, 0.3) and math.isclose(odometry.yaw_rate, omega)
+    assert math.isclose(odometry.body_velocity[0], 20.0) and abs(odometry.body_velocity[1]) < 1e-12
+    for field, value in (("angular", "x"), ("linear", "z")):
+        unknown = deepcopy(msg)
+        setattr(getattr(unknown.twist.twist, field), value, float("nan"))
+        with pytest.raises(convert.Malformed, match="banked or pitched odometry needs a finite"):
+            convert.msg_to_vehicle_odometry(unknown, 1)
+    long = deepcopy(msg)
+    long.pose.pose.orientation.w *= 1.01
+    with pytest.raises(convert.Malformed, match="not a unit quaternion"):
+        convert.msg_to_vehicle_odometry(long, 1)
+    with ros_context(DOMAIN + 5) as (context, _, _nodes):
+        uav = UavNode(context=context, cli_args=node_args(PAPER, "-r", "__ns:=/uav1", "-p", "mode:=realtime"))
+        try:
+            uav.on_odom(serialize_message(msg))
+            assert uav.drops.total == 0, reasons(uav)
+            assert uav.odom[0] == 10**9 and math.isclose(uav.odom[1][2], 0.3)
+        finally:
+            uav.destroy_node()
 
 
 # -- 4. drops vehicle_sim did not count, and radar_node did not summarize -------------------------

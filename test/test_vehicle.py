@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+from hypothesis import given, settings as hypothesis_settings, strategies as st
 import numpy as np
 import pytest
 
@@ -12,7 +13,7 @@ from uav_tracking.core.kinematics import UavLimits, step
 from uav_tracking.core.radar import RadarModel, body_to_world, measure, radar_scan, world_to_body
 from uav_tracking.core.vehicle import Odometry, SimulatedVehicle, odometry_of
 from uav_tracking.core.wind import WindEstimator, WindField, WindSettings
-from uav_tracking.core.wire import transmitted_heading
+from uav_tracking.core.wire import planar_motion, quaternion_to_heading, transmitted_heading
 from uav_tracking.sim.engine import simulate
 from uav_tracking.sim.metrics import compute_metrics
 from uav_tracking.sim.scenario import ConfigError, load_scenario
@@ -192,3 +193,84 @@ def test_a_state_carried_forward_flies_eq_1_and_drifts_with_the_wind_used():
     np.testing.assert_array_equal(carried_forward(state, [21.0, 0.0], LIMITS, 0.0, np.zeros(2)), state)
     odom = odometry_of([0.0, 0.0, math.pi / 2, 20.0, 0.1], 0.0, np.array([3.0, 0.0]))
     np.testing.assert_allclose(odom.world_rates(), [3.0, 20.0, 0.1], atol=1e-12)
+
+
+# -- a banked or pitched vehicle (a real fixed wing turns banked) --------------------------------
+def _euler_quaternion(yaw, pitch, roll):
+    """(x, y, z, w) of the ZYX rotation Rz(yaw) Ry(pitch) Rx(roll), body to ENU."""
+    cy, sy, cp, sp, cr, sr = (f(0.5 * a) for a in (yaw, pitch, roll) for f in (math.cos, math.sin))
+    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
+
+
+def _rotation(yaw, pitch, roll):
+    def rz(a):
+        return np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
+
+    def ry(a):
+        return np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
+
+    def rx(a):
+        return np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
+
+    return rz(yaw) @ ry(pitch) @ rx(roll)
+
+
+def _yaw_of(rotation):
+    return math.atan2(rotation[1, 0], rotation[0, 0])
+
+
+ANGLE = st.floats(-math.pi, math.pi)
+BANK = st.floats(-1.2, 1.2)              # up to about 70 degrees of bank
+PITCH = st.floats(-0.6, 0.6)
+SPEED = st.floats(-40.0, 40.0)
+RATE = st.floats(-0.5, 0.5)
+
+
+@given(ANGLE, st.tuples(SPEED, SPEED, SPEED), st.tuples(RATE, RATE, RATE))
+def test_a_yaw_only_attitude_is_read_as_written_bit_for_bit(yaw, linear, angular):
+    z, w = math.sin(0.5 * yaw), math.cos(0.5 * yaw)
+    assert planar_motion((0.0, 0.0, z, w), linear, angular) == (quaternion_to_heading(z, w), linear[:2], angular[2])
+
+
+@hypothesis_settings(max_examples=300, deadline=None)
+@given(ANGLE, PITCH, BANK, st.tuples(SPEED, SPEED, SPEED))
+def test_a_banked_attitude_gives_the_heading_and_the_horizontal_ground_velocity(yaw, pitch, roll, body_velocity):
+    """The heading is the yaw of the ZYX attitude, and (u, v) the ENU velocity's horizontal part
+    along the heading and to its left (rotations built independently, as matrices)."""
+    heading, (along, left), _ = planar_motion(_euler_quaternion(yaw, pitch, roll), body_velocity, (0.0, 0.0, 0.0))
+    assert math.isclose(math.remainder(heading - yaw, 2 * math.pi), 0.0, abs_tol=1e-9)
+    world = _rotation(yaw, pitch, roll) @ np.array(body_velocity)
+    expected = _rotation(-yaw, 0.0, 0.0)[:2, :2] @ world[:2]
+    np.testing.assert_allclose([along, left], expected, atol=1e-9)
+
+
+@hypothesis_settings(max_examples=300, deadline=None)
+@given(ANGLE, PITCH, BANK, st.tuples(RATE, RATE, RATE))
+def test_the_yaw_rate_of_a_banked_attitude_matches_finite_differences_of_the_heading(yaw, pitch, roll, rates):
+    """psi' of the body rates (p, q, r) against the heading of the attitude flown for +-dt about
+    them (R(t + dt) = R(t) exp([omega]x dt), body rates: right-multiplied)."""
+    from scipy.linalg import expm
+
+    p, q, r = rates
+    skew = np.array([[0.0, -r, q], [r, 0.0, -p], [-q, p, 0.0]])
+    rotation, dt = _rotation(yaw, pitch, roll), 1e-5
+    ahead, behind = rotation @ expm(skew * dt), rotation @ expm(-skew * dt)
+    finite = math.remainder(_yaw_of(ahead) - _yaw_of(behind), 2 * math.pi) / (2 * dt)
+    _, _, yaw_rate = planar_motion(_euler_quaternion(yaw, pitch, roll), (20.0, 0.0, 0.0), rates)
+    assert math.isclose(yaw_rate, finite, rel_tol=1e-6, abs_tol=1e-7)
+
+
+def test_a_level_coordinated_turn_banked_reads_as_the_planar_turn():
+    """Banked 30 degrees, flying 20 m/s on heading 1 rad, turning at 0.1 rad/s about the vertical
+    (body rates q = w sin(phi), r = w cos(phi)): the planar state is that turn."""
+    phi, omega = math.radians(30.0), 0.1
+    heading, (along, left), yaw_rate = planar_motion(_euler_quaternion(1.0, 0.0, phi), (20.0, 0.0, 0.0),
+                                                     (0.0, omega * math.sin(phi), omega * math.cos(phi)))
+    assert math.isclose(heading, 1.0) and math.isclose(along, 20.0) and abs(left) < 1e-12
+    assert math.isclose(yaw_rate, omega)
+
+
+def test_a_vertical_attitude_has_no_heading():
+    with pytest.raises(ValueError, match="vertical"):
+        planar_motion(_euler_quaternion(0.3, math.pi / 2, 0.0), (20.0, 0.0, 0.0), (0.0, 0.0, 0.0))

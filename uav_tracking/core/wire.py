@@ -26,6 +26,35 @@ def quaternion_to_heading(z: float, w: float) -> float:
     return 2.0 * math.atan2(z, w) if w >= 0.0 else 2.0 * math.atan2(-z, -w)
 
 
+def planar_motion(quaternion, linear, angular):
+    """(heading, (u, v), yaw rate) of a vehicle's attitude quaternion (x, y, z, w; unit, body to
+    ENU) and its body-frame twist (``linear``, ``angular``: x, y, z): the planar model's heading,
+    ground velocity along the heading and to its left, and the rate of the heading.
+
+    A yaw-only attitude (x = y = 0, what ``vehicle_sim`` publishes) is read as it is written:
+    (u, v) = (linear x, y), the yaw rate = angular z, bit for bit. A banked or pitched one (a real
+    fixed wing turns banked) by the full rotation: the body velocity turned into ENU, its
+    horizontal part expressed along the heading, and the ZYX Euler rate
+    psi' = (omega_y sin(phi) + omega_z cos(phi)) / cos(theta) (roll phi, pitch theta). ValueError
+    for a pitch within 1e-6 of vertical (no heading)."""
+    x, y, z, w = quaternion
+    if x == 0.0 and y == 0.0:
+        return quaternion_to_heading(z, w), (linear[0], linear[1]), angular[2]
+    heading = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    cos_pitch = math.cos(math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x)))))
+    if cos_pitch < 1e-6:
+        raise ValueError("the attitude is pitched vertical: it has no heading")
+    # The first two rows of the rotation body -> ENU (Hamilton, unit q) applied to the body velocity.
+    vx, vy, vz = linear
+    east = (1.0 - 2.0 * (y * y + z * z)) * vx + 2.0 * (x * y - w * z) * vy + 2.0 * (x * z + w * y) * vz
+    north = 2.0 * (x * y + w * z) * vx + (1.0 - 2.0 * (x * x + z * z)) * vy + 2.0 * (y * z - w * x) * vz
+    cos_h, sin_h = math.cos(heading), math.sin(heading)
+    along, left = cos_h * east + sin_h * north, -sin_h * east + cos_h * north
+    yaw_rate = (angular[1] * math.sin(roll) + angular[2] * math.cos(roll)) / cos_pitch
+    return heading, (along, left), yaw_rate
+
+
 def transmitted_heading(heading: float) -> float:
     return quaternion_to_heading(*heading_to_quaternion(heading))
 

@@ -44,7 +44,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ..core.estimation import TargetEstimate, is_valid_estimate
 from ..core.vehicle import Odometry as VehicleOdometry
-from ..core.wire import beyond_any_vehicle, heading_to_quaternion, quaternion_to_heading, seconds, stamp_to_ns
+from ..core.wire import beyond_any_vehicle, heading_to_quaternion, planar_motion, quaternion_to_heading, seconds, stamp_to_ns
 
 WORLD_FRAME = "map"
 MEASUREMENT_NAMES = ["range", "bearing"]
@@ -140,17 +140,23 @@ def msg_to_vehicle_odometry(msg: Odometry, uav_id: int):
                         f"{WORLD_FRAME!r} -> 'uav{uav_id}/base_link'")
     # Only the fields used are checked: a flight-controller bridge copies MAVLink's ODOMETRY, whose
     # unknown covariance is NaN, and may have no altitude (the team's states are held to all finite).
-    q = msg.pose.pose.orientation
-    values = _finite([msg.pose.pose.position.x, msg.pose.pose.position.y, q.z, q.w,
-                      msg.twist.twist.linear.x, msg.twist.twist.linear.y, msg.twist.twist.angular.z],
-                     "odometry")
-    if abs(q.z * q.z + q.w * q.w - 1.0) > 1e-6 or q.x != 0.0 or q.y != 0.0:
-        raise Malformed("orientation is not a unit yaw quaternion")
-    _physical(values[:2], values[4:6], values[6], "odometry")
+    q, linear, angular = msg.pose.pose.orientation, msg.twist.twist.linear, msg.twist.twist.angular
+    values = _finite([msg.pose.pose.position.x, msg.pose.pose.position.y, q.x, q.y, q.z, q.w,
+                      linear.x, linear.y, angular.z], "odometry")
+    if abs(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w - 1.0) > 1e-6:
+        raise Malformed("orientation is not a unit quaternion")
+    banked = q.x != 0.0 or q.y != 0.0        # then the full rotation: linear.z and angular.x/y too
+    if banked and not all(math.isfinite(v) for v in (linear.z, angular.x, angular.y)):
+        raise Malformed("a banked or pitched odometry needs a finite twist.linear.z and angular.x/y")
+    try:
+        heading, velocity, yaw_rate = planar_motion((q.x, q.y, q.z, q.w), (linear.x, linear.y, linear.z),
+                                                    (angular.x, angular.y, angular.z))
+    except ValueError as error:
+        raise Malformed(f"odometry: {error}") from None
+    _physical(values[:2], velocity, yaw_rate, "odometry")
     stamp_ns = to_ns(msg.header.stamp)
-    heading = quaternion_to_heading(values[2], values[3])
     return stamp_ns, VehicleOdometry(seconds(stamp_ns), (values[0], values[1]), heading,
-                                     (values[4], values[5]), values[6])
+                                     (float(velocity[0]), float(velocity[1])), float(yaw_rate))
 
 
 def command_msg(command, stamp_ns: int, uav_id: int) -> TwistStamped:
