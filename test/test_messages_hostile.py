@@ -437,7 +437,7 @@ def test_a_banked_vehicles_odometry_is_read_by_its_full_attitude(tmp_path):
     """A real fixed wing turns banked, and its bridge sends the full attitude: such odometry was
     dropped as "not a unit yaw quaternion", every message of every turn, leaving the UAV without a
     state. Now its heading, ground velocity and yaw rate come from the full rotation (the
-    arithmetic: test_vehicle.py); it then needs twist.linear.z and angular.x/y, and a unit norm."""
+    arithmetic: test_vehicle.py); it then needs twist.linear.z and angular.x, and a unit norm."""
     from uav_tracking.ros.uav_node import UavNode
 
     phi, omega = math.radians(25.0), 0.08                 # a level coordinated turn on heading 0.3
@@ -454,6 +454,9 @@ def test_a_banked_vehicles_odometry_is_read_by_its_full_attitude(tmp_path):
         setattr(getattr(unknown.twist.twist, field), value, float("nan"))
         with pytest.raises(convert.Malformed, match="banked or pitched odometry needs a finite"):
             convert.msg_to_vehicle_odometry(unknown, 1)
+    no_pitch_rate = deepcopy(msg)                    # not used by the heading's rate
+    no_pitch_rate.twist.twist.angular.y = float("nan")
+    assert convert.msg_to_vehicle_odometry(no_pitch_rate, 1)[1].yaw_rate == odometry.yaw_rate
     long = deepcopy(msg)
     long.pose.pose.orientation.w *= 1.01
     with pytest.raises(convert.Malformed, match="not a unit quaternion"):

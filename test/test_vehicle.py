@@ -216,8 +216,10 @@ def _rotation(yaw, pitch, roll):
     return rz(yaw) @ ry(pitch) @ rx(roll)
 
 
-def _yaw_of(rotation):
-    return math.atan2(rotation[1, 0], rotation[0, 0])
+def _heading_of(rotation):
+    """The horizontal direction of the body's x-z plane (perpendicular to the body y axis's
+    horizontal part), forward."""
+    return math.atan2(-rotation[0, 1], rotation[1, 1])
 
 
 ANGLE = st.floats(-math.pi, math.pi)
@@ -234,43 +236,77 @@ def test_a_yaw_only_attitude_is_read_as_written_bit_for_bit(yaw, linear, angular
 
 
 @hypothesis_settings(max_examples=300, deadline=None)
-@given(ANGLE, PITCH, BANK, st.tuples(SPEED, SPEED, SPEED))
-def test_a_banked_attitude_gives_the_heading_and_the_horizontal_ground_velocity(yaw, pitch, roll, body_velocity):
-    """The heading is the yaw of the ZYX attitude, and (u, v) the ENU velocity's horizontal part
-    along the heading and to its left (rotations built independently, as matrices)."""
-    heading, (along, left), _ = planar_motion(_euler_quaternion(yaw, pitch, roll), body_velocity, (0.0, 0.0, 0.0))
-    assert math.isclose(math.remainder(heading - yaw, 2 * math.pi), 0.0, abs_tol=1e-9)
-    world = _rotation(yaw, pitch, roll) @ np.array(body_velocity)
-    expected = _rotation(-yaw, 0.0, 0.0)[:2, :2] @ world[:2]
-    np.testing.assert_allclose([along, left], expected, atol=1e-9)
+@given(ANGLE, PITCH, BANK, st.tuples(SPEED, SPEED, SPEED), st.booleans())
+def test_a_banked_attitude_gives_the_heading_of_its_plane_of_symmetry_and_the_ground_velocity(
+        yaw, pitch, roll, body_velocity, negated):
+    """The heading is horizontal, in the body's x-z plane and forward; (u, v) the ENU velocity's
+    horizontal part along it and to its left (rotations built independently, as matrices); q and
+    -q are one attitude."""
+    quaternion = _euler_quaternion(yaw, pitch, roll)
+    if negated:
+        quaternion = tuple(-c for c in quaternion)
+    heading, (along, left), _ = planar_motion(quaternion, body_velocity, (0.0, 0.0, 0.0))
+    rotation = _rotation(yaw, pitch, roll)
+    ahead = np.array([math.cos(heading), math.sin(heading), 0.0])
+    assert abs(ahead @ rotation[:, 1]) < 1e-9 and ahead @ rotation[:, 0] > 0.0
+    world = rotation @ np.array(body_velocity)
+    np.testing.assert_allclose([along, left], _rotation(-heading, 0.0, 0.0)[:2, :2] @ world[:2], atol=1e-9)
+
+
+@hypothesis_settings(max_examples=300, deadline=None)
+@given(ANGLE, BANK, st.floats(-0.3, 0.3), st.floats(15.0, 40.0))
+def test_level_flight_without_sideslip_reads_as_its_course_whatever_the_bank_and_angle_of_attack(
+        course, roll, attack, speed):
+    """Flying level at ``course``, banked, the nose ``attack`` above the velocity: heading =
+    course, u = the speed, v = 0 (the Euler yaw, the nose's direction, is off by about
+    alpha sin(phi), which a wind estimator would read as a cross wind)."""
+    from scipy.spatial.transform import Rotation
+
+    rotation = _rotation(course, 0.0, roll) @ _rotation(0.0, -attack, 0.0)   # nose up by attack
+
+    x, y, z, w = Rotation.from_matrix(rotation).as_quat()
+    body_velocity = rotation.T @ (speed * np.array([math.cos(course), math.sin(course), 0.0]))
+    heading, (along, left), _ = planar_motion((x, y, z, w), tuple(body_velocity), (0.0, 0.0, 0.0))
+    assert math.isclose(math.remainder(heading - course, 2 * math.pi), 0.0, abs_tol=1e-9)
+    assert math.isclose(along, speed, rel_tol=1e-9) and abs(left) < 1e-9
 
 
 @hypothesis_settings(max_examples=300, deadline=None)
 @given(ANGLE, PITCH, BANK, st.tuples(RATE, RATE, RATE))
 def test_the_yaw_rate_of_a_banked_attitude_matches_finite_differences_of_the_heading(yaw, pitch, roll, rates):
-    """psi' of the body rates (p, q, r) against the heading of the attitude flown for +-dt about
-    them (R(t + dt) = R(t) exp([omega]x dt), body rates: right-multiplied)."""
+    """The heading's rate from the body rates (p, q, r) against the heading of the attitude flown
+    for +-dt about them (R(t + dt) = R(t) exp([omega]x dt), body rates: right-multiplied)."""
     from scipy.linalg import expm
 
     p, q, r = rates
     skew = np.array([[0.0, -r, q], [r, 0.0, -p], [-q, p, 0.0]])
     rotation, dt = _rotation(yaw, pitch, roll), 1e-5
     ahead, behind = rotation @ expm(skew * dt), rotation @ expm(-skew * dt)
-    finite = math.remainder(_yaw_of(ahead) - _yaw_of(behind), 2 * math.pi) / (2 * dt)
+    finite = math.remainder(_heading_of(ahead) - _heading_of(behind), 2 * math.pi) / (2 * dt)
     _, _, yaw_rate = planar_motion(_euler_quaternion(yaw, pitch, roll), (20.0, 0.0, 0.0), rates)
     assert math.isclose(yaw_rate, finite, rel_tol=1e-6, abs_tol=1e-7)
 
 
-def test_a_level_coordinated_turn_banked_reads_as_the_planar_turn():
-    """Banked 30 degrees, flying 20 m/s on heading 1 rad, turning at 0.1 rad/s about the vertical
-    (body rates q = w sin(phi), r = w cos(phi)): the planar state is that turn."""
-    phi, omega = math.radians(30.0), 0.1
+def test_a_coordinated_turn_banked_reads_as_the_planar_turn():
+    """Banked 30 degrees left (right wing up: roll -30 in FLU) in a level left turn at 0.1 rad/s on
+    heading 1 rad, 20 m/s (body rates q = w sin(phi), r = w cos(phi)): the planar state is that turn."""
+    phi, omega = math.radians(-30.0), 0.1
     heading, (along, left), yaw_rate = planar_motion(_euler_quaternion(1.0, 0.0, phi), (20.0, 0.0, 0.0),
                                                      (0.0, omega * math.sin(phi), omega * math.cos(phi)))
     assert math.isclose(heading, 1.0) and math.isclose(along, 20.0) and abs(left) < 1e-12
     assert math.isclose(yaw_rate, omega)
 
 
-def test_a_vertical_attitude_has_no_heading():
-    with pytest.raises(ValueError, match="vertical"):
-        planar_motion(_euler_quaternion(0.3, math.pi / 2, 0.0), (20.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+def test_a_quaternion_off_unit_by_float32_rounding_reads_as_the_unit_one():
+    unit = _euler_quaternion(0.7, 0.2, -0.5)
+    scaled = tuple(c * (1.0 + 5e-7) for c in unit)
+    for got, expected in zip(planar_motion(scaled, (20.0, 1.0, -0.5), (0.01, 0.02, 0.1)),
+                             planar_motion(unit, (20.0, 1.0, -0.5), (0.01, 0.02, 0.1))):
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+
+
+def test_an_attitude_banked_90_degrees_has_no_heading():
+    with pytest.raises(ValueError, match="banked 90 degrees"):
+        planar_motion(_euler_quaternion(0.3, 0.0, math.pi / 2), (20.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    heading, _, _ = planar_motion(_euler_quaternion(0.3, math.pi / 2, 0.0), (20.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert math.isclose(heading, 0.3)                    # pitched vertical: the plane of symmetry still says

@@ -28,31 +28,39 @@ def quaternion_to_heading(z: float, w: float) -> float:
 
 def planar_motion(quaternion, linear, angular):
     """(heading, (u, v), yaw rate) of a vehicle's attitude quaternion (x, y, z, w; unit, body to
-    ENU) and its body-frame twist (``linear``, ``angular``: x, y, z): the planar model's heading,
-    ground velocity along the heading and to its left, and the rate of the heading.
+    ENU) and its body-frame twist (``linear``, ``angular``: x, y, z, REP 103 FLU): the planar
+    model's heading, the ground velocity along the heading and to its left, and the heading's rate.
 
     A yaw-only attitude (x = y = 0, what ``vehicle_sim`` publishes) is read as it is written:
     (u, v) = (linear x, y), the yaw rate = angular z, bit for bit. A banked or pitched one (a real
-    fixed wing turns banked) by the full rotation: the body velocity turned into ENU, its
-    horizontal part expressed along the heading, and the ZYX Euler rate
-    psi' = (omega_y sin(phi) + omega_z cos(phi)) / cos(theta) (roll phi, pitch theta). ValueError
-    for a pitch within 1e-6 of vertical (no heading)."""
+    fixed wing turns banked) by the full rotation R (q normalised first): the heading is the
+    horizontal direction of the body's plane of symmetry (x-z), atan2(-R01, R11), which is the
+    direction of the air velocity in level flight without sideslip whatever the bank and the
+    angle of attack (the nose's direction, the Euler yaw, is off by about alpha sin(phi)); its rate
+    follows from dR/dt = R [omega]x; (u, v) is the body velocity turned into ENU, its horizontal
+    part along that heading. ValueError when the plane of symmetry is within 1e-6 of horizontal
+    (banked 90 degrees: no heading)."""
     x, y, z, w = quaternion
     if x == 0.0 and y == 0.0:
         return quaternion_to_heading(z, w), (linear[0], linear[1]), angular[2]
-    heading = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    cos_pitch = math.cos(math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x)))))
-    if cos_pitch < 1e-6:
-        raise ValueError("the attitude is pitched vertical: it has no heading")
-    # The first two rows of the rotation body -> ENU (Hamilton, unit q) applied to the body velocity.
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    x, y, z, w = x / norm, y / norm, z / norm, w / norm
+    # The first two rows of R (Hamilton, body -> ENU).
+    r00, r01, r02 = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)
+    r10, r11, r12 = 2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)
+    ahead_x, ahead_y = r11, -r01              # the body y axis's horizontal part, turned -90 degrees
+    squared = ahead_x * ahead_x + ahead_y * ahead_y
+    if squared < 1e-12:
+        raise ValueError("the attitude is banked 90 degrees (its plane of symmetry is horizontal): it has no heading")
+    heading = math.atan2(ahead_y, ahead_x)
+    p, _, r = angular                         # d(R e_y)/dt = R (omega x e_y) = -r R e_x + p R e_z
+    rate_x, rate_y = -r * r10 + p * r12, -(-r * r00 + p * r02)
+    yaw_rate = (ahead_x * rate_y - ahead_y * rate_x) / squared
     vx, vy, vz = linear
-    east = (1.0 - 2.0 * (y * y + z * z)) * vx + 2.0 * (x * y - w * z) * vy + 2.0 * (x * z + w * y) * vz
-    north = 2.0 * (x * y + w * z) * vx + (1.0 - 2.0 * (x * x + z * z)) * vy + 2.0 * (y * z - w * x) * vz
+    east = r00 * vx + r01 * vy + r02 * vz
+    north = r10 * vx + r11 * vy + r12 * vz
     cos_h, sin_h = math.cos(heading), math.sin(heading)
-    along, left = cos_h * east + sin_h * north, -sin_h * east + cos_h * north
-    yaw_rate = (angular[1] * math.sin(roll) + angular[2] * math.cos(roll)) / cos_pitch
-    return heading, (along, left), yaw_rate
+    return heading, (cos_h * east + sin_h * north, -sin_h * east + cos_h * north), yaw_rate
 
 
 def transmitted_heading(heading: float) -> float:

@@ -145,9 +145,9 @@ def msg_to_vehicle_odometry(msg: Odometry, uav_id: int):
                       linear.x, linear.y, angular.z], "odometry")
     if abs(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w - 1.0) > 1e-6:
         raise Malformed("orientation is not a unit quaternion")
-    banked = q.x != 0.0 or q.y != 0.0        # then the full rotation: linear.z and angular.x/y too
-    if banked and not all(math.isfinite(v) for v in (linear.z, angular.x, angular.y)):
-        raise Malformed("a banked or pitched odometry needs a finite twist.linear.z and angular.x/y")
+    banked = q.x != 0.0 or q.y != 0.0        # then the full rotation: linear.z and angular.x too
+    if banked and not (math.isfinite(linear.z) and math.isfinite(angular.x)):
+        raise Malformed("a banked or pitched odometry needs a finite twist.linear.z and angular.x")
     try:
         heading, velocity, yaw_rate = planar_motion((q.x, q.y, q.z, q.w), (linear.x, linear.y, linear.z),
                                                     (angular.x, angular.y, angular.z))
