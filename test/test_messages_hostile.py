@@ -452,7 +452,7 @@ def test_a_banked_vehicles_odometry_is_read_by_its_full_attitude(tmp_path):
     for field, value in (("angular", "x"), ("linear", "z")):
         unknown = deepcopy(msg)
         setattr(getattr(unknown.twist.twist, field), value, float("nan"))
-        with pytest.raises(convert.Malformed, match="banked or pitched odometry needs a finite"):
+        with pytest.raises(convert.Malformed, match="banked or pitched attitude needs a finite"):
             convert.msg_to_vehicle_odometry(unknown, 1)
     no_pitch_rate = deepcopy(msg)                    # not used by the heading's rate
     no_pitch_rate.twist.twist.angular.y = float("nan")

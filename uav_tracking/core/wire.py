@@ -39,10 +39,12 @@ def planar_motion(quaternion, linear, angular):
     angle of attack (the nose's direction, the Euler yaw, is off by about alpha sin(phi)); its rate
     follows from dR/dt = R [omega]x; (u, v) is the body velocity turned into ENU, its horizontal
     part along that heading. ValueError when the plane of symmetry is within 1e-6 of horizontal
-    (banked 90 degrees: no heading)."""
+    (banked 90 degrees: no heading), or linear z or angular x, which it then uses, is not finite."""
     x, y, z, w = quaternion
     if x == 0.0 and y == 0.0:
         return quaternion_to_heading(z, w), (linear[0], linear[1]), angular[2]
+    if not (math.isfinite(linear[2]) and math.isfinite(angular[0])):
+        raise ValueError("a banked or pitched attitude needs a finite twist.linear.z and angular.x")
     norm = math.sqrt(x * x + y * y + z * z + w * w)
     x, y, z, w = x / norm, y / norm, z / norm, w / norm
     # The first two rows of R (Hamilton, body -> ENU).

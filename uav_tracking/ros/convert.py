@@ -145,9 +145,6 @@ def msg_to_vehicle_odometry(msg: Odometry, uav_id: int):
                       linear.x, linear.y, angular.z], "odometry")
     if abs(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w - 1.0) > 1e-6:
         raise Malformed("orientation is not a unit quaternion")
-    banked = q.x != 0.0 or q.y != 0.0        # then the full rotation: linear.z and angular.x too
-    if banked and not (math.isfinite(linear.z) and math.isfinite(angular.x)):
-        raise Malformed("a banked or pitched odometry needs a finite twist.linear.z and angular.x")
     try:
         heading, velocity, yaw_rate = planar_motion((q.x, q.y, q.z, q.w), (linear.x, linear.y, linear.z),
                                                     (angular.x, angular.y, angular.z))
@@ -155,8 +152,7 @@ def msg_to_vehicle_odometry(msg: Odometry, uav_id: int):
         raise Malformed(f"odometry: {error}") from None
     _physical(values[:2], velocity, yaw_rate, "odometry")
     stamp_ns = to_ns(msg.header.stamp)
-    return stamp_ns, VehicleOdometry(seconds(stamp_ns), (values[0], values[1]), heading,
-                                     (float(velocity[0]), float(velocity[1])), float(yaw_rate))
+    return stamp_ns, VehicleOdometry(seconds(stamp_ns), (values[0], values[1]), heading, velocity, yaw_rate)
 
 
 def command_msg(command, stamp_ns: int, uav_id: int) -> TwistStamped:
