@@ -356,11 +356,17 @@ def test_sequences_with_bad_offsets_or_velocities_are_malformed():
 def test_a_neighbour_state_off_its_frame_or_with_a_non_finite_field_is_malformed():
     for change, reason in ((lambda m: setattr(m.header, "frame_id", "odom"), "frame 'odom'"),
                            (lambda m: setattr(m.pose.pose.position, "z", float("nan")), "non-finite"),
-                           (lambda m: setattr(m.twist.twist.linear, "y", float("inf")), "non-finite")):
+                           (lambda m: setattr(m.twist.twist.linear, "y", float("inf")), "non-finite"),
+                           # the team's states are yaw-only (q's norm was 1.06 here, and taken as 1)
+                           (lambda m: setattr(m.pose.pose.orientation, "x", 0.35), "unit yaw quaternion")):
         msg = convert.state_to_odometry([10.0, 20.0, 0.3, 20.0, 0.0], 10**9, 2)
         change(msg)
         with pytest.raises(convert.Malformed, match=reason):
             convert.odometry_to_state(msg)
+    sent = convert.state_to_odometry([10.0, 20.0, 0.3, 20.0, 0.0], 10**9, 2)
+    assert convert.odometry_to_state(sent, 2)[0] == 10**9          # named by its sender
+    with pytest.raises(convert.Malformed, match="unknown UAV id in frame 'uav2/base_link'"):
+        convert.odometry_to_state(sent, 3)
 
 
 def test_an_estimate_off_the_map_frame_is_malformed_and_no_estimate_is_none():

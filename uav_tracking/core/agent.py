@@ -317,8 +317,8 @@ class UavAgent:
                 self.rejected.count("reports", "unknown_uav")
             else:
                 known.append(report)
-        with_estimate = [r for r in known if r.estimate is not None]
-        valid = dict(zip(map(id, with_estimate), valid_estimates([r.estimate for r in with_estimate], dim)))
+        # Every estimate checked at once; the answers in the reports' order.
+        valid = iter(valid_estimates([r.estimate for r in known if r.estimate is not None], dim))
         for report in known:
             clean = NeighbourReport(report.uav_id, state_stamp=report.state_stamp,
                                     sequence_stamp=report.sequence_stamp)
@@ -332,7 +332,7 @@ class UavAgent:
                 else:
                     self.rejected.count("reports", "malformed_state")
             if report.estimate is not None:
-                clean.estimate = self._neighbour_estimate(stamp, report.estimate, dim, valid[id(report)])
+                clean.estimate = self._neighbour_estimate(stamp, report.estimate, dim, next(valid))
             if report.sequence is not None:
                 sequence = _as_floats(report.sequence)
                 if sequence is not None and sequence.shape == (self.horizon, 2) and np.isfinite(sequence).all():

@@ -89,10 +89,11 @@ def valid_estimates(estimates, dim: int) -> list[bool]:
         tolerance = 1e-9 * np.maximum(1.0, magnitude.max(axis=(1, 2)))
         symmetric = (np.abs(covs - covs.transpose(0, 2, 1))
                      <= tolerance[:, None, None] + 1e-9 * magnitude.transpose(0, 2, 1)).all(axis=(1, 2))
-    candidates = [k for k, ok in zip(batch, finite & symmetric) if ok]
+    rows = np.flatnonzero(finite & symmetric)
+    candidates = [batch[row] for row in rows]
     try:
         if candidates:
-            np.linalg.cholesky(covs[[batch.index(k) for k in candidates]])
+            np.linalg.cholesky(covs[rows])
         for k in candidates:
             out[k] = True
     except np.linalg.LinAlgError:          # one of them is not positive definite: test each

@@ -11,8 +11,6 @@ import time
 import numpy as np
 
 
-
-
 class DropCounter:
     """Counts dropped messages by reason and logs them, each reason at most once per
     ``LOG_PERIOD_S`` (one throttle for all had a flood of one reason hide every other). The

@@ -1,11 +1,14 @@
 """Message <-> core conversions. Incoming conversions raise :class:`Malformed` on bad input.
 
+Over 400 lines because it holds every message's conversion both ways, each rule in one place.
+
 Frames are ENU (REP 103): ``map`` for the world, ``uav<N>/base_link`` for a UAV body.
 Encodings (the README's topic contract):
 
-- Vehicle odometry ``odom``, ``nav_msgs/Odometry`` (REP 105): pose in ``map`` (x, y, yaw
-  quaternion = heading), twist in ``uav<N>/base_link``: the ground velocity along the body x
-  and y axes, angular.z = turn rate.
+- Vehicle odometry ``odom``, ``nav_msgs/Odometry`` (REP 105): pose in ``map`` (x, y, the
+  attitude quaternion; a banked one read by its full rotation, ``core.wire.planar_motion``),
+  twist in ``uav<N>/base_link``: the ground velocity along the body x and y axes, angular.z =
+  turn rate.
 - Command ``cmd_vel``, ``geometry_msgs/TwistStamped`` in ``uav<N>/base_link``: linear.x = the
   commanded airspeed u_v, angular.z = the commanded turn rate u_omega (eqs. 2-3).
 - UAV state (what a UAV tells its team), ``nav_msgs/Odometry``: pose.position (x, y), yaw
@@ -107,7 +110,11 @@ def _physical(position, velocity, turn_rate, what: str) -> None:
         raise Malformed(f"{what}: {reason}")
 
 
-def odometry_to_state(msg: Odometry) -> tuple[int, np.ndarray]:
+def odometry_to_state(msg: Odometry, uav_id: int | None = None) -> tuple[int, np.ndarray]:
+    """(stamp ns, [x, y, heading, airspeed, turn rate]) of a UAV state; with ``uav_id`` it must
+    name that UAV as its sender (``child_frame_id``)."""
+    if uav_id is not None and msg.child_frame_id != f"uav{uav_id}/base_link":
+        raise Malformed(f"unknown UAV id in frame {msg.child_frame_id[:100]!r}, expected 'uav{uav_id}/base_link'")
     if msg.header.frame_id != WORLD_FRAME:
         raise Malformed(f"UAV state in frame {msg.header.frame_id[:100]!r}, expected {WORLD_FRAME!r}")
     _all_finite(msg, "UAV state")
@@ -115,7 +122,7 @@ def odometry_to_state(msg: Odometry) -> tuple[int, np.ndarray]:
     values = _finite([msg.pose.pose.position.x, msg.pose.pose.position.y, q.z, q.w,
                       msg.twist.twist.linear.x, msg.twist.twist.angular.z], "UAV state")
     _physical(values[:2], (values[4], 0.0), values[5], "UAV state")
-    if abs(q.z * q.z + q.w * q.w - 1.0) > 1e-6:
+    if abs(q.z * q.z + q.w * q.w - 1.0) > 1e-6 or q.x != 0.0 or q.y != 0.0:
         raise Malformed("orientation is not a unit yaw quaternion")
     heading = quaternion_to_heading(values[2], values[3])
     return to_ns(msg.header.stamp), np.array([values[0], values[1], heading, values[4], values[5]])

@@ -11,11 +11,10 @@ announces the end of a lockstep mission on ``/mission/end``.
 Several nodes in one process stay the rclpy nodes they are alone (the same classes, topics,
 parameters and QoS); they share one DDS participant, so a message between them is handed over
 inside it, not through the shared-memory transport and a semaphore per reader: with 5 UAVs a
-lockstep step costs about half the CPU of one process per node (3.23 against 6.40 ms per UAV-step
-with 5 UAVs, docs/performance.md).
+lockstep step costs about half the CPU of one process per node (docs/performance.md).
 ``python -m uav_tracking.ros.host NODES.json`` is what ``system`` runs, the file a JSON list of
-``{"role": ROLE, "ros_args": [...]}``, ROLE one of :data:`NODE_CLASSES` and ``ros_args`` the
-arguments after that node's ``--ros-args``.
+``{"role": ROLE, "ros_args": [...]}``, ROLE one of :data:`.system.NODES` and ``ros_args`` the
+arguments after that node's ``--ros-args`` (``system`` adds each node's ``name``, for the reader).
 """
 from __future__ import annotations
 
@@ -37,6 +36,7 @@ from rclpy._rclpy_pybind11 import InvalidHandle, RCLError
 from rclpy.signals import SignalHandlerOptions
 
 from ..sim.scenario import ConfigError
+from .system import NODES
 
 
 def ros_arguments(argv) -> list[str]:
@@ -289,15 +289,6 @@ def run_nodes(specs, args=None) -> int:
     return code
 
 
-NODE_CLASSES = {
-    "target_sim": ("uav_tracking.ros.target_sim", "TargetSimNode"),
-    "radar_node": ("uav_tracking.ros.radar_node", "RadarNode"),
-    "vehicle_sim": ("uav_tracking.ros.vehicle_sim", "VehicleSimNode"),
-    "uav_node": ("uav_tracking.ros.uav_node", "UavNode"),
-    "orchestrator": ("uav_tracking.ros.orchestrator", "OrchestratorNode"),
-}
-
-
 def node_specs(path) -> list:
     """[(node class, ["--ros-args", ...])] of a nodes file; ValueError naming what is wrong."""
     with open(path) as handle:
@@ -311,11 +302,11 @@ def node_specs(path) -> list:
     for index, entry in enumerate(entries):
         role = entry.get("role") if isinstance(entry, dict) else None
         arguments = entry.get("ros_args") if isinstance(entry, dict) else None
-        if role not in NODE_CLASSES or not isinstance(arguments, list) \
+        if role not in NODES or not isinstance(arguments, list) \
                 or not all(isinstance(a, str) for a in arguments):
-            raise ValueError(f"{path}: node {index}: expected {{'role': one of {sorted(NODE_CLASSES)}, "
+            raise ValueError(f"{path}: node {index}: expected {{'role': one of {sorted(NODES)}, "
                              "'ros_args': [strings]}")
-        module, name = NODE_CLASSES[role]
+        module, name = NODES[role]
         specs.append((getattr(importlib.import_module(module), name), ["--ros-args", *arguments]))
     return specs
 
@@ -332,8 +323,6 @@ def main(args=None) -> int:
         print(f"host: error: {error}", file=sys.stderr)
         return 2
     return run_nodes(specs, [argv[0]])
-
-
 
 
 if __name__ == "__main__":

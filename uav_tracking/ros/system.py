@@ -36,13 +36,15 @@ from . import topics
 
 PROCESS_LAYOUTS = ("one", "per-node")     # every node in one process (the default), or each in its own
 CONTAINER = "mission"                     # the one process's name (its log: <bag>.logs/mission.log)
-NODE_MODULES = {
-    "target_sim": "uav_tracking.ros.target_sim",
-    "radar_node": "uav_tracking.ros.radar_node",
-    "orchestrator": "uav_tracking.ros.orchestrator",
-    "uav_node": "uav_tracking.ros.uav_node",
-    "vehicle_sim": "uav_tracking.ros.vehicle_sim",
+# Every node: its role -> (its module, run as ``python -m``; its class, which :mod:`.host` builds).
+NODES = {
+    "target_sim": ("uav_tracking.ros.target_sim", "TargetSimNode"),
+    "radar_node": ("uav_tracking.ros.radar_node", "RadarNode"),
+    "orchestrator": ("uav_tracking.ros.orchestrator", "OrchestratorNode"),
+    "uav_node": ("uav_tracking.ros.uav_node", "UavNode"),
+    "vehicle_sim": ("uav_tracking.ros.vehicle_sim", "VehicleSimNode"),
 }
+NODE_MODULES = {role: module for role, (module, _) in NODES.items()}
 
 
 def resolved_scenario_file(config, out_path, method=None, seed=None, duration=None, faults=None,

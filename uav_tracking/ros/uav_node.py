@@ -245,18 +245,8 @@ class UavNode(Node):
             self.odom = (stamp_ns, state)
             self.agent.note_pose(seconds(stamp_ns), state)     # scans sensed between ticks are placed here
 
-    def _from(self, j, frame_id, topic) -> bool:
-        """Messages name their sender in the frame id; another UAV's id on j's topic is dropped."""
-        if frame_id != f"uav{j}/base_link":
-            self.drops.drop(topic, f"unknown UAV id in frame {frame_id!r}")
-            return False
-        return True
-
     def on_neighbour_state(self, j, raw):
-        msg = self._convert(f"uav{j}/state", self.state_size.read, raw)
-        if msg is None or not self._from(j, msg.child_frame_id, f"uav{j}/state"):
-            return
-        out = self._read(f"uav{j}/state", self.state_size, convert.odometry_to_state, raw)
+        out = self._read(f"uav{j}/state", self.state_size, convert.odometry_to_state, raw, j)   # j's, named so
         if out is not None and not self.stamps.refused(f"uav{j}/state", out[0]) and not self.radio_lost(j, "state", out[0]):
             self.health.heard(j, seconds(out[0]))
             self.inbox.add("state", j, out[0], out[1])
