@@ -172,3 +172,33 @@ def test_inconsistent_direction_falls_back_to_lvfg(scenario):
     assert decision.mode == "direction"
     assert decision.sequence[0, 1] < 0.0          # turning toward the clockwise field
     np.testing.assert_array_equal(decision.sequence[1:, 1], 0.0)
+
+
+@pytest.mark.parametrize("lag_steps", [0, 2])
+def test_a_neighbour_rolled_out_once_gives_the_planner_and_the_separation_layer_their_paths(scenario, lag_steps):
+    """The planner's path of a neighbour is the first rows of the separation layer's longer one,
+    and both are the airframe model rolled out from that neighbour's state under its shifted
+    sequence; another state with the same stamps is rolled out afresh."""
+    from uav_tracking.core.kinematics import rollout
+
+    agent = make_agent(scenario)
+    ts, horizon = agent.settings.time_step, agent.horizon
+    member = agent.team[2]
+    stamp = 10.0
+    agent._stamp, agent._paths = stamp, {}
+    sequence = member.limits.clip(np.column_stack([np.linspace(16.0, 24.0, horizon),
+                                                   np.linspace(-0.4, 0.4, horizon)]))
+    report = NeighbourReport(2, np.array([300.0, -200.0, 1.0, 20.0, 0.1]), sequence=sequence,
+                             state_stamp=stamp - lag_steps * ts, sequence_stamp=stamp - ts)
+    short = agent._extrapolate(report.state_stamp, report, member)
+    long = agent._extrapolate(report.state_stamp, report, member, agent.separation.steps)
+    assert agent.separation.steps > horizon and len(long) == agent.separation.steps + 1
+    assert len(short) == horizon + 1 and short.tobytes() == long[:horizon + 1].tobytes()
+    first = int(round((report.state_stamp - report.sequence_stamp) / ts))
+    commands = sequence[np.clip(np.arange(first, first + lag_steps + agent.separation.steps), 0, horizon - 1)]
+    expected = rollout(report.state, commands, member.limits, ts)[lag_steps:, :2]
+    assert long.tobytes() == expected.tobytes()
+    other = NeighbourReport(2, report.state + 50.0, sequence=sequence, state_stamp=report.state_stamp,
+                            sequence_stamp=report.sequence_stamp)
+    moved = agent._extrapolate(other.state_stamp, other, member)
+    assert moved.tobytes() == rollout(other.state, commands, member.limits, ts)[lag_steps:, :2][:horizon + 1].tobytes()

@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import math
 
+from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
 
 from uav_tracking.core.kinematics import UavLimits, rollout, step
 from uav_tracking.core.safety import (SafetySettings, SeparationLayer, closest_approach,
-                                      rollout_positions)
+                                      closest_approach_numpy, rollout_positions,
+                                      rollout_positions_numpy)
 
 LIMITS = UavLimits()
 TS = 0.5
@@ -156,6 +158,55 @@ def test_batched_rollout_equals_the_airframe_model():
     state = np.array([10.0, -5.0, 0.3, 19.0, 0.05])
     np.testing.assert_allclose(rollout_positions(state, sequences, LIMITS, TS)[0],
                                rollout(state, sequences[0], LIMITS, TS)[:, :2], atol=1e-9)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-1e4, 1e4), min_size=5, max_size=5),
+       st.integers(0, 5), st.integers(0, 12), st.sampled_from([0.1, 0.5, 1.0]), st.integers(0, 2**32 - 1))
+def test_the_compiled_batched_rollout_is_the_numpy_one_bit_for_bit(state, count, steps, time_step, seed):
+    """The separation layer's rollouts in C (the default) give the numpy loop's numbers exactly."""
+    from uav_tracking.core import compiled
+
+    assert compiled.rollout_positions_kernel is not None, compiled.MISSING
+    rng = np.random.default_rng(seed)
+    sequences = np.stack([rng.uniform(-50, 50, (count, steps)), rng.uniform(-2, 2, (count, steps))], axis=-1)
+    expected = rollout_positions_numpy(np.array(state), sequences, time_step / LIMITS.speed_time_constant,
+                                       time_step / LIMITS.turn_rate_time_constant, time_step)
+    got = rollout_positions(np.array(state), sequences, LIMITS, time_step)
+    assert got.shape == (count, steps + 1, 2) and got.tobytes() == expected.tobytes()
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, 4), st.integers(2, 12), st.integers(0, 2**32 - 1),
+       st.sampled_from([None, math.nan, math.inf, -math.inf, 1e300, 0.0]))
+def test_the_compiled_closest_approach_is_the_numpy_one_bit_for_bit(count, samples, seed, special):
+    """Crossing, parallel, coincident (|d|^2 = 0) and absurd paths (NaN, inf, overflow) alike."""
+    from uav_tracking.core import compiled
+
+    assert compiled.closest_approach_kernel is not None, compiled.MISSING
+    rng = np.random.default_rng(seed)
+    own = rng.normal(0.0, 100.0, (count, samples, 2))
+    other = rng.normal(0.0, 100.0, (samples, 2))
+    if count:
+        own[0] = other + rng.normal(0.0, 1.0, 2)          # parallel to the other path
+        own[-1, 1:] = own[-1, 0]                           # a path standing still against ...
+    other[-2:] = other[-3] if samples > 2 else other[-2:]  # ... one that stops
+    if special is not None:
+        if count:
+            own.reshape(-1)[rng.integers(own.size)] = special
+        other.reshape(-1)[rng.integers(other.size)] = special
+    with np.errstate(all="ignore"):                         # inf - inf in the reference
+        expected = closest_approach_numpy(own, other)
+    assert closest_approach(own, other).tobytes() == expected.tobytes()
+
+
+def test_closest_approach_of_overflowing_paths_is_the_largest_double_as_in_numpy():
+    own = np.full((1, 4, 2), 1e200)                     # |r|^2 overflows on every segment
+    other = np.zeros((4, 2))
+    with np.errstate(all="ignore"):
+        expected = closest_approach_numpy(own, other)
+    assert expected[0] == np.finfo(float).max
+    assert closest_approach(own, other).tobytes() == expected.tobytes()
 
 
 # -- missions (a short version of `uav-tracking experiment separation`) ----------------------------

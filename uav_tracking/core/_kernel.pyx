@@ -16,7 +16,8 @@ contraction, with libm's cos, sin and hypot. ``cdivision=False``: a zero divisor
 on the target's predicted position) raises ZeroDivisionError, as numba's default error model did.
 The work buffers are allocated once per solve; the inner functions allocate nothing.
 """
-from libc.math cimport cos, sin, hypot, fabs, INFINITY
+from libc.math cimport cos, sin, hypot, fabs, sqrt, INFINITY
+from libc.float cimport DBL_MAX
 from libc.stdlib cimport malloc, free
 from libc.string cimport memcpy
 
@@ -382,4 +383,85 @@ def rollout(const double[:] state, const double[:, :] commands, double ts, doubl
             turn = turn + turn_gain * (commands[l, 1] - turn)
             x = nx
             y = ny
+    return out
+
+
+def rollout_positions(const double[:] state, const double[:, :, :] sequences, double ts,
+                      double speed_gain, double turn_gain):
+    """Positions (C, T+1, 2) of C command sequences (C, T, 2) from one state, eq. (1):
+    :func:`uav_tracking.core.safety.rollout_positions`'s arithmetic in the same order, in C (the
+    separation layer rolls out the planner's sequence at every step, and 81 candidates when it
+    intervenes)."""
+    cdef Py_ssize_t count = sequences.shape[0], steps = sequences.shape[1], c, l
+    if state.shape[0] != 5 or (count and steps and sequences.shape[2] != 2):
+        raise ValueError(f"rollout_positions: state of shape ({state.shape[0]},) and sequences of "
+                         f"({count}, {steps}, {sequences.shape[2]}); expected (5,) and (C, T, 2)")
+    out = np.empty((count, steps + 1, 2))
+    cdef double[:, :, ::1] rows = out
+    cdef double x, y, heading, speed, turn, nx, ny
+    for c in range(count):
+        x, y, heading, speed, turn = state[0], state[1], state[2], state[3], state[4]
+        rows[c, 0, 0] = x
+        rows[c, 0, 1] = y
+        for l in range(steps):
+            nx = x + ts * speed * cos(heading)
+            ny = y + ts * speed * sin(heading)
+            heading = heading + ts * turn
+            speed = speed + speed_gain * (sequences[c, l, 0] - speed)
+            turn = turn + turn_gain * (sequences[c, l, 1] - turn)
+            x = nx
+            y = ny
+            rows[c, l + 1, 0] = x
+            rows[c, l + 1, 1] = y
+    return out
+
+
+def closest_approach(const double[:, :, :] own_paths, const double[:, :] other_path):
+    """:func:`uav_tracking.core.safety.closest_approach` in C, its arithmetic in the same order:
+    on each segment the relative position r0 + s (r1 - r0) at s = clip(-r0 . d / |d|^2, 0, 1)
+    (0 where |d|^2 is not positive), the smallest |r|^2 over the segments (NaN if any is NaN),
+    its square root; NaN counts as 0 and +inf as the largest double, as numpy.nan_to_num does."""
+    cdef Py_ssize_t count = own_paths.shape[0], samples = own_paths.shape[1], c, t
+    if other_path.shape[0] != samples or (count and samples and (own_paths.shape[2] != 2 or other_path.shape[1] != 2)):
+        raise ValueError(f"closest_approach: paths of shape ({count}, {samples}, {own_paths.shape[2]}) and "
+                         f"({other_path.shape[0]}, {other_path.shape[1]}); expected (C, T+1, 2) and (T+1, 2)")
+    if count and samples < 2:
+        raise ValueError("closest_approach: a path needs two samples or more")
+    out = np.empty(count)
+    cdef double[::1] distances = out
+    cdef double sx, sy, ex, ey, dx, dy, length2, s, nx, ny, squared, smallest
+    cdef bint undefined
+    for c in range(count):
+        smallest = INFINITY
+        undefined = False
+        ex = own_paths[c, 0, 0] - other_path[0, 0]
+        ey = own_paths[c, 0, 1] - other_path[0, 1]
+        for t in range(samples - 1):
+            sx, sy = ex, ey
+            ex = own_paths[c, t + 1, 0] - other_path[t + 1, 0]
+            ey = own_paths[c, t + 1, 1] - other_path[t + 1, 1]
+            dx = ex - sx
+            dy = ey - sy
+            length2 = dx * dx + dy * dy
+            if length2 > 0.0:
+                s = -(sx * dx + sy * dy) / length2
+            else:
+                s = 0.0
+            if s < 0.0:                   # np.clip(s, 0, 1): NaN stays NaN
+                s = 0.0
+            elif s > 1.0:
+                s = 1.0
+            nx = sx + s * dx
+            ny = sy + s * dy
+            squared = nx * nx + ny * ny
+            if squared != squared:
+                undefined = True
+            elif squared < smallest:
+                smallest = squared
+        if undefined:
+            distances[c] = 0.0
+        elif smallest == INFINITY:
+            distances[c] = DBL_MAX
+        else:
+            distances[c] = sqrt(smallest)
     return out

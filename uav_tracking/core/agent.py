@@ -166,6 +166,7 @@ class UavAgent:
         self.separation = SeparationLayer(profile.limits, settings.safety, settings.time_step,
                                           settings.planner.horizon)
         self._heard: dict[int, NeighbourReport] = {}    # newest valid state (and sequence) of each neighbour
+        self._paths: dict = {}
         self.safety_interventions = 0
         self.local_estimate: TargetEstimate | None = None
         self.last_sequence: np.ndarray | None = None
@@ -387,6 +388,7 @@ class UavAgent:
         """
         own_state = np.asarray(own_state, dtype=float)
         self._stamp = stamp
+        self._paths = {}                 # this decision's neighbour paths (see _extrapolate)
         reports = self.valid_reports(stamp, reports)
         if fallback is not None and (self.local_estimate is None or self.local_estimate.tentative):
             fallback = self._neighbour_estimate(stamp, fallback, self.settings.estimator.model.dim)
@@ -539,19 +541,28 @@ class UavAgent:
         drift since the state's stamp), the frame the planner and the separation layer use.
         """
         ts = self.settings.time_step
-        lag = int(round((self._stamp - state_stamp) / ts))
-        steps = lag + (self.horizon if steps is None else steps)
-        if report.sequence is None:
-            commands = initial_sequence(member.limits, steps)
-        else:
-            sent = stamp_of(report.sequence_stamp, self._stamp - ts)
-            first = int(round((state_stamp - sent) / ts))          # index of the command for the state's step
-            index = np.clip(np.arange(first, first + steps), 0, self.horizon - 1)
-            commands = member.limits.clip(report.sequence[index])     # a real neighbour flies within its box
-        path = rollout(report.state, commands, member.limits, ts)[lag:, :2]
-        if self.wind.estimate.any() and self._stamp != state_stamp:
-            path = path + (self._stamp - state_stamp) * self.wind.estimate
-        return path
+        steps = self.horizon if steps is None else steps
+        sent = stamp_of(report.sequence_stamp, self._stamp - ts)
+        # The planner and the separation layer ask for the same neighbour from the same state and
+        # sequence: it is rolled out once per decision, over the longer of their spans (a rollout
+        # is sequential, so the shorter path is the longer one's first rows, bit for bit).
+        key = (report.uav_id, state_stamp, sent, id(report.state), id(report.sequence))
+        held = self._paths.get(key)          # (path, state, sequence): the last two keep the ids valid
+        if held is None or len(held[0]) <= steps:
+            span = max(steps, self.separation.steps if self.settings.safety.enabled else 0)
+            lag = int(round((self._stamp - state_stamp) / ts))
+            if report.sequence is None:
+                commands = initial_sequence(member.limits, lag + span)
+            else:
+                first = int(round((state_stamp - sent) / ts))      # index of the command for the state's step
+                index = np.clip(np.arange(first, first + lag + span), 0, self.horizon - 1)
+                commands = member.limits.clip(report.sequence[index])     # a real neighbour flies within its box
+            path = rollout(report.state, commands, member.limits, ts)[lag:, :2]
+            if self.wind.estimate.any() and self._stamp != state_stamp:
+                path = path + (self._stamp - state_stamp) * self.wind.estimate
+            path.flags.writeable = False
+            held = self._paths[key] = (path, report.state, report.sequence)
+        return held[0][:steps + 1]
 
     def _mpc(self, own_state, fused, reports):
         limits = self.profile.limits

@@ -24,3 +24,5 @@ BUILD_HINT = ("build it with `make venv` (pip install --no-deps --no-build-isola
 solve_kernel = _kernel.solve if AVAILABLE else None
 geometry_kernel = _kernel.geometry_solve if AVAILABLE else None
 rollout_kernel = _kernel.rollout if AVAILABLE else None
+rollout_positions_kernel = _kernel.rollout_positions if AVAILABLE else None
+closest_approach_kernel = _kernel.closest_approach if AVAILABLE else None

@@ -35,6 +35,7 @@ import math
 
 import numpy as np
 
+from . import compiled
 from .kinematics import UavLimits
 
 
@@ -55,8 +56,16 @@ def closest_approach(own_paths: np.ndarray, other_path: np.ndarray) -> np.ndarra
 
     ``own_paths`` (C, T+1, 2) for C candidates, ``other_path`` (T+1, 2); returns (C,).
     On each segment the relative position is r(s) = r0 + s (r1 - r0), s in [0, 1]; its minimum
-    norm is at s* = clip(-r0 . d / |d|^2, 0, 1).
+    norm is at s* = clip(-r0 . d / |d|^2, 0, 1). In C when the compiled kernel is built (the same
+    operations in the same order: the tests compare the two bit for bit).
     """
+    if compiled.closest_approach_kernel is not None:
+        return compiled.closest_approach_kernel(np.asarray(own_paths, dtype=float), np.asarray(other_path, dtype=float))
+    return closest_approach_numpy(own_paths, other_path)
+
+
+def closest_approach_numpy(own_paths: np.ndarray, other_path: np.ndarray) -> np.ndarray:
+    """:func:`closest_approach` in numpy (where the compiled kernel is not built; the tests' reference)."""
     relative = own_paths - other_path[None, :, :]
     start, end = relative[:, :-1, :], relative[:, 1:, :]
     direction = end - start
@@ -72,15 +81,25 @@ def closest_approach(own_paths: np.ndarray, other_path: np.ndarray) -> np.ndarra
 
 def rollout_positions(state: np.ndarray, sequences: np.ndarray, limits: UavLimits,
                       time_step: float) -> np.ndarray:
-    """Positions (C, T+1, 2) of C command sequences (C, T, 2) from one state, eq. (1), batched."""
+    """Positions (C, T+1, 2) of C command sequences (C, T, 2) from one state, eq. (1), batched;
+    in C when the compiled kernel is built (the same operations in the same order: the tests
+    compare the two bit for bit)."""
+    speed_gain = time_step / limits.speed_time_constant
+    turn_gain = time_step / limits.turn_rate_time_constant
+    if compiled.rollout_positions_kernel is not None:
+        return compiled.rollout_positions_kernel(np.asarray(state, dtype=float), np.asarray(sequences, dtype=float),
+                                                 float(time_step), speed_gain, turn_gain)
+    return rollout_positions_numpy(state, sequences, speed_gain, turn_gain, time_step)
+
+
+def rollout_positions_numpy(state, sequences, speed_gain: float, turn_gain: float, time_step: float) -> np.ndarray:
+    """:func:`rollout_positions` in numpy (where the compiled kernel is not built; the tests' reference)."""
     count, steps, _ = sequences.shape
     x = np.full(count, float(state[0]))
     y = np.full(count, float(state[1]))
     heading = np.full(count, float(state[2]))
     speed = np.full(count, float(state[3]))
     turn = np.full(count, float(state[4]))
-    speed_gain = time_step / limits.speed_time_constant
-    turn_gain = time_step / limits.turn_rate_time_constant
     out = np.empty((count, steps + 1, 2))
     out[:, 0, 0], out[:, 0, 1] = x, y
     for k in range(steps):
