@@ -262,9 +262,17 @@ class OrchestratorNode(Node):
             self.try_advance()
 
     def on_diagnostics(self, uav_id, raw):
+        """The newest step a UAV has reported (the drain waits for the last one). A report stamped
+        after the step the clock is at cannot be a uav_node's: it is recorded, but not heard (it
+        would end the drain before the last step's real reports are in the bag)."""
         stamp_ns = header_stamp_ns(raw)
-        if stamp_ns is not None:
-            self.last_diagnostics[uav_id] = max(self.last_diagnostics[uav_id], stamp_ns)
+        if stamp_ns is None:
+            return
+        if stamp_ns > self.step * self.time_step_ns:
+            self.drops.drop(topics.uav_topic(uav_id, "step_report"),
+                            f"stamped {stamp_ns} ns, after the mission clock ({self.step * self.time_step_ns} ns)")
+            return
+        self.last_diagnostics[uav_id] = max(self.last_diagnostics[uav_id], stamp_ns)
 
     def try_advance(self, force=False):
         if self.phase != "running":
