@@ -108,11 +108,9 @@ def test_a_lone_first_detection_is_not_planned_on_until_confirmed(scenario):
     assert agent.decide(0.5, state, []).mode == "mpc"
     team = make_agent(scenario)
     own = team.estimate(0.0, [2000.0, 0.2], state)
-    neighbour = own.copy()
-    neighbour.mean = neighbour.mean + 30.0
+    neighbour = TargetEstimate(own.stamp, own.mean + 30.0, own.covariance.copy(), own.tentative)
     assert team.decide(0.0, state, [NeighbourReport(2, scenario.uavs[1].initial_state, neighbour)]).mode == "mpc"
-    far = own.copy()
-    far.mean = far.mean + 5000.0
+    far = TargetEstimate(own.stamp, own.mean + 5000.0, own.covariance.copy(), own.tentative)
     lone = make_agent(scenario)
     lone.estimate(0.0, [2000.0, 0.2], state)
     assert lone.decide(0.0, state, [NeighbourReport(2, scenario.uavs[1].initial_state, far)]).mode == "idle"

@@ -175,6 +175,35 @@ def test_the_barrier_does_not_hear_malformed_control_sequences(tmp_path):
             orchestrator.destroy_node()
 
 
+def test_the_drain_does_not_hear_a_step_report_from_after_the_clock(tmp_path):
+    """The orchestrator waits for every UAV's report of the last step before it closes the bag; a
+    report stamped beyond the mission's clock (a node of another run, a replay, an attacker) ended
+    that wait at once and lost the real last reports. It is recorded, dropped and counted."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from uav_tracking.ros.orchestrator import OrchestratorNode
+
+    with ros_context(DOMAIN + 7) as (context, _, _nodes):
+        orchestrator = OrchestratorNode(context=context, cli_args=node_args(
+            PAPER, "-p", f"bag_path:={tmp_path / 'bag'}", "-p", "progress:=false"))
+        try:
+            [subscription] = [s for s in orchestrator.subscriptions if s.topic_name == "/uav1/step_report"]
+            recorded = orchestrator.recorder.count
+            report = DiagnosticArray()
+            last_ns = (orchestrator.n_steps - 1) * orchestrator.time_step_ns
+            report.header.stamp = convert.to_time(last_ns)
+            subscription.callback(serialize_message(report))
+            assert orchestrator.last_diagnostics[1] == -1
+            assert orchestrator.drops.total == 1 and "after the mission clock" in reasons(orchestrator)
+            report.header.stamp = convert.to_time(0)
+            subscription.callback(serialize_message(report))
+            assert orchestrator.last_diagnostics[1] == 0 and orchestrator.drops.total == 1
+            assert orchestrator.recorder.count == recorded + 2         # both recorded
+        finally:
+            orchestrator.recorder.close()
+            orchestrator.destroy_node()
+
+
 # -- 2b. one process's nodes share what they read --------------------------------------------------
 CONVERSIONS = []
 
@@ -213,6 +242,26 @@ def test_two_readers_of_the_same_bytes_deserialize_and_convert_them_once():
     assert CONVERSIONS == [2, 3, 2]
     with pytest.raises(convert.Malformed, match="does not deserialize"):
         first.read_as(raw[:40], counted_sequence, 2, HORIZON)
+
+
+def test_an_estimate_read_once_for_the_whole_process_cannot_be_changed_by_any_reader():
+    """Every node of a process that reads a neighbour's estimate gets the same TargetEstimate:
+    its fields are frozen and its arrays read-only, so no node can change another's input."""
+    from dataclasses import FrozenInstanceError
+
+    from uav_tracking.ros.common import SizeLimit
+
+    raw = serialize_message(good_estimate(TS_NS))
+    largest = convert.estimate_to_msg(TargetEstimate(0.0, np.zeros(4), np.eye(4)), MODEL, 0)
+    first, second = (SizeLimit(largest, "a target estimate").read_as(
+        bytes(bytearray(raw)), convert.msg_to_stamped_estimate, MODEL) for _ in range(2))  # two nodes' readers
+    assert first is second and first[1].stamp == TS_NS / 1e9
+    estimate = first[1]
+    for field, value in (("mean", np.zeros(4)), ("stamp", 0.0), ("tentative", True), ("covariance", np.eye(4))):
+        with pytest.raises(FrozenInstanceError):
+            setattr(estimate, field, value)
+    with pytest.raises(ValueError, match="read-only"):
+        estimate.mean[0] = 0.0
 
 
 def test_the_shared_reads_keep_a_bounded_number_of_messages():

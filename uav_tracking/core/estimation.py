@@ -11,11 +11,13 @@ from .motion_models import LinearMotionModel
 from .radar import RadarNoise, measure, measurement_jacobian
 
 
-@dataclass
+@dataclass(frozen=True)
 class TargetEstimate:
     """A Gaussian estimate of the target state at time ``stamp`` (s).
 
     ``tentative``: from a track not yet confirmed by M-of-N initiation (see :mod:`.tracking`).
+    Frozen: the nodes of one process share the estimate read from one message (``SizeLimit``),
+    so none may change it for the others (its arrays are read-only there too).
     """
 
     stamp: float

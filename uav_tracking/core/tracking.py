@@ -172,9 +172,10 @@ class Tracker:
         if ekf is None:
             return None
         estimate = ekf.estimate
-        out = estimate.copy() if stamp <= estimate.stamp else predicted(estimate, ekf.model, stamp)
-        out.tentative = self.track is None
-        return out
+        if stamp <= estimate.stamp:
+            return TargetEstimate(estimate.stamp, estimate.mean.copy(), estimate.covariance.copy(), self.track is None)
+        out = predicted(estimate, ekf.model, stamp)
+        return TargetEstimate(out.stamp, out.mean, out.covariance, self.track is None)
 
     # -- scans --------------------------------------------------------------------------------
     def process(self, scan: Scan) -> None:

@@ -87,8 +87,8 @@ class SizeLimit:
     messages read and conversions (:meth:`read_as`) are kept, oldest out first, shared by the
     process's readers, and a repeat is neither deserialized nor converted again. Only bytes within
     this reader's limit are looked up or kept (each reader's limit holds, and an oversized message
-    costs nothing). Nothing writes a message read or a conversion (their arrays are read-only; a
-    TargetEstimate's fields could be set, and nothing does)."""
+    costs nothing). Nothing can change a message read or a conversion for the other readers: their
+    arrays are read-only and a TargetEstimate is frozen."""
 
     RECENT = 64
     # type name -> {raw bytes: message, (raw, conversion, args): outcome}, oldest first
