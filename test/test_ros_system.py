@@ -3,9 +3,11 @@ short real-time run. Each test uses its own ROS domain."""
 from __future__ import annotations
 
 import os
+from pathlib import Path
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -190,3 +192,40 @@ def test_an_orchestrator_given_a_bag_path_it_cannot_record_to_exits_2_with_one_l
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0] and f"parameter bag_path: {bag}" in lines[0], lines
+
+
+def test_system_flies_a_recorded_target_given_as_a_pipe_as_simulate_flies_its_file(tmp_path):
+    """``--set target.trajectory_file=/dev/stdin`` (or ``<(...)``): the command reads the pipe, and
+    its nodes, in other processes, could not (target_sim failed: a pipe reads once, /dev/fd/N is
+    the command's own); they now read a copy, and fly what simulate flies from the same fixes."""
+    from test_trajectory import write_plt
+
+    plt = write_plt(tmp_path / "t.plt", [(40.0, 116.3 + 0.0001 * k, 5.0 * k) for k in range(40)])
+    common = ["--config", str(CONFIG / "real_trajectory_2uav.yaml"), "--duration", "20", "--seed", "1",
+              "--set", "target.first_fix=0", "--set", "target.last_fix=-1"]
+    bag = tmp_path / "bag"
+    copies = set(Path(tempfile.gettempdir()).glob("uav_tracking-inputs-*"))
+    system = run_cli("system", *common, "--set", "target.trajectory_file=/dev/stdin", "--bag", str(bag),
+                     input=plt.read_text(), timeout=300)
+    assert system.returncode == 0, system.stderr[-2000:]
+    analyze = run_cli("analyze", str(bag), "--trace", str(tmp_path / "b.csv"), timeout=120)
+    assert analyze.returncode == 0, analyze.stderr[-2000:]
+    simulate = run_cli("simulate", *common, "--set", f"target.trajectory_file={plt}",
+                       "--trace", str(tmp_path / "a.csv"), timeout=120)
+    assert simulate.returncode == 0, simulate.stderr[-2000:]
+    a, b = read_trace(tmp_path / "a.csv"), read_trace(tmp_path / "b.csv")
+    assert sorted(a) == sorted(b) == [1, 2]
+    for uav in a:
+        assert a[uav].shape == b[uav].shape == (40, 13)
+        np.testing.assert_allclose(b[uav], a[uav], atol=1e-6, rtol=0, equal_nan=True)
+    assert set(Path(tempfile.gettempdir()).glob("uav_tracking-inputs-*")) == copies     # the copy is gone
+
+
+def test_a_bad_trajectory_given_as_a_pipe_is_refused_by_the_name_given_before_any_node(tmp_path):
+    bag = tmp_path / "bag"
+    system = run_cli("system", "--config", str(CONFIG / "real_trajectory_2uav.yaml"), "--duration", "20",
+                     "--set", "target.trajectory_file=/dev/stdin", "--bag", str(bag),
+                     input="Geolife trajectory\nnot a fix\n", timeout=120)
+    assert system.returncode == 2, system.stderr[-2000:]
+    assert "/dev/stdin" in system.stderr and "uav_tracking-inputs-" not in system.stderr, system.stderr
+    assert not bag.exists()

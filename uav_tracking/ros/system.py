@@ -18,6 +18,7 @@ it, so it is released when the last process of the run ends, however it ends).
 """
 from __future__ import annotations
 
+from dataclasses import replace
 import fcntl
 import json
 import os
@@ -50,13 +51,16 @@ NODE_MODULES = {role: module for role, (module, _) in NODES.items()}
 def resolved_scenario_file(config, out_path, method=None, seed=None, duration=None, faults=None,
                            settings=()) -> Path:
     """Write the scenario with the command line's overrides applied, as a parameters file."""
-    from ..sim.scenario import apply_settings, merge_faults, read_parameters
+    from ..sim.scenario import read_scenario_parameters
 
-    parameters = read_parameters(config)
-    if faults is not None:
-        parameters = merge_faults(parameters, faults)
-    if settings:
-        parameters = apply_settings(parameters, settings)
+    parameters, _ = read_scenario_parameters(config, faults, settings)
+    return write_scenario_file(parameters, out_path, method, seed, duration)
+
+
+def write_scenario_file(parameters: dict, out_path, method=None, seed=None, duration=None) -> Path:
+    """Write scenario ``parameters`` with --method, --seed and --duration applied, as the nodes'
+    parameters file."""
+    parameters = dict(parameters)
     if method is not None:
         parameters["method"] = method
     if seed is not None:
@@ -325,12 +329,14 @@ def run_system(config, method=None, seed=None, duration=None, bag=None, progress
     graph as Ctrl-C does (the bag is closed) and raises
     :class:`~uav_tracking.sim.processes.Terminated`.
     """
-    from ..sim.scenario import load_scenario
-    from ..sim.target import make_target
+    from ..sim.scenario import read_scenario_parameters, scenario_from_parameters
 
-    scenario = load_scenario(config, faults, settings).with_overrides(method, seed, duration)
-    make_target(scenario)              # a bad trajectory file: a ConfigError before any node or bag
-    with signals_raise():
+    # Every input is read once, here: the nodes read the file written from it (a pipe, such as
+    # --config <(...), can be read only once, and /dev/fd/N is this process's own descriptor).
+    parameters, source = read_scenario_parameters(config, faults, settings)
+    scenario = scenario_from_parameters(parameters, source).with_overrides(method, seed, duration)
+    with tempfile.TemporaryDirectory(prefix="uav_tracking-inputs-") as inputs, signals_raise():
+        parameters = _trajectory_read_once(scenario, parameters, Path(inputs))
         claim = claim_domain(domain_id, namespace)
         try:
             if bag is None:
@@ -342,8 +348,7 @@ def run_system(config, method=None, seed=None, duration=None, bag=None, progress
             log_dir.mkdir(parents=True, exist_ok=True)
             if announce is not None:
                 announce(claim.domain_id, bag)
-            scenario_file = resolved_scenario_file(config, log_dir / "scenario.yaml", method, seed, duration,
-                                                   faults, settings)
+            scenario_file = write_scenario_file(parameters, log_dir / "scenario.yaml", method, seed, duration)
             graph = Graph(log_dir, ros_environment(claim.domain_id), keep_fds=(claim.fd,))
             try:
                 nodes = mission_nodes(scenario_file, [u.profile.uav_id for u in scenario.uavs], bag,
@@ -360,6 +365,30 @@ def run_system(config, method=None, seed=None, duration=None, bag=None, progress
         finally:
             claim.release()
     return bag
+
+
+def _trajectory_read_once(scenario, parameters: dict, folder: Path) -> dict:
+    """The parameters with a recorded target's trajectory file that is not a regular file (a pipe)
+    replaced by a copy in ``folder``, read once, which target_sim then reads; the trajectory
+    checked (a bad file: a ConfigError before any node or bag, naming the file given)."""
+    from ..errors import ConfigError
+    from ..sim.scenario import read_text_file
+    from ..sim.target import make_target
+    from ..sim.trajectory import MAX_PLT_BYTES
+
+    given = None if scenario.target_trajectory is None else scenario.target_trajectory[0]
+    if given is not None and not Path(given).is_file():
+        copy = folder / "trajectory.plt"
+        copy.write_text(read_text_file(given, max_bytes=MAX_PLT_BYTES))
+        parameters = {**parameters, "target": {**parameters["target"], "trajectory_file": str(copy)}}
+        scenario = replace(scenario, target_trajectory=(str(copy), *scenario.target_trajectory[1:]))
+    try:
+        make_target(scenario)
+    except ConfigError as error:
+        if given is None or scenario.target_trajectory[0] == given:
+            raise
+        raise type(error)(str(error).replace(scenario.target_trajectory[0], str(given))) from None
+    return parameters
 
 
 def _supervise(graph: Graph, scenario) -> None:

@@ -488,6 +488,12 @@ def parameters_section(document, source: str) -> dict:
 def load_scenario(path, faults=None, settings=()) -> Scenario:
     """Read and validate a scenario file (and a faults file merged into it, and ``--set``
     overrides ``KEY=VALUE`` applied, if given)."""
+    return scenario_from_parameters(*read_scenario_parameters(path, faults, settings))
+
+
+def read_scenario_parameters(path, faults=None, settings=()) -> tuple[dict, str]:
+    """(parameters, source) of :func:`load_scenario`, not yet validated; each file is read once
+    (it may be a pipe, which can be read only once)."""
     path = Path(path)
     source = str(path)
     parameters = read_parameters(path)
@@ -497,7 +503,7 @@ def load_scenario(path, faults=None, settings=()) -> Scenario:
     if settings:
         parameters = apply_settings(parameters, settings)
         source = f"{source} + --set"
-    return scenario_from_parameters(parameters, source)
+    return parameters, source
 
 
 def apply_settings(parameters: dict, settings) -> dict:
