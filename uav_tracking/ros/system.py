@@ -18,7 +18,6 @@ it, so it is released when the last process of the run ends, however it ends).
 """
 from __future__ import annotations
 
-from dataclasses import replace
 import fcntl
 import json
 import os
@@ -330,13 +329,13 @@ def run_system(config, method=None, seed=None, duration=None, bag=None, progress
     :class:`~uav_tracking.sim.processes.Terminated`.
     """
     from ..sim.scenario import read_scenario_parameters, scenario_from_parameters
+    from ..sim.target import make_target
 
-    # Every input is read once, here: the nodes read the file written from it (a pipe, such as
-    # --config <(...), can be read only once, and /dev/fd/N is this process's own descriptor).
-    parameters, source = read_scenario_parameters(config, faults, settings)
+    parameters, source = read_scenario_parameters(config, faults, settings)     # the nodes read a copy
     scenario = scenario_from_parameters(parameters, source).with_overrides(method, seed, duration)
+    make_target(scenario)              # a bad trajectory file: a ConfigError before any node or bag
     with tempfile.TemporaryDirectory(prefix="uav_tracking-inputs-") as inputs, signals_raise():
-        parameters = _trajectory_read_once(scenario, parameters, Path(inputs))
+        parameters = _readable_by_the_nodes(scenario, parameters, Path(inputs))
         claim = claim_domain(domain_id, namespace)
         try:
             if bag is None:
@@ -367,28 +366,19 @@ def run_system(config, method=None, seed=None, duration=None, bag=None, progress
     return bag
 
 
-def _trajectory_read_once(scenario, parameters: dict, folder: Path) -> dict:
-    """The parameters with a recorded target's trajectory file that is not a regular file (a pipe)
-    replaced by a copy in ``folder``, read once, which target_sim then reads; the trajectory
-    checked (a bad file: a ConfigError before any node or bag, naming the file given)."""
-    from ..errors import ConfigError
+def _readable_by_the_nodes(scenario, parameters: dict, folder: Path) -> dict:
+    """The parameters, a recorded target's trajectory given as a pipe (``/dev/stdin``, ``<(...)``)
+    replaced by a copy in ``folder``: this process has read the pipe (and keeps what it read), the
+    nodes, in other processes, cannot."""
     from ..sim.scenario import read_text_file
-    from ..sim.target import make_target
     from ..sim.trajectory import MAX_PLT_BYTES
 
-    given = None if scenario.target_trajectory is None else scenario.target_trajectory[0]
-    if given is not None and not Path(given).is_file():
-        copy = folder / "trajectory.plt"
-        copy.write_text(read_text_file(given, max_bytes=MAX_PLT_BYTES))
-        parameters = {**parameters, "target": {**parameters["target"], "trajectory_file": str(copy)}}
-        scenario = replace(scenario, target_trajectory=(str(copy), *scenario.target_trajectory[1:]))
-    try:
-        make_target(scenario)
-    except ConfigError as error:
-        if given is None or scenario.target_trajectory[0] == given:
-            raise
-        raise type(error)(str(error).replace(scenario.target_trajectory[0], str(given))) from None
-    return parameters
+    path = None if scenario.target_trajectory is None else scenario.target_trajectory[0]
+    if path is None or Path(path).is_file():
+        return parameters
+    copy = folder / "trajectory.plt"
+    copy.write_text(read_text_file(path, max_bytes=MAX_PLT_BYTES))
+    return {**parameters, "target": {**parameters["target"], "trajectory_file": str(copy)}}
 
 
 def _supervise(graph: Graph, scenario) -> None:
