@@ -194,7 +194,7 @@ def test_the_drain_does_not_hear_a_step_report_from_after_the_clock(tmp_path):
             report.header.stamp = convert.to_time(last_ns)
             subscription.callback(serialize_message(report))
             assert orchestrator.last_diagnostics[1] == -1
-            assert orchestrator.drops.total == 1 and "after the mission clock" in reasons(orchestrator)
+            assert orchestrator.drops.total == 1 and "after the clock" in reasons(orchestrator)
             report.header.stamp = convert.to_time(0)
             subscription.callback(serialize_message(report))
             assert orchestrator.last_diagnostics[1] == 0 and orchestrator.drops.total == 1
@@ -583,3 +583,81 @@ def test_vehicle_sim_flies_only_the_end_of_a_clock_jump(tmp_path):
             assert 0.5 * 10 * start[3] < flown <= 10 * top_speed + 1e-6, flown        # not 1000 s of it
         finally:
             vehicle.destroy_node()
+
+
+# -- 6. floods -----------------------------------------------------------------------------------
+def flood_of_states(count, sender=2):
+    """``count`` distinct serialized states of UAV ``sender`` (no two alike: none is a repeat a
+    node could skip), stamped far ahead, so that each one read is refused by its stamp."""
+    msg = convert.state_to_odometry([10.0, 20.0, 0.3, 20.0, 0.0], 0, sender)
+    out = []
+    for k in range(count):
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 2_000_000_000, k
+        out.append(serialize_message(msg))
+    return out
+
+
+@pytest.mark.parametrize("mode, read", [("realtime", 1000), ("lockstep", 1500)])
+def test_a_flooded_topic_is_read_up_to_its_limit_per_second_in_real_time_and_in_full_in_lockstep(mode, read):
+    """Real time: 1500 distinct states of UAV 2 within one second of the node clock: the first 1000
+    are read (each refused by its stamp), the other 500 dropped unread as a flood; the next second
+    admits 1000 again. Lockstep reads every one (its graph must lose no message)."""
+    from uav_tracking.ros.common import DEFAULT_MAX_MESSAGES_PER_SECOND
+    from uav_tracking.ros.uav_node import UavNode
+
+    assert DEFAULT_MAX_MESSAGES_PER_SECOND == 1000.0
+    with ros_context(DOMAIN + 8) as (context, _, _nodes):
+        uav = UavNode(context=context, cli_args=node_args(PAPER, "-r", "__ns:=/uav1", "-p", f"mode:={mode}"))
+        try:
+            now = [5 * 10**9]
+            uav.flood.clock_ns = lambda: now[0]
+            [subscription] = [s for s in uav.subscriptions if s.topic_name == "/uav2/state"]
+            for raw in flood_of_states(1500):
+                subscription.callback(raw)
+            flood = sum(n for reason, n in uav.drops.by_reason.items() if "(a flood): dropped unread" in reason)
+            assert uav.drops.total == 1500 and flood == 1500 - read, uav.drops.by_reason
+            if mode == "realtime":
+                now[0] += 10**9                       # a second later: as many again
+                for raw in flood_of_states(1001)[1:]:
+                    subscription.callback(raw)
+                assert uav.drops.total == 2500 and sum(n for reason, n in uav.drops.by_reason.items()
+                                                       if "(a flood)" in reason) == 500
+                assert uav.get_parameter("max_messages_per_second").value == 1000.0
+        finally:
+            uav.destroy_node()
+
+
+def test_max_messages_per_second_zero_reads_every_message_in_real_time():
+    from uav_tracking.ros.uav_node import UavNode
+
+    with ros_context(DOMAIN + 8) as (context, _, _nodes):
+        uav = UavNode(context=context, cli_args=node_args(PAPER, "-r", "__ns:=/uav1", "-p", "mode:=realtime",
+                                                          "-p", "max_messages_per_second:=0.0"))
+        try:
+            [subscription] = [s for s in uav.subscriptions if s.topic_name == "/uav2/state"]
+            for raw in flood_of_states(1200):
+                subscription.callback(raw)
+            assert uav.drops.total == 1200 and not any("(a flood)" in reason for reason in uav.drops.by_reason)
+        finally:
+            uav.destroy_node()
+
+
+def test_the_recorder_keeps_a_flooded_topic_up_to_its_limit_per_second_of_the_recording_clock(tmp_path):
+    """Real time: the orchestrator records what a topic carries up to the limit per second of its
+    recording clock (a flood at 20 000 a second also stopped its /clock timer); the rest is counted."""
+    from uav_tracking.ros.orchestrator import OrchestratorNode
+
+    with ros_context(DOMAIN + 8) as (context, _, _nodes):
+        orchestrator = OrchestratorNode(context=context, cli_args=node_args(
+            PAPER, "-p", f"bag_path:={tmp_path / 'bag'}", "-p", "progress:=false", "-p", "mode:=realtime"))
+        try:
+            orchestrator.flood.clock_ns = lambda: 7 * 10**9
+            [subscription] = [s for s in orchestrator.subscriptions if s.topic_name == "/uav2/state"]
+            recorded = orchestrator.recorder.count
+            for raw in flood_of_states(1300):
+                subscription.callback(raw)
+            assert orchestrator.recorder.count == recorded + 1000
+            assert orchestrator.drops.total == 300 and "(a flood)" in reasons(orchestrator)
+        finally:
+            orchestrator.recorder.close()
+            orchestrator.destroy_node()

@@ -46,6 +46,67 @@ class DropCounter:
             self.node.get_logger().warning(f"dropped messages: {self.by_reason}")
 
 
+DEFAULT_MAX_MESSAGES_PER_SECOND = 1000.0
+
+
+class FloodGuard:
+    """At most ``max_messages_per_second`` messages on each subscribed topic per second of the
+    node's clock (sim time or wall time; a burst of as many passes), in real time; the rest are
+    dropped unread, each counted as a drop. A publisher flooding one topic (17 500 distinct
+    neighbour states a second, each read and refused) took every cycle of the node that read them:
+    its timers stopped, and it commanded its vehicle 14 times in 40 s instead of 80. Dropped
+    unread, a message costs rclpy's take and this check. The legitimate traffic of a topic is at
+    most a few tens a second (a state, estimate and sequence per step, odometry every 0.1 s);
+    during a flood it is dropped with the flood, and the node goes on as after any lost message.
+    Lockstep admits every message: its graph is private, and must lose none to equal ``simulate``.
+    The limit is the node parameter ``max_messages_per_second`` (0: no limit); ``clock_ns`` is the
+    clock it counts in (the node's: sim time at any clock rate, or wall time)."""
+
+    PARAMETER = "max_messages_per_second"
+
+    @classmethod
+    def declare(cls, node) -> None:
+        """Declare the node's ``max_messages_per_second`` (before the mission's parameters, whose
+        check refuses any override not declared)."""
+        from .params import declare_tunable
+
+        declare_tunable(node, cls.PARAMETER, DEFAULT_MAX_MESSAGES_PER_SECOND,
+                        "real time: messages per second of the node clock taken from each topic; "
+                        "more are dropped unread (0: no limit; read-only)", 0.0, 1e9, read_only=True)
+
+    def __init__(self, node, mode: str, drops, clock_ns=None):
+        limit = node.get_parameter(self.PARAMETER).value
+        self.drops = drops
+        self.clock_ns = clock_ns or (lambda: node.get_clock().now().nanoseconds)
+        self.limit = float(limit) if mode != "lockstep" else 0.0
+        self._buckets: dict[str, list] = {}          # topic -> [messages it may still take, at clock s]
+
+    def guarded(self, topic: str, callback):
+        """``callback`` (of one raw message) behind this guard for ``topic``."""
+        if self.limit <= 0.0:
+            return callback
+
+        def admitted(raw):
+            if self.admits(topic):
+                callback(raw)
+        return admitted
+
+    def admits(self, topic: str) -> bool:
+        now = self.clock_ns() * 1e-9
+        bucket = self._buckets.get(topic)
+        if bucket is None:
+            bucket = self._buckets[topic] = [self.limit, now]
+        elapsed = now - bucket[1]
+        if elapsed != 0.0:                 # (a clock that went back, a replay's restart: counted from there)
+            bucket[0] = min(self.limit, bucket[0] + max(0.0, elapsed) * self.limit)
+            bucket[1] = now
+        if bucket[0] >= 1.0:
+            bucket[0] -= 1.0
+            return True
+        self.drops.drop(topic, f"more than {self.limit:g} messages per second (a flood): dropped unread")
+        return False
+
+
 class StampCheck:
     """A node's :class:`~uav_tracking.core.wire.StampGuard` at its message callbacks: a stamp it
     refuses is dropped and counted (``drops``) with the reason. Real time allows a stamp up to

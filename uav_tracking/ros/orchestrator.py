@@ -56,7 +56,7 @@ from ..sim.scenario import ConfigError
 from . import convert, qos, topics
 from .bag import BagRecorder
 from .bag_options import COMPRESSIONS, DEFAULT_COMPRESSION, DEFAULT_VISUALISATION_PERIOD, VISUALISATION_ONLY
-from .common import Diagnostics, DropCounter, ready_identity, sequence_size_limit
+from .common import Diagnostics, DropCounter, FloodGuard, ready_identity, sequence_size_limit
 from .host import run_node
 from .params import declare_mission, declare_tunable, mission_origin
 
@@ -97,6 +97,7 @@ class OrchestratorNode(Node):
             type=ParameterType.PARAMETER_DOUBLE, read_only=True, description="s of mission time between the recorded messages "
             f"of each {'/'.join(VISUALISATION_ONLY)} topic (0: every message; the other topics: every message)"))
         self.team = topics.team_of(self.get_namespace(), uav=False)
+        FloodGuard.declare(self)
         self.scenario, parameters, self.mode = declare_mission(self, "orchestrator")
         self.clock_rate = float(self.get_parameter("clock_rate").value)
         self.link_qos = qos.inter_uav(self.scenario, self.mode)
@@ -164,12 +165,13 @@ class OrchestratorNode(Node):
             stamped[topics.uav_topic(uav_id, "step_report")] = lambda raw, i=uav_id: self.on_diagnostics(i, raw)
         if self.mode == "lockstep":
             stamped[topics.TARGET_TRUTH] = self.on_truth
+        self.flood = FloodGuard(self, self.mode, self.drops, self.recording_now_ns)   # in its recording clock
         for name, kind in self.topic_types.items():
             if name in (topics.CLOCK, topics.SCENARIO):
                 continue                                  # written directly when published
-            self.create_subscription(topics.message_class(kind), in_team(name),
-                                     lambda data, name=name, then=stamped.get(name): self.record(name, data, then),
-                                     topic_qos(name, self.link_qos), raw=True, qos_overriding_options=qos.OVERRIDABLE)
+            self.create_subscription(topics.message_class(kind), in_team(name), self.flood.guarded(
+                name, lambda data, name=name, then=stamped.get(name): self.record(name, data, then)),
+                topic_qos(name, self.link_qos), raw=True, qos_overriding_options=qos.OVERRIDABLE)
         self.ready: set[str] = set()
         self.create_subscription(String, in_team(topics.READY), lambda msg: self.ready.add(msg.data),
                                  qos.READY_LISTENER)
@@ -262,17 +264,13 @@ class OrchestratorNode(Node):
             self.try_advance()
 
     def on_diagnostics(self, uav_id, raw):
-        """The newest step a UAV has reported (the drain waits for the last one). A report stamped
-        after the step the clock is at cannot be a uav_node's: it is recorded, but not heard (it
-        would end the drain before the last step's real reports are in the bag)."""
-        stamp_ns = header_stamp_ns(raw)
-        if stamp_ns is None:
-            return
-        if stamp_ns > self.step * self.time_step_ns:
-            self.drops.drop(topics.uav_topic(uav_id, "step_report"),
-                            f"stamped {stamp_ns} ns, after the mission clock ({self.step * self.time_step_ns} ns)")
-            return
-        self.last_diagnostics[uav_id] = max(self.last_diagnostics[uav_id], stamp_ns)
+        """The newest step a UAV has reported, for the drain; one after the clock's step is no
+        uav_node's (it ended the drain before the real last reports): recorded, not heard."""
+        stamp_ns, now_ns = header_stamp_ns(raw), self.step * self.time_step_ns
+        if stamp_ns is not None and stamp_ns > now_ns:
+            self.drops.drop(topics.uav_topic(uav_id, "step_report"), f"stamped {stamp_ns} ns, after the clock ({now_ns})")
+        elif stamp_ns is not None:
+            self.last_diagnostics[uav_id] = max(self.last_diagnostics[uav_id], stamp_ns)
 
     def try_advance(self, force=False):
         if self.phase != "running":

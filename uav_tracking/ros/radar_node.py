@@ -38,7 +38,7 @@ from ..core.wire import nanoseconds, seconds, step_stamp_ns
 from ..sim.engine import radar_pose, sense
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
-from .common import (Diagnostics, DropCounter, ReadyAnnouncer, SizeLimit, StampCheck, exit_on_mission_end,
+from .common import (Diagnostics, DropCounter, FloodGuard, ReadyAnnouncer, SizeLimit, StampCheck, exit_on_mission_end,
                      ready_identity)
 from .host import run_node
 from .params import declare_mission, declare_tunable, mission_origin
@@ -54,11 +54,13 @@ class RadarNode(Node):
         self.team = topics.team_of(self.get_namespace(), uav=False)
         declare_tunable(self, "sense_period", 0.1, "real time: s between sensing passes (read-only)",
                         1e-3, 10.0, read_only=True)
+        FloodGuard.declare(self)
         self.scenario, _, self.mode = declare_mission(self, "radar_node")
         self.sense_period = float(self.get_parameter("sense_period").value)
         if not 0.0 < self.sense_period <= 10.0:
             raise ConfigError(f"parameter sense_period: must be in (0, 10] s, got {self.sense_period!r}")
         self.drops = DropCounter(self)
+        self.flood = FloodGuard(self, self.mode, self.drops)      # real time: a flooded topic dropped unread
         self.stamps = StampCheck(self, self.scenario, self.mode, self.drops)
         self.time_step_ns = step_stamp_ns(1, self.scenario.time_step)
         self.profiles = {u.profile.uav_id: u.profile for u in self.scenario.uavs}
@@ -78,7 +80,8 @@ class RadarNode(Node):
         self.truth_size = SizeLimit(convert.truth_to_odometry(np.zeros(2), np.zeros(2), 0), "a truth message")
         self.odom_sizes = {i: SizeLimit(convert.vehicle_odometry_msg(np.zeros(5), np.zeros(2), 0, i),
                                         "an odometry message") for i in self.profiles}
-        self.create_subscription(Odometry, topics.team_topic(topics.TARGET_TRUTH, self.team), self.on_truth,
+        self.create_subscription(Odometry, topics.team_topic(topics.TARGET_TRUTH, self.team),
+                                 self.flood.guarded(topics.TARGET_TRUTH, self.on_truth),
                                  qos.MISSION_DATA, raw=True, qos_overriding_options=qos.OVERRIDABLE)
         needed = topics.expected_subscribers(len(self.profiles))["measurement"]
         self.ready = ReadyAnnouncer(self, [(p, needed) for p in self.publishers_.values()],
@@ -89,8 +92,8 @@ class RadarNode(Node):
         Diagnostics(self, "radar", self.health_report)
         for i in self.profiles:
             self.create_subscription(Odometry, topics.uav_topic(i, "odom", self.team),
-                                     lambda raw, i=i: self.on_odom(i, raw), qos.MISSION_DATA, raw=True,
-                                     qos_overriding_options=qos.OVERRIDABLE)
+                                     self.flood.guarded(topics.uav_topic(i, "odom"), lambda raw, i=i: self.on_odom(i, raw)),
+                                     qos.MISSION_DATA, raw=True, qos_overriding_options=qos.OVERRIDABLE)
 
     def health_report(self):
         """WARN while a UAV's odometry is missing (it is not measured), else OK."""

@@ -61,7 +61,7 @@ from ..core.radar import RadarModel
 from ..core.wire import max_scan_detections, nanoseconds, seconds, step_stamp_ns
 from . import convert, qos, topics, visualisation
 from .bag_options import DEFAULT_VISUALISATION_PERIOD, VISUALISATION_ONLY, PeriodSlots
-from .common import (Diagnostics, DropCounter, ReadyAnnouncer, SizeLimit, StampCheck, exit_on_mission_end,
+from .common import (Diagnostics, DropCounter, FloodGuard, ReadyAnnouncer, SizeLimit, StampCheck, exit_on_mission_end,
                      log_events, ready_identity, sequence_size_limit)
 from .host import lose, run_node
 from .params import declare_tunable, declare_uav, mission_origin
@@ -80,6 +80,7 @@ class UavNode(Node):
                         read_only=True)
         declare_tunable(self, "odom_timeout", 0.0, "real time: odometry older than this (s) is no vehicle state "
                         "(0: two time steps; read-only)", 0.0, 3600.0, read_only=True)
+        FloodGuard.declare(self)
         self.team, self.scenario, self.mode, self.uav_id, setup = declare_uav(self, "uav_node", MODES,
                                                                               "a step's inputs")
         # Real time: odometry older than this is no vehicle state (0: two planning steps).
@@ -116,6 +117,7 @@ class UavNode(Node):
         # What this UAV holds of each neighbour, by the same rule as the simulator.
         self.inbox = NeighbourInbox(self.link, self.uav_id, self.neighbours, self.scenario.time_step)
         self.drops = DropCounter(self)
+        self.flood = FloodGuard(self, self.mode, self.drops)
         self.stamps = StampCheck(self, self.scenario, self.mode, self.drops)
         self.finished = False
         self.health = UavHealth(self.uav_id, self.neighbours, self.scenario.agent.neighbour_max_age,
@@ -145,25 +147,29 @@ class UavNode(Node):
 
         # Every message arrives serialized (:class:`~.common.SizeLimit`): one too large is dropped
         # before it is read, and the rest is read by rosbags, 4-5 times faster than rclpy.
-        self.create_subscription(JointState, own("measurement"), self.on_measurement, qos.MISSION_DATA,
-                                 raw=True, qos_overriding_options=qos.OVERRIDABLE)
-        self.create_subscription(Odometry, own("odom"), self.on_odom, qos.MISSION_DATA, raw=True,
+        # In real time a topic flooded beyond max_messages_per_second is dropped unread (FloodGuard).
+        guarded = self.flood.guarded
+        self.create_subscription(JointState, own("measurement"), guarded("measurement", self.on_measurement),
+                                 qos.MISSION_DATA, raw=True, qos_overriding_options=qos.OVERRIDABLE)
+        self.create_subscription(Odometry, own("odom"), guarded("odom", self.on_odom), qos.MISSION_DATA, raw=True,
                                  qos_overriding_options=qos.OVERRIDABLE)
         for j in self.neighbours:
             theirs = lambda name, j=j: topics.uav_topic(j, name, self.team)  # noqa: E731
             self.create_subscription(Odometry, theirs("state"),
-                                     lambda raw, j=j: self.on_neighbour_state(j, raw), link, raw=True,
-                                     qos_overriding_options=qos.OVERRIDABLE)
+                                     guarded(f"uav{j}/state", lambda raw, j=j: self.on_neighbour_state(j, raw)),
+                                     link, raw=True, qos_overriding_options=qos.OVERRIDABLE)
             self.create_subscription(JointState, theirs("estimate/local"),
-                                     lambda raw, j=j: self.on_neighbour_estimate(j, raw), link, raw=True,
-                                     qos_overriding_options=qos.OVERRIDABLE)
+                                     guarded(f"uav{j}/estimate/local",
+                                             lambda raw, j=j: self.on_neighbour_estimate(j, raw)),
+                                     link, raw=True, qos_overriding_options=qos.OVERRIDABLE)
             self.create_subscription(JointTrajectory, theirs("control_sequence"),
-                                     lambda raw, j=j: self.on_neighbour_sequence(j, raw), link, raw=True,
-                                     qos_overriding_options=qos.OVERRIDABLE)
+                                     guarded(f"uav{j}/control_sequence",
+                                             lambda raw, j=j: self.on_neighbour_sequence(j, raw)),
+                                     link, raw=True, qos_overriding_options=qos.OVERRIDABLE)
             if self.mode == "realtime":
                 self.create_subscription(JointState, theirs("estimate/fused"),
-                                         lambda raw, j=j: self.on_neighbour_fused(j, raw), link, raw=True,
-                                         qos_overriding_options=qos.OVERRIDABLE)
+                                         guarded(f"uav{j}/estimate/fused", lambda raw, j=j: self.on_neighbour_fused(j, raw)),
+                                         link, raw=True, qos_overriding_options=qos.OVERRIDABLE)
         if self.mode != "estimate_only":
             needs = topics.expected_subscribers(len(self.scenario.uavs), self.mode)
             self.ready = ReadyAnnouncer(self, [

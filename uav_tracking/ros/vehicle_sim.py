@@ -36,7 +36,7 @@ from ..core.wire import seconds, step_stamp_ns
 from ..sim.engine import build_vehicle
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
-from .common import (Diagnostics, DropCounter, ReadyAnnouncer, SizeLimit, StampCheck, exit_on_mission_end,
+from .common import (Diagnostics, DropCounter, FloodGuard, ReadyAnnouncer, SizeLimit, StampCheck, exit_on_mission_end,
                      ready_identity)
 from .host import run_node
 from .params import declare_tunable, declare_uav, mission_origin
@@ -51,6 +51,7 @@ class VehicleSimNode(Node):
         super().__init__("vehicle_sim", **kwargs)
         declare_tunable(self, "odom_period", 0.1, "real time: s between odometry messages (read-only)",
                         1e-3, 10.0, read_only=True)
+        FloodGuard.declare(self)
         self.team, self.scenario, self.mode, self.uav_id, setup = declare_uav(self, "vehicle_sim", MODES,
                                                                               "the step's command")
         self.odom_period = float(self.get_parameter("odom_period").value)
@@ -65,6 +66,7 @@ class VehicleSimNode(Node):
         self.loss_ns = None if loss_step is None else loss_step * self.time_step_ns   # mission time
         self.origin = mission_origin(self, self.time_step_ns)
         self.drops = DropCounter(self)
+        self.flood = FloodGuard(self, self.mode, self.drops)      # real time: a flooded topic dropped unread
         self.stamps = StampCheck(self, self.scenario, self.mode, self.drops)
         self.finished = False
         self.commands: dict[int, np.ndarray] = {}        # stamp ns -> command
@@ -79,7 +81,8 @@ class VehicleSimNode(Node):
         # Serialized, as every message a node takes (:class:`~.common.SizeLimit`).
         self.command_size = SizeLimit(convert.command_msg([0.0, 0.0], 0, self.uav_id), "a command")
         self.create_subscription(TwistStamped, topics.uav_topic(self.uav_id, "cmd_vel", self.team),
-                                 self.on_command, qos.MISSION_DATA, raw=True, qos_overriding_options=qos.OVERRIDABLE)
+                                 self.flood.guarded(f"uav{self.uav_id}/cmd_vel", self.on_command), qos.MISSION_DATA, raw=True,
+                                 qos_overriding_options=qos.OVERRIDABLE)
         if self.mode == "lockstep":
             clock = self.create_subscription(ClockMsg, topics.CLOCK, self.on_clock, qos.CLOCK)
             self.create_timer(0.05, self.check_timeout, clock=Clock(clock_type=ClockType.STEADY_TIME))
