@@ -52,10 +52,10 @@ DEFAULT_MAX_MESSAGES_PER_SECOND = 1000.0
 class FloodGuard:
     """At most ``max_messages_per_second`` messages on each subscribed topic per second of the
     node's clock (sim time or wall time; a burst of as many passes), in real time; the rest are
-    dropped unread, each counted as a drop. A publisher flooding one topic (17 500 distinct
+    dropped unread, each counted as a drop. A publisher flooding one topic (17 000 distinct
     neighbour states a second, each read and refused) took every cycle of the node that read them:
-    its timers stopped, and it commanded its vehicle 14 times in 40 s instead of 80. Dropped
-    unread, a message costs rclpy's take and this check. The legitimate traffic of a topic is at
+    its timers stopped, and it commanded its vehicle 12-14 times in 40 s instead of 80
+    (``test/probe_flood.py``). Dropped unread, a message costs rclpy's take and this check. The legitimate traffic of a topic is at
     most a few tens a second (a state, estimate and sequence per step, odometry every 0.1 s);
     during a flood it is dropped with the flood, and the node goes on as after any lost message.
     Lockstep admits every message: its graph is private, and must lose none to equal ``simulate``.
