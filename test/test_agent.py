@@ -200,3 +200,29 @@ def test_a_neighbour_rolled_out_once_gives_the_planner_and_the_separation_layer_
                             sequence_stamp=report.sequence_stamp)
     moved = agent._extrapolate(other.state_stamp, other, member)
     assert moved.tobytes() == rollout(other.state, commands, member.limits, ts)[lag_steps:, :2][:horizon + 1].tobytes()
+
+
+def test_each_decision_rolls_its_neighbours_out_afresh(scenario):
+    """The per-decision paths are forgotten at the next decision: the same state array with
+    another sequence, at the same stamps, gives the new sequence's path (a cache kept across
+    decisions, or keyed without the sequence, gave the old one: a trace changed)."""
+    from uav_tracking.core.kinematics import rollout
+
+    agent = make_agent(scenario)
+    state = scenario.uavs[0].initial_state
+    ts, horizon = agent.settings.time_step, agent.horizon
+    agent.estimate(0.0, [2000.0, 0.2], state)
+    agent.estimate(ts, [2000.0, 0.2], state)                  # confirmed: the MPC plans
+    member = agent.team[2]
+    neighbour = np.array([300.0, -200.0, 1.0, 20.0, 0.1])
+    paths = []
+    for turn in (0.3, -0.3):
+        sequence = np.tile([20.0, turn], (horizon, 1))
+        assert agent.decide(ts, state, [NeighbourReport(2, neighbour, sequence=sequence, state_stamp=ts,
+                                                        sequence_stamp=0.0)]).mode == "mpc"
+        [(path, held_state, held_sequence)] = agent._paths.values()
+        assert held_state is neighbour and held_sequence is sequence
+        commands = sequence[np.clip(np.arange(1, 1 + len(path) - 1), 0, horizon - 1)]
+        assert path.tobytes() == rollout(neighbour, commands, member.limits, ts)[:, :2].tobytes()
+        paths.append(path)
+    assert not np.array_equal(paths[0], paths[1])

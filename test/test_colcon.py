@@ -12,7 +12,7 @@ import time
 
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, signals_as_default
 
 PACKAGE = "uav_tracking"
 EXECUTABLES = ("uav_node", "target_sim", "radar_node", "orchestrator")
@@ -112,7 +112,7 @@ def test_colcon_build_installs_and_an_installed_executable_starts(workspace, tmp
     log = tmp_path / "uav_node.log"
     with open(log, "w") as handle:
         process = subprocess.Popen(["bash", "-c", command], cwd=tmp_path, env=env, stdout=handle,
-                                   stderr=subprocess.STDOUT)
+                                   stderr=subprocess.STDOUT, preexec_fn=signals_as_default)
     try:
         deadline = time.monotonic() + 60
         while "UAV 1 ready" not in log.read_text():

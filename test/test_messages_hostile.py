@@ -661,3 +661,47 @@ def test_the_recorder_keeps_a_flooded_topic_up_to_its_limit_per_second_of_the_re
         finally:
             orchestrator.recorder.close()
             orchestrator.destroy_node()
+
+
+def test_an_estimate_only_replay_and_every_real_time_subscriber_are_guarded_as_documented(tmp_path):
+    """estimate_only (a replay, at any pace) reads every message; in real time vehicle_sim's
+    commands and the radar's odometry are guarded like uav_node's topics, the orchestrator counts
+    in its recording clock, and a limit below one a second still lets one message through."""
+    from uav_tracking.ros.orchestrator import OrchestratorNode
+    from uav_tracking.ros.radar_node import RadarNode
+    from uav_tracking.ros.uav_node import UavNode
+    from uav_tracking.ros.vehicle_sim import VehicleSimNode
+
+    with ros_context(DOMAIN + 8) as (context, _, _nodes):
+        replay = UavNode(context=context, cli_args=node_args(PAPER, "-r", "__ns:=/uav1", "-p", "mode:=estimate_only"))
+        slow = UavNode(context=context, cli_args=node_args(PAPER, "-r", "__ns:=/uav1", "-r", "__node:=slow",
+                                                           "-p", "mode:=realtime", "-p", "max_messages_per_second:=0.5"))
+        vehicle = VehicleSimNode(context=context, cli_args=node_args(PAPER, "-r", "__ns:=/uav1", "-p", "mode:=realtime"))
+        radar = RadarNode(context=context, cli_args=node_args(PAPER, "-p", "mode:=realtime"))
+        orchestrator = OrchestratorNode(context=context, cli_args=node_args(
+            PAPER, "-p", f"bag_path:={tmp_path / 'bag'}", "-p", "progress:=false", "-p", "mode:=realtime"))
+        try:
+            assert replay.flood.limit == 0.0 and vehicle.flood.limit == radar.flood.limit == 1000.0
+            assert orchestrator.flood.clock_ns == orchestrator.recording_now_ns
+            now = [3 * 10**9]
+            for node in (slow, vehicle, radar):
+                node.flood.clock_ns = lambda: now[0]
+            [state] = [s for s in slow.subscriptions if s.topic_name == "/uav2/state"]
+            for raw in flood_of_states(3):
+                state.callback(raw)
+            assert sum(n for r, n in slow.drops.by_reason.items() if "(a flood)" in r) == 2     # one passed
+            now[0] += 2 * 10**9                                                                 # 2 s: one more
+            state.callback(flood_of_states(4)[3])
+            assert sum(n for r, n in slow.drops.by_reason.items() if "(a flood)" in r) == 2
+            command = serialize_message(convert.command_msg([20.0, 0.0], 0, 1))
+            [cmd_vel] = [s for s in vehicle.subscriptions if s.topic_name == "/uav1/cmd_vel"]
+            odom = serialize_message(convert.vehicle_odometry_msg(np.zeros(5), np.zeros(2), 0, 1))
+            [radar_odom] = [s for s in radar.subscriptions if s.topic_name == "/uav1/odom"]
+            for subscription, node, raw in ((cmd_vel, vehicle, command), (radar_odom, radar, odom)):
+                for _ in range(1005):
+                    subscription.callback(raw)
+                assert sum(n for r, n in node.drops.by_reason.items() if "(a flood)" in r) == 5, node.drops.by_reason
+        finally:
+            orchestrator.recorder.close()
+            for node in (replay, slow, vehicle, radar, orchestrator):
+                node.destroy_node()

@@ -17,7 +17,7 @@ import yaml
 
 from uav_tracking.ros.system import Graph, mission_nodes, ros_environment
 
-from conftest import CONFIG, ROOT
+from conftest import CONFIG, ROOT, signals_as_default
 from ros_helpers import short_scenario
 
 NODES = ["uav_node", "radar_node", "target_sim", "orchestrator"]
@@ -103,7 +103,7 @@ def test_unknown_keys_in_a_node_section_or_on_the_command_line_are_refused(tmp_p
     process = subprocess.Popen(node_command("uav_node", "--params-file", str(fine), "-p", "mode:=lockstep",
                                             "-p", "use_sim_time:=true"),
                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                               env=dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN)))
+                               env=dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN)), preexec_fn=signals_as_default)
     try:
         time.sleep(4.0)
         assert process.poll() is None, process.communicate()[0]
@@ -119,7 +119,7 @@ def test_a_signal_stops_a_node_in_order_without_rosout_errors(tmp_path, signum):
     process = subprocess.Popen(node_command("orchestrator", "--params-file", str(CONFIG / "paper_2uav.yaml"),
                                             "-p", "progress:=false", bag=bag),
                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                               env=dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN + 1)))
+                               env=dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN + 1)), preexec_fn=signals_as_default)
     deadline = time.monotonic() + 30
     while not bag.exists():
         assert time.monotonic() < deadline and process.poll() is None, "the orchestrator did not start"

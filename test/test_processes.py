@@ -19,7 +19,7 @@ import time
 
 import pytest
 
-from conftest import CONFIG, ROOT
+from conftest import CONFIG, ROOT, signals_as_default
 
 CLI = [sys.executable, "-m", "uav_tracking.cli"]
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc; PR_SET_PDEATHSIG is Linux")
@@ -95,7 +95,7 @@ def test_system_leaves_no_process_alive_and_a_readable_bag(tmp_path, signum, pro
     bag = tmp_path / "bag"
     process = subprocess.Popen([*CLI, "system", "--config", str(CONFIG / "paper_2uav.yaml"), "--duration", "1000",
                                 "--bag", str(bag), "--processes", processes], cwd=ROOT, stdout=subprocess.PIPE,
-                               stderr=subprocess.PIPE, text=True)
+                               stderr=subprocess.PIPE, text=True, preexec_fn=signals_as_default)
     log = tmp_path / "bag.logs" / log_name
     try:
         wait_for(lambda: log.exists() and "starting" in log.read_text(), 120, "the mission to start", process)
@@ -132,7 +132,8 @@ def test_system_leaves_no_process_alive_and_a_readable_bag(tmp_path, signum, pro
 def test_pool_workers_never_outlive_the_parent(tmp_path, command, signum):
     if command[0] == "experiment":
         command = [*command, "--out", str(tmp_path / "out")]
-    process = subprocess.Popen([*CLI, *command], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen([*CLI, *command], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=signals_as_default)
     try:
         wanted = 3 if "--scheduler" in command else 2
         wait_for(lambda: len(descendants(process.pid)) >= wanted, 60, "two pool workers", process)
@@ -243,7 +244,7 @@ def test_an_interrupted_real_time_mission_says_how_far_it_got_and_leaves_no_proc
     bag = tmp_path / "bag"
     process = subprocess.Popen([*CLI, "system", "--config", str(CONFIG / "paper_2uav.yaml"), "--duration", "300",
                                 "--mode", "realtime", "--rate", "10", "--bag", str(bag)], cwd=ROOT,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=signals_as_default)
     log = tmp_path / "bag.logs" / "orchestrator.log"          # real time: a process per node
     try:
         wait_for(lambda: log.exists() and "starting" in log.read_text(), 120, "the mission to start", process)
@@ -269,3 +270,21 @@ def test_the_supervisor_forgives_a_lost_uav_its_sigkill_and_nothing_else(tmp_pat
     graph.start_command("uav3", [sys.executable, "-c", "raise SystemExit(1)"])
     assert graph.wait_for_exit(30)
     assert graph.failed_early(killed={"uav2", "uav3"}) == ("uav3", 1)
+
+
+def test_a_signal_ignored_on_entry_stays_ignored_and_the_others_raise():
+    """Under nohup (SIGHUP ignored) a hangup must not stop a mission: signals_raise leaves an
+    ignored signal as it is, and still turns SIGTERM into Terminated."""
+    from uav_tracking.sim.processes import Terminated, signals_raise
+
+    before = signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    try:
+        with signals_raise():
+            assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
+            os.kill(os.getpid(), signal.SIGHUP)              # ignored: nothing happens
+            with pytest.raises(Terminated):
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(1.0)
+        assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGHUP, before)

@@ -3,11 +3,9 @@ short real-time run. Each test uses its own ROS domain."""
 from __future__ import annotations
 
 import os
-from pathlib import Path
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 
 import numpy as np
@@ -20,14 +18,14 @@ from uav_tracking.ros.bag import read_mission
 from uav_tracking.ros.system import Graph, mission_nodes, ros_environment
 from uav_tracking.sim.record import read_trace
 
-from conftest import CONFIG, ROOT
+from conftest import CONFIG, ROOT, signals_as_default
 from ros_helpers import add, ros_context, short_scenario, spin_until
 
 CLI = [sys.executable, "-m", "uav_tracking.cli"]
 
 
-def run_cli(*args, domain=None, **kwargs):
-    env = dict(os.environ)
+def run_cli(*args, domain=None, extra_env=None, **kwargs):
+    env = dict(os.environ, **(extra_env or {}))
     if domain is not None:
         env["ROS_DOMAIN_ID"] = str(domain)
     return subprocess.run([*CLI, *args], capture_output=True, text=True, cwd=ROOT, env=env, **kwargs)
@@ -60,7 +58,8 @@ def test_ctrl_c_stops_every_child_and_leaves_a_readable_bag(tmp_path, processes,
     env = dict(os.environ)
     process = subprocess.Popen([*CLI, "system", "--config", str(CONFIG / "paper_2uav.yaml"),
                                 "--duration", "1000", "--bag", str(bag), "--processes", processes], cwd=ROOT,
-                               env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                               env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=signals_as_default)
     deadline = time.monotonic() + 120
     log = tmp_path / "bag.logs" / log_name
     while not (log.exists() and "starting" in log.read_text()):
@@ -203,10 +202,10 @@ def test_system_flies_a_recorded_target_given_as_a_pipe_as_simulate_flies_its_fi
     plt = write_plt(tmp_path / "t.plt", [(40.0, 116.3 + 0.0001 * k, 5.0 * k) for k in range(40)])
     common = ["--config", str(CONFIG / "real_trajectory_2uav.yaml"), "--duration", "20", "--seed", "1",
               "--set", "target.first_fix=0", "--set", "target.last_fix=-1"]
-    bag = tmp_path / "bag"
-    copies = set(Path(tempfile.gettempdir()).glob("uav_tracking-inputs-*"))
+    bag, scratch = tmp_path / "bag", tmp_path / "tmp"
+    scratch.mkdir()
     system = run_cli("system", *common, "--set", "target.trajectory_file=/dev/stdin", "--bag", str(bag),
-                     input=plt.read_text(), timeout=300)
+                     input=plt.read_text(), timeout=300, extra_env={"TMPDIR": str(scratch)})
     assert system.returncode == 0, system.stderr[-2000:]
     analyze = run_cli("analyze", str(bag), "--trace", str(tmp_path / "b.csv"), timeout=120)
     assert analyze.returncode == 0, analyze.stderr[-2000:]
@@ -218,7 +217,7 @@ def test_system_flies_a_recorded_target_given_as_a_pipe_as_simulate_flies_its_fi
     for uav in a:
         assert a[uav].shape == b[uav].shape == (40, 13)
         np.testing.assert_allclose(b[uav], a[uav], atol=1e-6, rtol=0, equal_nan=True)
-    assert set(Path(tempfile.gettempdir()).glob("uav_tracking-inputs-*")) == copies     # the copy is gone
+    assert not list(scratch.glob("uav_tracking-inputs-*"))         # the copy is gone
 
 
 def test_a_bad_trajectory_given_as_a_pipe_is_refused_by_the_name_given_before_any_node(tmp_path):
@@ -229,3 +228,19 @@ def test_a_bad_trajectory_given_as_a_pipe_is_refused_by_the_name_given_before_an
     assert system.returncode == 2, system.stderr[-2000:]
     assert "/dev/stdin" in system.stderr and "uav_tracking-inputs-" not in system.stderr, system.stderr
     assert not bag.exists()
+
+
+def test_system_flies_a_trajectory_given_as_a_descriptor_of_its_own(tmp_path):
+    """``target.trajectory_file=/dev/fd/3`` with the file open on descriptor 3 of the command: its
+    nodes, started without that descriptor, read a copy."""
+    from test_trajectory import write_plt
+
+    plt = write_plt(tmp_path / "t.plt", [(40.0, 116.3 + 0.0001 * k, 5.0 * k) for k in range(40)])
+    with open(plt) as handle:
+        descriptor = handle.fileno()
+        system = subprocess.run(
+            [*CLI, "system", "--config", str(CONFIG / "real_trajectory_2uav.yaml"), "--duration", "5",
+             "--set", "target.first_fix=0", "--set", "target.last_fix=-1",
+             "--set", f"target.trajectory_file=/dev/fd/{descriptor}", "--bag", str(tmp_path / "bag")],
+            capture_output=True, text=True, cwd=ROOT, pass_fds=(descriptor,), timeout=300)
+    assert system.returncode == 0, system.stderr[-2000:]

@@ -200,6 +200,23 @@ def test_the_compiled_closest_approach_is_the_numpy_one_bit_for_bit(count, sampl
     assert closest_approach(own, other).tobytes() == expected.tobytes()
 
 
+def test_the_layer_runs_its_rollouts_and_approaches_in_the_compiled_kernel(monkeypatch):
+    """The bit-for-bit tests above go through the dispatch: it must reach C when C is built."""
+    from uav_tracking.core import compiled, safety
+
+    calls = []
+    for name in ("rollout_positions_kernel", "closest_approach_kernel"):
+        kernel = getattr(compiled, name)
+        assert kernel is not None, compiled.MISSING
+        monkeypatch.setattr(compiled, name, lambda *args, kernel=kernel, name=name: calls.append(name) or kernel(*args))
+    layer = SeparationLayer(LIMITS, SafetySettings(), TS, HORIZON)
+    own = np.array([0.0, 0.0, 0.0, 20.0, 0.0])
+    head_on = rollout(np.array([150.0, 0.0, math.pi, 20.0, 0.0]), np.tile([20.0, 0.0], (layer.steps, 1)), LIMITS, TS)
+    outcome = layer.choose(own, np.tile([20.0, 0.0], (HORIZON, 1)), [(head_on[:, :2], 25.0, 0.0)])
+    assert outcome.changed and safety.compiled is compiled
+    assert calls.count("rollout_positions_kernel") == 2 and calls.count("closest_approach_kernel") >= 2
+
+
 def test_closest_approach_of_overflowing_paths_is_the_largest_double_as_in_numpy():
     own = np.full((1, 4, 2), 1e200)                     # |r|^2 overflows on every segment
     other = np.zeros((4, 2))

@@ -55,10 +55,12 @@ class FloodGuard:
     dropped unread, each counted as a drop. A publisher flooding one topic (17 000 distinct
     neighbour states a second, each read and refused) took every cycle of the node that read them:
     its timers stopped, and it commanded its vehicle 12-14 times in 40 s instead of 80
-    (``test/probe_flood.py``). Dropped unread, a message costs rclpy's take and this check. The legitimate traffic of a topic is at
-    most a few tens a second (a state, estimate and sequence per step, odometry every 0.1 s);
-    during a flood it is dropped with the flood, and the node goes on as after any lost message.
-    Lockstep admits every message: its graph is private, and must lose none to equal ``simulate``.
+    (``test/probe_flood.py``). Dropped unread, a message costs rclpy's take and this check. A
+    topic's legitimate traffic is a few tens a second by default (a state, estimate and sequence
+    per step, odometry every 0.1 s; at most 1000 with ``odom_period`` or a radar period of 1 ms,
+    where the limit should be raised); during a flood it is dropped with the flood, and the node
+    goes on as after any lost message. Lockstep and ``estimate_only`` (a replay, at any pace)
+    admit every message: lockstep's graph is private, and must lose none to equal ``simulate``.
     The limit is the node parameter ``max_messages_per_second`` (0: no limit); ``clock_ns`` is the
     clock it counts in (the node's: sim time at any clock rate, or wall time)."""
 
@@ -78,7 +80,8 @@ class FloodGuard:
         limit = node.get_parameter(self.PARAMETER).value
         self.drops = drops
         self.clock_ns = clock_ns or (lambda: node.get_clock().now().nanoseconds)
-        self.limit = float(limit) if mode != "lockstep" else 0.0
+        self.limit = float(limit) if mode == "realtime" else 0.0      # (estimate_only replays at any pace)
+        self.burst = max(1.0, self.limit)            # a limit below 1 a second still lets one through
         self._buckets: dict[str, list] = {}          # topic -> [messages it may still take, at clock s]
 
     def guarded(self, topic: str, callback):
@@ -95,10 +98,10 @@ class FloodGuard:
         now = self.clock_ns() * 1e-9
         bucket = self._buckets.get(topic)
         if bucket is None:
-            bucket = self._buckets[topic] = [self.limit, now]
+            bucket = self._buckets[topic] = [self.burst, now]
         elapsed = now - bucket[1]
         if elapsed != 0.0:                 # (a clock that went back, a replay's restart: counted from there)
-            bucket[0] = min(self.limit, bucket[0] + max(0.0, elapsed) * self.limit)
+            bucket[0] = min(self.burst, bucket[0] + max(0.0, elapsed) * self.limit)
             bucket[1] = now
         if bucket[0] >= 1.0:
             bucket[0] -= 1.0

@@ -368,16 +368,17 @@ def run_system(config, method=None, seed=None, duration=None, bag=None, progress
 
 def _readable_by_the_nodes(scenario, parameters: dict, folder: Path) -> dict:
     """The parameters, a recorded target's trajectory given as a pipe (``/dev/stdin``, ``<(...)``)
-    replaced by a copy in ``folder``: this process has read the pipe (and keeps what it read), the
-    nodes, in other processes, cannot."""
+    or as a descriptor of this process (``/dev/fd/3``) replaced by a copy in ``folder``: this
+    process has read it (and keeps what a pipe gave), the nodes, in other processes, cannot."""
     from ..sim.scenario import read_text_file
     from ..sim.trajectory import MAX_PLT_BYTES
 
     path = None if scenario.target_trajectory is None else scenario.target_trajectory[0]
-    if path is None or Path(path).is_file():
+    descriptor = str(path).startswith(("/dev/fd/", "/proc/self/fd/"))     # this process's own: not the nodes'
+    if path is None or (Path(path).is_file() and not descriptor):
         return parameters
     copy = folder / "trajectory.plt"
-    copy.write_text(read_text_file(path, max_bytes=MAX_PLT_BYTES))
+    copy.write_text(read_text_file(path, max_bytes=MAX_PLT_BYTES), encoding="utf-8")
     return {**parameters, "target": {**parameters["target"], "trajectory_file": str(copy)}}
 
 

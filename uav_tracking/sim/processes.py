@@ -77,7 +77,8 @@ def signals_raise(signals=TERMINATION_SIGNALS, once=True):
 
     With ``once``, only the first such signal raises (the cleanup that follows is not cut short
     by a second one). Outside the main thread this does nothing (Python allows signal handlers
-    only there). The previous handlers are restored on exit.
+    only there); a signal the process ignores on entry stays ignored. The previous handlers are
+    restored on exit.
     """
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -90,7 +91,9 @@ def signals_raise(signals=TERMINATION_SIGNALS, once=True):
         raised.append(signum)
         raise Terminated(signum)
 
-    previous = {s: signal.signal(s, handler) for s in signals}
+    # A signal ignored on entry stays ignored: under nohup (SIGHUP ignored) a hangup must not stop
+    # the mission.
+    previous = {s: signal.signal(s, handler) for s in signals if signal.getsignal(s) is not signal.SIG_IGN}
     try:
         yield
     finally:
