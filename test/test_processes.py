@@ -288,3 +288,13 @@ def test_a_signal_ignored_on_entry_stays_ignored_and_the_others_raise():
         assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
     finally:
         signal.signal(signal.SIGHUP, before)
+
+
+def test_the_domain_locks_are_machine_wide_whatever_tmpdir_says(tmp_path):
+    """Two runs with different TMPDIRs held their locks in different folders, so both could take
+    the same ROS domain; the folder is /tmp's whatever TMPDIR says."""
+    show = [sys.executable, "-c", "from uav_tracking.ros import system; print(system.DOMAIN_LOCK_DIR)"]
+    folders = {subprocess.run(show, capture_output=True, text=True, cwd=ROOT, check=True,
+                              env=dict(os.environ, TMPDIR=str(where))).stdout.strip()
+               for where in (tmp_path, "/tmp")}
+    assert folders == {"/tmp/uav_tracking-domains"}

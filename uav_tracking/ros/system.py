@@ -74,7 +74,7 @@ def write_scenario_file(parameters: dict, out_path, method=None, seed=None, dura
 DOMAIN_POOL = range(100, 231)          # the default domains (ROS_DOMAIN_ID)
 MAX_DOMAIN_ID = 232                     # the largest id Fast DDS's default port mapping allows
 DOMAIN_START_VARIABLE = "UAV_TRACKING_DOMAIN_START"   # first domain to try (else a random one)
-DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "uav_tracking-domains"
+DOMAIN_LOCK_DIR = Path("/tmp") / "uav_tracking-domains"   # machine-wide: not TMPDIR, which differs per run
 
 
 class DomainClaim:
