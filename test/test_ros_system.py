@@ -31,6 +31,16 @@ def run_cli(*args, domain=None, extra_env=None, **kwargs):
     return subprocess.run([*CLI, *args], capture_output=True, text=True, cwd=ROOT, env=env, **kwargs)
 
 
+def bag_and_simulate_traces(tmp_path, bag, *simulate_args):
+    """(analyze, simulate, their traces {uav: (K, 13)}) of ``bag`` and of ``simulate`` with
+    ``simulate_args``, each command checked to succeed."""
+    analyze = run_cli("analyze", str(bag), "--trace", str(tmp_path / "b.csv"), timeout=120)
+    assert analyze.returncode == 0, analyze.stderr[-2000:]
+    simulate = run_cli("simulate", *simulate_args, "--trace", str(tmp_path / "a.csv"), timeout=120)
+    assert simulate.returncode == 0, simulate.stderr[-2000:]
+    return analyze, simulate, read_trace(tmp_path / "a.csv"), read_trace(tmp_path / "b.csv")
+
+
 def test_system_equals_simulate_within_a_micrometre(tmp_path):
     config = str(CONFIG / "paper_2uav.yaml")
     bag = tmp_path / "bag"
@@ -38,12 +48,8 @@ def test_system_equals_simulate_within_a_micrometre(tmp_path):
                      "--json", str(tmp_path / "system.json"), timeout=300)
     assert system.returncode == 0, system.stderr[-2000:]
     assert "arrival" in system.stdout
-    analyze = run_cli("analyze", str(bag), "--trace", str(tmp_path / "b.csv"), timeout=120)
-    assert analyze.returncode == 0, analyze.stderr[-2000:]
-    simulate = run_cli("simulate", "--config", config, "--seed", "2", "--duration", "30",
-                       "--trace", str(tmp_path / "a.csv"), timeout=120)
-    assert simulate.returncode == 0, simulate.stderr[-2000:]
-    a, b = read_trace(tmp_path / "a.csv"), read_trace(tmp_path / "b.csv")
+    analyze, simulate, a, b = bag_and_simulate_traces(tmp_path, bag, "--config", config, "--seed", "2",
+                                                      "--duration", "30")
     assert sorted(a) == sorted(b) == [1, 2]
     for uav in a:
         assert a[uav].shape == b[uav].shape == (60, 13)
@@ -207,12 +213,7 @@ def test_system_flies_a_recorded_target_given_as_a_pipe_as_simulate_flies_its_fi
     system = run_cli("system", *common, "--set", "target.trajectory_file=/dev/stdin", "--bag", str(bag),
                      input=plt.read_text(), timeout=300, extra_env={"TMPDIR": str(scratch)})
     assert system.returncode == 0, system.stderr[-2000:]
-    analyze = run_cli("analyze", str(bag), "--trace", str(tmp_path / "b.csv"), timeout=120)
-    assert analyze.returncode == 0, analyze.stderr[-2000:]
-    simulate = run_cli("simulate", *common, "--set", f"target.trajectory_file={plt}",
-                       "--trace", str(tmp_path / "a.csv"), timeout=120)
-    assert simulate.returncode == 0, simulate.stderr[-2000:]
-    a, b = read_trace(tmp_path / "a.csv"), read_trace(tmp_path / "b.csv")
+    _, _, a, b = bag_and_simulate_traces(tmp_path, bag, *common, "--set", f"target.trajectory_file={plt}")
     assert sorted(a) == sorted(b) == [1, 2]
     for uav in a:
         assert a[uav].shape == b[uav].shape == (40, 13)

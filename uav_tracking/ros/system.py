@@ -18,6 +18,7 @@ it, so it is released when the last process of the run ends, however it ends).
 """
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import os
@@ -334,8 +335,8 @@ def run_system(config, method=None, seed=None, duration=None, bag=None, progress
     parameters, source = read_scenario_parameters(config, faults, settings)     # the nodes read a copy
     scenario = scenario_from_parameters(parameters, source).with_overrides(method, seed, duration)
     make_target(scenario)              # a bad trajectory file: a ConfigError before any node or bag
-    with tempfile.TemporaryDirectory(prefix="uav_tracking-inputs-") as inputs, signals_raise():
-        parameters = _readable_by_the_nodes(scenario, parameters, Path(inputs))
+    with contextlib.ExitStack() as inputs, signals_raise():
+        parameters = _readable_by_the_nodes(scenario, parameters, inputs)
         claim = claim_domain(domain_id, namespace)
         try:
             if bag is None:
@@ -366,9 +367,10 @@ def run_system(config, method=None, seed=None, duration=None, bag=None, progress
     return bag
 
 
-def _readable_by_the_nodes(scenario, parameters: dict, folder: Path) -> dict:
+def _readable_by_the_nodes(scenario, parameters: dict, inputs: contextlib.ExitStack) -> dict:
     """The parameters, a recorded target's trajectory given as a pipe (``/dev/stdin``, ``<(...)``)
-    or as a descriptor of this process (``/dev/fd/3``) replaced by a copy in ``folder``: this
+    or as a descriptor of this process (``/dev/fd/3``) replaced by a copy in a temporary folder
+    that ``inputs`` removes (made only then: a SIGKILL leaves nothing of the other runs): this
     process has read it (and keeps what a pipe gave), the nodes, in other processes, cannot."""
     from ..sim.scenario import read_text_file
     from ..sim.trajectory import MAX_PLT_BYTES
@@ -377,7 +379,7 @@ def _readable_by_the_nodes(scenario, parameters: dict, folder: Path) -> dict:
     descriptor = str(path).startswith(("/dev/fd/", "/proc/self/fd/"))     # this process's own: not the nodes'
     if path is None or (Path(path).is_file() and not descriptor):
         return parameters
-    copy = folder / "trajectory.plt"
+    copy = Path(inputs.enter_context(tempfile.TemporaryDirectory(prefix="uav_tracking-inputs-"))) / "trajectory.plt"
     copy.write_text(read_text_file(path, max_bytes=MAX_PLT_BYTES), encoding="utf-8")
     return {**parameters, "target": {**parameters["target"], "trajectory_file": str(copy)}}
 
