@@ -298,3 +298,25 @@ def test_the_domain_locks_are_machine_wide_whatever_tmpdir_says(tmp_path):
                               env=dict(os.environ, TMPDIR=str(where))).stdout.strip()
                for where in (tmp_path, "/tmp")}
     assert folders == {"/tmp/uav_tracking-domains"}
+
+
+def test_killing_a_pool_ends_its_management_thread_before_the_stop_propagates():
+    """A SIGTERM to `montecarlo` once printed "OSError: Bad file descriptor" from CPython's exit
+    hook for process pools (CI, 2026-12-15): the pool's management thread was still closing the
+    wakeup pipe the hook writes to. _kill_workers now joins that thread, so at exit the pipe is
+    closed already and the hook skips it."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from uav_tracking.sim.montecarlo import _init_worker, _kill_workers
+
+    pool = ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("fork"),
+                               initializer=_init_worker, initargs=(os.getpid(),))
+    futures = [pool.submit(time.sleep, 30) for _ in range(4)]
+    workers = list(pool._processes.values())
+    manager = pool._executor_manager_thread
+    assert manager.is_alive()
+    _kill_workers(pool)
+    assert not manager.is_alive()
+    assert not any(worker.is_alive() for worker in workers)
+    assert all(future.done() for future in futures)

@@ -48,12 +48,22 @@ def _init_worker(parent_pid: int) -> None:
     die_with_parent(signal.SIGKILL, parent_pid)
 
 
-def _kill_workers(pool: ProcessPoolExecutor) -> None:
-    """SIGKILL every worker of ``pool`` and shut it down without waiting for running tasks."""
+def _kill_workers(pool: ProcessPoolExecutor, timeout: float = 10.0) -> None:
+    """SIGKILL every worker of ``pool``, shut it down without waiting for running tasks, and join
+    its management thread (at most ``timeout`` s).
+
+    The join matters at exit: CPython 3.11's exit hook for process pools writes to each pool's
+    wakeup pipe, and a management thread still tearing down a broken pool can close that pipe
+    between the hook's check and its write ("OSError: Bad file descriptor" on stderr after a
+    SIGTERM). Once the thread has ended, the pipe is closed and the hook skips it.
+    """
+    manager = getattr(pool, "_executor_manager_thread", None)
     for process in list((getattr(pool, "_processes", None) or {}).values()):
         if process.is_alive():
             process.kill()
     pool.shutdown(wait=False, cancel_futures=True)
+    if manager is not None:
+        manager.join(timeout)
 
 
 def run_montecarlo(scenario, seeds, workers: int = 1, progress=None):
