@@ -78,3 +78,47 @@ def test_the_ros_graph_figure_is_the_median_over_repeated_pairs_of_missions():
     assert out["steps"] == 20 and out["wall_s"] > 0.0 and out["cpu_s"] > 0.0
     text = bench_system.format_system({"ros_graph": {"2": out}})
     assert "ROS graph (lockstep system, one process)" in text and "   2 UAVs" in text
+
+
+needs_valgrind = pytest.mark.skipif(__import__("shutil").which("valgrind") is None, reason="no valgrind on PATH")
+
+
+@needs_valgrind
+def test_callgrind_counts_repeat_and_include_the_children():
+    """The count is what makes an A/B meaningful on a loaded machine: the same command twice gives
+    the same count give or take a fixed few ten thousand instructions (of 1.3 billion for a
+    `simulate`), more work gives more, and a child process is counted with its parent."""
+    import sys
+
+    python = [sys.executable, "-I", "-S"]                       # no site: a short start
+    loop = "sum(i * i for i in range({}))"
+    small = [bench_system.count_instructions([*python, "-c", loop.format(10 ** 4)]) for _ in range(2)]
+    large = bench_system.count_instructions([*python, "-c", loop.format(10 ** 5)])
+    assert abs(small[0] - small[1]) < 500_000                  # seen: 40-70 thousand, whatever the command
+    assert large - small[0] > 5 * (10 ** 5 - 10 ** 4)           # at least a few instructions per iteration
+    busy = bench_system.count_instructions([*python, "-c", loop.format(3 * 10 ** 5)])
+    child = f"import subprocess, sys; subprocess.run([sys.executable, '-I', '-S', '-c', {loop.format(3 * 10 ** 5)!r}])"
+    both = bench_system.count_instructions([*python, "-c", child])
+    assert both > busy + small[0] / 2          # the busy child's count and its parent's start
+
+
+@needs_valgrind
+def test_the_instruction_figure_is_the_difference_of_two_missions_per_uav_step():
+    out = bench_system.instructions(lambda n: _team_config(CONFIG, n), (2,), (1.0, 3.0))["2"]
+    short, long = out["instructions"]
+    assert long > short > 0
+    assert out["instructions_per_uav_step"] == (long - short) / (2 * 4)    # 4 more steps of 0.5 s, 2 UAVs
+    assert out["startup_instructions"] == pytest.approx(short - out["instructions_per_uav_step"] * 2 * 2)
+    assert "instructions per UAV-step" in bench_system.format_system({"instructions": {"2": out}})
+
+
+def test_bench_instructions_without_valgrind_exits_2_before_any_bench(tmp_path):
+    import subprocess
+    import sys
+
+    empty = tmp_path / "bin"
+    empty.mkdir()
+    done = subprocess.run([sys.executable, "-m", "uav_tracking.cli", "bench", "--instructions"],
+                          env={"PATH": str(empty), "HOME": str(tmp_path)}, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2, done.stderr
+    assert "valgrind is not on PATH" in done.stderr and "Traceback" not in done.stderr

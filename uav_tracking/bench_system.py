@@ -8,12 +8,17 @@
   own clock, so that the growth with the team is seen per UAV.
 - The paper mission: ``uav-tracking simulate`` of the 1000 s, 2-UAV scenario, the whole command.
 - Start-up: ``uav-tracking --help`` in a fresh interpreter.
+- Instructions (``--instructions``): ``simulate`` under valgrind's callgrind, the instructions
+  per UAV-step; a count, not a time, so it repeats (to about 0.01% per UAV-step) whatever else
+  the machine does, and an A/B of two versions needs one run each.
 
 Every figure is a median or a total from this one run (the machine is shared and noisy).
 """
 from __future__ import annotations
 
+import os
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
@@ -126,6 +131,48 @@ def startup(repeats=5) -> dict:
     return {"median_s": statistics.median(walls), "runs": walls}
 
 
+CALLGRIND_ENV = {"OPENBLAS_NUM_THREADS": "1", "PYTHONHASHSEED": "0"}
+
+
+def count_instructions(command, env=None) -> int:
+    """Instructions executed by ``command`` and its children, counted by valgrind's callgrind
+    (the sum of every process's ``totals:``), with one BLAS thread (an idle OpenBLAS thread's
+    spinning is counted too) and a fixed hash seed: the same count run after run, give or take a
+    few ten thousand instructions (seen: 40-70 thousand, on 34 million and on 1.5 billion).
+    Raises FileNotFoundError without valgrind, CalledProcessError if the command fails."""
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        raise FileNotFoundError("valgrind is not on PATH (Debian: apt install valgrind)")
+    with tempfile.TemporaryDirectory() as folder:
+        subprocess.run([valgrind, "--tool=callgrind", "--trace-children=yes",
+                        f"--callgrind-out-file={folder}/callgrind.%p", *command],
+                       env={**os.environ, **CALLGRIND_ENV, **(env or {})}, capture_output=True, check=True)
+        return sum(int(line.split()[1]) for out in Path(folder).glob("callgrind.*")
+                   for line in out.read_text().splitlines() if line.startswith("totals:"))
+
+
+def instructions(config_for, sizes=(2, 5), durations=(20.0, 120.0), say=None) -> dict:
+    """{n: {...}} per team size: the instructions of ``uav-tracking simulate --seed 1`` of the two
+    ``durations``, and their difference per UAV-step (the steady cost of one UAV's step with its
+    share of the simulator: truth, radar, links, records; start-up cancels out)."""
+    from .sim.scenario import load_scenario
+
+    out = {}
+    for n_uavs in sizes:
+        config = config_for(n_uavs)
+        steps = [load_scenario(config).with_overrides(duration=d).n_steps for d in durations]
+        counts = [count_instructions([sys.executable, "-m", "uav_tracking.cli", "simulate", "--config", str(config),
+                                      "--seed", "1", "--duration", f"{d:g}"]) for d in durations]
+        per_step = (counts[1] - counts[0]) / (n_uavs * (steps[1] - steps[0]))
+        out[str(n_uavs)] = {"durations_s": list(durations), "instructions": counts,
+                            "instructions_per_uav_step": per_step,
+                            "startup_instructions": counts[0] - per_step * n_uavs * steps[0]}
+        if say:
+            say(f"simulate under callgrind, {n_uavs} UAVs, {durations[0]:g} and {durations[1]:g} s: "
+                f"{per_step / 1e6:.3f} M instructions per UAV-step")
+    return out
+
+
 def format_system(results) -> str:
     lines = []
     for key, layout in (("ros_graph", "one process"), ("ros_graph_per_node", "a process per node")):
@@ -148,6 +195,10 @@ def format_system(results) -> str:
     if "paper_mission" in results:
         lines.append(f"uav-tracking simulate of the 1000 s paper mission (2 UAVs), whole command: "
                      f"{results['paper_mission']['median_s']:.2f} s median of {len(results['paper_mission']['runs'])}")
+    if "instructions" in results:
+        lines.append("simulate under callgrind:  team  instructions per UAV-step (M)  start-up (M)")
+        for n, r in results["instructions"].items():
+            lines.append(f"  {n:>4} UAVs {r['instructions_per_uav_step'] / 1e6:31.3f} {r['startup_instructions'] / 1e6:13.0f}")
     if "startup" in results:
         lines.append(f"start-up (uav-tracking --help): {results['startup']['median_s']:.2f} s median")
     return "\n".join(lines)

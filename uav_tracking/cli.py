@@ -509,10 +509,16 @@ def cmd_bench(args) -> int:
 
         config_dir = Path(get_package_share_directory("uav_tracking")) / "config"
     say = lambda m: print(m, file=sys.stderr)  # noqa: E731
-    if args.ros or args.team_sizes:          # where the time goes beyond the planner kernel
+    if args.ros or args.team_sizes or args.instructions:   # where the time goes beyond the planner kernel
+        import shutil
+
         from . import bench_system
         from .benchmark import _team_config
 
+        if args.instructions and shutil.which("valgrind") is None:
+            print("uav-tracking: error: --instructions: valgrind is not on PATH (Debian: apt install valgrind)",
+                  file=sys.stderr)
+            return 2
         results = {"startup": bench_system.startup()}
         config_for = lambda n: _team_config(config_dir, n)  # noqa: E731
         if args.ros:
@@ -524,6 +530,9 @@ def cmd_bench(args) -> int:
             results["team_sizes"] = bench_system.team_sizes(config_for, args.team_sizes,
                                                             100.0 if args.quick else 200.0, say)
             results["paper_mission"] = bench_system.paper_mission(config_for(2), 1 if args.quick else 3)
+        if args.instructions:
+            results["instructions"] = bench_system.instructions(
+                config_for, (2, 5), (5.0, 25.0) if args.quick else (20.0, 120.0), say)
         if args.json:
             writing("--json", args.json, lambda: write_json(results, args.json))
         print(bench_system.format_system(results))
@@ -713,6 +722,9 @@ def build_parser() -> argparse.ArgumentParser:
                             "its nodes in one process and in a process each")
     bench.add_argument("--team-sizes", type=_team_sizes, metavar="N,N,...",
                        help="simulate by team size: mission wall time and time per UAV-step (e.g. 2,5,10,20,50)")
+    bench.add_argument("--instructions", action="store_true",
+                       help="simulate's instructions per UAV-step under valgrind's callgrind, 2 and 5 UAVs: "
+                            "a count that repeats whatever the machine's load (slow: about 4 min)")
     bench.set_defaults(handler=cmd_bench)
 
     from .experiment_names import EXPERIMENT_NAMES
