@@ -1129,3 +1129,103 @@ def test_bag_repair_of_a_bag_whose_every_chunk_fails_its_crc_recovers_nothing(re
     code, _, err = run(["bag-repair", bag], capsys)
     assert_one_line_error(code, err, bag, "no intact message", "20 chunks fail their CRC check", "nothing to recover")
     assert snapshot(tmp_path) == before
+
+
+# -- a sender's finite garbage, recorded as it came (hostile review, 2026-12-23) -------------------
+def rewritten(recorded, tmp_path, topic, edit):
+    """A copy of the recorded bag whose first message on ``topic`` at 5 s or later is replaced by
+    ``edit(msg)`` (as a faulty sender would have published it; rewritten with rosbags)."""
+    target = tmp_path / "rewritten"
+    writer = Writer(target, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    done = False
+    with AnyReader([recorded[1]], default_typestore=TYPESTORE) as reader:
+        connections = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=TYPESTORE) for c in reader.connections}
+        for c, t, raw in reader.messages():
+            if not done and c.topic == topic and (t >= 5 * 10 ** 9 or topic == "/mission/scenario"):
+                msg = TYPESTORE.deserialize_cdr(bytes(raw), c.msgtype)
+                edit(msg)
+                raw, done = bytes(TYPESTORE.serialize_cdr(msg, c.msgtype)), True
+            writer.write(connections[c.id], t, raw)
+    writer.close()
+    assert done
+    return target
+
+
+def report_value(key, value):
+    def edit(msg):
+        (entry,) = [kv for kv in msg.status[0].values if kv.key == key]
+        entry.value = value
+    return edit
+
+
+def emptied_estimate(msg):
+    msg.position, msg.effort = msg.position[:0], msg.effort[:0]
+
+
+def estimate_at(value):
+    def edit(msg):
+        msg.position = np.concatenate([[value], msg.position[1:]])
+    return edit
+
+
+def sequence_speed(value):
+    def edit(msg):
+        msg.points[0].positions = np.concatenate([[value], msg.points[0].positions[1:]])
+    return edit
+
+
+def truth_x(value):
+    def edit(msg):
+        msg.pose.pose.position.x = value
+    return edit
+
+
+RECORDED_GARBAGE = {
+    "iterations 1e20": ("/uav1/step_report", report_value("iterations", "99999999999999999999"), "iterations"),
+    "iterations -5": ("/uav1/step_report", report_value("iterations", "-5"), "iterations"),
+    "iterations 1e12": ("/uav1/step_report", report_value("iterations", "1000000000000"), "iterations"),
+    "solve time nan": ("/uav1/step_report", report_value("solve_time_s", "nan"), "solve_time_s"),
+    "solve time -1": ("/uav1/step_report", report_value("solve_time_s", "-1.0"), "solve_time_s"),
+    "mode unknown": ("/uav1/step_report", report_value("mode", "lost"), "mode"),
+    "rejected -1": ("/uav1/step_report", report_value("rejected_measurements", "-1"), "rejected_measurements"),
+    "local estimate names without values": ("/uav1/estimate/local", emptied_estimate, "at least a position"),
+    "fused estimate at 1e308 m": ("/uav1/estimate/fused", estimate_at(1e308), "beyond"),
+    "local estimate at 1e308 m": ("/uav1/estimate/local", estimate_at(1e308), "beyond"),
+    "sequence speed 1e308": ("/uav1/control_sequence", sequence_speed(1e308), "speed above"),
+    "truth at 1e308 m": ("/target/truth", truth_x(1e308), "position beyond"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(RECORDED_GARBAGE))
+def test_a_recorded_message_no_node_publishes_is_left_out_and_the_rest_analysed(recorded, tmp_path, capsys, case):
+    """Finite garbage a hostile or broken sender published, recorded as it came: analyze (and
+    `system`'s report, which reads the bag) stopped with a traceback (iterations 1e20 or -5, an
+    estimate of names without values), asked for 7 TiB (1e12 iterations) or printed inf (a sequence
+    at 1e308 m/s, a truth or an estimate at 1e308 m). Each is now left out, counted and named."""
+    topic, edit, reason = RECORDED_GARBAGE[case]
+    bag = rewritten(recorded, tmp_path, topic, edit)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)              # no overflow on the way
+        metrics, out, err = analyze_json(bag, tmp_path, capsys)
+    notes = [line for line in err.splitlines() if line.startswith("uav-tracking: warning:")]
+    left_out = [line for line in notes if "left out of the analysis" in line]
+    assert len(left_out) == 1 and f"1 message on {topic} left out of the analysis" in left_out[0], err
+    assert reason in left_out[0], left_out[0]
+    # Without the truth at 5 s that step is not in the metrics, and analyze says so.
+    assert len(notes) == 1 + (topic == "/target/truth"), err
+    assert " inf" not in out and "nan" not in out.replace("n/a", ""), out
+    assert metrics["iterations"]["mean"] <= 200 and metrics["solve_time_ms"]["mean"] >= 0.0
+
+
+@pytest.mark.parametrize("start", [".inf", "-5", "true", "1.5", "'1700000000'", "1.0e+30"])
+def test_a_recorded_mission_start_that_is_no_epoch_second_is_one_line_naming_it(recorded, tmp_path, capsys, start):
+    """The orchestrator records mission_start as whole epoch seconds; .inf stopped analyze with an
+    OverflowError, true shifted the mission by a second, 1e30 said the truth was missing."""
+    def edit(msg):
+        msg.data = msg.data.replace("    name:", f"    mission_start: {start}\n    name:", 1)
+    bag = rewritten(recorded, tmp_path, "/mission/scenario", edit)
+    code, _, err = run(["analyze", bag], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert err.startswith(f"uav-tracking: error: {bag}:/mission/scenario: mission_start: expected whole seconds "
+                          "since the epoch"), err

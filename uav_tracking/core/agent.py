@@ -106,6 +106,9 @@ class NeighbourReport:
     sequence_stamp: float | None = None           # None: t_{k-1}
 
 
+DECISION_MODES = ("mpc", "direction", "lvfg", "idle")
+
+
 @dataclass
 class Decision:
     stamp: float
@@ -114,7 +117,7 @@ class Decision:
     fused: TargetEstimate | None
     orbit_direction: int              # the team direction this UAV holds (0: none yet)
     orbit_claim_time: float | None    # when it was first claimed (s)
-    mode: str                         # "mpc", "direction" (section 4.4 fallback), "lvfg", "idle"
+    mode: str                         # one of DECISION_MODES: "direction" is the section 4.4 fallback
     iterations: int = 0
     solve_time_s: float = 0.0
     safety_intervened: bool = False   # the separation layer replaced the method's sequence

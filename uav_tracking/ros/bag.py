@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import io
+import math
 from pathlib import Path, PurePath
 import re
 import shutil
@@ -48,9 +49,10 @@ import zstandard
 
 from ..core.faults import LinkModel
 from ..core.kinematics import interpolate_heading
-from ..core.wire import seconds, step_stamp_ns
+from ..core.agent import DECISION_MODES
+from ..core.wire import MAX_POSITION_M, seconds, step_stamp_ns
 from ..sim.record import MissionRecord
-from ..sim.scenario import ConfigError, load_yaml_text, parameters_section, scenario_from_parameters
+from ..sim.scenario import BOUNDS, ConfigError, load_yaml_text, parameters_section, scenario_from_parameters
 from . import convert, topics
 from .bag_options import COMPRESSIONS, DEFAULT_COMPRESSION, PeriodSlots
 from .errors import BagError
@@ -850,6 +852,9 @@ def _uav_topic(topic: str):
     return (int(parts[1][3:]), parts[2]) if parts[2] in UAV_TOPICS else None
 
 
+MAX_PLANNER_ITERATIONS = BOUNDS["planner.max_iterations"][1]
+
+
 def _diagnostic_values(msg) -> tuple:
     """(solve time, iterations, mode, rejected measurements, separation layer intervened or None,
     tracker summary or None): the last two only in bags that carry them."""
@@ -857,8 +862,20 @@ def _diagnostic_values(msg) -> tuple:
     intervened = values.get("safety_intervened")
     if intervened not in (None, "0", "1"):
         raise ValueError(f"safety_intervened must be 0 or 1, not {intervened!r}")
-    return (float(values["solve_time_s"]), int(values["iterations"]), str(values["mode"]),
-            int(values["rejected_measurements"]), None if intervened is None else intervened == "1",
+    solve_time, iterations = float(values["solve_time_s"]), int(values["iterations"])
+    mode, rejected = str(values["mode"]), int(values["rejected_measurements"])
+    # What no planner reports (a sender's garbage): 1e20 iterations overflowed the record's
+    # integers, -5 stopped the metrics, 1e12 asked for 7 TiB.
+    if not (math.isfinite(solve_time) and solve_time >= 0.0):
+        raise ValueError(f"solve_time_s must be a finite time >= 0, not {values['solve_time_s']!r}")
+    if not 0 <= iterations <= MAX_PLANNER_ITERATIONS:
+        raise ValueError(f"iterations must be in 0..{MAX_PLANNER_ITERATIONS} (the planner's largest "
+                         f"max_iterations), not {values['iterations']!r}")
+    if mode not in DECISION_MODES:
+        raise ValueError(f"mode must be one of {', '.join(DECISION_MODES)}, not {mode[:40]!r}")
+    if rejected < 0:
+        raise ValueError(f"rejected_measurements must be >= 0, not {rejected}")
+    return (solve_time, iterations, mode, rejected, None if intervened is None else intervened == "1",
             convert.diagnostics_tracking(values))
 
 
@@ -867,8 +884,16 @@ def _estimate_arrays(msg):
     estimate at this stamp"; checked against the scenario's model once it is known."""
     if convert.is_no_estimate(msg):
         return None
-    return (np.asarray(msg.position, dtype=float), np.asarray(msg.effort, dtype=float),
-            list(msg.velocity) == [1.0])
+    mean, effort = np.asarray(msg.position, dtype=float), np.asarray(msg.effort, dtype=float)
+    # An estimate no UAV publishes (a sender's garbage): names with no values stopped analyze, a
+    # mean at 1e308 m made the RMSE inf.
+    if mean.size < 2:
+        raise ValueError(f"an estimate needs at least a position, not {mean.size} values")
+    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(effort))):
+        raise ValueError("a non-finite estimate")
+    if np.any(np.abs(mean) > MAX_POSITION_M):
+        raise ValueError(f"an estimate beyond {MAX_POSITION_M:g} m")
+    return mean, effort, list(msg.velocity) == [1.0]
 
 
 def _position_block(arrays, dim, index):
@@ -1094,7 +1119,13 @@ def recorded_parameters(scenario_text: str, path) -> tuple[dict, int]:
     """(the scenario parameters, mission_start in epoch s, 0 if none) of a bag's /mission/scenario
     text (the orchestrator adds mission_start on wall time); ConfigError if it is not a parameters file."""
     parameters = dict(parameters_section(load_yaml_text(scenario_text, f"{path}:{topics.SCENARIO}"), str(path)))
-    return parameters, int(parameters.pop(topics.MISSION_START, 0))
+    start = parameters.pop(topics.MISSION_START, 0)
+    # The orchestrator writes whole epoch seconds (an int); .inf stopped analyze, true shifted the
+    # mission by a second.
+    if isinstance(start, bool) or not isinstance(start, int) or not 0 <= start < 2 ** 63 // 1_000_000_000:
+        raise ConfigError(f"{path}:{topics.SCENARIO}: {topics.MISSION_START}: expected whole seconds since "
+                          f"the epoch (an integer >= 0), not {start!r}")
+    return parameters, start
 
 
 def _skip(skipped: dict, topic: str, reason: str) -> None:

@@ -47,7 +47,8 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ..core.estimation import TargetEstimate, is_valid_estimate
 from ..core.vehicle import Odometry as VehicleOdometry
-from ..core.wire import beyond_any_vehicle, heading_to_quaternion, planar_motion, quaternion_to_heading, seconds, stamp_to_ns
+from ..core.wire import (MAX_SPEED, MAX_TURN_RATE, beyond_any_vehicle, heading_to_quaternion, planar_motion,
+                         quaternion_to_heading, seconds, stamp_to_ns)
 
 WORLD_FRAME = "map"
 MEASUREMENT_NAMES = ["range", "bearing"]
@@ -205,6 +206,7 @@ def odometry_to_truth(msg: Odometry):
     _all_finite(msg, "target truth")
     values = _finite([msg.pose.pose.position.x, msg.pose.pose.position.y,
                       msg.twist.twist.linear.x, msg.twist.twist.linear.y], "target truth")
+    _physical(values[:2], values[2:], 0.0, "target truth")    # a target at 1e308 m: RMSE inf in analyze
     return to_ns(msg.header.stamp), values[:2], values[2:]
 
 
@@ -356,6 +358,11 @@ def msg_to_sequence(msg: JointTrajectory, uav_id: int | None = None, horizon: in
     if offsets[0] < 0 or any(later <= earlier for earlier, later in zip(offsets, offsets[1:])):
         raise Malformed("control sequence time_from_start must be >= 0 and increasing")
     values = _finite([list(p.positions) for p in msg.points], "control sequence")
+    # A speed or turn rate no vehicle flies is a fault (1e308 m/s gave an infinite speed
+    # consumption in analyze): the bound of a vehicle's state.
+    if np.any(np.abs(values[:, 0]) > MAX_SPEED) or np.any(np.abs(values[:, 1]) > MAX_TURN_RATE):
+        raise Malformed(f"control sequence: a speed above {MAX_SPEED:g} m/s or a turn rate above "
+                        f"{MAX_TURN_RATE:.3g} rad/s")
     direction = values[0, 2]
     if direction not in (-1.0, 0.0, 1.0):
         raise Malformed("orbit_direction must be -1, 0 or 1")
