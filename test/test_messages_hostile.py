@@ -402,6 +402,39 @@ def test_sequences_with_bad_offsets_or_velocities_are_malformed():
             convert.msg_to_sequence(msg)
 
 
+@pytest.mark.parametrize("column, value, reason", [(0, 1e308, "speed above"), (0, -1001.0, "speed above"),
+                                                   (1, 7.0, "turn rate above"), (1, -1e300, "turn rate above")])
+def test_a_sequence_no_vehicle_flies_is_malformed(column, value, reason):
+    """Finite, but no vehicle flies 1e308 m/s (analyze printed an infinite speed consumption of the
+    UAV whose topic a hostile publisher used): the bounds of a vehicle's state."""
+    msg = good_sequence()
+    msg.points[4].positions[column] = value
+    with pytest.raises(convert.Malformed, match=f"control sequence: .*{reason}"):
+        convert.msg_to_sequence(msg)
+    edge = good_sequence()
+    edge.points[4].positions[0], edge.points[4].positions[1] = wire.MAX_SPEED, -wire.MAX_TURN_RATE
+    assert convert.msg_to_sequence(edge)[1][4].tolist() == [wire.MAX_SPEED, -wire.MAX_TURN_RATE]
+
+
+@pytest.mark.parametrize("position, velocity, reason", [([1e308, 0.0], [0.0, 0.0], "position beyond"),
+                                                        ([0.0, -2e7], [0.0, 0.0], "position beyond"),
+                                                        ([0.0, 0.0], [0.0, 1500.0], "speed above")])
+def test_a_truth_no_target_has_is_malformed_and_radar_node_drops_it(tmp_path, position, velocity, reason):
+    """radar_node measured a truth at 1e308 m (only NaN was dropped), and analyze's RMSE was inf."""
+    from uav_tracking.ros.radar_node import RadarNode
+
+    msg = convert.truth_to_odometry(position, velocity, 0)
+    with pytest.raises(convert.Malformed, match=f"target truth: .*{reason}"):
+        convert.odometry_to_truth(msg)
+    with ros_context(DOMAIN + 6) as (context, _, _nodes):
+        radar = RadarNode(context=context, cli_args=node_args(PAPER))
+        try:
+            radar.on_truth(serialize_message(msg))
+            assert radar.drops.total == 1 and reason in reasons(radar), reasons(radar)
+        finally:
+            radar.destroy_node()
+
+
 def test_a_neighbour_state_off_its_frame_or_with_a_non_finite_field_is_malformed():
     for change, reason in ((lambda m: setattr(m.header, "frame_id", "odom"), "frame 'odom'"),
                            (lambda m: setattr(m.pose.pose.position, "z", float("nan")), "non-finite"),
