@@ -269,6 +269,7 @@ def _team_config(config_dir, n_uavs):
 
     import yaml
 
+    from .sim.rcl_yaml import dump_parameters
     from .sim.scenario import SCHEMA
 
     path = Path(config_dir) / f"paper_{n_uavs}uav.yaml"
@@ -285,7 +286,7 @@ def _team_config(config_dir, n_uavs):
     if params.get("safety", {}).get("min_separation", SCHEMA["safety"]["min_separation"][2]) >= spacing:
         params.setdefault("safety", {})["min_separation"] = float(math.floor(spacing / 2.0))
     handle = tempfile.NamedTemporaryFile("w", suffix=f"_{n_uavs}uav.yaml", delete=False)
-    yaml.safe_dump(document, handle)
+    handle.write(dump_parameters(document))
     handle.close()
     return handle.name
 

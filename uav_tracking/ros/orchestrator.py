@@ -39,7 +39,6 @@ from pathlib import Path
 import sys
 import time
 
-import yaml
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
@@ -52,6 +51,7 @@ from std_msgs.msg import String
 from ..core.barrier import StepBarrier
 from ..core.faults import LinkModel
 from ..core.wire import MissionOrigin, header_stamp_ns, nanoseconds, seconds, step_stamp_ns
+from ..sim.rcl_yaml import dump_parameters
 from ..sim.scenario import ConfigError
 from . import convert, qos, topics
 from .bag import BagRecorder
@@ -146,7 +146,7 @@ class OrchestratorNode(Node):
         if self.origin.start_ns:
             # The bag's stamps are epoch times: it keeps the mission's t = 0 (whole seconds).
             parameters = {**parameters, topics.MISSION_START: self.origin.start_ns // 1_000_000_000}
-        scenario_msg = String(data=yaml.safe_dump({"/**": {"ros__parameters": parameters}}, sort_keys=False))
+        scenario_msg = String(data=dump_parameters({"/**": {"ros__parameters": parameters}}))
         in_team = lambda name: topics.team_topic(name, self.team)  # noqa: E731  (the bag keeps team-relative names)
         self.scenario_bytes = serialize_message(scenario_msg)
         self.pub_scenario = self.create_publisher(String, in_team(topics.SCENARIO), qos.LATCHED)

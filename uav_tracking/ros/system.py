@@ -30,9 +30,8 @@ import sys
 import tempfile
 import time
 
-import yaml
-
 from ..sim.processes import parent_death_preexec, signals_raise
+from ..sim.rcl_yaml import dump_parameters
 from . import topics
 
 PROCESS_LAYOUTS = ("one", "per-node")     # every node in one process (the default), or each in its own
@@ -68,7 +67,7 @@ def write_scenario_file(parameters: dict, out_path, method=None, seed=None, dura
     if duration is not None:
         parameters["duration"] = float(duration)
     out_path = Path(out_path)
-    out_path.write_text(yaml.safe_dump({"/**": {"ros__parameters": parameters}}, sort_keys=False))
+    out_path.write_text(dump_parameters({"/**": {"ros__parameters": parameters}}))
     return out_path
 
 

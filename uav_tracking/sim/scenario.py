@@ -33,6 +33,7 @@ from ..core.safety import SafetySettings
 from ..core.wind import COMPENSATIONS, WindSettings
 
 
+from .rcl_yaml import rcl_type  # noqa: E402
 from ..errors import ConfigError  # noqa: E402,F401  (defined apart so the CLI needs no numpy to catch it)
 
 
@@ -106,7 +107,16 @@ def _key_path(path) -> str:
 
 
 def _check_keys(loader: StrictLoader, node, path) -> None:
-    """Refuse duplicate keys, merge keys and non-scalar keys anywhere in a composed document."""
+    """Refuse duplicate keys, merge keys and non-scalar keys anywhere in a composed document, and
+    a plain value that is text here and a bool or a number to a node (:mod:`.rcl_yaml`)."""
+    if isinstance(node, yaml.ScalarNode) and node.style is None and node.tag == "tag:yaml.org,2002:str":
+        kind = rcl_type(node.value)
+        if kind != "string":
+            raise _Refused(f"plain {node.value[:40]!r} is read by ROS nodes as {'an' if kind == 'integer' else 'a'} "
+                           f"{kind}, not as text (rcl's parameter parser){_line(node)}: quote it "
+                           f"('{node.value[:40]}') to mean the text"
+                           + (", or write the number in decimal" if kind != "bool" else ""),
+                           _key_path(path) if path else None)
     if isinstance(node, yaml.SequenceNode):
         for index, item in enumerate(node.value):
             _check_keys(loader, item, [*path, index])
