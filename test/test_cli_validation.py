@@ -215,3 +215,19 @@ def test_a_scenario_from_a_pipe_runs_and_a_device_is_refused(tmp_path):
     done = subprocess.run([sys.executable, "-m", "uav_tracking.cli", "simulate", "--config", "/dev/zero"],
                           capture_output=True, text=True, cwd=ROOT, timeout=30)
     assert done.returncode == 2 and "/dev/zero: not a regular file or a pipe" in done.stderr, done.stderr
+
+
+@pytest.mark.parametrize("namespace, needle", [("/a__b", "double underscore"), ("/team__", "double underscore"),
+                                               ("/" + "a" * 200, "longer than 200 characters"),
+                                               ("/1team", "not an absolute ROS namespace"),
+                                               ("team", "not an absolute ROS namespace")])
+def test_a_namespace_no_node_can_take_is_refused_at_parsing(tmp_path, capsys, namespace, needle):
+    """/a__b passed the parser, then every node failed on `-r __ns:=/a__b` (rcl's remap lexer reads
+    __ as a token) and the run left its BAG.logs folder behind."""
+    bag = tmp_path / "bag"
+    with pytest.raises(SystemExit) as stop:
+        main(["system", "--config", str(PAPER), "--duration", "2", "--namespace", namespace, "--bag", str(bag)])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert "argument --namespace" in err and needle in err and "Traceback" not in err
+    assert not list(tmp_path.iterdir())

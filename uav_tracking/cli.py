@@ -481,7 +481,15 @@ def _namespace(text: str) -> str:
         return ""
     if not re.fullmatch(r"(/[A-Za-z_][A-Za-z0-9_]*)+", text):
         raise argparse.ArgumentTypeError(f"{text!r} is not an absolute ROS namespace such as /team_a")
+    if "__" in text:      # rcl's remap lexer reads __ as a token: -r __ns:=/a__b failed in every node
+        raise argparse.ArgumentTypeError(f"{text!r}: a ROS namespace cannot hold a double underscore '__'")
+    if len(text) > MAX_NAMESPACE_LENGTH:
+        raise argparse.ArgumentTypeError(f"{text!r}: longer than {MAX_NAMESPACE_LENGTH} characters (the topics "
+                                         "under it must fit ROS's 255-character names)")
     return text
+
+
+MAX_NAMESPACE_LENGTH = 200
 
 
 def _positive_finite(text: str) -> float:
