@@ -49,8 +49,8 @@ def bad_files(tmp_path):
     malformed.write_text("/**:\n  ros__parameters: [1, 2\n")
     not_params = tmp_path / "list.yaml"
     not_params.write_text("- 1\n- 2\n")
-    mixed = scenario_with(tmp_path, "mixed.yaml", lambda d: d.update(
-        {"/other_node": {"ros__parameters": {"values": [1, "a"]}}}))      # YAML, but not for rcl
+    mixed = tmp_path / "mixed.yaml"            # YAML, but not for rcl (a node's own file: no '/**')
+    mixed.write_text(yaml.safe_dump({"/other_node": {"ros__parameters": {"values": [1, "a"]}}}))
     unknown = scenario_with(tmp_path, "unknown.yaml", lambda d: d["/**"]["ros__parameters"]["planner"].update(horizn=5))
     return {"missing": (tmp_path / "missing.yaml", "cannot read"),
             "malformed": (malformed, "not valid YAML"),

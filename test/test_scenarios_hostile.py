@@ -4,6 +4,7 @@ physically meaningful at its bound, it runs."""
 from __future__ import annotations
 
 import copy
+import re
 import subprocess
 import sys
 import time
@@ -434,3 +435,25 @@ def test_scenario_from_parameters_applies_the_same_rules():
     with pytest.raises(ConfigError, match="faults.link_delay_steps:"):
         scenario_from_parameters(params, "node")
     assert faults_module.KINDS == KINDS
+
+
+@pytest.mark.parametrize("section", ["/**/uav_node", "uav_node", "/uav1/uav_node"])
+def test_a_scenario_file_with_a_section_for_one_node_is_refused_by_the_cli_and_the_nodes(tmp_path, capsys, section):
+    """simulate and system read '/**' alone, a node started with the file applied its own section
+    too: standoff_radius 600 there flew a different mission without a word (hostile review)."""
+    from uav_tracking.ros.host import check_params_file
+
+    path = tmp_path / "two_sections.yaml"
+    path.write_text(_paper_text() + f"{section}:\n  ros__parameters:\n    standoff_radius: 600.0\n")
+    one_line_error(capsys, ["simulate", "--config", path], f"{path}: '{section}': standoff_radius: the mission "
+                                                           "is set in '/**' only")
+    with pytest.raises(ConfigError, match=f"'{re.escape(section)}': standoff_radius: the mission is set in"):
+        check_params_file(path)
+    for key in ("uav2:\n      initial_state: [0.0, 0.0, 0.0, 20.0, 0.0]", "planner.horizon: 5"):
+        path.write_text(_paper_text() + f"{section}:\n  ros__parameters:\n    {key}\n")
+        with pytest.raises(ConfigError, match=re.escape("the mission is set in '/**' only")):
+            check_params_file(path)
+    # A node's own parameters may sit in its section, beside the mission or in a file of their own.
+    path.write_text(_paper_text() + f"{section}:\n  ros__parameters:\n    max_messages_per_second: 5000\n")
+    check_params_file(path)
+    assert main(["simulate", "--config", str(path), "--duration", "1"]) == 0

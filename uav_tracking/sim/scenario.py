@@ -484,11 +484,29 @@ class Scenario:
         return out
 
 
+def _section_parameters(section) -> dict:
+    parameters = section.get("ros__parameters") if isinstance(section, dict) else None
+    return parameters if isinstance(parameters, dict) else {}
+
+
+def _is_mission_key(key) -> bool:
+    """Whether a parameter name is one of the scenario's (a section of SCHEMA, or uavN)."""
+    first = str(key).split(".", 1)[0]
+    return first in SCHEMA or re.fullmatch(r"uav\d+", first, re.ASCII) is not None
+
+
 def parameters_section(document, source: str) -> dict:
     """The ``/**: ros__parameters:`` mapping of a ROS 2 parameters document."""
     if not isinstance(document, dict) or "/**" not in document:
         raise ConfigError(f"{source}: '/**': missing (a scenario file is a ROS 2 parameters file "
                           "whose '/**: ros__parameters:' section holds the mission)")
+    for name, other in document.items():
+        mission = [key for key in _section_parameters(other) if _is_mission_key(key)] if name != "/**" else []
+        if mission:
+            raise ConfigError(f"{source}: {str(name)[:60]!r}: {str(mission[0])[:60]}: the mission is set in '/**' "
+                              "only (simulate and system read that section alone, and a node started with the file "
+                              "would take this value too: they would fly different missions); a node's own "
+                              "parameters (barrier_timeout, ...) may stay here")
     section = document["/**"]
     if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
         raise ConfigError(f"{source}: '/**.ros__parameters': missing or not a mapping")
