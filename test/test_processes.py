@@ -320,3 +320,77 @@ def test_killing_a_pool_ends_its_management_thread_before_the_stop_propagates():
     assert not manager.is_alive()
     assert not any(worker.is_alive() for worker in workers)
     assert all(future.done() for future in futures)
+
+
+_STOP_IN_FORK_HOOK = []          # armed by the test below: the next fork's parent-side hook sends the signal
+
+
+def _stop_inside_a_fork_hook():
+    if _STOP_IN_FORK_HOOK:
+        os.kill(os.getpid(), _STOP_IN_FORK_HOOK.pop())
+        time.sleep(0.05)                              # Python code: where the handler's exception is raised
+
+
+os.register_at_fork(after_in_parent=_stop_inside_a_fork_hook)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGHUP, signal.SIGTERM])
+def test_a_stop_that_arrives_while_a_child_forks_still_stops_the_run(tmp_path, signum):
+    """A SIGHUP 0.6 s into `system` raised Terminated inside logging's at-fork hook, where Python
+    prints and drops it ("Exception ignored in: <function _releaseLock>"): the stop was lost, and
+    the mission ran to its end and exited 0. The graph's fork now holds the stop signals back;
+    the child takes them again before exec (it ends on SIGTERM at once, as it should)."""
+    from uav_tracking.ros.system import Graph
+    from uav_tracking.sim.processes import Terminated, signals_raise
+
+    graph = Graph(tmp_path, dict(os.environ))
+    with pytest.raises(Terminated) as stop:
+        with signals_raise():
+            _STOP_IN_FORK_HOOK.append(signum)
+            graph.start_command("uav2", [sys.executable, "-c", "import time; time.sleep(30)"])
+            time.sleep(1.0)                           # the stop must have been raised by now
+    assert stop.value.signum == signum
+    child = graph.processes["uav2"]
+    child.send_signal(signal.SIGTERM)                 # the child's stop signals are not blocked
+    assert child.wait(10) == -signal.SIGTERM
+
+
+def test_a_stop_that_arrives_while_the_pool_forks_still_stops_the_runs():
+    from uav_tracking.sim.montecarlo import run_montecarlo
+    from uav_tracking.sim.processes import Terminated
+    from uav_tracking.sim.scenario import load_scenario
+
+    scenario = load_scenario(CONFIG / "paper_2uav.yaml").with_overrides(duration=60.0)
+    started = time.monotonic()
+    _STOP_IN_FORK_HOOK.append(signal.SIGTERM)
+    with pytest.raises(Terminated):
+        run_montecarlo(scenario, range(1, 9), workers=2)
+    assert not _STOP_IN_FORK_HOOK and time.monotonic() - started < 20   # not after the eight runs
+
+
+@pytest.mark.parametrize("delay", [0.6, 0.9, 1.3])
+@pytest.mark.parametrize("processes", ["one", "per-node"])
+def test_a_stop_in_the_first_second_is_clean_and_says_what_was_recorded(tmp_path, delay, processes):
+    """Ctrl-C 0.57-1.4 s into `system` printed a KeyboardInterrupt traceback from a child still
+    importing rclpy (the launcher stopped its children with SIGINT; now SIGTERM, which a node takes
+    as SIGINT once it runs), and the last line named a bag that did not exist yet."""
+    bag = tmp_path / "bag"
+    process = subprocess.Popen([*CLI, "system", "--config", str(CONFIG / "paper_2uav.yaml"), "--duration", "100",
+                                "--bag", str(bag), "--processes", processes], cwd=ROOT, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True, preexec_fn=signals_as_default)
+    time.sleep(delay)
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 130, stderr[-2000:]
+    logs = {path.name: path.read_text() for path in (tmp_path / "bag.logs").glob("*.log")}
+    assert "Traceback" not in stderr and not [name for name, text in logs.items() if "Traceback" in text], \
+        (stderr, {name: text[-1500:] for name, text in logs.items() if "Traceback" in text})
+    last = stderr.strip().splitlines()[-1]
+    if (bag / "metadata.yaml").exists():
+        assert last == f"uav-tracking: interrupted; the bag so far: {bag} (uav-tracking analyze reads it)"
+    elif bag.exists():
+        assert last == f"uav-tracking: interrupted; the bag {bag} was not closed: uav-tracking bag-repair {bag}"
+    else:
+        assert last == f"uav-tracking: interrupted; stopped before the recording began: no bag, the nodes' logs " \
+                       f"in {bag}.logs"
+    assert not descendants(process.pid)

@@ -347,15 +347,28 @@ def cmd_system(args) -> int:
     except RuntimeError as error:
         print(f"uav-tracking: error: {error}", file=sys.stderr)
         return 1
-    except Terminated as stop:
-        where = f"; the bag so far: {chosen['bag']}" if "bag" in chosen else ""
-        print(f"uav-tracking: stopped by {signal.Signals(stop.signum).name}{where}", file=sys.stderr)
-        return stop.exit_status
+    except KeyboardInterrupt as stop:       # Ctrl-C, or Terminated by SIGTERM or SIGHUP
+        said = f"stopped by {signal.Signals(stop.signum).name}" if isinstance(stop, Terminated) else "interrupted"
+        print(f"uav-tracking: {said}{_what_was_recorded(chosen.get('bag'))}", file=sys.stderr)
+        return stop.exit_status if isinstance(stop, Terminated) else 130
     scenario, record = read_mission(bag)
     warn_about_recording(bag, scenario, record)
     code = report_mission(record, scenario, args)
     print(f"bag: {bag}")
     return code
+
+
+def _what_was_recorded(bag) -> str:
+    """Where a stopped `system` left its recording, as the end of its last line (a stop in the first
+    second, before the recorder started, said "the bag so far" of a folder that did not exist)."""
+    if bag is None:
+        return ""
+    bag = Path(bag)
+    if (bag / "metadata.yaml").exists():
+        return f"; the bag so far: {bag} (uav-tracking analyze reads it)"
+    if bag.exists():
+        return f"; the bag {bag} was not closed: uav-tracking bag-repair {bag}"
+    return f"; stopped before the recording began: no bag, the nodes' logs in {bag}.logs"
 
 
 def cmd_analyze(args) -> int:

@@ -30,7 +30,7 @@ import sys
 import tempfile
 import time
 
-from ..sim.processes import parent_death_preexec, signals_raise
+from ..sim.processes import parent_death_preexec, signals_raise, stops_held
 from ..sim.rcl_yaml import dump_parameters
 from . import topics
 
@@ -245,7 +245,7 @@ class Graph:
             stderr = None
         else:
             stderr = subprocess.STDOUT
-        with log:
+        with log, stops_held():
             self.processes[name] = subprocess.Popen(command, stdout=log, stderr=stderr, env=env,
                                                     start_new_session=True, pass_fds=self.keep_fds,
                                                     preexec_fn=parent_death_preexec(signal.SIGTERM))
@@ -273,11 +273,13 @@ class Graph:
         return True
 
     def stop(self, names=None, timeout=10.0):
-        """SIGINT once, then SIGKILL whatever is left after ``timeout`` seconds."""
+        """SIGTERM once, then SIGKILL whatever is left after ``timeout`` seconds. A node stops in
+        order on SIGTERM as on SIGINT; one still importing ends at once, where SIGINT's
+        KeyboardInterrupt printed a traceback from inside ``import rclpy``."""
         targets = [p for n, p in self.processes.items() if names is None or n in names]
         for process in targets:
             if process.poll() is None:
-                process.send_signal(signal.SIGINT)
+                process.send_signal(signal.SIGTERM)
         deadline = time.monotonic() + timeout
         for process in targets:
             try:

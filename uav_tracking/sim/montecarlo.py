@@ -41,10 +41,11 @@ def _run(args):
 def _init_worker(parent_pid: int) -> None:
     """Pool initializer: die with the parent, and leave SIGTERM/SIGHUP to their default action
     (a fork inherits the parent's handlers, which raise for the parent's cleanup)."""
-    from .processes import TERMINATION_SIGNALS, die_with_parent
+    from .processes import TERMINATION_SIGNALS, die_with_parent, unblock_stops
 
     for signum in TERMINATION_SIGNALS:
         signal.signal(signum, signal.SIG_DFL)
+    unblock_stops()                       # forked inside the parent's stops_held
     die_with_parent(signal.SIGKILL, parent_pid)
 
 
@@ -88,14 +89,16 @@ def run_missions(tasks, workers: int = 1, progress=None):
             if progress:
                 progress(done, len(tasks))
         return results
-    from .processes import signals_raise
+    from .processes import signals_raise, stops_held
 
     context = multiprocessing.get_context("fork")
     with signals_raise():
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
                                    initargs=(os.getpid(),))
         try:
-            for done, result in enumerate(pool.map(_run, tasks), start=1):
+            with stops_held():                 # the workers fork as the tasks are submitted
+                running = pool.map(_run, tasks)
+            for done, result in enumerate(running, start=1):
                 results.append(result)
                 if progress:
                     progress(done, len(tasks))

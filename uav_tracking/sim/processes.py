@@ -59,16 +59,44 @@ def die_with_parent(signum: int = signal.SIGKILL, parent_pid: int | None = None)
 
 
 def parent_death_preexec(signum: int = signal.SIGTERM):
-    """A ``preexec_fn`` for :class:`subprocess.Popen`: the child gets ``signum`` when we end.
+    """A ``preexec_fn`` for :class:`subprocess.Popen`: the child gets ``signum`` when we end, and
+    takes the stop signals a :func:`stops_held` around the Popen held back.
 
     The Popen must be called from the main thread (the kernel watches the creating thread).
     """
     parent_pid = os.getpid()
 
     def preexec():
+        unblock_stops()
         die_with_parent(signum, parent_pid)
 
     return preexec
+
+
+STOP_SIGNALS = (signal.SIGINT, *TERMINATION_SIGNALS)
+
+
+@contextlib.contextmanager
+def stops_held():
+    """Hold SIGINT, SIGTERM and SIGHUP back in this thread while the block forks; they arrive when
+    it ends. A stop that arrived while a fork ran the interpreter's at-fork hooks (logging's lock
+    release) raised inside the hook, where Python prints the exception and drops it: the stop was
+    lost, and with :func:`signals_raise`'s ``once`` every later one too (a SIGHUP 0.6 s into
+    ``system`` let the whole mission run and exit 0). A child forked here inherits the mask: it
+    calls :func:`unblock_stops` first (:func:`parent_death_preexec` does, and the pool's initializer)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+def unblock_stops() -> None:
+    """Take the stop signals again (in a child forked inside :func:`stops_held`)."""
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
 
 
 @contextlib.contextmanager
