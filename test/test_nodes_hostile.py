@@ -178,3 +178,24 @@ def test_a_lost_uav_run_by_hand_in_lockstep_without_sim_time_dies_at_its_loss_ti
     codes = {name: process.returncode for name, process in graph.processes.items()}
     assert codes.pop("uav2") == -signal.SIGKILL and set(codes.values()) == {0}, codes
     assert "UAV 2 is lost at 4.0 s" in (tmp_path / "logs" / "uav2.log").read_text()
+
+
+@pytest.mark.parametrize("node", [*NODES, "vehicle_sim"])
+def test_a_node_command_line_that_is_not_one_says_so_and_help_prints_the_usage(node):
+    """Every node said "parameters of /uav_node: uav_ids: missing" to --help, to no arguments, to a
+    stray word and to a --params-file without --ros-args (newcomer's try)."""
+    def node_run(*argv):
+        return subprocess.run([sys.executable, "-m", f"uav_tracking.ros.{node}", *argv], capture_output=True,
+                              text=True, cwd=ROOT, timeout=30, env=dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN)))
+
+    for help_flag in ("--help", "-h"):
+        shown = node_run(help_flag)
+        assert shown.returncode == 0 and shown.stdout.startswith(f"usage: {node} --ros-args --params-file"), shown
+        assert f"{node}: " in shown.stdout and "docs/ros-interface.md" in shown.stdout and ":class:" not in shown.stdout
+    paper = str(CONFIG / "paper_2uav.yaml")
+    for argv, needle in ((), "no --params-file"), (("--ros-args",), "no --params-file"), \
+            (("foo",), "unrecognized arguments: foo"), (("--params-file", paper), f"unrecognized arguments: "
+                                                                                 f"--params-file {paper}"), \
+            (("--ros-args", "--params-file", paper, "--", "extra"), "unrecognized arguments: extra"):
+        result = node_run(*argv)
+        assert_one_line_error(result, f"{node}: error: {needle}", f"{node} --help")

@@ -52,6 +52,42 @@ def ros_arguments(argv) -> list[str]:
     return out
 
 
+def other_arguments(argv) -> list[str]:
+    """The arguments of a command line outside its ``--ros-args ... --`` blocks."""
+    out, inside = [], False
+    for argument in list(argv or [])[1:]:
+        if argument in ("--ros-args", "--"):
+            inside = argument == "--ros-args"
+        elif not inside:
+            out.append(argument)
+    return out
+
+
+def _usage(program: str, factory) -> str:
+    """The node's usage line and the first paragraph of its module's docstring, in plain text."""
+    module = sys.modules.get(getattr(factory, "__module__", ""))
+    summary = ((module.__doc__ if module else None) or "").strip().split("\n\n")[0]
+    summary = re.sub(r":\w+:`~?(?:[\w.]*\.)?(\w+)`", r"\1", summary).replace("``", "")
+    return (f"usage: {program} --ros-args --params-file SCENARIO.yaml [-r __ns:=NAMESPACE] [-p NAME:=VALUE ...]\n\n"
+            f"{' '.join(summary.split())}\n\nA ROS 2 node: it takes ROS arguments only. The scenario file (e.g. "
+            "config/paper_2uav.yaml) is the mission; its parameters, topics and QoS: docs/ros-interface.md.")
+
+
+def _command_line_refusal(program: str, factory, argv) -> tuple[int, str] | None:
+    """(status, text) for a node's command line that is not one: --help (0, the usage), other
+    arguments outside --ros-args, or no --params-file (2, one line); None when it is fine."""
+    own = other_arguments(argv)
+    if any(argument in ("-h", "--help") for argument in own):
+        return 0, _usage(program, factory)
+    form = f"{program} --ros-args --params-file SCENARIO.yaml [...]; {program} --help"
+    if own:
+        return 2, f"{program}: error: unrecognized arguments: {' '.join(own)[:200]} (a node takes ROS arguments " \
+                  f"only: {form})"
+    if not params_files(argv):
+        return 2, f"{program}: error: no --params-file: a node reads its mission from a scenario file ({form})"
+    return None
+
+
 def params_files(argv) -> list[str]:
     """The ``--params-file`` paths of a command line, in order."""
     arguments = ros_arguments(argv)
@@ -191,7 +227,12 @@ END_CHECK_S = 0.02   # how often the spin loop looks for the end (rclpy.ok() and
 
 def run_node(factory, args=None) -> int:
     """Create a node, spin it, and shut down the Jazzy way; a bad params file, scenario or
-    parameter exits with status 2 and one line on stderr."""
+    parameter exits with status 2 and one line on stderr, and so do arguments outside
+    ``--ros-args`` and a missing ``--params-file`` (``--help`` prints the usage)."""
+    refusal = _command_line_refusal(_program(), factory, sys.argv if args is None else args)
+    if refusal is not None:
+        print(refusal[1], file=sys.stderr if refusal[0] else sys.stdout)
+        return refusal[0]
     return run_nodes([(factory, None)], args)
 
 
