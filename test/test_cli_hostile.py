@@ -205,3 +205,9 @@ def test_system_reads_the_trajectory_file_before_it_starts_any_node(tmp_path):
     assert_refused(["system", "--config", str(config), "--duration", "10", "--bag", str(tmp_path / "bag")],
                    [str(track)], limit=20.0)
     assert not (tmp_path / "bag").exists()
+
+
+def test_a_rate_without_real_time_is_refused_not_ignored():
+    """`system --rate 5` in lockstep ran at its own pace: the rate was silently ignored."""
+    assert_refused(["system", "--config", PAPER, "--rate", "5", "--duration", "10"],
+                   ["--rate", "only with --mode realtime"])

@@ -231,3 +231,22 @@ def test_a_namespace_no_node_can_take_is_refused_at_parsing(tmp_path, capsys, na
     err = capsys.readouterr().err
     assert "argument --namespace" in err and needle in err and "Traceback" not in err
     assert not list(tmp_path.iterdir())
+
+
+def test_montecarlo_takes_faults_as_simulate_does(tmp_path, capsys):
+    """docs/scenarios.md promised --faults on montecarlo; it was refused as an unknown argument."""
+    import json
+
+    faults = ROOT / "config" / "faults" / "link_loss_30.yaml"
+    summaries = {}
+    for name, extra in (("clean", []), ("faults", ["--faults", str(faults)])):
+        out = tmp_path / f"{name}.json"
+        assert main(["montecarlo", "--config", str(PAPER), "--runs", "2", "--workers", "1", "--set", "duration=60.0",
+                     "--json", str(out), *extra]) == 0
+        summaries[name] = json.loads(out.read_text())
+    capsys.readouterr()
+    assert summaries["clean"]["crlb_mean_m2"] != summaries["faults"]["crlb_mean_m2"]    # 30% of messages lost
+    bad = tmp_path / "bad_faults.yaml"
+    bad.write_text("faults:\n  link_drop_probabilty: 0.3\n")
+    one_line_error(capsys, ["montecarlo", "--config", PAPER, "--runs", "2", "--faults", bad],
+                   f"{bad}: faults.link_drop_probabilty: unknown key")

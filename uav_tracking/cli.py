@@ -331,6 +331,10 @@ def cmd_system(args) -> int:
     from .sim.processes import Terminated
     from .sim.scenario import load_scenario
 
+    if args.rate is not None and args.mode != "realtime":
+        print("uav-tracking system: error: argument --rate: only with --mode realtime (a lockstep mission "
+              "steps as fast as its nodes do)", file=sys.stderr)
+        return 2
     warn_about(load_scenario(args.config, args.faults, args.set).with_overrides(
         args.method, args.seed, args.duration))
     chosen = {}
@@ -342,7 +346,8 @@ def cmd_system(args) -> int:
     try:
         bag = run_system(args.config, args.method, args.seed, args.duration, args.bag, faults=args.faults,
                          domain_id=args.domain_id, announce=announce, settings=args.set,
-                         compression=args.compression, mode=args.mode, rate=args.rate, processes=args.processes,
+                         compression=args.compression, mode=args.mode, rate=1.0 if args.rate is None else args.rate,
+                         processes=args.processes,
                          namespace=args.namespace)
     except RuntimeError as error:
         print(f"uav-tracking: error: {error}", file=sys.stderr)
@@ -587,10 +592,16 @@ def cmd_experiment(args) -> int:
         raise ConfigError(f"--first-fix/--last-fix: only for experiment geolife, not {args.name}")
     from .sim.cluster import missions_on
 
+    import time
+
+    started = time.time()
     with missions_on(args.scheduler, workers):
         run_experiment(args.name, out, args.runs, workers, args.quick, args.plt, args.ros,
                        first_fix=args.first_fix, last_fix=args.last_fix)
-    print(f"{args.name}: results in {out}/{args.name.replace('-', '_')}.json, figures in {out}/")
+    # The figures this run wrote (wind and timing write none: "figures in" named an empty claim).
+    figures = [path for path in out.rglob("*.png") if path.stat().st_mtime >= started - 1.0]
+    said = f"{len(figures)} figure{'s' * (len(figures) != 1)} in {out}/" if figures else "no figures"
+    print(f"{args.name}: results in {out}/{args.name.replace('-', '_')}.json, {said}")
     return 0
 
 
@@ -599,7 +610,7 @@ def cmd_montecarlo(args) -> int:
     from .sim.cluster import missions_on
     from .sim.scenario import load_scenario
 
-    scenario = load_scenario(args.config, settings=args.set).with_overrides(args.method)
+    scenario = load_scenario(args.config, args.faults, args.set).with_overrides(args.method)
     warn_about(scenario)
     workers = usable_workers(args.workers, args.runs)
     with missions_on(args.scheduler, workers):
@@ -706,8 +717,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="one: every node in one process, sharing one DDS participant (about half "
                              "the CPU; lockstep's default); per-node: a process per node, as deployed (real "
                              "time's default: no node's work delays another's timers)")
-    system.add_argument("--rate", type=_clock_rate, default=1.0,
-                        help="realtime: the /clock's speed, times real time (default 1; 0: wall time)")
+    system.add_argument("--rate", type=_clock_rate,
+                        help="with --mode realtime: the /clock's speed, times real time (default 1; 0: wall time)")
     system.add_argument("--namespace", type=_namespace, default="",
                         help="run the team under this namespace, e.g. /team_a (its /clock remapped to NS/clock)")
     _add_outputs(system, faults=True)
@@ -726,7 +737,7 @@ def build_parser() -> argparse.ArgumentParser:
     replay = commands.add_parser("replay", help="play a bag's messages on a /clock taken from the bag")
     replay.add_argument("bag", help="bag folder")
     replay.add_argument("--rate", type=_replay_rate, default=1.0,
-                        help="speed relative to real time, finite and > 0 (default 1)")
+                        help="speed relative to real time, from 0.01 to 1000 (default 1)")
     replay.add_argument("--topics", nargs="+", help="only these topics (default: all but /clock)")
     replay.add_argument("--wait", type=_wait_time, default=10.0,
                         help="seconds to wait for a subscriber on every topic before playing (default 10)")
@@ -764,12 +775,13 @@ def build_parser() -> argparse.ArgumentParser:
     experiment.set_defaults(handler=cmd_experiment)
 
     montecarlo = commands.add_parser("montecarlo", help="Monte Carlo runs of a scenario over seeds 1..N")
-    montecarlo.add_argument("--config", required=True)
-    montecarlo.add_argument("--method", choices=("mpc", "lvfg"))
+    montecarlo.add_argument("--config", required=True, help="scenario file (config/*.yaml)")
+    montecarlo.add_argument("--method", choices=("mpc", "lvfg"), help="override the scenario's method")
     montecarlo.add_argument("--runs", type=run_count, default=100, help="runs (seeds 1..N)")
     montecarlo.add_argument("--workers", type=positive_int, default=2,
                             help="worker processes (at most the CPU count and the run count)")
-    montecarlo.add_argument("--json")
+    montecarlo.add_argument("--json", help="write the summary (metrics over the runs) here")
+    montecarlo.add_argument("--faults", help="a YAML file with a 'faults:' mapping merged into the scenario")
     _add_set(montecarlo)
     _add_scheduler(montecarlo)
     montecarlo.set_defaults(handler=cmd_montecarlo)
