@@ -96,6 +96,10 @@ MEANINGLESS = [
     ({"uav2.max_range": 499.0}, "uav2.max_range", "never sees the target"),
     ({"uav.measurement_latency": 2.6}, "uav.measurement_latency", "too late"),   # 2.5 s (2 s + Ts) still tracks
     ({"safety.min_separation": 1000.0}, "safety.min_separation", "spacing of 2 UAVs"),
+    ({"target.initial_velocity": [30.0, 0.0]}, "target.initial_velocity", "top airspeed, 25"),   # nobody arrived
+    ({"target.initial_velocity": [15.0, 20.0]}, "target.initial_velocity", "top airspeed, 25"),  # 25 m/s: at it
+    ({"uav2.max_speed_change": 1.0, "target.initial_velocity": [21.0, 0.0]}, "target.initial_velocity",
+     "uav2's top airspeed, 21"),
 ]
 
 

@@ -1020,6 +1020,18 @@ def _check_starts(uavs, values, source) -> None:
                                   f"{MIN_START_DISTANCE:g} m apart (two UAVs started together fly as one)")
 
 
+def _check_target_speed(speed, uavs, source) -> None:
+    """A target at constant velocity no slower than a UAV's top airspeed (cruise_speed +
+    max_speed_change): that UAV can never reach its standoff circle, let alone orbit on it (a
+    30 m/s target against 25 m/s UAVs ran, and no UAV ever arrived)."""
+    slowest = min(uavs, key=lambda u: u.profile.limits.cruise_speed + u.profile.limits.max_speed_change)
+    top = slowest.profile.limits.cruise_speed + slowest.profile.limits.max_speed_change
+    if speed >= top:
+        raise ConfigError(f"{source}: target.initial_velocity: a target at {speed:g} m/s reaches uav"
+                          f"{slowest.profile.uav_id}'s top airspeed, {top:g} m/s (cruise_speed + max_speed_change): "
+                          "it could never reach its standoff circle, let alone orbit on it")
+
+
 def _wind(values, uavs, source) -> WindSettings:
     """The wind, checked against the slowest airspeed: a UAV that cannot fly upwind (the mean
     wind plus three gust deviations at least its slowest commanded airspeed) cannot hold a
@@ -1153,6 +1165,8 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
             truth = ConstantVelocity(noise_density=1.0)   # the truth moves without noise
         target_state = truth.state_from_position_velocity(target["initial_position"],
                                                           target["initial_velocity"])
+        if target["model"] == "constant_velocity":
+            _check_target_speed(math.hypot(*target["initial_velocity"]), uavs, source)
 
     est = values["estimator"]
     model = (Singer(est["maneuver_time_constant"], est["acceleration_variance"])
