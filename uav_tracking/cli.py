@@ -686,7 +686,9 @@ def _add_fix_range(parser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(prog="uav-tracking", description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="uav-tracking", description="Cooperative standoff tracking of a ground target by "
+                           "fixed-wing UAVs (observation-driven MPC): missions in-process or through the ROS 2 "
+                           "graph, bags, experiments. Each command's options: uav-tracking COMMAND --help.")
     commands = parser.add_subparsers(dest="command", required=True)
 
     sim = commands.add_parser("simulate", help="run a mission in-process (no ROS)")
@@ -761,11 +763,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     from .experiment_names import EXPERIMENT_NAMES
 
-    experiment = commands.add_parser("experiment", help="one of the paper's experiments")
+    experiment = commands.add_parser("experiment", help="one of the paper's experiments, or one of ours "
+                                                        "(docs/paper-reproduction.md)")
     experiment.add_argument("name", choices=sorted(EXPERIMENT_NAMES))
     experiment.add_argument("--runs", type=run_count, help="Monte Carlo runs (table2; default 100, 4 with --quick)")
     experiment.add_argument("--workers", type=positive_int, default=2,
-                            help="worker processes (table2; at most the CPU count and the run count)")
+                            help="worker processes (at most the CPU count; for table2 also the run count)")
     experiment.add_argument("--quick", action="store_true", help="few runs, short missions")
     experiment.add_argument("--out", help="output folder (default out/experiments/NAME)")
     experiment.add_argument("--plt", help="GeoLife .plt file (geolife; default ../shared/data/geolife/...)")
@@ -787,7 +790,7 @@ def build_parser() -> argparse.ArgumentParser:
     montecarlo.set_defaults(handler=cmd_montecarlo)
 
     report = commands.add_parser("report", help="run every experiment and write OUT/REPORT.md")
-    report.add_argument("--out", required=True)
+    report.add_argument("--out", required=True, help="output folder: REPORT.md, every experiment's JSON and figures")
     report.add_argument("--quick", action="store_true", help="few runs, short missions (under 10 minutes)")
     report.add_argument("--workers", type=positive_int, default=2,
                         help="worker processes (at most the CPU count)")
