@@ -92,6 +92,8 @@ def test_unwritable_folder(tmp_path):
     (["replay", "bags", "--wait", "1e300"], "at most 3600"),
     (["simulate", "--config", PAPER, "--seed", "\u0661\u0662"], "--seed"),
     (["simulate", "--config", PAPER, "--duration", "\uff11\uff10"], "--duration"),
+    (["simulate", "--config", PAPER, "--duration", "1_0"], "--duration"),     # was 10 s; text in a scenario file
+    (["simulate", "--config", PAPER, "--seed", "1_000"], "--seed"),
 ])
 def test_non_positive_counts(args, name):
     assert_refused(args, [name])

@@ -19,10 +19,11 @@ from .errors import ConfigError
 
 
 def _plain_number(text: str, kind):
-    """``kind(text)`` for a number written in ASCII (Python's int and float also read other
-    scripts' digits: ``--seed ١٢`` would be 12); ArgumentTypeError otherwise."""
+    """``kind(text)`` for a number written in ASCII without underscores (Python's int and float
+    also read other scripts' digits, ``--seed ١٢`` would be 12, and ``1_0`` as 10, which a
+    scenario file and a node read as text); ArgumentTypeError otherwise."""
     try:
-        if not text.isascii():
+        if not text.isascii() or "_" in text:
             raise ValueError
         return kind(text)
     except ValueError:
