@@ -1185,6 +1185,7 @@ RECORDED_GARBAGE = {
     "iterations 1e20": ("/uav1/step_report", report_value("iterations", "99999999999999999999"), "iterations"),
     "iterations -5": ("/uav1/step_report", report_value("iterations", "-5"), "iterations"),
     "iterations 1e12": ("/uav1/step_report", report_value("iterations", "1000000000000"), "iterations"),
+    "iterations 20001": ("/uav1/step_report", report_value("iterations", "20001"), "0..20000"),
     "solve time nan": ("/uav1/step_report", report_value("solve_time_s", "nan"), "solve_time_s"),
     "solve time -1": ("/uav1/step_report", report_value("solve_time_s", "-1.0"), "solve_time_s"),
     "mode unknown": ("/uav1/step_report", report_value("mode", "lost"), "mode"),
@@ -1229,3 +1230,22 @@ def test_a_recorded_mission_start_that_is_no_epoch_second_is_one_line_naming_it(
     assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
     assert err.startswith(f"uav-tracking: error: {bag}:/mission/scenario: mission_start: expected whole seconds "
                           "since the epoch"), err
+
+
+@pytest.mark.parametrize("mode, iterations", [("fallback", 0), ("mpc", 20000), ("direction", 0), ("idle", 0),
+                                              ("lvfg", 0)])
+def test_every_step_report_an_agent_can_publish_is_read_back(mode, iterations):
+    """The bounds of the read must hold every report a uav_node publishes: a numerical failure's
+    "fallback" and the two planner passes of the standoff-geometry objective, each up to
+    max_iterations (a 300 s mission at max_iterations 10000 reported 10039: left out at first)."""
+    from types import SimpleNamespace
+
+    from uav_tracking.core.agent import DECISION_MODES
+    from uav_tracking.ros import convert
+    from uav_tracking.ros.bag import _diagnostic_values
+
+    assert mode in DECISION_MODES
+    decision = SimpleNamespace(mode=mode, iterations=iterations, solve_time_s=0.002, safety_intervened=False)
+    rejected = SimpleNamespace(measurements=3, reports=0)
+    values = _diagnostic_values(convert.diagnostics_msg(1, decision, rejected, 0, 5 * 10 ** 9))
+    assert values[:4] == (0.002, iterations, mode, 3)

@@ -338,8 +338,10 @@ os.register_at_fork(after_in_parent=_stop_inside_a_fork_hook)
 def test_a_stop_that_arrives_while_a_child_forks_still_stops_the_run(tmp_path, signum):
     """A SIGHUP 0.6 s into `system` raised Terminated inside logging's at-fork hook, where Python
     prints and drops it ("Exception ignored in: <function _releaseLock>"): the stop was lost, and
-    the mission ran to its end and exited 0. The graph's fork now holds the stop signals back;
-    the child takes them again before exec (it ends on SIGTERM at once, as it should)."""
+    the mission ran to its end and exited 0. The graph's fork now notes a stop and raises it again
+    after the fork; the child, once it execs, ends on SIGTERM at once, as it should. (Masking the
+    signals passed alone and failed after any test with rclpy in this process: its threads took
+    the signal, and Python ran the handler in the hook all the same.)"""
     from uav_tracking.ros.system import Graph
     from uav_tracking.sim.processes import Terminated, signals_raise
 
@@ -387,7 +389,7 @@ def test_a_stop_in_the_first_second_is_clean_and_says_what_was_recorded(tmp_path
         (stderr, {name: text[-1500:] for name, text in logs.items() if "Traceback" in text})
     last = stderr.strip().splitlines()[-1]
     if (bag / "metadata.yaml").exists():
-        assert last == f"uav-tracking: interrupted; the bag so far: {bag} (uav-tracking analyze reads it)"
+        assert last == f"uav-tracking: interrupted; the bag so far: {bag}"
     elif bag.exists():
         assert last == f"uav-tracking: interrupted; the bag {bag} was not closed: uav-tracking bag-repair {bag}"
     else:

@@ -58,7 +58,7 @@ def test_the_rule_is_rcls_own_on_edge_and_random_words(tmp_path):
 @pytest.mark.parametrize("word", ["inf", "nan", "Infinity", "0x10", "010", "08", "y", "N"])   # text to PyYAML
 def test_a_plain_word_a_node_reads_as_a_number_or_bool_is_refused_naming_key_and_line(word):
     text = f"/**:\n  ros__parameters:\n    name: {word}\n"
-    with pytest.raises(ConfigError, match=rf"f.yaml: name: plain '{word}' is read by ROS nodes as .* \(line 3\): "
+    with pytest.raises(ConfigError, match=rf"f.yaml: name: unquoted '{word}' is read by ROS nodes as .* \(line 3\): "
                                           rf"quote it \('{word}'\)"):
         load_yaml_text(text, "f.yaml")
     assert load_yaml_text(text.replace(word, f"'{word}'"), "f.yaml")["/**"]["ros__parameters"]["name"] == word
@@ -89,4 +89,32 @@ def test_a_scenario_named_inf_quoted_runs_through_the_nodes_and_its_bag(tmp_path
     assert scenario.name == "inf" and len(record.times) == 6
     plain = subprocess.run([sys.executable, "-m", "uav_tracking.cli", "simulate", "--config", str(config), "--set",
                             "name=inf"], cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert plain.returncode == 2 and "--set name: plain 'inf' is read by ROS nodes as a double" in plain.stderr
+    assert plain.returncode == 2 and "--set name: unquoted 'inf' is read by ROS nodes as a double" in plain.stderr
+
+
+FORMS = {"plain": "{}", "literal block": "|-\n      {}", "folded block": ">-\n      {}", "!!str": "!!str {}",
+         "non-specific tag": "! {}", "single-quoted": "'{}'", "double-quoted": '"{}"'}
+
+
+def test_the_loader_refuses_exactly_the_text_a_node_reads_as_another_type(tmp_path):
+    """Block scalars (|, >) passed the first version of the check, which looked at plain scalars
+    only, and a node read them as numbers; !!str y is text to rcl and was refused (review)."""
+    cases = [(form, word) for form in FORMS for word in ("inf", "y", "0x10", "08", "paper_2uav")]
+    params = tmp_path / "forms.yaml"
+    params.write_text("/**:\n  ros__parameters:\n" + "".join(
+        f"    p{i}: {FORMS[form].format(word)}\n" for i, (form, word) in enumerate(cases)))
+    with ros_context(DOMAIN) as (context, _, _nodes):
+        node = Node("forms", context=context, cli_args=["--ros-args", "--params-file", str(params)],
+                    automatically_declare_parameters_from_overrides=True)
+        try:
+            text_to_rcl = [node.get_parameter(f"p{i}").type_.value == 4 for i in range(len(cases))]
+        finally:
+            node.destroy_node()
+    for (form, word), is_text in zip(cases, text_to_rcl):
+        source = f"name: {FORMS[form].format(word)}".replace("\n      ", "\n  ")
+        if is_text:
+            assert load_yaml_text(source, "f.yaml") == {"name": word}, (form, word)
+        else:
+            with pytest.raises(ConfigError, match="is read by ROS nodes as"):
+                load_yaml_text(source, "f.yaml")
+    assert sum(text_to_rcl) == 3 * 5 + 4     # quoted (two ways) and !!str always text; paper_2uav in all four others

@@ -209,7 +209,7 @@ def test_yaml_attacks_are_refused_quickly(tmp_path, capsys):
         "base60.yaml": (_paper_text().replace("    seed: 1\n", "    seed: 1:30\n"), "seed: expected an integer"),
         "binary.yaml": (_paper_text().replace("    seed: 1\n", "    seed: 0b101\n"), "seed: expected an integer"),
         "octal.yaml": (_paper_text().replace("    seed: 1\n", "    seed: 010\n"),
-                       "seed: plain '010' is read by ROS nodes as an integer"),     # rcl reads octal 8
+                       "seed: unquoted '010' is read by ROS nodes as an integer"),     # rcl reads octal 8
         "underscore.yaml": (_paper_text().replace("    seed: 1\n", "    seed: 1_000\n"), "seed: expected an integer"),
         "empty.yaml": ("", "'/**'"),
     }
@@ -234,7 +234,7 @@ def test_one_loader_for_text_too():
     assert load_yaml_text("a: 1.0e308\nb: 1e5\n", "x") == {"a": 1e308, "b": 1e5}    # floats, as ROS reads them
     assert load_yaml_text("a: [-7, .5, 5., -.inf, 1.0e-3, '0x10', 16:40.0, 1_0.0]", "x") == {
         "a": [-7, 0.5, 5.0, -np.inf, 1e-3, "0x10", "16:40.0", "1_0.0"]}              # canonical forms only
-    with pytest.raises(ConfigError, match=r"x: a\.5: plain '0x10' is read by ROS nodes as an integer"):
+    with pytest.raises(ConfigError, match=r"x: a\.5: unquoted '0x10' is read by ROS nodes as an integer"):
         load_yaml_text("a: [-7, .5, 5., -.inf, 1.0e-3, 0x10]", "x")                # rcl reads 16
     with pytest.raises(ConfigError, match="x: a: duplicate key"):
         load_yaml_text("a: 1\na: 2\n", "x")

@@ -371,7 +371,7 @@ def _what_was_recorded(bag) -> str:
         return ""
     bag = Path(bag)
     if (bag / "metadata.yaml").exists():
-        return f"; the bag so far: {bag} (uav-tracking analyze reads it)"
+        return f"; the bag so far: {bag}"
     if bag.exists():
         return f"; the bag {bag} was not closed: uav-tracking bag-repair {bag}"
     return f"; stopped before the recording began: no bag, the nodes' logs in {bag}.logs"

@@ -106,7 +106,8 @@ class NeighbourReport:
     sequence_stamp: float | None = None           # None: t_{k-1}
 
 
-DECISION_MODES = ("mpc", "direction", "lvfg", "idle")
+DECISION_MODES = ("mpc", "direction", "lvfg", "idle", "fallback")
+MPC_PASSES = 2          # _mpc may solve twice (the standoff-geometry pass), each capped at max_iterations
 
 
 @dataclass
@@ -117,7 +118,8 @@ class Decision:
     fused: TargetEstimate | None
     orbit_direction: int              # the team direction this UAV holds (0: none yet)
     orbit_claim_time: float | None    # when it was first claimed (s)
-    mode: str                         # one of DECISION_MODES: "direction" is the section 4.4 fallback
+    mode: str                         # one of DECISION_MODES: "direction" is section 4.4's; "fallback"
+                                      # a numerical failure or a non-finite plan
     iterations: int = 0
     solve_time_s: float = 0.0
     safety_intervened: bool = False   # the separation layer replaced the method's sequence

@@ -49,7 +49,7 @@ import zstandard
 
 from ..core.faults import LinkModel
 from ..core.kinematics import interpolate_heading
-from ..core.agent import DECISION_MODES
+from ..core.agent import DECISION_MODES, MPC_PASSES
 from ..core.wire import MAX_POSITION_M, seconds, step_stamp_ns
 from ..sim.record import MissionRecord
 from ..sim.scenario import BOUNDS, ConfigError, load_yaml_text, parameters_section, scenario_from_parameters
@@ -852,7 +852,7 @@ def _uav_topic(topic: str):
     return (int(parts[1][3:]), parts[2]) if parts[2] in UAV_TOPICS else None
 
 
-MAX_PLANNER_ITERATIONS = BOUNDS["planner.max_iterations"][1]
+MAX_PLANNER_ITERATIONS = MPC_PASSES * BOUNDS["planner.max_iterations"][1]   # a step's report sums its passes
 
 
 def _diagnostic_values(msg) -> tuple:
@@ -869,8 +869,8 @@ def _diagnostic_values(msg) -> tuple:
     if not (math.isfinite(solve_time) and solve_time >= 0.0):
         raise ValueError(f"solve_time_s must be a finite time >= 0, not {values['solve_time_s']!r}")
     if not 0 <= iterations <= MAX_PLANNER_ITERATIONS:
-        raise ValueError(f"iterations must be in 0..{MAX_PLANNER_ITERATIONS} (the planner's largest "
-                         f"max_iterations), not {values['iterations']!r}")
+        raise ValueError(f"iterations must be in 0..{MAX_PLANNER_ITERATIONS} (two passes of the planner's "
+                         f"largest max_iterations), not {values['iterations']!r}")
     if mode not in DECISION_MODES:
         raise ValueError(f"mode must be one of {', '.join(DECISION_MODES)}, not {mode[:40]!r}")
     if rejected < 0:

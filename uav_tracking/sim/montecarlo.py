@@ -41,11 +41,11 @@ def _run(args):
 def _init_worker(parent_pid: int) -> None:
     """Pool initializer: die with the parent, and leave SIGTERM/SIGHUP to their default action
     (a fork inherits the parent's handlers, which raise for the parent's cleanup)."""
-    from .processes import TERMINATION_SIGNALS, die_with_parent, unblock_stops
+    from .processes import TERMINATION_SIGNALS, die_with_parent, release_stops
 
+    release_stops()                       # forked inside the parent's stops_held: its handlers back
     for signum in TERMINATION_SIGNALS:
         signal.signal(signum, signal.SIG_DFL)
-    unblock_stops()                       # forked inside the parent's stops_held
     die_with_parent(signal.SIGKILL, parent_pid)
 
 

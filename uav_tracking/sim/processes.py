@@ -59,44 +59,61 @@ def die_with_parent(signum: int = signal.SIGKILL, parent_pid: int | None = None)
 
 
 def parent_death_preexec(signum: int = signal.SIGTERM):
-    """A ``preexec_fn`` for :class:`subprocess.Popen`: the child gets ``signum`` when we end, and
-    takes the stop signals a :func:`stops_held` around the Popen held back.
+    """A ``preexec_fn`` for :class:`subprocess.Popen`: the child gets ``signum`` when we end.
 
     The Popen must be called from the main thread (the kernel watches the creating thread).
     """
     parent_pid = os.getpid()
 
     def preexec():
-        unblock_stops()
         die_with_parent(signum, parent_pid)
 
     return preexec
 
 
 STOP_SIGNALS = (signal.SIGINT, *TERMINATION_SIGNALS)
+_held: dict = {}                 # the handlers stops_held replaced (main thread only), for release_stops
 
 
 @contextlib.contextmanager
 def stops_held():
-    """Hold SIGINT, SIGTERM and SIGHUP back in this thread while the block forks; they arrive when
-    it ends. A stop that arrived while a fork ran the interpreter's at-fork hooks (logging's lock
-    release) raised inside the hook, where Python prints the exception and drops it: the stop was
-    lost, and with :func:`signals_raise`'s ``once`` every later one too (a SIGHUP 0.6 s into
-    ``system`` let the whole mission run and exit 0). A child forked here inherits the mask: it
-    calls :func:`unblock_stops` first (:func:`parent_death_preexec` does, and the pool's initializer)."""
+    """Hold SIGINT, SIGTERM and SIGHUP while the block forks: a stop that arrives is noted, and
+    raised again when the block ends, to the handlers it had.
+
+    A stop that arrived while a fork ran the interpreter's at-fork hooks (logging's lock release)
+    raised inside the hook, where Python prints the exception and drops it: the stop was lost, and
+    with :func:`signals_raise`'s ``once`` every later one too (a SIGHUP 0.6 s into ``system`` let
+    the whole mission run and exit 0). Masking the signals is not enough: in a process with other
+    threads (DDS's) another thread takes the signal and Python still runs the handler in the main
+    thread, in the hook. A child forked here keeps the noting handler until it execs (exec resets
+    it) or calls :func:`release_stops` (the pool's initializer does). A handler Python did not
+    install (``getsignal`` gives None) or SIG_IGN is left as it is."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    noted = []
+
+    def note(signum, _frame):
+        noted.append(signum)
+
+    for signum in STOP_SIGNALS:
+        old = signal.getsignal(signum)
+        if old is not None and old is not signal.SIG_IGN:
+            _held[signum] = signal.signal(signum, note)
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+        release_stops()
+        for signum in dict.fromkeys(noted):
+            signal.raise_signal(signum)
 
 
-def unblock_stops() -> None:
-    """Take the stop signals again (in a child forked inside :func:`stops_held`)."""
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+def release_stops() -> None:
+    """Give the stop signals back the handlers :func:`stops_held` replaced (in a child forked
+    inside it that does not exec, too)."""
+    while _held:
+        signum, old = _held.popitem()
+        signal.signal(signum, old)
 
 
 @contextlib.contextmanager

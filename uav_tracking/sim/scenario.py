@@ -106,13 +106,22 @@ def _key_path(path) -> str:
     return ".".join(parts) or "(document)"
 
 
+def _explicitly_tagged(loader: StrictLoader, node) -> bool:
+    """Whether a scalar is tagged ``!!str`` (its start mark is the tag's), which rcl reads as text
+    whatever follows; the non-specific ``! inf`` it types as it types ``inf``."""
+    return loader.buffer.startswith(("!!str", "!<tag:yaml.org,2002:str>"), node.start_mark.index)
+
+
 def _check_keys(loader: StrictLoader, node, path) -> None:
     """Refuse duplicate keys, merge keys and non-scalar keys anywhere in a composed document, and
     a plain value that is text here and a bool or a number to a node (:mod:`.rcl_yaml`)."""
-    if isinstance(node, yaml.ScalarNode) and node.style is None and node.tag == "tag:yaml.org,2002:str":
+    # rcl types every scalar that is not quoted or tagged !!str, block scalars (| and >) too;
+    # PyYAML gives a !!str-tagged scalar the same style and tag as a plain one.
+    if isinstance(node, yaml.ScalarNode) and node.style not in ("'", '"') and node.tag == "tag:yaml.org,2002:str" \
+            and not _explicitly_tagged(loader, node):
         kind = rcl_type(node.value)
         if kind != "string":
-            raise _Refused(f"plain {node.value[:40]!r} is read by ROS nodes as {'an' if kind == 'integer' else 'a'} "
+            raise _Refused(f"unquoted {node.value[:40]!r} is read by ROS nodes as {'an' if kind == 'integer' else 'a'} "
                            f"{kind}, not as text (rcl's parameter parser){_line(node)}: quote it "
                            f"('{node.value[:40]}') to mean the text"
                            + (", or write the number in decimal" if kind != "bool" else ""),
