@@ -245,3 +245,10 @@ def test_system_flies_a_trajectory_given_as_a_descriptor_of_its_own(tmp_path):
              "--set", f"target.trajectory_file=/dev/fd/{descriptor}", "--bag", str(tmp_path / "bag")],
             capture_output=True, text=True, cwd=ROOT, pass_fds=(descriptor,), timeout=300)
     assert system.returncode == 0, system.stderr[-2000:]
+
+
+def test_the_scenario_loader_knows_every_node_name_the_launcher_starts():
+    from uav_tracking.ros.system import NODES
+    from uav_tracking.sim.scenario import NODE_NAMES
+
+    assert sorted(NODES) == sorted(NODE_NAMES)

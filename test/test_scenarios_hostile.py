@@ -441,23 +441,40 @@ def test_scenario_from_parameters_applies_the_same_rules():
     assert faults_module.KINDS == KINDS
 
 
-@pytest.mark.parametrize("section", ["/**/uav_node", "uav_node", "/uav1/uav_node"])
-def test_a_scenario_file_with_a_section_for_one_node_is_refused_by_the_cli_and_the_nodes(tmp_path, capsys, section):
+@pytest.mark.parametrize("section", ["/**/uav_node", "uav_node", "/uav1/uav_node", "/uav1/*", "/target_sim"])
+def test_a_mission_key_in_a_section_for_our_nodes_is_refused_by_the_cli_and_the_nodes(tmp_path, capsys, section):
     """simulate and system read '/**' alone, a node started with the file applied its own section
-    too: standoff_radius 600 there flew a different mission without a word (hostile review)."""
+    too: standoff_radius 600 there flew a different mission without a word; and the same from a
+    second --params-file of the node's own (hostile reviews)."""
     from uav_tracking.ros.host import check_params_file
 
     path = tmp_path / "two_sections.yaml"
     path.write_text(_paper_text() + f"{section}:\n  ros__parameters:\n    standoff_radius: 600.0\n")
     one_line_error(capsys, ["simulate", "--config", path], f"{path}: '{section}': standoff_radius: the mission "
-                                                           "is set in '/**' only")
-    with pytest.raises(ConfigError, match=f"'{re.escape(section)}': standoff_radius: the mission is set in"):
+                                                           "is set in the scenario's '/**' only")
+    said = f"'{re.escape(section)}': standoff_radius: the mission is set in"
+    with pytest.raises(ConfigError, match=said):
         check_params_file(path)
-    for key in ("uav2:\n      initial_state: [0.0, 0.0, 0.0, 20.0, 0.0]", "planner.horizon: 5"):
+    own = tmp_path / "own.yaml"                        # a second file, the node's own: the same rule
+    own.write_text(f"{section}:\n  ros__parameters:\n    standoff_radius: 600.0\n")
+    with pytest.raises(ConfigError, match=said):
+        check_params_file(own)
+    for key in ("uav2:\n      initial_state: [0.0, 0.0, 0.0, 20.0, 0.0]", "planner.horizon: 5",
+                "target:\n      initial_velocity: [9.0, 0.0]"):
         path.write_text(_paper_text() + f"{section}:\n  ros__parameters:\n    {key}\n")
-        with pytest.raises(ConfigError, match=re.escape("the mission is set in '/**' only")):
+        with pytest.raises(ConfigError, match="the mission is set in the scenario's"):
             check_params_file(path)
     # A node's own parameters may sit in its section, beside the mission or in a file of their own.
     path.write_text(_paper_text() + f"{section}:\n  ros__parameters:\n    max_messages_per_second: 5000\n")
+    check_params_file(path)
+    assert main(["simulate", "--config", str(path), "--duration", "1"]) == 0
+
+
+def test_a_section_for_another_packages_node_is_not_ours_to_judge(tmp_path):
+    """One file for a whole robot: /camera_driver's name is the camera's (refused at first)."""
+    from uav_tracking.ros.host import check_params_file
+
+    path = tmp_path / "robot.yaml"
+    path.write_text(_paper_text() + "/camera_driver:\n  ros__parameters:\n    name: front_camera\n")
     check_params_file(path)
     assert main(["simulate", "--config", str(path), "--duration", "1"]) == 0

@@ -132,6 +132,7 @@ def check_params_file(path) -> None:
     if not isinstance(document, dict) or not all(isinstance(v, dict) for v in document.values()):
         raise ConfigError(f"{path}: not a ROS 2 parameters file (a mapping of node names, e.g. "
                           "'/**', each holding 'ros__parameters')")
+    scenario_files.check_no_mission_outside_the_scenario(document, str(path))
     if "/**" in document:
         scenario_files.load_scenario(path)
 

@@ -504,18 +504,41 @@ def _is_mission_key(key) -> bool:
     return first in SCHEMA or re.fullmatch(r"uav\d+", first, re.ASCII) is not None
 
 
+NODE_NAMES = ("orchestrator", "radar_node", "target_sim", "uav_node", "vehicle_sim")   # ros/system.py NODES
+
+
+def _for_our_nodes(section_name) -> bool:
+    """Whether a parameters file's section can apply to one of this package's nodes: its node
+    name (the last token of the pattern) is one of :data:`NODE_NAMES` or a wildcard."""
+    last = str(section_name).rstrip("/").rsplit("/", 1)[-1]
+    return last in NODE_NAMES or "*" in last
+
+
+def check_no_mission_outside_the_scenario(document, source: str) -> None:
+    """ConfigError for a mission key (:func:`_is_mission_key`) in a section other than '/**' that
+    can apply to one of our nodes, in any parameters file a node takes: simulate and system read
+    the scenario's '/**' alone, and a node started with that section too would fly another mission
+    (a /target_sim: target.initial_velocity in a second --params-file did). A node's own
+    parameters may stay there, and a section for another package's node is not ours to judge."""
+    if not isinstance(document, dict):
+        return
+    for name, other in document.items():
+        if name == "/**" or not _for_our_nodes(name):
+            continue
+        mission = [key for key in _section_parameters(other) if _is_mission_key(key)]
+        if mission:
+            raise ConfigError(f"{source}: {str(name)[:60]!r}: {str(mission[0])[:60]}: the mission is set in the "
+                              "scenario's '/**' only (simulate and system read that section alone, and a node "
+                              "started with this one too would fly a different mission); a node's own parameters "
+                              "(barrier_timeout, ...) may stay here")
+
+
 def parameters_section(document, source: str) -> dict:
     """The ``/**: ros__parameters:`` mapping of a ROS 2 parameters document."""
     if not isinstance(document, dict) or "/**" not in document:
         raise ConfigError(f"{source}: '/**': missing (a scenario file is a ROS 2 parameters file "
                           "whose '/**: ros__parameters:' section holds the mission)")
-    for name, other in document.items():
-        mission = [key for key in _section_parameters(other) if _is_mission_key(key)] if name != "/**" else []
-        if mission:
-            raise ConfigError(f"{source}: {str(name)[:60]!r}: {str(mission[0])[:60]}: the mission is set in '/**' "
-                              "only (simulate and system read that section alone, and a node started with the file "
-                              "would take this value too: they would fly different missions); a node's own "
-                              "parameters (barrier_timeout, ...) may stay here")
+    check_no_mission_outside_the_scenario(document, source)
     section = document["/**"]
     if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
         raise ConfigError(f"{source}: '/**.ros__parameters': missing or not a mapping")
