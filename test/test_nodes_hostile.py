@@ -199,3 +199,6 @@ def test_a_node_command_line_that_is_not_one_says_so_and_help_prints_the_usage(n
             (("--ros-args", "--params-file", paper, "--", "extra"), "unrecognized arguments: extra"):
         result = node_run(*argv)
         assert_one_line_error(result, f"{node}: error: {needle}", f"{node} --help")
+    # The mission as -p values alone is a command line too (review): the parameters are judged.
+    assert_one_line_error(node_run("--ros-args", "-p", "uav_ids:=[1, 2]"), f"{node}: error: parameters of ",
+                          "name: missing")

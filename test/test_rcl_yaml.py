@@ -118,3 +118,19 @@ def test_the_loader_refuses_exactly_the_text_a_node_reads_as_another_type(tmp_pa
             with pytest.raises(ConfigError, match="is read by ROS nodes as"):
                 load_yaml_text(source, "f.yaml")
     assert sum(text_to_rcl) == 3 * 5 + 4     # quoted (two ways) and !!str always text; paper_2uav in all four others
+
+
+def test_a_text_value_given_with_dash_p_reaches_the_node_as_that_text():
+    """`system --bag 2024` gave the orchestrator `-p bag_path:=2024`, an INTEGER it refused."""
+    from uav_tracking.sim.rcl_yaml import rcl_text
+
+    words = [w for w in EDGES if w] + ["2024", "/tmp/a #b", "it's", "a: b", "bags/paper_2uav", "[1, 2]", "{x: 1}"]
+    arguments = ["--ros-args"] + [a for i, w in enumerate(words) for a in ("-p", f"p{i}:={rcl_text(w)}")]
+    with ros_context(DOMAIN) as (context, _, _nodes):
+        node = Node("texts", context=context, cli_args=arguments, automatically_declare_parameters_from_overrides=True)
+        try:
+            read = [node.get_parameter(f"p{i}").value for i in range(len(words))]
+        finally:
+            node.destroy_node()
+    assert read == words
+    assert rcl_text("bags/paper_2uav") == "bags/paper_2uav" and rcl_text("2024") == "'2024'"

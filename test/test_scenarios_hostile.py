@@ -100,6 +100,8 @@ MEANINGLESS = [
     ({"target.initial_velocity": [15.0, 20.0]}, "target.initial_velocity", "top airspeed, 25"),  # 25 m/s: at it
     ({"uav2.max_speed_change": 1.0, "target.initial_velocity": [21.0, 0.0]}, "target.initial_velocity",
      "uav2's top airspeed, 21"),
+    ({"target.initial_velocity": [20.0, 0.0], "wind.velocity": [-5.0, 0.0]}, "target.initial_velocity",
+     "25 m/s through the air"),                                    # 20 m/s over the ground, into a 5 m/s wind
 ]
 
 
@@ -107,6 +109,16 @@ MEANINGLESS = [
 def test_meaningless_values_are_refused_with_the_reason(tmp_path, capsys, edits, key, reason):
     path = edited(tmp_path, edits)
     one_line_error(capsys, ["simulate", "--config", path, "--duration", "5.0"], path, f"{key}:", reason)
+
+
+def test_a_target_faster_than_the_uavs_over_the_ground_but_not_through_the_air_is_flown(tmp_path, capsys):
+    """26 m/s with a 10 m/s wind along it is 16 m/s through the air: the UAVs arrive (review)."""
+    assert main(["simulate", "--config", str(PAPER), "--duration", "300", "--json", str(tmp_path / "m.json"),
+                 "--set", "target.initial_velocity=[26.0, 0.0]", "--set", "wind.velocity=[10.0, 0.0]"]) == 0
+    import json
+
+    arrived = json.loads((tmp_path / "m.json").read_text())["all_arrived_time_s"]
+    assert arrived is not None and arrived < 300.0, arrived
 
 
 def test_the_bounds_that_pass_mean_something(tmp_path):

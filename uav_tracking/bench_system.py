@@ -154,15 +154,21 @@ def count_instructions(command, env=None) -> int:
 def instructions(config_for, sizes=(2, 5), durations=(20.0, 120.0), say=None) -> dict:
     """{n: {...}} per team size: the instructions of ``uav-tracking simulate --seed 1`` of the two
     ``durations``, and their difference per UAV-step (the steady cost of one UAV's step with its
-    share of the simulator: truth, radar, links, records; start-up cancels out)."""
+    share of the simulator: truth, radar, links, records; start-up cancels out, when both runs
+    find the same bytecode cache: an uncounted run first writes it)."""
     from .sim.scenario import load_scenario
 
     out = {}
     for n_uavs in sizes:
         config = config_for(n_uavs)
         steps = [load_scenario(config).with_overrides(duration=d).n_steps for d in durations]
-        counts = [count_instructions([sys.executable, "-m", "uav_tracking.cli", "simulate", "--config", str(config),
-                                      "--seed", "1", "--duration", f"{d:g}"]) for d in durations]
+        commands = [[sys.executable, "-m", "uav_tracking.cli", "simulate", "--config", str(config), "--seed", "1",
+                     "--duration", f"{d:g}"] for d in durations]
+        # One uncounted run first: the first after an edit compiles the changed modules and writes
+        # their bytecode, which only the short count would pay (2.945 M per UAV-step came out
+        # 1.428 M with a cold cache, review).
+        subprocess.run(commands[0], capture_output=True, check=True)
+        counts = [count_instructions(command) for command in commands]
         per_step = (counts[1] - counts[0]) / (n_uavs * (steps[1] - steps[0]))
         out[str(n_uavs)] = {"durations_s": list(durations), "instructions": counts,
                             "instructions_per_uav_step": per_step,

@@ -600,7 +600,8 @@ def cmd_experiment(args) -> int:
         run_experiment(args.name, out, args.runs, workers, args.quick, args.plt, args.ros,
                        first_fix=args.first_fix, last_fix=args.last_fix)
     # The figures this run wrote (wind and timing write none: "figures in" named an empty claim).
-    figures = [path for path in out.rglob("*.png") if path.stat().st_mtime >= started - 1.0]
+    figures = [path for path in (*out.glob("*.png"), *out.glob("*/*.png"))
+               if path.is_file() and path.stat().st_mtime >= started - 1.0]   # is_file: no dangling link
     said = f"{len(figures)} figure{'s' * (len(figures) != 1)} in {out}/" if figures else "no figures"
     print(f"{args.name}: results in {out}/{args.name.replace('-', '_')}.json, {said}")
     return 0

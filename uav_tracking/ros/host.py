@@ -75,7 +75,8 @@ def _usage(program: str, factory) -> str:
 
 def _command_line_refusal(program: str, factory, argv) -> tuple[int, str] | None:
     """(status, text) for a node's command line that is not one: --help (0, the usage), other
-    arguments outside --ros-args, or no --params-file (2, one line); None when it is fine."""
+    arguments outside --ros-args, or no --params-file nor -p uav_ids (2, one line); None when it
+    is fine."""
     own = other_arguments(argv)
     if any(argument in ("-h", "--help") for argument in own):
         return 0, _usage(program, factory)
@@ -83,7 +84,9 @@ def _command_line_refusal(program: str, factory, argv) -> tuple[int, str] | None
     if own:
         return 2, f"{program}: error: unrecognized arguments: {' '.join(own)[:200]} (a node takes ROS arguments " \
                   f"only: {form})"
-    if not params_files(argv):
+    arguments = ros_arguments(argv)
+    given = {arguments[i + 1].split(":=", 1)[0] for i, a in enumerate(arguments[:-1]) if a in ("-p", "--param")}
+    if not params_files(argv) and "uav_ids" not in given:      # the mission may also come as -p values
         return 2, f"{program}: error: no --params-file: a node reads its mission from a scenario file ({form})"
     return None
 

@@ -31,7 +31,7 @@ import tempfile
 import time
 
 from ..sim.processes import parent_death_preexec, signals_raise, stops_held
-from ..sim.rcl_yaml import dump_parameters
+from ..sim.rcl_yaml import dump_parameters, rcl_text
 from . import topics
 
 PROCESS_LAYOUTS = ("one", "per-node")     # every node in one process (the default), or each in its own
@@ -202,7 +202,7 @@ def mission_nodes(scenario_file, uav_ids, bag_path, mode="lockstep", progress=Tr
                                      ["-r", f"__ns:={namespace}/uav{uav_id}", *common, *sim_time, *uav_args])
     if "orchestrator" in include:
         nodes["orchestrator"] = (NODE_MODULES["orchestrator"],
-                                 [*ground, *common, *sim_time, "-p", f"bag_path:={bag_path}",
+                                 [*ground, *common, *sim_time, "-p", f"bag_path:={rcl_text(str(bag_path))}",
                                   "-p", f"clock_rate:={float(rate) if mode == 'realtime' else 1.0!r}",
                                   "-p", f"progress:={'true' if progress else 'false'}",
                                   *(["-p", f"bag_compression:={compression}"] if compression else [])])

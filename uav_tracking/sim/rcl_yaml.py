@@ -54,6 +54,16 @@ def rcl_type(text: str) -> str:
     return "string"
 
 
+def rcl_text(text: str) -> str:
+    """``text`` as the value of a ``-p NAME:=VALUE`` that a node reads as a string (rcl parses the
+    value as YAML: ``--bag 2024`` gave the orchestrator an INTEGER bag_path)."""
+    try:
+        plain = rcl_type(text) == "string" and yaml.safe_load(f"a: {text}") == {"a": text}
+    except yaml.YAMLError:
+        plain = False
+    return text if plain else "'" + text.replace("'", "''") + "'"
+
+
 class ParametersDumper(yaml.SafeDumper):
     """yaml.SafeDumper that quotes every string a node would read as a bool or a number."""
 

@@ -1053,13 +1053,15 @@ def _check_starts(uavs, values, source) -> None:
 
 
 def _check_target_speed(speed, uavs, source) -> None:
-    """A target at constant velocity no slower than a UAV's top airspeed (cruise_speed +
-    max_speed_change): that UAV can never reach its standoff circle, let alone orbit on it (a
-    30 m/s target against 25 m/s UAVs ran, and no UAV ever arrived)."""
+    """A target at constant velocity, relative to the mean wind, no slower than a UAV's top
+    airspeed (cruise_speed + max_speed_change): that UAV can never reach its standoff circle, let
+    alone orbit on it (a 30 m/s target against 25 m/s UAVs ran, and no UAV ever arrived; a 26 m/s
+    target in a 10 m/s wind along it moves at 16 m/s through the air, and they do arrive)."""
     slowest = min(uavs, key=lambda u: u.profile.limits.cruise_speed + u.profile.limits.max_speed_change)
     top = slowest.profile.limits.cruise_speed + slowest.profile.limits.max_speed_change
     if speed >= top:
-        raise ConfigError(f"{source}: target.initial_velocity: a target at {speed:g} m/s reaches uav"
+        raise ConfigError(f"{source}: target.initial_velocity: a target at {speed:g} m/s through the air "
+                          f"(its velocity less the mean wind) reaches uav"
                           f"{slowest.profile.uav_id}'s top airspeed, {top:g} m/s (cruise_speed + max_speed_change): "
                           "it could never reach its standoff circle, let alone orbit on it")
 
@@ -1197,8 +1199,10 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
             truth = ConstantVelocity(noise_density=1.0)   # the truth moves without noise
         target_state = truth.state_from_position_velocity(target["initial_position"],
                                                           target["initial_velocity"])
-        if target["model"] == "constant_velocity":
-            _check_target_speed(math.hypot(*target["initial_velocity"]), uavs, source)
+        if target["model"] == "constant_velocity":     # against the air, where the UAVs' airspeed acts
+            wind = values["wind"]["velocity"]
+            _check_target_speed(math.hypot(target["initial_velocity"][0] - wind[0],
+                                           target["initial_velocity"][1] - wind[1]), uavs, source)
 
     est = values["estimator"]
     model = (Singer(est["maneuver_time_constant"], est["acceleration_variance"])
