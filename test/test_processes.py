@@ -392,7 +392,9 @@ def test_a_stop_in_the_first_second_is_clean_and_says_what_was_recorded(tmp_path
         assert last == f"uav-tracking: interrupted; the bag so far: {bag}"
     elif bag.exists():
         assert last == f"uav-tracking: interrupted; the bag {bag} was not closed: uav-tracking bag-repair {bag}"
-    else:
+    elif (tmp_path / "bag.logs").exists():
         assert last == f"uav-tracking: interrupted; stopped before the recording began: no bag, the nodes' logs " \
                        f"in {bag}.logs"
+    else:                                            # a loaded machine: still reading the scenario
+        assert last == "uav-tracking: interrupted; stopped before the mission started: nothing was written"
     assert not descendants(process.pid)

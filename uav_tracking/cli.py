@@ -336,8 +336,6 @@ def cmd_system(args) -> int:
         print("uav-tracking system: error: argument --rate: only with --mode realtime (a lockstep mission "
               "steps as fast as its nodes do)", file=sys.stderr)
         return 2
-    warn_about(load_scenario(args.config, args.faults, args.set).with_overrides(
-        args.method, args.seed, args.duration))
     chosen = {}
 
     def announce(domain_id, bag):
@@ -345,6 +343,8 @@ def cmd_system(args) -> int:
         print(f"uav-tracking: ROS domain {domain_id}; bag {bag}", file=sys.stderr, flush=True)
 
     try:
+        warn_about(load_scenario(args.config, args.faults, args.set).with_overrides(
+            args.method, args.seed, args.duration))
         bag = run_system(args.config, args.method, args.seed, args.duration, args.bag, faults=args.faults,
                          domain_id=args.domain_id, announce=announce, settings=args.set,
                          compression=args.compression, mode=args.mode, rate=1.0 if args.rate is None else args.rate,
@@ -355,7 +355,7 @@ def cmd_system(args) -> int:
         return 1
     except KeyboardInterrupt as stop:       # Ctrl-C, or Terminated by SIGTERM or SIGHUP
         said = f"stopped by {signal.Signals(stop.signum).name}" if isinstance(stop, Terminated) else "interrupted"
-        print(f"uav-tracking: {said}{_what_was_recorded(chosen.get('bag'))}", file=sys.stderr)
+        print(f"uav-tracking: {said}{_what_was_recorded(chosen.get('bag', args.bag))}", file=sys.stderr)
         return stop.exit_status if isinstance(stop, Terminated) else 130
     scenario, record = read_mission(bag)
     warn_about_recording(bag, scenario, record)
@@ -368,13 +368,15 @@ def _what_was_recorded(bag) -> str:
     """Where a stopped `system` left its recording, as the end of its last line (a stop in the first
     second, before the recorder started, said "the bag so far" of a folder that did not exist)."""
     if bag is None:
-        return ""
+        return "; stopped before the mission started: nothing was written"
     bag = Path(bag)
     if (bag / "metadata.yaml").exists():
         return f"; the bag so far: {bag}"
     if bag.exists():
         return f"; the bag {bag} was not closed: uav-tracking bag-repair {bag}"
-    return f"; stopped before the recording began: no bag, the nodes' logs in {bag}.logs"
+    if Path(f"{bag}.logs").exists():
+        return f"; stopped before the recording began: no bag, the nodes' logs in {bag}.logs"
+    return "; stopped before the mission started: nothing was written"
 
 
 def cmd_analyze(args) -> int:
@@ -815,10 +817,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from .ros.errors import BagError
+    try:                                    # a Ctrl-C while the parser's modules import: no traceback
+        from .ros.errors import BagError
 
-    parser = build_parser()
-    args = parser.parse_args(argv)
+        args = build_parser().parse_args(argv)
+    except KeyboardInterrupt:
+        print("uav-tracking: interrupted", file=sys.stderr)
+        return 130
     try:
         check_outputs(args)
         return args.handler(args)
