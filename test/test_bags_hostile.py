@@ -40,16 +40,21 @@ from ros_helpers import run_lockstep_mission, short_scenario
 
 DOMAIN = 67
 MAGIC = b"\x89MCAP0\r\n"
+BY_MISSION_TIME_ONLY = ("-p", "flush_interval:=3600.0")     # no wall-clock flush within a test's mission
 
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     """A 20 s lockstep mission, recorded once without compression (the tests that damage payloads
-    find them in the file's bytes); each test copies it."""
+    find them in the file's bytes); each test copies it. Its chunks are a second of mission each:
+    the orchestrator's wall-clock flush (every flush_interval s) is put out of reach, since one
+    that fell inside the mission split a chunk and made the chunk counts a matter of the machine's
+    speed (the every-chunk CRC test failed 1 run in 3-4, at 8af481c too)."""
     folder = tmp_path_factory.mktemp("hostile_bags")
     scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", folder / "s.yaml", duration=20.0, seed=3)
     bag = folder / "recorded"
-    run_lockstep_mission(scenario_file, bag, DOMAIN, orchestrator_args=("-p", "bag_compression:=none"))
+    run_lockstep_mission(scenario_file, bag, DOMAIN, orchestrator_args=("-p", "bag_compression:=none",
+                                                                        *BY_MISSION_TIME_ONLY))
     return scenario_file, bag
 
 
@@ -59,7 +64,7 @@ def recorded_zstd(tmp_path_factory):
     folder = tmp_path_factory.mktemp("hostile_bags_zstd")
     scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", folder / "s.yaml", duration=20.0, seed=3)
     bag = folder / "recorded"
-    run_lockstep_mission(scenario_file, bag, DOMAIN + 5)
+    run_lockstep_mission(scenario_file, bag, DOMAIN + 5, orchestrator_args=BY_MISSION_TIME_ONLY)
     return scenario_file, bag
 
 
