@@ -39,28 +39,25 @@ from ..sim.scenario import ConfigError
 from .system import NODES
 
 
-def ros_arguments(argv) -> list[str]:
-    """The arguments between each ``--ros-args`` and the next ``--`` (rcl's rule)."""
-    out, inside = [], False
-    for argument in list(argv or [])[1:]:
-        if argument == "--ros-args":
-            inside = True
-        elif argument == "--":
-            inside = False
-        elif inside:
-            out.append(argument)
-    return out
-
-
-def other_arguments(argv) -> list[str]:
-    """The arguments of a command line outside its ``--ros-args ... --`` blocks."""
-    out, inside = [], False
+def _split_arguments(argv) -> tuple[list[str], list[str]]:
+    """(the arguments between each ``--ros-args`` and the next ``--``, rcl's rule; the others)."""
+    ros, other, inside = [], [], False
     for argument in list(argv or [])[1:]:
         if argument in ("--ros-args", "--"):
             inside = argument == "--ros-args"
-        elif not inside:
-            out.append(argument)
-    return out
+        else:
+            (ros if inside else other).append(argument)
+    return ros, other
+
+
+def ros_arguments(argv) -> list[str]:
+    """The arguments between each ``--ros-args`` and the next ``--`` (rcl's rule)."""
+    return _split_arguments(argv)[0]
+
+
+def _after(arguments, flags) -> list[str]:
+    """The value that follows each of ``flags`` in ``arguments``, in order."""
+    return [arguments[i + 1] for i, argument in enumerate(arguments[:-1]) if argument in flags]
 
 
 def _usage(program: str, factory) -> str:
@@ -77,15 +74,14 @@ def _command_line_refusal(program: str, factory, argv) -> tuple[int, str] | None
     """(status, text) for a node's command line that is not one: --help (0, the usage), other
     arguments outside --ros-args, or no --params-file nor -p uav_ids (2, one line); None when it
     is fine."""
-    own = other_arguments(argv)
+    own = _split_arguments(argv)[1]
     if any(argument in ("-h", "--help") for argument in own):
         return 0, _usage(program, factory)
     form = f"{program} --ros-args --params-file SCENARIO.yaml [...]; {program} --help"
     if own:
         return 2, f"{program}: error: unrecognized arguments: {' '.join(own)[:200]} (a node takes ROS arguments " \
                   f"only: {form})"
-    arguments = ros_arguments(argv)
-    given = {arguments[i + 1].split(":=", 1)[0] for i, a in enumerate(arguments[:-1]) if a in ("-p", "--param")}
+    given = {value.split(":=", 1)[0] for value in _after(ros_arguments(argv), ("-p", "--param"))}
     if not params_files(argv) and "uav_ids" not in given:      # the mission may also come as -p values
         return 2, f"{program}: error: no --params-file: a node reads its mission from a scenario file ({form})"
     return None
@@ -93,8 +89,7 @@ def _command_line_refusal(program: str, factory, argv) -> tuple[int, str] | None
 
 def params_files(argv) -> list[str]:
     """The ``--params-file`` paths of a command line, in order."""
-    arguments = ros_arguments(argv)
-    return [arguments[i + 1] for i, argument in enumerate(arguments[:-1]) if argument == "--params-file"]
+    return _after(ros_arguments(argv), ("--params-file",))
 
 
 def _file_keys(path) -> set:
