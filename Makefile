@@ -8,8 +8,9 @@ STAMP  := $(VENV)/.installed
 
 venv: $(STAMP)
 
-# The editable install also compiles the planner kernel (Cython) in place: rebuilt when it changes.
-$(STAMP): requirements.txt constraints.txt setup.py uav_tracking/core/_kernel.pyx
+# The editable install also compiles the planner kernel and the estimator's arithmetic (Cython) in
+# place: rebuilt when they change.
+$(STAMP): requirements.txt constraints.txt setup.py uav_tracking/core/_kernel.pyx uav_tracking/core/_estimation.pyx
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -r requirements.txt -c constraints.txt
@@ -37,4 +38,5 @@ bench: $(STAMP)
 	$(BIN)/uav-tracking bench --ros --team-sizes 2,5,10,20,50 --json bags/bench_system.json
 
 clean:
-	rm -rf $(VENV) build install log *.egg-info uav_tracking/core/_kernel.c uav_tracking/core/_kernel.*.so
+	rm -rf $(VENV) build install log *.egg-info uav_tracking/core/_kernel.c uav_tracking/core/_kernel.*.so \
+		uav_tracking/core/_estimation.c uav_tracking/core/_estimation.*.so

@@ -20,12 +20,15 @@ KERNEL_FLAGS = ["-O2", "-fno-fast-math", "-ffp-contract=off"]
 
 kernel = Extension("uav_tracking.core._kernel", ["uav_tracking/core/_kernel.pyx"],
                    extra_compile_args=KERNEL_FLAGS, libraries=["m"])
+# The estimator's arithmetic: numpy's own BLAS and LAPACK functions, bound at import (compiled.py).
+estimation = Extension("uav_tracking.core._estimation", ["uav_tracking/core/_estimation.pyx"],
+                       extra_compile_args=KERNEL_FLAGS, libraries=["m"])
 
 setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
-    ext_modules=cythonize([kernel], compiler_directives={"language_level": "3"}, quiet=True),
+    ext_modules=cythonize([kernel, estimation], compiler_directives={"language_level": "3"}, quiet=True),
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),

@@ -18,7 +18,7 @@ PACKAGE = "uav_tracking"
 EXECUTABLES = ("uav_node", "target_sim", "radar_node", "orchestrator")
 IGNORED = shutil.ignore_patterns(".git", ".venv", "build", "install", "log", "bags", "__pycache__",
                                  "*.egg-info", ".pytest_cache", ".hypothesis", "out",
-                                 "*.so", "_kernel.c")     # the kernel extension: colcon builds it afresh
+                                 "*.so", "_kernel.c", "_estimation.c")     # the extensions: colcon builds them afresh
 
 
 @pytest.fixture(scope="module")

@@ -1,13 +1,23 @@
-"""The planner's compiled kernel: the Cython extension :mod:`uav_tracking.core._kernel`.
+"""The compiled code: the planner's kernel :mod:`uav_tracking.core._kernel` and the estimator's
+arithmetic :mod:`uav_tracking.core._estimation` (Cython extensions).
 
 ``_kernel.pyx`` runs the same Algorithm 1 as :meth:`~uav_tracking.core.planner.ObservationPlanner.solve`
 (and the geometry pass), one candidate at a time; the numpy kernel in ``planner.py`` stays the
 reference (the tests require the same iterations and the same objective to 1e-9). setup.py builds
 it ahead of time (``make venv``, ``colcon build``), so importing it costs no compilation.
 
-This module only imports it: :data:`AVAILABLE` says whether it is built, :data:`MISSING` why not.
+This module imports them: :data:`AVAILABLE` says whether the kernel is built, :data:`MISSING` why
+not. :data:`estimation` is the estimator's module once bound to the BLAS and LAPACK of numpy's own
+OpenBLAS (:func:`bind_numpy_blas`), else None, and :data:`ESTIMATION_MISSING` says why; the numpy
+code then runs instead, with the same numbers.
 """
 from __future__ import annotations
+
+import ctypes
+import glob
+import os
+
+import numpy as np
 
 try:
     from . import _kernel
@@ -26,3 +36,81 @@ geometry_kernel = _kernel.geometry_solve if AVAILABLE else None
 rollout_kernel = _kernel.rollout if AVAILABLE else None
 rollout_positions_kernel = _kernel.rollout_positions if AVAILABLE else None
 closest_approach_kernel = _kernel.closest_approach if AVAILABLE else None
+
+
+# What the compiled functions raise for an input they do not take (a dtype other than float64, an
+# array not C-contiguous, a size out of range): the caller then runs the numpy code.
+NOT_COMPILED = (TypeError, ValueError, BufferError)
+
+# numpy's wheels bundle OpenBLAS built with 64-bit integers and these symbol names.
+NUMPY_BLAS_LIBRARY = "libscipy_openblas64_"
+NUMPY_BLAS_SYMBOLS = ("scipy_cblas_dgemm64_", "scipy_cblas_dgemv64_", "scipy_dgesv_64_", "scipy_dpotrf_64_")
+
+
+def numpy_blas_path() -> str | None:
+    """The file of the OpenBLAS numpy loaded (from /proc/self/maps; else the wheel's numpy.libs)."""
+    try:
+        with open("/proc/self/maps") as maps:
+            for line in maps:
+                path = line.rstrip("\n").split(" ")[-1]
+                if NUMPY_BLAS_LIBRARY in os.path.basename(path):
+                    return path
+    except OSError:
+        pass
+    bundled = glob.glob(os.path.join(os.path.dirname(os.path.dirname(np.__file__)), "numpy.libs",
+                                     NUMPY_BLAS_LIBRARY + "*.so"))
+    return bundled[0] if bundled else None
+
+
+def _agrees_with_numpy(module) -> str:
+    """'' if the bound functions give numpy's bits on a few random problems, else what differs."""
+    rng = np.random.default_rng(20261223)
+    for n in (4, 6):
+        for _ in range(20):
+            a = rng.standard_normal((n, n))
+            covariance = a @ a.T + n * np.eye(n)
+            transition = np.eye(n) + 0.1 * rng.standard_normal((n, n))
+            mean = 100.0 * rng.standard_normal(n)
+            jacobian = rng.standard_normal((2, n))
+            noise = np.diag(rng.uniform(0.1, 10.0, 2))
+            innovation = rng.standard_normal(2)
+            product = transition @ covariance @ transition.T + covariance
+            expected = (transition @ mean, 0.5 * (product + product.T))
+            got = module.predict(mean, covariance, transition, covariance)
+            if not all(np.array_equal(e, g) for e, g in zip(expected, got)):
+                return "predict"
+            s = jacobian @ covariance @ jacobian.T + noise
+            gain = np.linalg.solve(s, jacobian @ covariance).T
+            i_kh = np.eye(n) - gain @ jacobian
+            cov = i_kh @ covariance @ i_kh.T + gain @ noise @ gain.T
+            expected = (mean + gain @ innovation, 0.5 * (cov + cov.T))
+            got = module.kalman_update(mean, covariance, innovation, jacobian, noise)
+            if not all(np.array_equal(e, g) for e, g in zip(expected, got)):
+                return "kalman_update"
+    return ""
+
+
+def bind_numpy_blas():
+    """Bind :mod:`._estimation` to numpy's OpenBLAS and check it against numpy: (module or None,
+    why not)."""
+    try:
+        from . import _estimation
+    except ImportError as error:
+        return None, f"uav_tracking.core._estimation is not built ({error})"
+    path = numpy_blas_path()
+    if path is None:
+        return None, f"numpy does not use its bundled OpenBLAS ({NUMPY_BLAS_LIBRARY}*.so not loaded)"
+    try:
+        library = ctypes.CDLL(path)
+        addresses = [ctypes.cast(getattr(library, name), ctypes.c_void_p).value for name in NUMPY_BLAS_SYMBOLS]
+    except (OSError, AttributeError) as error:
+        return None, f"{path}: {error}"
+    _estimation.bind(*addresses)
+    differs = _agrees_with_numpy(_estimation)
+    if differs:
+        _estimation.bind(0, 0, 0, 0)
+        return None, f"{path}: {differs} differs from numpy's numbers"
+    return _estimation, ""
+
+
+estimation, ESTIMATION_MISSING = bind_numpy_blas()

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 
+from .compiled import NOT_COMPILED, estimation as _compiled
 from .motion_models import LinearMotionModel
 from .radar import RadarNoise, measure, measurement_jacobian
 
@@ -37,6 +38,13 @@ def predicted(estimate: TargetEstimate, model: LinearMotionModel, stamp: float) 
     symmetrised; ``tentative`` kept. The one prediction of the EKF, the tracker and the fusion."""
     dt = stamp - estimate.stamp
     transition = model.transition(dt)
+    if _compiled is not None:
+        try:
+            mean, cov = _compiled.predict(estimate.mean, estimate.covariance, transition, model.process_noise(dt))
+        except NOT_COMPILED:
+            pass
+        else:
+            return TargetEstimate(stamp, mean, cov, estimate.tentative)
     cov = transition @ estimate.covariance @ transition.T + model.process_noise(dt)
     return TargetEstimate(stamp, transition @ estimate.mean, 0.5 * (cov + cov.T), estimate.tentative)
 
@@ -47,6 +55,13 @@ def is_valid_estimate(estimate: TargetEstimate, dim: int) -> bool:
     cov = np.asarray(estimate.covariance)
     if mean.shape != (dim,) or cov.shape != (dim, dim):
         return False
+    if _compiled is not None:
+        try:
+            arrays_valid = _compiled.is_valid_arrays(mean, cov)
+        except NOT_COMPILED:
+            pass
+        else:
+            return arrays_valid and math.isfinite(estimate.stamp)
     if not (np.isfinite(mean).all() and np.isfinite(cov).all() and math.isfinite(estimate.stamp)):
         return False
     # np.allclose(cov, cov.T, rtol=1e-9, atol=1e-9 max(1, max|P|)) for finite P, written out
@@ -68,7 +83,9 @@ def is_valid_estimate(estimate: TargetEstimate, dim: int) -> bool:
 def valid_estimates(estimates, dim: int) -> list[bool]:
     """:func:`is_valid_estimate` of each estimate, the answers the same, in one batched test of
     the float ones of the right shapes (a team of 20 tested 19 neighbours' one by one: 18% of its
-    step); the others are tested alone."""
+    step); the others are tested alone. Compiled, each is tested alone: that costs less."""
+    if _compiled is not None:
+        return [is_valid_estimate(estimate, dim) for estimate in estimates]
     out = [False] * len(estimates)
     batch = []
     for k, estimate in enumerate(estimates):
@@ -109,11 +126,28 @@ def kalman_update(mean, covariance, innovation, jacobian, noise_covariance):
 
     K = P H^T (H P H^T + R)^-1, x+ = x + K nu, P+ = (I - K H) P (I - K H)^T + K R K^T.
     """
-    s = jacobian @ covariance @ jacobian.T + noise_covariance
+    if _compiled is not None:
+        try:
+            return _compiled.kalman_update(mean, covariance, innovation, jacobian, noise_covariance)
+        except np.linalg.LinAlgError:
+            raise
+        except NOT_COMPILED:
+            pass
+    s = innovation_covariance(covariance, jacobian, noise_covariance)
     gain = np.linalg.solve(s, jacobian @ covariance).T
     i_kh = _identity(len(mean)) - gain @ jacobian
     cov = i_kh @ covariance @ i_kh.T + gain @ noise_covariance @ gain.T
     return mean + gain @ innovation, 0.5 * (cov + cov.T)
+
+
+def innovation_covariance(covariance, jacobian, noise_covariance) -> np.ndarray:
+    """S = H P H^T + R."""
+    if _compiled is not None:
+        try:
+            return _compiled.innovation_covariance(covariance, jacobian, noise_covariance)
+        except NOT_COMPILED:
+            pass
+    return jacobian @ covariance @ jacobian.T + noise_covariance
 
 
 @functools.lru_cache(maxsize=8)
@@ -211,6 +245,17 @@ def fuse(estimates: list[TargetEstimate]) -> TargetEstimate:
     """
     if len(estimates) == 1:
         return estimates[0].copy()
+    first = estimates[0]
+    if _compiled is not None and first.mean.dtype == np.float64 and first.covariance.dtype == np.float64:
+        try:     # (the sums below take estimate 0's dtype: float64 only)
+            mean, cov = _compiled.fuse(np.array([e.mean for e in estimates]),
+                                       np.array([e.covariance for e in estimates]))
+        except np.linalg.LinAlgError:
+            raise
+        except NOT_COMPILED:
+            pass
+        else:
+            return TargetEstimate(first.stamp, mean, cov)
     information = np.zeros_like(estimates[0].covariance)
     information_vector = np.zeros_like(estimates[0].mean)
     # One batched inverse (LAPACK on each matrix, as one call each did: the same numbers).

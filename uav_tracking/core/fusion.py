@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 
+from .compiled import NOT_COMPILED, estimation as _compiled
 from .motion_models import index_selectors
 
 
@@ -62,11 +63,20 @@ def consistent_estimates(estimates, gate_probability: float, position_index) -> 
     # Every pair at once (a team of 20 holds 190 pairs): one batched solve, one LAPACK call per pair.
     first, second = _pairs(n)
     stamps = [e.stamp for e in estimates]
+    compiled = False
     if stamps.count(stamps[0]) != n:                # estimates of different times are never compared
         stamps = np.array(stamps)
         same = stamps[first] == stamps[second]
         first, second = first[same], second[same]
-    if first.size:
+    elif _compiled is not None:
+        try:
+            agree = _compiled.position_agreement(np.array([e.mean for e in estimates]),
+                                                 np.array([e.covariance for e in estimates]),
+                                                 position_index[0], position_index[1], gamma)
+            compiled = True
+        except NOT_COMPILED:
+            pass
+    if first.size and not compiled:
         positions = np.array([e.mean for e in estimates])[:, index]
         covariances = np.array([e.covariance for e in estimates])[:, block[0], block[1]]
         differences = positions[first] - positions[second]

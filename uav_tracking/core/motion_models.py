@@ -12,6 +12,8 @@ import math
 
 import numpy as np
 
+from .compiled import NOT_COMPILED, estimation as _compiled
+
 
 class LinearMotionModel:
     """x_{k+1} = F(dt) x_k + w, w ~ N(0, Q(dt)), identical and independent on the two axes."""
@@ -59,8 +61,14 @@ class LinearMotionModel:
     def extrapolate_positions(self, state: np.ndarray, dt: float, steps: int) -> np.ndarray:
         """Mean positions at t, t+dt, ..., t+steps*dt (shape ``(steps+1, 2)``): Step 3 of Algorithm 1."""
         transition = self.transition(dt)
-        out = np.empty((steps + 1, 2))
         current = np.asarray(state, dtype=float)
+        if _compiled is not None:
+            try:
+                return _compiled.extrapolate(current, transition, self.position_index[0],
+                                             self.position_index[1], steps)
+            except NOT_COMPILED:
+                pass
+        out = np.empty((steps + 1, 2))
         index = self.position_selector
         out[0] = current[index]
         for row in range(1, steps + 1):

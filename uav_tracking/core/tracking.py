@@ -30,7 +30,8 @@ import math
 
 import numpy as np
 
-from .estimation import TargetEkf, TargetEstimate, kalman_update, predicted
+from .compiled import NOT_COMPILED, estimation as _compiled
+from .estimation import TargetEkf, TargetEstimate, innovation_covariance, kalman_update, predicted
 from .fusion import consistent_estimates as consistent_estimates          # re-exported (agent, tests)
 from .fusion import gate_threshold as gate_threshold                      # re-exported (tests)
 from .fusion import covariance_intersection as covariance_intersection
@@ -48,6 +49,13 @@ def wrapped_innovations(detections: np.ndarray, predicted: np.ndarray) -> np.nda
 
 def mahalanobis_squared(innovations: np.ndarray, innovation_covariance: np.ndarray) -> np.ndarray:
     """nu_i^T S^-1 nu_i for each row nu_i."""
+    if _compiled is not None:
+        try:
+            return _compiled.mahalanobis_squared(innovations, innovation_covariance)
+        except np.linalg.LinAlgError:
+            raise
+        except NOT_COMPILED:
+            pass
     solved = np.linalg.solve(innovation_covariance, innovations.T)
     return np.einsum("ij,ji->i", innovations, solved)
 
@@ -77,7 +85,7 @@ def pda_update(mean, covariance, innovations, jacobian, noise_covariance, beta_0
     P_c the Joseph-form updated covariance of :func:`~.estimation.kalman_update`."""
     combined = betas @ innovations
     updated_mean, updated_cov = kalman_update(mean, covariance, combined, jacobian, noise_covariance)
-    s = jacobian @ covariance @ jacobian.T + noise_covariance
+    s = innovation_covariance(covariance, jacobian, noise_covariance)
     gain = np.linalg.solve(s, jacobian @ covariance).T
     spread = (innovations.T * betas) @ innovations - np.outer(combined, combined)
     cov = beta_0 * covariance + (1.0 - beta_0) * updated_cov + gain @ spread @ gain.T
@@ -255,7 +263,7 @@ class Tracker:
         target = estimate.mean[index]
         jacobian = np.zeros((2, model.dim))
         jacobian[:, index] = measurement_jacobian(target, position)
-        s = jacobian @ estimate.covariance @ jacobian.T + ekf.noise.covariance
+        s = innovation_covariance(estimate.covariance, jacobian, ekf.noise.covariance)
         if not indices:
             return [], np.empty((0, 2)), np.empty(0), jacobian, s
         innovations = wrapped_innovations(detections[indices], measure(target, position))

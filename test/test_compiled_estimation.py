@@ -1,0 +1,212 @@
+"""The estimator's compiled arithmetic (uav_tracking/core/_estimation.pyx) gives numpy's numbers
+to the bit: every function against the numpy code it replaces, on random and hostile inputs."""
+import contextlib
+import math
+
+from hypothesis import given, settings, strategies as st
+import numpy as np
+import pytest
+
+from uav_tracking.core import compiled, estimation, fusion, motion_models, tracking
+from uav_tracking.core.estimation import TargetEstimate
+from uav_tracking.core.motion_models import ConstantVelocity, Singer
+
+MODULES = (estimation, fusion, motion_models, tracking)
+
+
+@contextlib.contextmanager
+def numpy_only():
+    """Run the numpy code (the reference) inside ``with numpy_only():``."""
+    held = [module._compiled for module in MODULES]
+    try:
+        for module in MODULES:
+            module._compiled = None
+        yield
+    finally:
+        for module, value in zip(MODULES, held):
+            module._compiled = value
+
+
+def same(a, b) -> bool:
+    """Equal to the bit (NaNs where the other has NaNs)."""
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True) and \
+        np.array_equal(np.signbit(a[~np.isnan(a)]), np.signbit(b[~np.isnan(b)]))
+
+
+def random_covariance(rng, n, scale):
+    a = rng.standard_normal((n, n)) * scale
+    c = a @ a.T + 1e-6 * scale ** 2 * np.eye(n)
+    return 0.5 * (c + c.T)
+
+
+problems = st.tuples(st.integers(0, 2 ** 32 - 1), st.sampled_from([4, 6]), st.floats(-3.0, 4.0))
+
+
+def test_the_estimator_arithmetic_is_bound_to_numpys_blas():
+    """Here numpy is the wheel with its own OpenBLAS: the compiled functions are in use."""
+    assert compiled.estimation is not None, compiled.ESTIMATION_MISSING
+    assert compiled.estimation.bound()
+    assert all(module._compiled is compiled.estimation for module in MODULES)
+    assert compiled.NUMPY_BLAS_LIBRARY in compiled.numpy_blas_path()
+
+
+def test_the_binding_check_refuses_functions_that_differ_from_numpy():
+    class OffByOneUlp:
+        def predict(self, mean, covariance, transition, noise):
+            out_mean, out_cov = compiled.estimation.predict(mean, covariance, transition, noise)
+            return np.nextafter(out_mean, np.inf), out_cov
+
+        kalman_update = staticmethod(compiled.estimation.kalman_update)
+
+    assert compiled._agrees_with_numpy(OffByOneUlp()) == "predict"
+    assert compiled._agrees_with_numpy(compiled.estimation) == ""
+
+
+@settings(max_examples=150, deadline=None)
+@given(problems, st.floats(0.01, 30.0))
+def test_prediction_and_update_give_numpys_numbers(problem, dt):
+    seed, n, exponent = problem
+    rng = np.random.default_rng(seed)
+    model = ConstantVelocity() if n == 4 else Singer()
+    scale = 10.0 ** exponent
+    estimate = TargetEstimate(1.0, 10 * scale * rng.standard_normal(n), random_covariance(rng, n, scale))
+    jacobian = rng.standard_normal((2, n))
+    noise = np.diag(rng.uniform(0.01, 100.0, 2))
+    innovation = rng.standard_normal(2)
+    got = [estimation.predicted(estimate, model, 1.0 + dt),
+           estimation.kalman_update(estimate.mean, estimate.covariance, innovation, jacobian, noise),
+           estimation.innovation_covariance(estimate.covariance, jacobian, noise),
+           model.extrapolate_positions(estimate.mean, dt, 12)]
+    with numpy_only():
+        expected = [estimation.predicted(estimate, model, 1.0 + dt),
+                    estimation.kalman_update(estimate.mean, estimate.covariance, innovation, jacobian, noise),
+                    estimation.innovation_covariance(estimate.covariance, jacobian, noise),
+                    model.extrapolate_positions(estimate.mean, dt, 12)]
+    assert same(got[0].mean, expected[0].mean) and same(got[0].covariance, expected[0].covariance)
+    assert got[0].stamp == expected[0].stamp and got[0].tentative == expected[0].tentative
+    assert all(same(g, e) for g, e in zip(got[1], expected[1]))
+    assert same(got[2], expected[2]) and same(got[3], expected[3])
+
+
+@settings(max_examples=150, deadline=None)
+@given(problems, st.integers(2, 6), st.booleans())
+def test_fusion_and_agreement_give_numpys_numbers(problem, count, tentative):
+    seed, n, exponent = problem
+    rng = np.random.default_rng(seed)
+    scale = 10.0 ** exponent
+    centre = 100 * scale * rng.standard_normal(n)
+    estimates = [TargetEstimate(2.0, centre + scale * rng.standard_normal(n) * rng.uniform(0, 5),
+                                random_covariance(rng, n, scale), tentative and k == 0) for k in range(count)]
+    index = (0, n // 2)
+    got = (estimation.fuse(estimates), fusion.consistent_estimates(estimates, 0.99, index),
+           estimation.valid_estimates(estimates, n))
+    with numpy_only():
+        expected = (estimation.fuse(estimates), fusion.consistent_estimates(estimates, 0.99, index),
+                    estimation.valid_estimates(estimates, n))
+    assert same(got[0].mean, expected[0].mean) and same(got[0].covariance, expected[0].covariance)
+    assert [id(e) for e in got[1]] == [id(e) for e in expected[1]]
+    assert got[2] == expected[2]
+
+
+@settings(max_examples=150, deadline=None)
+@given(problems, st.integers(1, 8))
+def test_gate_distances_give_numpys_numbers(problem, count):
+    seed, _, exponent = problem
+    rng = np.random.default_rng(seed)
+    innovations = 10.0 ** exponent * rng.standard_normal((count, 2))
+    s = random_covariance(rng, 2, 10.0 ** exponent)
+    got = tracking.mahalanobis_squared(innovations, s)
+    with numpy_only():
+        expected = tracking.mahalanobis_squared(innovations, s)
+    assert same(got, expected)
+
+
+def hostile_covariances(n):
+    """Covariances the validity test must judge as numpy does: asymmetric at the tolerance,
+    indefinite, singular, non-finite, huge."""
+    rng = np.random.default_rng(n)
+    base = random_covariance(rng, n, 10.0)
+    out = [base]
+    for factor in (0.5, 0.999, 1.0, 1.001, 2.0):           # around the symmetry tolerance
+        c = base.copy()
+        c[0, 1] += factor * 1e-9 * (np.abs(base).max() + np.abs(base[1, 0]))
+        out.append(c)
+    for value in (np.nan, np.inf, -np.inf, 1e308, -1e308, 0.0, -1.0):
+        c = base.copy()
+        c[1, 1] = value
+        out.append(c)
+    out += [np.zeros((n, n)), -base, np.ones((n, n)), np.full((n, n), 1e308), base * 1e-300]
+    return out
+
+
+@pytest.mark.parametrize("n", [4, 6])
+def test_validity_is_numpys_on_hostile_covariances(n):
+    means = [np.zeros(n), np.full(n, np.nan), np.full(n, 1e300)]
+    cases = [(m, c) for m in means for c in hostile_covariances(n)]
+    got = [estimation.is_valid_estimate(TargetEstimate(0.0, m, c), n) for m, c in cases]
+    with numpy_only():
+        expected = [estimation.is_valid_estimate(TargetEstimate(0.0, m, c), n) for m, c in cases]
+    assert got == expected
+    assert True in got and False in got
+
+
+@pytest.mark.parametrize("n", [4, 6])
+def test_non_finite_and_singular_inputs_give_numpys_numbers_or_its_error(n):
+    model = ConstantVelocity() if n == 4 else Singer()
+    jacobian = np.zeros((2, n))
+    noise = np.zeros((2, 2))
+    errors = nans = 0
+    for covariance in hostile_covariances(n):
+        estimate = TargetEstimate(0.0, np.arange(n, dtype=float), covariance)
+        outcomes = []
+        for reference in (False, True):
+            with numpy_only() if reference else contextlib.nullcontext():
+                with np.errstate(all="ignore"):
+                    results = []
+                    for call in (lambda: estimation.predicted(estimate, model, 0.5),
+                                 lambda: estimation.kalman_update(estimate.mean, covariance, np.ones(2),
+                                                                  jacobian + covariance[:2, :n], noise),
+                                 lambda: estimation.fuse([estimate, estimate]),
+                                 lambda: tracking.mahalanobis_squared(np.ones((2, 2)), covariance[:2, :2])):
+                        try:
+                            value = call()
+                        except np.linalg.LinAlgError as error:
+                            results.append(("LinAlgError", str(error)))
+                            continue
+                        if isinstance(value, TargetEstimate):
+                            value = (value.mean, value.covariance)
+                        results.append([np.asarray(v) for v in (value if isinstance(value, tuple) else (value,))])
+            outcomes.append(results)
+        got, expected = outcomes
+        for g, e in zip(got, expected):
+            if isinstance(e, tuple):
+                assert g == e
+            else:
+                assert len(g) == len(e) and all(same(a, b) for a, b in zip(g, e))
+        errors += sum(isinstance(e, tuple) for e in expected)
+        nans += sum(np.isnan(a).any() for e in expected if not isinstance(e, tuple) for a in e)
+    assert errors and nans            # both kinds of outcome were compared
+
+
+def test_inputs_the_compiled_code_does_not_take_run_the_numpy_code():
+    """Fortran order, other dtypes, a state larger than the buffers: the numpy code runs."""
+    rng = np.random.default_rng(3)
+    big = 2 * compiled.estimation.MAX_STATE
+    cases = [np.asfortranarray(random_covariance(rng, 4, 3.0)), random_covariance(rng, 4, 3.0).astype(np.float32),
+             np.eye(4, dtype=int) * 7]
+    for covariance in cases:
+        estimate = TargetEstimate(0.0, np.ones(4), covariance)
+        got = estimation.predicted(estimate, ConstantVelocity(), 1.0)
+        with numpy_only():
+            expected = estimation.predicted(estimate, ConstantVelocity(), 1.0)
+        assert same(got.mean, expected.mean) and same(got.covariance, expected.covariance)
+    covariance = random_covariance(rng, big, 1.0)
+    estimate = TargetEstimate(0.0, np.ones(big), covariance)
+    assert estimation.is_valid_estimate(estimate, big)
+    fused = estimation.fuse([estimate, estimate])
+    with numpy_only():
+        assert same(fused.covariance, estimation.fuse([estimate, estimate]).covariance)
+    with pytest.raises(ValueError):
+        compiled.estimation.fuse(np.ones((2, big)), np.stack([covariance, covariance]))
+    assert math.isfinite(float(fused.mean[0]))

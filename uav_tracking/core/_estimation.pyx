@@ -1,0 +1,391 @@
+# cython: language_level=3, boundscheck=False, wraparound=False, initializedcheck=False
+# cython: cdivision=True, infer_types=False
+"""The estimator's small-matrix arithmetic, compiled, with numpy's numbers to the bit.
+
+numpy's ``@`` and ``linalg`` on these 2x2 to 6x6 float64 matrices call the OpenBLAS that numpy
+bundles (``scipy_openblas64_``): ``cblas_dgemm`` for a product of matrices, ``cblas_dgemv`` for a
+matrix and a vector, LAPACK's ``dgesv`` for ``solve`` and ``inv`` and ``dpotrf`` for
+``cholesky``. Its kernels fuse multiply-adds and pick their code per processor, so no loop written
+here could reproduce them; calling the same functions with the arguments numpy passes (row-major,
+a transposed view as a transpose flag, numpy's matmul.c.src and umath_linalg.cpp) gives the same
+bits on every processor, because it runs the same code. Elementwise sums and halvings are plain
+IEEE operations (setup.py compiles without fast-math and without FMA contraction).
+
+:mod:`uav_tracking.core.compiled` finds the library numpy loaded, hands its function addresses to
+:func:`bind` and checks a few products against numpy before anything uses them; without it the
+numpy code of :mod:`.estimation` and :mod:`.fusion` runs (the reference, which the tests compare
+to this bit for bit). A matrix larger than ``MAX_DIM`` or not C-contiguous float64 makes these
+functions raise (TypeError, ValueError or BufferError), and the callers fall back to numpy.
+"""
+from libc.math cimport fabs, isfinite
+
+import numpy as np
+
+ctypedef long long blasint
+
+ctypedef void (*dgemm_f)(int, int, int, blasint, blasint, blasint, double, const double *, blasint,
+                         const double *, blasint, double, double *, blasint) noexcept nogil
+ctypedef void (*dgemv_f)(int, int, blasint, blasint, double, const double *, blasint,
+                         const double *, blasint, double, double *, blasint) noexcept nogil
+ctypedef void (*dgesv_f)(blasint *, blasint *, double *, blasint *, blasint *, double *, blasint *,
+                         blasint *) noexcept nogil
+ctypedef void (*dpotrf_f)(char *, blasint *, double *, blasint *, blasint *) noexcept nogil
+
+# CBLAS enumerations
+cdef enum:
+    ROW_MAJOR = 101
+    COL_MAJOR = 102
+    NO_TRANS = 111
+    TRANS = 112
+
+cdef enum:
+    MAX_DIM = 8                      # largest state (Singer: 6); the work buffers are on the stack
+
+cdef dgemm_f _dgemm = NULL
+cdef dgemv_f _dgemv = NULL
+cdef dgesv_f _dgesv = NULL
+cdef dpotrf_f _dpotrf = NULL
+
+_empty = np.empty
+_LinAlgError = np.linalg.LinAlgError
+
+MAX_STATE = MAX_DIM
+
+
+def bind(size_t dgemm, size_t dgemv, size_t dgesv, size_t dpotrf):
+    """Take the addresses of numpy's ``cblas_dgemm``, ``cblas_dgemv``, ``dgesv`` and ``dpotrf``
+    (ILP64: 64-bit integers); 0 unbinds."""
+    global _dgemm, _dgemv, _dgesv, _dpotrf
+    _dgemm = <dgemm_f> dgemm
+    _dgemv = <dgemv_f> dgemv
+    _dgesv = <dgesv_f> dgesv
+    _dpotrf = <dpotrf_f> dpotrf
+
+
+def bound():
+    return _dgemm != NULL and _dgemv != NULL and _dgesv != NULL and _dpotrf != NULL
+
+
+cdef inline int _check(Py_ssize_t n) except -1:
+    if _dgemm == NULL:
+        raise TypeError("numpy's BLAS is not bound")
+    if n < 2 or n > MAX_DIM:
+        raise ValueError("state size out of range")
+    return 0
+
+
+# -- numpy's calls --------------------------------------------------------------------------------
+cdef inline void _mm(const double *a, bint a_transposed, const double *b, bint b_transposed,
+                     double *c, blasint m, blasint k, blasint n) noexcept nogil:
+    """c (m x n, C order) = op(a) op(b), m, k, n all > 1, as numpy's matmul calls cblas_dgemm:
+    a C-contiguous operand is NoTrans with its row length as leading dimension; the transposed
+    view of a C-contiguous array is Trans with the row length of that array."""
+    _dgemm(ROW_MAJOR, TRANS if a_transposed else NO_TRANS, TRANS if b_transposed else NO_TRANS,
+           m, n, k, 1.0, a, m if a_transposed else k, b, k if b_transposed else n, 0.0, c, n)
+
+
+cdef inline void _mv(const double *a, bint a_transposed, const double *x, double *y,
+                     blasint m, blasint n) noexcept nogil:
+    """y (m) = op(a) x, op(a) m x n, as numpy's matmul calls cblas_dgemv for a matrix and a
+    vector: a C-contiguous matrix column-major and transposed, a transposed view row-major and
+    transposed."""
+    if a_transposed:
+        _dgemv(ROW_MAJOR, TRANS, n, m, 1.0, a, m, x, 1, 0.0, y, 1)
+    else:
+        _dgemv(COL_MAJOR, TRANS, n, m, 1.0, a, n, x, 1, 0.0, y, 1)
+
+
+cdef inline int _solve_columns(const double *a, double *columns, blasint n, blasint nrhs) except -1 nogil:
+    """numpy.linalg.solve(a, b) for a C-ordered n x n ``a``, the right-hand sides ``columns``
+    given and returned in Fortran order (column j of b at columns[j * n]), as numpy's
+    umath_linalg hands them to dgesv; a singular ``a`` raises LinAlgError("Singular matrix")."""
+    cdef double fortran[MAX_DIM * MAX_DIM]
+    cdef blasint pivots[MAX_DIM]
+    cdef blasint info = 0, lda = n, ldb = n, order = n, count = nrhs
+    cdef Py_ssize_t i, j
+    for j in range(n):
+        for i in range(n):
+            fortran[j * n + i] = a[i * n + j]
+    _dgesv(&order, &count, fortran, &lda, pivots, columns, &ldb, &info)
+    if info != 0:
+        with gil:
+            raise _LinAlgError("Singular matrix")
+    return 0
+
+
+cdef inline int _inverse(const double *a, double *out, blasint n) except -1 nogil:
+    """numpy.linalg.inv(a) into ``out`` (C order): dgesv against the identity."""
+    cdef double columns[MAX_DIM * MAX_DIM]
+    cdef Py_ssize_t i, j
+    for j in range(n * n):
+        columns[j] = 0.0
+    for j in range(n):
+        columns[j * n + j] = 1.0
+    _solve_columns(a, columns, n, n)
+    for i in range(n):
+        for j in range(n):
+            out[i * n + j] = columns[j * n + i]
+    return 0
+
+
+cdef inline void _symmetrised(const double *c, double *out, Py_ssize_t n) noexcept nogil:
+    """0.5 * (c + c.T)."""
+    cdef Py_ssize_t i, j
+    for i in range(n):
+        for j in range(n):
+            out[i * n + j] = 0.5 * (c[i * n + j] + c[j * n + i])
+
+
+# -- the estimator's steps --------------------------------------------------------------------------
+def predict(const double[::1] mean, const double[:, ::1] covariance, const double[:, ::1] transition,
+            const double[:, ::1] process_noise):
+    """(F x, sym(F P F^T + Q)): :func:`~uav_tracking.core.estimation.predicted`'s numbers."""
+    cdef Py_ssize_t n = mean.shape[0], i
+    _check(n)
+    if covariance.shape[0] != n or covariance.shape[1] != n or transition.shape[0] != n \
+            or transition.shape[1] != n or process_noise.shape[0] != n or process_noise.shape[1] != n:
+        raise ValueError("shapes")
+    cdef double fp[MAX_DIM * MAX_DIM]
+    cdef double fpf[MAX_DIM * MAX_DIM]
+    out_mean = _empty(n)
+    out_cov = _empty((n, n))
+    cdef double[::1] m = out_mean
+    cdef double[:, ::1] c = out_cov
+    _mm(&transition[0, 0], False, &covariance[0, 0], False, fp, n, n, n)
+    _mm(fp, False, &transition[0, 0], True, fpf, n, n, n)
+    for i in range(n * n):
+        fpf[i] = fpf[i] + (&process_noise[0, 0])[i]
+    _symmetrised(fpf, &c[0, 0], n)
+    _mv(&transition[0, 0], False, &mean[0], &m[0], n, n)
+    return out_mean, out_cov
+
+
+cdef int _innovation_terms(const double *covariance, const double *jacobian, const double *noise,
+                           double *hp, double *s, Py_ssize_t n) except -1 nogil:
+    """H P (2 x n) and S = H P H^T + R (2 x 2)."""
+    cdef double hph[4]
+    cdef Py_ssize_t i
+    _mm(jacobian, False, covariance, False, hp, 2, n, n)
+    _mm(hp, False, jacobian, True, hph, 2, n, 2)
+    for i in range(4):
+        s[i] = hph[i] + noise[i]
+    return 0
+
+
+def kalman_update(const double[::1] mean, const double[:, ::1] covariance, const double[::1] innovation,
+                  const double[:, ::1] jacobian, const double[:, ::1] noise_covariance):
+    """:func:`~uav_tracking.core.estimation.kalman_update`'s numbers (Joseph form, symmetrised)."""
+    cdef Py_ssize_t n = mean.shape[0], i
+    _check(n)
+    if covariance.shape[0] != n or covariance.shape[1] != n or jacobian.shape[0] != 2 \
+            or jacobian.shape[1] != n or innovation.shape[0] != 2 or noise_covariance.shape[0] != 2 \
+            or noise_covariance.shape[1] != 2:
+        raise ValueError("shapes")
+    cdef double hp[2 * MAX_DIM]
+    cdef double s[4]
+    cdef double gain_t[2 * MAX_DIM]       # solve(S, H P): 2 x n, C order; gain = its transpose
+    cdef double gh[MAX_DIM * MAX_DIM]
+    cdef double a[MAX_DIM * MAX_DIM]
+    cdef double b[MAX_DIM * MAX_DIM]
+    cdef double gr[2 * MAX_DIM]
+    cdef double step[MAX_DIM]
+    out_mean = _empty(n)
+    out_cov = _empty((n, n))
+    cdef double[::1] m = out_mean
+    cdef double[:, ::1] c = out_cov
+    _innovation_terms(&covariance[0, 0], &jacobian[0, 0], &noise_covariance[0, 0], hp, s, n)
+    # solve(S, H P): the right-hand sides in Fortran order are the columns of H P, and the
+    # solution's Fortran order is gain = solve(...).T in C order (n x 2).
+    cdef double gain[2 * MAX_DIM]
+    for i in range(n):
+        gain[2 * i] = hp[i]
+        gain[2 * i + 1] = hp[n + i]
+    _solve_columns(s, gain, 2, n)
+    for i in range(n):                    # the C-ordered solution numpy holds (2 x n)
+        gain_t[i] = gain[2 * i]
+        gain_t[n + i] = gain[2 * i + 1]
+    # numpy's gain is a transposed view of gain_t: a Trans operand with gain_t's row length.
+    _mm(gain_t, True, &jacobian[0, 0], False, gh, n, 2, n)
+    for i in range(n * n):
+        gh[i] = (1.0 if i % (n + 1) == 0 else 0.0) - gh[i]          # I - K H
+    _mm(gh, False, &covariance[0, 0], False, a, n, n, n)
+    _mm(a, False, gh, True, b, n, n, n)                             # (I - K H) P (I - K H)^T
+    _mm(gain_t, True, &noise_covariance[0, 0], False, gr, n, 2, 2)   # K R
+    _mm(gr, False, gain_t, False, a, n, 2, n)                       # K R K^T (K^T = gain_t, C order)
+    for i in range(n * n):
+        b[i] = b[i] + a[i]
+    _symmetrised(b, &c[0, 0], n)
+    _mv(gain_t, True, &innovation[0], step, n, 2)
+    for i in range(n):
+        m[i] = mean[i] + step[i]
+    return out_mean, out_cov
+
+
+def fuse(const double[:, ::1] means, const double[:, :, ::1] covariances):
+    """(x_F, P_F) of :func:`~uav_tracking.core.estimation.fuse` for k >= 2 estimates (eqs. 5-6)."""
+    cdef Py_ssize_t k = means.shape[0], n = means.shape[1], e, i
+    _check(n)
+    if k < 2 or covariances.shape[0] != k or covariances.shape[1] != n or covariances.shape[2] != n:
+        raise ValueError("shapes")
+    cdef double information[MAX_DIM * MAX_DIM]
+    cdef double vector[MAX_DIM]
+    cdef double inverse[MAX_DIM * MAX_DIM]
+    cdef double product[MAX_DIM]
+    cdef double cov[MAX_DIM * MAX_DIM]
+    for i in range(n * n):
+        information[i] = 0.0
+    for i in range(n):
+        vector[i] = 0.0
+    out_mean = _empty(n)
+    out_cov = _empty((n, n))
+    cdef double[::1] m = out_mean
+    cdef double[:, ::1] c = out_cov
+    for e in range(k):
+        _inverse(&covariances[e, 0, 0], inverse, n)
+        for i in range(n * n):
+            information[i] = information[i] + inverse[i]
+        _mv(inverse, False, &means[e, 0], product, n, n)
+        for i in range(n):
+            vector[i] = vector[i] + product[i]
+    _inverse(information, cov, n)
+    _symmetrised(cov, &c[0, 0], n)
+    _mv(&c[0, 0], False, vector, &m[0], n, n)
+    return out_mean, out_cov
+
+
+def position_agreement(const double[:, ::1] means, const double[:, :, ::1] covariances, Py_ssize_t x_index,
+                       Py_ssize_t y_index, double gamma):
+    """The (k, k) agreement of :func:`~uav_tracking.core.fusion.consistent_estimates` for k
+    estimates of one stamp: d^T (P_a + P_b)^-1 d <= gamma for each pair, d the difference of the
+    positions (``x_index``, ``y_index`` of the state) and P their 2x2 position covariances; True
+    on the diagonal."""
+    cdef Py_ssize_t k = means.shape[0], n = means.shape[1], a, b
+    _check(n)
+    if covariances.shape[0] != k or covariances.shape[1] != n or covariances.shape[2] != n \
+            or not (0 <= x_index < n and 0 <= y_index < n):
+        raise ValueError("shapes")
+    out = np.eye(k, dtype=bool)
+    cdef unsigned char[:, ::1] agree = out.view(np.uint8)
+    cdef double s[4]
+    cdef double d[2]
+    cdef Py_ssize_t ix[2]
+    cdef double distance
+    ix[0] = x_index
+    ix[1] = y_index
+    for a in range(k):
+        for b in range(a + 1, k):
+            d[0] = means[a, x_index] - means[b, x_index]
+            d[1] = means[a, y_index] - means[b, y_index]
+            s[0] = covariances[a, ix[0], ix[0]] + covariances[b, ix[0], ix[0]]
+            s[1] = covariances[a, ix[0], ix[1]] + covariances[b, ix[0], ix[1]]
+            s[2] = covariances[a, ix[1], ix[0]] + covariances[b, ix[1], ix[0]]
+            s[3] = covariances[a, ix[1], ix[1]] + covariances[b, ix[1], ix[1]]
+            _pair_solve(s, d, &distance)
+            agree[a, b] = agree[b, a] = distance <= gamma
+    return out
+
+
+cdef inline int _pair_solve(const double *s, const double *d, double *distance) except -1 nogil:
+    """d^T solve(S, d) as numpy's batched solve and einsum("ij,ij->i") compute it."""
+    cdef double column[2]
+    column[0] = d[0]
+    column[1] = d[1]
+    _solve_columns(s, column, 2, 1)
+    distance[0] = (0.0 + d[0] * column[0]) + d[1] * column[1]
+    return 0
+
+
+def is_valid_arrays(const double[::1] mean, const double[:, ::1] covariance):
+    """:func:`~uav_tracking.core.estimation.is_valid_estimate` of a float64 mean and covariance
+    of matching sizes: both finite, the covariance symmetric within that function's tolerance and
+    positive definite by numpy's Cholesky (dpotrf of the lower triangle, in Fortran order)."""
+    cdef Py_ssize_t n = covariance.shape[0], i, j
+    _check(n)
+    if covariance.shape[1] != n or mean.shape[0] != n:
+        raise ValueError("shapes")
+    cdef const double *p = &covariance[0, 0]
+    cdef double largest = 0.0, tolerance
+    for i in range(n):
+        if not isfinite(mean[i]):
+            return False
+    for i in range(n * n):
+        if not isfinite(p[i]):
+            return False
+        if fabs(p[i]) > largest:
+            largest = fabs(p[i])
+    tolerance = 1e-9 * (largest if largest > 1.0 else 1.0)
+    for i in range(n):
+        for j in range(n):
+            if not (fabs(p[i * n + j] - p[j * n + i]) <= tolerance + 1e-9 * fabs(p[j * n + i])):
+                return False
+    cdef double fortran[MAX_DIM * MAX_DIM]
+    cdef blasint order = n, lda = n, info = 0
+    cdef char lower = b'L'
+    for j in range(n):
+        for i in range(n):
+            fortran[j * n + i] = p[i * n + j]
+    _dpotrf(&lower, &order, fortran, &lda, &info)
+    return info == 0
+
+
+def extrapolate(const double[::1] state, const double[:, ::1] transition, Py_ssize_t x_index,
+                Py_ssize_t y_index, Py_ssize_t steps):
+    """(steps + 1, 2) positions of x, F x, F F x, ...: LinearMotionModel.extrapolate_positions."""
+    cdef Py_ssize_t n = state.shape[0], row, i
+    _check(n)
+    if transition.shape[0] != n or transition.shape[1] != n or steps < 0 \
+            or not (0 <= x_index < n and 0 <= y_index < n):
+        raise ValueError("shapes")
+    cdef double current[MAX_DIM]
+    cdef double following[MAX_DIM]
+    out = _empty((steps + 1, 2))
+    cdef double[:, ::1] o = out
+    for i in range(n):
+        current[i] = state[i]
+    o[0, 0] = current[x_index]
+    o[0, 1] = current[y_index]
+    for row in range(1, steps + 1):
+        _mv(&transition[0, 0], False, current, following, n, n)
+        for i in range(n):
+            current[i] = following[i]
+        o[row, 0] = current[x_index]
+        o[row, 1] = current[y_index]
+    return out
+
+
+def innovation_covariance(const double[:, ::1] covariance, const double[:, ::1] jacobian,
+                          const double[:, ::1] noise_covariance):
+    """S = H P H^T + R (2 x 2), as numpy computes it."""
+    cdef Py_ssize_t n = covariance.shape[0]
+    _check(n)
+    if covariance.shape[1] != n or jacobian.shape[0] != 2 or jacobian.shape[1] != n \
+            or noise_covariance.shape[0] != 2 or noise_covariance.shape[1] != 2:
+        raise ValueError("shapes")
+    cdef double hp[2 * MAX_DIM]
+    out = _empty((2, 2))
+    cdef double[:, ::1] s = out
+    _innovation_terms(&covariance[0, 0], &jacobian[0, 0], &noise_covariance[0, 0], hp, &s[0, 0], n)
+    return out
+
+
+def mahalanobis_squared(const double[:, ::1] innovations, const double[:, ::1] innovation_covariance):
+    """nu_i^T S^-1 nu_i of each row, as :func:`~uav_tracking.core.tracking.mahalanobis_squared`
+    computes it (solve(S, innovations.T), then einsum("ij,ji->i"))."""
+    cdef Py_ssize_t m = innovations.shape[0], i
+    if _dgemm == NULL:
+        raise TypeError("numpy's BLAS is not bound")
+    if m < 1 or innovations.shape[1] != 2 or innovation_covariance.shape[0] != 2 \
+            or innovation_covariance.shape[1] != 2:
+        raise ValueError("shapes")
+    # The columns of innovations.T in Fortran order are the rows of innovations, in C order.
+    columns = _empty(2 * m)
+    cdef double[::1] x = columns
+    for i in range(m):
+        x[2 * i] = innovations[i, 0]
+        x[2 * i + 1] = innovations[i, 1]
+    _solve_columns(&innovation_covariance[0, 0], &x[0], 2, m)
+    out = _empty(m)
+    cdef double[::1] d = out
+    for i in range(m):
+        d[i] = (0.0 + innovations[i, 0] * x[2 * i]) + innovations[i, 1] * x[2 * i + 1]
+    return out
