@@ -226,3 +226,32 @@ def test_each_decision_rolls_its_neighbours_out_afresh(scenario):
         assert path.tobytes() == rollout(neighbour, commands, member.limits, ts)[:, :2].tobytes()
         paths.append(path)
     assert not np.array_equal(paths[0], paths[1])
+
+
+@settings(max_examples=150, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])    # monkeypatch.context per example
+@given(st.integers(0, 2 ** 32 - 1), st.integers(-3, 12), st.integers(0, 5), st.integers(0, 15),
+       st.booleans(), st.booleans())
+def test_compiled_neighbour_path_gives_the_numbers_of_the_numpy_one(monkeypatch, seed, first, lag, span,
+                                                                   without_sequence, hostile):
+    """A neighbour's extrapolated path (index clip, box clip, rollout) in C equals numpy's to the bit,
+    with commands outside the box, NaN and infinite ones."""
+    from uav_tracking.core import agent as agent_module, compiled
+    from uav_tracking.core.kinematics import UavLimits
+
+    rng = np.random.default_rng(seed)
+    limits = UavLimits()
+    horizon = 10
+    state = np.array([*(1e3 * rng.standard_normal(2)), rng.uniform(-4, 4), rng.uniform(10, 30), rng.uniform(-1, 1)])
+    sequence = None if without_sequence else np.column_stack([rng.uniform(0, 40, horizon), rng.uniform(-1, 1, horizon)])
+    if hostile and sequence is not None:
+        sequence[rng.integers(horizon)] = [np.nan, np.inf]
+        sequence[rng.integers(horizon), 1] = -np.inf
+    got = agent_module._neighbour_path(state, sequence, limits, first, lag, span, 0.5, horizon)
+    with monkeypatch.context() as patch:
+        patch.setattr(compiled, "extrapolated_positions_kernel", None)
+        with np.errstate(all="ignore"):
+            expected = agent_module._neighbour_path(state, sequence, limits, first, lag, span, 0.5, horizon)
+    assert got.shape == expected.shape == (span + 1, 2)
+    assert np.array_equal(got, expected, equal_nan=True)
+    assert compiled.extrapolated_positions_kernel is not None

@@ -17,14 +17,16 @@ MODULES = (estimation, fusion, motion_models, tracking)
 @contextlib.contextmanager
 def numpy_only():
     """Run the numpy code (the reference) inside ``with numpy_only():``."""
-    held = [module._compiled for module in MODULES]
+    held = [module._compiled for module in MODULES], tracking._compiled_gate
     try:
         for module in MODULES:
             module._compiled = None
+        tracking._compiled_gate = None
         yield
     finally:
-        for module, value in zip(MODULES, held):
+        for module, value in zip(MODULES, held[0]):
             module._compiled = value
+        tracking._compiled_gate = held[1]
 
 
 def same(a, b) -> bool:
@@ -48,6 +50,7 @@ def test_the_estimator_arithmetic_is_bound_to_numpys_blas():
     assert compiled.estimation is not None, compiled.ESTIMATION_MISSING
     assert compiled.estimation.bound()
     assert all(module._compiled is compiled.estimation for module in MODULES)
+    assert compiled.numpy_trigonometry_is_libm() and tracking._compiled_gate is compiled.estimation.gate
     assert compiled.NUMPY_BLAS_LIBRARY in compiled.numpy_blas_path()
 
 
@@ -210,3 +213,44 @@ def test_inputs_the_compiled_code_does_not_take_run_the_numpy_code():
     with pytest.raises(ValueError):
         compiled.estimation.fuse(np.ones((2, big)), np.stack([covariance, covariance]))
     assert math.isfinite(float(fused.mean[0]))
+
+
+@settings(max_examples=150, deadline=None)
+@given(problems, st.integers(0, 6), st.booleans())
+def test_the_gate_and_the_ekf_update_give_numpys_numbers(problem, count, on_the_target):
+    """Tracker._gate (H, S, wrapped innovations, d^2, the gated ones) and TargetEkf.update, a UAV
+    on the estimate's position (zero range) included."""
+    from uav_tracking.core.estimation import TargetEkf
+    from uav_tracking.core.radar import RadarNoise
+
+    seed, n, exponent = problem
+    rng = np.random.default_rng(seed)
+    model = ConstantVelocity() if n == 4 else Singer()
+    mean = 10.0 ** exponent * rng.standard_normal(n)
+    covariance = random_covariance(rng, n, 10.0 ** (exponent / 2))
+    position = mean[[0, n // 2]].copy() if on_the_target else mean[[0, n // 2]] + 1e3 * rng.standard_normal(2)
+    detections = np.column_stack([rng.uniform(1.0, 5e3, count), rng.uniform(-7.0, 7.0, count)])
+    noise = RadarNoise(rng.uniform(1.0, 100.0), rng.uniform(1e-3, 0.1))
+
+    def run():
+        ekf = TargetEkf(model, noise)
+        ekf.estimate = TargetEstimate(1.0, mean.copy(), covariance.copy())
+        tracker = tracking.Tracker(lambda: ekf, tracking.TrackerSettings(gate_probability=0.9))
+        with np.errstate(all="ignore"):
+            gated = tracker._gate(ekf, 1.5, detections, list(range(count)), position)
+            try:
+                updated = ekf.update(detections[0] if count else np.array([100.0, 0.5]), position)
+                updated = (updated.mean, updated.covariance)
+            except np.linalg.LinAlgError as error:
+                updated = str(error)
+        return gated, updated
+
+    got = run()
+    with numpy_only():
+        expected = run()
+    assert got[0][0] == expected[0][0]                           # the gated indices
+    assert all(same(a, b) for a, b in zip(got[0][1:], expected[0][1:]))
+    if isinstance(expected[1], str):
+        assert got[1] == expected[1]
+    else:
+        assert same(got[1][0], expected[1][0]) and same(got[1][1], expected[1][1])

@@ -2,7 +2,7 @@
 the horizon, the sign switch (31)-(33), the normalised step (34), termination and warm start."""
 import math
 
-from hypothesis import given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 import numpy as np
 import pytest
 
@@ -318,3 +318,26 @@ def test_the_compiled_kernel_refuses_inconsistent_shapes():
     with pytest.raises(ValueError, match="neighbour paths of 9 steps"):
         compiled.solve_kernel(*args)
     assert plan.compiled
+
+
+@settings(max_examples=100, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])    # monkeypatch.context per example
+@given(st.integers(0, 2 ** 32 - 1), st.integers(0, 6), st.integers(1, 25), st.booleans())
+def test_compiled_neighbour_terms_give_the_numbers_of_the_numpy_broadcast(monkeypatch, seed, neighbours,
+                                                                          steps, coincide):
+    """PlanningProblem.build's FIM sums in C equal numpy's to the bit, a zero range included."""
+    rng = np.random.default_rng(seed)
+    targets = 1e3 * rng.standard_normal((steps, 2))
+    paths = [1e3 * rng.standard_normal((steps, 2)) for _ in range(neighbours)]
+    if coincide and paths:
+        paths[0][0] = targets[0]                     # a neighbour on the target: inf or NaN terms
+    noises = [RadarNoise(rng.uniform(1.0, 100.0), rng.uniform(1e-3, 0.1)) for _ in range(neighbours)]
+    with np.errstate(all="ignore"):
+        got = PlanningProblem.build(targets, paths, noises)
+        with monkeypatch.context() as patch:
+            patch.setattr(compiled, "neighbour_terms_kernel", None)
+            expected = PlanningProblem.build(targets, paths, noises)
+    for name in ("target_positions", "others_c", "others_x", "others_y"):
+        a, b = getattr(got, name), getattr(expected, name)
+        assert a.shape == b.shape and np.array_equal(a, b, equal_nan=True), name
+    assert compiled.neighbour_terms_kernel is not None

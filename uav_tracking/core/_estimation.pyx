@@ -17,7 +17,8 @@ numpy code of :mod:`.estimation` and :mod:`.fusion` runs (the reference, which t
 to this bit for bit). A matrix larger than ``MAX_DIM`` or not C-contiguous float64 makes these
 functions raise (TypeError, ValueError or BufferError), and the callers fall back to numpy.
 """
-from libc.math cimport fabs, isfinite
+from libc.math cimport atan2, cos, fabs, isfinite, isinf, sin, sqrt
+import math
 
 import numpy as np
 
@@ -47,6 +48,8 @@ cdef dgesv_f _dgesv = NULL
 cdef dpotrf_f _dpotrf = NULL
 
 _empty = np.empty
+_zeros = np.zeros
+_python_hypot = math.hypot            # CPython's own algorithm, not libm's hypot: radar.measure uses it
 _LinAlgError = np.linalg.LinAlgError
 
 MAX_STATE = MAX_DIM
@@ -389,3 +392,76 @@ def mahalanobis_squared(const double[:, ::1] innovations, const double[:, ::1] i
     for i in range(m):
         d[i] = (0.0 + innovations[i, 0] * x[2 * i]) + innovations[i, 1] * x[2 * i + 1]
     return out
+
+
+cdef inline void _measurement_terms(const double *mean, Py_ssize_t x_index, Py_ssize_t y_index,
+                                    const double *uav_position, double *jacobian, Py_ssize_t n,
+                                    double *expected) except *:
+    """H (2 x n, zero but the position columns: radar.measurement_jacobian, eq. 25) and the
+    noise-free [rho, beta] of radar.measure at the estimate's position."""
+    cdef double dx = mean[x_index] - uav_position[0]
+    cdef double dy = mean[y_index] - uav_position[1]
+    cdef double rho2 = dx * dx + dy * dy
+    cdef double rho = sqrt(rho2)
+    cdef Py_ssize_t i
+    for i in range(2 * n):
+        jacobian[i] = 0.0
+    jacobian[x_index] = dx / rho
+    jacobian[y_index] = dy / rho
+    jacobian[n + x_index] = -dy / rho2
+    jacobian[n + y_index] = dx / rho2
+    expected[0] = _python_hypot(dx, dy)
+    expected[1] = atan2(dy, dx)
+
+
+def ekf_update(const double[::1] mean, const double[:, ::1] covariance, Py_ssize_t x_index, Py_ssize_t y_index,
+               const double[::1] uav_position, const double[::1] measurement,
+               const double[:, ::1] noise_covariance):
+    """(x+, P+) of :meth:`~uav_tracking.core.estimation.TargetEkf.update`: H and h(x) at the
+    estimate's position, the bearing innovation wrapped with libm's atan2, sin and cos (those
+    of Python's math module), then :func:`kalman_update`."""
+    cdef Py_ssize_t n = mean.shape[0]
+    _check(n)
+    if covariance.shape[0] != n or covariance.shape[1] != n or uav_position.shape[0] != 2 \
+            or measurement.shape[0] != 2 or not (0 <= x_index < n and 0 <= y_index < n):
+        raise ValueError("shapes")
+    jacobian = _empty((2, n))
+    cdef double[:, ::1] h = jacobian
+    cdef double expected[2]
+    _measurement_terms(&mean[0], x_index, y_index, &uav_position[0], &h[0, 0], n, expected)
+    innovation = _empty(2)
+    cdef double[::1] nu = innovation
+    nu[0] = measurement[0] - expected[0]
+    nu[1] = measurement[1] - expected[1]
+    if isinf(nu[1]):
+        raise ValueError("math domain error")      # math.sin(inf), as the Python code raises
+    nu[1] = atan2(sin(nu[1]), cos(nu[1]))
+    return kalman_update(mean, covariance, innovation, jacobian, noise_covariance)
+
+
+def gate(const double[::1] mean, const double[:, ::1] covariance, Py_ssize_t x_index, Py_ssize_t y_index,
+         const double[::1] uav_position, const double[:, ::1] detections, const double[:, ::1] noise_covariance):
+    """(H, S, innovations, d^2) of :meth:`~uav_tracking.core.tracking.Tracker._gate` for the
+    (m, 2) detections (m >= 0), the bearing innovations wrapped as tracking.wrapped_innovations
+    does with numpy's arctan2, sin and cos; only where those are libm's (compiled.py checks)."""
+    cdef Py_ssize_t n = mean.shape[0], m = detections.shape[0], i
+    _check(n)
+    if covariance.shape[0] != n or covariance.shape[1] != n or uav_position.shape[0] != 2 \
+            or (m and detections.shape[1] != 2) or not (0 <= x_index < n and 0 <= y_index < n):
+        raise ValueError("shapes")
+    jacobian = _empty((2, n))
+    s = _empty((2, 2))
+    cdef double[:, ::1] h = jacobian
+    cdef double[:, ::1] sv = s
+    cdef double expected[2]
+    cdef double hp[2 * MAX_DIM]
+    _measurement_terms(&mean[0], x_index, y_index, &uav_position[0], &h[0, 0], n, expected)
+    _innovation_terms(&covariance[0, 0], &h[0, 0], &noise_covariance[0, 0], hp, &sv[0, 0], n)
+    if m == 0:
+        return jacobian, s, None, None
+    innovations = _empty((m, 2))
+    cdef double[:, ::1] nu = innovations
+    for i in range(m):
+        nu[i, 0] = detections[i, 0] - expected[0]
+        nu[i, 1] = atan2(sin(detections[i, 1] - expected[1]), cos(detections[i, 1] - expected[1]))
+    return jacobian, s, innovations, mahalanobis_squared(innovations, s)

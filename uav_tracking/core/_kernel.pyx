@@ -16,6 +16,7 @@ contraction, with libm's cos, sin and hypot. ``cdivision=False``: a zero divisor
 on the target's predicted position) raises ZeroDivisionError, as numba's default error model did.
 The work buffers are allocated once per solve; the inner functions allocate nothing.
 """
+cimport cython
 from libc.math cimport cos, sin, hypot, fabs, sqrt, INFINITY
 from libc.float cimport DBL_MAX
 from libc.stdlib cimport malloc, free
@@ -464,4 +465,80 @@ def closest_approach(const double[:, :, :] own_paths, const double[:, :] other_p
             distances[c] = DBL_MAX
         else:
             distances[c] = sqrt(smallest)
+    return out
+
+
+cdef inline double _at_least(double value, double low) noexcept nogil:
+    """np.maximum(value, low) for a finite ``low``: NaN stays NaN."""
+    return value if (value >= low or value != value) else low
+
+
+cdef inline double _at_most(double value, double high) noexcept nogil:
+    """np.minimum(value, high) for a finite ``high``: NaN stays NaN."""
+    return value if (value <= high or value != value) else high
+
+
+def extrapolated_positions(const double[:] state, const double[:, :] sequence, Py_ssize_t first,
+                           Py_ssize_t lag, Py_ssize_t span, double ts, double speed_gain, double turn_gain,
+                           double speed_low, double speed_high, double max_turn_rate):
+    """Positions (span + 1, 2) at steps lag .. lag + span of the rollout from ``state`` under the
+    commands sequence[clip(first + l, 0, H - 1)], l = 0 .. lag + span - 1, each clipped to the
+    box of eqs. (2)-(3): a neighbour's path as :meth:`~uav_tracking.core.agent.UavAgent._extrapolate`
+    computes it (np.clip of the indices, UavLimits.clip, rollout), in the same operations."""
+    cdef Py_ssize_t horizon = sequence.shape[0], count = lag + span, l, index
+    if state.shape[0] != 5 or horizon < 1 or sequence.shape[1] != 2 or lag < 0 or span < 0:
+        raise ValueError("extrapolated_positions: state (5,), sequence (H >= 1, 2), lag and span >= 0")
+    out = np.empty((span + 1, 2))
+    cdef double[:, ::1] rows = out
+    cdef double x = state[0], y = state[1], heading = state[2], speed = state[3], turn = state[4]
+    cdef double nx, ny, speed_command, turn_command
+    for l in range(count + 1):
+        if l >= lag:
+            rows[l - lag, 0] = x
+            rows[l - lag, 1] = y
+        if l < count:
+            index = first + l
+            if index < 0:
+                index = 0
+            elif index > horizon - 1:
+                index = horizon - 1
+            speed_command = _at_most(_at_least(sequence[index, 0], speed_low), speed_high)
+            turn_command = _at_most(_at_least(sequence[index, 1], -max_turn_rate), max_turn_rate)
+            nx = x + ts * speed * cos(heading)
+            ny = y + ts * speed * sin(heading)
+            heading = heading + ts * turn
+            speed = speed + speed_gain * (speed_command - speed)
+            turn = turn + turn_gain * (turn_command - turn)
+            x = nx
+            y = ny
+    return out
+
+
+@cython.cdivision(True)
+def neighbour_fim_terms(const double[:, :] targets, const double[:, :, :] positions,
+                        const double[:] range_information, const double[:] bearing_information):
+    """(3, L): the sums over the neighbours j, in their order, of
+    :func:`~uav_tracking.core.observability.fim_terms` (c, s cos 2beta, s sin 2beta) of their
+    radars at ``positions[j]`` (L, 2) seeing ``targets`` (L, 2): PlanningProblem.build's numbers
+    (eqs. 7-9), in the same operations; a zero range gives inf or NaN as numpy does."""
+    cdef Py_ssize_t count = positions.shape[0], steps = targets.shape[0], j, l
+    if targets.shape[1] != 2 or (count and (positions.shape[1] != steps or positions.shape[2] != 2)) \
+            or range_information.shape[0] != count or bearing_information.shape[0] != count:
+        raise ValueError("neighbour_fim_terms: targets (L, 2), positions (M, L, 2), information (M,)")
+    out = np.zeros((3, steps))
+    cdef double[:, ::1] terms = out
+    cdef double dx, dy, rho2, bearing_term, c, s, a, b
+    for j in range(count):
+        a = range_information[j]
+        b = bearing_information[j]
+        for l in range(steps):
+            dx = targets[l, 0] - positions[j, l, 0]
+            dy = targets[l, 1] - positions[j, l, 1]
+            rho2 = dx * dx + dy * dy
+            bearing_term = b / rho2
+            c = 0.5 * (a + bearing_term)
+            s = 0.5 * (a - bearing_term)
+            terms[0, l] = terms[0, l] + c
+            terms[1, l] = terms[1, l] + s * ((dx * dx - dy * dy) / rho2)
+            terms[2, l] = terms[2, l] + s * (2.0 * dx * dy / rho2)
     return out

@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from . import lvfg
+from . import compiled, lvfg
 from .estimation import TargetEkf, TargetEstimate, fuse, is_valid_estimate, predicted, valid_estimates
 from .tracking import Scan, Tracker, TrackerSettings, consistent_estimates, covariance_intersection
 from .kinematics import STATE_SIZE, UavLimits, interpolate_heading, rollout
@@ -556,13 +556,9 @@ class UavAgent:
         if held is None or len(held[0]) <= steps:
             span = max(steps, self.separation.steps if self.settings.safety.enabled else 0)
             lag = int(round((self._stamp - state_stamp) / ts))
-            if report.sequence is None:
-                commands = initial_sequence(member.limits, lag + span)
-            else:
-                first = int(round((state_stamp - sent) / ts))      # index of the command for the state's step
-                index = np.clip(np.arange(first, first + lag + span), 0, self.horizon - 1)
-                commands = member.limits.clip(report.sequence[index])     # a real neighbour flies within its box
-            path = rollout(report.state, commands, member.limits, ts)[lag:, :2]
+            first = 0 if report.sequence is None else int(round((state_stamp - sent) / ts))  # the state's command
+            path = _neighbour_path(report.state, report.sequence, member.limits, first, lag, span, ts,
+                                   self.horizon)
             if self.wind.estimate.any() and self._stamp != state_stamp:
                 path = path + (self._stamp - state_stamp) * self.wind.estimate
             path.flags.writeable = False
@@ -608,6 +604,29 @@ class UavAgent:
             extra = self.planner.geometry_pass(own_state, result.sequence, problem)
             return extra.sequence, "mpc", result.iterations + extra.iterations
         return result.sequence, "mpc", result.iterations
+
+
+def _neighbour_path(state, sequence, limits: UavLimits, first: int, lag: int, span: int, ts: float,
+                    horizon: int) -> np.ndarray:
+    """Positions at steps lag .. lag + span of the rollout from ``state`` under the commands
+    ``sequence[first + l]`` (the last one held beyond the sequence; the cruise command without a
+    sequence), each within the box (a real neighbour flies within it)."""
+    if compiled.extrapolated_positions_kernel is not None:
+        commands = limits.cruise_command()[None] if sequence is None else sequence
+        try:
+            return compiled.extrapolated_positions_kernel(
+                np.asarray(state, dtype=float), commands, first, lag, span, float(ts),
+                ts / limits.speed_time_constant, ts / limits.turn_rate_time_constant,
+                limits.cruise_speed - limits.max_speed_change, limits.cruise_speed + limits.max_speed_change,
+                limits.max_turn_rate)
+        except (TypeError, ValueError):
+            pass
+    if sequence is None:
+        commands = initial_sequence(limits, lag + span)
+    else:
+        index = np.clip(np.arange(first, first + lag + span), 0, horizon - 1)
+        commands = limits.clip(sequence[index])
+    return rollout(state, commands, limits, ts)[lag:, :2]
 
 
 def stamp_of(stamp, default):

@@ -36,6 +36,8 @@ geometry_kernel = _kernel.geometry_solve if AVAILABLE else None
 rollout_kernel = _kernel.rollout if AVAILABLE else None
 rollout_positions_kernel = _kernel.rollout_positions if AVAILABLE else None
 closest_approach_kernel = _kernel.closest_approach if AVAILABLE else None
+extrapolated_positions_kernel = _kernel.extrapolated_positions if AVAILABLE else None
+neighbour_terms_kernel = _kernel.neighbour_fim_terms if AVAILABLE else None
 
 
 # What the compiled functions raise for an input they do not take (a dtype other than float64, an
@@ -113,4 +115,22 @@ def bind_numpy_blas():
     return _estimation, ""
 
 
+def numpy_trigonometry_is_libm(count: int = 1000) -> bool:
+    """Whether numpy's float64 sin, cos and arctan2 give libm's numbers (those of Python's math
+    module) on ``count`` probes. numpy may take its own SIMD versions on some processors (SVML
+    with AVX-512), which differ by an ulp here and there; then the compiled gate is not used."""
+    import math
+
+    rng = np.random.default_rng(20261223)
+    x = np.concatenate([rng.uniform(-7.0, 7.0, count), rng.uniform(-1e4, 1e4, count // 4),
+                        10.0 ** rng.uniform(-300.0, 300.0, count // 4)])
+    y = rng.uniform(-7.0, 7.0, x.size)
+    values, others = x.tolist(), y.tolist()
+    return (np.sin(x).tolist() == [math.sin(v) for v in values]
+            and np.cos(x).tolist() == [math.cos(v) for v in values]
+            and np.arctan2(y, x).tolist() == [math.atan2(a, b) for a, b in zip(others, values)])
+
+
 estimation, ESTIMATION_MISSING = bind_numpy_blas()
+# The compiled gate wraps bearings with libm where the numpy code wraps them with numpy.
+gate = estimation.gate if estimation is not None and numpy_trigonometry_is_libm() else None

@@ -215,6 +215,18 @@ class TargetEkf:
     def update(self, measurement: np.ndarray, uav_position) -> TargetEstimate:
         """Measurement update with a wrapped bearing innovation and the Joseph form."""
         estimate = self.estimate
+        if _compiled is not None:
+            try:
+                mean, cov = _compiled.ekf_update(estimate.mean, estimate.covariance, self._position_index[0],
+                                                 self._position_index[1], uav_position, measurement,
+                                                 self.noise.covariance)
+            except np.linalg.LinAlgError:
+                raise
+            except NOT_COMPILED:
+                pass
+            else:
+                self.estimate = TargetEstimate(estimate.stamp, mean, cov)
+                return self.estimate
         position = estimate.mean[self._position_index]
         jac_pos = measurement_jacobian(position, uav_position)
         jac = np.zeros((2, self.model.dim))

@@ -383,7 +383,12 @@ class PlanningProblem:
         others_z = None if standoff_radius is None else np.zeros(steps, dtype=complex)
         others_weight = 0.0
         positions = np.asarray(neighbour_positions, dtype=float).reshape(len(neighbour_positions), steps, 2)
-        if len(positions):                # all neighbours in one broadcast, summed in their order
+        if len(positions) and compiled.neighbour_terms_kernel is not None:     # the same sums, in C
+            others = compiled.neighbour_terms_kernel(
+                np.asarray(target_positions, dtype=float), positions,
+                np.array([n.range_information for n in neighbour_noises]),
+                np.array([n.bearing_information for n in neighbour_noises]))
+        elif len(positions):              # all neighbours in one broadcast, summed in their order
             for term in np.stack(fim_terms(target_positions, positions,
                                            np.array([[n.range_information] for n in neighbour_noises]),
                                            np.array([[n.bearing_information] for n in neighbour_noises])), axis=1):

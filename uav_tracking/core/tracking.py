@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from .compiled import NOT_COMPILED, estimation as _compiled
+from .compiled import NOT_COMPILED, estimation as _compiled, gate as _compiled_gate
 from .estimation import TargetEkf, TargetEstimate, innovation_covariance, kalman_update, predicted
 from .fusion import consistent_estimates as consistent_estimates          # re-exported (agent, tests)
 from .fusion import gate_threshold as gate_threshold                      # re-exported (tests)
@@ -38,6 +38,7 @@ from .fusion import covariance_intersection as covariance_intersection
 from .radar import measure, measurement_jacobian
 
 ASSOCIATIONS = ("pda", "nearest")
+_NO_DETECTIONS = np.empty((0, 2))
 
 
 def wrapped_innovations(detections: np.ndarray, predicted: np.ndarray) -> np.ndarray:
@@ -259,6 +260,20 @@ class Tracker:
         """(gated indices, their innovations, d^2, H, S) for ``ekf`` predicted to ``stamp``."""
         ekf.predict(stamp)
         model, estimate = ekf.model, ekf.estimate
+        if _compiled_gate is not None:
+            try:
+                jacobian, s, innovations, distances = _compiled_gate(
+                    estimate.mean, estimate.covariance, model.position_index[0], model.position_index[1],
+                    position, detections[indices] if indices else _NO_DETECTIONS, ekf.noise.covariance)
+            except np.linalg.LinAlgError:
+                raise
+            except NOT_COMPILED:
+                pass
+            else:
+                if not indices:
+                    return [], np.empty((0, 2)), np.empty(0), jacobian, s
+                keep = [k for k, d in enumerate(distances.tolist()) if d <= self.gamma]
+                return ([indices[k] for k in keep], innovations[keep], distances[keep], jacobian, s)
         index = model.position_selector
         target = estimate.mean[index]
         jacobian = np.zeros((2, model.dim))
