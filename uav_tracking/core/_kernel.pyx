@@ -17,7 +17,7 @@ on the target's predicted position) raises ZeroDivisionError, as numba's default
 The work buffers are allocated once per solve; the inner functions allocate nothing.
 """
 cimport cython
-from libc.math cimport cos, sin, hypot, fabs, sqrt, INFINITY
+from libc.math cimport cos, sin, hypot, fabs, sqrt, isfinite, INFINITY
 from libc.float cimport DBL_MAX
 from libc.stdlib cimport malloc, free
 from libc.string cimport memcpy
@@ -542,3 +542,43 @@ def neighbour_fim_terms(const double[:, :] targets, const double[:, :, :] positi
             terms[1, l] = terms[1, l] + s * ((dx * dx - dy * dy) / rho2)
             terms[2, l] = terms[2, l] + s * (2.0 * dx * dy / rho2)
     return out
+
+
+def all_finite(values):
+    """np.isfinite(values).all() for a float64 array of one or two dimensions (ValueError for
+    another dtype or shape: the caller asks numpy)."""
+    cdef const double[:] row
+    cdef const double[:, :] rows
+    cdef Py_ssize_t i, j
+    if values.ndim == 1:
+        row = values
+        for i in range(row.shape[0]):
+            if not isfinite(row[i]):
+                return False
+        return True
+    if values.ndim == 2:
+        rows = values
+        for i in range(rows.shape[0]):
+            for j in range(rows.shape[1]):
+                if not isfinite(rows[i, j]):
+                    return False
+        return True
+    raise ValueError("all_finite: one or two dimensions")
+
+
+def usable_detections(const double[:, :] detections):
+    """The detections (m, 2) with a finite range and bearing and a positive range, as a bool
+    array: np.all(np.isfinite(d), axis=1) & (d[:, 0] > 0.0)."""
+    cdef Py_ssize_t count = detections.shape[0], i
+    if count and detections.shape[1] != 2:
+        raise ValueError("usable_detections: (m, 2)")
+    out = np.empty(count, dtype=bool)
+    cdef unsigned char[::1] flags = out.view(np.uint8)
+    for i in range(count):
+        flags[i] = isfinite(detections[i, 0]) and isfinite(detections[i, 1]) and detections[i, 0] > 0.0
+    return out
+
+
+def libm_hypot(double x, double y):
+    """libm's hypot, which np.hypot calls (Python's math.hypot has its own algorithm)."""
+    return hypot(x, y)

@@ -26,6 +26,7 @@ import time
 import numpy as np
 
 from . import compiled, lvfg
+from .compiled import all_finite
 from .estimation import TargetEkf, TargetEstimate, fuse, is_valid_estimate, predicted, valid_estimates
 from .tracking import Scan, Tracker, TrackerSettings, consistent_estimates, covariance_intersection
 from .kinematics import STATE_SIZE, UavLimits, interpolate_heading, rollout
@@ -235,8 +236,7 @@ class UavAgent:
                 estimate = self.tracker.estimate_at(stamp, tentative=True)
         except NUMERICAL_FAILURES:
             estimate = None
-        if estimate is not None and not (np.isfinite(estimate.mean).all()
-                                         and np.isfinite(estimate.covariance).all()):
+        if estimate is not None and not (all_finite(estimate.mean) and all_finite(estimate.covariance)):
             estimate = None
         if estimate is None and self.tracker.track is not None:
             self.rejected.count("measurements", "numerical_failure")    # restart from the next scans
@@ -254,7 +254,7 @@ class UavAgent:
         if array is None or array.ndim != 2 or array.shape[1:] != (2,):
             self.rejected.count("measurements", "malformed_measurement")
             return np.empty((0, 2)), None
-        good = np.all(np.isfinite(array), axis=1) & (array[:, 0] > 0.0) if len(array) else np.zeros(0, bool)
+        good = _usable_detections(array)
         for _ in range(int(len(array) - np.count_nonzero(good))):
             self.rejected.count("measurements", "malformed_measurement")
         if labels is not None and np.shape(labels) == (len(array),):
@@ -333,7 +333,7 @@ class UavAgent:
                 self.rejected.count("reports", "stale_state")
             elif report.state is not None:
                 state = _as_floats(report.state)
-                if state is not None and state.shape == (STATE_SIZE,) and np.isfinite(state).all():
+                if state is not None and state.shape == (STATE_SIZE,) and all_finite(state):
                     clean.state = state
                 else:
                     self.rejected.count("reports", "malformed_state")
@@ -341,7 +341,7 @@ class UavAgent:
                 clean.estimate = self._neighbour_estimate(stamp, report.estimate, dim, next(valid))
             if report.sequence is not None:
                 sequence = _as_floats(report.sequence)
-                if sequence is not None and sequence.shape == (self.horizon, 2) and np.isfinite(sequence).all():
+                if sequence is not None and sequence.shape == (self.horizon, 2) and all_finite(sequence):
                     clean.sequence = sequence
                 else:
                     self.rejected.count("reports", "malformed_sequence")
@@ -372,7 +372,8 @@ class UavAgent:
 
     def _beyond_any_target(self, estimate) -> bool:
         axis = self.settings.estimator.model.axis_size
-        return beyond_any_vehicle(estimate.mean[[0, axis]], estimate.mean[[1, axis + 1]], 0.0) is not None
+        mean = np.asarray(estimate.mean).tolist()
+        return beyond_any_vehicle((mean[0], mean[axis]), (mean[1], mean[axis + 1]), 0.0) is not None
 
     def _estimate_at(self, stamp, estimate):
         """(estimate predicted to ``stamp``, None) or (None, reason) if from the future or too old."""
@@ -412,7 +413,7 @@ class UavAgent:
         try:
             with np.errstate(all="ignore"):
                 fused = fallback if fallback is not None else (self._fuse(estimates) if estimates else None)
-                if fused is not None and not np.isfinite(fused.mean).all():
+                if fused is not None and not all_finite(fused.mean):
                     fused = None
                 if fused is None:
                     sequence, mode, iterations = initial_sequence(self.profile.limits, self.horizon), "idle", 0
@@ -423,7 +424,7 @@ class UavAgent:
         except NUMERICAL_FAILURES:
             fused, sequence, mode, iterations = None, np.full((self.horizon, 2), np.nan), "fallback", 0
         elapsed = time.perf_counter() - started
-        if not np.isfinite(sequence).all():        # e.g. an absurd own state: never publish it
+        if not all_finite(sequence):        # e.g. an absurd own state: never publish it
             self.rejected.count("plans", "non_finite_plan")
             sequence, mode = initial_sequence(self.profile.limits, self.horizon), "fallback"
         # The planner's own choice is its next warm start, whatever the separation layer makes
@@ -443,7 +444,7 @@ class UavAgent:
             path = rollout(own_state, sequence, self.profile.limits, self.settings.time_step)[:, :2]
             if self.wind.estimate.any():       # the ground track: the air path carried by the wind
                 path = path + self._wind_drift(len(path))
-        if not np.isfinite(path).all():
+        if not all_finite(path):
             path = np.tile(np.nan_to_num(own_state[:2], nan=0.0, posinf=0.0, neginf=0.0), (self.horizon + 1, 1))
         return Decision(stamp, sequence, path, fused, self.team_direction, self.claim_time, mode,
                         iterations, elapsed, intervened)
@@ -559,7 +560,7 @@ class UavAgent:
             first = 0 if report.sequence is None else int(round((state_stamp - sent) / ts))  # the state's command
             path = _neighbour_path(report.state, report.sequence, member.limits, first, lag, span, ts,
                                    self.horizon)
-            if self.wind.estimate.any() and self._stamp != state_stamp:
+            if self._stamp != state_stamp and self.wind.estimate.any():
                 path = path + (self._stamp - state_stamp) * self.wind.estimate
             path.flags.writeable = False
             held = self._paths[key] = (path, report.state, report.sequence)
@@ -627,6 +628,13 @@ def _neighbour_path(state, sequence, limits: UavLimits, first: int, lag: int, sp
         index = np.clip(np.arange(first, first + lag + span), 0, horizon - 1)
         commands = limits.clip(sequence[index])
     return rollout(state, commands, limits, ts)[lag:, :2]
+
+
+def _usable_detections(array: np.ndarray) -> np.ndarray:
+    """Which (m, 2) detections have a finite range and bearing and a positive range (bool array)."""
+    if compiled.usable_detections_kernel is not None and array.dtype == np.float64:
+        return compiled.usable_detections_kernel(array)
+    return np.all(np.isfinite(array), axis=1) & (array[:, 0] > 0.0) if len(array) else np.zeros(0, bool)
 
 
 def stamp_of(stamp, default):

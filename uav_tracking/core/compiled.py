@@ -38,6 +38,20 @@ rollout_positions_kernel = _kernel.rollout_positions if AVAILABLE else None
 closest_approach_kernel = _kernel.closest_approach if AVAILABLE else None
 extrapolated_positions_kernel = _kernel.extrapolated_positions if AVAILABLE else None
 neighbour_terms_kernel = _kernel.neighbour_fim_terms if AVAILABLE else None
+usable_detections_kernel = _kernel.usable_detections if AVAILABLE else None
+hypot = _kernel.libm_hypot if AVAILABLE else (lambda x, y: float(np.hypot(x, y)))   # np.hypot's numbers
+_all_finite_kernel = _kernel.all_finite if AVAILABLE else None
+
+
+def all_finite(array) -> bool:
+    """np.isfinite(array).all(), in C for float64 arrays of one or two dimensions (a tenth of
+    numpy's cost on these small arrays, and the agent asks it about ten times a step)."""
+    if _all_finite_kernel is not None:
+        try:
+            return _all_finite_kernel(array)
+        except (AttributeError, TypeError, ValueError):
+            pass
+    return bool(np.isfinite(array).all())
 
 
 # What the compiled functions raise for an input they do not take (a dtype other than float64, an

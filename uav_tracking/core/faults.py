@@ -83,6 +83,8 @@ class LinkModel:
         has scanned, so a mission costs one draw per message, not one per message and step.
         """
         latest = self.latest_usable(kind, step)
+        if not self.settings.active:             # no loss, outage or drop: the newest usable step
+            return latest if latest >= not_before else None
         for sent in range(latest, not_before - 1, -1):
             if not self.alive(sender, sent):
                 continue
@@ -117,6 +119,13 @@ class Holdings:
         """
         out = {}
         link = self.link
+        if not link.settings.active:        # every message arrives, at once: the newest usable one
+            for sender, kinds in self.held.items():
+                for kind, current in kinds.items():
+                    latest = link.latest_usable(kind, step)
+                    if latest >= 0 and (current is None or latest > current[0]):
+                        out[(sender, kind)] = latest
+            return out
         for sender, kinds in self.held.items():
             for kind, current in kinds.items():
                 key = (sender, kind)

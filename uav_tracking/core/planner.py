@@ -15,10 +15,14 @@ neighbours are extrapolated once per solve (Step 3) and held fixed during the it
 - Warm start: the last sequence shifted by one with its last command repeated (section 4.3).
 
 Every piece runs on numpy arrays over the whole horizon; see :class:`ObservationPlanner`.
+
+Over 400 lines because the numpy solve and geometry pass stay here beside the calls of their
+compiled copies: they are the reference the tests hold the kernel to.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+import functools
 import logging
 
 import numpy as np
@@ -66,12 +70,29 @@ def _warn_missing_kernel() -> None:
                      compiled.MISSING, compiled.BUILD_HINT)
 
 
-@dataclass
 class SolveResult:
-    sequence: np.ndarray          # (N_r, 2), within the command limits
-    cost: float                   # J_i of the returned (projected) sequence
-    iterations: int               # loop passes of Steps 3-7 (evaluations of J)
-    accepted: int                 # iterations that decreased J
+    """One solve's outcome: ``sequence`` (N_r, 2) within the command limits, ``cost`` J_i of that
+    (projected) sequence, ``iterations`` (loop passes of Steps 3-7: evaluations of J) and
+    ``accepted`` (those that decreased J).
+
+    ``cost`` may be given as a function, called the first time it is read: a projected sequence's
+    cost takes a numpy evaluation of the horizon (about a third of the steps of a mission), and the
+    agent never reads it (benchmarks and experiments do)."""
+
+    __slots__ = ("sequence", "_cost", "iterations", "accepted")
+
+    def __init__(self, sequence: np.ndarray, cost, iterations: int, accepted: int):
+        self.sequence, self._cost, self.iterations, self.accepted = sequence, cost, iterations, accepted
+
+    @property
+    def cost(self) -> float:
+        if callable(self._cost):
+            self._cost = float(self._cost())
+        return self._cost
+
+    def __repr__(self) -> str:
+        return (f"SolveResult(sequence={self.sequence!r}, cost={self.cost!r}, iterations={self.iterations}, "
+                f"accepted={self.accepted})")
 
 
 def initial_sequence(limits: UavLimits, horizon: int) -> np.ndarray:
@@ -322,8 +343,9 @@ class ObservationPlanner:
 
     def _projected(self, state, sequence, cost, iterations, accepted, problem) -> SolveResult:
         projected = np.minimum(np.maximum(sequence, self._lower), self._upper)    # np.clip, cheaper
-        if not (projected == sequence).all():
-            cost = self.cost(state, projected, problem)
+        if not (projected == sequence).all():          # its cost, when someone asks for it
+            return SolveResult(projected, functools.partial(self.cost, np.array(state, dtype=float), projected.copy(),
+                                                            problem), int(iterations), int(accepted))
         return SolveResult(projected, float(cost), int(iterations), int(accepted))
 
     def solve_numpy(self, state: np.ndarray, warm_start: np.ndarray, problem) -> SolveResult:

@@ -36,6 +36,7 @@ import math
 import numpy as np
 
 from . import compiled
+from .compiled import all_finite
 from .kinematics import UavLimits
 
 
@@ -146,7 +147,8 @@ class SeparationLayer:
         """Whether two UAVs this far apart could come within the required distance over the
         look-ahead (both at full speed toward each other, the neighbour also over the age of its
         position); if not, no path need be rolled out."""
-        gap = float(np.hypot(*(np.asarray(their_position[:2], float) - np.asarray(own_position[:2], float))))
+        gap = compiled.hypot(float(their_position[0]) - float(own_position[0]),
+                             float(their_position[1]) - float(own_position[1]))
         travel = (self.fastest + their_fastest + 2.0) * self.steps * self.time_step + their_fastest * max(0.0, age)
         return gap <= self.required(age) + travel
 
@@ -154,7 +156,7 @@ class SeparationLayer:
         """``neighbours``: [(path (steps+1, 2) from now, neighbour's fastest speed, age in s)]."""
         near = []
         for path, their_fastest, age in neighbours:
-            if np.isfinite(path).all() and self.may_conflict(own_state, path[0], their_fastest, age):
+            if all_finite(path) and self.may_conflict(own_state, path[0], their_fastest, age):
                 near.append((path, self.required(age)))
         if not near:
             return SafetyOutcome(planned, False, math.inf)
