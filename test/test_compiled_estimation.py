@@ -254,3 +254,27 @@ def test_the_gate_and_the_ekf_update_give_numpys_numbers(problem, count, on_the_
         assert got[1] == expected[1]
     else:
         assert same(got[1][0], expected[1][0]) and same(got[1][1], expected[1][1])
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2 ** 32 - 1), st.integers(0, 6),
+       st.one_of(st.floats(-20.0, 20.0), st.sampled_from([0.0, -0.0, math.pi, -math.pi, np.nan, np.inf])))
+def test_turning_bearings_gives_numpys_numbers(seed, count, angle):
+    """radar.world_to_body / body_to_world (the bearing wrap in C where numpy's trigonometry is
+    libm's) against the numpy code."""
+    from uav_tracking.core import radar
+
+    rng = np.random.default_rng(seed)
+    detections = np.column_stack([rng.uniform(0.0, 5e3, count), rng.uniform(-10.0, 10.0, count)])
+    if count:
+        detections[0, 1] = rng.choice([np.nan, np.inf, math.pi, -math.pi, 0.0])
+    held = compiled.turned_kernel
+    with np.errstate(all="ignore"):
+        got = [radar.world_to_body(detections, angle), radar.body_to_world(detections.tolist(), angle)]
+        try:
+            compiled.turned_kernel = None
+            expected = [radar.world_to_body(detections, angle), radar.body_to_world(detections.tolist(), angle)]
+        finally:
+            compiled.turned_kernel = held
+    assert held is not None
+    assert all(same(g, e) for g, e in zip(got, expected))

@@ -17,7 +17,7 @@ on the target's predicted position) raises ZeroDivisionError, as numba's default
 The work buffers are allocated once per solve; the inner functions allocate nothing.
 """
 cimport cython
-from libc.math cimport cos, sin, hypot, fabs, sqrt, isfinite, INFINITY
+from libc.math cimport atan2, cos, sin, hypot, fabs, sqrt, isfinite, INFINITY
 from libc.float cimport DBL_MAX
 from libc.stdlib cimport malloc, free
 from libc.string cimport memcpy
@@ -582,3 +582,22 @@ def usable_detections(const double[:, :] detections):
 def libm_hypot(double x, double y):
     """libm's hypot, which np.hypot calls (Python's math.hypot has its own algorithm)."""
     return hypot(x, y)
+
+
+def turned(const double[:, :] detections, double angle):
+    """radar._turned: [range, bearing] rows (m, 2) with ``angle`` added to each bearing, wrapped
+    with atan2(sin, cos) (libm's: the caller uses this only where numpy's are libm's)."""
+    cdef Py_ssize_t count = detections.shape[0], i
+    cdef double bearing
+    if count and detections.shape[1] != 2:
+        raise ValueError("turned: (m, 2)")
+    out = np.empty((count, 2))
+    cdef double[:, ::1] rows = out
+    for i in range(count):
+        rows[i, 0] = detections[i, 0]
+        if angle != 0.0:
+            bearing = detections[i, 1] + angle
+            rows[i, 1] = atan2(sin(bearing), cos(bearing))
+        else:
+            rows[i, 1] = detections[i, 1]
+    return out

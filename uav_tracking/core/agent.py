@@ -442,7 +442,7 @@ class UavAgent:
             self.safety_interventions += int(intervened)
         with np.errstate(all="ignore"):
             path = rollout(own_state, sequence, self.profile.limits, self.settings.time_step)[:, :2]
-            if self.wind.estimate.any():       # the ground track: the air path carried by the wind
+            if not self.wind.calm:       # the ground track: the air path carried by the wind
                 path = path + self._wind_drift(len(path))
         if not all_finite(path):
             path = np.tile(np.nan_to_num(own_state[:2], nan=0.0, posinf=0.0, neginf=0.0), (self.horizon + 1, 1))
@@ -464,13 +464,13 @@ class UavAgent:
         the UAV flies eq. (1) exactly."""
         model = self.settings.estimator.model
         velocity = fused.mean[list(model.velocity_index)]
-        if self.wind.estimate.any():
+        if not self.wind.calm:
             velocity = velocity - self.wind.estimate
         return fused.mean[list(model.position_index)], velocity
 
     def _in_air_frame(self, positions: np.ndarray) -> np.ndarray:
         """Ground positions at t_k, t_k + Ts, ... as seen from the air mass (anchored at t_k)."""
-        if not self.wind.estimate.any():
+        if self.wind.calm:
             return positions
         return positions - self._wind_drift(len(positions))
 
@@ -560,7 +560,7 @@ class UavAgent:
             first = 0 if report.sequence is None else int(round((state_stamp - sent) / ts))  # the state's command
             path = _neighbour_path(report.state, report.sequence, member.limits, first, lag, span, ts,
                                    self.horizon)
-            if self._stamp != state_stamp and self.wind.estimate.any():
+            if self._stamp != state_stamp and not self.wind.calm:
                 path = path + (self._stamp - state_stamp) * self.wind.estimate
             path.flags.writeable = False
             held = self._paths[key] = (path, report.state, report.sequence)

@@ -146,5 +146,8 @@ def numpy_trigonometry_is_libm(count: int = 1000) -> bool:
 
 
 estimation, ESTIMATION_MISSING = bind_numpy_blas()
-# The compiled gate wraps bearings with libm where the numpy code wraps them with numpy.
-gate = estimation.gate if estimation is not None and numpy_trigonometry_is_libm() else None
+# The compiled gate and bearing turn wrap bearings with libm where the numpy code wraps them with
+# numpy: only where the two agree.
+LIBM_TRIGONOMETRY = AVAILABLE and numpy_trigonometry_is_libm()
+gate = estimation.gate if estimation is not None and LIBM_TRIGONOMETRY else None
+turned_kernel = _kernel.turned if LIBM_TRIGONOMETRY else None

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 
+from . import compiled
 from .wire import nanoseconds
 
 
@@ -135,6 +136,11 @@ def body_to_world(detections: np.ndarray, heading: float) -> np.ndarray:
 def _turned(detections, angle: float) -> np.ndarray:
     """[range, bearing] rows with ``angle`` added to each bearing, wrapped to (-pi, pi]
     (x - h and x + (-h) are the same float: both frames share this one rule)."""
+    if compiled.turned_kernel is not None:
+        try:
+            return compiled.turned_kernel(np.asarray(detections, dtype=float).reshape(-1, 2), angle)
+        except (TypeError, ValueError):
+            pass
     out = np.array(detections, dtype=float).reshape(-1, 2)
     if len(out) and angle != 0.0:
         bearing = out[:, 1] + angle

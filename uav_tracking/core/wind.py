@@ -101,6 +101,18 @@ class WindEstimator:
             walk += 2.0 * settings.gust_std ** 2 / settings.gust_time_constant
         self._walk = walk
 
+    @property
+    def estimate(self) -> np.ndarray:
+        """The wind velocity (m/s, ENU) this UAV uses; read-only (assign a new array to change it)."""
+        return self._estimate
+
+    @estimate.setter
+    def estimate(self, value) -> None:
+        value = np.array(value, dtype=float)        # its own copy, read-only
+        value.flags.writeable = False
+        self._estimate = value
+        self.calm = not value.any()           # read every step by the agent: computed once here
+
     def update(self, stamp: float, heading: float, cross_velocity: float) -> np.ndarray:
         """Take one odometry message's heading and cross-heading ground velocity; the estimate."""
         if self.mode != "estimated":
@@ -108,7 +120,7 @@ class WindEstimator:
         if self._last_stamp is not None and stamp > self._last_stamp:
             self.covariance = self.covariance + self._walk * (stamp - self._last_stamp) * _IDENTITY
         self._last_stamp = stamp if self._last_stamp is None else max(stamp, self._last_stamp)
-        if cross_velocity == 0.0 and not self.estimate.any():
+        if cross_velocity == 0.0 and self.calm:
             return self.estimate         # calm air: stays exactly zero (the paper's numbers)
         h = np.array([-math.sin(heading), math.cos(heading)])
         innovation_variance = float(h @ self.covariance @ h) + ODOMETRY_VELOCITY_STD ** 2
@@ -119,6 +131,6 @@ class WindEstimator:
 
     def airspeed(self, heading: float, along_velocity: float) -> float:
         """The airspeed from the ground velocity along the heading."""
-        if not self.estimate.any():
+        if self.calm:
             return float(along_velocity)
         return float(along_velocity - (math.cos(heading) * self.estimate[0] + math.sin(heading) * self.estimate[1]))
