@@ -463,10 +463,10 @@ class UavAgent:
         the wind this UAV uses): both methods plan in the frame that drifts with the air, where
         the UAV flies eq. (1) exactly."""
         model = self.settings.estimator.model
-        velocity = fused.mean[list(model.velocity_index)]
+        velocity = fused.mean[model.velocity_selector]
         if not self.wind.calm:
             velocity = velocity - self.wind.estimate
-        return fused.mean[list(model.position_index)], velocity
+        return fused.mean[model.position_selector], velocity
 
     def _in_air_frame(self, positions: np.ndarray) -> np.ndarray:
         """Ground positions at t_k, t_k + Ts, ... as seen from the air mass (anchored at t_k)."""
@@ -573,7 +573,8 @@ class UavAgent:
         warm = (initial_sequence(limits, self.horizon) if self.last_sequence is None
                 else shift_sequence(self.last_sequence))
         # Section 4.4 / Step 1: consistent circular direction.
-        distance = float(np.hypot(*(target_position - own_state[:2])))
+        distance = compiled.hypot(float(target_position[0]) - float(own_state[0]),
+                                  float(target_position[1]) - float(own_state[1]))     # np.hypot's number
         threshold = settings.standoff_radius + limits.turning_radius(own_state[3])
         if settings.planner.consistent_direction and distance <= threshold:
             own_direction = lvfg.orbit_direction(own_state, target_position, target_velocity)

@@ -53,6 +53,11 @@ class LinearMotionModel:
         return index_selectors(self.position_index)[0]
 
     @property
+    def velocity_selector(self) -> np.ndarray:
+        """``velocity_index`` as an index array (read-only)."""
+        return index_selectors(self.velocity_index)[0]
+
+    @property
     def position_block(self) -> tuple:
         """The ``np.ix_`` of ``position_index``: ``covariance[model.position_block]`` is the 2x2
         position covariance."""
