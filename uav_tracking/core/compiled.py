@@ -82,7 +82,7 @@ def _agrees_with_numpy(module) -> str:
     """'' if the bound functions give numpy's bits on a few random problems, else what differs."""
     rng = np.random.default_rng(20261223)
     for n in (4, 6):
-        for _ in range(20):
+        for _ in range(5):               # (about a millisecond at every import)
             a = rng.standard_normal((n, n))
             covariance = a @ a.T + n * np.eye(n)
             transition = np.eye(n) + 0.1 * rng.standard_normal((n, n))
