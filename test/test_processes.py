@@ -398,3 +398,41 @@ def test_a_stop_in_the_first_second_is_clean_and_says_what_was_recorded(tmp_path
     else:                                            # a loaded machine: still reading the scenario
         assert last == "uav-tracking: interrupted; stopped before the mission started: nothing was written"
     assert not descendants(process.pid)
+
+
+@pytest.mark.parametrize("forget", [False, True])
+def test_a_handled_interrupt_from_exec_ends_with_the_chosen_status(tmp_path, forget):
+    """Under `python -m`, CPython ends a process by SIGINT when a KeyboardInterrupt was raised
+    inside exec() of a string, even one the code caught (a Ctrl-C 0.4 s into `system`, while
+    rosbags' type store built dataclasses: exit -2, not 130, 11 of 40 tries). forget_interrupt
+    clears that; the CLI's main calls it on every return."""
+    (tmp_path / "handled.py").write_text(
+        "import sys\n"
+        "from uav_tracking.sim.processes import forget_interrupt\n"
+        "try:\n"
+        "    exec('raise KeyboardInterrupt')\n"
+        "except KeyboardInterrupt:\n"
+        "    pass\n"
+        f"{'forget_interrupt()' if forget else 'pass'}\n"
+        "sys.exit(130)\n")
+    env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    done = subprocess.run([sys.executable, "-m", "handled"], cwd=tmp_path, env=env, timeout=60)
+    assert done.returncode == (130 if forget else -signal.SIGINT)
+
+
+def test_the_cli_forgets_a_handled_interrupt(tmp_path):
+    """The CLI's main clears the mark whatever it returns: here a KeyboardInterrupt raised in exec
+    while the parser imports (as rosbags' and dataclasses' do), which main reports and returns 130."""
+    (tmp_path / "interrupted_cli.py").write_text(
+        "import sys\n"
+        "from uav_tracking import cli\n"
+        "import uav_tracking.sim.processes\n"          # imported already: nothing execs after the interrupt
+        "def build_parser():\n"
+        "    exec('raise KeyboardInterrupt')\n"
+        "cli.build_parser = build_parser\n"
+        "sys.exit(cli.main(['simulate']))\n")
+    env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    done = subprocess.run([sys.executable, "-m", "interrupted_cli"], cwd=tmp_path, env=env, timeout=60,
+                          capture_output=True, text=True)
+    assert done.returncode == 130, done.stderr
+    assert done.stderr.strip() == "uav-tracking: interrupted"

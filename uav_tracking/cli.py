@@ -327,11 +327,6 @@ def warn_about_recording(bag, scenario, record) -> None:
 def cmd_system(args) -> int:
     import signal
 
-    from .ros.bag import read_mission
-    from .ros.system import run_system
-    from .sim.processes import Terminated
-    from .sim.scenario import load_scenario
-
     if args.rate is not None and args.mode != "realtime":
         print("uav-tracking system: error: argument --rate: only with --mode realtime (a lockstep mission "
               "steps as fast as its nodes do)", file=sys.stderr)
@@ -343,6 +338,11 @@ def cmd_system(args) -> int:
         print(f"uav-tracking: ROS domain {domain_id}; bag {bag}", file=sys.stderr, flush=True)
 
     try:
+        # Imported here: a stop while they import (a second of rosbags and rclpy) says what it left.
+        from .ros.bag import read_mission
+        from .ros.system import run_system
+        from .sim.scenario import load_scenario
+
         warn_about(load_scenario(args.config, args.faults, args.set).with_overrides(
             args.method, args.seed, args.duration))
         bag = run_system(args.config, args.method, args.seed, args.duration, args.bag, faults=args.faults,
@@ -354,6 +354,8 @@ def cmd_system(args) -> int:
         print(f"uav-tracking: error: {error}", file=sys.stderr)
         return 1
     except KeyboardInterrupt as stop:       # Ctrl-C, or Terminated by SIGTERM or SIGHUP
+        from .sim.processes import Terminated
+
         said = f"stopped by {signal.Signals(stop.signum).name}" if isinstance(stop, Terminated) else "interrupted"
         print(f"uav-tracking: {said}{_what_was_recorded(chosen.get('bag', args.bag))}", file=sys.stderr)
         return stop.exit_status if isinstance(stop, Terminated) else 130
@@ -817,6 +819,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    try:
+        return _main(argv)
+    finally:                                # a handled Ctrl-C ends with the status chosen, not by SIGINT
+        from .sim.processes import forget_interrupt
+
+        forget_interrupt()
+
+
+def _main(argv) -> int:
     try:                                    # a Ctrl-C while the parser's modules import: no traceback
         from .ros.errors import BagError
 

@@ -35,6 +35,7 @@ from rclpy.experimental import EventsExecutor
 from rclpy._rclpy_pybind11 import InvalidHandle, RCLError
 from rclpy.signals import SignalHandlerOptions
 
+from ..sim.processes import forget_interrupt
 from ..sim.scenario import ConfigError
 from .system import NODES
 
@@ -314,7 +315,7 @@ def run_nodes(specs, args=None) -> int:
         print(f"{program}: error: {error}", file=sys.stderr)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        forget_interrupt()                  # exit 0 as a stopped node does, not by SIGINT
     finally:
         # Every close() before any destroy, the last node built first: the orchestrator (its bag)
         # closes before the stop deadline however many nodes share the process.

@@ -75,6 +75,19 @@ STOP_SIGNALS = (signal.SIGINT, *TERMINATION_SIGNALS)
 _held: dict = {}                 # the handlers stops_held replaced (main thread only), for release_stops
 
 
+def forget_interrupt() -> None:
+    """Forget a KeyboardInterrupt that was raised inside exec() of a string and then handled.
+
+    CPython (3.11 to 3.13 at least) marks such an interrupt as unhandled even when the caller
+    catches it, and a process started with ``python -m`` then ends itself by SIGINT when the main
+    module returns: exit status -2, not the 130 the command chose (a Ctrl-C 0.4 s into
+    ``python -m uav_tracking.cli system``, while rosbags' type store built its dataclasses, whose
+    methods dataclasses exec; 11 of 40 tries). The mark is reset at the start of every exec of a
+    string, so one that raises nothing clears it. A KeyboardInterrupt that does leave the main
+    module is marked again by the interpreter after this, so that one still ends by SIGINT."""
+    exec("pass")
+
+
 @contextlib.contextmanager
 def stops_held():
     """Hold SIGINT, SIGTERM and SIGHUP while the block forks: a stop that arrives is noted, and
