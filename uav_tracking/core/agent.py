@@ -621,7 +621,7 @@ def _neighbour_path(state, sequence, limits: UavLimits, first: int, lag: int, sp
                 ts / limits.speed_time_constant, ts / limits.turn_rate_time_constant,
                 limits.cruise_speed - limits.max_speed_change, limits.cruise_speed + limits.max_speed_change,
                 limits.max_turn_rate)
-        except (TypeError, ValueError):
+        except compiled.NOT_COMPILED:
             pass
     if sequence is None:
         commands = initial_sequence(limits, lag + span)

@@ -133,7 +133,7 @@ def kalman_update(mean, covariance, innovation, jacobian, noise_covariance):
             raise
         except NOT_COMPILED:
             pass
-    s = innovation_covariance(covariance, jacobian, noise_covariance)
+    s = jacobian @ covariance @ jacobian.T + noise_covariance      # (the compiled code did not take these)
     gain = np.linalg.solve(s, jacobian @ covariance).T
     i_kh = _identity(len(mean)) - gain @ jacobian
     cov = i_kh @ covariance @ i_kh.T + gain @ noise_covariance @ gain.T

@@ -139,7 +139,7 @@ def _turned(detections, angle: float) -> np.ndarray:
     if compiled.turned_kernel is not None:
         try:
             return compiled.turned_kernel(np.asarray(detections, dtype=float).reshape(-1, 2), angle)
-        except (TypeError, ValueError):
+        except compiled.NOT_COMPILED:
             pass
     out = np.array(detections, dtype=float).reshape(-1, 2)
     if len(out) and angle != 0.0:
