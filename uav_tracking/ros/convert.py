@@ -49,6 +49,7 @@ from ..core.estimation import TargetEstimate, is_valid_estimate
 from ..core.vehicle import Odometry as VehicleOdometry
 from ..core.wire import (MAX_SPEED, MAX_TURN_RATE, beyond_any_vehicle, heading_to_quaternion, planar_motion,
                          quaternion_to_heading, seconds, stamp_to_ns)
+from .serialized import Layout, Layouts
 
 WORLD_FRAME = "map"
 MEASUREMENT_NAMES = ["range", "bearing"]
@@ -90,19 +91,29 @@ def _all_finite(msg: Odometry, what: str) -> None:
 
 
 # -- UAV state -------------------------------------------------------------------------------
-def state_to_odometry(state, stamp_ns: int, uav_id: int) -> Odometry:
+def _odometry(stamp_ns: int, child_frame_id: str, fields) -> Odometry:
+    """An Odometry in ``map`` of ``fields`` = (x, y, yaw quaternion z, w, twist linear x, y,
+    angular z), the rest zero: the one builder of a UAV state's and a vehicle's odometry."""
     msg = Odometry()
     msg.header.stamp = to_time(stamp_ns)
     msg.header.frame_id = WORLD_FRAME
-    msg.child_frame_id = f"uav{uav_id}/base_link"
-    msg.pose.pose.position.x = float(state[0])
-    msg.pose.pose.position.y = float(state[1])
-    z, w = heading_to_quaternion(float(state[2]))
-    msg.pose.pose.orientation.z = z
-    msg.pose.pose.orientation.w = w
-    msg.twist.twist.linear.x = float(state[3])
-    msg.twist.twist.angular.z = float(state[4])
+    msg.child_frame_id = child_frame_id
+    x, y, qz, qw, vx, vy, wz = fields
+    msg.pose.pose.position.x, msg.pose.pose.position.y = x, y
+    msg.pose.pose.orientation.z, msg.pose.pose.orientation.w = qz, qw
+    msg.twist.twist.linear.x, msg.twist.twist.linear.y = vx, vy
+    msg.twist.twist.angular.z = wz
     return msg
+
+
+def _state_fields(state) -> tuple:
+    """The :func:`_odometry` fields of a UAV state [x, y, heading, airspeed, turn rate]."""
+    z, w = heading_to_quaternion(float(state[2]))
+    return float(state[0]), float(state[1]), z, w, float(state[3]), 0.0, float(state[4])
+
+
+def state_to_odometry(state, stamp_ns: int, uav_id: int) -> Odometry:
+    return _odometry(stamp_ns, f"uav{uav_id}/base_link", _state_fields(state))
 
 
 def _physical(position, velocity, turn_rate, what: str) -> None:
@@ -130,15 +141,18 @@ def odometry_to_state(msg: Odometry, uav_id: int | None = None) -> tuple[int, np
 
 
 # -- the vehicle interface: odom and cmd_vel ---------------------------------------------------
+def _vehicle_fields(state, wind) -> tuple:
+    from ..core.vehicle import body_velocity
+
+    fields = _state_fields(state)          # the same pose; the twist is the ground's
+    return (*fields[:4], *(float(v) for v in body_velocity(state, wind)), fields[6])
+
+
 def vehicle_odometry_msg(state, wind, stamp_ns: int, uav_id: int) -> Odometry:
     """A vehicle's ``odom`` (REP 105): pose in ``map`` (ENU; the true heading as a yaw
     quaternion), twist in ``uav<N>/base_link``: the ground velocity along the body axes
     (:func:`~uav_tracking.core.vehicle.body_velocity`) and the turn rate."""
-    from ..core.vehicle import body_velocity
-
-    msg = state_to_odometry(state, stamp_ns, uav_id)      # the same pose; the twist is the ground's
-    msg.twist.twist.linear.x, msg.twist.twist.linear.y = body_velocity(state, wind)
-    return msg
+    return _odometry(stamp_ns, f"uav{uav_id}/base_link", _vehicle_fields(state, wind))
 
 
 def msg_to_vehicle_odometry(msg: Odometry, uav_id: int):
@@ -165,11 +179,14 @@ def msg_to_vehicle_odometry(msg: Odometry, uav_id: int):
 
 def command_msg(command, stamp_ns: int, uav_id: int) -> TwistStamped:
     """``cmd_vel`` (frame ``uav<N>/base_link``): linear.x = airspeed u_v, angular.z = turn rate u_omega."""
+    return _command(stamp_ns, f"uav{uav_id}/base_link", (float(command[0]), float(command[1])))
+
+
+def _command(stamp_ns: int, frame_id: str, fields) -> TwistStamped:
     msg = TwistStamped()
     msg.header.stamp = to_time(stamp_ns)
-    msg.header.frame_id = f"uav{uav_id}/base_link"
-    msg.twist.linear.x = float(command[0])
-    msg.twist.angular.z = float(command[1])
+    msg.header.frame_id = frame_id
+    msg.twist.linear.x, msg.twist.angular.z = fields
     return msg
 
 
@@ -211,21 +228,32 @@ def odometry_to_truth(msg: Odometry):
 
 
 # -- radar measurement ------------------------------------------------------------------------
+def _measurement_fields(detections, labels):
+    """(the position values, the effort values or None) of a scan's JointState."""
+    rows = np.asarray(detections, dtype=float).reshape(-1, 2)
+    if labels is None:
+        return rows.ravel(), None
+    labels = np.asarray(labels, dtype=bool).reshape(-1)
+    if labels.shape != (len(rows),):
+        raise ValueError(f"{len(labels)} labels for {len(rows)} detections")
+    return rows.ravel(), np.where(labels, 1.0, 0.0)
+
+
+def _measurement(stamp_ns: int, frame_id: str, position, effort) -> JointState:
+    msg = JointState()
+    msg.header.stamp = to_time(stamp_ns)
+    msg.header.frame_id = frame_id
+    msg.name = MEASUREMENT_NAMES * (len(position) // 2)
+    msg.position = [float(v) for v in position]
+    if effort is not None:
+        msg.effort = [float(v) for v in effort]
+    return msg
+
+
 def measurement_to_msg(detections, stamp_ns: int, uav_id: int, labels=None) -> JointState:
     """One scan sensed at ``stamp_ns``: ``detections`` one [range, bearing] or an (m, 2) array
     (m >= 0); ``labels`` (simulated radars only) m booleans, True for the target."""
-    rows = np.asarray(detections, dtype=float).reshape(-1, 2)
-    msg = JointState()
-    msg.header.stamp = to_time(stamp_ns)
-    msg.header.frame_id = f"uav{uav_id}/base_link"
-    msg.name = MEASUREMENT_NAMES * len(rows)
-    msg.position = [float(v) for v in rows.ravel()]
-    if labels is not None:
-        labels = np.asarray(labels, dtype=bool).reshape(-1)
-        if labels.shape != (len(rows),):
-            raise ValueError(f"{len(labels)} labels for {len(rows)} detections")
-        msg.effort = [1.0 if label else 0.0 for label in labels]
-    return msg
+    return _measurement(stamp_ns, f"uav{uav_id}/base_link", *_measurement_fields(detections, labels))
 
 
 def msg_to_measurement(msg: JointState, max_detections: int | None = None):
@@ -259,13 +287,18 @@ def state_names(model) -> list[str]:
 
 
 def estimate_to_msg(estimate: TargetEstimate, model, stamp_ns: int) -> JointState:
+    return _estimate(stamp_ns, state_names(model), estimate.mean, np.asarray(estimate.covariance).ravel(),
+                     getattr(estimate, "tentative", False))
+
+
+def _estimate(stamp_ns: int, names, mean, covariance, tentative: bool) -> JointState:
     msg = JointState()
     msg.header.stamp = to_time(stamp_ns)
     msg.header.frame_id = WORLD_FRAME
-    msg.name = state_names(model)
-    msg.position = [float(v) for v in estimate.mean]
-    msg.effort = [float(v) for v in np.asarray(estimate.covariance).ravel()]
-    msg.velocity = [1.0] if getattr(estimate, "tentative", False) else []
+    msg.name = names
+    msg.position = [float(v) for v in mean]
+    msg.effort = [float(v) for v in covariance]
+    msg.velocity = [1.0] if tentative else []
     return msg
 
 
@@ -320,14 +353,28 @@ def _estimate_frame(msg: JointState) -> None:
 # -- control sequence -------------------------------------------------------------------------
 def sequence_to_msg(sequence, orbit_direction: int, stamp_ns: int, time_step_ns: int,
                     uav_id: int, claim_time: float | None = None) -> JointTrajectory:
+    return _sequence(stamp_ns, f"uav{uav_id}/base_link", time_step_ns,
+                     _sequence_points(sequence, orbit_direction, claim_time))
+
+
+def _sequence_points(sequence, orbit_direction: int, claim_time: float | None) -> np.ndarray:
+    """(N, 4): each point's [speed, turn rate, orbit direction, claim time (-1: none)]."""
+    rows = np.asarray(sequence, dtype=float).reshape(-1, 2)
+    points = np.empty((len(rows), 4))
+    points[:, :2] = rows
+    points[:, 2] = float(orbit_direction)
+    points[:, 3] = -1.0 if claim_time is None else float(claim_time)
+    return points
+
+
+def _sequence(stamp_ns: int, frame_id: str, time_step_ns: int, points) -> JointTrajectory:
     msg = JointTrajectory()
     msg.header.stamp = to_time(stamp_ns)
-    msg.header.frame_id = f"uav{uav_id}/base_link"
+    msg.header.frame_id = frame_id
     msg.joint_names = list(SEQUENCE_JOINTS)
-    offsets = _step_offsets(int(time_step_ns), len(sequence))
-    direction, claim = float(orbit_direction), -1.0 if claim_time is None else float(claim_time)
-    msg.points = [JointTrajectoryPoint(positions=[speed, turn, direction, claim], time_from_start=offset)
-                  for (speed, turn), offset in zip(np.asarray(sequence, dtype=float).tolist(), offsets)]
+    offsets = _step_offsets(int(time_step_ns), len(points))
+    msg.points = [JointTrajectoryPoint(positions=[float(v) for v in values], time_from_start=offset)
+                  for values, offset in zip(points, offsets)]
     return msg
 
 
@@ -412,3 +459,72 @@ def diagnostics_tracking(values: dict) -> dict | None:
     return {"gated": out["gated"], "false_detections_used": out["false_detections_used"],
             "track_losses": out["track_losses"], "reacquisition_times": out["reacquisition_times"],
             "late_refiltered": out["late_refiltered"], "late_dropped": out["late_dropped"]}
+
+
+# -- the same messages as bytes (serialized.Layout: what publishing the message would send) -------
+def state_serializer(uav_id: int):
+    """``serialize(state, stamp_ns)``: the bytes of :func:`state_to_odometry` for this UAV."""
+    layout = _odometry_layout(uav_id)
+    return lambda state, stamp_ns: layout.serialize(stamp_ns, _state_fields(state))
+
+
+def vehicle_odometry_serializer(uav_id: int):
+    """``serialize(state, wind, stamp_ns)``: the bytes of :func:`vehicle_odometry_msg`."""
+    layout = _odometry_layout(uav_id)
+    return lambda state, wind, stamp_ns: layout.serialize(stamp_ns, _vehicle_fields(state, wind))
+
+
+def _odometry_layout(uav_id: int) -> Layout:
+    frame = f"uav{uav_id}/base_link"
+    return Layout(lambda stamp_ns, fields: _odometry(stamp_ns, frame, fields), 7)
+
+
+def command_serializer(uav_id: int):
+    """``serialize(command, stamp_ns)``: the bytes of :func:`command_msg`."""
+    frame = f"uav{uav_id}/base_link"
+    layout = Layout(lambda stamp_ns, v: _command(stamp_ns, frame, v), 2)
+    return lambda command, stamp_ns: layout.serialize(stamp_ns, (float(command[0]), float(command[1])))
+
+
+def estimate_serializer(model):
+    """``serialize(estimate, stamp_ns)``: what :func:`estimate_to_msg` publishes, as bytes (the
+    message itself if its arrays do not have the model's shapes)."""
+    names, dim = state_names(model), model.dim
+    layouts = Layouts(lambda tentative: (lambda stamp_ns, v: _estimate(stamp_ns, names, v[:dim], v[dim:], tentative),
+                                         dim + dim * dim))
+
+    def serialize(estimate, stamp_ns):
+        mean, covariance = np.asarray(estimate.mean), np.asarray(estimate.covariance)
+        if mean.shape != (dim,) or covariance.shape != (dim, dim):
+            return estimate_to_msg(estimate, model, stamp_ns)
+        values = np.concatenate((mean.astype(float, copy=False), covariance.astype(float, copy=False).ravel()))
+        return layouts.get(bool(getattr(estimate, "tentative", False))).serialize(stamp_ns, values)
+    return serialize
+
+
+def sequence_serializer(uav_id: int):
+    """``serialize(sequence, orbit_direction, stamp_ns, time_step_ns, claim_time)``: the bytes
+    of :func:`sequence_to_msg` for this UAV."""
+    frame = f"uav{uav_id}/base_link"
+    layouts = Layouts(lambda shape: (lambda stamp_ns, v: _sequence(stamp_ns, frame, shape[1], np.reshape(v, (-1, 4))),
+                                     4 * shape[0]))
+
+    def serialize(sequence, orbit_direction, stamp_ns, time_step_ns, claim_time=None):
+        points = _sequence_points(sequence, orbit_direction, claim_time)
+        return layouts.get((len(points), int(time_step_ns))).serialize(stamp_ns, points.ravel())
+    return serialize
+
+
+def measurement_serializer(uav_id: int):
+    """``serialize(detections, stamp_ns, labels=None)``: the bytes of :func:`measurement_to_msg`."""
+    frame = f"uav{uav_id}/base_link"
+    layouts = Layouts(lambda shape: (lambda stamp_ns, v: _measurement(stamp_ns, frame, v[: 2 * shape[0]],
+                                                                      v[2 * shape[0]:] if shape[1] else None),
+                                     3 * shape[0] if shape[1] else 2 * shape[0]))
+
+    def serialize(detections, stamp_ns, labels=None):
+        position, effort = _measurement_fields(detections, labels)
+        count = len(position) // 2
+        values = position if effort is None else np.concatenate((position, effort))
+        return layouts.get((count, effort is not None)).serialize(stamp_ns, values)
+    return serialize

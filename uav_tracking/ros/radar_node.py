@@ -71,11 +71,12 @@ class RadarNode(Node):
         self.poses = {i: {} for i in self.profiles}                # stamp -> (pose [x, y, heading], odometry)
         self.last_measured = {i: -1 for i in self.profiles}        # lockstep: last step sensed (ns)
         self.last_sensed = {i: None for i in self.profiles}        # real time: newest sensing time done
-        self.outbox: list[tuple[int, int, JointState]] = []        # real time: (publish at ns, uav, msg)
+        self.outbox: list[tuple[int, int, bytes]] = []             # real time: (publish at ns, uav, scan)
         self.origin = mission_origin(self, self.time_step_ns)     # real time: the schedules' phases count from it
         self.scans_published = {i: 0 for i in self.profiles}
         self.publishers_ = {i: self.create_publisher(JointState, topics.uav_topic(i, "measurement", self.team),
                                                      qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE) for i in self.profiles}
+        self.scan_bytes = {i: convert.measurement_serializer(i) for i in self.profiles}   # (serialized.Layout)
         # Serialized, as every message a node takes (:class:`~.common.SizeLimit`).
         self.truth_size = SizeLimit(convert.truth_to_odometry(np.zeros(2), np.zeros(2), 0), "a truth message")
         self.odom_sizes = {i: SizeLimit(convert.vehicle_odometry_msg(np.zeros(5), np.zeros(2), 0, i),
@@ -158,7 +159,7 @@ class RadarNode(Node):
                       None if previous_pose is None else previous_pose[0],
                       self.streams[i], self.clutter_streams[i])
         for _, sense_ns, detections, labels in scans:
-            self.publishers_[i].publish(convert.measurement_to_msg(detections, sense_ns, i, labels))
+            self.publishers_[i].publish(self.scan_bytes[i](detections, sense_ns, labels))
             self.scans_published[i] += 1
 
     # -- real time ----------------------------------------------------------------------------
@@ -188,7 +189,7 @@ class RadarNode(Node):
         uav = carried(poses, sense_ns, lambda value: value[0], lambda value: value[1].world_rates())
         detections, labels = radar_scan(radar, target_at, uav[:2], self.streams[i], self.clutter_streams[i],
                                         heading=float(uav[2]))
-        msg = convert.measurement_to_msg(detections, sense_ns, i, labels)
+        msg = self.scan_bytes[i](detections, sense_ns, labels)
         if radar.latency <= 0.0:
             self.publishers_[i].publish(msg)
             self.scans_published[i] += 1

@@ -91,6 +91,11 @@ class UavNode(Node):
         self.marker_slots, self.path_slots = PeriodSlots(period), PeriodSlots(period)   # as the recorder: per topic
         self.visuals = visualisation.Visuals(self.uav_id, self.scenario.standoff_radius)
         self.model = self.scenario.agent.estimator.model
+        # What it publishes every step, as the bytes rclpy would send (serialized.Layout): a tenth
+        # of the cost of building and publishing the messages.
+        self.state_bytes, self.estimate_bytes = convert.state_serializer(self.uav_id), convert.estimate_serializer(self.model)
+        self.sequence_bytes, self.command_bytes = (convert.sequence_serializer(self.uav_id),
+                                                   convert.command_serializer(self.uav_id))
         self.limits = setup.profile.limits
         self.state: np.ndarray | None = None     # lockstep: x_k of the step being worked on
         self.odom: tuple[int, np.ndarray] | None = None   # real time: newest (stamp, state) from odom
@@ -315,7 +320,7 @@ class UavNode(Node):
         self.pending_ns = stamp_ns
         self.pending_since = time.monotonic()
         self.estimated = False
-        self.pub_state.publish(convert.state_to_odometry(self.state, stamp_ns, self.uav_id))
+        self.pub_state.publish(self.state_bytes(self.state, stamp_ns))
         self.try_lockstep()
 
     def check_loss(self, stamp_ns):
@@ -359,7 +364,7 @@ class UavNode(Node):
         estimate = self.agent.observe(seconds(stamp_ns), self.scans.take_delivered(stamp_ns), self.state)
         self.estimated = True
         if estimate is not None and estimate.stamp == seconds(stamp_ns):
-            self.pub_local.publish(convert.estimate_to_msg(estimate, self.model, stamp_ns))
+            self.pub_local.publish(self.estimate_bytes(estimate, stamp_ns))
         else:
             self.pub_local.publish(convert.no_estimate_msg(stamp_ns))
 
@@ -404,13 +409,13 @@ class UavNode(Node):
             self.health.step(seconds(stamp_ns), has_vehicle=False, has_estimate=self.agent.local_estimate is not None)
             log_events(self, self.health.take_events())
             return
-        self.pub_state.publish(convert.state_to_odometry(state, stamp_ns, self.uav_id))
+        self.pub_state.publish(self.state_bytes(state, stamp_ns))
         # The scans that have arrived, sensed by now, in stamp order (the agent places each one
         # between the poses it remembers and re-filters late ones).
         self.agent.observe(seconds(stamp_ns), self.scans.take_sensed_by(stamp_ns), state)
         if self.agent.local_estimate is not None:
-            self.pub_local.publish(convert.estimate_to_msg(self.agent.local_estimate, self.model,
-                                                           nanoseconds(self.agent.local_estimate.stamp)))
+            self.pub_local.publish(self.estimate_bytes(self.agent.local_estimate,
+                                                     nanoseconds(self.agent.local_estimate.stamp)))
         reports = [NeighbourReport(                 # the newest of everything, with its age
             j, state, estimate, None if latest is None else latest[1], 0 if latest is None else latest[2],
             None if latest is None else latest[3], state_stamp=None if state_ns is None else seconds(state_ns),
@@ -440,7 +445,7 @@ class UavNode(Node):
             scans = (self.scans.take_delivered(stamp_ns) if on_step else self.scans.take_sensed_by(stamp_ns))
             estimate = self.agent.observe(seconds(stamp_ns), scans, state)
             if estimate is not None and estimate.stamp == seconds(stamp_ns):
-                self.pub_local.publish(convert.estimate_to_msg(estimate, self.model, stamp_ns))
+                self.pub_local.publish(self.estimate_bytes(estimate, stamp_ns))
 
     # -- output -------------------------------------------------------------------------------
     def plan_and_publish(self, stamp_ns, state, reports, fallback=None):
@@ -448,7 +453,7 @@ class UavNode(Node):
         decision = self.agent.decide(seconds(stamp_ns), state, reports, fallback=fallback)
         self.latencies.append(time.perf_counter() - started)
         if decision.fused is not None:
-            self.pub_fused.publish(convert.estimate_to_msg(decision.fused, self.model, stamp_ns))
+            self.pub_fused.publish(self.estimate_bytes(decision.fused, stamp_ns))
             if self.marker_slots.due(stamp_ns):
                 self.pub_markers.publish(self.visuals.markers(decision.fused.position(self.model), stamp_ns))
         if self.path_slots.due(stamp_ns):
@@ -456,15 +461,14 @@ class UavNode(Node):
         self.pub_report.publish(convert.diagnostics_msg(self.uav_id, decision, self.agent.rejected,
                                                              self.drops.total, stamp_ns,
                                                              self.agent.tracking_summary()))
-        self.pub_sequence.publish(convert.sequence_to_msg(decision.sequence, decision.orbit_direction,
-                                                          stamp_ns, self.time_step_ns, self.uav_id,
-                                                          decision.orbit_claim_time))
+        self.pub_sequence.publish(self.sequence_bytes(decision.sequence, decision.orbit_direction, stamp_ns,
+                                                      self.time_step_ns, decision.orbit_claim_time))
         counts = self.agent.tracker.counts
         self.health.step(seconds(stamp_ns), True, decision.fused is not None, decision.iterations,
                          {"gated": counts.gated, "misses": counts.misses})
         log_events(self, self.health.take_events())
         self.command = self.limits.clip(decision.command)     # always within eqs. (2)-(3)
-        self.pub_command.publish(convert.command_msg(self.command, stamp_ns, self.uav_id))
+        self.pub_command.publish(self.command_bytes(self.command, stamp_ns))
         self.planned_steps += 1
 
     def health_report(self):

@@ -78,6 +78,7 @@ class VehicleSimNode(Node):
 
         self.pub_odom = self.create_publisher(Odometry, topics.uav_topic(self.uav_id, "odom", self.team),
                                               qos.MISSION_DATA, qos_overriding_options=qos.OVERRIDABLE)
+        self.odometry_bytes = convert.vehicle_odometry_serializer(self.uav_id)   # its bytes (serialized.Layout)
         # Serialized, as every message a node takes (:class:`~.common.SizeLimit`).
         self.command_size = SizeLimit(convert.command_msg([0.0, 0.0], 0, self.uav_id), "a command")
         self.create_subscription(TwistStamped, topics.uav_topic(self.uav_id, "cmd_vel", self.team),
@@ -133,8 +134,8 @@ class VehicleSimNode(Node):
         return True
 
     def publish(self, stamp_ns: int) -> None:
-        self.pub_odom.publish(convert.vehicle_odometry_msg(self.vehicle.state, self.vehicle.wind_at(seconds(self.origin.since_start(stamp_ns))),
-                                                           stamp_ns, self.uav_id))
+        self.pub_odom.publish(self.odometry_bytes(self.vehicle.state,
+                                                  self.vehicle.wind_at(seconds(self.origin.since_start(stamp_ns))), stamp_ns))
 
     def fly_to(self, stamp_ns: int, command) -> None:
         """Fly ``command`` from the vehicle's time to ``stamp_ns`` (after a jump of the clock, only

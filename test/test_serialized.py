@@ -1,0 +1,148 @@
+"""The bytes the nodes publish without building messages (uav_tracking/ros/serialized.py) are the
+bytes of the converters' messages: every serializer against rclpy's serialization of the message
+its converter builds, on random and hostile values, and through a real publication."""
+import math
+import struct
+
+from hypothesis import given, settings, strategies as st
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+
+from ros_helpers import add, ros_context, spin_until
+from uav_tracking.core.estimation import TargetEstimate
+from uav_tracking.core.motion_models import ConstantVelocity, Singer
+from uav_tracking.ros import convert, serialized
+from uav_tracking.ros.topics import type_name, typestore
+
+DOMAIN = 97
+STORE = typestore()
+# Every float64, the odd ones included: signed zeros, subnormals, infinities, NaNs with payloads.
+ANY_FLOAT = st.one_of(st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=True),
+                      st.sampled_from([0.0, -0.0, 5e-324, -5e-324, math.inf, -math.inf,
+                                       struct.unpack("<d", struct.pack("<Q", 0xFFF0_0000_0000_0001))[0]]))
+STAMPS = st.one_of(st.integers(-(2 ** 31) * 10 ** 9, (2 ** 31) * 10 ** 9 - 1),
+                   st.sampled_from([0, 1, 999_999_999, -1, (2 ** 31 - 1) * 10 ** 9 + 999_999_999]))
+
+
+def canonical(msg) -> bytes:
+    """rclpy's bytes of ``msg``, without the tail serialize_message leaves and with the alignment
+    padding zeroed (it holds whatever the buffer held): rosbags writes them again."""
+    raw, name = serialize_message(msg), type_name(type(msg))
+    definition = STORE.get_msgdef(name)
+    end = 4 + definition.deserialize_cdr_le(raw[4:], 0, definition.cls, STORE)[1]
+    return bytes(STORE.serialize_cdr(STORE.deserialize_cdr(raw[:end], name), name))
+
+
+def outcome(make):
+    """The bytes ``make()`` gives, or what it raises (type and message)."""
+    try:
+        value = make()
+    except Exception as error:      # noqa: BLE001 - the two sides must fail alike
+        return type(error), str(error)
+    return value if isinstance(value, bytes) else canonical(value)
+
+
+def floats(n):
+    return st.lists(ANY_FLOAT, min_size=n, max_size=n).map(lambda v: np.array(v, dtype=float))
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")      # the ground velocity of non-finite values
+@settings(max_examples=150, deadline=None)
+@given(floats(5), floats(2), STAMPS, st.integers(1, 50))
+def test_odometry_and_command_bytes_are_the_messages(state, wind, stamp_ns, uav_id):
+    assert outcome(lambda: convert.state_serializer(uav_id)(state, stamp_ns)) == outcome(
+        lambda: convert.state_to_odometry(state, stamp_ns, uav_id))
+    assert outcome(lambda: convert.command_serializer(uav_id)(state[3:], stamp_ns)) == outcome(
+        lambda: convert.command_msg(state[3:], stamp_ns, uav_id))
+    assert outcome(lambda: convert.vehicle_odometry_serializer(uav_id)(state, wind, stamp_ns)) == outcome(
+        lambda: convert.vehicle_odometry_msg(state, wind, stamp_ns, uav_id))
+
+
+MODELS = (ConstantVelocity(), Singer(0.05, 1.0))
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.sampled_from(MODELS), st.data(), STAMPS, st.booleans())
+def test_estimate_bytes_are_the_message(model, data, stamp_ns, tentative):
+    mean = data.draw(floats(model.dim))
+    covariance = data.draw(floats(model.dim ** 2)).reshape(model.dim, model.dim)
+    estimate = TargetEstimate(1.5, mean, covariance, tentative)
+    assert convert.estimate_serializer(model)(estimate, stamp_ns) == canonical(
+        convert.estimate_to_msg(estimate, model, stamp_ns))
+
+
+def test_an_estimate_of_another_shape_is_published_as_its_message():
+    model = ConstantVelocity()
+    odd = TargetEstimate(0.0, np.zeros(3), np.eye(3))
+    assert isinstance(convert.estimate_serializer(model)(odd, 5), type(convert.estimate_to_msg(odd, model, 5)))
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 25).flatmap(lambda n: floats(2 * n)), st.sampled_from([-1, 0, 1]),
+       st.one_of(st.none(), ANY_FLOAT), STAMPS, st.sampled_from([1, 500_000_000, 10 ** 9 + 7]))
+def test_sequence_bytes_are_the_message(flat, direction, claim, stamp_ns, time_step_ns):
+    sequence = flat.reshape(-1, 2)
+    assert convert.sequence_serializer(3)(sequence, direction, stamp_ns, time_step_ns, claim) == canonical(
+        convert.sequence_to_msg(sequence, direction, stamp_ns, time_step_ns, 3, claim))
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 30).flatmap(lambda n: st.tuples(floats(2 * n), st.lists(st.booleans(), min_size=n,
+                                                                                     max_size=n))),
+       st.booleans(), STAMPS)
+def test_scan_bytes_are_the_message(scan, labelled, stamp_ns):
+    flat, labels = scan
+    detections, labels = flat.reshape(-1, 2), (labels if labelled else None)
+    assert convert.measurement_serializer(4)(detections, stamp_ns, labels) == canonical(
+        convert.measurement_to_msg(detections, stamp_ns, 4, labels))
+
+
+def test_a_scan_with_the_wrong_labels_is_refused_as_by_its_converter():
+    with pytest.raises(ValueError, match="2 labels for 1 detections"):
+        convert.measurement_serializer(1)(np.ones((1, 2)), 0, [True, False])
+
+
+def test_a_stamp_outside_ros_time_is_refused():
+    with pytest.raises(ValueError, match="not a ROS time"):
+        convert.command_serializer(1)([20.0, 0.0], 2 ** 31 * 10 ** 9)
+
+
+def test_a_builder_that_does_not_put_each_value_in_its_own_field_is_refused():
+    """A value computed on (here: negated) or left out cannot be written where its marker is."""
+    negated = lambda stamp_ns, v: convert.command_msg([-v[0], v[1]], stamp_ns, 1)  # noqa: E731
+    with pytest.raises(ValueError, match="value 0 is not in exactly one"):
+        serialized.Layout(negated, 2)
+    with pytest.raises(ValueError, match="value 2 is not in exactly one"):
+        serialized.Layout(lambda stamp_ns, v: convert.command_msg(v[:2], stamp_ns, 1), 3)
+
+
+def test_published_bytes_arrive_as_the_message():
+    """Through a real publication: a raw subscriber takes the bytes as sent, and a typed one
+    the message the converter builds."""
+    from nav_msgs.msg import Odometry
+    from rclpy.node import Node
+    from trajectory_msgs.msg import JointTrajectory
+
+    state, stamp_ns = np.array([10.5, -3.25, 0.7, 21.0, -0.01]), 1_234_500_000_000
+    sequence = np.column_stack([np.full(10, 20.0), np.linspace(-0.2, 0.2, 10)])
+    with ros_context(DOMAIN) as (context, executor, nodes):
+        node = add(executor, nodes, Node("serialized_test", context=context))
+        raw, typed = [], []
+        for kind, topic in ((Odometry, "/serialized/state"), (JointTrajectory, "/serialized/sequence")):
+            node.create_subscription(kind, topic, raw.append, 10, raw=True)
+            node.create_subscription(kind, topic, typed.append, 10)
+        state_pub = node.create_publisher(Odometry, "/serialized/state", 10)
+        sequence_pub = node.create_publisher(JointTrajectory, "/serialized/sequence", 10)
+        spin_until(executor, lambda: state_pub.get_subscription_count() == 2
+                   and sequence_pub.get_subscription_count() == 2, 10, "the subscriptions")
+        sent = [convert.state_serializer(2)(state, stamp_ns),
+                convert.sequence_serializer(2)(sequence, 1, stamp_ns, 500_000_000, 12.5)]
+        state_pub.publish(sent[0])
+        sequence_pub.publish(sent[1])
+        spin_until(executor, lambda: len(raw) == 2 and len(typed) == 2, 10, "the messages")
+    assert sorted(raw, key=len) == sorted(sent, key=len)
+    expected = [convert.state_to_odometry(state, stamp_ns, 2),
+                convert.sequence_to_msg(sequence, 1, stamp_ns, 500_000_000, 2, 12.5)]
+    assert sorted(typed, key=lambda m: type(m).__name__) == sorted(expected, key=lambda m: type(m).__name__)
+    assert deserialize_message(sent[0], Odometry) == expected[0]
