@@ -21,8 +21,9 @@ STORE = typestore()
 ANY_FLOAT = st.one_of(st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=True),
                       st.sampled_from([0.0, -0.0, 5e-324, -5e-324, math.inf, -math.inf,
                                        struct.unpack("<d", struct.pack("<Q", 0xFFF0_0000_0000_0001))[0]]))
-STAMPS = st.one_of(st.integers(-(2 ** 31) * 10 ** 9, (2 ** 31) * 10 ** 9 - 1),
-                   st.sampled_from([0, 1, 999_999_999, -1, (2 ** 31 - 1) * 10 ** 9 + 999_999_999]))
+# Stamps after 2038 too: rclpy keeps the low 32 bits of the seconds, and so does a layout.
+STAMPS = st.one_of(st.integers(-(2 ** 31) * 10 ** 9, (2 ** 31) * 10 ** 9 - 1), st.integers(-(10 ** 27), 10 ** 27),
+                   st.sampled_from([0, 1, 999_999_999, -1, (2 ** 31 - 1) * 10 ** 9 + 999_999_999, 2 ** 31 * 10 ** 9]))
 
 
 def canonical(msg) -> bytes:
@@ -98,23 +99,39 @@ def test_scan_bytes_are_the_message(scan, labelled, stamp_ns):
         convert.measurement_to_msg(detections, stamp_ns, 4, labels))
 
 
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 15).flatmap(lambda n: floats(2 * n)), floats(2), STAMPS,
+       st.sampled_from([1, 500_000_000, 3 * 10 ** 9 + 1]))
+def test_visualisation_bytes_are_the_messages(flat, position, stamp_ns, time_step_ns):
+    from uav_tracking.ros.visualisation import Visuals
+
+    visuals = Visuals(2, 450.0)
+    path = flat.reshape(-1, 2)
+    assert visuals.path_bytes(path, stamp_ns, time_step_ns) == canonical(visuals.path(path, stamp_ns, time_step_ns))
+    assert visuals.markers_bytes(position, stamp_ns) == canonical(visuals.markers(position, stamp_ns))
+
+
 def test_a_scan_with_the_wrong_labels_is_refused_as_by_its_converter():
     with pytest.raises(ValueError, match="2 labels for 1 detections"):
         convert.measurement_serializer(1)(np.ones((1, 2)), 0, [True, False])
 
 
-def test_a_stamp_outside_ros_time_is_refused():
+def test_a_stamp_beyond_int64_seconds_is_refused_as_rclpy_fails_on_it():
     with pytest.raises(ValueError, match="not a ROS time"):
-        convert.command_serializer(1)([20.0, 0.0], 2 ** 31 * 10 ** 9)
+        convert.command_serializer(1)([20.0, 0.0], 2 ** 63 * 10 ** 9)
+    with pytest.raises(Exception):       # noqa: B017 - rclpy's own failure (a SystemError here)
+        serialize_message(convert.command_msg([20.0, 0.0], 2 ** 63 * 10 ** 9, 1))
 
 
 def test_a_builder_that_does_not_put_each_value_in_its_own_field_is_refused():
     """A value computed on (here: negated) or left out cannot be written where its marker is."""
-    negated = lambda stamp_ns, v: convert.command_msg([-v[0], v[1]], stamp_ns, 1)  # noqa: E731
+    negated = lambda stamps, v: convert.command_msg([-v[0], v[1]], stamps[0], 1)  # noqa: E731
     with pytest.raises(ValueError, match="value 0 is not in exactly one"):
         serialized.Layout(negated, 2)
     with pytest.raises(ValueError, match="value 2 is not in exactly one"):
-        serialized.Layout(lambda stamp_ns, v: convert.command_msg(v[:2], stamp_ns, 1), 3)
+        serialized.Layout(lambda stamps, v: convert.command_msg(v[:2], stamps[0], 1), 3)
+    with pytest.raises(ValueError, match="stamp 1 is not in exactly one"):
+        serialized.Layout(lambda stamps, v: convert.command_msg(v, stamps[0], 1), 2, stamps=2)
 
 
 def test_published_bytes_arrive_as_the_message():

@@ -465,32 +465,32 @@ def diagnostics_tracking(values: dict) -> dict | None:
 def state_serializer(uav_id: int):
     """``serialize(state, stamp_ns)``: the bytes of :func:`state_to_odometry` for this UAV."""
     layout = _odometry_layout(uav_id)
-    return lambda state, stamp_ns: layout.serialize(stamp_ns, _state_fields(state))
+    return lambda state, stamp_ns: layout.serialize((stamp_ns,), _state_fields(state))
 
 
 def vehicle_odometry_serializer(uav_id: int):
     """``serialize(state, wind, stamp_ns)``: the bytes of :func:`vehicle_odometry_msg`."""
     layout = _odometry_layout(uav_id)
-    return lambda state, wind, stamp_ns: layout.serialize(stamp_ns, _vehicle_fields(state, wind))
+    return lambda state, wind, stamp_ns: layout.serialize((stamp_ns,), _vehicle_fields(state, wind))
 
 
 def _odometry_layout(uav_id: int) -> Layout:
     frame = f"uav{uav_id}/base_link"
-    return Layout(lambda stamp_ns, fields: _odometry(stamp_ns, frame, fields), 7)
+    return Layout(lambda stamps, fields: _odometry(stamps[0], frame, fields), 7)
 
 
 def command_serializer(uav_id: int):
     """``serialize(command, stamp_ns)``: the bytes of :func:`command_msg`."""
     frame = f"uav{uav_id}/base_link"
-    layout = Layout(lambda stamp_ns, v: _command(stamp_ns, frame, v), 2)
-    return lambda command, stamp_ns: layout.serialize(stamp_ns, (float(command[0]), float(command[1])))
+    layout = Layout(lambda stamps, v: _command(stamps[0], frame, v), 2)
+    return lambda command, stamp_ns: layout.serialize((stamp_ns,), (float(command[0]), float(command[1])))
 
 
 def estimate_serializer(model):
     """``serialize(estimate, stamp_ns)``: what :func:`estimate_to_msg` publishes, as bytes (the
     message itself if its arrays do not have the model's shapes)."""
     names, dim = state_names(model), model.dim
-    layouts = Layouts(lambda tentative: (lambda stamp_ns, v: _estimate(stamp_ns, names, v[:dim], v[dim:], tentative),
+    layouts = Layouts(lambda tentative: (lambda stamps, v: _estimate(stamps[0], names, v[:dim], v[dim:], tentative),
                                          dim + dim * dim))
 
     def serialize(estimate, stamp_ns):
@@ -498,7 +498,7 @@ def estimate_serializer(model):
         if mean.shape != (dim,) or covariance.shape != (dim, dim):
             return estimate_to_msg(estimate, model, stamp_ns)
         values = np.concatenate((mean.astype(float, copy=False), covariance.astype(float, copy=False).ravel()))
-        return layouts.get(bool(getattr(estimate, "tentative", False))).serialize(stamp_ns, values)
+        return layouts.get(bool(getattr(estimate, "tentative", False))).serialize((stamp_ns,), values)
     return serialize
 
 
@@ -506,19 +506,19 @@ def sequence_serializer(uav_id: int):
     """``serialize(sequence, orbit_direction, stamp_ns, time_step_ns, claim_time)``: the bytes
     of :func:`sequence_to_msg` for this UAV."""
     frame = f"uav{uav_id}/base_link"
-    layouts = Layouts(lambda shape: (lambda stamp_ns, v: _sequence(stamp_ns, frame, shape[1], np.reshape(v, (-1, 4))),
+    layouts = Layouts(lambda shape: (lambda stamps, v: _sequence(stamps[0], frame, shape[1], np.reshape(v, (-1, 4))),
                                      4 * shape[0]))
 
     def serialize(sequence, orbit_direction, stamp_ns, time_step_ns, claim_time=None):
         points = _sequence_points(sequence, orbit_direction, claim_time)
-        return layouts.get((len(points), int(time_step_ns))).serialize(stamp_ns, points.ravel())
+        return layouts.get((len(points), int(time_step_ns))).serialize((stamp_ns,), points.ravel())
     return serialize
 
 
 def measurement_serializer(uav_id: int):
     """``serialize(detections, stamp_ns, labels=None)``: the bytes of :func:`measurement_to_msg`."""
     frame = f"uav{uav_id}/base_link"
-    layouts = Layouts(lambda shape: (lambda stamp_ns, v: _measurement(stamp_ns, frame, v[: 2 * shape[0]],
+    layouts = Layouts(lambda shape: (lambda stamps, v: _measurement(stamps[0], frame, v[: 2 * shape[0]],
                                                                       v[2 * shape[0]:] if shape[1] else None),
                                      3 * shape[0] if shape[1] else 2 * shape[0]))
 
@@ -526,5 +526,5 @@ def measurement_serializer(uav_id: int):
         position, effort = _measurement_fields(detections, labels)
         count = len(position) // 2
         values = position if effort is None else np.concatenate((position, effort))
-        return layouts.get((count, effort is not None)).serialize(stamp_ns, values)
+        return layouts.get((count, effort is not None)).serialize((stamp_ns,), values)
     return serialize

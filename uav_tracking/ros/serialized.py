@@ -18,7 +18,7 @@ import struct
 import numpy as np
 
 # Markers: float64 bit patterns no real field of these messages holds (a quiet NaN with a payload),
-# one per value, and a stamp that no clock gives. Each must occur exactly once in the template.
+# one per value, and stamps no clock gives. Each must occur exactly once in the template.
 _MARKER_BITS = 0x7FF8_5A3C_0000_0000
 _SEC_MARK, _NANOSEC_MARK = 0x2A5C_3E17, 0x1B2D_3C4E
 
@@ -27,22 +27,23 @@ def _marker(index: int) -> float:
     return struct.unpack("<d", struct.pack("<Q", _MARKER_BITS + 97 * index + 13))[0]
 
 
-def _marker_stamp_ns() -> int:
-    return _SEC_MARK * 1_000_000_000 + _NANOSEC_MARK
+def _marker_stamp_ns(index: int) -> int:
+    return (_SEC_MARK + 31 * index) * 1_000_000_000 + _NANOSEC_MARK
 
 
 class Layout:
-    """The CDR bytes of the messages ``build(stamp_ns, values)`` makes (``values`` a sequence of
-    ``count`` floats, each put verbatim in a float64 field; the header stamp from ``stamp_ns``),
-    for any values: :meth:`serialize`. ``build`` must give the same shape whatever the values
-    (what differs with them, e.g. an array's length, is a different layout)."""
+    """The CDR bytes of the messages ``build(stamps_ns, values)`` makes, ``stamps_ns`` a tuple of
+    ``stamps`` integer nanoseconds, each put in a ``builtin_interfaces/Time`` field, and ``values``
+    ``count`` floats, each put verbatim in a float64 field: :meth:`serialize`, for any stamps and
+    values. ``build`` must give the same shape whatever they are (what differs with them, e.g. an
+    array's length, is another layout)."""
 
-    def __init__(self, build, count: int):
+    def __init__(self, build, count: int, stamps: int = 1):
         from rclpy.serialization import serialize_message
 
         from .topics import type_name, typestore
 
-        msg = build(_marker_stamp_ns(), [_marker(i) for i in range(count)])
+        msg = build(tuple(_marker_stamp_ns(i) for i in range(stamps)), [_marker(i) for i in range(count)])
         raw = serialize_message(msg)
         store, name = typestore(), type_name(type(msg))
         definition = store.get_msgdef(name)
@@ -50,26 +51,38 @@ class Layout:
         # the buffer held: rosbags writes the same message again, padding zeroed, tail cut.
         end = 4 + definition.deserialize_cdr_le(raw[4:], 0, definition.cls, store)[1]
         self.template = bytes(store.serialize_cdr(store.deserialize_cdr(raw[:end], name), name))
-        if self.template[:2] != b"\x00\x01" or struct.unpack_from("<iI", self.template, 4) != (_SEC_MARK, _NANOSEC_MARK):
-            raise ValueError(f"{type(msg).__name__}: not little-endian CDR with the header stamp first")
-        self.slots = np.empty(count, dtype=np.intp)        # float64 index (after the 4-byte header)
-        for i in range(count):
-            mark = struct.pack("<d", _marker(i))
-            at = self.template.find(mark)
-            if at < 0 or self.template.find(mark, at + 1) >= 0 or (at - 4) % 8:
-                raise ValueError(f"{type(msg).__name__}: value {i} is not in exactly one aligned float64 field")
-            self.slots[i] = (at - 4) // 8
-        self.msg_type, self.count = type(msg), count
+        if self.template[:2] != b"\x00\x01":
+            raise ValueError(f"{type(msg).__name__}: not little-endian CDR")
+        what = type(msg).__name__
+        self.slots = self._find([struct.pack("<d", _marker(i)) for i in range(count)], 8, what, "value")
+        # Time is (int32 sec, uint32 nanosec), 4-aligned: its index in 32-bit words.
+        self.stamp_slots = self._find([struct.pack("<iI", *divmod(_marker_stamp_ns(i), 1_000_000_000))
+                                       for i in range(stamps)], 4, what, "stamp")
+        self.msg_type, self.count, self.stamps = type(msg), count, stamps
+        self.stamp_offsets = (4 + 4 * self.stamp_slots).tolist()
 
-    def serialize(self, stamp_ns: int, values) -> bytes:
-        """The bytes of ``build(stamp_ns, values)``, as rclpy serializes it. ValueError if the
-        stamp is not a ROS time (seconds outside int32) or there are not ``count`` values."""
+    def _find(self, marks, size, what, kind) -> np.ndarray:
+        """Each mark's index in ``size``-byte words after the 4-byte encapsulation header."""
+        slots = np.empty(len(marks), dtype=np.intp)
+        for i, mark in enumerate(marks):
+            at = self.template.find(mark)
+            if at < 0 or self.template.find(mark, at + 1) >= 0 or (at - 4) % size:
+                raise ValueError(f"{what}: {kind} {i} is not in exactly one aligned field of its own")
+            slots[i] = (at - 4) // size
+        return slots
+
+    def serialize(self, stamps_ns, values) -> bytes:
+        """The bytes of ``build(stamps_ns, values)``, as rclpy serializes it (a stamp after 2038 too:
+        rclpy keeps the low 32 bits of its seconds). ValueError if the number of stamps is not the
+        layout's, or a stamp's seconds are beyond int64 (on which rclpy fails too)."""
         buffer = bytearray(self.template)
-        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
-        try:
-            struct.pack_into("<iI", buffer, 4, sec, nanosec)
-        except struct.error:
-            raise ValueError(f"stamp {stamp_ns} ns is not a ROS time") from None
+        if len(stamps_ns) != self.stamps:
+            raise ValueError(f"{len(stamps_ns)} stamps for a layout of {self.stamps}")
+        for offset, stamp_ns in zip(self.stamp_offsets, stamps_ns):
+            sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+            if not -(2 ** 63) <= sec < 2 ** 63:     # rclpy fails on these; within, it keeps the low 32 bits
+                raise ValueError(f"stamp {stamp_ns} ns is not a ROS time")
+            struct.pack_into("<II", buffer, offset, sec & 0xFFFF_FFFF, nanosec)
         if self.count:
             fields = np.frombuffer(buffer, dtype="<f8", offset=4, count=(len(buffer) - 4) // 8)
             fields[self.slots] = values
@@ -77,8 +90,8 @@ class Layout:
 
 
 class Layouts:
-    """A :class:`Layout` per shape, made on first use: ``shape_of(*args)`` gives the key, and
-    ``build_for(key)`` the ``(build, count)`` of that shape."""
+    """A :class:`Layout` per shape, made on first use: ``build_for(key)`` gives the ``Layout``
+    arguments (``build, count[, stamps]``) of the shape ``key``."""
 
     def __init__(self, build_for):
         self.build_for, self.layouts = build_for, {}

@@ -455,9 +455,9 @@ class UavNode(Node):
         if decision.fused is not None:
             self.pub_fused.publish(self.estimate_bytes(decision.fused, stamp_ns))
             if self.marker_slots.due(stamp_ns):
-                self.pub_markers.publish(self.visuals.markers(decision.fused.position(self.model), stamp_ns))
+                self.pub_markers.publish(self.visuals.markers_bytes(decision.fused.position(self.model), stamp_ns))
         if self.path_slots.due(stamp_ns):
-            self.pub_path.publish(self.visuals.path(decision.predicted_path, stamp_ns, self.time_step_ns))
+            self.pub_path.publish(self.visuals.path_bytes(decision.predicted_path, stamp_ns, self.time_step_ns))
         self.pub_report.publish(convert.diagnostics_msg(self.uav_id, decision, self.agent.rejected,
                                                              self.drops.total, stamp_ns,
                                                              self.agent.tracking_summary()))

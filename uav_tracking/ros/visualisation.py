@@ -4,7 +4,9 @@ circle, built by ``uav_node`` (once per ``visualisation_period``); ENU, frame ``
 Each is one message per UAV (:class:`Visuals`), built once and updated in place: rclpy's publish
 serializes a message before it returns, so an update cannot change what was sent, and a Marker
 takes 20 us to construct, a Path of 11 poses 76 us (serialized, a MarkerArray of the
-73-point circle it had took 66 us, a Path 47)."""
+73-point circle it had took 66 us, a Path 47). The node publishes them as bytes
+(``path_bytes``, ``markers_bytes``: :class:`~.serialized.Layout` of the same builders), as
+publishing the messages took 100-125 us each."""
 from __future__ import annotations
 
 import math
@@ -15,6 +17,7 @@ import numpy as np
 from visualization_msgs.msg import Marker, MarkerArray
 
 from .convert import WORLD_FRAME, to_time
+from .serialized import Layout, Layouts
 
 CIRCLE_POINTS = 37          # every 10 degrees, closed: 1.9 m from the true circle at 500 m, 9 us less to serialize
 
@@ -40,29 +43,49 @@ class Visuals:
         estimate.scale.x = estimate.scale.y = estimate.scale.z = 30.0
         estimate.color.r, estimate.color.a = 1.0, 1.0
         self._markers = MarkerArray(markers=[circle, estimate])
+        self._markers_layout = Layout(self._markers_of, 4, stamps=2)
+        self._path_layouts = Layouts(lambda count: (self._path_of, 2 * count, count + 1))
 
     def path(self, positions, stamp_ns: int, time_step_ns: int) -> Path:
         """The predicted positions, the l-th stamped t_k + l Ts."""
-        points = np.asarray(positions, dtype=float).tolist()
+        points = np.asarray(positions, dtype=float)
+        return self._path_of((stamp_ns, *(stamp_ns + index * time_step_ns for index in range(len(points)))),
+                             points.ravel().tolist())
+
+    def _path_of(self, stamps, values) -> Path:
+        """The Path stamped ``stamps[0]``, its l-th pose at ``values[2l: 2l + 2]`` stamped ``stamps[l + 1]``."""
         poses = self._path.poses
-        while len(poses) < len(points):
+        while len(poses) < len(stamps) - 1:
             pose = PoseStamped()
             pose.header.frame_id = WORLD_FRAME
             pose.pose.orientation.w = 1.0
             poses.append(pose)
-        del poses[len(points):]
-        self._path.header.stamp = to_time(stamp_ns)
-        for index, (pose, (x, y)) in enumerate(zip(poses, points)):
-            pose.header.stamp = to_time(stamp_ns + index * time_step_ns)
-            pose.pose.position.x = x
-            pose.pose.position.y = y
+        del poses[len(stamps) - 1:]
+        self._path.header.stamp = to_time(stamps[0])
+        for index, pose in enumerate(poses):
+            pose.header.stamp = to_time(stamps[index + 1])
+            pose.pose.position.x, pose.pose.position.y = values[2 * index], values[2 * index + 1]
         return self._path
+
+    def path_bytes(self, positions, stamp_ns: int, time_step_ns: int) -> bytes:
+        """:meth:`path` serialized (:class:`~.serialized.Layout`: 5 us, not 135 to build and publish)."""
+        points = np.asarray(positions, dtype=float)
+        stamps = (stamp_ns, *(stamp_ns + index * time_step_ns for index in range(len(points))))
+        return self._path_layouts.get(len(points)).serialize(stamps, points.ravel())
 
     def markers(self, fused_position, stamp_ns: int) -> MarkerArray:
         """The standoff circle around this UAV's fused estimate, and the estimate itself."""
-        stamp, x, y = to_time(stamp_ns), float(fused_position[0]), float(fused_position[1])
-        for marker in self._markers.markers:
-            marker.header.stamp = stamp
-            marker.pose.position.x = x
-            marker.pose.position.y = y
+        x, y = float(fused_position[0]), float(fused_position[1])
+        return self._markers_of((stamp_ns, stamp_ns), (x, y, x, y))
+
+    def _markers_of(self, stamps, values) -> MarkerArray:
+        """Marker m stamped ``stamps[m]`` at ``values[2m: 2m + 2]``."""
+        for index, marker in enumerate(self._markers.markers):
+            marker.header.stamp = to_time(stamps[index])
+            marker.pose.position.x, marker.pose.position.y = values[2 * index], values[2 * index + 1]
         return self._markers
+
+    def markers_bytes(self, fused_position, stamp_ns: int) -> bytes:
+        """:meth:`markers` serialized (:class:`~.serialized.Layout`)."""
+        x, y = float(fused_position[0]), float(fused_position[1])
+        return self._markers_layout.serialize((stamp_ns, stamp_ns), (x, y, x, y))
