@@ -163,3 +163,127 @@ def test_published_bytes_arrive_as_the_message():
                 convert.sequence_to_msg(sequence, 1, stamp_ns, 500_000_000, 2, 12.5)]
     assert sorted(typed, key=lambda m: type(m).__name__) == sorted(expected, key=lambda m: type(m).__name__)
     assert deserialize_message(sent[0], Odometry) == expected[0]
+
+
+# -- reading: the numbers where a layout has them, against deserializing and converting ------------
+def bits(value):
+    """``value`` with every float as its bits (NaN payloads and signed zeros compared)."""
+    import dataclasses
+
+    if isinstance(value, np.ndarray):
+        return "array", value.dtype.str, value.shape, value.tobytes()
+    if isinstance(value, (float, np.floating)):
+        return "float", struct.pack("<d", float(value))
+    if isinstance(value, (tuple, list)):
+        return tuple(bits(item) for item in value)
+    if dataclasses.is_dataclass(value):
+        return type(value).__name__, bits([getattr(value, f.name) for f in dataclasses.fields(value)])
+    return value
+
+
+def read_outcome(read):
+    try:
+        return bits(read())
+    except convert.Malformed as error:
+        return "Malformed", str(error)
+
+
+def slow_read(conversion, raw, *args):
+    msg_type = {convert.odometry_to_state: "nav_msgs/msg/Odometry", convert.msg_to_vehicle_odometry:
+                "nav_msgs/msg/Odometry", convert.msg_to_stamped_estimate: "sensor_msgs/msg/JointState",
+                convert.msg_to_sequence: "trajectory_msgs/msg/JointTrajectory"}[conversion]
+    return conversion(STORE.deserialize_cdr(raw, msg_type), *args)
+
+
+# Values a sender might put there: sane ones near each field's use, and hostile ones.
+FIELD = st.one_of(st.floats(-30.0, 30.0), st.sampled_from([0.0, -0.0, 1.0, -1.0, math.sqrt(0.5), 1e308]), ANY_FLOAT)
+NANOSEC = st.one_of(st.integers(0, 999_999_999), st.sampled_from([10 ** 9, 2 ** 32 - 1]))
+
+
+def with_nanosec(raw: bytes, offset: int, nanosec: int) -> bytes:
+    data = bytearray(raw)
+    struct.pack_into("<I", data, offset + 4, nanosec)
+    return bytes(data)
+
+
+def message_bytes(data):
+    """(conversion, args, raw) of a message a layout writes, its stamps' nanosec maybe out of range,
+    maybe with one byte changed anywhere."""
+    kind = data.draw(st.sampled_from(["state", "odom", "estimate", "sequence"]))
+    model = data.draw(st.sampled_from(MODELS))
+    if kind in ("state", "odom"):
+        layout = convert._odometry_layout(3)
+        raw = layout.serialize((data.draw(STAMPS),), data.draw(st.lists(FIELD, min_size=7, max_size=7)))
+        conversion, args = ((convert.odometry_to_state, (3,)) if kind == "state"
+                            else (convert.msg_to_vehicle_odometry, (3,)))
+    elif kind == "estimate":
+        layout = convert._estimate_layout(tuple(convert.state_names(model)), data.draw(st.booleans()))
+        dim = model.dim
+        covariance = np.eye(dim) * data.draw(st.floats(0.1, 100.0))
+        values = np.concatenate((data.draw(st.lists(FIELD, min_size=dim, max_size=dim)), covariance.ravel()))
+        if data.draw(st.booleans()):
+            values[dim + data.draw(st.integers(0, dim * dim - 1))] = data.draw(FIELD)
+        raw = layout.serialize((data.draw(STAMPS),), values)
+        conversion, args = convert.msg_to_stamped_estimate, (model,)
+    else:
+        count = data.draw(st.integers(1, 12))
+        layout = convert._sequence_layout(3, count)
+        step = data.draw(st.sampled_from([500_000_000, 1, 10 ** 9]))
+        offsets = [index * step for index in range(count)]
+        if data.draw(st.booleans()):
+            offsets[data.draw(st.integers(0, count - 1))] = data.draw(st.integers(-(10 ** 10), 10 ** 10))
+        points = np.array(data.draw(st.lists(st.tuples(FIELD, FIELD), min_size=count, max_size=count)))
+        rows = np.column_stack([points, np.full(count, float(data.draw(st.sampled_from([-1, 0, 1, 2])))),
+                                np.full(count, data.draw(st.sampled_from([-1.0, 3.5, -2.0])))])
+        raw = layout.serialize((data.draw(STAMPS), *offsets), rows.ravel())
+        conversion, args = convert.msg_to_sequence, (3, data.draw(st.sampled_from([count, count + 1])))
+    if data.draw(st.booleans()):
+        raw = with_nanosec(raw, data.draw(st.sampled_from(layout.stamp_offsets)), data.draw(NANOSEC))
+    if data.draw(st.integers(0, 3)) == 0:
+        data_ = bytearray(raw)
+        data_[data.draw(st.integers(0, len(raw) - 1))] ^= 1 << data.draw(st.integers(0, 7))
+        raw = bytes(data_)
+    return conversion, args, raw
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+@settings(max_examples=400, deadline=None)
+@given(st.data())
+def test_reading_a_layouts_bytes_gives_what_deserializing_and_converting_gives(data):
+    conversion, args, raw = message_bytes(data)
+    fast = convert.FROM_BYTES[conversion]
+    try:
+        fast_outcome = fast(raw, *args)
+    except convert.Malformed as error:
+        fast_outcome = ("Malformed", str(error))
+    if fast_outcome is None:                  # not the layout's bytes: the converter's path reads them
+        return
+    fast_outcome = fast_outcome if isinstance(fast_outcome[0], str) else bits(fast_outcome)
+    try:
+        slow_outcome = read_outcome(lambda: slow_read(conversion, raw, *args))
+    except Exception as error:     # noqa: BLE001 - bytes rosbags cannot read are never the layout's
+        pytest.fail(f"the layout read bytes rosbags refuses: {type(error).__name__}: {error}")
+    assert fast_outcome == slow_outcome
+
+
+@pytest.mark.parametrize("lateral", [math.nan, math.inf, -math.inf])
+def test_a_state_with_a_non_finite_unused_field_is_refused_from_its_bytes_too(lateral):
+    raw = convert._odometry_layout(2).serialize((10 ** 9,), (1.0, 2.0, 0.0, 1.0, 20.0, lateral, 0.0))
+    expected = read_outcome(lambda: slow_read(convert.odometry_to_state, raw, 2))
+    assert expected == ("Malformed", "non-finite UAV state")
+    assert read_outcome(lambda: convert.FROM_BYTES[convert.odometry_to_state](raw, 2)) == expected
+
+
+def test_the_layout_readers_take_their_own_bytes_and_no_others():
+    state = np.array([100.0, -50.0, 0.4, 21.0, 0.02])
+    raw = convert.state_serializer(2)(state, 3 * 10 ** 9)
+    assert convert.FROM_BYTES[convert.odometry_to_state](raw, 2)[0] == 3 * 10 ** 9
+    assert convert.FROM_BYTES[convert.odometry_to_state](raw, 5) is None          # another UAV's frame
+    assert convert.FROM_BYTES[convert.odometry_to_state](raw + b"\0", 2) is None  # another length
+    sequence = np.column_stack([np.full(10, 20.0), np.zeros(10)])
+    tailed = serialize_message(convert.sequence_to_msg(sequence, 1, 10 ** 9, 500_000_000, 2))   # rclpy's tail
+    assert convert.FROM_BYTES[convert.msg_to_sequence](tailed, 2, 10) is None
+    assert convert.FROM_BYTES[convert.msg_to_sequence](
+        convert.sequence_serializer(2)(sequence, 1, 10 ** 9, 500_000_000), 2, 10)[0] == 10 ** 9
+    assert convert.FROM_BYTES[convert.msg_to_stamped_estimate](
+        canonical(convert.no_estimate_msg(0)), ConstantVelocity()) is None

@@ -190,7 +190,7 @@ class SizeLimit:
         """``conversion(message, *args)`` of ``raw`` (read as :meth:`read`), a pure function of its
         arguments: the same bytes converted alike by another node of the process give the same
         outcome, the value (its arrays read-only) or the same Malformed reason, without the work."""
-        from .convert import Malformed
+        from .convert import FROM_BYTES, Malformed
 
         if type(raw) is not bytes or len(raw) > self.max_bytes:    # too large: refused, never kept
             return conversion(self.read(raw), *args)
@@ -198,7 +198,9 @@ class SizeLimit:
         outcome = self.recent.get(key)
         if outcome is None:
             try:
-                outcome = (True, _read_only(conversion(self.read(raw), *args)))
+                from_bytes = FROM_BYTES.get(conversion)      # the numbers where a layout has them
+                value = None if from_bytes is None else from_bytes(raw, *args)
+                outcome = (True, _read_only(conversion(self.read(raw), *args) if value is None else value))
             except Malformed as error:
                 outcome = (False, str(error))
             self._keep(key, outcome)

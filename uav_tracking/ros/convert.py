@@ -67,15 +67,19 @@ def to_time(stamp_ns: int) -> Time:
 def to_ns(stamp) -> int:
     """A Time or Duration as integer nanoseconds; Malformed if its nanosec is not in [0, 1e9)
     (:func:`~uav_tracking.core.wire.stamp_to_ns`, the rule for every stamp a node takes)."""
+    return _ns(stamp.sec, stamp.nanosec)
+
+
+def _ns(sec: int, nanosec: int) -> int:
     try:
-        return stamp_to_ns(stamp.sec, stamp.nanosec)
+        return stamp_to_ns(sec, nanosec)
     except ValueError as error:
         raise Malformed(str(error)) from None
 
 
 def _finite(values, what: str) -> np.ndarray:
     array = np.asarray(values, dtype=float)
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise Malformed(f"non-finite {what}")
     return array
 
@@ -130,14 +134,32 @@ def odometry_to_state(msg: Odometry, uav_id: int | None = None) -> tuple[int, np
     if msg.header.frame_id != WORLD_FRAME:
         raise Malformed(f"UAV state in frame {msg.header.frame_id[:100]!r}, expected {WORLD_FRAME!r}")
     _all_finite(msg, "UAV state")
-    q = msg.pose.pose.orientation
-    values = _finite([msg.pose.pose.position.x, msg.pose.pose.position.y, q.z, q.w,
-                      msg.twist.twist.linear.x, msg.twist.twist.angular.z], "UAV state")
+    q, twist = msg.pose.pose.orientation, msg.twist.twist
+    state = _state_of(msg.pose.pose.position.x, msg.pose.pose.position.y, q.x, q.y, q.z, q.w,
+                      twist.linear.x, twist.angular.z)
+    return to_ns(msg.header.stamp), state
+
+
+def _state_of(x, y, qx, qy, qz, qw, airspeed, turn_rate) -> np.ndarray:
+    """[x, y, heading, airspeed, turn rate] of a UAV state's fields (its message or its bytes)."""
+    values = _finite([x, y, qz, qw, airspeed, turn_rate], "UAV state")
     _physical(values[:2], (values[4], 0.0), values[5], "UAV state")
-    if abs(q.z * q.z + q.w * q.w - 1.0) > 1e-6 or q.x != 0.0 or q.y != 0.0:
+    if abs(qz * qz + qw * qw - 1.0) > 1e-6 or qx != 0.0 or qy != 0.0:
         raise Malformed("orientation is not a unit yaw quaternion")
     heading = quaternion_to_heading(values[2], values[3])
-    return to_ns(msg.header.stamp), np.array([values[0], values[1], heading, values[4], values[5]])
+    return np.array([values[0], values[1], heading, values[4], values[5]])
+
+
+def _state_from_bytes(raw: bytes, uav_id: int | None = None):
+    """:func:`odometry_to_state` of the bytes of UAV ``uav_id``'s own layout; None for others."""
+    read = None if uav_id is None else _odometry_layout(uav_id).read(raw)
+    if read is None:
+        return None
+    (stamp,), fields = read
+    _finite(fields, "UAV state")              # as _all_finite: the layout's other fields are 0
+    x, y, qz, qw, airspeed, _, turn_rate = fields
+    state = _state_of(x, y, 0.0, 0.0, qz, qw, airspeed, turn_rate)
+    return _ns(*stamp), state
 
 
 # -- the vehicle interface: odom and cmd_vel ---------------------------------------------------
@@ -163,18 +185,32 @@ def msg_to_vehicle_odometry(msg: Odometry, uav_id: int):
     # Only the fields used are checked: a flight-controller bridge copies MAVLink's ODOMETRY, whose
     # unknown covariance is NaN, and may have no altitude (the team's states are held to all finite).
     q, linear, angular = msg.pose.pose.orientation, msg.twist.twist.linear, msg.twist.twist.angular
-    values = _finite([msg.pose.pose.position.x, msg.pose.pose.position.y, q.x, q.y, q.z, q.w,
-                      linear.x, linear.y, angular.z], "odometry")
-    if abs(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w - 1.0) > 1e-6:
+    return _vehicle_odometry_of(lambda: to_ns(msg.header.stamp), msg.pose.pose.position.x, msg.pose.pose.position.y,
+                                (q.x, q.y, q.z, q.w), (linear.x, linear.y, linear.z), (angular.x, angular.y, angular.z))
+
+
+def _vehicle_odometry_of(stamp_ns_of, x, y, q, linear, angular):
+    """(stamp ns, :class:`~uav_tracking.core.vehicle.Odometry`) of an ``odom``'s fields (its
+    message or its bytes); ``stamp_ns_of()`` reads the stamp, last, as a message's is read."""
+    values = _finite([x, y, *q, linear[0], linear[1], angular[2]], "odometry")
+    if abs(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3] - 1.0) > 1e-6:
         raise Malformed("orientation is not a unit quaternion")
     try:
-        heading, velocity, yaw_rate = planar_motion((q.x, q.y, q.z, q.w), (linear.x, linear.y, linear.z),
-                                                    (angular.x, angular.y, angular.z))
+        heading, velocity, yaw_rate = planar_motion(q, linear, angular)
     except ValueError as error:
         raise Malformed(f"odometry: {error}") from None
     _physical(values[:2], velocity, yaw_rate, "odometry")
-    stamp_ns = to_ns(msg.header.stamp)
+    stamp_ns = stamp_ns_of()
     return stamp_ns, VehicleOdometry(seconds(stamp_ns), (values[0], values[1]), heading, velocity, yaw_rate)
+
+
+def _vehicle_odometry_from_bytes(raw: bytes, uav_id: int):
+    """:func:`msg_to_vehicle_odometry` of the bytes of UAV ``uav_id``'s own layout; None for others."""
+    read = _odometry_layout(uav_id).read(raw)
+    if read is None:
+        return None
+    (stamp,), (x, y, qz, qw, forward, left, yaw_rate) = read
+    return _vehicle_odometry_of(lambda: _ns(*stamp), x, y, (0.0, 0.0, qz, qw), (forward, left, 0.0), (0.0, 0.0, yaw_rate))
 
 
 def command_msg(command, stamp_ns: int, uav_id: int) -> TwistStamped:
@@ -330,14 +366,34 @@ def msg_to_estimate(msg: JointState, model) -> TargetEstimate | None:
     flag = list(msg.velocity[:2])
     if flag not in ([], [1.0]):
         raise Malformed("estimate velocity must be [] (confirmed) or [1.0] (tentative)")
-    estimate = TargetEstimate(stamp, np.asarray(msg.position, dtype=float),
-                              np.asarray(msg.effort, dtype=float).reshape(dim, dim), flag == [1.0])
+    estimate = _estimate_of(stamp, np.asarray(msg.position, dtype=float), np.asarray(msg.effort, dtype=float),
+                            flag == [1.0], model)
+    _estimate_frame(msg)
+    return estimate
+
+
+def _estimate_of(stamp: float, mean, covariance, tentative: bool, model) -> TargetEstimate:
+    """The estimate of its fields (a message's or its bytes'): ``covariance`` row-major."""
+    dim = model.dim
+    estimate = TargetEstimate(stamp, mean, covariance.reshape(dim, dim), tentative)
     if not is_valid_estimate(estimate, dim):
         raise Malformed("estimate is non-finite or its covariance is not positive definite")
     axis = model.axis_size                 # x, vx, [ax,] y, vy, [ay]
     _physical(estimate.mean[[0, axis]], estimate.mean[[1, axis + 1]], 0.0, "estimate")
-    _estimate_frame(msg)
     return estimate
+
+
+def _stamped_estimate_from_bytes(raw: bytes, model):
+    """:func:`msg_to_stamped_estimate` of the bytes of a (confirmed or tentative) estimate's
+    layout; None for other bytes ("no estimate" among them)."""
+    names, dim = tuple(state_names(model)), model.dim
+    for tentative in (False, True):
+        read = _estimate_layout(names, tentative).read(raw)
+        if read is not None:
+            (stamp,), values = read
+            stamp_ns = _ns(*stamp)
+            return stamp_ns, _estimate_of(seconds(stamp_ns), values[:dim], values[dim:], tentative, model)
+    return None
 
 
 def msg_to_stamped_estimate(msg: JointState, model) -> tuple[int, TargetEstimate | None]:
@@ -353,8 +409,8 @@ def _estimate_frame(msg: JointState) -> None:
 # -- control sequence -------------------------------------------------------------------------
 def sequence_to_msg(sequence, orbit_direction: int, stamp_ns: int, time_step_ns: int,
                     uav_id: int, claim_time: float | None = None) -> JointTrajectory:
-    return _sequence(stamp_ns, f"uav{uav_id}/base_link", time_step_ns,
-                     _sequence_points(sequence, orbit_direction, claim_time))
+    points = _sequence_points(sequence, orbit_direction, claim_time)
+    return _sequence(stamp_ns, f"uav{uav_id}/base_link", _step_offsets(int(time_step_ns), len(points)), points)
 
 
 def _sequence_points(sequence, orbit_direction: int, claim_time: float | None) -> np.ndarray:
@@ -367,12 +423,12 @@ def _sequence_points(sequence, orbit_direction: int, claim_time: float | None) -
     return points
 
 
-def _sequence(stamp_ns: int, frame_id: str, time_step_ns: int, points) -> JointTrajectory:
+def _sequence(stamp_ns: int, frame_id: str, offsets, points) -> JointTrajectory:
+    """The sequence of ``points`` (N, 4), the l-th at time_from_start ``offsets[l]`` (a Duration)."""
     msg = JointTrajectory()
     msg.header.stamp = to_time(stamp_ns)
     msg.header.frame_id = frame_id
     msg.joint_names = list(SEQUENCE_JOINTS)
-    offsets = _step_offsets(int(time_step_ns), len(points))
     msg.points = [JointTrajectoryPoint(positions=[float(v) for v in values], time_from_start=offset)
                   for values, offset in zip(points, offsets)]
     return msg
@@ -382,8 +438,11 @@ def _sequence(stamp_ns: int, frame_id: str, time_step_ns: int, points) -> JointT
 def _step_offsets(time_step_ns: int, count: int) -> tuple:
     """time_from_start = l Ts of a control sequence's points, built once (read at serialization
     only, so the messages may share them)."""
-    return tuple(Duration(sec=offset // 1_000_000_000, nanosec=offset % 1_000_000_000)
-                 for offset in (index * time_step_ns for index in range(count)))
+    return tuple(_duration(index * time_step_ns) for index in range(count))
+
+
+def _duration(offset_ns: int) -> Duration:
+    return Duration(sec=offset_ns // 1_000_000_000, nanosec=offset_ns % 1_000_000_000)
 
 
 def msg_to_sequence(msg: JointTrajectory, uav_id: int | None = None, horizon: int | None = None):
@@ -402,12 +461,19 @@ def msg_to_sequence(msg: JointTrajectory, uav_id: int | None = None, horizon: in
     if any(len(p.velocities) or len(p.accelerations) or len(p.effort) for p in msg.points):
         raise Malformed("control sequence points carry positions only (no velocities, accelerations or effort)")
     offsets = [to_ns(p.time_from_start) for p in msg.points]
+    sequence = _sequence_of(offsets, [list(p.positions) for p in msg.points])
+    return (to_ns(msg.header.stamp), *sequence)
+
+
+def _sequence_of(offsets, positions):
+    """(sequence (N, 2), orbit direction, claim time or None) of a sequence's time_from_start (ns)
+    and points' positions (its message's or its bytes')."""
     if offsets[0] < 0 or any(later <= earlier for earlier, later in zip(offsets, offsets[1:])):
         raise Malformed("control sequence time_from_start must be >= 0 and increasing")
-    values = _finite([list(p.positions) for p in msg.points], "control sequence")
+    values = _finite(positions, "control sequence")
     # A speed or turn rate no vehicle flies is a fault (1e308 m/s gave an infinite speed
     # consumption in analyze): the bound of a vehicle's state.
-    if np.any(np.abs(values[:, 0]) > MAX_SPEED) or np.any(np.abs(values[:, 1]) > MAX_TURN_RATE):
+    if (np.abs(values[:, 0]) > MAX_SPEED).any() or (np.abs(values[:, 1]) > MAX_TURN_RATE).any():
         raise Malformed(f"control sequence: a speed above {MAX_SPEED:g} m/s or a turn rate above "
                         f"{MAX_TURN_RATE:.3g} rad/s")
     direction = values[0, 2]
@@ -416,7 +482,18 @@ def msg_to_sequence(msg: JointTrajectory, uav_id: int | None = None, horizon: in
     claim = float(values[0, 3])
     if claim != -1.0 and claim < 0.0:
         raise Malformed("orbit_claim_time must be -1 (none) or a time >= 0")
-    return to_ns(msg.header.stamp), values[:, :2], int(direction), None if claim == -1.0 else claim
+    return values[:, :2], int(direction), None if claim == -1.0 else claim
+
+
+def _sequence_from_bytes(raw: bytes, uav_id: int | None = None, horizon: int | None = None):
+    """:func:`msg_to_sequence` of the bytes of UAV ``uav_id``'s layout of ``horizon`` points; None
+    for other bytes."""
+    read = None if uav_id is None or horizon is None else _sequence_layout(uav_id, horizon).read(raw)
+    if read is None:
+        return None
+    stamps, values = read
+    sequence = _sequence_of([_ns(*offset) for offset in stamps[1:]], values.reshape(-1, 4))
+    return (_ns(*stamps[0]), *sequence)
 
 
 TRACKING_KEYS = ("gated", "false_detections_used", "track_losses", "late_refiltered", "late_dropped")
@@ -474,11 +551,6 @@ def vehicle_odometry_serializer(uav_id: int):
     return lambda state, wind, stamp_ns: layout.serialize((stamp_ns,), _vehicle_fields(state, wind))
 
 
-def _odometry_layout(uav_id: int) -> Layout:
-    frame = f"uav{uav_id}/base_link"
-    return Layout(lambda stamps, fields: _odometry(stamps[0], frame, fields), 7)
-
-
 def command_serializer(uav_id: int):
     """``serialize(command, stamp_ns)``: the bytes of :func:`command_msg`."""
     frame = f"uav{uav_id}/base_link"
@@ -489,29 +561,24 @@ def command_serializer(uav_id: int):
 def estimate_serializer(model):
     """``serialize(estimate, stamp_ns)``: what :func:`estimate_to_msg` publishes, as bytes (the
     message itself if its arrays do not have the model's shapes)."""
-    names, dim = state_names(model), model.dim
-    layouts = Layouts(lambda tentative: (lambda stamps, v: _estimate(stamps[0], names, v[:dim], v[dim:], tentative),
-                                         dim + dim * dim))
+    names, dim = tuple(state_names(model)), model.dim
 
     def serialize(estimate, stamp_ns):
         mean, covariance = np.asarray(estimate.mean), np.asarray(estimate.covariance)
         if mean.shape != (dim,) or covariance.shape != (dim, dim):
             return estimate_to_msg(estimate, model, stamp_ns)
         values = np.concatenate((mean.astype(float, copy=False), covariance.astype(float, copy=False).ravel()))
-        return layouts.get(bool(getattr(estimate, "tentative", False))).serialize((stamp_ns,), values)
+        return _estimate_layout(names, bool(getattr(estimate, "tentative", False))).serialize((stamp_ns,), values)
     return serialize
 
 
 def sequence_serializer(uav_id: int):
     """``serialize(sequence, orbit_direction, stamp_ns, time_step_ns, claim_time)``: the bytes
     of :func:`sequence_to_msg` for this UAV."""
-    frame = f"uav{uav_id}/base_link"
-    layouts = Layouts(lambda shape: (lambda stamps, v: _sequence(stamps[0], frame, shape[1], np.reshape(v, (-1, 4))),
-                                     4 * shape[0]))
-
     def serialize(sequence, orbit_direction, stamp_ns, time_step_ns, claim_time=None):
         points = _sequence_points(sequence, orbit_direction, claim_time)
-        return layouts.get((len(points), int(time_step_ns))).serialize((stamp_ns,), points.ravel())
+        offsets = (index * int(time_step_ns) for index in range(len(points)))
+        return _sequence_layout(uav_id, len(points)).serialize((stamp_ns, *offsets), points.ravel())
     return serialize
 
 
@@ -519,7 +586,7 @@ def measurement_serializer(uav_id: int):
     """``serialize(detections, stamp_ns, labels=None)``: the bytes of :func:`measurement_to_msg`."""
     frame = f"uav{uav_id}/base_link"
     layouts = Layouts(lambda shape: (lambda stamps, v: _measurement(stamps[0], frame, v[: 2 * shape[0]],
-                                                                      v[2 * shape[0]:] if shape[1] else None),
+                                                                    v[2 * shape[0]:] if shape[1] else None),
                                      3 * shape[0] if shape[1] else 2 * shape[0]))
 
     def serialize(detections, stamp_ns, labels=None):
@@ -528,3 +595,32 @@ def measurement_serializer(uav_id: int):
         values = position if effort is None else np.concatenate((position, effort))
         return layouts.get((count, effort is not None)).serialize((stamp_ns,), values)
     return serialize
+
+
+# The layouts both ways: a node's serializer and its neighbours' readers share them.
+@functools.lru_cache(maxsize=256)
+def _odometry_layout(uav_id: int) -> Layout:
+    frame = f"uav{uav_id}/base_link"
+    return Layout(lambda stamps, fields: _odometry(stamps[0], frame, fields), 7)
+
+
+@functools.lru_cache(maxsize=16)
+def _estimate_layout(names: tuple, tentative: bool) -> Layout:
+    dim = len(names)
+    return Layout(lambda stamps, v: _estimate(stamps[0], list(names), v[:dim], v[dim:], tentative), dim + dim * dim)
+
+
+@functools.lru_cache(maxsize=256)
+def _sequence_layout(uav_id: int, count: int) -> Layout:
+    """A sequence of ``count`` points; its stamps: the header's, then each point's time_from_start."""
+    frame = f"uav{uav_id}/base_link"
+    return Layout(lambda stamps, v: _sequence(stamps[0], frame, tuple(_duration(t) for t in stamps[1:]),
+                                              np.reshape(v, (-1, 4))), 4 * count, 1 + count)
+
+
+# ``conversion(message, *args)`` -> ``reader(raw, *args)``: the same outcome from the bytes of a
+# layout it knows (Malformed included), None for other bytes (then the message is deserialized).
+# :meth:`.common.SizeLimit.read_as` takes them: deserializing with rosbags and converting took
+# 70-300 us a message, reading the numbers where a layout has them 5-10 us.
+FROM_BYTES = {odometry_to_state: _state_from_bytes, msg_to_vehicle_odometry: _vehicle_odometry_from_bytes,
+              msg_to_stamped_estimate: _stamped_estimate_from_bytes, msg_to_sequence: _sequence_from_bytes}

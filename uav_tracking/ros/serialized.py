@@ -60,6 +60,13 @@ class Layout:
                                        for i in range(stamps)], 4, what, "stamp")
         self.msg_type, self.count, self.stamps = type(msg), count, stamps
         self.stamp_offsets = (4 + 4 * self.stamp_slots).tolist()
+        variable = np.zeros(len(self.template), dtype=bool)      # the bytes serialize writes
+        for first in (4 + 8 * self.slots).tolist():
+            variable[first: first + 8] = True
+        for first in self.stamp_offsets:
+            variable[first: first + 8] = True
+        self.fixed = np.flatnonzero(~variable)
+        self.fixed_bytes = np.frombuffer(self.template, dtype=np.uint8)[self.fixed].tobytes()
 
     def _find(self, marks, size, what, kind) -> np.ndarray:
         """Each mark's index in ``size``-byte words after the 4-byte encapsulation header."""
@@ -87,6 +94,20 @@ class Layout:
             fields = np.frombuffer(buffer, dtype="<f8", offset=4, count=(len(buffer) - 4) // 8)
             fields[self.slots] = values
         return bytes(buffer)
+
+
+    def read(self, raw: bytes):
+        """``(stamps, values)`` of bytes this layout writes, whatever their stamps and values:
+        each stamp's (sec, nanosec) as the message holds them, and the values (a float64 array,
+        bit for bit); None for any other bytes (another length, string, array length or constant,
+        or padding that is not zero: the message then takes the converter's own path)."""
+        if len(raw) != len(self.template) or \
+                np.frombuffer(raw, dtype=np.uint8)[self.fixed].tobytes() != self.fixed_bytes:
+            return None
+        stamps = [struct.unpack_from("<iI", raw, offset) for offset in self.stamp_offsets]
+        values = np.frombuffer(raw, dtype="<f8", offset=4, count=(len(raw) - 4) // 8)[self.slots] \
+            if self.count else np.empty(0)
+        return stamps, values.astype(float, copy=False)      # native float64, a copy (fancy indexing)
 
 
 class Layouts:
