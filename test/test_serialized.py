@@ -173,7 +173,7 @@ def bits(value):
     if isinstance(value, np.ndarray):
         return "array", value.dtype.str, value.shape, value.tobytes()
     if isinstance(value, (float, np.floating)):
-        return "float", struct.pack("<d", float(value))
+        return type(value).__name__, struct.pack("<d", float(value))
     if isinstance(value, (tuple, list)):
         return tuple(bits(item) for item in value)
     if dataclasses.is_dataclass(value):
@@ -272,6 +272,26 @@ def test_a_state_with_a_non_finite_unused_field_is_refused_from_its_bytes_too(la
     expected = read_outcome(lambda: slow_read(convert.odometry_to_state, raw, 2))
     assert expected == ("Malformed", "non-finite UAV state")
     assert read_outcome(lambda: convert.FROM_BYTES[convert.odometry_to_state](raw, 2)) == expected
+
+
+@pytest.mark.parametrize("conversion", [convert.odometry_to_state, convert.msg_to_vehicle_odometry])
+def test_an_overflowing_field_warns_on_neither_path(conversion):
+    """A quaternion of 1e200 is refused alike; read from the bytes it must not overflow in numpy
+    (a RuntimeWarning, an exception out of the node's read under -W error) where floats do not."""
+    import warnings
+
+    raw = convert._odometry_layout(2).serialize((10 ** 9,), (1.0, 2.0, 1e200, 1.0, 20.0, 0.0, 0.0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fast = read_outcome(lambda: convert.FROM_BYTES[conversion](raw, 2))
+        assert fast == read_outcome(lambda: slow_read(conversion, raw, 2))
+    assert fast[0] == "Malformed"
+
+
+def test_a_sequence_of_no_points_is_left_to_the_converter():
+    raw = convert._sequence_layout(2, 0).serialize((10 ** 9,), [])
+    assert convert.FROM_BYTES[convert.msg_to_sequence](raw, 2, 0) is None
+    assert read_outcome(lambda: slow_read(convert.msg_to_sequence, raw, 2, 0))[0] == "Malformed"
 
 
 def test_the_layout_readers_take_their_own_bytes_and_no_others():

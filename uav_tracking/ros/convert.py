@@ -157,7 +157,7 @@ def _state_from_bytes(raw: bytes, uav_id: int | None = None):
         return None
     (stamp,), fields = read
     _finite(fields, "UAV state")              # as _all_finite: the layout's other fields are 0
-    x, y, qz, qw, airspeed, _, turn_rate = fields
+    x, y, qz, qw, airspeed, _, turn_rate = fields.tolist()      # Python floats, as a message's
     state = _state_of(x, y, 0.0, 0.0, qz, qw, airspeed, turn_rate)
     return _ns(*stamp), state
 
@@ -209,7 +209,8 @@ def _vehicle_odometry_from_bytes(raw: bytes, uav_id: int):
     read = _odometry_layout(uav_id).read(raw)
     if read is None:
         return None
-    (stamp,), (x, y, qz, qw, forward, left, yaw_rate) = read
+    (stamp,), fields = read
+    x, y, qz, qw, forward, left, yaw_rate = fields.tolist()     # Python floats, as a message's
     return _vehicle_odometry_of(lambda: _ns(*stamp), x, y, (0.0, 0.0, qz, qw), (forward, left, 0.0), (0.0, 0.0, yaw_rate))
 
 
@@ -488,7 +489,7 @@ def _sequence_of(offsets, positions):
 def _sequence_from_bytes(raw: bytes, uav_id: int | None = None, horizon: int | None = None):
     """:func:`msg_to_sequence` of the bytes of UAV ``uav_id``'s layout of ``horizon`` points; None
     for other bytes."""
-    read = None if uav_id is None or horizon is None else _sequence_layout(uav_id, horizon).read(raw)
+    read = None if uav_id is None or not horizon else _sequence_layout(uav_id, horizon).read(raw)
     if read is None:
         return None
     stamps, values = read
