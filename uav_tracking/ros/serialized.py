@@ -58,7 +58,7 @@ class Layout:
         # Time is (int32 sec, uint32 nanosec), 4-aligned: its index in 32-bit words.
         self.stamp_slots = self._find([struct.pack("<iI", *divmod(_marker_stamp_ns(i), 1_000_000_000))
                                        for i in range(stamps)], 4, what, "stamp")
-        self.msg_type, self.count, self.stamps = type(msg), count, stamps
+        self.count, self.stamps = count, stamps
         self.stamp_offsets = (4 + 4 * self.stamp_slots).tolist()
         variable = np.zeros(len(self.template), dtype=bool)      # the bytes serialize writes
         for first in (4 + 8 * self.slots).tolist():
@@ -94,7 +94,6 @@ class Layout:
             fields = np.frombuffer(buffer, dtype="<f8", offset=4, count=(len(buffer) - 4) // 8)
             fields[self.slots] = values
         return bytes(buffer)
-
 
     def read(self, raw: bytes):
         """``(stamps, values)`` of bytes this layout writes, whatever their stamps and values:

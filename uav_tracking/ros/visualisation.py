@@ -48,9 +48,8 @@ class Visuals:
 
     def path(self, positions, stamp_ns: int, time_step_ns: int) -> Path:
         """The predicted positions, the l-th stamped t_k + l Ts."""
-        points = np.asarray(positions, dtype=float)
-        return self._path_of((stamp_ns, *(stamp_ns + index * time_step_ns for index in range(len(points)))),
-                             points.ravel().tolist())
+        stamps, values = _path_fields(positions, stamp_ns, time_step_ns)
+        return self._path_of(stamps, values.tolist())
 
     def _path_of(self, stamps, values) -> Path:
         """The Path stamped ``stamps[0]``, its l-th pose at ``values[2l: 2l + 2]`` stamped ``stamps[l + 1]``."""
@@ -69,14 +68,12 @@ class Visuals:
 
     def path_bytes(self, positions, stamp_ns: int, time_step_ns: int) -> bytes:
         """:meth:`path` serialized (:class:`~.serialized.Layout`: 5 us, not 135 to build and publish)."""
-        points = np.asarray(positions, dtype=float)
-        stamps = (stamp_ns, *(stamp_ns + index * time_step_ns for index in range(len(points))))
-        return self._path_layouts.get(len(points)).serialize(stamps, points.ravel())
+        stamps, values = _path_fields(positions, stamp_ns, time_step_ns)
+        return self._path_layouts.get(len(stamps) - 1).serialize(stamps, values)
 
     def markers(self, fused_position, stamp_ns: int) -> MarkerArray:
         """The standoff circle around this UAV's fused estimate, and the estimate itself."""
-        x, y = float(fused_position[0]), float(fused_position[1])
-        return self._markers_of((stamp_ns, stamp_ns), (x, y, x, y))
+        return self._markers_of(*_marker_fields(fused_position, stamp_ns))
 
     def _markers_of(self, stamps, values) -> MarkerArray:
         """Marker m stamped ``stamps[m]`` at ``values[2m: 2m + 2]``."""
@@ -87,5 +84,16 @@ class Visuals:
 
     def markers_bytes(self, fused_position, stamp_ns: int) -> bytes:
         """:meth:`markers` serialized (:class:`~.serialized.Layout`)."""
-        x, y = float(fused_position[0]), float(fused_position[1])
-        return self._markers_layout.serialize((stamp_ns, stamp_ns), (x, y, x, y))
+        return self._markers_layout.serialize(*_marker_fields(fused_position, stamp_ns))
+
+
+def _path_fields(positions, stamp_ns: int, time_step_ns: int):
+    """(the path's stamp and each pose's, t_k + l Ts; the poses' x, y in a row) of a predicted path."""
+    points = np.asarray(positions, dtype=float)
+    return (stamp_ns, *(stamp_ns + index * time_step_ns for index in range(len(points)))), points.ravel()
+
+
+def _marker_fields(fused_position, stamp_ns: int):
+    """(each marker's stamp; each marker's x, y) of the markers at the fused estimate."""
+    x, y = float(fused_position[0]), float(fused_position[1])
+    return (stamp_ns, stamp_ns), (x, y, x, y)
