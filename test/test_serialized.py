@@ -307,3 +307,34 @@ def test_the_layout_readers_take_their_own_bytes_and_no_others():
         convert.sequence_serializer(2)(sequence, 1, 10 ** 9, 500_000_000), 2, 10)[0] == 10 ** 9
     assert convert.FROM_BYTES[convert.msg_to_stamped_estimate](
         canonical(convert.no_estimate_msg(0)), ConstantVelocity()) is None
+
+
+class _Decision:
+    def __init__(self, mode, iterations, solve_time_s, safety_intervened):
+        self.mode, self.iterations, self.solve_time_s = mode, iterations, solve_time_s
+        self.safety_intervened = safety_intervened
+
+
+class _Rejected:
+    def __init__(self, measurements, reports):
+        self.measurements, self.reports = measurements, reports
+
+
+COUNTS = st.integers(0, 2 ** 40)
+TRACKING = st.none() | st.fixed_dictionaries(
+    {key: COUNTS for key in convert.TRACKING_KEYS}).flatmap(
+    lambda counts: st.lists(ANY_FLOAT, max_size=4).map(lambda times: {**counts, "reacquisition_times": times}))
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.text(max_size=12), st.integers(0, 20000), ANY_FLOAT, st.booleans(), COUNTS, COUNTS, COUNTS, STAMPS,
+       st.integers(1, 50), TRACKING)
+def test_step_report_bytes_are_the_message(mode, iterations, solve_time, intervened, measurements, reports, dropped,
+                                           stamp_ns, uav_id, tracking):
+    """The step report's strings change length, so rosbags writes its bytes: the same as rclpy's
+    serialization of :func:`convert.diagnostics_msg` (any text, float reprs, stamps after 2038, and
+    the same error on a stamp beyond int64)."""
+    arguments = (uav_id, _Decision(mode, iterations, solve_time, intervened), _Rejected(measurements, reports),
+                 dropped, stamp_ns, tracking)
+    assert outcome(lambda: convert.diagnostics_bytes(*arguments)) == outcome(
+        lambda: convert.diagnostics_msg(*arguments))

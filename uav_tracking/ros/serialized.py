@@ -86,10 +86,7 @@ class Layout:
         if len(stamps_ns) != self.stamps:
             raise ValueError(f"{len(stamps_ns)} stamps for a layout of {self.stamps}")
         for offset, stamp_ns in zip(self.stamp_offsets, stamps_ns):
-            sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
-            if not -(2 ** 63) <= sec < 2 ** 63:     # rclpy fails on these; within, it keeps the low 32 bits
-                raise ValueError(f"stamp {stamp_ns} ns is not a ROS time")
-            struct.pack_into("<II", buffer, offset, sec & 0xFFFF_FFFF, nanosec)
+            struct.pack_into("<iI", buffer, offset, *ros_time_fields(stamp_ns))
         if self.count:
             fields = np.frombuffer(buffer, dtype="<f8", offset=4, count=(len(buffer) - 4) // 8)
             fields[self.slots] = values
@@ -107,6 +104,15 @@ class Layout:
         values = np.frombuffer(raw, dtype="<f8", offset=4, count=(len(raw) - 4) // 8)[self.slots] \
             if self.count else np.empty(0)
         return stamps, values.astype(float, copy=False)      # native float64, a copy (fancy indexing)
+
+
+def ros_time_fields(stamp_ns: int) -> tuple[int, int]:
+    """(sec, nanosec) of a ``builtin_interfaces/Time`` as rclpy serializes ``stamp_ns``: it keeps the
+    low 32 bits of the seconds (a stamp after 2038 wraps), and fails beyond int64 (ValueError here)."""
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    if not -(2 ** 63) <= sec < 2 ** 63:
+        raise ValueError(f"stamp {stamp_ns} ns is not a ROS time")
+    return (sec + 2 ** 31) % 2 ** 32 - 2 ** 31, nanosec
 
 
 class Layouts:

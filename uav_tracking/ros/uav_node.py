@@ -458,9 +458,9 @@ class UavNode(Node):
                 self.pub_markers.publish(self.visuals.markers_bytes(decision.fused.position(self.model), stamp_ns))
         if self.path_slots.due(stamp_ns):
             self.pub_path.publish(self.visuals.path_bytes(decision.predicted_path, stamp_ns, self.time_step_ns))
-        self.pub_report.publish(convert.diagnostics_msg(self.uav_id, decision, self.agent.rejected,
-                                                             self.drops.total, stamp_ns,
-                                                             self.agent.tracking_summary()))
+        self.pub_report.publish(convert.diagnostics_bytes(self.uav_id, decision, self.agent.rejected,
+                                                              self.drops.total, stamp_ns,
+                                                              self.agent.tracking_summary()))
         self.pub_sequence.publish(self.sequence_bytes(decision.sequence, decision.orbit_direction, stamp_ns,
                                                       self.time_step_ns, decision.orbit_claim_time))
         counts = self.agent.tracker.counts
