@@ -59,7 +59,7 @@ def consistent_estimates(estimates, gate_probability: float, position_index) -> 
     gamma = gate_threshold(gate_probability)
     index, block = index_selectors(tuple(position_index))
     n = len(estimates)
-    agree = np.eye(n, dtype=bool)
+    agree = None
     # Every pair at once (a team of 20 holds 190 pairs): one batched solve, one LAPACK call per pair.
     first, second = _pairs(n)
     stamps = [e.stamp for e in estimates]
@@ -76,6 +76,8 @@ def consistent_estimates(estimates, gate_probability: float, position_index) -> 
             compiled = True
         except NOT_COMPILED:
             pass
+    if agree is None:
+        agree = np.eye(n, dtype=bool)
     if first.size and not compiled:
         positions = np.array([e.mean for e in estimates])[:, index]
         covariances = np.array([e.covariance for e in estimates])[:, block[0], block[1]]

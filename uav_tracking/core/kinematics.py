@@ -59,7 +59,7 @@ class UavLimits:
 
 def step(state: np.ndarray, command: np.ndarray, limits: UavLimits, time_step: float) -> np.ndarray:
     """One Euler step x_{k+1} = x_k + Ts f_d(x_k, u_k) of eq. (1)."""
-    return rollout(state, np.reshape(command, (1, 2)), limits, time_step)[1]
+    return rollout(state, np.asarray(command, dtype=float).reshape(1, 2), limits, time_step)[1]
 
 
 def rollout(state: np.ndarray, commands: np.ndarray, limits: UavLimits,

@@ -262,9 +262,13 @@ class Tracker:
         model, estimate = ekf.model, ekf.estimate
         if _compiled_gate is not None:
             try:
+                # ``indices``: ascending and distinct (all of them, or those no track took), so as
+                # many as the detections is all of them, and their rows are the detections.
+                rows = _NO_DETECTIONS if not indices else (
+                    detections if len(indices) == len(detections) else detections[indices])
                 jacobian, s, innovations, distances = _compiled_gate(
                     estimate.mean, estimate.covariance, model.position_index[0], model.position_index[1],
-                    position, detections[indices] if indices else _NO_DETECTIONS, ekf.noise.covariance)
+                    position, rows, ekf.noise.covariance)
             except np.linalg.LinAlgError:
                 raise
             except NOT_COMPILED:
@@ -273,6 +277,8 @@ class Tracker:
                 if not indices:
                     return [], np.empty((0, 2)), np.empty(0), jacobian, s
                 keep = [k for k, d in enumerate(distances.tolist()) if d <= self.gamma]
+                if len(keep) == len(indices):        # every one gated in: the arrays as they are
+                    return list(indices), innovations, distances, jacobian, s
                 return ([indices[k] for k in keep], innovations[keep], distances[keep], jacobian, s)
         index = model.position_selector
         target = estimate.mean[index]
@@ -295,7 +301,7 @@ class Tracker:
         estimate = track.estimate
         if gated:
             if settings.association == "nearest" or len(gated) == 1 and settings.clutter_density == 0.0:
-                best = int(np.argmin(distances))
+                best = int(distances.argmin())
                 # The EKF's own update on that detection: bit-identical to the ideal-radar filter.
                 track.update(detections[gated[best]], position)
                 self.last_used = (gated[best],)
@@ -328,7 +334,7 @@ class Tracker:
             gated, _, distances, _, _ = self._gate(tentative.ekf, stamp, detections, unused, position)
             tentative.scans += 1
             if gated:
-                best = gated[int(np.argmin(distances))]
+                best = gated[int(distances.argmin())]
                 tentative.ekf.update(detections[best], position)
                 tentative.hits += 1
                 unused = [i for i in unused if i != best]
