@@ -176,8 +176,11 @@ def _progress_bar(total: int, description: str, unit: str = "step"):
     bar = tqdm(total=total, desc=description, unit=unit, file=sys.stderr, delay=2.0,
                leave=False, mininterval=0.5)
     last = [0]
+    every = max(1, total // 500)         # a call per step costs more than the bar can show
 
     def update(done: int, _total: int) -> None:
+        if done - last[0] < every and done < total:
+            return
         bar.update(done - last[0])
         last[0] = done
         if done >= total:

@@ -94,8 +94,12 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
     record.allocate_estimator_arrays()
     record.agent_steps = np.full((n_steps, n_uavs), np.nan)
     clock = time.perf_counter
-    position_index = list(scenario.agent.estimator.model.position_index)
-    position_block = scenario.agent.estimator.model.position_block
+    model = scenario.agent.estimator.model
+    x_index, y_index = model.position_index
+    # The position entries and their 2x2 covariance block as basic slices (views: no copy made by
+    # fancy indexing on every record); the model's own selectors for any other layout.
+    position = slice(x_index, y_index + 1, y_index - x_index) if x_index < y_index else model.position_selector
+    position_block = (position, position) if x_index < y_index else model.position_block
     link = LinkModel(scenario.faults, scenario.seed, ts)
     mail = Mailboxes(link, ids)
     stamps = {}
@@ -121,7 +125,7 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
             estimate = agent.observe(t, delivered, states[i])
             record.agent_steps[k, i] = clock() - started
             if estimate is not None and not estimate.tentative:
-                record.local_estimates[k, i] = estimate.mean[position_index]
+                record.local_estimates[k, i] = estimate.mean[position]
                 record.local_covariances[k, i] = estimate.covariance[position_block]
             if estimate is not None and estimate.stamp != t:
                 estimate = None                  # as the ROS node: "no estimate at t_k"
@@ -146,7 +150,7 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
             record.states[k, i] = states[i]
             record.commands[k, i] = decision.command
             if decision.fused is not None:
-                record.estimates[k, i] = decision.fused.position(scenario.agent.estimator.model)
+                record.estimates[k, i] = decision.fused.mean[position]
                 record.fused_covariances[k, i] = decision.fused.covariance[position_block]
             record.interventions[k, i] = decision.safety_intervened
             record.solve_times[k, i] = decision.solve_time_s
