@@ -14,6 +14,8 @@ import math
 
 import numpy as np
 
+from .agent import NeighbourReport
+
 KINDS = ("state", "estimate", "sequence")
 FAULT_STREAM = 7_000_001        # keeps fault draws apart from the radar and target streams
 
@@ -151,8 +153,6 @@ class Holdings:
 
         Payloads: a state array, a TargetEstimate (or None), a (sequence, direction, claim time).
         """
-        from .agent import NeighbourReport
-
         out = []
         for sender, kinds in self.held.items():
             state, estimate, sequence = (kinds[kind] for kind in KINDS)

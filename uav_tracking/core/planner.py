@@ -401,7 +401,6 @@ class PlanningProblem:
         """Sum the neighbours' closed-form FIM terms at the extrapolated target (Step 3); with
         ``standoff_radius``, also their bearing terms at that range (for ``standoff_geometry``)."""
         steps = len(target_positions)
-        others = np.zeros((3, steps))
         others_z = None if standoff_radius is None else np.zeros(steps, dtype=complex)
         others_weight = 0.0
         positions = np.asarray(neighbour_positions, dtype=float).reshape(len(neighbour_positions), steps, 2)
@@ -410,11 +409,14 @@ class PlanningProblem:
                 np.asarray(target_positions, dtype=float), positions,
                 np.array([n.range_information for n in neighbour_noises]),
                 np.array([n.bearing_information for n in neighbour_noises]))
-        elif len(positions):              # all neighbours in one broadcast, summed in their order
-            for term in np.stack(fim_terms(target_positions, positions,
-                                           np.array([[n.range_information] for n in neighbour_noises]),
-                                           np.array([[n.bearing_information] for n in neighbour_noises])), axis=1):
-                others += term
+        else:
+            others = np.zeros((3, steps))
+            if len(positions):              # all neighbours in one broadcast, summed in their order
+                for term in np.stack(fim_terms(target_positions, positions,
+                                               np.array([[n.range_information] for n in neighbour_noises]),
+                                               np.array([[n.bearing_information] for n in neighbour_noises])),
+                                     axis=1):
+                    others += term
         if others_z is not None:
             for path, noise in zip(positions, neighbour_noises):
                 d = np.asarray(target_positions) - path

@@ -132,6 +132,13 @@ class TrackerCounts:
     false_used: int = 0            # updates whose heaviest detection was clutter (known in simulation)
     reacquisition_times: list = field(default_factory=list)    # s from a loss to the next confirmation
 
+    def copy(self) -> "TrackerCounts":
+        """A copy with a list of its own (without the dataclass's keyword init: every scan takes one)."""
+        out = object.__new__(TrackerCounts)
+        out.__dict__.update(self.__dict__)
+        out.reacquisition_times = list(self.reacquisition_times)
+        return out
+
 
 @dataclass
 class _Tentative:
@@ -220,11 +227,9 @@ class Tracker:
         def ekf_state(ekf):
             return None if ekf.estimate is None else ekf.estimate.copy()
 
-        counts = TrackerCounts(**{**self.counts.__dict__,
-                                  "reacquisition_times": list(self.counts.reacquisition_times)})
         return (ekf_state(self.track) if self.track is not None else None, self.track is not None,
                 self.consecutive_misses, [(ekf_state(t.ekf), t.hits, t.scans) for t in self.tentative],
-                counts, self.lost_at)
+                self.counts.copy(), self.lost_at)
 
     def _restore(self, snapshot) -> None:
         track_estimate, has_track, misses, tentative, counts, lost_at = snapshot
@@ -239,8 +244,7 @@ class Tracker:
             ekf = self.ekf_factory()
             ekf.estimate = estimate.copy()
             self.tentative.append(_Tentative(ekf, hits, scans))
-        self.counts = TrackerCounts(**{**counts.__dict__,
-                                       "reacquisition_times": list(counts.reacquisition_times)})
+        self.counts = counts.copy()
         self.counts.late_refiltered, self.counts.late_dropped = late
         self.lost_at = lost_at
 
