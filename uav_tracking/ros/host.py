@@ -34,6 +34,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy._rclpy_pybind11 import InvalidHandle, RCLError
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 from ..sim.processes import forget_interrupt
 from ..sim.scenario import ConfigError
@@ -225,6 +226,34 @@ END_GRACE_S = 5.0    # several nodes in one process: how long the others may tak
 END_CHECK_S = 0.02   # how often the spin loop looks for the end (rclpy.ok() and the nodes' flags)
 
 
+class _Turns:
+    """The spin loop's turns: each :meth:`spin` runs callbacks for about :data:`END_CHECK_S` of wall
+    time, not one. rclpy's EventsExecutor asks ``Context.ok()`` and gives up and takes back the GIL
+    every time a spin returns, which a turn per callback paid at every message (a twentieth of a
+    lockstep step's CPU, docs/performance.md). A steady timer on one hosted node ends each turn: in
+    rclpy 7.1.6 a spin's timeout is honoured only once no event is pending, and a lockstep graph
+    always has one pending, so the timeout alone would never let the loop look at its stop flags."""
+
+    def __init__(self, executor):
+        self.executor, self.future, self.timer_node = executor, None, None
+
+    def _end(self) -> None:
+        if self.future is not None and not self.future.done():
+            self.future.set_result(None)
+
+    def spin(self, nodes) -> None:
+        if not nodes:
+            self.executor.spin_once(timeout_sec=END_CHECK_S)
+            return
+        if self.timer_node not in nodes:              # the first turn, or that node was lost
+            from rclpy.clock import Clock, ClockType
+
+            self.timer_node = nodes[0]
+            self.timer_node.create_timer(END_CHECK_S, self._end, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.future = Future()
+        self.executor.spin_until_future_complete(self.future, timeout_sec=END_CHECK_S)
+
+
 def run_node(factory, args=None) -> int:
     """Create a node, spin it, and shut down the Jazzy way; a bad params file, scenario or
     parameter exits with status 2 and one line on stderr, and so do arguments outside
@@ -282,11 +311,11 @@ def run_nodes(specs, args=None) -> int:
                 nodes.append(node)
                 executor.add_node(node)
             first_finished = None
-            checked = 0.0
             lost_nodes = 0
+            turns = _Turns(executor)
             while stop.requested is None:
                 try:
-                    executor.spin_once(timeout_sec=0.1)
+                    turns.spin(nodes)
                 except NodeLost as lost:
                     executor.remove_node(lost.node)
                     nodes.remove(lost.node)
@@ -297,9 +326,6 @@ def run_nodes(specs, args=None) -> int:
                         raise
                     # an event the executor had queued for a lost node (a timer's, before its removal)
                 now = time.monotonic()
-                if now - checked < END_CHECK_S:        # one callback per turn: check now and then
-                    continue
-                checked = now
                 finished = [getattr(node, "finished", False) for node in nodes]
                 if not rclpy.ok() or all(finished):
                     break
