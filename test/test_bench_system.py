@@ -76,8 +76,14 @@ def test_the_ros_graph_figure_is_the_median_over_repeated_pairs_of_missions():
     assert out["repeats"] == 2 and len(out["cpu_ms_per_uav_step_runs"]) == 2
     assert out["cpu_ms_per_uav_step"] == pytest.approx(statistics.median(out["cpu_ms_per_uav_step_runs"]), rel=1e-12)
     assert out["steps"] == 20 and out["wall_s"] > 0.0 and out["cpu_s"] > 0.0
+    # Every run's CPU over its steps (the orchestrator's log, every node in its process): a part of
+    # the long run's CPU, which also holds the start-up and the bag's close.
+    runs = out["steps_cpu_ms_per_uav_step_runs"]
+    assert len(runs) == 4 and out["steps_cpu_ms_per_uav_step"] == pytest.approx(statistics.median(runs), rel=1e-12)
+    assert all(0.0 < run < 1e3 * out["cpu_s"] / (2 * out["steps"]) for run in runs)
     text = bench_system.format_system({"ros_graph": {"2": out}})
     assert "ROS graph (lockstep system, one process)" in text and "   2 UAVs" in text
+    assert f"{out['steps_cpu_ms_per_uav_step']:.2f}" in text and "over the steps" in text
 
 
 needs_valgrind = pytest.mark.skipif(__import__("shutil").which("valgrind") is None, reason="no valgrind on PATH")

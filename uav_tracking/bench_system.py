@@ -17,6 +17,7 @@ Every figure is a median or a total from this one run (the machine is shared and
 from __future__ import annotations
 
 import os
+import re
 import resource
 import shutil
 import statistics
@@ -35,14 +36,24 @@ def _children_cpu_s() -> float:
 
 
 def _system_run(config, duration, processes):
-    """(wall s, CPU s of every node process) of one lockstep ``system`` run."""
+    """(wall s, CPU s of every node process, the steps' CPU s or None) of one lockstep ``system``
+    run. The steps' CPU is what the orchestrator's process used from step 0's clock to the last
+    step (its log's :data:`~.ros.orchestrator.STEPS_CPU_LINE`): with every node in that process,
+    the graph's steady cost, without start-up and bag close; None with a process per node."""
+    from .ros.orchestrator import STEPS_CPU_LINE
     from .ros.system import run_system
 
     with tempfile.TemporaryDirectory() as folder:
         before, started = _children_cpu_s(), time.perf_counter()
         run_system(config, seed=1, duration=duration, bag=Path(folder) / "bag", progress=False,
                    processes=processes)
-        return time.perf_counter() - started, _children_cpu_s() - before
+        wall, cpu = time.perf_counter() - started, _children_cpu_s() - before
+        steps_cpu = None
+        if processes == "one":
+            found = re.search(re.escape(STEPS_CPU_LINE) + r" ([0-9.]+) s",
+                              (Path(folder) / "bag.logs" / "mission.log").read_text(errors="replace"))
+            steps_cpu = float(found.group(1)) if found else None
+        return wall, cpu, steps_cpu
 
 
 def ros_graph(config_for, sizes=(2, 5), duration=60.0, say=None, processes="one", repeats=3) -> dict:
@@ -70,11 +81,18 @@ def ros_graph(config_for, sizes=(2, 5), duration=60.0, say=None, processes="one"
                                 (long[0] - short[0]) / (steps[1] - steps[0]) for short, long in pairs),
                             "startup_cpu_s": statistics.median(short[1] for short, _ in pairs)
                             - per_step * n_uavs * steps[0]}
+        steady = [1e3 * run[2] / (n_uavs * n_steps) for pair in pairs for run, n_steps in zip(pair, steps)
+                  if run[2] is not None]
+        if steady:                       # one process: its CPU over the steps, every run
+            out[str(n_uavs)].update(steps_cpu_ms_per_uav_step=statistics.median(steady),
+                                    steps_cpu_ms_per_uav_step_runs=steady)
         if say:
             r = out[str(n_uavs)]
+            steady = (f"; over the steps {r['steps_cpu_ms_per_uav_step']:.2f} ms CPU per UAV-step"
+                      if "steps_cpu_ms_per_uav_step" in r else "")
             say(f"system --processes {processes}, {n_uavs} UAVs, {2 * duration:g} s (median of {repeats}): "
                 f"{r['wall_s']:.1f} s wall, {r['cpu_s']:.1f} s CPU; "
-                f"{r['cpu_ms_per_uav_step']:.2f} ms CPU per UAV-step, start-up {r['startup_cpu_s']:.1f} s CPU")
+                f"{r['cpu_ms_per_uav_step']:.2f} ms CPU per UAV-step, start-up {r['startup_cpu_s']:.1f} s CPU{steady}")
     return out
 
 
@@ -185,10 +203,12 @@ def format_system(results) -> str:
         if key not in results:
             continue
         lines.append(f"ROS graph (lockstep system, {layout}): team  mission (s)  wall (s)  CPU (s)  "
-                     "CPU per UAV-step (ms)  wall per step (ms)  start-up CPU (s)")
+                     "CPU per UAV-step (ms): over the steps  by difference  wall per step (ms)  start-up CPU (s)")
         for n, r in results[key].items():
+            steady = r.get("steps_cpu_ms_per_uav_step")
             lines.append(f"  {n:>4} UAVs {r['duration_s']:11.0f} {r['wall_s']:9.1f} {r['cpu_s']:8.1f} "
-                         f"{r['cpu_ms_per_uav_step']:14.2f} {r['wall_ms_per_step']:19.1f} {r['startup_cpu_s']:17.1f}")
+                         f"{'-' if steady is None else format(steady, '.2f'):>36} {r['cpu_ms_per_uav_step']:14.2f} "
+                         f"{r['wall_ms_per_step']:19.1f} {r['startup_cpu_s']:17.1f}")
     if "team_sizes" in results:
         lines.append("simulate by team size:  team  mission (s)  wall (s)  per UAV-step (ms)  agent step median (us)  "
                      "solve median (ms)  1000 s mission at this rate (s)")

@@ -61,6 +61,7 @@ from .host import run_node
 from .params import declare_mission, declare_tunable, mission_origin
 
 VISUAL_TOPICS = ("predicted_path", "markers", "step_report")
+STEPS_CPU_LINE = "CPU of this process from step 0 to the last step:"
 CLOCK_PERIOD_S = 0.01       # real time: /clock published every 10 ms of wall time
 STOPPED_CLOCK_S = 5.0       # real time on a replayed clock: it has ended once it stops this long
 
@@ -183,6 +184,7 @@ class OrchestratorNode(Node):
         self.clock_advanced = time.monotonic()          # wall time the recording clock last moved
         self.end_reached_at = None
         self.step = 0
+        self.steps_cpu_s = None       # lockstep: this process's CPU over the steps (start-up and bag close left out)
         self.step_started = 0.0
         self.barrier = StepBarrier(self.ids, LinkModel(self.scenario.faults, self.scenario.seed,
                                                        self.scenario.time_step), self.time_step_ns,
@@ -235,6 +237,8 @@ class OrchestratorNode(Node):
         return self.get_clock().now().nanoseconds
 
     def publish_clock(self):
+        if self.step == 0 and self.steps_cpu_s is None:
+            self.steps_cpu_s = -time.process_time()      # the steps' CPU: from step 0's clock to the last step
         stamp_ns = self.step * self.time_step_ns
         self.log_ns = stamp_ns
         msg = ClockMsg(clock=convert.to_time(stamp_ns))
@@ -289,6 +293,8 @@ class OrchestratorNode(Node):
         if self.progress is not None:
             self.progress.update(1)
         if self.step + 1 >= self.n_steps:
+            if self.steps_cpu_s is not None and self.steps_cpu_s < 0.0:
+                self.steps_cpu_s += time.process_time()
             self.phase = "draining"
             self.step_started = time.monotonic()
             return
@@ -390,6 +396,10 @@ class OrchestratorNode(Node):
                                + (f"; steps without the target's truth: {self.barrier.truth_timeouts}"
                                   if self.barrier.truth_timeouts else ""))
         self.drops.log_summary()          # recorded, but not heard by the barrier
+        if self.steps_cpu_s is not None and self.steps_cpu_s >= 0.0:
+            # With every node in this process (system's default), the graph's CPU: `bench --ros` reads it.
+            self.get_logger().info(f"{STEPS_CPU_LINE} {self.steps_cpu_s:.4f} s over {self.n_steps} steps "
+                                   f"({1e3 * self.steps_cpu_s / self.n_steps:.3f} ms per step)")
 
 
 def main(args=None):
