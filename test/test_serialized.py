@@ -11,6 +11,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from ros_helpers import add, ros_context, spin_until
 from uav_tracking.core.estimation import TargetEstimate
+from uav_tracking.core.kinematics import UavLimits
 from uav_tracking.core.motion_models import ConstantVelocity, Singer
 from uav_tracking.ros import convert, serialized
 from uav_tracking.ros.topics import type_name, typestore
@@ -191,7 +192,8 @@ def read_outcome(read):
 def slow_read(conversion, raw, *args):
     msg_type = {convert.odometry_to_state: "nav_msgs/msg/Odometry", convert.msg_to_vehicle_odometry:
                 "nav_msgs/msg/Odometry", convert.msg_to_stamped_estimate: "sensor_msgs/msg/JointState",
-                convert.msg_to_sequence: "trajectory_msgs/msg/JointTrajectory"}[conversion]
+                convert.msg_to_sequence: "trajectory_msgs/msg/JointTrajectory",
+                convert.msg_to_command: "geometry_msgs/msg/TwistStamped"}[conversion]
     return conversion(STORE.deserialize_cdr(raw, msg_type), *args)
 
 
@@ -209,9 +211,15 @@ def with_nanosec(raw: bytes, offset: int, nanosec: int) -> bytes:
 def message_bytes(data):
     """(conversion, args, raw) of a message a layout writes, its stamps' nanosec maybe out of range,
     maybe with one byte changed anywhere."""
-    kind = data.draw(st.sampled_from(["state", "odom", "estimate", "sequence"]))
+    kind = data.draw(st.sampled_from(["state", "odom", "estimate", "sequence", "command"]))
     model = data.draw(st.sampled_from(MODELS))
-    if kind in ("state", "odom"):
+    if kind == "command":
+        layout = convert._command_layout(3)
+        # near the box of eqs. (2)-(3) (airspeed 25 +- 5 m/s, turn rate +- 0.4 rad/s) and hostile
+        speed = data.draw(st.one_of(st.floats(15.0, 35.0), FIELD))
+        raw = layout.serialize((data.draw(STAMPS),), [speed, data.draw(st.one_of(st.floats(-0.6, 0.6), FIELD))])
+        conversion, args = convert.msg_to_command, (3, UavLimits(25.0, 5.0, 0.4))
+    elif kind in ("state", "odom"):
         layout = convert._odometry_layout(3)
         raw = layout.serialize((data.draw(STAMPS),), data.draw(st.lists(FIELD, min_size=7, max_size=7)))
         conversion, args = ((convert.odometry_to_state, (3,)) if kind == "state"

@@ -233,13 +233,30 @@ def msg_to_command(msg: TwistStamped, uav_id: int, limits) -> tuple[int, np.ndar
     if msg.header.frame_id != f"uav{uav_id}/base_link":
         raise Malformed(f"frame {msg.header.frame_id!r}, expected 'uav{uav_id}/base_link'")
     t = msg.twist
-    values = _finite([t.linear.x, t.angular.z, t.linear.y, t.linear.z, t.angular.x, t.angular.y], "command")
-    if np.any(values[2:] != 0.0):
+    return _command_of(lambda: to_ns(msg.header.stamp),
+                       [t.linear.x, t.angular.z, t.linear.y, t.linear.z, t.angular.x, t.angular.y], limits)
+
+
+def _command_of(stamp_ns, fields, limits) -> tuple[int, np.ndarray]:
+    """:func:`msg_to_command` of a command's fields (its message or its bytes): linear.x, angular.z,
+    then the four that must be 0; ``stamp_ns()`` gives the stamp (Malformed last, as before)."""
+    values = _finite(fields, "command")
+    if (values[2:] != 0.0).any():
         raise Malformed("a fixed-wing command has only linear.x (airspeed) and angular.z (turn rate)")
     command = values[:2]
     if not limits.within(command):
         raise Malformed(f"command {command.tolist()} outside eqs. (2)-(3)")
-    return to_ns(msg.header.stamp), command
+    return stamp_ns(), command
+
+
+def _command_from_bytes(raw: bytes, uav_id: int, limits):
+    """:func:`msg_to_command` of the bytes of UAV ``uav_id``'s own layout; None for others."""
+    read = _command_layout(uav_id).read(raw)
+    if read is None:
+        return None
+    (stamp,), fields = read
+    speed, turn_rate = fields.tolist()          # Python floats, as a message's
+    return _command_of(lambda: _ns(*stamp), [speed, turn_rate, 0.0, 0.0, 0.0, 0.0], limits)
 
 
 # -- target truth -----------------------------------------------------------------------------
@@ -581,8 +598,7 @@ def vehicle_odometry_serializer(uav_id: int):
 
 def command_serializer(uav_id: int):
     """``serialize(command, stamp_ns)``: the bytes of :func:`command_msg`."""
-    frame = f"uav{uav_id}/base_link"
-    layout = Layout(lambda stamps, v: _command(stamps[0], frame, v), 2)
+    layout = _command_layout(uav_id)
     return lambda command, stamp_ns: layout.serialize((stamp_ns,), (float(command[0]), float(command[1])))
 
 
@@ -632,6 +648,12 @@ def _odometry_layout(uav_id: int) -> Layout:
     return Layout(lambda stamps, fields: _odometry(stamps[0], frame, fields), 7)
 
 
+@functools.lru_cache(maxsize=256)
+def _command_layout(uav_id: int) -> Layout:
+    frame = f"uav{uav_id}/base_link"
+    return Layout(lambda stamps, v: _command(stamps[0], frame, v), 2)
+
+
 @functools.lru_cache(maxsize=16)
 def _estimate_layout(names: tuple, tentative: bool) -> Layout:
     dim = len(names)
@@ -651,4 +673,5 @@ def _sequence_layout(uav_id: int, count: int) -> Layout:
 # :meth:`.common.SizeLimit.read_as` takes them: deserializing with rosbags and converting took
 # 70-300 us a message, reading the numbers where a layout has them 5-10 us.
 FROM_BYTES = {odometry_to_state: _state_from_bytes, msg_to_vehicle_odometry: _vehicle_odometry_from_bytes,
-              msg_to_stamped_estimate: _stamped_estimate_from_bytes, msg_to_sequence: _sequence_from_bytes}
+              msg_to_stamped_estimate: _stamped_estimate_from_bytes, msg_to_sequence: _sequence_from_bytes,
+              msg_to_command: _command_from_bytes}

@@ -110,7 +110,7 @@ class VehicleSimNode(Node):
 
     def on_command(self, raw):
         try:
-            stamp_ns, command = convert.msg_to_command(self.command_size.read(raw), self.uav_id, self.limits)
+            stamp_ns, command = self.command_size.read_as(raw, convert.msg_to_command, self.uav_id, self.limits)
         except convert.Malformed as error:
             self.drops.drop(f"uav{self.uav_id}/cmd_vel", str(error))
             return
