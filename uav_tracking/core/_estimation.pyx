@@ -267,8 +267,10 @@ def position_agreement(const double[:, ::1] means, const double[:, :, ::1] covar
     if covariances.shape[0] != k or covariances.shape[1] != n or covariances.shape[2] != n \
             or not (0 <= x_index < n and 0 <= y_index < n):
         raise ValueError("shapes")
-    out = np.eye(k, dtype=bool)
+    out = np.zeros((k, k), dtype=bool)          # np.eye's, without its Python-level set-up
     cdef unsigned char[:, ::1] agree = out.view(np.uint8)
+    for a in range(k):
+        agree[a, a] = 1
     cdef double s[4]
     cdef double d[2]
     cdef Py_ssize_t ix[2]

@@ -255,13 +255,15 @@ class UavAgent:
             self.rejected.count("measurements", "malformed_measurement")
             return np.empty((0, 2)), None
         good = _usable_detections(array)
-        for _ in range(int(len(array) - np.count_nonzero(good))):
+        usable = int(np.count_nonzero(good))
+        for _ in range(len(array) - usable):
             self.rejected.count("measurements", "malformed_measurement")
+        every = usable == len(array)               # the common case: a copy, not a boolean index
         if labels is not None and np.shape(labels) == (len(array),):
-            labels = np.asarray(labels, dtype=bool)[good]
+            labels = np.array(labels, dtype=bool) if every else np.asarray(labels, dtype=bool)[good]
         else:
             labels = None
-        return array[good], labels
+        return (array.copy() if every else array[good]), labels
 
     def note_pose(self, stamp: float, own_state) -> None:
         """Remember this UAV's pose at ``stamp`` between steps (real time: every odometry message),

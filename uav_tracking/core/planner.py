@@ -343,7 +343,7 @@ class ObservationPlanner:
 
     def _projected(self, state, sequence, cost, iterations, accepted, problem) -> SolveResult:
         projected = np.minimum(np.maximum(sequence, self._lower), self._upper)    # np.clip, cheaper
-        if not (projected == sequence).all():          # its cost, when someone asks for it
+        if np.count_nonzero(projected != sequence):     # its cost, when someone asks for it (NaN != NaN too)
             return SolveResult(projected, functools.partial(self.cost, np.array(state, dtype=float), projected.copy(),
                                                             problem), int(iterations), int(accepted))
         return SolveResult(projected, float(cost), int(iterations), int(accepted))
