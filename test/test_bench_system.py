@@ -77,10 +77,13 @@ def test_the_ros_graph_figure_is_the_median_over_repeated_pairs_of_missions():
     assert out["cpu_ms_per_uav_step"] == pytest.approx(statistics.median(out["cpu_ms_per_uav_step_runs"]), rel=1e-12)
     assert out["steps"] == 20 and out["wall_s"] > 0.0 and out["cpu_s"] > 0.0
     # Every run's CPU over its steps (the orchestrator's log, every node in its process): a part of
-    # the long run's CPU, which also holds the start-up and the bag's close.
-    runs = out["steps_cpu_ms_per_uav_step_runs"]
-    assert len(runs) == 4 and out["steps_cpu_ms_per_uav_step"] == pytest.approx(statistics.median(runs), rel=1e-12)
-    assert all(0.0 < run < 1e3 * out["cpu_s"] / (2 * out["steps"]) for run in runs)
+    # the run's CPU, which also holds the start-up and the bag's close; the figure is the pairs'
+    # difference per UAV-step, as the other.
+    runs, seconds = out["steps_cpu_ms_per_uav_step_runs"], out["steps_cpu_s_runs"]
+    assert len(runs) == len(seconds) == 2
+    assert out["steps_cpu_ms_per_uav_step"] == pytest.approx(statistics.median(runs), rel=1e-12)
+    assert all(0.0 < short and 0.0 < long < out["cpu_s"] * 1.5 for short, long in seconds)
+    assert runs == [pytest.approx(1e3 * (long - short) / (2 * 10)) for short, long in seconds]
     text = bench_system.format_system({"ros_graph": {"2": out}})
     assert "ROS graph (lockstep system, one process)" in text and "   2 UAVs" in text
     assert f"{out['steps_cpu_ms_per_uav_step']:.2f}" in text and "over the steps" in text

@@ -39,7 +39,7 @@ def _system_run(config, duration, processes):
     """(wall s, CPU s of every node process, the steps' CPU s or None) of one lockstep ``system``
     run. The steps' CPU is what the orchestrator's process used from step 0's clock to the last
     step (its log's :data:`~.ros.orchestrator.STEPS_CPU_LINE`): with every node in that process,
-    the graph's steady cost, without start-up and bag close; None with a process per node."""
+    the graph's cost without start-up and bag close; None with a process per node."""
     from .ros.orchestrator import STEPS_CPU_LINE
     from .ros.system import run_system
 
@@ -81,11 +81,13 @@ def ros_graph(config_for, sizes=(2, 5), duration=60.0, say=None, processes="one"
                                 (long[0] - short[0]) / (steps[1] - steps[0]) for short, long in pairs),
                             "startup_cpu_s": statistics.median(short[1] for short, _ in pairs)
                             - per_step * n_uavs * steps[0]}
-        steady = [1e3 * run[2] / (n_uavs * n_steps) for pair in pairs for run, n_steps in zip(pair, steps)
-                  if run[2] is not None]
-        if steady:                       # one process: its CPU over the steps, every run
+        if all(run[2] is not None for pair in pairs for run in pair):
+            # One process: its CPU over the steps, a pair's difference again (the first steps' one-off
+            # work, the layouts and caches every node makes, cancels too), without the start-up's noise.
+            steady = [1e3 * (long[2] - short[2]) / (n_uavs * (steps[1] - steps[0])) for short, long in pairs]
             out[str(n_uavs)].update(steps_cpu_ms_per_uav_step=statistics.median(steady),
-                                    steps_cpu_ms_per_uav_step_runs=steady)
+                                    steps_cpu_ms_per_uav_step_runs=steady,
+                                    steps_cpu_s_runs=[[short[2], long[2]] for short, long in pairs])
         if say:
             r = out[str(n_uavs)]
             steady = (f"; over the steps {r['steps_cpu_ms_per_uav_step']:.2f} ms CPU per UAV-step"
