@@ -31,7 +31,11 @@ Every topic is recorded through a raw subscription: the bytes go to the bag unto
 the time they were received on the recording clock (lockstep: the step's time), under their
 names relative to the team namespace, and with the QoS its publishers offer (``topic_qos``). The chunks are
 compressed (``bag_compression``: zstd or none) and the visualisation topics recorded once per
-``bag_visualisation_period`` s of mission time (0: every message).
+``bag_visualisation_period`` s of mission time (0: every message). At its close in lockstep it logs
+its process's CPU from step 0's clock to the last step (:data:`STEPS_CPU_LINE`, read by ``bench --ros``).
+
+Over 400 lines because it is the mission's clock, barrier, recorder, drain and end in both run
+modes; the bookkeeping that needs no ROS lives in core/barrier.py and ros/bag.py.
 """
 from __future__ import annotations
 
