@@ -335,13 +335,13 @@ TRACKING = st.none() | st.fixed_dictionaries(
 
 
 @settings(max_examples=150, deadline=None)
-@given(st.text(max_size=12), st.integers(0, 20000), ANY_FLOAT, st.booleans(), COUNTS, COUNTS, COUNTS, STAMPS,
-       st.integers(1, 50), TRACKING)
+@given(st.one_of(st.text(max_size=12), st.sampled_from(["\x00", "a\x00b", "mpc\x00\x00"])), st.integers(0, 20000),
+       ANY_FLOAT, st.booleans(), COUNTS, COUNTS, COUNTS, STAMPS, st.integers(1, 50), TRACKING)
 def test_step_report_bytes_are_the_message(mode, iterations, solve_time, intervened, measurements, reports, dropped,
                                            stamp_ns, uav_id, tracking):
     """The step report's strings change length, so rosbags writes its bytes: the same as rclpy's
-    serialization of :func:`convert.diagnostics_msg` (any text, float reprs, stamps after 2038, and
-    the same error on a stamp beyond int64)."""
+    serialization of :func:`convert.diagnostics_msg` (any text, a NUL in it too, which ends an
+    rclpy string; float reprs; stamps after 2038)."""
     arguments = (uav_id, _Decision(mode, iterations, solve_time, intervened), _Rejected(measurements, reports),
                  dropped, stamp_ns, tracking)
     assert outcome(lambda: convert.diagnostics_bytes(*arguments)) == outcome(

@@ -553,9 +553,15 @@ def diagnostics_bytes(uav_id: int, decision, rejected, dropped_messages: int, st
     name, hardware_id, message, values = _diagnostics_fields(uav_id, decision, rejected, dropped_messages, tracking)
     store, types = _diagnostic_types()
     array, header, time, status, key_value = types
+    c = _c_string                       # rclpy's strings end at their first NUL; rosbags' do not
     msg = array(header(time(*ros_time_fields(stamp_ns)), ""),
-                [status(0, name, message, hardware_id, [key_value(key, value) for key, value in values])])
+                [status(0, c(name), c(message), c(hardware_id), [key_value(c(key), c(value)) for key, value in values])])
     return bytes(store.serialize_cdr(msg, "diagnostic_msgs/msg/DiagnosticArray"))
+
+
+def _c_string(text: str) -> str:
+    """``text`` up to its first NUL, as rclpy hands a string field to C."""
+    return text.split("\x00", 1)[0]
 
 
 @functools.lru_cache(maxsize=1)
