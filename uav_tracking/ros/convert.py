@@ -555,7 +555,8 @@ def diagnostics_bytes(uav_id: int, decision, rejected, dropped_messages: int, st
     array, header, time, status, key_value = types
     c = _c_string                       # rclpy's strings end at their first NUL; rosbags' do not
     msg = array(header(time(*ros_time_fields(stamp_ns)), ""),
-                [status(0, c(name), c(message), c(hardware_id), [key_value(c(key), c(value)) for key, value in values])])
+                [status(ord(DiagnosticStatus.OK), c(name), c(message), c(hardware_id),
+                        [key_value(c(key), c(value)) for key, value in values])])
     return bytes(store.serialize_cdr(msg, "diagnostic_msgs/msg/DiagnosticArray"))
 
 

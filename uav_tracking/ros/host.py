@@ -30,6 +30,7 @@ import tempfile
 import time
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy._rclpy_pybind11 import InvalidHandle, RCLError
@@ -246,8 +247,6 @@ class _Turns:
             self.executor.spin_once(timeout_sec=END_CHECK_S)
             return
         if self.timer_node not in nodes:              # the first turn, or that node was lost
-            from rclpy.clock import Clock, ClockType
-
             self.timer_node = nodes[0]
             self.timer_node.create_timer(END_CHECK_S, self._end, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.future = Future()

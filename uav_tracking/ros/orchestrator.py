@@ -188,7 +188,9 @@ class OrchestratorNode(Node):
         self.clock_advanced = time.monotonic()          # wall time the recording clock last moved
         self.end_reached_at = None
         self.step = 0
-        self.steps_cpu_s = None       # lockstep: this process's CPU over the steps (start-up and bag close left out)
+        # Lockstep: this process's CPU (time.process_time) at step 0's clock, and over the steps to the
+        # last one's close (start-up and bag close left out).
+        self.steps_cpu_from, self.steps_cpu_s = None, None
         self.step_started = 0.0
         self.barrier = StepBarrier(self.ids, LinkModel(self.scenario.faults, self.scenario.seed,
                                                        self.scenario.time_step), self.time_step_ns,
@@ -241,8 +243,8 @@ class OrchestratorNode(Node):
         return self.get_clock().now().nanoseconds
 
     def publish_clock(self):
-        if self.step == 0 and self.steps_cpu_s is None:
-            self.steps_cpu_s = -time.process_time()      # the steps' CPU: from step 0's clock to the last step
+        if self.step == 0 and self.steps_cpu_from is None:
+            self.steps_cpu_from = time.process_time()
         stamp_ns = self.step * self.time_step_ns
         self.log_ns = stamp_ns
         msg = ClockMsg(clock=convert.to_time(stamp_ns))
@@ -297,8 +299,8 @@ class OrchestratorNode(Node):
         if self.progress is not None:
             self.progress.update(1)
         if self.step + 1 >= self.n_steps:
-            if self.steps_cpu_s is not None and self.steps_cpu_s < 0.0:
-                self.steps_cpu_s += time.process_time()
+            if self.steps_cpu_from is not None and self.steps_cpu_s is None:
+                self.steps_cpu_s = time.process_time() - self.steps_cpu_from
             self.phase = "draining"
             self.step_started = time.monotonic()
             return
@@ -400,7 +402,7 @@ class OrchestratorNode(Node):
                                + (f"; steps without the target's truth: {self.barrier.truth_timeouts}"
                                   if self.barrier.truth_timeouts else ""))
         self.drops.log_summary()          # recorded, but not heard by the barrier
-        if self.steps_cpu_s is not None and self.steps_cpu_s >= 0.0:
+        if self.steps_cpu_s is not None:
             # With every node in this process (system's default), the graph's CPU: `bench --ros` reads it.
             self.get_logger().info(f"{STEPS_CPU_LINE} {self.steps_cpu_s:.4f} s over {self.n_steps} steps "
                                    f"({1e3 * self.steps_cpu_s / self.n_steps:.3f} ms per step)")
