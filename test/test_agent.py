@@ -230,28 +230,35 @@ def test_each_decision_rolls_its_neighbours_out_afresh(scenario):
 
 @settings(max_examples=150, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])    # monkeypatch.context per example
-@given(st.integers(0, 2 ** 32 - 1), st.integers(-3, 12), st.integers(0, 5), st.integers(0, 15),
-       st.booleans(), st.booleans())
-def test_compiled_neighbour_path_gives_the_numbers_of_the_numpy_one(monkeypatch, seed, first, lag, span,
-                                                                   without_sequence, hostile):
-    """A neighbour's extrapolated path (index clip, box clip, rollout) in C equals numpy's to the bit,
-    with commands outside the box, NaN and infinite ones."""
+@given(st.integers(0, 2 ** 32 - 1), st.lists(st.tuples(st.integers(-3, 12), st.integers(0, 5), st.booleans(),
+                                                       st.booleans(), st.booleans()), max_size=4),
+       st.integers(0, 15))
+def test_compiled_neighbour_paths_give_the_numbers_of_the_numpy_ones(monkeypatch, seed, neighbours, span):
+    """Neighbours' extrapolated paths (index clip, box clip, rollout), several in one call, in C
+    equal numpy's to the bit, each with its own first command, lag and airframe, with commands
+    outside the box, NaN and infinite ones."""
     from uav_tracking.core import agent as agent_module, compiled
     from uav_tracking.core.kinematics import UavLimits
 
     rng = np.random.default_rng(seed)
-    limits = UavLimits()
-    horizon = 10
-    state = np.array([*(1e3 * rng.standard_normal(2)), rng.uniform(-4, 4), rng.uniform(10, 30), rng.uniform(-1, 1)])
-    sequence = None if without_sequence else np.column_stack([rng.uniform(0, 40, horizon), rng.uniform(-1, 1, horizon)])
-    if hostile and sequence is not None:
-        sequence[rng.integers(horizon)] = [np.nan, np.inf]
-        sequence[rng.integers(horizon), 1] = -np.inf
-    got = agent_module._neighbour_path(state, sequence, limits, first, lag, span, 0.5, horizon)
+    horizon, ts = 10, 0.5
+    requests = []
+    for first, lag, without_sequence, hostile, other_airframe in neighbours:
+        limits = UavLimits(cruise_speed=25.0, max_turn_rate=0.3, speed_time_constant=2.0) if other_airframe \
+            else UavLimits()
+        state = np.array([*(1e3 * rng.standard_normal(2)), rng.uniform(-4, 4), rng.uniform(10, 30),
+                          rng.uniform(-1, 1)])
+        sequence = None if without_sequence else np.column_stack([rng.uniform(0, 40, horizon),
+                                                                  rng.uniform(-1, 1, horizon)])
+        if hostile and sequence is not None:
+            sequence[rng.integers(horizon)] = [np.nan, np.inf]
+            sequence[rng.integers(horizon), 1] = -np.inf
+        requests.append((state, sequence, limits, agent_module.rollout_gains(limits, ts), first, lag))
+    got = agent_module._rolled_out_paths(requests, span, ts, horizon)
     with monkeypatch.context() as patch:
         patch.setattr(compiled, "extrapolated_positions_kernel", None)
         with np.errstate(all="ignore"):
-            expected = agent_module._neighbour_path(state, sequence, limits, first, lag, span, 0.5, horizon)
-    assert got.shape == expected.shape == (span + 1, 2)
+            expected = agent_module._rolled_out_paths(requests, span, ts, horizon)
+    assert got.shape == expected.shape == (len(neighbours), span + 1, 2)
     assert np.array_equal(got, expected, equal_nan=True)
     assert compiled.extrapolated_positions_kernel is not None

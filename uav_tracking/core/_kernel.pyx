@@ -478,24 +478,18 @@ cdef inline double _at_most(double value, double high) noexcept nogil:
     return value if (value <= high or value != value) else high
 
 
-def extrapolated_positions(const double[:] state, const double[:, :] sequence, Py_ssize_t first,
-                           Py_ssize_t lag, Py_ssize_t span, double ts, double speed_gain, double turn_gain,
-                           double speed_low, double speed_high, double max_turn_rate):
-    """Positions (span + 1, 2) at steps lag .. lag + span of the rollout from ``state`` under the
-    commands sequence[clip(first + l, 0, H - 1)], l = 0 .. lag + span - 1, each clipped to the
-    box of eqs. (2)-(3): a neighbour's path as :meth:`~uav_tracking.core.agent.UavAgent._extrapolate`
-    computes it (np.clip of the indices, UavLimits.clip, rollout), in the same operations."""
+cdef inline void _extrapolate_into(const double[:] state, const double[:, :] sequence, Py_ssize_t first,
+                                   Py_ssize_t lag, Py_ssize_t span, double ts, double speed_gain,
+                                   double turn_gain, double speed_low, double speed_high, double max_turn_rate,
+                                   double *rows) noexcept:
+    """One neighbour's (span + 1, 2) positions, row-major into ``rows``."""
     cdef Py_ssize_t horizon = sequence.shape[0], count = lag + span, l, index
-    if state.shape[0] != 5 or horizon < 1 or sequence.shape[1] != 2 or lag < 0 or span < 0:
-        raise ValueError("extrapolated_positions: state (5,), sequence (H >= 1, 2), lag and span >= 0")
-    out = np.empty((span + 1, 2))
-    cdef double[:, ::1] rows = out
     cdef double x = state[0], y = state[1], heading = state[2], speed = state[3], turn = state[4]
     cdef double nx, ny, speed_command, turn_command
     for l in range(count + 1):
         if l >= lag:
-            rows[l - lag, 0] = x
-            rows[l - lag, 1] = y
+            rows[2 * (l - lag)] = x
+            rows[2 * (l - lag) + 1] = y
         if l < count:
             index = first + l
             if index < 0:
@@ -511,6 +505,31 @@ def extrapolated_positions(const double[:] state, const double[:, :] sequence, P
             turn = turn + turn_gain * (turn_command - turn)
             x = nx
             y = ny
+
+
+def extrapolated_positions(list states, list sequences, list settings, Py_ssize_t span, double ts):
+    """Positions (M, span + 1, 2): for each neighbour m, those at steps lag .. lag + span of the
+    rollout from ``states[m]`` (5,) under the commands sequences[m][clip(first + l, 0, H - 1)],
+    l = 0 .. lag + span - 1, each clipped to the box of eqs. (2)-(3), with ``settings[m]`` =
+    (first, lag, speed_gain, turn_gain, speed_low, speed_high, max_turn_rate): the neighbours'
+    paths as :func:`~uav_tracking.core.agent._neighbour_paths` computes them with numpy (np.clip
+    of the indices, UavLimits.clip, rollout), in the same operations, one neighbour at a time."""
+    cdef Py_ssize_t count = len(states), m, first, lag
+    cdef double speed_gain, turn_gain, speed_low, speed_high, max_turn_rate
+    cdef const double[:] state
+    cdef const double[:, :] sequence
+    if len(sequences) != count or len(settings) != count or span < 0:
+        raise ValueError("extrapolated_positions: as many states, sequences and settings; span >= 0")
+    out = np.empty((count, span + 1, 2))
+    cdef double[:, :, ::1] rows = out
+    for m in range(count):
+        state = states[m]
+        sequence = sequences[m]
+        first, lag, speed_gain, turn_gain, speed_low, speed_high, max_turn_rate = settings[m]
+        if state.shape[0] != 5 or sequence.shape[0] < 1 or sequence.shape[1] != 2 or lag < 0:
+            raise ValueError("extrapolated_positions: state (5,), sequence (H >= 1, 2), lag >= 0")
+        _extrapolate_into(state, sequence, first, lag, span, ts, speed_gain, turn_gain, speed_low, speed_high,
+                          max_turn_rate, &rows[m, 0, 0])
     return out
 
 

@@ -173,6 +173,8 @@ class UavAgent:
                                           settings.planner.horizon)
         self._heard: dict[int, NeighbourReport] = {}    # newest valid state (and sequence) of each neighbour
         self._paths: dict = {}
+        self._rollout_gains = {uav_id: rollout_gains(member.limits, settings.time_step)
+                               for uav_id, member in self.team.items()}
         self.safety_interventions = 0
         self.local_estimate: TargetEstimate | None = None
         self.last_sequence: np.ndarray | None = None
@@ -526,8 +528,7 @@ class UavAgent:
                 self._heard[report.uav_id] = NeighbourReport(
                     report.uav_id, report.state, sequence=sequence,
                     state_stamp=stamp_of(report.state_stamp, stamp), sequence_stamp=sequence_stamp)
-        out = []
-        steps = self.separation.steps
+        near, requests = [], []
         for uav_id, held in sorted(self._heard.items()):
             age = stamp - held.state_stamp
             if not 0.0 <= age <= self.settings.safety.max_age:
@@ -536,12 +537,20 @@ class UavAgent:
             fastest = member.limits.cruise_speed + member.limits.max_speed_change
             if not self.separation.may_conflict(own_state, held.state, fastest, age):
                 continue                          # too far to matter: no rollout (the hot path)
-            path = self._extrapolate(held.state_stamp, held, member, steps)
-            out.append((path, fastest, age))
-        return out
+            near.append((fastest, age))
+            requests.append((held.state_stamp, held, member))
+        if not requests:
+            return []
+        paths = self._extrapolated(requests, self.separation.steps)
+        return [(path, fastest, age) for path, (fastest, age) in zip(paths, near)]
 
     def _extrapolate(self, state_stamp, report, member, steps=None) -> np.ndarray:
-        """Neighbour positions over the horizon from t_k, from its newest state and sequence.
+        """One neighbour's positions over ``steps`` (default the horizon): :meth:`_extrapolated`."""
+        return self._extrapolated([(state_stamp, report, member)], steps)[0]
+
+    def _extrapolated(self, requests, steps=None) -> np.ndarray:
+        """(M, steps + 1, 2): the positions over the horizon from t_k of each neighbour of
+        ``requests`` [(state stamp, report, team member)], from its newest state and sequence.
 
         Without faults (state at t_k, sequence from t_{k-1}) this is the warm start's shift of
         section 4.3; an older state is rolled forward by the same commands first. In wind the
@@ -550,23 +559,38 @@ class UavAgent:
         """
         ts = self.settings.time_step
         steps = self.horizon if steps is None else steps
-        sent = stamp_of(report.sequence_stamp, self._stamp - ts)
+        now = self._stamp
         # The planner and the separation layer ask for the same neighbour from the same state and
         # sequence: it is rolled out once per decision, over the longer of their spans (a rollout
         # is sequential, so the shorter path is the longer one's first rows, bit for bit).
-        key = (report.uav_id, state_stamp, sent, id(report.state), id(report.sequence))
-        held = self._paths.get(key)          # (path, state, sequence): the last two keep the ids valid
-        if held is None or len(held[0]) <= steps:
+        paths, missing = [], []
+        for state_stamp, report, member in requests:
+            sent = stamp_of(report.sequence_stamp, now - ts)
+            key = (report.uav_id, state_stamp, sent, id(report.state), id(report.sequence))
+            held = self._paths.get(key)      # (path, state, sequence): the last two keep the ids valid
+            if held is None or len(held[0]) <= steps:
+                first = 0 if report.sequence is None else int(round((state_stamp - sent) / ts))  # the state's command
+                missing.append((len(paths), key, state_stamp, report, member,
+                                first, int(round((now - state_stamp) / ts))))
+                paths.append(None)
+            else:
+                paths.append(held[0][:steps + 1])
+        if missing:
             span = max(steps, self.separation.steps if self.settings.safety.enabled else 0)
-            lag = int(round((self._stamp - state_stamp) / ts))
-            first = 0 if report.sequence is None else int(round((state_stamp - sent) / ts))  # the state's command
-            path = _neighbour_path(report.state, report.sequence, member.limits, first, lag, span, ts,
-                                   self.horizon)
-            if self._stamp != state_stamp and not self.wind.calm:
-                path = path + (self._stamp - state_stamp) * self.wind.estimate
-            path.flags.writeable = False
-            held = self._paths[key] = (path, report.state, report.sequence)
-        return held[0][:steps + 1]
+            rolled = _rolled_out_paths([(report.state, report.sequence, member.limits,
+                                         self._rollout_gains[report.uav_id], first, lag)
+                                        for _, _, _, report, member, first, lag in missing], span, ts, self.horizon)
+            if not self.wind.calm:
+                for row, (_, _, state_stamp, _, _, _, _) in enumerate(missing):
+                    if now != state_stamp:
+                        rolled[row] += (now - state_stamp) * self.wind.estimate
+            rolled.flags.writeable = False
+            for path, (index, key, _, report, _, _, _) in zip(rolled, missing):
+                self._paths[key] = (path, report.state, report.sequence)
+                paths[index] = path[:steps + 1]
+            if len(missing) == len(paths):
+                return rolled[:, :steps + 1]
+        return np.array(paths).reshape(len(paths), steps + 1, 2)
 
     def _mpc(self, own_state, fused, reports):
         limits = self.profile.limits
@@ -592,14 +616,10 @@ class UavAgent:
         # Steps 2-7.
         target_positions = self._in_air_frame(settings.estimator.model.extrapolate_positions(
             fused.mean, settings.time_step, self.horizon))
-        neighbour_positions, neighbour_noises = [], []
-        for report in reports:
-            if report.state is None:
-                continue
-            member = self.team[report.uav_id]
-            neighbour_positions.append(self._extrapolate(stamp_of(report.state_stamp, self._stamp),
-                                                         report, member))
-            neighbour_noises.append(member.noise)
+        requests = [(stamp_of(report.state_stamp, self._stamp), report, self.team[report.uav_id])
+                    for report in reports if report.state is not None]
+        neighbour_positions = self._extrapolated(requests)
+        neighbour_noises = [member.noise for _, _, member in requests]
         geometry = settings.planner.objective == "standoff_geometry"
         problem = PlanningProblem.build(target_positions, neighbour_positions, neighbour_noises,
                                         settings.standoff_radius if geometry else None)
@@ -610,27 +630,37 @@ class UavAgent:
         return result.sequence, "mpc", result.iterations
 
 
-def _neighbour_path(state, sequence, limits: UavLimits, first: int, lag: int, span: int, ts: float,
-                    horizon: int) -> np.ndarray:
-    """Positions at steps lag .. lag + span of the rollout from ``state`` under the commands
-    ``sequence[first + l]`` (the last one held beyond the sequence; the cruise command without a
-    sequence), each within the box (a real neighbour flies within it)."""
+def _rolled_out_paths(requests, span: int, ts: float, horizon: int) -> np.ndarray:
+    """(M, span + 1, 2): for each (state, sequence, limits, rollout gains, first, lag) of
+    ``requests``, the positions at steps lag .. lag + span of the rollout from ``state`` under the
+    commands ``sequence[first + l]`` (the last one held beyond the sequence; the cruise command
+    without a sequence), each within the box (a real neighbour flies within it)."""
     if compiled.extrapolated_positions_kernel is not None:
-        commands = limits.cruise_command()[None] if sequence is None else sequence
         try:
             return compiled.extrapolated_positions_kernel(
-                np.asarray(state, dtype=float), commands, first, lag, span, float(ts),
-                ts / limits.speed_time_constant, ts / limits.turn_rate_time_constant,
-                limits.cruise_speed - limits.max_speed_change, limits.cruise_speed + limits.max_speed_change,
-                limits.max_turn_rate)
+                [np.asarray(state, dtype=float) for state, _, _, _, _, _ in requests],
+                [limits.cruise_command()[None] if sequence is None else sequence
+                 for _, sequence, limits, _, _, _ in requests],
+                [(first, lag, *gains) for _, _, _, gains, first, lag in requests], span, float(ts))
         except compiled.NOT_COMPILED:
             pass
-    if sequence is None:
-        commands = initial_sequence(limits, lag + span)
-    else:
-        index = np.clip(np.arange(first, first + lag + span), 0, horizon - 1)
-        commands = limits.clip(sequence[index])
-    return rollout(state, commands, limits, ts)[lag:, :2]
+    paths = np.empty((len(requests), span + 1, 2))
+    for row, (state, sequence, limits, _, first, lag) in enumerate(requests):
+        if sequence is None:
+            commands = initial_sequence(limits, lag + span)
+        else:
+            index = np.clip(np.arange(first, first + lag + span), 0, horizon - 1)
+            commands = limits.clip(sequence[index])
+        paths[row] = rollout(state, commands, limits, ts)[lag:, :2]
+    return paths
+
+
+def rollout_gains(limits: UavLimits, ts: float) -> tuple:
+    """(speed gain, turn gain, lowest and highest speed, fastest turn) of eqs. (1)-(3) at ``ts``:
+    the compiled extrapolation's arguments for one airframe."""
+    return (ts / limits.speed_time_constant, ts / limits.turn_rate_time_constant,
+            limits.cruise_speed - limits.max_speed_change, limits.cruise_speed + limits.max_speed_change,
+            limits.max_turn_rate)
 
 
 def _usable_detections(array: np.ndarray) -> np.ndarray:

@@ -122,11 +122,12 @@ class Holdings:
         out = {}
         link = self.link
         if not link.settings.active:        # every message arrives, at once: the newest usable one
+            latest = {kind: link.latest_usable(kind, step) for kind in KINDS}    # the same for every sender
             for sender, kinds in self.held.items():
                 for kind, current in kinds.items():
-                    latest = link.latest_usable(kind, step)
-                    if latest >= 0 and (current is None or latest > current[0]):
-                        out[(sender, kind)] = latest
+                    newest = latest[kind]
+                    if newest >= 0 and (current is None or newest > current[0]):
+                        out[(sender, kind)] = newest
             return out
         for sender, kinds in self.held.items():
             for kind, current in kinds.items():
@@ -155,7 +156,7 @@ class Holdings:
         """
         out = []
         for sender, kinds in self.held.items():
-            state, estimate, sequence = (kinds[kind] for kind in KINDS)
+            state, estimate, sequence = kinds["state"], kinds["estimate"], kinds["sequence"]    # KINDS
             out.append(NeighbourReport(
                 sender, None if state is None else state[1], None if estimate is None else estimate[1],
                 None if sequence is None else sequence[1][0], 0 if sequence is None else sequence[1][1],

@@ -48,6 +48,9 @@ def radar_pose(odometry) -> np.ndarray:
     return np.array([odometry.position[0], odometry.position[1], odometry.heading])
 
 
+_NOT_SENT = object()      # a step whose message was never sent (a lost sender's)
+
+
 class Mailboxes:
     """The messages every UAV sent, and what each receiver holds of them (see :class:`Holdings`)."""
 
@@ -61,9 +64,11 @@ class Mailboxes:
     def deliver(self, receiver, step) -> Holdings:
         """Bring the receiver's holdings up to ``step``."""
         holdings = self.holdings[receiver]
+        sent = self.sent
         for (sender, kind), sent_step in holdings.due(step).items():
-            if sent_step in self.sent[sender][kind]:
-                holdings.take(sender, kind, sent_step, self.sent[sender][kind][sent_step])
+            payload = sent[sender][kind].get(sent_step, _NOT_SENT)
+            if payload is not _NOT_SENT:
+                holdings.take(sender, kind, sent_step, payload)
         return holdings
 
 
