@@ -250,3 +250,43 @@ def test_montecarlo_takes_faults_as_simulate_does(tmp_path, capsys):
     bad.write_text("faults:\n  link_drop_probabilty: 0.3\n")
     one_line_error(capsys, ["montecarlo", "--config", PAPER, "--runs", "2", "--faults", bad],
                    f"{bad}: faults.link_drop_probabilty: unknown key")
+
+
+def test_json_dash_writes_the_json_on_stdout_and_the_table_on_stderr(tmp_path, capsys, monkeypatch):
+    """`--json -` is stdout, as a Unix tool reads it (it once wrote a file named "-"): the metrics
+    parse from stdout alone, the table moves to stderr, and no file "-" appears."""
+    import json
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["simulate", "--config", str(PAPER), "--seed", "1", "--duration", "40", "--json", "-"]) == 0
+    out, err = capsys.readouterr()
+    metrics = json.loads(out)
+    assert metrics["seed"] == 1 and len(metrics["uavs"]) == 2
+    assert "arrival (s)" in err and "arrival (s)" not in out
+    assert not (tmp_path / "-").exists()
+    assert main(["simulate", "--config", str(PAPER), "--seed", "1", "--duration", "40", "--json", "m.json"]) == 0
+    out, _ = capsys.readouterr()
+    assert "arrival (s)" in out and json.loads((tmp_path / "m.json").read_text())["uavs"] == metrics["uavs"]
+
+
+def test_montecarlo_prints_a_table_and_its_json_goes_where_asked(tmp_path, capsys, monkeypatch):
+    """`montecarlo` printed its whole summary as JSON (150 lines); it prints a table of mean +- std
+    per UAV and for the team, and `--json -` puts the summary itself on stdout."""
+    import json
+
+    monkeypatch.chdir(tmp_path)
+    argv = ["montecarlo", "--config", str(PAPER), "--runs", "2", "--workers", "1", "--set", "duration=60.0"]
+    assert main(argv) == 0
+    table = capsys.readouterr().out
+    assert "2 runs (mean +- std over the runs)" in table and "arrival_time_s" in table
+    assert len(table.splitlines()) < 40
+    with pytest.raises(json.JSONDecodeError):
+        json.loads(table)
+    assert main([*argv, "--json", "-"]) == 0
+    out, err = capsys.readouterr()
+    summary = json.loads(out)
+    assert summary["runs"] == 2 and len(summary["uavs"]) == 2
+    assert "2 runs (mean +- std over the runs)" in err
+    rows = {line.split()[0]: line for line in table.splitlines()[2:4]}
+    speed = summary["uavs"][0]["speed_consumption"]
+    assert f"{speed['mean']:.2f} +- {speed['std']:.2f}" in rows["1"]

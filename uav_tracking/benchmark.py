@@ -324,10 +324,3 @@ def format_results(results) -> str:
     return "\n".join(lines)
 
 
-def write_json(results, path):
-    from pathlib import Path
-
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(json.dumps(results, indent=2) + "\n")
-
-

@@ -83,7 +83,7 @@ def check_output(path, option: str, kind: str = "file", must_not_exist: bool = F
     ``kind`` is ``file`` (it must not be a directory) or ``dir`` (it must not be a file); its
     nearest existing ancestor must be a writable directory.
     """
-    if path is None:
+    if path is None or (option == "--json" and str(path) == STDOUT):
         return
     if str(path) == "":
         raise ConfigError(f"{option}: an empty path")
@@ -158,7 +158,7 @@ def check_outputs(args) -> None:
         check_output(args.bag, "--bag", "dir", must_not_exist=True)
         taken.append((args.bag, f"the bag being recorded, --bag {args.bag}"))
     for path, option, _ in outputs:
-        if path is None:
+        if path is None or (option == "--json" and str(path) == STDOUT):
             continue
         where = Path(path).absolute()
         for other, what in taken:
@@ -210,13 +210,27 @@ def writing(option: str, path, write) -> None:
         raise ConfigError(f"{option} {path}: cannot write: {error.strerror or error}") from None
 
 
+STDOUT = "-"        # --json -: the JSON on stdout (and the command's table on stderr); --json only
+
+
 def write_json_output(path, value, option: str = "--json") -> None:
-    """``value`` as strict JSON at ``path`` (its folder made), named on failure."""
+    """``value`` as strict JSON at ``path`` (its folder made; ``-``: stdout), named on failure."""
+    text = json.dumps(_json_ready(value), indent=2) + "\n"
+
     def write():
+        if str(path) == STDOUT:
+            sys.stdout.write(text)
+            sys.stdout.flush()
+            return
         Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(json.dumps(_json_ready(value), indent=2) + "\n")
+        Path(path).write_text(text)
 
     writing(option, path, write)
+
+
+def table_stream(json_path):
+    """Where a command prints its table: stderr when its JSON goes to stdout, else stdout."""
+    return sys.stderr if json_path is not None and str(json_path) == STDOUT else sys.stdout
 
 
 def write_outputs(record, scenario, metrics, json_path=None, trace_path=None, plots_dir=None) -> None:
@@ -268,7 +282,7 @@ def report_mission(record, scenario, args) -> int:
 
     metrics = compute_metrics(record, scenario)
     write_outputs(record, scenario, metrics, args.json, args.trace, args.plots)
-    print(format_metrics(metrics))
+    print(format_metrics(metrics), file=table_stream(args.json))
     return 0
 
 
@@ -535,7 +549,7 @@ def _non_negative_finite(text: str) -> float:
 
 
 def cmd_bench(args) -> int:
-    from .benchmark import format_results, run_benchmarks, write_json
+    from .benchmark import format_results, run_benchmarks
 
     config_dir = Path(__file__).resolve().parent.parent / "config"
     if not config_dir.exists():
@@ -568,13 +582,13 @@ def cmd_bench(args) -> int:
             results["instructions"] = bench_system.instructions(
                 config_for, (2, 5), (5.0, 25.0) if args.quick else (20.0, 120.0), say)
         if args.json:
-            writing("--json", args.json, lambda: write_json(results, args.json))
-        print(bench_system.format_system(results))
+            write_json_output(args.json, results)
+        print(bench_system.format_system(results), file=table_stream(args.json))
         return 0
     results = run_benchmarks(config_dir, quick=args.quick, progress=say)
     if args.json:
-        writing("--json", args.json, lambda: write_json(results, args.json))
-    print(format_results(results))
+        write_json_output(args.json, results)
+    print(format_results(results), file=table_stream(args.json))
     return 0
 
 
@@ -626,8 +640,29 @@ def cmd_montecarlo(args) -> int:
         summary, _ = montecarlo(scenario, args.runs, workers, _bar(args.runs, f"montecarlo {scenario.name}"))
     if args.json:
         write_json_output(args.json, summary)
-    print(json.dumps(_json_ready(summary), indent=2))
+    print(format_summary(summary, scenario.name), file=table_stream(args.json))
     return 0
+
+
+def format_summary(summary: dict, name: str) -> str:
+    """A Monte Carlo summary as a short table: mean +- std over the runs of each UAV's metrics,
+    then the team's (the whole summary is what ``--json`` writes)."""
+    def cell(entry, digits=2):
+        if not isinstance(entry, dict):
+            return "n/a" if entry is None else (f"{entry:.{digits}f}" if isinstance(entry, float) else str(entry))
+        if entry.get("mean") is None:
+            return "n/a"
+        return f"{entry['mean']:.{digits}f} +- {entry['std']:.{digits}f}"
+
+    per_uav = list(summary["uavs"][0]) if summary.get("uavs") else []
+    lines = [f"{name}: {summary['runs']} runs (mean +- std over the runs)",
+             "   UAV " + "".join(f"{key:>28}" for key in per_uav)]
+    for number, uav in enumerate(summary.get("uavs", []), 1):
+        lines.append(f"{number:>6} " + "".join(f"{cell(uav[key]):>28}" for key in per_uav))
+    team = [(key, value) for key, value in summary.items() if key not in ("runs", "uavs")]
+    width = max((len(key) for key, _ in team), default=0)
+    lines += [f"{key:<{width}}  {cell(value, 3)}" for key, value in team]
+    return "\n".join(lines)
 
 
 def cmd_report(args) -> int:
