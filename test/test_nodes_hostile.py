@@ -113,6 +113,54 @@ def test_unknown_keys_in_a_node_section_or_on_the_command_line_are_refused(tmp_p
     assert process.returncode == 0 and "ready" in output, output
 
 
+@pytest.mark.parametrize("override, names", [
+    # rcl drops a -p of another type than the params file's (rclpy reads the file's): the node
+    # ran with the file's seed, horizon or duration without a word
+    ("seed:=1.5", ["-p seed:=1.5", "expected an integer", "kept the params file's 1"]),
+    ("planner.horizon:=10.0", ["-p planner.horizon:=10.0", "expected an integer", "file's 9"]),
+    ("duration:=20s", ["-p duration:=20s", "expected a number", "file's 1000.0"]),
+    # ... or takes it and rclpy refuses the type: the schema's reason, as simulate gives it
+    ("duration:=20", ["duration", "write 20.0, not 20"]),
+])
+def test_a_command_line_value_of_the_wrong_type_is_refused_not_dropped(override, names):
+    result = run_node("radar_node", "--params-file", str(CONFIG / "paper_2uav.yaml"), "-p", override)
+    assert_one_line_error(result, *names)
+
+
+def test_command_line_values_that_rcl_applies_pass_the_dropped_override_check():
+    """Spellings rcl reads as the file's type are applied, and a later params file overrides a -p
+    legitimately: neither is refused. And the check catches what rcl silently dropped."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.node import Node
+
+    from uav_tracking.ros.params import reject_dropped_overrides
+    from uav_tracking.sim.scenario import ConfigError
+
+    paper = str(CONFIG / "paper_2uav.yaml")
+    cases = [(["-p", "duration:=1e3"], None), (["-p", "seed:=0x2"], None), (["-p", "safety.enabled:=off"], None),
+             (["-p", "name:=other"], None), (["-p", "x:seed:=2.5"], None),     # another node's -p
+             (["-p", "seed:=2.5", "--params-file", paper], None),              # the file has the last word
+             (["-p", "duration:=abc"], "-p duration:=abc"), (["-p", "probe:planner.horizon:=x"], None),   # applied: declare refuses it
+             (["-p", "planner.horizon:=7.5"], "-p planner.horizon:=7.5")]
+    for extra, refused in cases:
+        argv = ["probe", "--ros-args", "--params-file", paper, *extra]
+        context = Context()
+        rclpy.init(args=argv, context=context)
+        try:
+            node = Node("probe", context=context)
+            try:
+                if refused is None:
+                    reject_dropped_overrides(node, argv)
+                else:
+                    with pytest.raises(ConfigError, match=refused):
+                        reject_dropped_overrides(node, argv)
+            finally:
+                node.destroy_node()
+        finally:
+            rclpy.shutdown(context=context)
+
+
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_stops_a_node_in_order_without_rosout_errors(tmp_path, signum):
     bag = tmp_path / "bag"

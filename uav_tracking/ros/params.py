@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import sys
 
+import yaml
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
                               ParameterUninitializedException)
@@ -22,9 +23,9 @@ from rclpy.parameter import Parameter
 
 from ..core.wire import MissionOrigin, wall_time_origin_ns
 from ..sim.scenario import (BOUNDS, PER_UAV_KEYS, RADAR_KEYS, REQUIRED, SCHEMA, UAV_KEYS, ConfigError,
-                            scenario_from_parameters)
+                            check_value, scenario_from_parameters)
 from . import topics
-from .host import _file_keys, params_files
+from .host import _file_keys, params_files, ros_arguments
 from .topics import MISSION_START
 
 _TYPES = {float: Parameter.Type.DOUBLE, int: Parameter.Type.INTEGER, bool: Parameter.Type.BOOL,
@@ -107,6 +108,11 @@ def _declare(node, name, kind, rule, default):
             node.declare_parameter(name, _parameter_type(kind, rule), described)
         else:
             node.declare_parameter(name, default, described)
+    except InvalidParameterTypeException as error:
+        # e.g. -p duration:=20 for a double: the schema's reason ("write 20.0, not 20"), as the
+        # CLI gives it, rather than rclpy's type names
+        check_value(_override(node, name), kind, rule, name, f"parameters of {node.get_name()}")
+        raise ConfigError(f"parameters of {node.get_name()}: {name}: {error}") from None
     except InvalidParameterValueException:
         # Outside the range: declare it unbounded, so that the schema's validation (the CLI's)
         # rejects it with its own reason, naming the key as ``simulate`` does.
@@ -193,6 +199,7 @@ def declare_mission(node, role: str, modes=("lockstep", "realtime")):
     if mode not in modes:
         raise ConfigError(f"parameter mode: must be one of {', '.join(modes)}, not {mode!r}")
     reject_unknown_overrides(node)
+    reject_dropped_overrides(node)
     return scenario, parameters, mode
 
 
@@ -237,6 +244,68 @@ def reject_unknown_overrides(node, argv=None) -> None:
         if key in _file_keys(path):
             raise ConfigError(f"{path}: {key}: unknown key ({where})")
     raise ConfigError(f"parameter {key}: unknown key ({where})")
+
+
+_BOOL_WORDS = {"true": True, "yes": True, "on": True, "false": False, "no": False, "off": False}
+
+
+def _could_mean(text: str, value) -> bool:
+    """Whether a ``-p`` value's text may be rcl's reading of ``value`` (a number in any of its
+    spellings, a boolean word, the string itself, a list): when unsure, yes."""
+    text = text.strip()
+    if isinstance(value, bool):
+        return _BOOL_WORDS.get(text.lower()) is value
+    if isinstance(value, (int, float)):
+        for read in (lambda t: float(t), lambda t: int(t, 0)):
+            try:
+                if read(text) == value:
+                    return True
+            except ValueError:
+                pass
+        return False
+    if isinstance(value, str):
+        return text.strip("'\"") == value
+    return True            # an array: rcl's element types are not worth guessing
+
+
+def reject_dropped_overrides(node, argv=None) -> None:
+    """ConfigError for a ``-p NAME:=VALUE`` that rcl dropped without a word.
+
+    rcl keeps a parameter's values of each type side by side and rclpy reads the first of bool,
+    integer, double, string: after a params file that gives ``seed: 1``, ``-p seed:=1.5`` leaves
+    ``seed`` 1, and after ``safety.enabled: true``, ``-p safety.enabled:=0`` leaves it true. A
+    ``-p`` that is the last word on a key (no params file after it names the key) must therefore
+    be what the node holds; if the node holds a value that text cannot mean, the ``-p`` was
+    dropped: the schema's reason when it gives one, else the types.
+    """
+    arguments = ros_arguments(sys.argv if argv is None else argv)
+    overrides = getattr(node, "_parameter_overrides", {}) or {}
+    last = {}                                   # key -> the text of its last -p, or None: a file after it
+    for flag, value in zip(arguments, arguments[1:]):
+        if flag == "--params-file":
+            for key in _file_keys(value):
+                if key in last:
+                    last[key] = None
+        elif flag in ("-p", "--param") and ":=" in value:
+            name, text = value.split(":=", 1)
+            head, _, key = name.rpartition(":")
+            if head in ("", node.get_name(), node.get_fully_qualified_name()):
+                last[key] = text
+    for key, text in sorted(last.items()):
+        held = overrides.get(key)
+        if text is None or held is None or _could_mean(text, held.value):
+            continue
+        spec = dict(_flatten(SCHEMA)).get(key) or PER_UAV_KEYS.get(_uav_key(key) or "")
+        if spec is not None:
+            try:
+                check_value(yaml.safe_load(text), spec[0], spec[1], key, "-p")
+            except (ConfigError, yaml.YAMLError) as error:
+                if isinstance(error, ConfigError):
+                    reason = str(error).removeprefix(f"-p: {key}: ")
+                    raise ConfigError(f"-p {key}:={text}: {reason} (rcl dropped it and kept the params "
+                                      f"file's {held.value!r})") from None
+        raise ConfigError(f"-p {key}:={text}: not applied: rcl kept the params file's {held.value!r} "
+                          f"({held.type_.name.lower()}; a -p value must be of that type)")
 
 
 def declare_uav(node, role: str, modes, barrier_what: str):

@@ -735,7 +735,9 @@ def check_seed(seed, where: str) -> int:
     return int(seed)
 
 
-def _check(value, kind, rule, key, source):
+def check_value(value, kind, rule, key, source):
+    """``value`` of ``key`` as its schema entry (kind, rule) reads it; ConfigError naming
+    ``source`` and the key, with the reason (e.g. "write 20.0, not 20"), if it is not one."""
     where = f"{source}: {key}"
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -812,7 +814,7 @@ def _validate(mapping, schema, prefix, source, extra_sections=()):
                 raise ConfigError(f"{source}: {prefix}{key}: missing")
             out[key] = default
             continue
-        out[key] = _bounded(_check(mapping[key], kind, rule, prefix + key, source), prefix + key, source)
+        out[key] = _bounded(check_value(mapping[key], kind, rule, prefix + key, source), prefix + key, source)
     return out
 
 
@@ -1139,7 +1141,7 @@ def scenario_from_parameters(parameters: dict, source: str = "<dict>") -> Scenar
         raise ConfigError(f"{source}: /**.ros__parameters: expected a mapping")
     if "uav_ids" not in parameters:
         raise ConfigError(f"{source}: uav_ids: missing")
-    ids = _check(parameters["uav_ids"], list, "ids", "uav_ids", source)
+    ids = check_value(parameters["uav_ids"], list, "ids", "uav_ids", source)
     for key in parameters:
         if isinstance(key, str) and re.fullmatch(r"uav\d+", key, re.ASCII) and int(key[3:]) not in ids:
             raise ConfigError(f"{source}: {key}: not listed in uav_ids")
