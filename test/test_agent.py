@@ -188,8 +188,8 @@ def test_a_neighbour_rolled_out_once_gives_the_planner_and_the_separation_layer_
                                                    np.linspace(-0.4, 0.4, horizon)]))
     report = NeighbourReport(2, np.array([300.0, -200.0, 1.0, 20.0, 0.1]), sequence=sequence,
                              state_stamp=stamp - lag_steps * ts, sequence_stamp=stamp - ts)
-    short = agent._extrapolate(report.state_stamp, report, member)
-    long = agent._extrapolate(report.state_stamp, report, member, agent.separation.steps)
+    [short] = agent._extrapolated([(report.state_stamp, report, member)])
+    [long] = agent._extrapolated([(report.state_stamp, report, member)], agent.separation.steps)
     assert agent.separation.steps > horizon and len(long) == agent.separation.steps + 1
     assert len(short) == horizon + 1 and short.tobytes() == long[:horizon + 1].tobytes()
     first = int(round((report.state_stamp - report.sequence_stamp) / ts))
@@ -198,7 +198,7 @@ def test_a_neighbour_rolled_out_once_gives_the_planner_and_the_separation_layer_
     assert long.tobytes() == expected.tobytes()
     other = NeighbourReport(2, report.state + 50.0, sequence=sequence, state_stamp=report.state_stamp,
                             sequence_stamp=report.sequence_stamp)
-    moved = agent._extrapolate(other.state_stamp, other, member)
+    [moved] = agent._extrapolated([(other.state_stamp, other, member)])
     assert moved.tobytes() == rollout(other.state, commands, member.limits, ts)[lag_steps:, :2][:horizon + 1].tobytes()
 
 
@@ -233,12 +233,13 @@ def test_each_decision_rolls_its_neighbours_out_afresh(scenario):
 @given(st.integers(0, 2 ** 32 - 1), st.lists(st.tuples(st.integers(-3, 12), st.integers(0, 5), st.booleans(),
                                                        st.booleans(), st.booleans()), max_size=4),
        st.integers(0, 15))
-def test_compiled_neighbour_paths_give_the_numbers_of_the_numpy_ones(monkeypatch, seed, neighbours, span):
-    """Neighbours' extrapolated paths (index clip, box clip, rollout), several in one call, in C
-    equal numpy's to the bit, each with its own first command, lag and airframe, with commands
-    outside the box, NaN and infinite ones."""
+def test_neighbour_paths_compiled_and_in_numpy_are_the_airframe_rollout_to_the_bit(monkeypatch, seed, neighbours, span):
+    """Neighbours' extrapolated paths, several in one call, compiled and in numpy, equal the
+    airframe's own index clip, box clip and rollout to the bit, each with its own first command,
+    lag and airframe, with commands outside the box, NaN and infinite ones."""
     from uav_tracking.core import agent as agent_module, compiled
-    from uav_tracking.core.kinematics import UavLimits
+    from uav_tracking.core.kinematics import UavLimits, rollout
+    from uav_tracking.core.planner import initial_sequence
 
     rng = np.random.default_rng(seed)
     horizon, ts = 10, 0.5
@@ -253,12 +254,27 @@ def test_compiled_neighbour_paths_give_the_numbers_of_the_numpy_ones(monkeypatch
         if hostile and sequence is not None:
             sequence[rng.integers(horizon)] = [np.nan, np.inf]
             sequence[rng.integers(horizon), 1] = -np.inf
-        requests.append((state, sequence, limits, agent_module.rollout_gains(limits, ts), first, lag))
-    got = agent_module._rolled_out_paths(requests, span, ts, horizon)
+        requests.append((state, sequence, limits, first, lag))
+    states = [state for state, _, _, _, _ in requests]
+    commands = [limits.cruise_command()[None] if sequence is None else sequence
+                for _, sequence, limits, _, _ in requests]
+    settings_ = [(0 if sequence is None else first, lag, *agent_module.rollout_gains(limits, ts))
+                 for _, sequence, limits, first, lag in requests]
+    got = agent_module.rolled_out_paths(states, commands, settings_, span, ts)
     with monkeypatch.context() as patch:
         patch.setattr(compiled, "extrapolated_positions_kernel", None)
         with np.errstate(all="ignore"):
-            expected = agent_module._rolled_out_paths(requests, span, ts, horizon)
-    assert got.shape == expected.shape == (len(neighbours), span + 1, 2)
+            numpy_paths = agent_module.rolled_out_paths(states, commands, settings_, span, ts)
+    # The reference: what a neighbour flies, written with the airframe's own helpers.
+    expected = np.empty((len(requests), span + 1, 2))
+    with np.errstate(all="ignore"):
+        for row, (state, sequence, limits, first, lag) in enumerate(requests):
+            if sequence is None:
+                chosen = initial_sequence(limits, lag + span)
+            else:
+                chosen = limits.clip(sequence[np.clip(np.arange(first, first + lag + span), 0, horizon - 1)])
+            expected[row] = rollout(state, chosen, limits, ts)[lag:, :2]
+    assert got.shape == numpy_paths.shape == (len(neighbours), span + 1, 2)
     assert np.array_equal(got, expected, equal_nan=True)
+    assert np.array_equal(numpy_paths, expected, equal_nan=True)
     assert compiled.extrapolated_positions_kernel is not None

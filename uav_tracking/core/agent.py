@@ -29,7 +29,7 @@ from . import compiled, lvfg
 from .compiled import all_finite
 from .estimation import TargetEkf, TargetEstimate, fuse, is_valid_estimate, predicted, valid_estimates
 from .tracking import Scan, Tracker, TrackerSettings, consistent_estimates, covariance_intersection
-from .kinematics import STATE_SIZE, UavLimits, interpolate_heading, rollout
+from .kinematics import STATE_SIZE, UavLimits, interpolate_heading, rollout, rollout_python
 from .lvfg import LvfgSettings
 from .motion_models import LinearMotionModel
 from .planner import (ObservationPlanner, PlannerSettings, PlanningProblem, initial_sequence,
@@ -175,6 +175,8 @@ class UavAgent:
         self._paths: dict = {}
         self._rollout_gains = {uav_id: rollout_gains(member.limits, settings.time_step)
                                for uav_id, member in self.team.items()}
+        self._cruise_commands = {uav_id: member.limits.cruise_command()[None]     # a silent neighbour's
+                                 for uav_id, member in self.team.items()}
         self.safety_interventions = 0
         self.local_estimate: TargetEstimate | None = None
         self.last_sequence: np.ndarray | None = None
@@ -398,7 +400,7 @@ class UavAgent:
         """
         own_state = np.asarray(own_state, dtype=float)
         self._stamp = stamp
-        self._paths = {}                 # this decision's neighbour paths (see _extrapolate)
+        self._paths = {}                 # this decision's neighbour paths (see _extrapolated)
         reports = self.valid_reports(stamp, reports)
         if fallback is not None and (self.local_estimate is None or self.local_estimate.tentative):
             fallback = self._neighbour_estimate(stamp, fallback, self.settings.estimator.model.dim)
@@ -544,13 +546,10 @@ class UavAgent:
         paths = self._extrapolated(requests, self.separation.steps)
         return [(path, fastest, age) for path, (fastest, age) in zip(paths, near)]
 
-    def _extrapolate(self, state_stamp, report, member, steps=None) -> np.ndarray:
-        """One neighbour's positions over ``steps`` (default the horizon): :meth:`_extrapolated`."""
-        return self._extrapolated([(state_stamp, report, member)], steps)[0]
-
-    def _extrapolated(self, requests, steps=None) -> np.ndarray:
-        """(M, steps + 1, 2): the positions over the horizon from t_k of each neighbour of
-        ``requests`` [(state stamp, report, team member)], from its newest state and sequence.
+    def _extrapolated(self, requests, steps=None):
+        """The positions (steps + 1, 2) over the horizon from t_k of each neighbour of ``requests``
+        [(state stamp, report, team member)], from its newest state and sequence: an (M, steps + 1,
+        2) array, or a list of them where some were rolled out before in this decision.
 
         Without faults (state at t_k, sequence from t_{k-1}) this is the warm start's shift of
         section 4.3; an older state is rolled forward by the same commands first. In wind the
@@ -563,34 +562,42 @@ class UavAgent:
         # The planner and the separation layer ask for the same neighbour from the same state and
         # sequence: it is rolled out once per decision, over the longer of their spans (a rollout
         # is sequential, so the shorter path is the longer one's first rows, bit for bit).
-        paths, missing = [], []
+        paths = []
+        missing, states, commands, settings = [], [], [], []       # the neighbours not rolled out yet
         for state_stamp, report, member in requests:
             sent = stamp_of(report.sequence_stamp, now - ts)
             key = (report.uav_id, state_stamp, sent, id(report.state), id(report.sequence))
             held = self._paths.get(key)      # (path, state, sequence): the last two keep the ids valid
-            if held is None or len(held[0]) <= steps:
-                first = 0 if report.sequence is None else int(round((state_stamp - sent) / ts))  # the state's command
-                missing.append((len(paths), key, state_stamp, report, member,
-                                first, int(round((now - state_stamp) / ts))))
-                paths.append(None)
-            else:
+            if held is not None and len(held[0]) > steps:
                 paths.append(held[0][:steps + 1])
-        if missing:
-            span = max(steps, self.separation.steps if self.settings.safety.enabled else 0)
-            rolled = _rolled_out_paths([(report.state, report.sequence, member.limits,
-                                         self._rollout_gains[report.uav_id], first, lag)
-                                        for _, _, _, report, member, first, lag in missing], span, ts, self.horizon)
-            if not self.wind.calm:
-                for row, (_, _, state_stamp, _, _, _, _) in enumerate(missing):
-                    if now != state_stamp:
-                        rolled[row] += (now - state_stamp) * self.wind.estimate
-            rolled.flags.writeable = False
-            for path, (index, key, _, report, _, _, _) in zip(rolled, missing):
-                self._paths[key] = (path, report.state, report.sequence)
-                paths[index] = path[:steps + 1]
-            if len(missing) == len(paths):
-                return rolled[:, :steps + 1]
-        return np.array(paths).reshape(len(paths), steps + 1, 2)
+                continue
+            missing.append((len(paths), key, state_stamp, report))
+            paths.append(None)
+            states.append(report.state)
+            if report.sequence is None:
+                commands.append(self._cruise_commands[report.uav_id])
+                first = 0
+            else:
+                commands.append(report.sequence)
+                first = int(round((state_stamp - sent) / ts))      # the state's command
+            settings.append((first, int(round((now - state_stamp) / ts)), *self._rollout_gains[report.uav_id]))
+        if not missing:
+            return paths
+        span = max(steps, self.separation.steps if self.settings.safety.enabled else 0)
+        rolled = rolled_out_paths(states, commands, settings, span, ts)
+        if not self.wind.calm:
+            for row, (_, _, state_stamp, _) in enumerate(missing):
+                if now != state_stamp:
+                    rolled[row] += (now - state_stamp) * self.wind.estimate
+        rolled.flags.writeable = False
+        cache = self._paths
+        for row, (index, key, _, report) in enumerate(missing):
+            cache[key] = (rolled[row], report.state, report.sequence)
+        if len(missing) == len(paths):
+            return rolled[:, :steps + 1]
+        for row, (index, _, _, _) in enumerate(missing):
+            paths[index] = rolled[row, :steps + 1]
+        return paths
 
     def _mpc(self, own_state, fused, reports):
         limits = self.profile.limits
@@ -616,10 +623,13 @@ class UavAgent:
         # Steps 2-7.
         target_positions = self._in_air_frame(settings.estimator.model.extrapolate_positions(
             fused.mean, settings.time_step, self.horizon))
-        requests = [(stamp_of(report.state_stamp, self._stamp), report, self.team[report.uav_id])
-                    for report in reports if report.state is not None]
+        requests, neighbour_noises = [], []
+        for report in reports:
+            if report.state is not None:
+                member = self.team[report.uav_id]
+                requests.append((stamp_of(report.state_stamp, self._stamp), report, member))
+                neighbour_noises.append(member.noise)
         neighbour_positions = self._extrapolated(requests)
-        neighbour_noises = [member.noise for _, _, member in requests]
         geometry = settings.planner.objective == "standoff_geometry"
         problem = PlanningProblem.build(target_positions, neighbour_positions, neighbour_noises,
                                         settings.standoff_radius if geometry else None)
@@ -630,34 +640,31 @@ class UavAgent:
         return result.sequence, "mpc", result.iterations
 
 
-def _rolled_out_paths(requests, span: int, ts: float, horizon: int) -> np.ndarray:
-    """(M, span + 1, 2): for each (state, sequence, limits, rollout gains, first, lag) of
-    ``requests``, the positions at steps lag .. lag + span of the rollout from ``state`` under the
-    commands ``sequence[first + l]`` (the last one held beyond the sequence; the cruise command
-    without a sequence), each within the box (a real neighbour flies within it)."""
+def rolled_out_paths(states, commands, settings, span: int, ts: float) -> np.ndarray:
+    """(M, span + 1, 2): for each neighbour m, the positions at steps lag .. lag + span of the
+    rollout (eq. 1) from ``states[m]`` under the commands ``commands[m][first + l]`` (the last one
+    held beyond them), each clipped to the box of eqs. (2)-(3) (a real neighbour flies within it),
+    with ``settings[m]`` = (first, lag, *:func:`rollout_gains`)."""
     if compiled.extrapolated_positions_kernel is not None:
         try:
-            return compiled.extrapolated_positions_kernel(
-                [np.asarray(state, dtype=float) for state, _, _, _, _, _ in requests],
-                [limits.cruise_command()[None] if sequence is None else sequence
-                 for _, sequence, limits, _, _, _ in requests],
-                [(first, lag, *gains) for _, _, _, gains, first, lag in requests], span, float(ts))
-        except compiled.NOT_COMPILED:
+            return compiled.extrapolated_positions_kernel(states, commands, settings, span, ts)
+        except compiled.NOT_COMPILED:          # e.g. a state or sequence not of float64
             pass
-    paths = np.empty((len(requests), span + 1, 2))
-    for row, (state, sequence, limits, _, first, lag) in enumerate(requests):
-        if sequence is None:
-            commands = initial_sequence(limits, lag + span)
-        else:
-            index = np.clip(np.arange(first, first + lag + span), 0, horizon - 1)
-            commands = limits.clip(sequence[index])
-        paths[row] = rollout(state, commands, limits, ts)[lag:, :2]
+    paths = np.empty((len(states), span + 1, 2))
+    for row, (state, sequence, (first, lag, speed_gain, turn_gain, speed_low, speed_high, max_turn_rate)) \
+            in enumerate(zip(states, commands, settings)):
+        sequence = np.asarray(sequence, dtype=float)
+        chosen = sequence[np.clip(np.arange(first, first + lag + span), 0, len(sequence) - 1)]
+        clipped = np.empty_like(chosen)          # UavLimits.clip's operations
+        np.minimum(np.maximum(chosen[:, 0], speed_low), speed_high, out=clipped[:, 0])
+        np.minimum(np.maximum(chosen[:, 1], -max_turn_rate), max_turn_rate, out=clipped[:, 1])
+        paths[row] = rollout_python(state, clipped, speed_gain, turn_gain, ts)[lag:, :2]    # eq. (1)
     return paths
 
 
 def rollout_gains(limits: UavLimits, ts: float) -> tuple:
     """(speed gain, turn gain, lowest and highest speed, fastest turn) of eqs. (1)-(3) at ``ts``:
-    the compiled extrapolation's arguments for one airframe."""
+    what :func:`rolled_out_paths` needs of one airframe."""
     return (ts / limits.speed_time_constant, ts / limits.turn_rate_time_constant,
             limits.cruise_speed - limits.max_speed_change, limits.cruise_speed + limits.max_speed_change,
             limits.max_turn_rate)

@@ -85,8 +85,11 @@ def consistent_estimates(estimates, gate_probability: float, position_index) -> 
         solved = np.linalg.solve(covariances[first] + covariances[second], differences[..., None])[..., 0]
         agree[first, second] = agree[second, first] = np.einsum("ij,ij->i", differences, solved) <= gamma
     # (np.count_nonzero: what .sum() and .all() say of these small bool arrays, without a ufunc reduction)
-    usable = [k for k in range(n) if not estimates[k].tentative or np.count_nonzero(agree[k]) > 1]
-    confirmed = [k for k in usable if not estimates[k].tentative]
+    tentative = [e.tentative for e in estimates]
+    if np.count_nonzero(agree) == n * n and not any(tentative):
+        return list(estimates)          # the common case: all confirmed, all agree (what follows says so too)
+    usable = [k for k in range(n) if not tentative[k] or np.count_nonzero(agree[k]) > 1]
+    confirmed = [k for k in usable if not tentative[k]]
     among = agree if len(usable) == n else agree[np.ix_(usable, usable)]
     if np.count_nonzero(among) == among.size:
         return [estimates[k] for k in usable]

@@ -142,6 +142,13 @@ class ObservationPlanner:
         if settings.kernel == "auto" and not compiled.AVAILABLE:
             _warn_missing_kernel()
         self.compiled = settings.kernel != "numpy" and compiled.AVAILABLE
+        # The compiled solve's fixed arguments, in its order (looked up once, not at every step).
+        self._solve_constants = (
+            noise.range_information, noise.bearing_information, standoff_radius ** 2, time_step,
+            time_step / limits.speed_time_constant, time_step / limits.turn_rate_time_constant,
+            limits.cruise_speed, limits.max_speed_change, limits.max_turn_rate,
+            settings.gradient_normalization, settings.initial_step, settings.termination_step,
+            settings.max_iterations)
 
     def _horizon_matrices(self, horizon: int) -> None:
         ts = self.time_step
@@ -321,15 +328,10 @@ class ObservationPlanner:
         return self.solve_numpy(state, warm_start, problem)
 
     def _solve_compiled(self, state, warm_start, problem) -> SolveResult:
-        limits, settings = self.limits, self.settings
         sequence, cost, iterations, accepted = compiled.solve_kernel(
             np.asarray(state, dtype=float), np.array(warm_start, dtype=float), problem.target_positions,
-            problem.others_c, problem.others_x, problem.others_y, self.noise.range_information,
-            self.noise.bearing_information, self.standoff_radius ** 2, self.time_step,
-            self.time_step / limits.speed_time_constant, self.time_step / limits.turn_rate_time_constant,
-            limits.cruise_speed, limits.max_speed_change, limits.max_turn_rate,
-            settings.gradient_normalization, settings.initial_step, settings.termination_step,
-            settings.max_iterations, *self._separation_guard(problem))
+            problem.others_c, problem.others_x, problem.others_y, *self._solve_constants,
+            *self._separation_guard(problem))
         return self._projected(state, sequence, cost, iterations, accepted, problem)
 
     _NO_NEIGHBOURS = np.zeros((0, 1, 2))
@@ -396,10 +398,11 @@ class PlanningProblem:
     neighbour_positions: np.ndarray | None = None   # (M, N_r+1, 2) (standoff_geometry only)
 
     @classmethod
-    def build(cls, target_positions: np.ndarray, neighbour_positions: list[np.ndarray],
+    def build(cls, target_positions: np.ndarray, neighbour_positions,
               neighbour_noises: list[RadarNoise], standoff_radius: float | None = None) -> "PlanningProblem":
         """Sum the neighbours' closed-form FIM terms at the extrapolated target (Step 3); with
-        ``standoff_radius``, also their bearing terms at that range (for ``standoff_geometry``)."""
+        ``standoff_radius``, also their bearing terms at that range (for ``standoff_geometry``).
+        ``neighbour_positions``: an (M, N_r+1, 2) array or M arrays (N_r+1, 2)."""
         steps = len(target_positions)
         others_z = None if standoff_radius is None else np.zeros(steps, dtype=complex)
         others_weight = 0.0

@@ -8,7 +8,7 @@ before it is applied and published:
    with the airframe model of eq. (1) (lags and all: a fixed-wing cannot stop), so whether a
    conflict can still be avoided is decided with the turn-rate and speed limits of eqs. (2)-(3).
 2. Each neighbour's path: from its newest state and sequence, extrapolated as the planner does
-   (:meth:`~.agent.UavAgent._extrapolate`), with a required distance of ``min_separation`` plus
+   (:meth:`~.agent.UavAgent._extrapolated`), with a required distance of ``min_separation`` plus
    ``age_margin_rate`` times the age of that state (link loss, delay).
 3. The closest approach of the two paths is computed on every segment between steps (linear
    in between), not only at the steps, so a fast crossing cannot slip between two samples.
