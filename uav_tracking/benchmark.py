@@ -17,7 +17,6 @@ It also times a 1000 s 2-UAV ``simulate`` and the Monte Carlo runner with 1 and 
 from __future__ import annotations
 
 from dataclasses import dataclass
-import json
 import math
 import statistics
 import time
