@@ -79,6 +79,36 @@ def test_a_neighbour_estimate_no_target_has_is_dropped_as_the_nodes_drop_it(scen
     assert decision.fused is None and agent.rejected.by_reason == {"malformed_estimate": 1}
 
 
+@pytest.mark.parametrize("scale", [1e-300, 1e-20, "one_direction"])
+def test_a_neighbour_estimate_more_certain_than_any_radar_is_refused_not_fused(scenario, scale):
+    """A covariance of 1e-300 is positive definite, and information fusion took it over every
+    other estimate (the fused mean was the neighbour's to the bit): a variance below what the
+    team's finest radar resolves (estimation.variance_floor) is refused and counted; a merely
+    confident one is fused."""
+    from uav_tracking.core.estimation import variance_floor
+
+    agent = make_agent(scenario)
+    state = scenario.uavs[0].initial_state
+    own = agent.estimate(0.0, [2000.0, 0.2], state)
+    agent.estimate(0.5, [2000.0, 0.2], state)
+    own = agent.local_estimate
+    covariance = np.eye(4) * (1.0 if scale == "one_direction" else scale)
+    if scale == "one_direction":
+        covariance[3, 3] = 1e-40                      # one velocity known to 1e-20 m/s
+    liar = TargetEstimate(own.stamp, own.mean + 300.0, covariance)
+    decision = agent.decide(own.stamp, state, [NeighbourReport(2, scenario.uavs[1].initial_state, liar)])
+    assert agent.rejected.by_reason == {"overconfident_estimate": 1}
+    assert decision.fused is not None and np.array_equal(decision.fused.mean, own.mean)
+    floor = variance_floor(scenario.agent.estimator.model, 10.0, 0.5)
+    assert 0.0 < floor.max() < 1e-10          # far below any estimate a radar gives
+    confident = TargetEstimate(own.stamp, own.mean + 1.0, np.eye(4) * 1e-6)
+    fused = make_agent(scenario)
+    fused.estimate(0.0, [2000.0, 0.2], state)
+    fused.estimate(0.5, [2000.0, 0.2], state)
+    decision = fused.decide(own.stamp, state, [NeighbourReport(2, scenario.uavs[1].initial_state, confident)])
+    assert not fused.rejected.by_reason and not np.array_equal(decision.fused.mean, own.mean)
+
+
 def test_fusion_uses_neighbour_estimates_at_the_same_stamp(scenario):
     agent = make_agent(scenario)
     state = scenario.uavs[0].initial_state

@@ -167,3 +167,32 @@ def test_fusion_with_its_batched_inverse_gives_the_same_bits_as_one_inverse_each
     cov = 0.5 * (cov + cov.T)
     fused = fuse(estimates)
     assert np.array_equal(fused.covariance, cov) and np.array_equal(fused.mean, cov @ vector)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_the_variance_floor_answers_alike_compiled_and_in_numpy(monkeypatch, seed):
+    """is_valid_estimate with a floor: the compiled test and numpy's refuse the same estimates,
+    among them covariances scaled below the floor on one diagonal entry or all."""
+    from uav_tracking.core import estimation
+    from uav_tracking.core.estimation import variance_floor
+    from uav_tracking.core.motion_models import ConstantVelocity
+
+    assert estimation._compiled is not None, "the compiled estimator is not built"
+    rng = np.random.default_rng(seed)
+    floor = variance_floor(ConstantVelocity(), 10.0, 0.5)
+    estimates = _candidates(rng, 12)
+    for k in range(8):
+        a = rng.normal(size=(4, 4))
+        cov = a @ a.T + np.eye(4)
+        if k % 2:
+            cov = cov * 10.0 ** rng.uniform(-330, -12)           # all below (or zero)
+        else:
+            cov[k % 4, k % 4] = floor[k % 4] * rng.choice([0.5, 1.0, 2.0])   # at, below or above one
+        estimates.append(TargetEstimate(float(k), rng.normal(size=4), cov))
+    with np.errstate(all="ignore"):
+        compiled = [estimation.is_valid_estimate(e, 4, floor) for e in estimates]
+        monkeypatch.setattr(estimation, "_compiled", None)
+        expected = [estimation.is_valid_estimate(e, 4, floor) for e in estimates]
+        without = [estimation.is_valid_estimate(e, 4) for e in estimates]
+    assert compiled == expected
+    assert any(w and not c for w, c in zip(without, compiled))      # the floor refused some valid ones

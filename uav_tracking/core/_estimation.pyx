@@ -300,13 +300,14 @@ cdef inline int _pair_solve(const double *s, const double *d, double *distance) 
     return 0
 
 
-def is_valid_arrays(const double[::1] mean, const double[:, ::1] covariance):
+def is_valid_arrays(const double[::1] mean, const double[:, ::1] covariance, const double[::1] floor=None):
     """:func:`~uav_tracking.core.estimation.is_valid_estimate` of a float64 mean and covariance
-    of matching sizes: both finite, the covariance symmetric within that function's tolerance and
-    positive definite by numpy's Cholesky (dpotrf of the lower triangle, in Fortran order)."""
+    of matching sizes: both finite, the variances at least ``floor`` (if given), the covariance
+    symmetric within that function's tolerance and positive definite by numpy's Cholesky (dpotrf
+    of the lower triangle, in Fortran order)."""
     cdef Py_ssize_t n = covariance.shape[0], i, j
     _check(n)
-    if covariance.shape[1] != n or mean.shape[0] != n:
+    if covariance.shape[1] != n or mean.shape[0] != n or (floor is not None and floor.shape[0] != n):
         raise ValueError("shapes")
     cdef const double *p = &covariance[0, 0]
     cdef double largest = 0.0, tolerance
@@ -318,6 +319,10 @@ def is_valid_arrays(const double[::1] mean, const double[:, ::1] covariance):
             return False
         if fabs(p[i]) > largest:
             largest = fabs(p[i])
+    if floor is not None:
+        for i in range(n):
+            if not p[i * n + i] >= floor[i]:
+                return False
     tolerance = 1e-9 * (largest if largest > 1.0 else 1.0)
     for i in range(n):
         for j in range(n):

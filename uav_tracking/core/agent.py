@@ -27,7 +27,8 @@ import numpy as np
 
 from . import compiled, lvfg
 from .compiled import all_finite
-from .estimation import TargetEkf, TargetEstimate, fuse, is_valid_estimate, predicted, valid_estimates
+from .estimation import (TargetEkf, TargetEstimate, finest_sigma, fuse, is_valid_estimate, predicted,
+                         valid_estimates, variance_floor)
 from .tracking import Scan, Tracker, TrackerSettings, consistent_estimates, covariance_intersection
 from .kinematics import STATE_SIZE, UavLimits, interpolate_heading, rollout, rollout_python
 from .lvfg import LvfgSettings
@@ -177,6 +178,9 @@ class UavAgent:
                                for uav_id, member in self.team.items()}
         self._cruise_commands = {uav_id: member.limits.cruise_command()[None]     # a silent neighbour's
                                  for uav_id, member in self.team.items()}
+        # No neighbour's estimate may claim more than the team's radars can resolve.
+        self._variance_floor = variance_floor(estimator.model, finest_sigma(
+            [member.noise for member in self.team.values()], settings.standoff_radius), settings.time_step)
         self.safety_interventions = 0
         self.local_estimate: TargetEstimate | None = None
         self.last_sequence: np.ndarray | None = None
@@ -330,7 +334,8 @@ class UavAgent:
             else:
                 known.append(report)
         # Every estimate checked at once; the answers in the reports' order.
-        valid = iter(valid_estimates([r.estimate for r in known if r.estimate is not None], dim))
+        valid = iter(valid_estimates([r.estimate for r in known if r.estimate is not None], dim,
+                                     self._variance_floor))
         for report in known:
             clean = NeighbourReport(report.uav_id, state_stamp=report.state_stamp,
                                     sequence_stamp=report.sequence_stamp)
@@ -365,11 +370,16 @@ class UavAgent:
         return sorted(unique.values(), key=lambda r: r.uav_id)
 
     def _neighbour_estimate(self, stamp, estimate, dim, valid=None):
-        """A neighbour's estimate brought to ``stamp``, or None (counted) if unusable: malformed, or
+        """A neighbour's estimate brought to ``stamp``, or None (counted) if unusable: malformed,
         a mean no target has (:func:`~.wire.beyond_any_vehicle`, the bound the ROS conversion
-        applies too, so that lockstep and the simulator drop the same estimates)."""
-        if not (is_valid_estimate(estimate, dim) if valid is None else valid) or self._beyond_any_target(estimate):
-            self.rejected.count("reports", "malformed_estimate")
+        applies too, so that lockstep and the simulator drop the same estimates), or a variance
+        below what the team's radars resolve (:func:`~.estimation.variance_floor`: it would take
+        the fusion over whatever the others say)."""
+        if valid is None:
+            valid = is_valid_estimate(estimate, dim, self._variance_floor)
+        if not valid or self._beyond_any_target(estimate):
+            overconfident = not valid and is_valid_estimate(estimate, dim)
+            self.rejected.count("reports", "overconfident_estimate" if overconfident else "malformed_estimate")
             return None
         brought, reason = self._estimate_at(stamp, estimate)
         if brought is None:

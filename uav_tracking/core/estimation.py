@@ -49,20 +49,48 @@ def predicted(estimate: TargetEstimate, model: LinearMotionModel, stamp: float) 
     return TargetEstimate(stamp, transition @ estimate.mean, 0.5 * (cov + cov.T), estimate.tentative)
 
 
-def is_valid_estimate(estimate: TargetEstimate, dim: int) -> bool:
-    """Finite mean and a symmetric positive-definite covariance of the right size."""
+def finest_sigma(noises, standoff_radius: float) -> float:
+    """The finest position noise (m) of these radars at the standoff radius: the smallest of
+    sigma_range and r_d sigma_bearing."""
+    return min(min(noise.sigma_range, standoff_radius * noise.sigma_bearing) for noise in noises)
+
+
+def resolvable_std(finest_sigma: float, time_step: float) -> tuple[float, float, float]:
+    """The smallest position, velocity and acceleration standard deviations (m, m/s, m/s^2) a
+    measurement of noise ``finest_sigma`` (m) can still move: below sqrt(eps) sigma a variance
+    gives the Kalman gain of a measurement (and its weight beside an estimate in the fusion)
+    exactly zero in floating point; a velocity (acceleration) below it over one step of
+    ``time_step``, the same (eps = 2.2e-16)."""
+    resolvable = math.sqrt(np.finfo(float).eps) * finest_sigma
+    return resolvable, resolvable / time_step, resolvable / time_step ** 2
+
+
+def variance_floor(model: LinearMotionModel, finest_sigma: float, time_step: float) -> np.ndarray:
+    """(dim,): :func:`resolvable_std` squared for each state of ``model`` (x, vx, [ax,] y, ...):
+    an estimate more certain than that is no radar's and would drown every other in the fusion."""
+    floors = resolvable_std(finest_sigma, time_step)
+    out = np.array([floors[index % model.axis_size] ** 2 for index in range(model.dim)])
+    out.flags.writeable = False
+    return out
+
+
+def is_valid_estimate(estimate: TargetEstimate, dim: int, floor: np.ndarray | None = None) -> bool:
+    """Finite mean and a symmetric positive-definite covariance of the right size, and with
+    ``floor`` (:func:`variance_floor`), no variance below it."""
     mean = np.asarray(estimate.mean)
     cov = np.asarray(estimate.covariance)
     if mean.shape != (dim,) or cov.shape != (dim, dim):
         return False
     if _compiled is not None:
         try:
-            arrays_valid = _compiled.is_valid_arrays(mean, cov)
+            arrays_valid = _compiled.is_valid_arrays(mean, cov, floor)
         except NOT_COMPILED:
             pass
         else:
             return arrays_valid and math.isfinite(estimate.stamp)
     if not (np.isfinite(mean).all() and np.isfinite(cov).all() and math.isfinite(estimate.stamp)):
+        return False
+    if floor is not None and not (np.diagonal(cov) >= floor).all():
         return False
     # np.allclose(cov, cov.T, rtol=1e-9, atol=1e-9 max(1, max|P|)) for finite P, written out
     # (allclose's own checks cost more than the whole test); entries near 1e308 overflow to inf,
@@ -80,12 +108,12 @@ def is_valid_estimate(estimate: TargetEstimate, dim: int) -> bool:
     return True
 
 
-def valid_estimates(estimates, dim: int) -> list[bool]:
+def valid_estimates(estimates, dim: int, floor: np.ndarray | None = None) -> list[bool]:
     """:func:`is_valid_estimate` of each estimate, the answers the same, in one batched test of
     the float ones of the right shapes (a team of 20 tested 19 neighbours' one by one: 18% of its
     step); the others are tested alone. Compiled, each is tested alone: that costs less."""
-    if _compiled is not None:
-        return [is_valid_estimate(estimate, dim) for estimate in estimates]
+    if _compiled is not None or floor is not None:
+        return [is_valid_estimate(estimate, dim, floor) for estimate in estimates]
     out = [False] * len(estimates)
     batch = []
     for k, estimate in enumerate(estimates):

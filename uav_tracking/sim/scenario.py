@@ -23,6 +23,7 @@ import numpy as np
 import yaml
 
 from ..core.agent import AgentSettings, EstimatorSettings, UavProfile
+from ..core.estimation import finest_sigma, resolvable_std
 from ..core.faults import FaultSettings, LinkModel
 from ..core.kinematics import UavLimits
 from ..core.lvfg import LvfgSettings
@@ -924,9 +925,8 @@ def _check_initial_uncertainty(estimator, model, uavs, values, source) -> None:
     scenario: 1e-300 on the whole diagonal took the RMSE from 1.7 m to 97 m). A merely confident
     prior, however short the mission, is the user's to choose."""
     ts, r_d = values["time_step"], values["standoff_radius"]
-    finest = min(min(u.profile.noise.sigma_range, r_d * u.profile.noise.sigma_bearing) for u in uavs)
-    resolvable = math.sqrt(np.finfo(float).eps) * finest
-    floors = (resolvable, resolvable / ts, resolvable / ts ** 2)       # std: position, velocity, acceleration
+    finest = finest_sigma([u.profile.noise for u in uavs], r_d)
+    floors = resolvable_std(finest, ts)       # std: position, velocity, acceleration
     names = ("position", "velocity", "acceleration")
     units = ("m", "m/s", "m/s^2")
     where = (f"below it a measurement (sigma {finest:.3g} m, the finest radar at the standoff radius) changes "
