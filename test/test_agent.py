@@ -100,7 +100,7 @@ def test_a_neighbour_estimate_more_certain_than_any_radar_is_refused_not_fused(s
     assert agent.rejected.by_reason == {"overconfident_estimate": 1}
     assert decision.fused is not None and np.array_equal(decision.fused.mean, own.mean)
     floor = variance_floor(scenario.agent.estimator.model, 10.0, 0.5)
-    assert 0.0 < floor.max() < 1e-10          # far below any estimate a radar gives
+    assert 0.0 < floor.values.max() < 1e-10          # far below any estimate a radar gives
     confident = TargetEstimate(own.stamp, own.mean + 1.0, np.eye(4) * 1e-6)
     fused = make_agent(scenario)
     fused.estimate(0.0, [2000.0, 0.2], state)

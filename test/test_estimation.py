@@ -187,7 +187,7 @@ def test_the_variance_floor_answers_alike_compiled_and_in_numpy(monkeypatch, see
         if k % 2:
             cov = cov * 10.0 ** rng.uniform(-330, -12)           # all below (or zero)
         else:
-            cov[k % 4, k % 4] = floor[k % 4] * rng.choice([0.5, 1.0, 2.0])   # at, below or above one
+            cov[k % 4, k % 4] = floor.values[k % 4] * rng.choice([0.5, 1.0, 2.0])   # at, below or above one
         estimates.append(TargetEstimate(float(k), rng.normal(size=4), cov))
     with np.errstate(all="ignore"):
         compiled = [estimation.is_valid_estimate(e, 4, floor) for e in estimates]

@@ -300,14 +300,28 @@ cdef inline int _pair_solve(const double *s, const double *d, double *distance) 
     return 0
 
 
-def is_valid_arrays(const double[::1] mean, const double[:, ::1] covariance, const double[::1] floor=None):
+cdef class VarianceFloor:
+    """The smallest variance of each state, held in C (an argument of :func:`is_valid_arrays`
+    taken without a buffer's set-up at each call)."""
+    cdef double values[MAX_DIM]
+    cdef Py_ssize_t size
+
+    def __init__(self, const double[::1] values):
+        if not 0 < values.shape[0] <= MAX_DIM:
+            raise ValueError("state size out of range")
+        self.size = values.shape[0]
+        for i in range(self.size):
+            self.values[i] = values[i]
+
+
+def is_valid_arrays(const double[::1] mean, const double[:, ::1] covariance, VarianceFloor floor=None):
     """:func:`~uav_tracking.core.estimation.is_valid_estimate` of a float64 mean and covariance
     of matching sizes: both finite, the variances at least ``floor`` (if given), the covariance
     symmetric within that function's tolerance and positive definite by numpy's Cholesky (dpotrf
     of the lower triangle, in Fortran order)."""
     cdef Py_ssize_t n = covariance.shape[0], i, j
     _check(n)
-    if covariance.shape[1] != n or mean.shape[0] != n or (floor is not None and floor.shape[0] != n):
+    if covariance.shape[1] != n or mean.shape[0] != n or (floor is not None and floor.size != n):
         raise ValueError("shapes")
     cdef const double *p = &covariance[0, 0]
     cdef double largest = 0.0, tolerance
@@ -321,7 +335,7 @@ def is_valid_arrays(const double[::1] mean, const double[:, ::1] covariance, con
             largest = fabs(p[i])
     if floor is not None:
         for i in range(n):
-            if not p[i * n + i] >= floor[i]:
+            if not p[i * n + i] >= floor.values[i]:
                 return False
     tolerance = 1e-9 * (largest if largest > 1.0 else 1.0)
     for i in range(n):

@@ -65,32 +65,40 @@ def resolvable_std(finest_sigma: float, time_step: float) -> tuple[float, float,
     return resolvable, resolvable / time_step, resolvable / time_step ** 2
 
 
-def variance_floor(model: LinearMotionModel, finest_sigma: float, time_step: float) -> np.ndarray:
-    """(dim,): :func:`resolvable_std` squared for each state of ``model`` (x, vx, [ax,] y, ...):
-    an estimate more certain than that is no radar's and would drown every other in the fusion."""
+@dataclass(frozen=True)
+class VarianceFloor:
+    """The smallest variance of each state an estimate may claim (:func:`variance_floor`)."""
+
+    values: np.ndarray               # (dim,), read-only
+    compiled: object = None          # the same, held by the compiled estimator (None: not built)
+
+
+def variance_floor(model: LinearMotionModel, finest_sigma: float, time_step: float) -> VarianceFloor:
+    """:func:`resolvable_std` squared for each state of ``model`` (x, vx, [ax,] y, ...): an
+    estimate more certain than that is no radar's and would drown every other in the fusion."""
     floors = resolvable_std(finest_sigma, time_step)
-    out = np.array([floors[index % model.axis_size] ** 2 for index in range(model.dim)])
-    out.flags.writeable = False
-    return out
+    values = np.array([floors[index % model.axis_size] ** 2 for index in range(model.dim)])
+    values.flags.writeable = False
+    return VarianceFloor(values, None if _compiled is None else _compiled.VarianceFloor(values))
 
 
-def is_valid_estimate(estimate: TargetEstimate, dim: int, floor: np.ndarray | None = None) -> bool:
+def is_valid_estimate(estimate: TargetEstimate, dim: int, floor: VarianceFloor | None = None) -> bool:
     """Finite mean and a symmetric positive-definite covariance of the right size, and with
-    ``floor`` (:func:`variance_floor`), no variance below it."""
+    ``floor``, no variance below it."""
     mean = np.asarray(estimate.mean)
     cov = np.asarray(estimate.covariance)
     if mean.shape != (dim,) or cov.shape != (dim, dim):
         return False
-    if _compiled is not None:
+    if _compiled is not None and (floor is None or floor.compiled is not None):
         try:
-            arrays_valid = _compiled.is_valid_arrays(mean, cov, floor)
+            arrays_valid = _compiled.is_valid_arrays(mean, cov, None if floor is None else floor.compiled)
         except NOT_COMPILED:
             pass
         else:
             return arrays_valid and math.isfinite(estimate.stamp)
     if not (np.isfinite(mean).all() and np.isfinite(cov).all() and math.isfinite(estimate.stamp)):
         return False
-    if floor is not None and not (np.diagonal(cov) >= floor).all():
+    if floor is not None and not (np.diagonal(cov) >= floor.values).all():
         return False
     # np.allclose(cov, cov.T, rtol=1e-9, atol=1e-9 max(1, max|P|)) for finite P, written out
     # (allclose's own checks cost more than the whole test); entries near 1e308 overflow to inf,
@@ -108,7 +116,7 @@ def is_valid_estimate(estimate: TargetEstimate, dim: int, floor: np.ndarray | No
     return True
 
 
-def valid_estimates(estimates, dim: int, floor: np.ndarray | None = None) -> list[bool]:
+def valid_estimates(estimates, dim: int, floor: VarianceFloor | None = None) -> list[bool]:
     """:func:`is_valid_estimate` of each estimate, the answers the same, in one batched test of
     the float ones of the right shapes (a team of 20 tested 19 neighbours' one by one: 18% of its
     step); the others are tested alone. Compiled, each is tested alone: that costs less."""
