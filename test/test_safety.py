@@ -263,3 +263,26 @@ def test_without_the_layer_the_crowded_team_collides():
     metrics = compute_metrics(simulate(scenario), scenario)
     assert metrics["min_separation_m"] < 50.0 and metrics["separation_violations_s"] > 0.0
     assert metrics["safety_interventions"] == 0
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 2 ** 32 - 1), st.integers(0, 25), st.booleans())
+def test_the_compiled_conflict_screen_answers_as_may_conflict_each_time(seed, count, special):
+    """may_conflict_each (one compiled call for the team) gives each neighbour may_conflict's
+    answer, near the bound too, with huge, infinite and NaN positions and zero or odd ages."""
+    from uav_tracking.core import compiled
+
+    assert compiled.may_conflict_kernel is not None
+    rng = np.random.default_rng(seed)
+    layer = SeparationLayer(UavLimits(), SafetySettings(), 0.5, 10)
+    own = rng.normal(size=5) * 1e3
+    reach = layer.required(0.0) + (layer.fastest * 2 + 2.0) * layer.steps * layer.time_step
+    states = [np.concatenate([own[:2] + rng.normal(size=2) * reach * rng.choice([0.5, 1.0, 2.0]),
+                              rng.normal(size=3)]) for _ in range(count)]
+    ages = [float(rng.choice([0.0, -0.0, 0.5, 3.0, 9.99])) for _ in range(count)]
+    fastest = [float(rng.uniform(0.0, 40.0)) for _ in range(count)]
+    if special and count:
+        states[rng.integers(count)][:2] = rng.choice([np.inf, -np.inf, np.nan, 1e308], size=2)
+        ages[rng.integers(count)] = math.nan
+    expected = [layer.may_conflict(own, state, f, a) for state, f, a in zip(states, fastest, ages)]
+    assert layer.may_conflict_each(own, states, fastest, ages) == expected

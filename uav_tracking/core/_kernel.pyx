@@ -533,6 +533,32 @@ def extrapolated_positions(list states, list sequences, list settings, Py_ssize_
     return out
 
 
+def may_conflict(double own_x, double own_y, list states, list fastest, list ages, double own_fastest,
+                 Py_ssize_t steps, double ts, double min_separation, double age_margin_rate):
+    """For each neighbour m (its state (5,), fastest speed and the age of that state, s) whether
+    it could come within the required distance over the look-ahead:
+    :meth:`~uav_tracking.core.safety.SeparationLayer.may_conflict`'s test, in its operations
+    (libm's hypot for np.hypot's number), one neighbour at a time; a list of bools."""
+    cdef Py_ssize_t count = len(states), m
+    cdef const double[:] state
+    cdef double their_fastest, age, gap, travel, required
+    if len(fastest) != count or len(ages) != count:
+        raise ValueError("may_conflict: as many states, speeds and ages")
+    out = [False] * count
+    for m in range(count):
+        state = states[m]
+        if state.shape[0] < 2:
+            raise ValueError("may_conflict: a state holds x and y")
+        their_fastest = fastest[m]
+        age = ages[m]
+        age = age if age > 0.0 else 0.0
+        gap = hypot(state[0] - own_x, state[1] - own_y)
+        travel = (own_fastest + their_fastest + 2.0) * <double> steps * ts + their_fastest * age
+        required = min_separation + age_margin_rate * age
+        out[m] = gap <= required + travel
+    return out
+
+
 @cython.cdivision(True)
 def neighbour_fim_terms(const double[:, :] targets, const double[:, :, :] positions,
                         const double[:] range_information, const double[:] bearing_information):

@@ -178,6 +178,8 @@ class UavAgent:
                                for uav_id, member in self.team.items()}
         self._cruise_commands = {uav_id: member.limits.cruise_command()[None]     # a silent neighbour's
                                  for uav_id, member in self.team.items()}
+        self._fastest = {uav_id: member.limits.cruise_speed + member.limits.max_speed_change
+                         for uav_id, member in self.team.items()}
         # No neighbour's estimate may claim more than the team's radars can resolve.
         self._variance_floor = variance_floor(estimator.model, finest_sigma(
             [member.noise for member in self.team.values()], settings.standoff_radius), settings.time_step)
@@ -336,9 +338,13 @@ class UavAgent:
         # Every estimate checked at once; the answers in the reports' order.
         valid = iter(valid_estimates([r.estimate for r in known if r.estimate is not None], dim,
                                      self._variance_floor))
+        previous = stamp - self.settings.time_step
         for report in known:
-            clean = NeighbourReport(report.uav_id, state_stamp=report.state_stamp,
-                                    sequence_stamp=report.sequence_stamp)
+            # Both stamps explicit (the defaults t_k and t_{k-1} written out): a clean report can
+            # be held as it is for later decisions (_neighbour_paths).
+            state_stamp, sequence_stamp = report.state_stamp, report.sequence_stamp
+            clean = NeighbourReport(report.uav_id, state_stamp=stamp if state_stamp is None else state_stamp,
+                                    sequence_stamp=previous if sequence_stamp is None else sequence_stamp)
             if report.state is not None and report.state_stamp is not None and not (
                     0.0 <= stamp - report.state_stamp <= self.settings.neighbour_max_age):
                 self.rejected.count("reports", "stale_state")
@@ -528,33 +534,38 @@ class UavAgent:
         """[(path over the layer's look-ahead, fastest speed, age)] of the neighbours to avoid:
         the newest valid state each one sent, up to ``safety.max_age`` old (a neighbour whose
         messages stopped is still avoided, with a margin that grows with the age)."""
-        for report in reports:
-            if report.state is not None:
-                held = self._heard.get(report.uav_id)
-                if report.sequence is not None:
-                    sequence = report.sequence
-                    sequence_stamp = stamp_of(report.sequence_stamp, stamp - self.settings.time_step)
-                else:
-                    sequence = None if held is None else held.sequence
-                    sequence_stamp = None if held is None else held.sequence_stamp
-                self._heard[report.uav_id] = NeighbourReport(
-                    report.uav_id, report.state, sequence=sequence,
-                    state_stamp=stamp_of(report.state_stamp, stamp), sequence_stamp=sequence_stamp)
-        near, requests = [], []
-        for uav_id, held in sorted(self._heard.items()):
-            age = stamp - held.state_stamp
-            if not 0.0 <= age <= self.settings.safety.max_age:
+        heard = self._heard
+        for report in reports:              # valid_reports' reports: their stamps are explicit
+            if report.state is None:
                 continue
-            member = self.team[uav_id]
-            fastest = member.limits.cruise_speed + member.limits.max_speed_change
-            if not self.separation.may_conflict(own_state, held.state, fastest, age):
-                continue                          # too far to matter: no rollout (the hot path)
-            near.append((fastest, age))
-            requests.append((held.state_stamp, held, member))
+            if report.sequence is not None:
+                heard[report.uav_id] = report
+            else:                               # the state is new, the sequence the one held
+                held = heard.get(report.uav_id)
+                heard[report.uav_id] = NeighbourReport(
+                    report.uav_id, report.state, sequence=None if held is None else held.sequence,
+                    state_stamp=report.state_stamp, sequence_stamp=None if held is None else held.sequence_stamp)
+        max_age = self.settings.safety.max_age
+        candidates, states, fastest, ages = [], [], [], []
+        for uav_id, held in sorted(heard.items()):
+            age = stamp - held.state_stamp
+            if 0.0 <= age <= max_age:
+                candidates.append(held)
+                states.append(held.state)
+                fastest.append(self._fastest[uav_id])
+                ages.append(age)
+        if not candidates:
+            return []
+        requests, kept = [], []
+        for held, their_fastest, age, near in zip(candidates, fastest, ages,
+                                                  self.separation.may_conflict_each(own_state, states, fastest, ages)):
+            if near:                      # else too far to matter: no rollout (the hot path)
+                requests.append((held.state_stamp, held, self.team[held.uav_id]))
+                kept.append((their_fastest, age))
         if not requests:
             return []
         paths = self._extrapolated(requests, self.separation.steps)
-        return [(path, fastest, age) for path, (fastest, age) in zip(paths, near)]
+        return [(path, their_fastest, age) for path, (their_fastest, age) in zip(paths, kept)]
 
     def _extrapolated(self, requests, steps=None):
         """The positions (steps + 1, 2) over the horizon from t_k of each neighbour of ``requests``

@@ -152,6 +152,19 @@ class SeparationLayer:
         travel = (self.fastest + their_fastest + 2.0) * self.steps * self.time_step + their_fastest * max(0.0, age)
         return gap <= self.required(age) + travel
 
+    def may_conflict_each(self, own_position, states, their_fastest, ages) -> list[bool]:
+        """:meth:`may_conflict` of each neighbour (its state, fastest speed, age), in one compiled
+        call where it is built."""
+        if compiled.may_conflict_kernel is not None:
+            try:
+                return compiled.may_conflict_kernel(
+                    float(own_position[0]), float(own_position[1]), states, their_fastest, ages, self.fastest,
+                    self.steps, self.time_step, self.settings.min_separation, self.settings.age_margin_rate)
+            except compiled.NOT_COMPILED:
+                pass
+        return [self.may_conflict(own_position, state, fastest, age)
+                for state, fastest, age in zip(states, their_fastest, ages)]
+
     def choose(self, own_state, planned: np.ndarray, neighbours) -> SafetyOutcome:
         """``neighbours``: [(path (steps+1, 2) from now, neighbour's fastest speed, age in s)]."""
         near = []
