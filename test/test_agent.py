@@ -94,19 +94,38 @@ def test_a_neighbour_estimate_more_certain_than_any_radar_is_refused_not_fused(s
     own = agent.local_estimate
     covariance = np.eye(4) * (1.0 if scale == "one_direction" else scale)
     if scale == "one_direction":
-        covariance[3, 3] = 1e-40                      # one velocity known to 1e-20 m/s
+        covariance[2, 2] = 1e-40                      # y known to 1e-20 m
     liar = TargetEstimate(own.stamp, own.mean + 300.0, covariance)
     decision = agent.decide(own.stamp, state, [NeighbourReport(2, scenario.uavs[1].initial_state, liar)])
     assert agent.rejected.by_reason == {"overconfident_estimate": 1}
     assert decision.fused is not None and np.array_equal(decision.fused.mean, own.mean)
     floor = variance_floor(scenario.agent.estimator.model, 10.0, 0.5)
     assert 0.0 < floor.values.max() < 1e-10          # far below any estimate a radar gives
+    assert list(np.flatnonzero(floor.values)) == [0, 2]      # the positions only
     confident = TargetEstimate(own.stamp, own.mean + 1.0, np.eye(4) * 1e-6)
     fused = make_agent(scenario)
     fused.estimate(0.0, [2000.0, 0.2], state)
     fused.estimate(0.5, [2000.0, 0.2], state)
     decision = fused.decide(own.stamp, state, [NeighbourReport(2, scenario.uavs[1].initial_state, confident)])
     assert not fused.rejected.by_reason and not np.array_equal(decision.fused.mean, own.mean)
+
+
+def test_the_variance_floor_refuses_no_estimate_of_a_legitimate_mission(paper_config, monkeypatch):
+    """A Singer model with a tiny acceleration_variance (the schema takes any positive value)
+    settles its acceleration variance near it: a floor on every state refused every neighbour's
+    estimate of such a team (772 per UAV in 600 s: the fusion off). The floor is on positions."""
+    from uav_tracking.core.agent import RejectionCounts
+    from uav_tracking.sim.engine import simulate
+    from uav_tracking.sim.scenario import load_scenario
+
+    reasons = []
+    count = RejectionCounts.count
+    monkeypatch.setattr(RejectionCounts, "count", lambda self, kind, reason: (reasons.append(reason),
+                                                                             count(self, kind, reason)))
+    scenario = load_scenario(paper_config, settings=["estimator.model=singer",
+                                                     "estimator.acceleration_variance=1e-20"])
+    simulate(scenario.with_overrides(duration=600.0))
+    assert "overconfident_estimate" not in reasons
 
 
 def test_fusion_uses_neighbour_estimates_at_the_same_stamp(scenario):

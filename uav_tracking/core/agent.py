@@ -180,7 +180,7 @@ class UavAgent:
                                  for uav_id, member in self.team.items()}
         self._fastest = {uav_id: member.limits.cruise_speed + member.limits.max_speed_change
                          for uav_id, member in self.team.items()}
-        # No neighbour's estimate may claim more than the team's radars can resolve.
+        # No neighbour's estimate may place the target more precisely than the team's radars can.
         self._variance_floor = variance_floor(estimator.model, finest_sigma(
             [member.noise for member in self.team.values()], settings.standoff_radius), settings.time_step)
         self.safety_interventions = 0

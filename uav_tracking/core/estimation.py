@@ -74,10 +74,16 @@ class VarianceFloor:
 
 
 def variance_floor(model: LinearMotionModel, finest_sigma: float, time_step: float) -> VarianceFloor:
-    """:func:`resolvable_std` squared for each state of ``model`` (x, vx, [ax,] y, ...): an
-    estimate more certain than that is no radar's and would drown every other in the fusion."""
-    floors = resolvable_std(finest_sigma, time_step)
-    values = np.array([floors[index % model.axis_size] ** 2 for index in range(model.dim)])
+    """The position variances of :func:`resolvable_std` (0 for the other states of ``model``): a
+    position more certain than that is no radar's (k measurements of noise sigma leave about
+    sigma^2 / k, so an EKF would need 1e15 of them to get there) and would drown every other
+    estimate in the fusion. Velocities and accelerations get no floor: their variances follow the
+    motion model as much as the radar (a Singer model's acceleration settles near its
+    ``acceleration_variance``, which may be tiny, and without process noise a velocity's keeps
+    falling), so a legitimate estimate may go below any such bound."""
+    position = resolvable_std(finest_sigma, time_step)[0] ** 2
+    values = np.zeros(model.dim)
+    values[list(model.position_index)] = position
     values.flags.writeable = False
     return VarianceFloor(values, None if _compiled is None else _compiled.VarianceFloor(values))
 
