@@ -2,6 +2,7 @@
 short real-time run. Each test uses its own ROS domain."""
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -45,9 +46,11 @@ def test_system_equals_simulate_within_a_micrometre(tmp_path):
     config = str(CONFIG / "paper_2uav.yaml")
     bag = tmp_path / "bag"
     system = run_cli("system", "--config", config, "--seed", "2", "--duration", "30", "--bag", str(bag),
-                     "--json", str(tmp_path / "system.json"), timeout=300)
+                     "--json", "-", timeout=300)
     assert system.returncode == 0, system.stderr[-2000:]
-    assert "arrival" in system.stdout
+    # --json -: the metrics alone on stdout (a pipe to jq reads them), the table and the bag's name on stderr
+    assert json.loads(system.stdout)["n_uavs"] == 2
+    assert "arrival" in system.stderr and f"bag: {bag}" in system.stderr
     analyze, simulate, a, b = bag_and_simulate_traces(tmp_path, bag, "--config", config, "--seed", "2",
                                                       "--duration", "30")
     assert sorted(a) == sorted(b) == [1, 2]

@@ -379,7 +379,7 @@ def cmd_system(args) -> int:
     scenario, record = read_mission(bag)
     warn_about_recording(bag, scenario, record)
     code = report_mission(record, scenario, args)
-    print(f"bag: {bag}")
+    print(f"bag: {bag}", file=table_stream(args.json))
     return code
 
 
