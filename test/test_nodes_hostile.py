@@ -116,9 +116,9 @@ def test_unknown_keys_in_a_node_section_or_on_the_command_line_are_refused(tmp_p
 @pytest.mark.parametrize("override, names", [
     # rcl drops a -p of another type than the params file's (rclpy reads the file's): the node
     # ran with the file's seed, horizon or duration without a word
-    ("seed:=1.5", ["-p seed:=1.5", "expected an integer", "kept the params file's 1"]),
-    ("planner.horizon:=10.0", ["-p planner.horizon:=10.0", "expected an integer", "file's 9"]),
-    ("duration:=20s", ["-p duration:=20s", "expected a number", "file's 1000.0"]),
+    ("seed:=1.5", ["-p seed:=1.5", "expected an integer", "the node holds 1"]),
+    ("planner.horizon:=10.0", ["-p planner.horizon:=10.0", "expected an integer", "the node holds 9"]),
+    ("duration:=20s", ["-p duration:=20s", "expected a number", "the node holds 1000.0"]),
     # ... or takes it and rclpy refuses the type: the schema's reason, as simulate gives it
     ("duration:=20", ["duration", "write 20.0, not 20"]),
 ])
@@ -127,9 +127,11 @@ def test_a_command_line_value_of_the_wrong_type_is_refused_not_dropped(override,
     assert_one_line_error(result, *names)
 
 
-def test_command_line_values_that_rcl_applies_pass_the_dropped_override_check():
-    """Spellings rcl reads as the file's type are applied, and a later params file overrides a -p
-    legitimately: neither is refused. And the check catches what rcl silently dropped."""
+def test_command_line_values_that_rcl_applies_pass_the_dropped_override_check(tmp_path):
+    """Spellings rcl reads as the file's type are applied (its boolean words y and n, octal and
+    hexadecimal integers, hexadecimal floats), and a later params file or a node's own section
+    overrides a -p legitimately: none is refused (review found the first check refusing several).
+    And the check catches what rcl silently dropped, naming what the node holds."""
     import rclpy
     from rclpy.context import Context
     from rclpy.node import Node
@@ -138,11 +140,19 @@ def test_command_line_values_that_rcl_applies_pass_the_dropped_override_check():
     from uav_tracking.sim.scenario import ConfigError
 
     paper = str(CONFIG / "paper_2uav.yaml")
+    own_section = tmp_path / "own.yaml"
+    own_section.write_text("probe:\n  ros__parameters:\n    seed: 4\n")
     cases = [(["-p", "duration:=1e3"], None), (["-p", "seed:=0x2"], None), (["-p", "safety.enabled:=off"], None),
-             (["-p", "name:=other"], None), (["-p", "x:seed:=2.5"], None),     # another node's -p
+             (["-p", "safety.enabled:=Y"], None), (["-p", "use_sim_time:=n"], None), (["-p", "seed:=010"], None),
+             (["-p", "duration:=0x1p9"], None), (["-p", "duration:=-.inf"], None),
+             (["-p", "name:=other"], None), (["-p", "name:='it''s'"], None), (["-p", "x:seed:=2.5"], None),
              (["-p", "seed:=2.5", "--params-file", paper], None),              # the file has the last word
-             (["-p", "duration:=abc"], "-p duration:=abc"), (["-p", "probe:planner.horizon:=x"], None),   # applied: declare refuses it
-             (["-p", "planner.horizon:=7.5"], "-p planner.horizon:=7.5")]
+             (["--params-file", str(own_section), "-p", "seed:=2.5"], None),   # the node's section rules
+             (["-p", "probe:planner.horizon:=x"], None),                       # applied: declare refuses it
+             (["-p", "uav_ids:=[1.0,2.0]"], None),                             # arrays are not judged
+             (["-p", "duration:=abc"], "-p duration:=abc"),
+             (["-p", "planner.horizon:=7.5"], "-p planner.horizon:=7.5"),
+             (["-p", "seed:=5", "-p", "seed:=1.5"], "the node holds 5")]
     for extra, refused in cases:
         argv = ["probe", "--ros-args", "--params-file", paper, *extra]
         context = Context()

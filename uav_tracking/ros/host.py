@@ -95,8 +95,10 @@ def params_files(argv) -> list[str]:
     return _after(ros_arguments(argv), ("--params-file",))
 
 
-def _file_keys(path) -> set:
-    """Every dotted parameter name under any ``ros__parameters`` of a params file (none if unreadable)."""
+def _file_keys(path, node_sections_only: bool = False) -> set:
+    """Every dotted parameter name under any ``ros__parameters`` of a params file (none if
+    unreadable); with ``node_sections_only``, those of the sections named for a node (not
+    ``/**``)."""
     from ..sim.scenario import load_yaml_file
 
     try:
@@ -120,6 +122,8 @@ def _file_keys(path) -> set:
             else:
                 walk(value, "", False)
 
+    if node_sections_only and isinstance(document, dict):
+        document = {name: section for name, section in document.items() if str(name) != "/**"}
     walk(document, "", False)
     return keys
 

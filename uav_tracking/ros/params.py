@@ -13,6 +13,7 @@ The node parameters besides the scenario are declared here too: ``mode`` and ``m
 """
 from __future__ import annotations
 
+import re
 import sys
 
 import yaml
@@ -246,66 +247,73 @@ def reject_unknown_overrides(node, argv=None) -> None:
     raise ConfigError(f"parameter {key}: unknown key ({where})")
 
 
-_BOOL_WORDS = {"true": True, "yes": True, "on": True, "false": False, "no": False, "off": False}
+# How rcl reads a -p value's text (rcl_yaml_param_parser): its boolean words, a C integer
+# literal (strtol, base 0: 010 is octal), else a double (strtod: 1e3, .5, 0x1p9, inf, YAML's .inf).
+_RCL_BOOLS = {"true", "false", "yes", "no", "on", "off", "y", "n"}
+_RCL_INTEGER = re.compile(r"[+-]?(0[xX][0-9a-fA-F]+|0[0-7]*|[1-9][0-9]*)")
+_YAML_SPECIAL_FLOATS = {".inf", "+.inf", "-.inf", ".nan"}
 
 
-def _could_mean(text: str, value) -> bool:
-    """Whether a ``-p`` value's text may be rcl's reading of ``value`` (a number in any of its
-    spellings, a boolean word, the string itself, a list): when unsure, yes."""
+def _rcl_reads_as(text: str, value) -> bool:
+    """Whether rcl may read a ``-p`` value's text as a value of ``value``'s type (bool, int or
+    float); when unsure, yes."""
     text = text.strip()
     if isinstance(value, bool):
-        return _BOOL_WORDS.get(text.lower()) is value
-    if isinstance(value, (int, float)):
-        for read in (lambda t: float(t), lambda t: int(t, 0)):
-            try:
-                if read(text) == value:
-                    return True
-            except ValueError:
-                pass
+        return text.lower() in _RCL_BOOLS
+    if _RCL_INTEGER.fullmatch(text):
+        return True                       # an integer (for a double, rclpy's own type error follows)
+    if isinstance(value, int):
         return False
-    if isinstance(value, str):
-        return text.strip("'\"") == value
-    return True            # an array: rcl's element types are not worth guessing
+    if text.lower() in _YAML_SPECIAL_FLOATS:
+        return True
+    hexadecimal = text.lower().lstrip("+-").startswith("0x")
+    try:
+        (float.fromhex if hexadecimal else float)(text)
+    except ValueError:
+        return False
+    return "_" not in text                 # Python reads 1_000, strtod does not
 
 
 def reject_dropped_overrides(node, argv=None) -> None:
     """ConfigError for a ``-p NAME:=VALUE`` that rcl dropped without a word.
 
-    rcl keeps a parameter's values of each type side by side and rclpy reads the first of bool,
-    integer, double, string: after a params file that gives ``seed: 1``, ``-p seed:=1.5`` leaves
-    ``seed`` 1, and after ``safety.enabled: true``, ``-p safety.enabled:=0`` leaves it true. A
-    ``-p`` that is the last word on a key (no params file after it names the key) must therefore
-    be what the node holds; if the node holds a value that text cannot mean, the ``-p`` was
-    dropped: the schema's reason when it gives one, else the types.
+    rcl keeps a parameter's values of each type side by side and rclpy reads them in a fixed
+    order, so after a params file that gives ``seed: 1``, ``-p seed:=1.5`` leaves ``seed`` 1, and
+    ``-p planner.horizon:=10.0`` leaves the horizon 9. A ``-p`` without a node name that is the
+    last word on a key (no params file after it names the key, no node section of one names it)
+    must be of the type the node holds; if the node holds a bool, an integer or a double that the
+    ``-p`` text cannot be, rcl dropped it: refused with the schema's reason where it gives one.
+    Strings and arrays are not judged (rcl's quoting and element types are not worth guessing:
+    a legitimate value must never be refused).
     """
     arguments = ros_arguments(sys.argv if argv is None else argv)
     overrides = getattr(node, "_parameter_overrides", {}) or {}
-    last = {}                                   # key -> the text of its last -p, or None: a file after it
+    last, ruled = {}, set()             # key -> the text of its last plain -p; keys a later file or a node section sets
     for flag, value in zip(arguments, arguments[1:]):
         if flag == "--params-file":
+            ruled |= _file_keys(value, node_sections_only=True)
             for key in _file_keys(value):
-                if key in last:
-                    last[key] = None
+                last.pop(key, None)
         elif flag in ("-p", "--param") and ":=" in value:
             name, text = value.split(":=", 1)
-            head, _, key = name.rpartition(":")
-            if head in ("", node.get_name(), node.get_fully_qualified_name()):
-                last[key] = text
+            if ":" not in name:                           # node:name applies to one node: not judged
+                last[name] = text
     for key, text in sorted(last.items()):
         held = overrides.get(key)
-        if text is None or held is None or _could_mean(text, held.value):
+        if key in ruled or held is None or not isinstance(held.value, (bool, int, float)) \
+                or _rcl_reads_as(text, held.value):
             continue
         spec = dict(_flatten(SCHEMA)).get(key) or PER_UAV_KEYS.get(_uav_key(key) or "")
+        reason = f"not a {held.type_.name.lower()} as rcl reads it"
         if spec is not None:
             try:
                 check_value(yaml.safe_load(text), spec[0], spec[1], key, "-p")
-            except (ConfigError, yaml.YAMLError) as error:
-                if isinstance(error, ConfigError):
-                    reason = str(error).removeprefix(f"-p: {key}: ")
-                    raise ConfigError(f"-p {key}:={text}: {reason} (rcl dropped it and kept the params "
-                                      f"file's {held.value!r})") from None
-        raise ConfigError(f"-p {key}:={text}: not applied: rcl kept the params file's {held.value!r} "
-                          f"({held.type_.name.lower()}; a -p value must be of that type)")
+            except ConfigError as error:
+                reason = str(error).removeprefix(f"-p: {key}: ")
+            except yaml.YAMLError:
+                pass
+        raise ConfigError(f"-p {key}:={text}: {reason} (rcl did not apply it, the node holds {held.value!r}: rcl "
+                          "drops a -p whose type differs from the value the key already has)")
 
 
 def declare_uav(node, role: str, modes, barrier_what: str):
