@@ -96,9 +96,8 @@ def params_files(argv) -> list[str]:
 
 
 def _file_keys(path, node_sections_only: bool = False) -> set:
-    """Every dotted parameter name under any ``ros__parameters`` of a params file (none if
-    unreadable); with ``node_sections_only``, those of the sections named for a node (not
-    ``/**``)."""
+    """Every dotted parameter name under any ``ros__parameters`` of a params file (none if unreadable;
+    ``node_sections_only``: of the sections named for a node, not ``/**``)."""
     from ..sim.scenario import load_yaml_file
 
     try:
@@ -122,9 +121,8 @@ def _file_keys(path, node_sections_only: bool = False) -> set:
             else:
                 walk(value, "", False)
 
-    if node_sections_only and isinstance(document, dict):
-        document = {name: section for name, section in document.items() if str(name) != "/**"}
-    walk(document, "", False)
+    walk({k: v for k, v in document.items() if str(k) != "/**"} if node_sections_only and isinstance(document, dict)
+         else document, "", False)
     return keys
 
 
