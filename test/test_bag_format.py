@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+from hypothesis import given, settings, strategies as st
 from mcap.reader import make_reader
 import pytest
 from rclpy.node import Node
@@ -273,3 +274,24 @@ def test_system_offers_the_compressions_and_passes_the_choice_to_the_orchestrato
     nodes = mission_nodes("s.yaml", [1], "/tmp/b", compression="none")
     assert nodes["orchestrator"][1][-2:] == ["-p", "bag_compression:=none"]
     assert not any("bag_compression" in a for a in mission_nodes("s.yaml", [1], "/tmp/b")["orchestrator"][1])
+
+
+_SCALARS = (st.text(max_size=30) | st.integers(-2**63, 2**63 - 1) | st.booleans() | st.none()
+            | st.floats(allow_nan=False))
+_DOCUMENTS = st.recursive(_SCALARS, lambda inner: st.lists(inner, max_size=4)
+                          | st.dictionaries(st.text(max_size=12), inner, max_size=4), max_leaves=20)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.dictionaries(st.text(max_size=12).filter(lambda key: key != "rosbag2_bagfile_information"),
+                       _DOCUMENTS, max_size=6), st.booleans())
+def test_the_ros_distro_rewrite_keeps_the_document_whichever_yaml_writes_it(info, nested):
+    """metadata.yaml goes through libyaml (PyYAML's C loader and dumper) at every close: PyYAML's
+    own loader must read back the very document rosbags wrote, plus ``ros_distro``."""
+    from uav_tracking.ros.bag import _with_ros_distro
+
+    document = {"rosbag2_bagfile_information": dict(info)} if nested else dict(info)
+    text = yaml.safe_dump(document, sort_keys=False, default_flow_style=False, allow_unicode=True)
+    expected = yaml.safe_load(text)
+    (expected["rosbag2_bagfile_information"] if nested else expected)["ros_distro"] = "jazzy"
+    assert yaml.safe_load(_with_ros_distro(text)) == expected
