@@ -88,11 +88,15 @@ def test_solve_decreases_cost_and_terminates_on_step_length(kernel):
     assert LIMITS.within(result.sequence)
 
 
-def test_warm_start_shift():
-    sequence = np.arange(18.0).reshape(9, 2)
+@pytest.mark.parametrize("horizon", [1, 2, 9, 30])
+def test_warm_start_shift(horizon):
+    sequence = np.arange(2.0 * horizon).reshape(horizon, 2)
     shifted = shift_sequence(sequence)
+    assert shifted.shape == sequence.shape and shifted.flags.writeable
     np.testing.assert_array_equal(shifted[:-1], sequence[1:])
     np.testing.assert_array_equal(shifted[-1], sequence[-1])
+    shifted[0] = -1.0                        # a new array: the sequence it came from is untouched
+    assert sequence.min() >= 0.0
 
 
 @settings(max_examples=60, deadline=None)

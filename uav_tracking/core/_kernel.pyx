@@ -646,3 +646,33 @@ def turned(const double[:, :] detections, double angle):
         else:
             rows[i, 1] = detections[i, 1]
     return out
+
+
+def clip_commands(const double[:, :] commands, double speed_low, double speed_high, double max_turn):
+    """(the (n, 2) commands projected onto the box of eqs. (2)-(3), whether any changed):
+    np.minimum(np.maximum(c, low), high) per column, bit for bit (a NaN stays NaN and counts as
+    changed, as ``projected != commands`` says; a zero keeps its sign), and one call instead of
+    numpy's four and its comparison."""
+    cdef Py_ssize_t count = commands.shape[0], i
+    if commands.shape[1] != 2:
+        raise ValueError("clip_commands: (n, 2) commands")
+    result = np.empty((count, 2))
+    cdef double[:, ::1] out = result
+    cdef double v, w
+    cdef bint changed = False
+    for i in range(count):
+        v = commands[i, 0]
+        if v < speed_low:          # np.maximum keeps the first of equals and a NaN; so does this
+            v = speed_low
+        if v > speed_high:
+            v = speed_high
+        w = commands[i, 1]
+        if w < -max_turn:
+            w = -max_turn
+        if w > max_turn:
+            w = max_turn
+        out[i, 0] = v
+        out[i, 1] = w
+        if not (v == commands[i, 0] and w == commands[i, 1]):
+            changed = True
+    return result, changed

@@ -431,9 +431,9 @@ class UavAgent:
                                              self.settings.estimator.model.position_index)
         if not self._fixed_direction and self.settings.planner.consistent_direction:
             self._adopt_team_direction(reports)
-        started = time.perf_counter()
-        try:
-            with np.errstate(all="ignore"):
+        with np.errstate(all="ignore"):     # one context (entering one costs ~2 us) for the plan, the layer, the path
+            started = time.perf_counter()
+            try:
                 fused = fallback if fallback is not None else (self._fuse(estimates) if estimates else None)
                 if fused is not None and not all_finite(fused.mean):
                     fused = None
@@ -443,31 +443,29 @@ class UavAgent:
                     sequence, mode, iterations = self._lvfg(own_state, fused, reports), "lvfg", 0
                 else:
                     sequence, mode, iterations = self._mpc(own_state, fused, reports)
-        except NUMERICAL_FAILURES:
-            fused, sequence, mode, iterations = None, np.full((self.horizon, 2), np.nan), "fallback", 0
-        elapsed = time.perf_counter() - started
-        if not all_finite(sequence):        # e.g. an absurd own state: never publish it
-            self.rejected.count("plans", "non_finite_plan")
-            sequence, mode = initial_sequence(self.profile.limits, self.horizon), "fallback"
-        # The planner's own choice is its next warm start, whatever the separation layer makes
-        # of it: the layer filters what is flown, it does not steer the optimisation's path.
-        self.last_sequence = sequence
-        intervened = False
-        if self.settings.safety.enabled:
-            try:
-                with np.errstate(all="ignore"):
+            except NUMERICAL_FAILURES:
+                fused, sequence, mode, iterations = None, np.full((self.horizon, 2), np.nan), "fallback", 0
+            elapsed = time.perf_counter() - started
+            if not all_finite(sequence):        # e.g. an absurd own state: never publish it
+                self.rejected.count("plans", "non_finite_plan")
+                sequence, mode = initial_sequence(self.profile.limits, self.horizon), "fallback"
+            # The planner's own choice is its next warm start, whatever the separation layer makes
+            # of it: the layer filters what is flown, it does not steer the optimisation's path.
+            self.last_sequence = sequence
+            intervened = False
+            if self.settings.safety.enabled:
+                try:
                     outcome = self.separation.choose(own_state, sequence,
                                                      self._neighbour_paths(stamp, own_state, reports))
-                sequence, intervened = outcome.sequence, outcome.changed
-            except NUMERICAL_FAILURES:
-                self.rejected.count("plans", "separation_check_failed")
-            self.safety_interventions += int(intervened)
-        with np.errstate(all="ignore"):
+                    sequence, intervened = outcome.sequence, outcome.changed
+                except NUMERICAL_FAILURES:
+                    self.rejected.count("plans", "separation_check_failed")
+                self.safety_interventions += int(intervened)
             path = rollout(own_state, sequence, self.profile.limits, self.settings.time_step)[:, :2]
             if not self.wind.calm:       # the ground track: the air path carried by the wind
                 path = path + self._wind_drift(len(path))
-        if not all_finite(path):
-            path = np.tile(np.nan_to_num(own_state[:2], nan=0.0, posinf=0.0, neginf=0.0), (self.horizon + 1, 1))
+            if not all_finite(path):
+                path = np.tile(np.nan_to_num(own_state[:2], nan=0.0, posinf=0.0, neginf=0.0), (self.horizon + 1, 1))
         return Decision(stamp, sequence, path, fused, self.team_direction, self.claim_time, mode,
                         iterations, elapsed, intervened)
 

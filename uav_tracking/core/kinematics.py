@@ -37,13 +37,27 @@ class UavLimits:
 
     def clip(self, command: np.ndarray) -> np.ndarray:
         """Project commands (shape ``(..., 2)``) onto the box of eqs. (2)-(3)."""
+        return self.clip_changed(command)[0]
+
+    def clip_changed(self, command: np.ndarray) -> tuple[np.ndarray, bool]:
+        """(:meth:`clip` of ``command``, whether that changed any entry; a NaN counts as changed)."""
+        command = np.asarray(command, dtype=float)
+        if compiled.clip_commands_kernel is not None and command.ndim and command.shape[-1] == 2:
+            # One C call for numpy's four (the same numbers: tests/test_kinematics.py).
+            out, changed = compiled.clip_commands_kernel(command.reshape(-1, 2), self.cruise_speed - self.max_speed_change,
+                                                         self.cruise_speed + self.max_speed_change, self.max_turn_rate)
+            return out.reshape(command.shape), changed
+        return self.clip_numpy(command)
+
+    def clip_numpy(self, command: np.ndarray) -> tuple[np.ndarray, bool]:
+        """:meth:`clip_changed` in numpy (where the kernel is not built; the tests' reference)."""
         command = np.asarray(command, dtype=float)
         out = np.empty_like(command)
         # np.minimum(np.maximum(...)) is np.clip (NaN stays NaN) without its dispatch overhead.
         np.minimum(np.maximum(command[..., 0], self.cruise_speed - self.max_speed_change),
                    self.cruise_speed + self.max_speed_change, out=out[..., 0])
         np.minimum(np.maximum(command[..., 1], -self.max_turn_rate), self.max_turn_rate, out=out[..., 1])
-        return out
+        return out, bool(np.count_nonzero(out != command))
 
     def within(self, command: np.ndarray, tolerance: float = 1e-9) -> bool:
         """True when every command satisfies eqs. (2) and (3)."""

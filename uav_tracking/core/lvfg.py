@@ -98,8 +98,11 @@ def relative_speed(own_position, partner_position, target_position, direction: i
 
 def orbit_direction(state, target_position, target_velocity) -> int:
     """+1 if the UAV circles the target counter-clockwise (relative tangential velocity), else -1."""
-    x, y, heading, speed, _ = state
-    rx, ry = x - target_position[0], y - target_position[1]
-    vx = speed * math.cos(heading) - target_velocity[0]
-    vy = speed * math.sin(heading) - target_velocity[1]
+    # As Python floats (numpy's IEEE numbers, a fifth of the cost of its scalars).
+    x, y, heading, speed, _ = np.asarray(state, dtype=float).tolist()
+    tx, ty = np.asarray(target_position, dtype=float).tolist()
+    wx, wy = np.asarray(target_velocity, dtype=float).tolist()
+    rx, ry = x - tx, y - ty
+    vx = speed * math.cos(heading) - wx
+    vy = speed * math.sin(heading) - wy
     return 1 if rx * vy - ry * vx >= 0.0 else -1

@@ -104,7 +104,16 @@ def initial_sequence(limits: UavLimits, horizon: int) -> np.ndarray:
 
 def shift_sequence(sequence: np.ndarray) -> np.ndarray:
     """U^0_{k+1} = {u*_{k+1}, ..., u*_{k+N_r-1}, u*_{k+N_r-1}} (section 4.3)."""
-    return np.concatenate([sequence[1:], sequence[-1:]], axis=0)
+    sequence = np.asarray(sequence)
+    return sequence.take(_shifted_rows(len(sequence)), axis=0)     # a tenth of np.concatenate's cost
+
+
+@functools.lru_cache(maxsize=None)
+def _shifted_rows(horizon: int) -> np.ndarray:
+    """1, 2, ..., N_r - 1, N_r - 1: the rows of the shifted sequence."""
+    rows = np.minimum(np.arange(1, horizon + 1), horizon - 1)
+    rows.flags.writeable = False
+    return rows
 
 
 class ObservationPlanner:
@@ -328,8 +337,8 @@ class ObservationPlanner:
         return self.solve_numpy(state, warm_start, problem)
 
     def _solve_compiled(self, state, warm_start, problem) -> SolveResult:
-        sequence, cost, iterations, accepted = compiled.solve_kernel(
-            np.asarray(state, dtype=float), np.array(warm_start, dtype=float), problem.target_positions,
+        sequence, cost, iterations, accepted = compiled.solve_kernel(     # (it reads warm_start, writes its own)
+            np.asarray(state, dtype=float), np.asarray(warm_start, dtype=float), problem.target_positions,
             problem.others_c, problem.others_x, problem.others_y, *self._solve_constants,
             *self._separation_guard(problem))
         return self._projected(state, sequence, cost, iterations, accepted, problem)
@@ -344,8 +353,8 @@ class ObservationPlanner:
         return problem.neighbour_positions, self.settings.min_separation
 
     def _projected(self, state, sequence, cost, iterations, accepted, problem) -> SolveResult:
-        projected = np.minimum(np.maximum(sequence, self._lower), self._upper)    # np.clip, cheaper
-        if np.count_nonzero(projected != sequence):     # its cost, when someone asks for it (NaN != NaN too)
+        projected, changed = self.limits.clip_changed(sequence)
+        if changed:                  # its cost, when someone asks for it (NaN != NaN too)
             return SolveResult(projected, functools.partial(self.cost, np.array(state, dtype=float), projected.copy(),
                                                             problem), int(iterations), int(accepted))
         return SolveResult(projected, float(cost), int(iterations), int(accepted))
