@@ -276,22 +276,44 @@ def test_system_offers_the_compressions_and_passes_the_choice_to_the_orchestrato
     assert not any("bag_compression" in a for a in mission_nodes("s.yaml", [1], "/tmp/b")["orchestrator"][1])
 
 
-_SCALARS = (st.text(max_size=30) | st.integers(-2**63, 2**63 - 1) | st.booleans() | st.none()
-            | st.floats(allow_nan=False))
+
+_SCALARS = (st.text(st.characters(codec=None), max_size=30)      # lone surrogates too (ruamel escapes them,
+            | st.sampled_from(["\ud800", "a\udfffb"])               # and libyaml refuses the escape: review)
+            | st.integers(-2**63, 2**63 - 1) | st.booleans() | st.none() | st.floats(allow_nan=False))
 _DOCUMENTS = st.recursive(_SCALARS, lambda inner: st.lists(inner, max_size=4)
                           | st.dictionaries(st.text(max_size=12), inner, max_size=4), max_leaves=20)
 
 
-@settings(max_examples=200, deadline=None)
+def _strict(value):
+    """``value`` with every scalar as (type, repr): True, 1 and 1.0, or 0.0 and -0.0, differ."""
+    if isinstance(value, dict):
+        return [(_strict(k), _strict(v)) for k, v in value.items()]
+    if isinstance(value, list):
+        return [_strict(v) for v in value]
+    return type(value).__name__, repr(value)
+
+
+
+@settings(max_examples=300, deadline=None)
 @given(st.dictionaries(st.text(max_size=12).filter(lambda key: key != "rosbag2_bagfile_information"),
                        _DOCUMENTS, max_size=6), st.booleans())
-def test_the_ros_distro_rewrite_keeps_the_document_whichever_yaml_writes_it(info, nested):
-    """metadata.yaml goes through libyaml (PyYAML's C loader and dumper) at every close: PyYAML's
-    own loader must read back the very document rosbags wrote, plus ``ros_distro``."""
+def test_the_ros_distro_rewrite_keeps_the_document_rosbags_wrote(info, nested):
+    """metadata.yaml, as rosbags writes it (ruamel's safe dumper), goes through libyaml at every
+    close (PyYAML's own code where libyaml refuses the text): PyYAML must read back the very
+    document it reads in rosbags' text, types and key order included, plus ``ros_distro``.
+    (Not ruamel: PyYAML writes YAML 1.1, so a string such as '1e5' or '0o17', which no bag of
+    ours holds, comes back from a YAML 1.2 reader as a number, with PyYAML's own dumper too.)"""
+    import io
+
+    from ruamel.yaml import YAML
+
     from uav_tracking.ros.bag import _with_ros_distro
 
     document = {"rosbag2_bagfile_information": dict(info)} if nested else dict(info)
-    text = yaml.safe_dump(document, sort_keys=False, default_flow_style=False, allow_unicode=True)
+    stream, writer = io.StringIO(), YAML(typ="safe")
+    writer.default_flow_style = False                  # rosbags' Writer.close
+    writer.dump(document, stream)
+    text = stream.getvalue()
     expected = yaml.safe_load(text)
     (expected["rosbag2_bagfile_information"] if nested else expected)["ros_distro"] = "jazzy"
-    assert yaml.safe_load(_with_ros_distro(text)) == expected
+    assert _strict(yaml.safe_load(_with_ros_distro(text))) == _strict(expected)

@@ -115,16 +115,25 @@ def offered_qos(profile) -> Qos:
 def _with_ros_distro(text: str) -> str:
     """rosbags' metadata YAML (metadata.yaml, or the bagfile information alone as the MCAP file
     holds it) with rosbag2's ``ros_distro``."""
-    document = yaml.load(text, Loader=_FAST_LOADER)
+    try:
+        return _rewritten(text, *_FAST_YAML)
+    except yaml.YAMLError:      # what libyaml refuses and PyYAML's own code reads: see _FAST_YAML
+        return _rewritten(text, yaml.SafeLoader, yaml.SafeDumper)
+
+
+def _rewritten(text: str, loader, dumper) -> str:
+    document = yaml.load(text, Loader=loader)
     info = document.get("rosbag2_bagfile_information", document)
     info["ros_distro"] = ROS_DISTRO
-    return yaml.dump(document, Dumper=_FAST_DUMPER, sort_keys=False, default_flow_style=False)
+    return yaml.dump(document, Dumper=dumper, sort_keys=False, default_flow_style=False)
 
 
 # libyaml's safe loader and dumper where PyYAML has them (its wheels do): the same document in a
-# tenth of the time (0.34 s -> 0.09 s for a 5-UAV bag's 37 kB, twice at every close), else PyYAML's.
-_FAST_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
-_FAST_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+# tenth of the time (0.34 s -> 0.09 s for a 5-UAV bag's 37 kB, twice at every close). libyaml
+# refuses an escaped lone surrogate, which ruamel writes for one in custom_data and PyYAML's own
+# code reads (review): that text takes PyYAML's own pass, so the bag is closed all the same.
+_FAST_YAML = ((yaml.CSafeLoader, yaml.CSafeDumper) if getattr(yaml, "__with_libyaml__", False)
+              else (yaml.SafeLoader, yaml.SafeDumper))
 
 
 class _JazzyMcapWriter(McapWriter):
