@@ -148,23 +148,30 @@ _ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True) | st.sampled_from(
     [0.0, -0.0, 15.0, 25.0, math.radians(30.0), -math.radians(30.0), math.nan, -math.inf])
 
 
-@settings(max_examples=300, deadline=None)
+_LIMITS = st.sampled_from([LIMITS, UavLimits(25.0, 3.0, 0.4)]) | st.builds(    # valid, and not (review)
+    UavLimits, st.sampled_from([20.0, 5.0, 0.0, -0.0, math.nan, math.inf]),
+    st.sampled_from([5.0, 0.0, 20.0, math.nan, math.inf]), st.sampled_from([0.5, 0.0, -0.0, math.nan, math.inf]))
+
+
+@settings(max_examples=400, deadline=None)
 @given(st.lists(st.tuples(_ANY_FLOAT, _ANY_FLOAT), min_size=0, max_size=12),
-       st.sampled_from([(-1, 2), (2,), (-1, 1, 2), (1, -1, 2)]), st.booleans())
-def test_the_compiled_clip_is_numpys_bit_for_bit_and_says_what_changed(pairs, shape, strided):
+       st.sampled_from([(-1, 2), (2,), (-1, 1, 2), (1, -1, 2)]), st.booleans(), _LIMITS)
+def test_the_compiled_clip_is_numpys_bit_for_bit_and_says_what_changed(pairs, shape, strided, limits):
     """UavLimits.clip_changed in C: numpy's numbers to the bit (NaN kept, signed zeros kept,
-    infinities to the bounds) and its 'changed' flag as ``(clipped != commands).any()``."""
+    infinities to the bounds) and its 'changed' flag as ``(clipped != commands).any()``, for any
+    limits (a zero or NaN bound is clipped by numpy, whose choice there is its own)."""
     from uav_tracking.core import compiled
 
     assert compiled.clip_commands_kernel is not None, compiled.MISSING
+    assert LIMITS._compiled_box is not None          # a valid airframe takes the compiled clip
     flat = np.array(pairs, dtype=float).reshape(-1, 2)
     if shape == (2,):
         flat = flat[:1] if len(flat) else np.array([[math.nan, -0.0]])
     commands = flat.reshape(shape)
     if strided:               # a view that is not C-contiguous
         commands = np.repeat(commands, 2, axis=-1)[..., ::2]
-    got, changed = LIMITS.clip_changed(commands)
-    expected, expected_changed = LIMITS.clip_numpy(commands)
+    got, changed = limits.clip_changed(commands)
+    expected, expected_changed = limits.clip_numpy(commands)
     assert got.shape == commands.shape and got.tobytes() == expected.tobytes()
     assert changed == expected_changed == bool(np.count_nonzero(expected != commands))
 

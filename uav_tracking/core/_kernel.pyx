@@ -650,9 +650,10 @@ def turned(const double[:, :] detections, double angle):
 
 def clip_commands(const double[:, :] commands, double speed_low, double speed_high, double max_turn):
     """(the (n, 2) commands projected onto the box of eqs. (2)-(3), whether any changed):
-    np.minimum(np.maximum(c, low), high) per column, bit for bit (a NaN stays NaN and counts as
-    changed, as ``projected != commands`` says; a zero keeps its sign), and one call instead of
-    numpy's four and its comparison."""
+    np.minimum(np.maximum(c, low), high) per column, bit for bit for finite non-zero bounds (a NaN
+    stays NaN and counts as changed, as ``projected != commands`` says; a tie is between equal
+    bits), and one call instead of numpy's four and its comparison. At a zero or NaN bound numpy's
+    choice between signed zeros or NaNs is its loop's: UavLimits asks numpy there."""
     cdef Py_ssize_t count = commands.shape[0], i
     if commands.shape[1] != 2:
         raise ValueError("clip_commands: (n, 2) commands")
@@ -662,7 +663,7 @@ def clip_commands(const double[:, :] commands, double speed_low, double speed_hi
     cdef bint changed = False
     for i in range(count):
         v = commands[i, 0]
-        if v < speed_low:          # np.maximum keeps the first of equals and a NaN; so does this
+        if v < speed_low:          # a NaN value stays (as numpy's); a NaN bound is numpy's to clip
             v = speed_low
         if v > speed_high:
             v = speed_high

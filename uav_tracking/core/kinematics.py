@@ -6,6 +6,7 @@ command ``u = [speed_command, turn_rate_command]``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+import functools
 import math
 
 import numpy as np
@@ -42,12 +43,23 @@ class UavLimits:
     def clip_changed(self, command: np.ndarray) -> tuple[np.ndarray, bool]:
         """(:meth:`clip` of ``command``, whether that changed any entry; a NaN counts as changed)."""
         command = np.asarray(command, dtype=float)
-        if compiled.clip_commands_kernel is not None and command.ndim and command.shape[-1] == 2:
-            # One C call for numpy's four (the same numbers: tests/test_kinematics.py).
-            out, changed = compiled.clip_commands_kernel(command.reshape(-1, 2), self.cruise_speed - self.max_speed_change,
-                                                         self.cruise_speed + self.max_speed_change, self.max_turn_rate)
+        box = self._compiled_box
+        if box is not None and command.ndim and command.shape[-1] == 2:
+            # One C call for numpy's four (the same numbers: test_models.py).
+            out, changed = compiled.clip_commands_kernel(command.reshape(-1, 2), *box)
             return out.reshape(command.shape), changed
         return self.clip_numpy(command)
+
+    @functools.cached_property
+    def _compiled_box(self):
+        """(lowest speed, highest speed, fastest turn) for the compiled clip, or None where numpy
+        clips: without the kernel, or at a zero or non-finite bound (no valid airframe has one),
+        where numpy's pick between signed zeros or NaNs is its loop's own (review)."""
+        bounds = (self.cruise_speed - self.max_speed_change, self.cruise_speed + self.max_speed_change,
+                  self.max_turn_rate)
+        if compiled.clip_commands_kernel is None or not all(math.isfinite(b) and b != 0.0 for b in bounds):
+            return None
+        return bounds
 
     def clip_numpy(self, command: np.ndarray) -> tuple[np.ndarray, bool]:
         """:meth:`clip_changed` in numpy (where the kernel is not built; the tests' reference)."""
