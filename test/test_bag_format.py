@@ -305,7 +305,7 @@ def test_the_ros_distro_rewrite_keeps_the_document_rosbags_wrote(info, nested):
     ours holds, comes back from a YAML 1.2 reader as a number, with PyYAML's own dumper too.)"""
     import io
 
-    from ruamel.yaml import YAML
+    from rosbags.rosbag2.writer import YAML      # the YAML class rosbags' Writer dumps with (ruamel's)
 
     from uav_tracking.ros.bag import _with_ros_distro
 
