@@ -120,7 +120,7 @@ def nearest(table, stamp):
 
 def test_a_killed_uav_node_restarted_mid_mission_resumes_from_its_vehicle(tmp_path):
     domain = 61
-    scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", tmp_path / "s.yaml", duration=400.0, seed=1)
+    scenario_file = short_scenario(CONFIG / "paper_2uav.yaml", tmp_path / "s.yaml", duration=480.0, seed=1)
     nodes_ = mission_nodes(scenario_file, [1, 2], tmp_path / "bag", mode="realtime", progress=False, rate=10.0)
     graph = Graph(tmp_path / "logs", ros_environment(domain))
     graph.start(nodes_)
@@ -136,15 +136,19 @@ def test_a_killed_uav_node_restarted_mid_mission_resumes_from_its_vehicle(tmp_pa
             graph.start_command("uav2-restarted", [sys.executable, "-m", module, "--ros-args", *args])
             restarted = lambda: [s for s in watcher.states[killed_at:] if s[0] >= 320e9]  # noqa: E731
             spin_until(executor, lambda: restarted(), 60, "the restarted node's first state")
-            spin_until(executor, lambda: watcher.now_ns >= 385e9, 60, "mission time 385 s")
             first = restarted()[0]
-            after = [s for s in watcher.states[killed_at:] if s[0] >= 380e9]
+            # Its start-up took 1-4 s of wall time here, 10-40 s of this 10x clock (5 runs): the
+            # minute to get back is counted from its first state, not from a fixed 380 s (which
+            # failed about one run in five on this machine, before and after 2026-12-24's changes).
+            back_by = first[0] + 60e9
+            spin_until(executor, lambda: watcher.now_ns >= back_by + 5e9, 60, "a minute after its first state")
+            after = [s for s in watcher.states[killed_at:] if s[0] >= back_by]
     finally:
         graph.stop()
     assert first[0] >= 320e9
     vehicle = nearest(watcher.odom, first[0])
     assert math.dist(first[1:], vehicle) <= 50.0          # it starts where its vehicle is
-    assert after, "no state after 380 s"
+    assert after, "no state a minute after its first"
     for stamp, x, y in after:                             # back on the circle within 60 s
         assert abs(math.dist((x, y), nearest(watcher.truth, stamp)) - 500.0) <= 0.05 * 500.0
     odom = sorted(watcher.odom.items())                   # the vehicle never jumped
