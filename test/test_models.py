@@ -8,6 +8,7 @@ from scipy.linalg import expm
 
 from uav_tracking.core.kinematics import (UavLimits, command_jacobian, rollout, state_jacobian, step,
                                           wrap_angle)
+from uav_tracking.core import lvfg
 from uav_tracking.core.motion_models import ConstantVelocity, Singer
 
 LIMITS = UavLimits()
@@ -71,6 +72,79 @@ def test_wrap_angle_range():
     assert np.all(wrapped > -math.pi) and np.all(wrapped <= math.pi)
     np.testing.assert_allclose(np.cos(wrapped), np.cos(angles), atol=1e-12)
     assert wrap_angle(-math.pi) == math.pi
+
+
+@given(st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                 st.sampled_from([k * math.pi for k in range(-9, 10)] + [-0.0, 5e-324, -5e-324, 1e300])))
+def test_wrap_angle_of_one_float_is_the_array_wrap_bit_for_bit(angle):
+    """The scalar path (Python's %) returns the array path's (np.mod's) number, and a float."""
+    with np.errstate(invalid="ignore"):            # an infinite angle: NaN, as numpy's
+        expected = wrap_angle(np.array([angle]))[0]
+        got_both = [wrap_angle(value) for value in (angle, np.float64(angle))]
+    for got in got_both:
+        assert type(got) is float
+        assert np.array_equal(np.float64(got), expected, equal_nan=True)
+        assert math.copysign(1.0, got) == math.copysign(1.0, expected)
+
+
+def _guidance_field_numpy(position, standoff_radius, direction):
+    """lvfg.guidance_field as it was written on numpy arrays (bbdbafb): the reference."""
+    x, y = position
+    r = math.hypot(x, y)
+    if r < 1e-9:
+        return np.array([1.0, 0.0])
+    r2, rd2 = r * r, standoff_radius * standoff_radius
+    return -1.0 / (r * (r2 + rd2)) * np.array([x * (r2 - rd2) + direction * 2.0 * y * r * standoff_radius,
+                                               y * (r2 - rd2) - direction * 2.0 * x * r * standoff_radius])
+
+
+def _guidance_command_numpy(state, target_position, target_velocity, standoff_radius, direction, limits,
+                            heading_gain, relative_speed=None):
+    """lvfg.guidance_command as it was written on numpy arrays (bbdbafb): the reference."""
+    x, y, heading, speed, _ = state
+    target_velocity = np.asarray(target_velocity, dtype=float)
+    s = limits.cruise_speed if relative_speed is None else relative_speed
+    relative = np.array([x - target_position[0], y - target_position[1]])
+
+    def desired_velocity(position):
+        return s * _guidance_field_numpy(position, standoff_radius, direction) + target_velocity
+
+    def heading_of(position):
+        v = desired_velocity(position)
+        return math.atan2(v[1], v[0])
+
+    wanted = desired_velocity(relative)
+    psi_d = math.atan2(wanted[1], wanted[0])
+    relative_velocity = speed * np.array([math.cos(heading), math.sin(heading)]) - target_velocity
+    h = 1e-3
+    psi_d_rate = _wrap_array(heading_of(relative + h * relative_velocity)
+                             - heading_of(relative - h * relative_velocity)) / (2.0 * h)
+    turn = heading_gain * _wrap_array(psi_d - heading) + psi_d_rate
+    return limits.clip(np.array([math.hypot(wanted[0], wanted[1]), turn]))
+
+
+def _wrap_array(angle):
+    return float(wrap_angle(np.array([angle]))[0])      # numpy's np.mod, not the one-float path
+
+
+_coordinate = st.floats(-3e3, 3e3)
+_WIDE = UavLimits(cruise_speed=1e3, max_speed_change=999.0, max_turn_rate=1e3)
+
+
+@settings(max_examples=300)
+@given(st.tuples(_coordinate, _coordinate, st.floats(-10, 10), st.floats(0, 30), st.floats(-1, 1)),
+       st.tuples(_coordinate, _coordinate), st.tuples(st.floats(-15, 15), st.floats(-15, 15)),
+       st.floats(50, 1000), st.sampled_from([-1, 1]), st.floats(0, 2), st.none() | st.floats(0, 40))
+def test_lvfg_guidance_on_floats_is_the_numpy_law_bit_for_bit(state, target, velocity, radius, direction,
+                                                             gain, relative_speed):
+    """guidance_command (Python floats) gives the numbers of the same law on numpy arrays."""
+    state, target = np.array(state), np.array(target)
+    relative = state[:2] - target
+    np.testing.assert_array_equal(lvfg.guidance_field(relative, radius, direction),
+                                  _guidance_field_numpy(relative, radius, direction))
+    for limits in (LIMITS, _WIDE):            # _WIDE: no clip, the law's own numbers compared
+        args = (state, target, np.array(velocity), radius, direction, limits, gain, relative_speed)
+        np.testing.assert_array_equal(lvfg.guidance_command(*args), _guidance_command_numpy(*args))
 
 
 def van_loan(a, g_q_gt, dt):

@@ -14,6 +14,7 @@ import numpy as np
 from . import compiled
 
 STATE_SIZE = 5
+_TWO_PI = 2.0 * math.pi
 X, Y, HEADING, SPEED, TURN_RATE = range(STATE_SIZE)
 
 
@@ -144,7 +145,12 @@ def command_jacobian(limits: UavLimits, time_step: float) -> np.ndarray:
 
 def wrap_angle(angle):
     """Wrap angles to (-pi, pi]."""
-    wrapped = np.mod(np.asarray(angle, dtype=float) + math.pi, 2.0 * math.pi) - math.pi
+    if isinstance(angle, float):
+        # One angle (a Python or numpy float), in a tenth of numpy's time: Python's % is np.mod's
+        # operation (fmod, then the divisor's sign), so the numbers are the same (test_models.py).
+        wrapped = float((angle + math.pi) % _TWO_PI - math.pi)
+        return math.pi if wrapped == -math.pi else wrapped
+    wrapped = np.mod(np.asarray(angle, dtype=float) + math.pi, _TWO_PI) - math.pi
     wrapped = np.where(wrapped == -math.pi, math.pi, wrapped)
     return wrapped if np.ndim(wrapped) else float(wrapped)
 

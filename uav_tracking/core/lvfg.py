@@ -38,13 +38,18 @@ class LvfgSettings:
 def guidance_field(relative_position, standoff_radius: float, direction: int) -> np.ndarray:
     """The unit Lyapunov guidance vector field f(r) of Frew et al. (2008)."""
     x, y = relative_position
+    return np.array(_field(x, y, standoff_radius, direction))
+
+
+def _field(x, y, standoff_radius, direction) -> tuple[float, float]:
+    """f(r) at r = (x, y), as two floats (numpy's numbers: the same IEEE operations)."""
     r = math.hypot(x, y)
     if r < 1e-9:
-        return np.array([1.0, 0.0])
+        return 1.0, 0.0
     r2, rd2 = r * r, standoff_radius * standoff_radius
     scale = -1.0 / (r * (r2 + rd2))
-    return scale * np.array([x * (r2 - rd2) + direction * 2.0 * y * r * standoff_radius,
-                             y * (r2 - rd2) - direction * 2.0 * x * r * standoff_radius])
+    return (scale * (x * (r2 - rd2) + direction * 2.0 * y * r * standoff_radius),
+            scale * (y * (r2 - rd2) - direction * 2.0 * x * r * standoff_radius))
 
 
 def desired_velocity(relative_position, target_velocity, standoff_radius: float, direction: int,
@@ -58,26 +63,29 @@ def guidance_command(state, target_position, target_velocity, standoff_radius: f
                      relative_speed: float | None = None) -> np.ndarray:
     """[speed, turn rate] commands of the LVFG law, saturated to eqs. (2)-(3).
 
-    Also the turn-rate fallback of the MPC's consistent circular direction (section 4.4).
+    Also the turn-rate fallback of the MPC's consistent circular direction (section 4.4). On
+    Python floats: :func:`desired_velocity`'s operations one component at a time (a third of the
+    cost of numpy's two-element arrays, the same numbers).
     """
-    x, y, heading, speed, _ = state
-    target_velocity = np.asarray(target_velocity, dtype=float)
+    x, y, heading, speed, _ = np.asarray(state, dtype=float).tolist()
+    tx, ty = np.asarray(target_position, dtype=float).tolist()
+    wx, wy = np.asarray(target_velocity, dtype=float).tolist()
     s = limits.cruise_speed if relative_speed is None else relative_speed
-    relative = np.array([x - target_position[0], y - target_position[1]])
 
-    def heading_of(position):
-        v = desired_velocity(position, target_velocity, standoff_radius, direction, s)
-        return math.atan2(v[1], v[0])
+    def heading_of(px, py):                 # the heading of v_d at the relative position (px, py)
+        fx, fy = _field(px, py, standoff_radius, direction)
+        return math.atan2(s * fy + wy, s * fx + wx)
 
-    wanted = desired_velocity(relative, target_velocity, standoff_radius, direction, s)
-    psi_d = math.atan2(wanted[1], wanted[0])
+    rx, ry = x - tx, y - ty
+    fx, fy = _field(rx, ry, standoff_radius, direction)
+    wanted_x, wanted_y = s * fx + wx, s * fy + wy
+    psi_d = math.atan2(wanted_y, wanted_x)
     # Rate of psi_d along the relative motion, by a central difference over +-h seconds.
-    relative_velocity = speed * np.array([math.cos(heading), math.sin(heading)]) - target_velocity
+    vx, vy = speed * math.cos(heading) - wx, speed * math.sin(heading) - wy
     h = 1e-3
-    psi_d_rate = wrap_angle(heading_of(relative + h * relative_velocity)
-                            - heading_of(relative - h * relative_velocity)) / (2.0 * h)
+    psi_d_rate = wrap_angle(heading_of(rx + h * vx, ry + h * vy) - heading_of(rx - h * vx, ry - h * vy)) / (2.0 * h)
     turn = heading_gain * wrap_angle(psi_d - heading) + psi_d_rate
-    return limits.clip(np.array([math.hypot(wanted[0], wanted[1]), turn]))
+    return limits.clip(np.array([math.hypot(wanted_x, wanted_y), turn]))
 
 
 def phase_spacing(settings: LvfgSettings, n_uavs: int) -> float:
