@@ -7,26 +7,26 @@ from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
 
-from uav_tracking.core import compiled, estimation, fusion, motion_models, tracking
+from uav_tracking.core import association, compiled, estimation, fusion, motion_models, tracking
 from uav_tracking.core.estimation import TargetEstimate
 from uav_tracking.core.motion_models import ConstantVelocity, Singer
 
-MODULES = (estimation, fusion, motion_models, tracking)
+MODULES = (association, estimation, fusion, motion_models)
 
 
 @contextlib.contextmanager
 def numpy_only():
     """Run the numpy code (the reference) inside ``with numpy_only():``."""
-    held = [module._compiled for module in MODULES], tracking._compiled_gate
+    held = [module._compiled for module in MODULES], tracking._compiled_gate, tracking._compiled_nearest_update
     try:
         for module in MODULES:
             module._compiled = None
-        tracking._compiled_gate = None
+        tracking._compiled_gate = tracking._compiled_nearest_update = None
         yield
     finally:
         for module, value in zip(MODULES, held[0]):
             module._compiled = value
-        tracking._compiled_gate = held[1]
+        tracking._compiled_gate, tracking._compiled_nearest_update = held[1:]
 
 
 def same(a, b) -> bool:
@@ -51,6 +51,7 @@ def test_the_estimator_arithmetic_is_bound_to_numpys_blas():
     assert compiled.estimation.bound()
     assert all(module._compiled is compiled.estimation for module in MODULES)
     assert compiled.numpy_trigonometry_is_libm() and tracking._compiled_gate is compiled.estimation.gate
+    assert tracking._compiled_nearest_update is compiled.estimation.nearest_update
     assert compiled.NUMPY_BLAS_LIBRARY in compiled.numpy_blas_path()
 
 
@@ -254,6 +255,97 @@ def test_the_gate_and_the_ekf_update_give_numpys_numbers(problem, count, on_the_
         assert got[1] == expected[1]
     else:
         assert same(got[1][0], expected[1][0]) and same(got[1][1], expected[1][1])
+
+
+@settings(max_examples=150, deadline=None)
+@given(problems, st.lists(st.tuples(st.sampled_from([0.0, 0.5, 1.0, 2.5, -0.25]), st.integers(0, 4)), min_size=1,
+                          max_size=6),
+       st.sampled_from(["nearest", "pda"]), st.sampled_from([0.0, 1e-6]), st.sampled_from([0.9, 0.999999, 1.0]),
+       st.booleans(), st.booleans())
+def test_a_confirmed_tracks_scans_in_one_compiled_call_give_numpys_numbers(problem, scans, association, clutter,
+                                                                          gate_probability, on_the_target,
+                                                                          tentative):
+    """Tracker._update_confirmed through nearest_update (predict, gate, update in one call): the
+    estimates, gated and used detections and counts of the numpy tracker, scan after scan, with
+    scans at the track's own stamp (no prediction), without detections, with none gated, several
+    gated, no gate at all, and the UAV on the estimate's position (and one before the track's
+    stamp, which the tracker's own order never hands it)."""
+    from uav_tracking.core.estimation import TargetEkf
+    from uav_tracking.core.radar import RadarNoise
+
+    seed, n, exponent = problem
+    rng = np.random.default_rng(seed)
+    model = ConstantVelocity() if n == 4 else Singer()
+    mean = 10.0 ** exponent * rng.standard_normal(n)
+    covariance = random_covariance(rng, n, 10.0 ** (exponent / 2))
+    position = mean[[0, n // 2]].copy() if on_the_target else mean[[0, n // 2]] + 1e3 * rng.standard_normal(2)
+    noise = RadarNoise(rng.uniform(1.0, 100.0), rng.uniform(1e-3, 0.1))
+    # Each scan's detections: near the estimate's own range and bearing (some gated) or anywhere.
+    dx, dy = mean[0] - position[0], mean[n // 2] - position[1]
+    batches = [np.column_stack([np.abs(math.hypot(dx, dy) + rng.normal(0.0, 3.0 * noise.sigma_range, count)) + 1.0,
+                                math.atan2(dy, dx) + rng.normal(0.0, 3.0 * noise.sigma_bearing, count)])
+               if rng.random() < 0.7 else np.column_stack([rng.uniform(1.0, 5e3, count), rng.uniform(-7.0, 7.0, count)])
+               for _, count in scans]
+    for detections in batches:
+        if len(detections) >= 2 and rng.random() < 0.5:
+            detections[-1] = detections[0]            # equal d^2: the first of them is the one used
+    settings_ = tracking.TrackerSettings(gate_probability=gate_probability, association=association,
+                                         clutter_density=clutter, max_misses=100)
+
+    def run():
+        ekf = TargetEkf(model, noise)
+        ekf.estimate = TargetEstimate(1.0, mean.copy(), covariance.copy(), tentative)   # (flag: kept or dropped)
+        tracker = tracking.Tracker(lambda: ekf, settings_)
+        tracker.track, out, stamp = ekf, [], 1.0
+        with np.errstate(all="ignore"):
+            for (step, _), detections in zip(scans, batches):
+                stamp += step
+                try:
+                    unused = tracker._update_confirmed(stamp, detections, position)
+                except np.linalg.LinAlgError as error:
+                    out.append(str(error))
+                    break
+                estimate = ekf.estimate
+                out.append((unused, tracker.last_used, tracker.counts.gated, tracker.counts.updates,
+                            tracker.consecutive_misses, estimate.stamp, estimate.tentative, estimate.mean,
+                            estimate.covariance))
+        return out
+
+    calls = []
+    held = tracking._compiled_nearest_update
+    tracking._compiled_nearest_update = lambda *args: calls.append(1) or held(*args)
+    try:
+        got = run()
+    finally:
+        tracking._compiled_nearest_update = held
+    with numpy_only():
+        expected = run()
+    # The compiled step ran for each scan it applies to, and only for those.
+    assert len(calls) == sum(association == "nearest" or clutter == 0.0 and count <= 1
+                             for _, count in scans[:len(got)])
+    assert len(got) == len(expected)
+    for g, e in zip(got, expected):
+        if isinstance(e, str):
+            assert g == e
+            continue
+        assert g[:7] == e[:7]
+        assert same(g[7], e[7]) and same(g[8], e[8])
+
+
+def test_nearest_update_refuses_what_it_cannot_take_and_changes_nothing():
+    """A shape it does not take raises NOT_COMPILED (the tracker then runs the numpy code)."""
+    update = compiled.estimation.nearest_update
+    mean, covariance, transition = np.zeros(4), np.eye(4), np.eye(4)
+    good = dict(mean=mean, covariance=covariance, transition=transition, process_noise=np.eye(4), x_index=0,
+                y_index=2, uav_position=np.array([100.0, 0.0]), detections=np.array([[100.0, 3.0]]),
+                noise_covariance=np.eye(2), gamma=10.0)
+    assert update(**good)[3] in (-1, 0)
+    for key, value in (("transition", np.eye(3)), ("process_noise", None), ("x_index", 4),
+                       ("detections", np.zeros((2, 3))), ("noise_covariance", np.eye(3)),
+                       ("detections", np.zeros((4, 2))[::2]), ("mean", np.zeros(4, dtype=np.float32))):
+        with pytest.raises(compiled.NOT_COMPILED):
+            update(**{**good, key: value})
+    assert np.array_equal(mean, np.zeros(4)) and np.array_equal(covariance, np.eye(4))
 
 
 @settings(max_examples=100, deadline=None)

@@ -143,24 +143,31 @@ cdef inline void _symmetrised(const double *c, double *out, Py_ssize_t n) noexce
 def predict(const double[::1] mean, const double[:, ::1] covariance, const double[:, ::1] transition,
             const double[:, ::1] process_noise):
     """(F x, sym(F P F^T + Q)): :func:`~uav_tracking.core.estimation.predicted`'s numbers."""
-    cdef Py_ssize_t n = mean.shape[0], i
+    cdef Py_ssize_t n = mean.shape[0]
     _check(n)
     if covariance.shape[0] != n or covariance.shape[1] != n or transition.shape[0] != n \
             or transition.shape[1] != n or process_noise.shape[0] != n or process_noise.shape[1] != n:
         raise ValueError("shapes")
-    cdef double fp[MAX_DIM * MAX_DIM]
-    cdef double fpf[MAX_DIM * MAX_DIM]
     out_mean = _empty(n)
     out_cov = _empty((n, n))
     cdef double[::1] m = out_mean
     cdef double[:, ::1] c = out_cov
-    _mm(&transition[0, 0], False, &covariance[0, 0], False, fp, n, n, n)
-    _mm(fp, False, &transition[0, 0], True, fpf, n, n, n)
-    for i in range(n * n):
-        fpf[i] = fpf[i] + (&process_noise[0, 0])[i]
-    _symmetrised(fpf, &c[0, 0], n)
-    _mv(&transition[0, 0], False, &mean[0], &m[0], n, n)
+    _predict_into(&mean[0], &covariance[0, 0], &transition[0, 0], &process_noise[0, 0], &m[0], &c[0, 0], n)
     return out_mean, out_cov
+
+
+cdef inline void _predict_into(const double *mean, const double *covariance, const double *transition,
+                               const double *process_noise, double *m, double *c, Py_ssize_t n) noexcept nogil:
+    """m = F x, c = sym(F P F^T + Q)."""
+    cdef double fp[MAX_DIM * MAX_DIM]
+    cdef double fpf[MAX_DIM * MAX_DIM]
+    cdef Py_ssize_t i
+    _mm(transition, False, covariance, False, fp, n, n, n)
+    _mm(fp, False, transition, True, fpf, n, n, n)
+    for i in range(n * n):
+        fpf[i] = fpf[i] + process_noise[i]
+    _symmetrised(fpf, c, n)
+    _mv(transition, False, mean, m, n, n)
 
 
 cdef int _innovation_terms(const double *covariance, const double *jacobian, const double *noise,
@@ -178,12 +185,26 @@ cdef int _innovation_terms(const double *covariance, const double *jacobian, con
 def kalman_update(const double[::1] mean, const double[:, ::1] covariance, const double[::1] innovation,
                   const double[:, ::1] jacobian, const double[:, ::1] noise_covariance):
     """:func:`~uav_tracking.core.estimation.kalman_update`'s numbers (Joseph form, symmetrised)."""
-    cdef Py_ssize_t n = mean.shape[0], i
+    cdef Py_ssize_t n = mean.shape[0]
     _check(n)
     if covariance.shape[0] != n or covariance.shape[1] != n or jacobian.shape[0] != 2 \
             or jacobian.shape[1] != n or innovation.shape[0] != 2 or noise_covariance.shape[0] != 2 \
             or noise_covariance.shape[1] != 2:
         raise ValueError("shapes")
+    out_mean = _empty(n)
+    out_cov = _empty((n, n))
+    cdef double[::1] m = out_mean
+    cdef double[:, ::1] c = out_cov
+    _kalman_update_into(&mean[0], &covariance[0, 0], &innovation[0], &jacobian[0, 0], &noise_covariance[0, 0],
+                        &m[0], &c[0, 0], n)
+    return out_mean, out_cov
+
+
+cdef int _kalman_update_into(const double *mean, const double *covariance, const double *innovation,
+                             const double *jacobian, const double *noise_covariance, double *m, double *c,
+                             Py_ssize_t n) except -1 nogil:
+    """m = x + K nu, c = sym((I - K H) P (I - K H)^T + K R K^T), K = P H^T S^-1."""
+    cdef Py_ssize_t i
     cdef double hp[2 * MAX_DIM]
     cdef double s[4]
     cdef double gain_t[2 * MAX_DIM]       # solve(S, H P): 2 x n, C order; gain = its transpose
@@ -192,11 +213,7 @@ def kalman_update(const double[::1] mean, const double[:, ::1] covariance, const
     cdef double b[MAX_DIM * MAX_DIM]
     cdef double gr[2 * MAX_DIM]
     cdef double step[MAX_DIM]
-    out_mean = _empty(n)
-    out_cov = _empty((n, n))
-    cdef double[::1] m = out_mean
-    cdef double[:, ::1] c = out_cov
-    _innovation_terms(&covariance[0, 0], &jacobian[0, 0], &noise_covariance[0, 0], hp, s, n)
+    _innovation_terms(covariance, jacobian, noise_covariance, hp, s, n)
     # solve(S, H P): the right-hand sides in Fortran order are the columns of H P, and the
     # solution's Fortran order is gain = solve(...).T in C order (n x 2).
     cdef double gain[2 * MAX_DIM]
@@ -208,20 +225,20 @@ def kalman_update(const double[::1] mean, const double[:, ::1] covariance, const
         gain_t[i] = gain[2 * i]
         gain_t[n + i] = gain[2 * i + 1]
     # numpy's gain is a transposed view of gain_t: a Trans operand with gain_t's row length.
-    _mm(gain_t, True, &jacobian[0, 0], False, gh, n, 2, n)
+    _mm(gain_t, True, jacobian, False, gh, n, 2, n)
     for i in range(n * n):
         gh[i] = (1.0 if i % (n + 1) == 0 else 0.0) - gh[i]          # I - K H
-    _mm(gh, False, &covariance[0, 0], False, a, n, n, n)
+    _mm(gh, False, covariance, False, a, n, n, n)
     _mm(a, False, gh, True, b, n, n, n)                             # (I - K H) P (I - K H)^T
-    _mm(gain_t, True, &noise_covariance[0, 0], False, gr, n, 2, 2)   # K R
+    _mm(gain_t, True, noise_covariance, False, gr, n, 2, 2)         # K R
     _mm(gr, False, gain_t, False, a, n, 2, n)                       # K R K^T (K^T = gain_t, C order)
     for i in range(n * n):
         b[i] = b[i] + a[i]
-    _symmetrised(b, &c[0, 0], n)
-    _mv(gain_t, True, &innovation[0], step, n, 2)
+    _symmetrised(b, c, n)
+    _mv(gain_t, True, innovation, step, n, 2)
     for i in range(n):
         m[i] = mean[i] + step[i]
-    return out_mean, out_cov
+    return 0
 
 
 def fuse(const double[:, ::1] means, const double[:, :, ::1] covariances):
@@ -401,18 +418,25 @@ def mahalanobis_squared(const double[:, ::1] innovations, const double[:, ::1] i
     if m < 1 or innovations.shape[1] != 2 or innovation_covariance.shape[0] != 2 \
             or innovation_covariance.shape[1] != 2:
         raise ValueError("shapes")
-    # The columns of innovations.T in Fortran order are the rows of innovations, in C order.
     columns = _empty(2 * m)
     cdef double[::1] x = columns
-    for i in range(m):
-        x[2 * i] = innovations[i, 0]
-        x[2 * i + 1] = innovations[i, 1]
-    _solve_columns(&innovation_covariance[0, 0], &x[0], 2, m)
     out = _empty(m)
     cdef double[::1] d = out
-    for i in range(m):
-        d[i] = (0.0 + innovations[i, 0] * x[2 * i]) + innovations[i, 1] * x[2 * i + 1]
+    _mahalanobis_into(&innovations[0, 0], m, &innovation_covariance[0, 0], &x[0], &d[0])
     return out
+
+
+cdef inline int _mahalanobis_into(const double *innovations, Py_ssize_t m, const double *s, double *x,
+                                  double *d) except -1 nogil:
+    """d[i] = nu_i^T S^-1 nu_i of the m C-ordered rows ``innovations``; ``x``: 2 m of work."""
+    cdef Py_ssize_t i
+    # The columns of innovations.T in Fortran order are the rows of innovations, in C order.
+    for i in range(2 * m):
+        x[i] = innovations[i]
+    _solve_columns(s, x, 2, m)
+    for i in range(m):
+        d[i] = (0.0 + innovations[2 * i] * x[2 * i]) + innovations[2 * i + 1] * x[2 * i + 1]
+    return 0
 
 
 cdef inline void _measurement_terms(const double *mean, Py_ssize_t x_index, Py_ssize_t y_index,
@@ -486,3 +510,73 @@ def gate(const double[::1] mean, const double[:, ::1] covariance, Py_ssize_t x_i
         nu[i, 0] = detections[i, 0] - expected[0]
         nu[i, 1] = atan2(sin(detections[i, 1] - expected[1]), cos(detections[i, 1] - expected[1]))
     return jacobian, s, innovations, mahalanobis_squared(innovations, s)
+
+
+def nearest_update(const double[::1] mean, const double[:, ::1] covariance, const double[:, ::1] transition,
+                   const double[:, ::1] process_noise, Py_ssize_t x_index, Py_ssize_t y_index,
+                   const double[::1] uav_position, const double[:, ::1] detections,
+                   const double[:, ::1] noise_covariance, double gamma):
+    """One scan of a confirmed track with nearest-neighbour association, in one call where
+    :meth:`~uav_tracking.core.tracking.Tracker._update_confirmed` makes three, with their numbers:
+    :func:`predict` (unless ``transition`` is None), :func:`gate` of the (m, 2) detections, then
+    :func:`ekf_update` on the gated detection (d^2 <= ``gamma``) of least d^2, the first of equals.
+
+    Returns (mean, covariance, the d^2 of every detection or None when m = 0, the index of the
+    detection updated on or -1): the prediction's mean and covariance when none is gated.
+    """
+    cdef Py_ssize_t n = mean.shape[0], m = detections.shape[0], i, best = -1
+    cdef bint predicting = transition is not None
+    _check(n)
+    if covariance.shape[0] != n or covariance.shape[1] != n or uav_position.shape[0] != 2 \
+            or (m and detections.shape[1] != 2) or not (0 <= x_index < n and 0 <= y_index < n) \
+            or noise_covariance.shape[0] != 2 or noise_covariance.shape[1] != 2:
+        raise ValueError("shapes")
+    if predicting and (process_noise is None or transition.shape[0] != n or transition.shape[1] != n
+                       or process_noise.shape[0] != n or process_noise.shape[1] != n):
+        raise ValueError("shapes")
+    cdef double pm[MAX_DIM]
+    cdef double pc[MAX_DIM * MAX_DIM]
+    cdef double h[2 * MAX_DIM]
+    cdef double hp[2 * MAX_DIM]
+    cdef double s[4]
+    cdef double expected[2]
+    if predicting:
+        _predict_into(&mean[0], &covariance[0, 0], &transition[0, 0], &process_noise[0, 0], pm, pc, n)
+    else:
+        for i in range(n):
+            pm[i] = mean[i]
+        for i in range(n * n):
+            pc[i] = (&covariance[0, 0])[i]
+    _measurement_terms(pm, x_index, y_index, &uav_position[0], h, n, expected)
+    _innovation_terms(pc, h, &noise_covariance[0, 0], hp, s, n)
+    distances = None
+    cdef double[:, ::1] nu
+    cdef double[::1] d
+    cdef double[::1] w
+    if m:
+        innovations = _empty((m, 2))
+        nu = innovations
+        for i in range(m):
+            nu[i, 0] = detections[i, 0] - expected[0]
+            nu[i, 1] = atan2(sin(detections[i, 1] - expected[1]), cos(detections[i, 1] - expected[1]))
+        w = _empty(2 * m)
+        distances = _empty(m)
+        d = distances
+        _mahalanobis_into(&nu[0, 0], m, s, &w[0], &d[0])
+        for i in range(m):
+            if d[i] <= gamma and (best < 0 or d[i] < d[best]):
+                best = i
+    out_mean = _empty(n)
+    out_cov = _empty((n, n))
+    cdef double[::1] om = out_mean
+    cdef double[:, ::1] oc = out_cov
+    if best >= 0:
+        if isinf(detections[best, 1] - expected[1]):
+            raise ValueError("math domain error")      # ekf_update's: math.sin(inf)
+        _kalman_update_into(pm, pc, &nu[best, 0], h, &noise_covariance[0, 0], &om[0], &oc[0, 0], n)
+    else:
+        for i in range(n):
+            om[i] = pm[i]
+        for i in range(n * n):
+            (&oc[0, 0])[i] = pc[i]
+    return out_mean, out_cov, distances, best

@@ -30,8 +30,9 @@ import math
 
 import numpy as np
 
-from .compiled import NOT_COMPILED, estimation as _compiled, gate as _compiled_gate
-from .estimation import TargetEkf, TargetEstimate, innovation_covariance, kalman_update, predicted
+from .association import mahalanobis_squared, pda_update, pda_weights, wrapped_innovations
+from .compiled import NOT_COMPILED, gate as _compiled_gate, nearest_update as _compiled_nearest_update
+from .estimation import TargetEkf, TargetEstimate, innovation_covariance, predicted
 from .fusion import consistent_estimates as consistent_estimates          # re-exported (agent, tests)
 from .fusion import gate_threshold as gate_threshold                      # re-exported (tests)
 from .fusion import covariance_intersection as covariance_intersection
@@ -39,58 +40,6 @@ from .radar import measure, measurement_jacobian
 
 ASSOCIATIONS = ("pda", "nearest")
 _NO_DETECTIONS = np.empty((0, 2))
-
-
-def wrapped_innovations(detections: np.ndarray, predicted: np.ndarray) -> np.ndarray:
-    """z_i - h(x) for each detection (rows), the bearing wrapped to (-pi, pi]."""
-    innovations = np.asarray(detections, dtype=float) - predicted
-    innovations[:, 1] = np.arctan2(np.sin(innovations[:, 1]), np.cos(innovations[:, 1]))
-    return innovations
-
-
-def mahalanobis_squared(innovations: np.ndarray, innovation_covariance: np.ndarray) -> np.ndarray:
-    """nu_i^T S^-1 nu_i for each row nu_i."""
-    if _compiled is not None:
-        try:
-            return _compiled.mahalanobis_squared(innovations, innovation_covariance)
-        except np.linalg.LinAlgError:
-            raise
-        except NOT_COMPILED:
-            pass
-    solved = np.linalg.solve(innovation_covariance, innovations.T)
-    return np.einsum("ij,ji->i", innovations, solved)
-
-
-def pda_weights(distances_squared: np.ndarray, innovation_covariance: np.ndarray,
-                detection_probability: float, gate_probability: float,
-                clutter_density: float) -> tuple[float, np.ndarray]:
-    """(beta_0, beta_i) of the PDA filter for the gated detections.
-
-    beta_i is proportional to P_D N(nu_i; 0, S) and beta_0 (no detection is the target's) to
-    lambda (1 - P_D P_G), lambda being the clutter density in measurement space (per m and rad);
-    they sum to one. Bar-Shalom, Daum and Huang, "The probabilistic data association filter",
-    IEEE Control Systems 2009, eqs. (35)-(37) (the parametric form).
-    """
-    normaliser = 2.0 * math.pi * math.sqrt(np.linalg.det(innovation_covariance))
-    likelihoods = detection_probability * np.exp(-0.5 * distances_squared) / normaliser
-    missed = clutter_density * (1.0 - detection_probability * gate_probability)
-    total = missed + float(np.sum(likelihoods))
-    if total <= 0.0:                       # no clutter and P_D P_G = 1 with nothing gated
-        return 1.0, np.zeros_like(likelihoods)
-    return missed / total, likelihoods / total
-
-
-def pda_update(mean, covariance, innovations, jacobian, noise_covariance, beta_0, betas):
-    """PDA state update: x+ = x + K sum beta_i nu_i and
-    P+ = beta_0 P + (1 - beta_0) P_c + K (sum beta_i nu_i nu_i^T - nu nu^T) K^T,
-    P_c the Joseph-form updated covariance of :func:`~.estimation.kalman_update`."""
-    combined = betas @ innovations
-    updated_mean, updated_cov = kalman_update(mean, covariance, combined, jacobian, noise_covariance)
-    s = innovation_covariance(covariance, jacobian, noise_covariance)
-    gain = np.linalg.solve(s, jacobian @ covariance).T
-    spread = (innovations.T * betas) @ innovations - np.outer(combined, combined)
-    cov = beta_0 * covariance + (1.0 - beta_0) * updated_cov + gain @ spread @ gain.T
-    return updated_mean, 0.5 * (cov + cov.T)
 
 
 @dataclass(frozen=True)
@@ -299,23 +248,13 @@ class Tracker:
     def _update_confirmed(self, stamp, detections, position) -> list[int]:
         track, settings = self.track, self.settings
         everything = list(range(len(detections)))
-        gated, innovations, distances, jacobian, s = self._gate(track, stamp, detections, everything,
-                                                                position)
+        gated = None            # nearest neighbour (a lone detection without clutter too): one call
+        if settings.association == "nearest" or len(detections) <= 1 and settings.clutter_density == 0.0:
+            gated = self._nearest_update_compiled(track, stamp, detections, position)
+        if gated is None:
+            gated = self._gate_and_update(track, stamp, detections, everything, position)
         self.counts.gated += len(detections) - len(gated)
-        estimate = track.estimate
         if gated:
-            if settings.association == "nearest" or len(gated) == 1 and settings.clutter_density == 0.0:
-                best = int(distances.argmin())
-                # The EKF's own update on that detection: bit-identical to the ideal-radar filter.
-                track.update(detections[gated[best]], position)
-                self.last_used = (gated[best],)
-            else:
-                beta_0, betas = pda_weights(distances, s, settings.detection_probability,
-                                            settings.gate_probability, settings.clutter_density)
-                mean, cov = pda_update(estimate.mean, estimate.covariance, innovations, jacobian,
-                                       track.noise.covariance, beta_0, betas)
-                track.estimate = TargetEstimate(estimate.stamp, mean, cov)
-                self.last_used = tuple(gated[k] for k in np.argsort(-betas, kind="stable") if betas[k] > 0)
             self.consecutive_misses = 0
             self.counts.updates += 1
         else:
@@ -330,6 +269,50 @@ class Tracker:
             self.lost_at = stamp
         # Detections outside the gate may start tentative tracks (only if the track is lost).
         return [i for i in everything if i not in gated]
+
+    def _gate_and_update(self, track, stamp, detections, everything, position) -> list[int]:
+        """Predict, gate and update the confirmed track (nearest neighbour or PDA): the gated indices."""
+        settings = self.settings
+        gated, innovations, distances, jacobian, s = self._gate(track, stamp, detections, everything, position)
+        estimate = track.estimate
+        if not gated:
+            return gated
+        if settings.association == "nearest" or len(gated) == 1 and settings.clutter_density == 0.0:
+            best = int(distances.argmin())
+            # The EKF's own update on that detection: bit-identical to the ideal-radar filter.
+            track.update(detections[gated[best]], position)
+            self.last_used = (gated[best],)
+        else:
+            beta_0, betas = pda_weights(distances, s, settings.detection_probability,
+                                        settings.gate_probability, settings.clutter_density)
+            mean, cov = pda_update(estimate.mean, estimate.covariance, innovations, jacobian,
+                                   track.noise.covariance, beta_0, betas)
+            track.estimate = TargetEstimate(estimate.stamp, mean, cov)
+            self.last_used = tuple(gated[k] for k in np.argsort(-betas, kind="stable") if betas[k] > 0)
+        return gated
+
+    def _nearest_update_compiled(self, track: TargetEkf, stamp, detections, position) -> list[int] | None:
+        """:meth:`_gate_and_update` with nearest-neighbour association in one compiled call (its
+        numbers: test_compiled_estimation.py): the gated indices; None, nothing changed, where that
+        call does not run (not built, or an input it refuses: the three calls then run or raise)."""
+        if _compiled_nearest_update is None:
+            return None
+        estimate, model, dt = track.estimate, track.model, stamp - track.estimate.stamp
+        predicting = dt > 0.0                    # TargetEkf.predict's condition
+        try:
+            mean, cov, distances, best = _compiled_nearest_update(
+                estimate.mean, estimate.covariance, model.transition(dt) if predicting else None,
+                model.process_noise(dt) if predicting else None, *track._position_index, position, detections,
+                track.noise.covariance, self.gamma)
+        except (np.linalg.LinAlgError, *NOT_COMPILED):
+            return None
+        if best >= 0 or predicting:              # a prediction keeps ``tentative``, an update drops it
+            track.estimate = TargetEstimate(stamp if predicting else estimate.stamp, mean, cov,
+                                            estimate.tentative and best < 0)
+        if best < 0:
+            return []
+        self.last_used = (best,)
+        return [0] if len(detections) == 1 else [k for k, d in enumerate(distances.tolist()) if d <= self.gamma]
 
     def _manage_tentative(self, stamp, detections, unused, position) -> None:
         settings = self.settings
