@@ -113,6 +113,47 @@ def test_calm_air_keeps_the_estimate_exactly_zero_and_known_is_the_forecast():
     assert not none.estimate.any()
 
 
+def _wind_filter_as_matrices(settings, odometry):
+    """WindEstimator.update as it was written, on the 2x2 covariance throughout (bbdbafb): the
+    reference for the estimator that holds it as one variance while it is a multiple of I."""
+    from uav_tracking.core.wind import INITIAL_WIND_STD, ODOMETRY_VELOCITY_STD
+
+    estimator = WindEstimator(settings)
+    walk, estimate = estimator._walk, np.zeros(2)
+    covariance, last, out = INITIAL_WIND_STD ** 2 * np.eye(2), None, []
+    for stamp, heading, cross in odometry:
+        if last is not None and stamp > last:
+            covariance = covariance + walk * (stamp - last) * np.eye(2)
+        last = stamp if last is None else max(stamp, last)
+        if not (cross == 0.0 and not estimate.any()):
+            h = np.array([-math.sin(heading), math.cos(heading)])
+            gain = covariance @ h / (float(h @ covariance @ h) + ODOMETRY_VELOCITY_STD ** 2)
+            estimate = estimate + gain * (cross - float(h @ estimate))
+            covariance = covariance - np.outer(gain, h @ covariance)
+        out.append((estimate, covariance))
+    return out
+
+
+@hypothesis_settings(max_examples=100, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from([0.0, 0.1, 0.5, 1.0, -0.5, 3.7]), st.floats(-7.0, 7.0),
+                          st.one_of(st.just(0.0), st.floats(-30.0, 30.0))), max_size=30),
+       st.sampled_from([0.0, 1.5]))
+def test_the_wind_filter_holding_one_variance_in_calm_air_gives_the_matrix_filters_numbers(steps, gust_std):
+    """While the covariance is v I (calm air, no cross velocity yet) the estimator holds v alone:
+    the estimate and covariance are the matrix filter's, bit for bit, before and after the first
+    cross velocity (stamps repeated and going back included)."""
+    settings = WindSettings(gust_std=gust_std, compensation="estimated")
+    stamp, odometry = 0.0, []
+    for dt, heading, cross in steps:
+        stamp += dt
+        odometry.append((stamp, heading, cross))
+    estimator = WindEstimator(settings)
+    for (stamp, heading, cross), (estimate, covariance) in zip(odometry, _wind_filter_as_matrices(settings, odometry)):
+        estimator.update(stamp, heading, cross)
+        assert estimator.estimate.tobytes() == estimate.tobytes()
+        assert estimator.covariance.tobytes() == covariance.tobytes()
+
+
 def test_the_radar_reports_bearings_in_the_body_frame():
     target, uav, heading = np.array([1000.0, 1000.0]), np.array([0.0, 0.0]), math.radians(30.0)
     detections, _ = radar_scan(RadarModel(), target, uav, np.random.default_rng(1), np.random.default_rng(2),

@@ -94,7 +94,10 @@ class WindEstimator:
         self.mode = settings.compensation
         self.estimate = (np.array(settings.velocity, dtype=float) if self.mode == "known"
                          else np.zeros(2))
-        self.covariance = INITIAL_WIND_STD ** 2 * np.eye(2)
+        # The covariance is v I until the first measurement that moves the estimate: held as the
+        # float v till then (v + walk dt is that matrix's diagonal to the bit; it stays diagonal).
+        self._variance = INITIAL_WIND_STD ** 2
+        self._covariance: np.ndarray | None = None
         self._last_stamp: float | None = None
         walk = WIND_WALK_STD ** 2
         if settings.gust_std > 0.0:
@@ -113,20 +116,32 @@ class WindEstimator:
         self._estimate = value
         self.calm = not value.any()           # read every step by the agent: computed once here
 
+    @property
+    def covariance(self) -> np.ndarray:
+        """The 2x2 covariance of the estimate."""
+        if self._covariance is None:
+            return np.diag([self._variance, self._variance])
+        return self._covariance
+
     def update(self, stamp: float, heading: float, cross_velocity: float) -> np.ndarray:
         """Take one odometry message's heading and cross-heading ground velocity; the estimate."""
         if self.mode != "estimated":
             return self.estimate
         if self._last_stamp is not None and stamp > self._last_stamp:
-            self.covariance = self.covariance + self._walk * (stamp - self._last_stamp) * _IDENTITY
+            growth = self._walk * (stamp - self._last_stamp)          # the random walk's, times I
+            if self._covariance is None:
+                self._variance = self._variance + growth
+            else:
+                self._covariance = self._covariance + growth * _IDENTITY
         self._last_stamp = stamp if self._last_stamp is None else max(stamp, self._last_stamp)
         if cross_velocity == 0.0 and self.calm:
             return self.estimate         # calm air: stays exactly zero (the paper's numbers)
+        covariance = self.covariance
         h = np.array([-math.sin(heading), math.cos(heading)])
-        innovation_variance = float(h @ self.covariance @ h) + ODOMETRY_VELOCITY_STD ** 2
-        gain = self.covariance @ h / innovation_variance
+        innovation_variance = float(h @ covariance @ h) + ODOMETRY_VELOCITY_STD ** 2
+        gain = covariance @ h / innovation_variance
         self.estimate = self.estimate + gain * (cross_velocity - float(h @ self.estimate))
-        self.covariance = self.covariance - np.outer(gain, h @ self.covariance)
+        self._covariance = covariance - np.outer(gain, h @ covariance)
         return self.estimate
 
     def airspeed(self, heading: float, along_velocity: float) -> float:
