@@ -33,7 +33,7 @@ from .tracking import Scan, Tracker, TrackerSettings, consistent_estimates, cova
 from .kinematics import STATE_SIZE, UavLimits, interpolate_heading, rollout, rollout_python
 from .lvfg import LvfgSettings
 from .motion_models import LinearMotionModel
-from .planner import (ObservationPlanner, PlannerSettings, PlanningProblem, initial_sequence,
+from .planner import (ObservationPlanner, PlannerSettings, PlanningProblem, initial_sequence, radar_information,
                       shift_sequence)
 from .radar import RadarModel, RadarNoise, body_to_world
 from .safety import SafetySettings, SeparationLayer
@@ -180,6 +180,7 @@ class UavAgent:
                                  for uav_id, member in self.team.items()}
         self._fastest = {uav_id: member.limits.cruise_speed + member.limits.max_speed_change
                          for uav_id, member in self.team.items()}
+        self._information: dict[tuple, tuple] = {}      # neighbour ids -> planner.radar_information
         # No neighbour's estimate may place the target more precisely than the team's radars can.
         self._variance_floor = variance_floor(estimator.model, finest_sigma(
             [member.noise for member in self.team.values()], settings.standoff_radius), settings.time_step)
@@ -642,16 +643,23 @@ class UavAgent:
         # Steps 2-7.
         target_positions = self._in_air_frame(settings.estimator.model.extrapolate_positions(
             fused.mean, settings.time_step, self.horizon))
-        requests, neighbour_noises = [], []
+        requests, neighbour_noises, ids = [], [], []
         for report in reports:
             if report.state is not None:
                 member = self.team[report.uav_id]
                 requests.append((stamp_of(report.state_stamp, self._stamp), report, member))
                 neighbour_noises.append(member.noise)
+                ids.append(report.uav_id)
         neighbour_positions = self._extrapolated(requests)
         geometry = settings.planner.objective == "standoff_geometry"
+        ids = tuple(ids)
+        information = self._information.get(ids)          # the same few neighbour sets, step after step
+        if information is None:
+            if len(self._information) >= 64:
+                self._information.clear()
+            information = self._information[ids] = radar_information(neighbour_noises)
         problem = PlanningProblem.build(target_positions, neighbour_positions, neighbour_noises,
-                                        settings.standoff_radius if geometry else None)
+                                        settings.standoff_radius if geometry else None, information)
         result = self.planner.solve(own_state, warm, problem)
         if geometry and distance <= threshold:
             extra = self.planner.geometry_pass(own_state, result.sequence, problem)

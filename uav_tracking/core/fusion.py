@@ -20,10 +20,12 @@ from .compiled import NOT_COMPILED, estimation as _compiled
 from .motion_models import index_selectors
 
 
+@functools.lru_cache(maxsize=64)
 def gate_threshold(probability: float, dof: int = 2) -> float:
     """gamma with P(chi2_dof <= gamma) = probability; +inf for probability 1 (no gate).
 
     For two degrees of freedom the chi-square quantile has the closed form -2 ln(1 - P).
+    Cached: every fusion asks it of the same probability.
     """
     if probability >= 1.0:
         return math.inf
@@ -57,7 +59,6 @@ def consistent_estimates(estimates, gate_probability: float, position_index) -> 
     if len(estimates) < 2 and not any(e.tentative for e in estimates):
         return list(estimates)
     gamma = gate_threshold(gate_probability)
-    index, block = index_selectors(tuple(position_index))
     n = len(estimates)
     agree = None
     # Every pair at once (a team of 20 holds 190 pairs): one batched solve, one LAPACK call per pair.
@@ -79,6 +80,7 @@ def consistent_estimates(estimates, gate_probability: float, position_index) -> 
     if agree is None:
         agree = np.eye(n, dtype=bool)
     if first.size and not compiled:
+        index, block = index_selectors(tuple(position_index))
         positions = np.array([e.mean for e in estimates])[:, index]
         covariances = np.array([e.covariance for e in estimates])[:, block[0], block[1]]
         differences = positions[first] - positions[second]
@@ -93,6 +95,8 @@ def consistent_estimates(estimates, gate_probability: float, position_index) -> 
     among = agree if len(usable) == n else agree[np.ix_(usable, usable)]
     if np.count_nonzero(among) == among.size:
         return [estimates[k] for k in usable]
+
+    block = index_selectors(tuple(position_index))[1]
 
     def certainty(k):
         return float(np.linalg.det(estimates[k].covariance[block]))

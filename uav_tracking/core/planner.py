@@ -394,6 +394,15 @@ class ObservationPlanner:
         return self._projected(state, sequence, cost, iterations, accepted, problem)
 
 
+def radar_information(noises) -> tuple[np.ndarray, np.ndarray]:
+    """(1 / sigma_rho^2 of each radar, 1 / sigma_beta^2 of each) as two read-only arrays."""
+    out = (np.array([n.range_information for n in noises], dtype=float),
+           np.array([n.bearing_information for n in noises], dtype=float))
+    for array in out:
+        array.flags.writeable = False
+    return out
+
+
 @dataclass
 class PlanningProblem:
     """What one solve holds fixed: the extrapolated target and the neighbours' FIM terms."""
@@ -408,10 +417,12 @@ class PlanningProblem:
 
     @classmethod
     def build(cls, target_positions: np.ndarray, neighbour_positions,
-              neighbour_noises: list[RadarNoise], standoff_radius: float | None = None) -> "PlanningProblem":
+              neighbour_noises: list[RadarNoise], standoff_radius: float | None = None,
+              information: tuple | None = None) -> "PlanningProblem":
         """Sum the neighbours' closed-form FIM terms at the extrapolated target (Step 3); with
         ``standoff_radius``, also their bearing terms at that range (for ``standoff_geometry``).
-        ``neighbour_positions``: an (M, N_r+1, 2) array or M arrays (N_r+1, 2)."""
+        ``neighbour_positions``: an (M, N_r+1, 2) array or M arrays (N_r+1, 2); ``information``:
+        :func:`radar_information` of ``neighbour_noises``, if the caller holds it."""
         steps = len(target_positions)
         others_z = None if standoff_radius is None else np.zeros(steps, dtype=complex)
         others_weight = 0.0
@@ -419,8 +430,7 @@ class PlanningProblem:
         if len(positions) and compiled.neighbour_terms_kernel is not None:     # the same sums, in C
             others = compiled.neighbour_terms_kernel(
                 np.asarray(target_positions, dtype=float), positions,
-                np.array([n.range_information for n in neighbour_noises]),
-                np.array([n.bearing_information for n in neighbour_noises]))
+                *(information if information is not None else radar_information(neighbour_noises)))
         else:
             others = np.zeros((3, steps))
             if len(positions):              # all neighbours in one broadcast, summed in their order
