@@ -181,6 +181,10 @@ class UavAgent:
         self._fastest = {uav_id: member.limits.cruise_speed + member.limits.max_speed_change
                          for uav_id, member in self.team.items()}
         self._information: dict[tuple, tuple] = {}      # neighbour ids -> planner.radar_information
+        # The estimate's x and y entries (of position, of velocity) as basic slices: views, where
+        # the model's index arrays copy.
+        self._position_entries = _pair_entries(estimator.model.position_index)
+        self._velocity_entries = _pair_entries(estimator.model.velocity_index)
         # No neighbour's estimate may place the target more precisely than the team's radars can.
         self._variance_floor = variance_floor(estimator.model, finest_sigma(
             [member.noise for member in self.team.values()], settings.standoff_radius), settings.time_step)
@@ -483,11 +487,10 @@ class UavAgent:
         """The target's position and its velocity relative to the air mass (the target's minus
         the wind this UAV uses): both methods plan in the frame that drifts with the air, where
         the UAV flies eq. (1) exactly."""
-        model = self.settings.estimator.model
-        velocity = fused.mean[model.velocity_selector]
+        velocity = fused.mean[self._velocity_entries]
         if not self.wind.calm:
             velocity = velocity - self.wind.estimate
-        return fused.mean[model.position_selector], velocity
+        return fused.mean[self._position_entries], velocity
 
     def _in_air_frame(self, positions: np.ndarray) -> np.ndarray:
         """Ground positions at t_k, t_k + Ts, ... as seen from the air mass (anchored at t_k)."""
@@ -581,16 +584,20 @@ class UavAgent:
         now = self._stamp
         # The planner and the separation layer ask for the same neighbour from the same state and
         # sequence: it is rolled out once per decision, over the longer of their spans (a rollout
-        # is sequential, so the shorter path is the longer one's first rows, bit for bit).
+        # is sequential, so the shorter path is the longer one's first rows, bit for bit). Only
+        # the separation layer asks again: without it nothing is held.
+        cache = self._paths if self.settings.safety.enabled else None
         paths = []
         missing, states, commands, settings = [], [], [], []       # the neighbours not rolled out yet
         for state_stamp, report, member in requests:
             sent = stamp_of(report.sequence_stamp, now - ts)
-            key = (report.uav_id, state_stamp, sent, id(report.state), id(report.sequence))
-            held = self._paths.get(key)      # (path, state, sequence): the last two keep the ids valid
-            if held is not None and len(held[0]) > steps:
-                paths.append(held[0][:steps + 1])
-                continue
+            key = None
+            if cache is not None:
+                key = (report.uav_id, state_stamp, sent, id(report.state), id(report.sequence))
+                held = cache.get(key)        # (path, state, sequence): the last two keep the ids valid
+                if held is not None and len(held[0]) > steps:
+                    paths.append(held[0][:steps + 1])
+                    continue
             missing.append((len(paths), key, state_stamp, report))
             paths.append(None)
             states.append(report.state)
@@ -609,10 +616,10 @@ class UavAgent:
             for row, (_, _, state_stamp, _) in enumerate(missing):
                 if now != state_stamp:
                     rolled[row] += (now - state_stamp) * self.wind.estimate
-        rolled.flags.writeable = False
-        cache = self._paths
-        for row, (index, key, _, report) in enumerate(missing):
-            cache[key] = (rolled[row], report.state, report.sequence)
+        if cache is not None:
+            rolled.flags.writeable = False
+            for row, (index, key, _, report) in enumerate(missing):
+                cache[key] = (rolled[row], report.state, report.sequence)
         if len(missing) == len(paths):
             return rolled[:, :steps + 1]
         for row, (index, _, _, _) in enumerate(missing):
@@ -702,6 +709,13 @@ def _usable_detections(array: np.ndarray) -> np.ndarray:
     if compiled.usable_detections_kernel is not None and array.dtype == np.float64:
         return compiled.usable_detections_kernel(array)
     return np.all(np.isfinite(array), axis=1) & (array[:, 0] > 0.0) if len(array) else np.zeros(0, bool)
+
+
+def _pair_entries(index: tuple[int, int]):
+    """What picks entries ``index`` = (i, j) of a vector in that order: the basic slice where
+    0 <= i < j (a view), else the index array (a copy)."""
+    first, second = index
+    return slice(first, second + 1, second - first) if 0 <= first < second else np.array(index)
 
 
 def stamp_of(stamp, default):
