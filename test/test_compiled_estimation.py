@@ -113,6 +113,82 @@ def test_fusion_and_agreement_give_numpys_numbers(problem, count, tentative):
     assert got[2] == expected[2]
 
 
+def _hostile_estimate(rng, kind, n, axis):
+    """One neighbour estimate of a kind the checks must tell apart (see the test below)."""
+    mean = rng.uniform(-30.0, 30.0, n)                 # velocities (and accelerations) of a target
+    mean[0], mean[axis] = rng.uniform(-5e3, 5e3, 2)    # its position
+    covariance = random_covariance(rng, n, rng.uniform(0.5, 50.0))
+    stamp = 3.0
+    if kind == "negative":
+        covariance = covariance - 2.0 * np.linalg.eigvalsh(covariance).max() * np.eye(n)
+    elif kind == "asymmetric":
+        covariance[0, 1] += 1e-3 * abs(covariance[0, 1]) + 1e-3
+    elif kind == "nan_mean":
+        mean[rng.integers(n)] = np.nan
+    elif kind == "inf_cov":
+        covariance[0, 0] = np.inf
+    elif kind == "below_floor":
+        covariance = covariance * 1e-30
+    elif kind in ("far", "at_edge"):
+        mean[axis * rng.integers(2)] = (1e7 if kind == "at_edge" else np.nextafter(1e7, 2e7)) * rng.choice([-1, 1])
+    elif kind in ("fast", "at_speed"):                 # hypot(600, 800) is 1000 exactly
+        north = 800.0 if kind == "at_speed" else np.nextafter(800.0, 1e4)
+        mean[1], mean[axis + 1] = (600.0 * rng.choice([-1, 1]), north * rng.choice([-1, 1]))[::rng.choice([-1, 1])]
+    elif kind == "float32":
+        mean = mean.astype(np.float32)
+    elif kind == "fortran":
+        covariance = np.asfortranarray(covariance + 0.0 * np.arange(n)[None, :])
+    elif kind == "strided":
+        mean = np.repeat(mean, 2)[::2]
+    elif kind == "shape":
+        mean = mean[:-1]
+    elif kind == "list":
+        mean = mean.tolist()
+    elif kind == "int_stamp":
+        stamp = 3
+    elif kind == "nan_stamp":
+        stamp = math.nan
+    elif kind == "numpy_stamp":
+        stamp = np.float64(3.0)
+    elif kind == "read_only":
+        mean.flags.writeable = covariance.flags.writeable = False
+    return TargetEstimate(stamp, mean, covariance)
+
+
+KINDS = ["valid", "negative", "asymmetric", "nan_mean", "inf_cov", "below_floor", "far", "at_edge", "fast",
+         "at_speed", "float32", "fortran", "strided", "shape", "list", "int_stamp", "nan_stamp", "numpy_stamp",
+         "read_only"]
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2 ** 32 - 1), st.lists(st.sampled_from(KINDS), max_size=12), st.sampled_from(["", "singer"]))
+def test_a_neighbours_estimate_checks_in_one_compiled_pass_give_the_python_checks(seed, kinds, model):
+    """UavAgent._estimate_checks (estimate_checks: validity, variance floor, the bounds of
+    wire.beyond_any_vehicle, at and just beyond them) answers as _estimate_check does for each, and
+    leaves to it only what it cannot take (not C-ordered float64 arrays, a stamp not a float)."""
+    from conftest import CONFIG
+    from uav_tracking.sim.engine import build_agents
+    from uav_tracking.sim.scenario import load_scenario
+
+    agent = build_agents(load_scenario(CONFIG / "paper_2uav.yaml", None,
+                                       ("estimator.model=singer",) if model else ()))[0]
+    n, axis = agent.settings.estimator.model.dim, agent.settings.estimator.model.axis_size
+    rng = np.random.default_rng(seed)
+    estimates = [_hostile_estimate(rng, kind, n, axis) for kind in kinds]
+    with np.errstate(all="ignore"):
+        expected = [agent._estimate_check(e, n) for e in estimates]
+        got = agent._estimate_checks(estimates, n)
+        codes = compiled.estimation.estimate_checks(estimates, n, agent._variance_floor.compiled, axis,
+                                                    1e7, 1000.0)
+    assert got == expected
+    python_only = {"float32", "fortran", "strided", "list", "int_stamp"}
+    assert [code is None for code in codes] == [kind in python_only for kind in kinds]
+    meaning = {"negative": 1, "asymmetric": 1, "nan_mean": 1, "inf_cov": 1, "below_floor": 1, "shape": 1,
+               "nan_stamp": 1, "far": 2, "fast": 2, "valid": 0, "at_edge": 0, "at_speed": 0, "numpy_stamp": 0,
+               "read_only": 0}
+    assert [code for code, kind in zip(got, kinds) if kind in meaning] == [meaning[k] for k in kinds if k in meaning]
+
+
 @settings(max_examples=150, deadline=None)
 @given(problems, st.integers(1, 8))
 def test_gate_distances_give_numpys_numbers(problem, count):

@@ -336,11 +336,15 @@ def is_valid_arrays(const double[::1] mean, const double[:, ::1] covariance, Var
     of matching sizes: both finite, the variances at least ``floor`` (if given), the covariance
     symmetric within that function's tolerance and positive definite by numpy's Cholesky (dpotrf
     of the lower triangle, in Fortran order)."""
-    cdef Py_ssize_t n = covariance.shape[0], i, j
+    cdef Py_ssize_t n = covariance.shape[0]
     _check(n)
     if covariance.shape[1] != n or mean.shape[0] != n or (floor is not None and floor.size != n):
         raise ValueError("shapes")
-    cdef const double *p = &covariance[0, 0]
+    return _valid_arrays(&mean[0], &covariance[0, 0], n, floor)
+
+
+cdef bint _valid_arrays(const double *mean, const double *p, Py_ssize_t n, VarianceFloor floor) noexcept:
+    cdef Py_ssize_t i, j
     cdef double largest = 0.0, tolerance
     for i in range(n):
         if not isfinite(mean[i]):
@@ -367,6 +371,51 @@ def is_valid_arrays(const double[::1] mean, const double[:, ::1] covariance, Var
             fortran[j * n + i] = p[i * n + j]
     _dpotrf(&lower, &order, fortran, &lda, &info)
     return info == 0
+
+
+_ndarray = np.ndarray
+_float64 = np.dtype(np.float64)
+
+
+def estimate_checks(list estimates, Py_ssize_t dim, VarianceFloor floor=None, Py_ssize_t axis=0,
+                    double max_position=math.inf, double max_speed=math.inf):
+    """For each estimate (``stamp``, ``mean``, ``covariance``): 1 unless is_valid_estimate(estimate,
+    dim, floor) (:func:`is_valid_arrays`, a finite stamp); else, with ``axis`` > 0 (the model's
+    axis size), 2 if its position (entries 0, axis) is beyond ``max_position`` in x or y or its
+    speed (entries 1, axis + 1, by Python's hypot) above ``max_speed``, as
+    :func:`~uav_tracking.core.wire.beyond_any_vehicle` says; else 0. None for an estimate this
+    does not test (arrays not C-ordered float64, a stamp not a float, a size out of range): the
+    caller tests it in Python."""
+    cdef list out = []
+    cdef const double[::1] m
+    cdef const double[:, ::1] c
+    cdef int code
+    if axis > 0 and axis + 1 >= dim:
+        raise ValueError("axis")
+    if _dgemm == NULL:
+        return [None] * len(estimates)
+    for estimate in estimates:
+        mean, cov, stamp = estimate.mean, estimate.covariance, estimate.stamp
+        if type(mean) is not _ndarray or type(cov) is not _ndarray or not isinstance(stamp, float) \
+                or mean.dtype != _float64 or cov.dtype != _float64 or not 2 <= dim <= MAX_DIM \
+                or (floor is not None and floor.size != dim):
+            out.append(None)
+            continue
+        if mean.ndim != 1 or cov.ndim != 2 or mean.shape[0] != dim or cov.shape[0] != dim or cov.shape[1] != dim:
+            out.append(1)                               # is_valid_estimate's shape test
+            continue
+        try:
+            m = mean
+            c = cov
+        except (ValueError, BufferError):               # not C-contiguous
+            out.append(None)
+            continue
+        code = 0 if _valid_arrays(&m[0], &c[0, 0], dim, floor) and isfinite(stamp) else 1
+        if code == 0 and axis > 0 and (fabs(m[0]) > max_position or fabs(m[axis]) > max_position
+                                       or _python_hypot(m[1], m[axis + 1]) > max_speed):
+            code = 2
+        out.append(code)
+    return out
 
 
 def extrapolate(const double[::1] state, const double[:, ::1] transition, Py_ssize_t x_index,

@@ -28,7 +28,7 @@ import numpy as np
 from . import compiled, lvfg
 from .compiled import all_finite
 from .estimation import (TargetEkf, TargetEstimate, finest_sigma, fuse, is_valid_estimate, predicted,
-                         valid_estimates, variance_floor)
+                         variance_floor)
 from .tracking import Scan, Tracker, TrackerSettings, consistent_estimates, covariance_intersection
 from .kinematics import STATE_SIZE, UavLimits, interpolate_heading, rollout, rollout_python
 from .lvfg import LvfgSettings
@@ -38,7 +38,7 @@ from .planner import (ObservationPlanner, PlannerSettings, PlanningProblem, init
 from .radar import RadarModel, RadarNoise, body_to_world
 from .safety import SafetySettings, SeparationLayer
 from .vehicle import Odometry
-from .wire import beyond_any_vehicle
+from .wire import MAX_POSITION_M, MAX_SPEED, beyond_any_vehicle
 from .wind import WindEstimator, WindSettings
 
 DIRECTIONS = {"auto": 0, "ccw": 1, "cw": -1}
@@ -341,8 +341,7 @@ class UavAgent:
             else:
                 known.append(report)
         # Every estimate checked at once; the answers in the reports' order.
-        valid = iter(valid_estimates([r.estimate for r in known if r.estimate is not None], dim,
-                                     self._variance_floor))
+        checks = iter(self._estimate_checks([r.estimate for r in known if r.estimate is not None], dim))
         previous = stamp - self.settings.time_step
         for report in known:
             # Both stamps explicit (the defaults t_k and t_{k-1} written out): a clean report can
@@ -360,7 +359,7 @@ class UavAgent:
                 else:
                     self.rejected.count("reports", "malformed_state")
             if report.estimate is not None:
-                clean.estimate = self._neighbour_estimate(stamp, report.estimate, dim, next(valid))
+                clean.estimate = self._neighbour_estimate(stamp, report.estimate, dim, next(checks))
             if report.sequence is not None:
                 sequence = _as_floats(report.sequence)
                 if sequence is not None and sequence.shape == (self.horizon, 2) and all_finite(sequence):
@@ -380,22 +379,43 @@ class UavAgent:
             self.rejected.count("reports", "duplicate_uav")
         return sorted(unique.values(), key=lambda r: r.uav_id)
 
-    def _neighbour_estimate(self, stamp, estimate, dim, valid=None):
+    def _neighbour_estimate(self, stamp, estimate, dim, check=None):
         """A neighbour's estimate brought to ``stamp``, or None (counted) if unusable: malformed,
         a mean no target has (:func:`~.wire.beyond_any_vehicle`, the bound the ROS conversion
         applies too, so that lockstep and the simulator drop the same estimates), or a variance
         below what the team's radars resolve (:func:`~.estimation.variance_floor`: it would take
-        the fusion over whatever the others say)."""
-        if valid is None:
-            valid = is_valid_estimate(estimate, dim, self._variance_floor)
-        if not valid or self._beyond_any_target(estimate):
-            overconfident = not valid and is_valid_estimate(estimate, dim)
+        the fusion over whatever the others say). ``check``: its :meth:`_estimate_check`, if known."""
+        if check is None:
+            check = self._estimate_check(estimate, dim)
+        if check:
+            overconfident = check == 1 and is_valid_estimate(estimate, dim)
             self.rejected.count("reports", "overconfident_estimate" if overconfident else "malformed_estimate")
             return None
         brought, reason = self._estimate_at(stamp, estimate)
         if brought is None:
             self.rejected.count("reports", reason)
         return brought
+
+    def _estimate_check(self, estimate, dim) -> int:
+        """0 for a usable neighbour estimate, 1 if it is no valid estimate (variance floor
+        included), 2 if valid but :meth:`_beyond_any_target`."""
+        if not is_valid_estimate(estimate, dim, self._variance_floor):
+            return 1
+        return 2 if self._beyond_any_target(estimate) else 0
+
+    def _estimate_checks(self, estimates, dim) -> list[int]:
+        """:meth:`_estimate_check` of each estimate, in one compiled pass where it runs (the same
+        answers: test_compiled_estimation.py); the estimates it does not take are checked here."""
+        codes = [None] * len(estimates)
+        floor = self._variance_floor
+        if estimates and compiled.estimation is not None and floor.compiled is not None:
+            try:
+                codes = compiled.estimation.estimate_checks(estimates, dim, floor.compiled,
+                                                            self.settings.estimator.model.axis_size,
+                                                            MAX_POSITION_M, MAX_SPEED)
+            except compiled.NOT_COMPILED:
+                pass
+        return [self._estimate_check(e, dim) if code is None else code for e, code in zip(estimates, codes)]
 
     def _beyond_any_target(self, estimate) -> bool:
         axis = self.settings.estimator.model.axis_size
