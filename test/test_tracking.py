@@ -240,6 +240,28 @@ def test_out_of_sequence_scans_equal_filtering_in_order():
     assert shuffled.counts.late_refiltered == 5 and shuffled.counts.late_dropped == 0
 
 
+def test_the_late_scan_buffer_holds_the_estimates_read_only_and_refilters_bit_for_bit():
+    """The buffer holds each scan's estimates without copying them, read-only (no one can change
+    what a restore goes back to); the re-filtered track is the in-order one to the bit."""
+    ordered = scans(20)
+    late = list(ordered)
+    late[8], late[9] = late[9], late[8]
+    in_order, shuffled = Tracker(factory), Tracker(factory)
+    for scan in ordered:
+        in_order.process(scan)
+    for scan in late[:9]:
+        shuffled.process(scan)
+    held = [snapshot[0] for _, snapshot in shuffled._buffer if snapshot[0] is not None]
+    assert held and all(not e.mean.flags.writeable and not e.covariance.flags.writeable for e in held)
+    with pytest.raises(ValueError):
+        held[-1].mean[0] = 0.0
+    for scan in late[9:]:
+        shuffled.process(scan)
+    assert shuffled.counts.late_refiltered == 1
+    assert shuffled.estimate.mean.tobytes() == in_order.estimate.mean.tobytes()
+    assert shuffled.estimate.covariance.tobytes() == in_order.estimate.covariance.tobytes()
+
+
 def test_too_late_scans_are_dropped_and_counted():
     tracker = Tracker(factory, TrackerSettings(oos_window=1.0))
     z = scans(12)

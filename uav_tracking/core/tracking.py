@@ -173,8 +173,14 @@ class Tracker:
             self._buffer.pop(0)
 
     def _snapshot(self):
+        """What :meth:`_restore` needs to go back to this moment. The estimates are held, not
+        copied (two array copies at every scan): an EKF replaces its estimate
+        and never writes into it, and their arrays are made read-only here so that nothing can."""
         def ekf_state(ekf):
-            return None if ekf.estimate is None else ekf.estimate.copy()
+            estimate = ekf.estimate
+            if estimate is not None:
+                estimate.mean.flags.writeable = estimate.covariance.flags.writeable = False
+            return estimate
 
         return (ekf_state(self.track) if self.track is not None else None, self.track is not None,
                 self.consecutive_misses, [(ekf_state(t.ekf), t.hits, t.scans) for t in self.tentative],
