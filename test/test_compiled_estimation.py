@@ -7,11 +7,11 @@ from hypothesis import given, settings, strategies as st
 import numpy as np
 import pytest
 
-from uav_tracking.core import association, compiled, estimation, fusion, motion_models, tracking
+from uav_tracking.core import agent, association, compiled, estimation, fusion, motion_models, tracking
 from uav_tracking.core.estimation import TargetEstimate
 from uav_tracking.core.motion_models import ConstantVelocity, Singer
 
-MODULES = (association, estimation, fusion, motion_models)
+MODULES = (agent, association, estimation, fusion, motion_models)
 
 
 @contextlib.contextmanager
@@ -111,6 +111,89 @@ def test_fusion_and_agreement_give_numpys_numbers(problem, count, tentative):
     assert same(got[0].mean, expected[0].mean) and same(got[0].covariance, expected[0].covariance)
     assert [id(e) for e in got[1]] == [id(e) for e in expected[1]]
     assert got[2] == expected[2]
+
+
+@settings(max_examples=200, deadline=None)
+@given(problems, st.integers(2, 6), st.sampled_from(["agree", "spread", "tentative", "stamps", "singular",
+                                                      "singular_pair", "float32", "sizes", "fortran"]))
+def test_fusing_when_all_agree_in_one_call_gives_the_agreement_test_and_fuse(problem, count, case):
+    """fuse_if_all_agree: fuse's numbers where consistent_estimates keeps every estimate, False
+    where fuse raises LinAlgError, consistent_estimates' LinAlgError where it raises one, and None
+    (the general way) wherever consistent_estimates would drop one or the call cannot take them."""
+    seed, n, exponent = problem
+    rng = np.random.default_rng(seed)
+    scale = 10.0 ** exponent
+    centre = 100 * scale * rng.standard_normal(n)
+    spread = 1e3 if case == "spread" else 1e-3
+    estimates = [TargetEstimate(2.0, centre + spread * scale * rng.standard_normal(n), random_covariance(rng, n, scale))
+                 for _ in range(count)]
+    last = estimates[-1]
+    if case == "tentative":
+        estimates[-1] = TargetEstimate(2.0, last.mean, last.covariance, True)
+    elif case == "stamps":
+        estimates[-1] = TargetEstimate(2.5, last.mean, last.covariance)
+    elif case == "singular":                          # no velocity information anywhere: fuse's inverse fails
+        covariances = [e.covariance.copy() for e in estimates]
+        for cov in covariances:
+            cov[1, :] = cov[:, 1] = 0.0
+        estimates = [TargetEstimate(2.0, e.mean, cov) for e, cov in zip(estimates, covariances)]
+    elif case == "singular_pair":                     # zero position blocks: the pair's S is singular
+        covariances = [e.covariance.copy() for e in estimates]
+        for cov in covariances:
+            cov[np.ix_([0, n // 2], [0, n // 2])] = 0.0
+        estimates = [TargetEstimate(2.0, e.mean, cov) for e, cov in zip(estimates, covariances)]
+    elif case == "float32":
+        estimates[-1] = TargetEstimate(2.0, last.mean.astype(np.float32), last.covariance)
+    elif case == "sizes":
+        estimates[-1] = TargetEstimate(2.0, last.mean[:-1], last.covariance[:-1, :-1])
+    elif case == "fortran":
+        estimates[-1] = TargetEstimate(2.0, last.mean, np.asfortranarray(last.covariance + 0.0 * np.arange(n)))
+    index, gamma = (0, n // 2), fusion.gate_threshold(0.99)
+
+    def general():
+        try:
+            kept = fusion.consistent_estimates(estimates, 0.99, index)
+        except np.linalg.LinAlgError:
+            return "agreement raises"
+        except ValueError:                          # estimates of two sizes (the agent's checks refuse them)
+            return "fuse refuses"
+        if [id(e) for e in kept] != [id(e) for e in estimates]:
+            return None
+        try:
+            return estimation.fuse(kept)
+        except np.linalg.LinAlgError:
+            return False
+        except ValueError:
+            return "fuse refuses"
+    with np.errstate(all="ignore"):
+        expected = general()
+        try:
+            got = compiled.estimation.fuse_if_all_agree(estimates, *index, gamma)
+        except np.linalg.LinAlgError:
+            got = "agreement raises"
+    if case in ("float32", "sizes", "fortran", "tentative", "stamps") or expected is None or expected == "fuse refuses":
+        assert got is None                        # the general way, which then does what it does
+    elif expected is False or isinstance(expected, str):
+        assert got == expected
+    else:
+        assert isinstance(got, tuple) and same(got[0], expected.mean) and same(got[1], expected.covariance)
+    if case == "agree":
+        assert isinstance(got, tuple)             # the common case does take the one call
+        # At the gate: d^2 = gamma agrees, the next float below it does not (position_agreement's
+        # rule; a pair of estimates, d^2 as _pair_solve computes it).
+        pair = estimates[:2]
+        d = pair[0].mean[list(index)] - pair[1].mean[list(index)]
+        block = np.ix_(index, index)
+        x = np.linalg.solve(pair[0].covariance[block] + pair[1].covariance[block], d)
+        distance = (0.0 + d[0] * x[0]) + d[1] * x[1]
+        for gate, agrees in ((distance, True), (np.nextafter(distance, -np.inf), False)):
+            stacked = (np.array([e.mean for e in pair]), np.array([e.covariance for e in pair]))
+            assert bool(compiled.estimation.position_agreement(*stacked, *index, gate).all()) is agrees
+            assert isinstance(compiled.estimation.fuse_if_all_agree(pair, *index, gate), tuple) is agrees
+    if case == "singular":
+        assert got is False
+    if case == "singular_pair":
+        assert got == "agreement raises"
 
 
 def _hostile_estimate(rng, kind, n, axis):
@@ -446,3 +529,23 @@ def test_turning_bearings_gives_numpys_numbers(seed, count, angle):
             compiled.turned_kernel = held
     assert held is not None
     assert all(same(g, e) for g, e in zip(got, expected))
+
+
+@pytest.mark.parametrize("name, sets", [("paper_3uav.yaml", ()), ("imperfect_radar_2uav.yaml", ()),
+                                        ("paper_2uav.yaml", ("estimator.model=singer",))])
+def test_a_mission_with_the_estimators_compiled_code_is_the_numpy_missions_bit_for_bit(name, sets):
+    """Every compiled estimator call in its place (the tracker's one-call scan, the neighbour
+    estimate checks, the fusion's one call) gives a mission the numpy code's numbers."""
+    from conftest import CONFIG
+    from uav_tracking.sim.engine import simulate
+    from uav_tracking.sim.scenario import load_scenario
+
+    scenario = load_scenario(CONFIG / name, None, sets).with_overrides(duration=120.0)
+    got = simulate(scenario)
+    with numpy_only():
+        expected = simulate(scenario)
+    for field in ("states", "commands", "estimates", "local_estimates", "local_covariances", "fused_covariances",
+                  "iterations"):
+        assert same(getattr(got, field), getattr(expected, field)), field
+    assert got.tracking == expected.tracking and got.rejected_measurements == expected.rejected_measurements
+

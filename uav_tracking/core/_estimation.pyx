@@ -17,6 +17,7 @@ numpy code of :mod:`.estimation` and :mod:`.fusion` runs (the reference, which t
 to this bit for bit). A matrix larger than ``MAX_DIM`` or not C-contiguous float64 makes these
 functions raise (TypeError, ValueError or BufferError), and the callers fall back to numpy.
 """
+from cpython.mem cimport PyMem_Free, PyMem_Malloc
 from libc.math cimport atan2, cos, fabs, isfinite, isinf, sin, sqrt
 import math
 
@@ -305,6 +306,99 @@ def position_agreement(const double[:, ::1] means, const double[:, :, ::1] covar
             _pair_solve(s, d, &distance)
             agree[a, b] = agree[b, a] = distance <= gamma
     return out
+
+
+def fuse_if_all_agree(list estimates, Py_ssize_t x_index, Py_ssize_t y_index, double gamma):
+    """The common case of a fusion step in one call: for k >= 2 confirmed estimates of one stamp
+    that all agree (:func:`position_agreement` of every pair, with its numbers and its
+    LinAlgError), the (x_F, P_F) of :func:`fuse`, read from each estimate's own arrays (the same
+    numbers as from their stack); False if they agree but the fusion's information is singular
+    (where :func:`fuse` raises LinAlgError). None otherwise (fewer than two, a tentative one,
+    stamps that differ, a pair that disagrees, arrays not C-ordered float64 of one size in
+    range): then the caller takes the general way, consistent_estimates and fuse."""
+    cdef Py_ssize_t k = len(estimates), n = 0, e, a, b, i
+    if k < 2 or _dgemm == NULL:
+        return None
+    stamp = estimates[0].stamp
+    cdef list held = []                       # the buffers, alive while their pointers are used
+    cdef const double[::1] m
+    cdef const double[:, ::1] c
+    cdef const double **mean_of = <const double **> PyMem_Malloc(2 * k * sizeof(double *))
+    if mean_of == NULL:
+        raise MemoryError()
+    cdef const double **cov_of = mean_of + k
+    try:
+        for e in range(k):
+            estimate = estimates[e]
+            if estimate.tentative or not (estimate.stamp == stamp):
+                return None
+            mean, cov = estimate.mean, estimate.covariance
+            if type(mean) is not _ndarray or type(cov) is not _ndarray or mean.dtype != _float64 \
+                    or cov.dtype != _float64 or mean.ndim != 1 or cov.ndim != 2:
+                return None
+            try:
+                m = mean
+                c = cov
+            except (ValueError, BufferError):
+                return None
+            if e == 0:
+                n = m.shape[0]
+                if not 2 <= n <= MAX_DIM or not (0 <= x_index < n and 0 <= y_index < n):
+                    return None
+            if m.shape[0] != n or c.shape[0] != n or c.shape[1] != n:
+                return None
+            held.append((m, c))
+            mean_of[e] = &m[0]
+            cov_of[e] = &c[0, 0]
+        return _fuse_if_all_agree(mean_of, cov_of, k, n, x_index, y_index, gamma)
+    finally:
+        PyMem_Free(mean_of)
+
+
+cdef object _fuse_if_all_agree(const double **mean_of, const double **cov_of, Py_ssize_t k, Py_ssize_t n,
+                               Py_ssize_t x, Py_ssize_t y, double gamma):
+    cdef Py_ssize_t a, b, e, i
+    cdef double s[4]
+    cdef double d[2]
+    cdef double distance
+    for a in range(k):                      # position_agreement's pairs, in its order
+        for b in range(a + 1, k):
+            d[0] = mean_of[a][x] - mean_of[b][x]
+            d[1] = mean_of[a][y] - mean_of[b][y]
+            s[0] = cov_of[a][x * n + x] + cov_of[b][x * n + x]
+            s[1] = cov_of[a][x * n + y] + cov_of[b][x * n + y]
+            s[2] = cov_of[a][y * n + x] + cov_of[b][y * n + x]
+            s[3] = cov_of[a][y * n + y] + cov_of[b][y * n + y]
+            _pair_solve(s, d, &distance)
+            if not distance <= gamma:
+                return None
+    cdef double information[MAX_DIM * MAX_DIM]      # fuse's sums, in its order
+    cdef double vector[MAX_DIM]
+    cdef double inverse[MAX_DIM * MAX_DIM]
+    cdef double product[MAX_DIM]
+    cdef double cov_f[MAX_DIM * MAX_DIM]
+    for i in range(n * n):
+        information[i] = 0.0
+    for i in range(n):
+        vector[i] = 0.0
+    try:
+        for e in range(k):
+            _inverse(cov_of[e], inverse, n)
+            for i in range(n * n):
+                information[i] = information[i] + inverse[i]
+            _mv(inverse, False, mean_of[e], product, n, n)
+            for i in range(n):
+                vector[i] = vector[i] + product[i]
+        _inverse(information, cov_f, n)
+    except _LinAlgError:
+        return False
+    out_mean = _empty(n)
+    out_cov = _empty((n, n))
+    cdef double[::1] om = out_mean
+    cdef double[:, ::1] oc = out_cov
+    _symmetrised(cov_f, &oc[0, 0], n)
+    _mv(&oc[0, 0], False, vector, &om[0], n, n)
+    return out_mean, out_cov
 
 
 cdef inline int _pair_solve(const double *s, const double *d, double *distance) except -1 nogil:

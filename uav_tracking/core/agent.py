@@ -26,9 +26,10 @@ import time
 import numpy as np
 
 from . import compiled, lvfg
-from .compiled import all_finite
+from .compiled import all_finite, estimation as _compiled
 from .estimation import (TargetEkf, TargetEstimate, finest_sigma, fuse, is_valid_estimate, predicted,
                          variance_floor)
+from .fusion import gate_threshold
 from .tracking import Scan, Tracker, TrackerSettings, consistent_estimates, covariance_intersection
 from .kinematics import STATE_SIZE, UavLimits, interpolate_heading, rollout, rollout_python
 from .lvfg import LvfgSettings
@@ -181,6 +182,7 @@ class UavAgent:
         self._fastest = {uav_id: member.limits.cruise_speed + member.limits.max_speed_change
                          for uav_id, member in self.team.items()}
         self._information: dict[tuple, tuple] = {}      # neighbour ids -> planner.radar_information
+        self._information_fusion = estimator.fusion == "information"
         # The estimate's x and y entries (of position, of velocity) as basic slices: views, where
         # the model's index arrays copy.
         self._position_entries = _pair_entries(estimator.model.position_index)
@@ -408,11 +410,10 @@ class UavAgent:
         answers: test_compiled_estimation.py); the estimates it does not take are checked here."""
         codes = [None] * len(estimates)
         floor = self._variance_floor
-        if estimates and compiled.estimation is not None and floor.compiled is not None:
+        if estimates and _compiled is not None and floor.compiled is not None:
             try:
-                codes = compiled.estimation.estimate_checks(estimates, dim, floor.compiled,
-                                                            self.settings.estimator.model.axis_size,
-                                                            MAX_POSITION_M, MAX_SPEED)
+                codes = _compiled.estimate_checks(estimates, dim, floor.compiled, self.settings.estimator.model.axis_size,
+                                                  MAX_POSITION_M, MAX_SPEED)
             except compiled.NOT_COMPILED:
                 pass
         return [self._estimate_check(e, dim) if code is None else code for e, code in zip(estimates, codes)]
@@ -451,15 +452,26 @@ class UavAgent:
         own = None if self.local_estimate is None else self._estimate_at(stamp, self.local_estimate)[0]
         if own is not None:
             estimates.insert(0, own)
+        agreed = None          # the common case's agreement and fusion in one call (None: the general way)
         if len(estimates) > 1 or any(e.tentative for e in estimates):
-            estimates = consistent_estimates(estimates, self.settings.estimator.gate_probability,
-                                             self.settings.estimator.model.position_index)
+            if fallback is None and self._information_fusion and _compiled is not None:
+                agreed = _compiled.fuse_if_all_agree(
+                    estimates, *self.settings.estimator.model.position_index,
+                    gate_threshold(self.settings.estimator.gate_probability))
+            if agreed is None:
+                estimates = consistent_estimates(estimates, self.settings.estimator.gate_probability,
+                                                 self.settings.estimator.model.position_index)
         if not self._fixed_direction and self.settings.planner.consistent_direction:
             self._adopt_team_direction(reports)
         with np.errstate(all="ignore"):     # one context (entering one costs ~2 us) for the plan, the layer, the path
             started = time.perf_counter()
             try:
-                fused = fallback if fallback is not None else (self._fuse(estimates) if estimates else None)
+                if agreed is not None:                      # fuse's numbers (test_compiled_estimation.py)
+                    if agreed is False:
+                        raise np.linalg.LinAlgError("Singular matrix")      # where fuse raises it
+                    fused = TargetEstimate(estimates[0].stamp, *agreed)
+                else:
+                    fused = fallback if fallback is not None else (self._fuse(estimates) if estimates else None)
                 if fused is not None and not all_finite(fused.mean):
                     fused = None
                 if fused is None:
