@@ -48,8 +48,9 @@ def capture_instances(scenario, every: int = 1) -> list[Instance]:
     original_solve = planner_module.ObservationPlanner.solve
     pending = {}
 
-    def build(target_positions, neighbour_positions, neighbour_noises, standoff_radius=None):
-        problem = original_build(target_positions, neighbour_positions, neighbour_noises, standoff_radius)
+    def build(target_positions, neighbour_positions, neighbour_noises, standoff_radius=None, information=None):
+        problem = original_build(target_positions, neighbour_positions, neighbour_noises, standoff_radius,
+                                 information)
         pending[id(problem)] = ([np.array(p) for p in neighbour_positions], list(neighbour_noises))
         return problem
 
