@@ -375,6 +375,18 @@ def test_inputs_the_compiled_code_does_not_take_run_the_numpy_code():
     assert math.isfinite(float(fused.mean[0]))
 
 
+def _track_problem(problem, on_the_target):
+    """(rng, n, model, mean, covariance, UAV position) of a random track: the UAV on the
+    estimate's position (zero range) or about a kilometre from it."""
+    seed, n, exponent = problem
+    rng = np.random.default_rng(seed)
+    model = ConstantVelocity() if n == 4 else Singer()
+    mean = 10.0 ** exponent * rng.standard_normal(n)
+    covariance = random_covariance(rng, n, 10.0 ** (exponent / 2))
+    position = mean[[0, n // 2]].copy() if on_the_target else mean[[0, n // 2]] + 1e3 * rng.standard_normal(2)
+    return rng, n, model, mean, covariance, position
+
+
 @settings(max_examples=150, deadline=None)
 @given(problems, st.integers(0, 6), st.booleans())
 def test_the_gate_and_the_ekf_update_give_numpys_numbers(problem, count, on_the_target):
@@ -383,12 +395,7 @@ def test_the_gate_and_the_ekf_update_give_numpys_numbers(problem, count, on_the_
     from uav_tracking.core.estimation import TargetEkf
     from uav_tracking.core.radar import RadarNoise
 
-    seed, n, exponent = problem
-    rng = np.random.default_rng(seed)
-    model = ConstantVelocity() if n == 4 else Singer()
-    mean = 10.0 ** exponent * rng.standard_normal(n)
-    covariance = random_covariance(rng, n, 10.0 ** (exponent / 2))
-    position = mean[[0, n // 2]].copy() if on_the_target else mean[[0, n // 2]] + 1e3 * rng.standard_normal(2)
+    rng, n, model, mean, covariance, position = _track_problem(problem, on_the_target)
     detections = np.column_stack([rng.uniform(1.0, 5e3, count), rng.uniform(-7.0, 7.0, count)])
     noise = RadarNoise(rng.uniform(1.0, 100.0), rng.uniform(1e-3, 0.1))
 
@@ -432,12 +439,7 @@ def test_a_confirmed_tracks_scans_in_one_compiled_call_give_numpys_numbers(probl
     from uav_tracking.core.estimation import TargetEkf
     from uav_tracking.core.radar import RadarNoise
 
-    seed, n, exponent = problem
-    rng = np.random.default_rng(seed)
-    model = ConstantVelocity() if n == 4 else Singer()
-    mean = 10.0 ** exponent * rng.standard_normal(n)
-    covariance = random_covariance(rng, n, 10.0 ** (exponent / 2))
-    position = mean[[0, n // 2]].copy() if on_the_target else mean[[0, n // 2]] + 1e3 * rng.standard_normal(2)
+    rng, n, model, mean, covariance, position = _track_problem(problem, on_the_target)
     noise = RadarNoise(rng.uniform(1.0, 100.0), rng.uniform(1e-3, 0.1))
     # Each scan's detections: near the estimate's own range and bearing (some gated) or anywhere.
     dx, dy = mean[0] - position[0], mean[n // 2] - position[1]

@@ -242,12 +242,35 @@ cdef int _kalman_update_into(const double *mean, const double *covariance, const
     return 0
 
 
+cdef const double **_pointer_pairs(Py_ssize_t k) except NULL:
+    """Room for 2 k pointers (k estimates' means, then their covariances); PyMem_Free it."""
+    cdef const double **out = <const double **> PyMem_Malloc(2 * k * sizeof(double *))
+    if out == NULL:
+        raise MemoryError()
+    return out
+
+
 def fuse(const double[:, ::1] means, const double[:, :, ::1] covariances):
     """(x_F, P_F) of :func:`~uav_tracking.core.estimation.fuse` for k >= 2 estimates (eqs. 5-6)."""
-    cdef Py_ssize_t k = means.shape[0], n = means.shape[1], e, i
+    cdef Py_ssize_t k = means.shape[0], n = means.shape[1], e
     _check(n)
     if k < 2 or covariances.shape[0] != k or covariances.shape[1] != n or covariances.shape[2] != n:
         raise ValueError("shapes")
+    cdef const double **mean_of = _pointer_pairs(k)
+    cdef const double **cov_of = mean_of + k
+    try:
+        for e in range(k):
+            mean_of[e] = &means[e, 0]
+            cov_of[e] = &covariances[e, 0, 0]
+        return _fused(mean_of, cov_of, k, n)
+    finally:
+        PyMem_Free(mean_of)
+
+
+cdef object _fused(const double **mean_of, const double **cov_of, Py_ssize_t k, Py_ssize_t n):
+    """(x_F, P_F) of eqs. (5)-(6) from k estimates' arrays: P_F = sym((sum P_j^-1)^-1),
+    x_F = P_F sum P_j^-1 x_j, summed in their order; LinAlgError for a singular matrix."""
+    cdef Py_ssize_t e, i
     cdef double information[MAX_DIM * MAX_DIM]
     cdef double vector[MAX_DIM]
     cdef double inverse[MAX_DIM * MAX_DIM]
@@ -257,18 +280,18 @@ def fuse(const double[:, ::1] means, const double[:, :, ::1] covariances):
         information[i] = 0.0
     for i in range(n):
         vector[i] = 0.0
+    for e in range(k):
+        _inverse(cov_of[e], inverse, n)
+        for i in range(n * n):
+            information[i] = information[i] + inverse[i]
+        _mv(inverse, False, mean_of[e], product, n, n)
+        for i in range(n):
+            vector[i] = vector[i] + product[i]
+    _inverse(information, cov, n)
     out_mean = _empty(n)
     out_cov = _empty((n, n))
     cdef double[::1] m = out_mean
     cdef double[:, ::1] c = out_cov
-    for e in range(k):
-        _inverse(&covariances[e, 0, 0], inverse, n)
-        for i in range(n * n):
-            information[i] = information[i] + inverse[i]
-        _mv(inverse, False, &means[e, 0], product, n, n)
-        for i in range(n):
-            vector[i] = vector[i] + product[i]
-    _inverse(information, cov, n)
     _symmetrised(cov, &c[0, 0], n)
     _mv(&c[0, 0], False, vector, &m[0], n, n)
     return out_mean, out_cov
@@ -316,16 +339,14 @@ def fuse_if_all_agree(list estimates, Py_ssize_t x_index, Py_ssize_t y_index, do
     (where :func:`fuse` raises LinAlgError). None otherwise (fewer than two, a tentative one,
     stamps that differ, a pair that disagrees, arrays not C-ordered float64 of one size in
     range): then the caller takes the general way, consistent_estimates and fuse."""
-    cdef Py_ssize_t k = len(estimates), n = 0, e, a, b, i
+    cdef Py_ssize_t k = len(estimates), n = 0, e
     if k < 2 or _dgemm == NULL:
         return None
     stamp = estimates[0].stamp
     cdef list held = []                       # the buffers, alive while their pointers are used
     cdef const double[::1] m
     cdef const double[:, ::1] c
-    cdef const double **mean_of = <const double **> PyMem_Malloc(2 * k * sizeof(double *))
-    if mean_of == NULL:
-        raise MemoryError()
+    cdef const double **mean_of = _pointer_pairs(k)
     cdef const double **cov_of = mean_of + k
     try:
         for e in range(k):
@@ -357,7 +378,7 @@ def fuse_if_all_agree(list estimates, Py_ssize_t x_index, Py_ssize_t y_index, do
 
 cdef object _fuse_if_all_agree(const double **mean_of, const double **cov_of, Py_ssize_t k, Py_ssize_t n,
                                Py_ssize_t x, Py_ssize_t y, double gamma):
-    cdef Py_ssize_t a, b, e, i
+    cdef Py_ssize_t a, b
     cdef double s[4]
     cdef double d[2]
     cdef double distance
@@ -372,33 +393,10 @@ cdef object _fuse_if_all_agree(const double **mean_of, const double **cov_of, Py
             _pair_solve(s, d, &distance)
             if not distance <= gamma:
                 return None
-    cdef double information[MAX_DIM * MAX_DIM]      # fuse's sums, in its order
-    cdef double vector[MAX_DIM]
-    cdef double inverse[MAX_DIM * MAX_DIM]
-    cdef double product[MAX_DIM]
-    cdef double cov_f[MAX_DIM * MAX_DIM]
-    for i in range(n * n):
-        information[i] = 0.0
-    for i in range(n):
-        vector[i] = 0.0
     try:
-        for e in range(k):
-            _inverse(cov_of[e], inverse, n)
-            for i in range(n * n):
-                information[i] = information[i] + inverse[i]
-            _mv(inverse, False, mean_of[e], product, n, n)
-            for i in range(n):
-                vector[i] = vector[i] + product[i]
-        _inverse(information, cov_f, n)
+        return _fused(mean_of, cov_of, k, n)       # fuse's sums, in its order
     except _LinAlgError:
         return False
-    out_mean = _empty(n)
-    out_cov = _empty((n, n))
-    cdef double[::1] om = out_mean
-    cdef double[:, ::1] oc = out_cov
-    _symmetrised(cov_f, &oc[0, 0], n)
-    _mv(&oc[0, 0], False, vector, &om[0], n, n)
-    return out_mean, out_cov
 
 
 cdef inline int _pair_solve(const double *s, const double *d, double *distance) except -1 nogil:
