@@ -15,7 +15,9 @@ IEEE operations (setup.py compiles without fast-math and without FMA contraction
 :func:`bind` and checks a few products against numpy before anything uses them; without it the
 numpy code of :mod:`.estimation` and :mod:`.fusion` runs (the reference, which the tests compare
 to this bit for bit). A matrix larger than ``MAX_DIM`` or not C-contiguous float64 makes these
-functions raise (TypeError, ValueError or BufferError), and the callers fall back to numpy.
+functions raise (TypeError, ValueError or BufferError), and the callers fall back to numpy; the
+batch functions over lists of estimates (:func:`estimate_checks`, :func:`fuse_if_all_agree`)
+answer None for what they do not take instead.
 """
 from cpython.mem cimport PyMem_Free, PyMem_Malloc
 from libc.math cimport atan2, cos, fabs, isfinite, isinf, sin, sqrt
@@ -335,8 +337,8 @@ def fuse_if_all_agree(list estimates, Py_ssize_t x_index, Py_ssize_t y_index, do
     """The common case of a fusion step in one call: for k >= 2 confirmed estimates of one stamp
     that all agree (:func:`position_agreement` of every pair, with its numbers and its
     LinAlgError), the (x_F, P_F) of :func:`fuse`, read from each estimate's own arrays (the same
-    numbers as from their stack); False if they agree but the fusion's information is singular
-    (where :func:`fuse` raises LinAlgError). None otherwise (fewer than two, a tentative one,
+    numbers as from their stack); False if they agree but a covariance or the fused information is
+    singular (where :func:`fuse` raises LinAlgError). None otherwise (fewer than two, a tentative one,
     stamps that differ, a pair that disagrees, arrays not C-ordered float64 of one size in
     range): then the caller takes the general way, consistent_estimates and fuse."""
     cdef Py_ssize_t k = len(estimates), n = 0, e
@@ -487,7 +489,8 @@ def estimate_checks(list estimates, Py_ssize_t dim, VarianceFloor floor=None, Py
     if _dgemm == NULL:
         return [None] * len(estimates)
     for estimate in estimates:
-        mean, cov, stamp = estimate.mean, estimate.covariance, estimate.stamp
+        # (getattr: an object without a stamp is is_valid_estimate's to judge, which may not read it)
+        mean, cov, stamp = estimate.mean, estimate.covariance, getattr(estimate, "stamp", None)
         if type(mean) is not _ndarray or type(cov) is not _ndarray or not isinstance(stamp, float) \
                 or mean.dtype != _float64 or cov.dtype != _float64 or not 2 <= dim <= MAX_DIM \
                 or (floor is not None and floor.size != dim):

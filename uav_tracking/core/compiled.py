@@ -152,5 +152,6 @@ estimation, ESTIMATION_MISSING = bind_numpy_blas()
 # numpy: only where the two agree.
 LIBM_TRIGONOMETRY = AVAILABLE and numpy_trigonometry_is_libm()
 gate = estimation.gate if estimation is not None and LIBM_TRIGONOMETRY else None
-nearest_update = estimation.nearest_update if gate is not None else None     # the gate's, then ekf_update's
+# the gate's, then ekf_update's (getattr: an extension built before it had none; make rebuilds it)
+nearest_update = getattr(estimation, "nearest_update", None) if gate is not None else None
 turned_kernel = _kernel.turned if LIBM_TRIGONOMETRY else None

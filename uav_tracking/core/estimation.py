@@ -124,8 +124,9 @@ def is_valid_estimate(estimate: TargetEstimate, dim: int, floor: VarianceFloor |
 
 def valid_estimates(estimates, dim: int, floor: VarianceFloor | None = None) -> list[bool]:
     """:func:`is_valid_estimate` of each estimate, the answers the same, in one batched test of
-    the float ones of the right shapes (a team of 20 tested 19 neighbours' one by one: 18% of its
-    step); the others are tested alone. Compiled, each is tested alone: that costs less."""
+    the float ones of the right shapes; the others are tested alone. Compiled, each is tested
+    alone: that costs less. (The agent now checks its neighbours' estimates with
+    ``_estimation.estimate_checks``; the tests hold this one to the compiled code.)"""
     if _compiled is not None or floor is not None:
         return [is_valid_estimate(estimate, dim, floor) for estimate in estimates]
     out = [False] * len(estimates)
