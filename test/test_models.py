@@ -209,6 +209,28 @@ def test_cached_f_and_q_are_the_fresh_block_diagonal_matrices_and_read_only(mode
     assert not np.array_equal(other.process_noise(0.5), ConstantVelocity(noise_density=0.3).process_noise(0.5))
 
 
+@pytest.mark.parametrize("model", [ConstantVelocity(), Singer(12.0, 2.0)])
+def test_the_entries_pick_what_the_index_arrays_pick_as_views(model):
+    state = np.arange(model.dim, dtype=float) * 1.5 - 2.0
+    covariance = np.arange(model.dim ** 2, dtype=float).reshape(model.dim, model.dim)
+    for entries, selector in ((model.position_entries, model.position_selector),
+                              (model.velocity_entries, model.velocity_selector)):
+        assert isinstance(entries, slice)
+        assert np.array_equal(state[entries], state[selector]) and np.shares_memory(state[entries], state)
+    block = covariance[model.position_block_entries]
+    assert np.array_equal(block, covariance[model.position_block]) and np.shares_memory(block, covariance)
+
+
+def test_pair_entries_keeps_the_order_of_an_index_no_slice_can_take():
+    from uav_tracking.core.motion_models import pair_entries
+
+    vector = np.array([10.0, 11.0, 12.0, 13.0])
+    assert pair_entries((0, 2)) == slice(0, 3, 2) and list(vector[pair_entries((1, 3))]) == [11.0, 13.0]
+    for index in ((2, 0), (1, 1), (-1, 2)):         # descending, repeated, negative: the index array
+        picked = pair_entries(index)
+        assert not isinstance(picked, slice) and list(vector[picked]) == list(vector[list(index)])
+
+
 @given(st.floats(-100, 100), st.floats(-2, 2))
 def test_clip_equals_numpy_clip_nan_included(speed, turn):
     limits = UavLimits()

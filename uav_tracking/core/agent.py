@@ -185,8 +185,8 @@ class UavAgent:
         self._information_fusion = estimator.fusion == "information"
         # The estimate's x and y entries (of position, of velocity) as basic slices: views, where
         # the model's index arrays copy.
-        self._position_entries = _pair_entries(estimator.model.position_index)
-        self._velocity_entries = _pair_entries(estimator.model.velocity_index)
+        self._position_entries = estimator.model.position_entries
+        self._velocity_entries = estimator.model.velocity_entries
         # No neighbour's estimate may place the target more precisely than the team's radars can.
         self._variance_floor = variance_floor(estimator.model, finest_sigma(
             [member.noise for member in self.team.values()], settings.standoff_radius), settings.time_step)
@@ -741,13 +741,6 @@ def _usable_detections(array: np.ndarray) -> np.ndarray:
     if compiled.usable_detections_kernel is not None and array.dtype == np.float64:
         return compiled.usable_detections_kernel(array)
     return np.all(np.isfinite(array), axis=1) & (array[:, 0] > 0.0) if len(array) else np.zeros(0, bool)
-
-
-def _pair_entries(index: tuple[int, int]):
-    """What picks entries ``index`` = (i, j) of a vector in that order: the basic slice where
-    0 <= i < j (a view), else the index array (a copy)."""
-    first, second = index
-    return slice(first, second + 1, second - first) if 0 <= first < second else np.array(index)
 
 
 def stamp_of(stamp, default):

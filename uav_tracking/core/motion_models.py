@@ -63,6 +63,25 @@ class LinearMotionModel:
         position covariance."""
         return index_selectors(self.position_index)[1]
 
+    @property
+    def position_entries(self):
+        """What picks the position entries [x, y] of a state in that order, as cheaply as numpy
+        can (:func:`pair_entries`): ``mean[model.position_entries]``."""
+        return pair_entries(self.position_index)
+
+    @property
+    def velocity_entries(self):
+        """What picks the velocity entries [vx, vy] of a state (:func:`pair_entries`)."""
+        return pair_entries(self.velocity_index)
+
+    @property
+    def position_block_entries(self) -> tuple:
+        """What picks the 2x2 position covariance: ``covariance[model.position_block_entries]``,
+        a view through two basic slices where :attr:`position_entries` is one, else
+        :attr:`position_block`."""
+        entries = self.position_entries
+        return (entries, entries) if isinstance(entries, slice) else self.position_block
+
     def extrapolate_positions(self, state: np.ndarray, dt: float, steps: int) -> np.ndarray:
         """Mean positions at t, t+dt, ..., t+steps*dt (shape ``(steps+1, 2)``): Step 3 of Algorithm 1."""
         transition = self.transition(dt)
@@ -97,6 +116,13 @@ def _cached_block(model: LinearMotionModel, axis_matrix: str, dt: float) -> np.n
     out = _block2(getattr(model, axis_matrix)(dt))
     out.flags.writeable = False
     return out
+
+
+def pair_entries(index: tuple[int, int]):
+    """What picks entries ``index`` = (i, j) of a vector in that order: the basic slice where
+    0 <= i < j (a view, no copy on every read), else the index array (a copy)."""
+    first, second = index
+    return slice(first, second + 1, second - first) if 0 <= first < second else np.array(index)
 
 
 @functools.lru_cache(maxsize=16)

@@ -100,11 +100,9 @@ def simulate(scenario: Scenario, progress=None, measurement_noise: bool = True) 
     record.agent_steps = np.full((n_steps, n_uavs), np.nan)
     clock = time.perf_counter
     model = scenario.agent.estimator.model
-    x_index, y_index = model.position_index
     # The position entries and their 2x2 covariance block as basic slices (views: no copy made by
-    # fancy indexing on every record); the model's own selectors for any other layout.
-    position = slice(x_index, y_index + 1, y_index - x_index) if x_index < y_index else model.position_selector
-    position_block = (position, position) if x_index < y_index else model.position_block
+    # fancy indexing on every record).
+    position, position_block = model.position_entries, model.position_block_entries
     link = LinkModel(scenario.faults, scenario.seed, ts)
     mail = Mailboxes(link, ids)
     stamps = {}
