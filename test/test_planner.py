@@ -345,3 +345,34 @@ def test_compiled_neighbour_terms_give_the_numbers_of_the_numpy_broadcast(monkey
         a, b = getattr(got, name), getattr(expected, name)
         assert a.shape == b.shape and np.array_equal(a, b, equal_nan=True), name
     assert compiled.neighbour_terms_kernel is not None
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 2 ** 32 - 1), st.integers(0, 5), st.booleans(), st.floats(0.0, 12.0))
+def test_the_compiled_plan_is_build_then_solve_then_the_clip_bit_for_bit(seed, neighbours, normalised, spread):
+    """ObservationPlanner.plan's one call: PlanningProblem.build's sums, the solve and the projection
+    onto the box, the numbers of those calls; a warm start far outside the box is clipped the same."""
+    rng = np.random.default_rng(seed)
+    plan = planner(gradient_normalization=normalised)
+    state = np.array([*rng.uniform(-1500, 1500, 2), rng.uniform(-3, 3), rng.uniform(15, 25), rng.uniform(-0.5, 0.5)])
+    model = ConstantVelocity()
+    targets = model.extrapolate_positions(model.state_from_position_velocity(rng.uniform(-500, 500, 2),
+                                                                             rng.uniform(-5, 5, 2)), TS, 9)
+    paths = 1e3 * rng.standard_normal((neighbours, 10, 2))
+    noises = [RadarNoise(rng.uniform(5.0, 100.0), rng.uniform(1e-3, 0.05)) for _ in range(neighbours)]
+    warm = initial_sequence(LIMITS, 9) + rng.normal(0, [spread, spread / 20], (9, 2))
+    assert compiled.plan_kernel is not None and plan.compiled, compiled.MISSING
+    sequence, iterations = plan.plan(state, warm, targets, paths, noises)
+    expected, expected_iterations = plan.plan_by_calls(state, warm, targets, paths, noises)
+    assert iterations == expected_iterations and type(iterations) is int
+    assert sequence.shape == expected.shape and sequence.tobytes() == expected.tobytes()
+    assert LIMITS.within(sequence)
+
+
+def test_the_compiled_plan_raises_where_the_solve_raises():
+    """A UAV exactly on the target's first position: the solve's ZeroDivisionError, both ways."""
+    targets = np.tile([100.0, 50.0], (10, 1))
+    state = np.array([100.0, 50.0, 0.0, 20.0, 0.0])
+    for way in (planner().plan, planner().plan_by_calls):
+        with pytest.raises(ZeroDivisionError):
+            way(state, initial_sequence(LIMITS, 9), targets, np.zeros((0, 10, 2)), [])

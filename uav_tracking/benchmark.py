@@ -46,6 +46,7 @@ def capture_instances(scenario, every: int = 1) -> list[Instance]:
     captured = []
     original_build = planner_module.PlanningProblem.build
     original_solve = planner_module.ObservationPlanner.solve
+    original_plan = planner_module.ObservationPlanner.plan
     pending = {}
 
     def build(target_positions, neighbour_positions, neighbour_noises, standoff_radius=None, information=None):
@@ -62,11 +63,14 @@ def capture_instances(scenario, every: int = 1) -> list[Instance]:
 
     planner_module.PlanningProblem.build = staticmethod(build)
     planner_module.ObservationPlanner.solve = solve
+    # The compiled plan is build + solve in one call: here the two calls, so that both see every instance.
+    planner_module.ObservationPlanner.plan = planner_module.ObservationPlanner.plan_by_calls
     try:
         simulate(scenario)
     finally:
         planner_module.PlanningProblem.build = original_build
         planner_module.ObservationPlanner.solve = original_solve
+        planner_module.ObservationPlanner.plan = original_plan
     return captured[::every]
 
 

@@ -192,6 +192,16 @@ def solve(const double[:] state, const double[:, :] warm, const double[:, :] tar
           bint normalised, double initial_step, double termination_step, long max_iterations,
           const double[:, :, :] neighbours, double min_separation):
     """Steps 3-7 of Algorithm 1 from ``warm``: (sequence (horizon, 2), cost, iterations, accepted)."""
+    return _solve(state, warm, targets, others_c, others_x, others_y, a, b, rd2, ts, speed_gain, turn_gain, cruise,
+                  max_change, max_turn, normalised, initial_step, termination_step, max_iterations, neighbours,
+                  min_separation)
+
+
+cdef tuple _solve(const double[:] state, const double[:, :] warm, const double[:, :] targets,
+                  const double[:] others_c, const double[:] others_x, const double[:] others_y, double a, double b,
+                  double rd2, double ts, double speed_gain, double turn_gain, double cruise, double max_change,
+                  double max_turn, bint normalised, double initial_step, double termination_step,
+                  long max_iterations, const double[:, :, :] neighbours, double min_separation):
     cdef Py_ssize_t horizon = warm.shape[0], l
     _check(horizon, state, warm.shape[1], targets,
            min(others_c.shape[0], others_x.shape[0], others_y.shape[0]), neighbours)
@@ -559,13 +569,18 @@ def may_conflict(double own_x, double own_y, list states, list fastest, list age
     return out
 
 
-@cython.cdivision(True)
 def neighbour_fim_terms(const double[:, :] targets, const double[:, :, :] positions,
                         const double[:] range_information, const double[:] bearing_information):
     """(3, L): the sums over the neighbours j, in their order, of
     :func:`~uav_tracking.core.observability.fim_terms` (c, s cos 2beta, s sin 2beta) of their
     radars at ``positions[j]`` (L, 2) seeing ``targets`` (L, 2): PlanningProblem.build's numbers
     (eqs. 7-9), in the same operations; a zero range gives inf or NaN as numpy does."""
+    return _neighbour_terms(targets, positions, range_information, bearing_information)
+
+
+@cython.cdivision(True)
+cdef object _neighbour_terms(const double[:, :] targets, const double[:, :, :] positions,
+                             const double[:] range_information, const double[:] bearing_information):
     cdef Py_ssize_t count = positions.shape[0], steps = targets.shape[0], j, l
     if targets.shape[1] != 2 or (count and (positions.shape[1] != steps or positions.shape[2] != 2)) \
             or range_information.shape[0] != count or bearing_information.shape[0] != count:
@@ -654,26 +669,56 @@ def clip_commands(const double[:, :] commands, double speed_low, double speed_hi
     stays NaN and counts as changed, as ``projected != commands`` says; a tie is between equal
     bits), and one call instead of numpy's four and its comparison. At a zero or NaN bound numpy's
     choice between signed zeros or NaNs is its loop's: UavLimits asks numpy there."""
-    cdef Py_ssize_t count = commands.shape[0], i
     if commands.shape[1] != 2:
         raise ValueError("clip_commands: (n, 2) commands")
-    result = np.empty((count, 2))
-    cdef double[:, ::1] out = result
-    cdef double v, w
+    result = np.empty((commands.shape[0], 2))
+    return result, _clip_into(commands, result, speed_low, speed_high, max_turn)
+
+
+cdef bint _clip_into(const double[:, :] commands, double[:, ::1] out, double speed_low, double speed_high,
+                     double max_turn) noexcept:
+    """:func:`clip_commands` into ``out`` (which may be ``commands`` itself): whether any changed."""
+    cdef Py_ssize_t count = commands.shape[0], i
+    cdef double v, w, given_v, given_w
     cdef bint changed = False
     for i in range(count):
-        v = commands[i, 0]
+        given_v = commands[i, 0]
+        given_w = commands[i, 1]
+        v = given_v
         if v < speed_low:          # a NaN value stays (as numpy's); a NaN bound is numpy's to clip
             v = speed_low
         if v > speed_high:
             v = speed_high
-        w = commands[i, 1]
+        w = given_w
         if w < -max_turn:
             w = -max_turn
         if w > max_turn:
             w = max_turn
         out[i, 0] = v
         out[i, 1] = w
-        if not (v == commands[i, 0] and w == commands[i, 1]):
+        if not (v == given_v and w == given_w):
             changed = True
-    return result, changed
+    return changed
+
+
+_NO_NEIGHBOURS = np.zeros((0, 1, 2))
+
+
+def plan(const double[:] state, const double[:, :] warm, const double[:, :] targets,
+         const double[:, :, :] positions, const double[:] range_information, const double[:] bearing_information,
+         double a, double b, double rd2, double ts, double speed_gain, double turn_gain, double cruise,
+         double max_change, double max_turn, bint normalised, double initial_step, double termination_step,
+         long max_iterations, double speed_low, double speed_high, double turn_limit):
+    """One decision's plan under the paper's objective in one call: the neighbours' FIM sums of
+    PlanningProblem.build (:func:`neighbour_fim_terms`), :func:`solve` from ``warm`` without a
+    separation rule, then UavLimits.clip_changed's projection (:func:`clip_commands` with
+    ``speed_low``, ``speed_high``, ``turn_limit``), each as those functions compute it:
+    (projected sequence (horizon, 2), iterations)."""
+    terms = _neighbour_terms(targets, positions, range_information, bearing_information)
+    cdef double[:, ::1] sums = terms
+    sequence, _, iterations, _ = _solve(state, warm, targets, sums[0], sums[1], sums[2], a, b, rd2, ts,
+                                        speed_gain, turn_gain, cruise, max_change, max_turn, normalised,
+                                        initial_step, termination_step, max_iterations, _NO_NEIGHBOURS, 0.0)
+    cdef double[:, ::1] rows = sequence
+    _clip_into(rows, rows, speed_low, speed_high, turn_limit)
+    return sequence, iterations

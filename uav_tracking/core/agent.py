@@ -697,10 +697,14 @@ class UavAgent:
             if len(self._information) >= 64:
                 self._information.clear()
             information = self._information[ids] = radar_information(neighbour_noises)
+        if not geometry:
+            sequence, iterations = self.planner.plan(own_state, warm, target_positions, neighbour_positions,
+                                                     neighbour_noises, information)
+            return sequence, "mpc", iterations
         problem = PlanningProblem.build(target_positions, neighbour_positions, neighbour_noises,
-                                        settings.standoff_radius if geometry else None, information)
+                                        settings.standoff_radius, information)
         result = self.planner.solve(own_state, warm, problem)
-        if geometry and distance <= threshold:
+        if distance <= threshold:
             extra = self.planner.geometry_pass(own_state, result.sequence, problem)
             return extra.sequence, "mpc", result.iterations + extra.iterations
         return result.sequence, "mpc", result.iterations

@@ -41,6 +41,8 @@ neighbour_terms_kernel = _kernel.neighbour_fim_terms if AVAILABLE else None
 may_conflict_kernel = _kernel.may_conflict if AVAILABLE else None
 usable_detections_kernel = _kernel.usable_detections if AVAILABLE else None
 clip_commands_kernel = _kernel.clip_commands if AVAILABLE else None
+# build + solve + clip in one call (getattr: an extension built before it had none; make rebuilds it)
+plan_kernel = getattr(_kernel, "plan", None) if AVAILABLE else None
 hypot = _kernel.libm_hypot if AVAILABLE else (lambda x, y: float(np.hypot(x, y)))   # np.hypot's numbers
 _all_finite_kernel = _kernel.all_finite if AVAILABLE else None
 

@@ -336,6 +336,35 @@ class ObservationPlanner:
             return self._solve_compiled(state, warm_start, problem)
         return self.solve_numpy(state, warm_start, problem)
 
+    def plan(self, state, warm_start, target_positions, neighbour_positions, neighbour_noises,
+             information: tuple | None = None) -> tuple[np.ndarray, int]:
+        """(sequence, iterations) of :meth:`solve` on :meth:`PlanningProblem.build`'s problem under
+        the paper's objective: one decision's plan. Where the kernel runs and the airframe's box
+        is the compiled clip's, build's sums, the solve and the projection are one compiled call
+        (the same numbers: test_planner.py); else those calls."""
+        positions = np.asarray(neighbour_positions, dtype=float).reshape(len(neighbour_positions),
+                                                                         len(target_positions), 2)
+        box = self.limits._compiled_box
+        if self.compiled and compiled.plan_kernel is not None and box is not None \
+                and self.settings.objective != "standoff_geometry":
+            try:
+                sequence, iterations = compiled.plan_kernel(
+                    np.asarray(state, dtype=float), np.asarray(warm_start, dtype=float),
+                    np.asarray(target_positions, dtype=float), positions,
+                    *(information if information is not None else radar_information(neighbour_noises)),
+                    *self._solve_constants, *box)
+                return sequence, int(iterations)
+            except compiled.NOT_COMPILED:      # e.g. an input not of float64: the calls say what is wrong
+                pass
+        return self.plan_by_calls(state, warm_start, target_positions, positions, neighbour_noises, information)
+
+    def plan_by_calls(self, state, warm_start, target_positions, neighbour_positions, neighbour_noises,
+                      information: tuple | None = None) -> tuple[np.ndarray, int]:
+        """:meth:`plan` as the calls it stands for: :meth:`PlanningProblem.build`, then :meth:`solve`."""
+        result = self.solve(state, warm_start, PlanningProblem.build(target_positions, neighbour_positions,
+                                                                     neighbour_noises, None, information))
+        return result.sequence, result.iterations
+
     def _solve_compiled(self, state, warm_start, problem) -> SolveResult:
         sequence, cost, iterations, accepted = compiled.solve_kernel(     # (it reads warm_start, writes its own)
             np.asarray(state, dtype=float), np.asarray(warm_start, dtype=float), problem.target_positions,
