@@ -133,10 +133,14 @@ class SeparationLayer:
         self.offsets = np.array([(limits.max_speed_change * dv, limits.max_turn_rate * dw)
                                  for dw in fractions for dv in fractions])        # (81, 2)
         self.fastest = limits.cruise_speed + limits.max_speed_change
+        self._held_rows: dict[int, np.ndarray] = {}     # sequence length -> steps_for's row of each step
 
     def steps_for(self, sequence: np.ndarray) -> np.ndarray:
         """A sequence held at its last command up to the look-ahead."""
-        index = np.minimum(np.arange(self.steps), len(sequence) - 1)
+        index = self._held_rows.get(len(sequence))          # (a decision or two per step: built once)
+        if index is None:
+            index = self._held_rows[len(sequence)] = np.minimum(np.arange(self.steps), len(sequence) - 1)
+            index.flags.writeable = False
         return sequence[index]
 
     def required(self, age: float) -> float:
