@@ -277,6 +277,23 @@ def test_the_compiled_kernel_is_the_built_extension():
     assert planner().compiled and planner(kernel="compiled").compiled and not planner(kernel="numpy").compiled
 
 
+def test_an_extension_built_from_an_older_source_counts_as_not_built():
+    """compiled.py's lists name every function the Python code calls of each extension (each
+    def of its .pyx, `bound` a test's); one that lacks any is not used, and says which."""
+    import re
+    import types
+    from pathlib import Path
+
+    source = Path(compiled.__file__).parent
+    for pyx, names in (("_kernel.pyx", compiled.KERNEL_FUNCTIONS), ("_estimation.pyx", compiled.ESTIMATION_FUNCTIONS)):
+        defined = set(re.findall(r"^(?:def|cdef class) (\w+)", (source / pyx).read_text(), re.MULTILINE)) - {"bound"}
+        assert defined == set(names), pyx
+    assert compiled._stale(compiled._kernel, compiled.KERNEL_FUNCTIONS, "_kernel") == ""
+    older = types.SimpleNamespace(**{name: None for name in compiled.KERNEL_FUNCTIONS if name != "plan"})
+    assert compiled._stale(older, compiled.KERNEL_FUNCTIONS, "_kernel") == (
+        "uav_tracking.core._kernel was built from an older source (it has no plan)")
+
+
 def test_without_the_extension_auto_uses_numpy_with_one_warning_and_compiled_says_how_to_build(
         monkeypatch, caplog):
     from uav_tracking.core import planner as planner_module

@@ -19,13 +19,33 @@ import os
 
 import numpy as np
 
+# What the Python code calls in each extension. One built from an older source lacks some: it
+# counts as not built (the numpy code runs, and MISSING says to rebuild), so no call can meet a
+# missing function halfway through a mission.
+KERNEL_FUNCTIONS = ("solve", "geometry_solve", "plan", "rollout", "rollout_positions", "closest_approach",
+                    "extrapolated_positions", "may_conflict", "neighbour_fim_terms", "all_finite",
+                    "usable_detections", "libm_hypot", "turned", "clip_commands")
+ESTIMATION_FUNCTIONS = ("bind", "predict", "kalman_update", "fuse", "position_agreement", "fuse_if_all_agree",
+                        "VarianceFloor", "is_valid_arrays", "estimate_checks", "extrapolate",
+                        "innovation_covariance", "mahalanobis_squared", "ekf_update", "gate", "nearest_update")
+
+
+def _stale(module, names, what: str) -> str:
+    """Why ``module`` cannot serve (it lacks some of ``names``), or ""."""
+    lacking = [name for name in names if not hasattr(module, name)]
+    return (f"uav_tracking.core.{what} was built from an older source (it has no {', '.join(lacking)})"
+            if lacking else "")
+
+
 try:
     from . import _kernel
 except ImportError as error:          # not built (a source tree without `make venv`)
     _kernel = None
     MISSING = f"uav_tracking.core._kernel is not built ({error})"
 else:
-    MISSING = ""
+    MISSING = _stale(_kernel, KERNEL_FUNCTIONS, "_kernel")
+    if MISSING:
+        _kernel = None
 
 AVAILABLE = _kernel is not None
 BUILD_HINT = ("build it with `make venv` (pip install --no-deps --no-build-isolation -e .), "
@@ -41,8 +61,7 @@ neighbour_terms_kernel = _kernel.neighbour_fim_terms if AVAILABLE else None
 may_conflict_kernel = _kernel.may_conflict if AVAILABLE else None
 usable_detections_kernel = _kernel.usable_detections if AVAILABLE else None
 clip_commands_kernel = _kernel.clip_commands if AVAILABLE else None
-# build + solve + clip in one call (getattr: an extension built before it had none; make rebuilds it)
-plan_kernel = getattr(_kernel, "plan", None) if AVAILABLE else None
+plan_kernel = _kernel.plan if AVAILABLE else None           # build + solve + clip in one call
 hypot = _kernel.libm_hypot if AVAILABLE else (lambda x, y: float(np.hypot(x, y)))   # np.hypot's numbers
 _all_finite_kernel = _kernel.all_finite if AVAILABLE else None
 
@@ -117,6 +136,9 @@ def bind_numpy_blas():
         from . import _estimation
     except ImportError as error:
         return None, f"uav_tracking.core._estimation is not built ({error})"
+    stale = _stale(_estimation, ESTIMATION_FUNCTIONS, "_estimation")
+    if stale:
+        return None, stale
     path = numpy_blas_path()
     if path is None:
         return None, f"numpy does not use its bundled OpenBLAS ({NUMPY_BLAS_LIBRARY}*.so not loaded)"
@@ -154,6 +176,5 @@ estimation, ESTIMATION_MISSING = bind_numpy_blas()
 # numpy: only where the two agree.
 LIBM_TRIGONOMETRY = AVAILABLE and numpy_trigonometry_is_libm()
 gate = estimation.gate if estimation is not None and LIBM_TRIGONOMETRY else None
-# the gate's, then ekf_update's (getattr: an extension built before it had none; make rebuilds it)
-nearest_update = getattr(estimation, "nearest_update", None) if gate is not None else None
+nearest_update = estimation.nearest_update if gate is not None else None   # the gate's, then ekf_update's
 turned_kernel = _kernel.turned if LIBM_TRIGONOMETRY else None
