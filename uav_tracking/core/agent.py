@@ -334,48 +334,52 @@ class UavAgent:
     # -- step 2: fusion and planning -----------------------------------------------------------
     def valid_reports(self, stamp: float, reports) -> list[NeighbourReport]:
         """Reports with their invalid parts removed (each removal counted)."""
-        out = []
         dim = self.settings.estimator.model.dim
+        count = self.rejected.count
         known = []
         for report in reports:
             if report.uav_id not in self.team or report.uav_id == self.uav_id:
-                self.rejected.count("reports", "unknown_uav")
+                count("reports", "unknown_uav")
             else:
                 known.append(report)
         # Every estimate checked at once; the answers in the reports' order.
         checks = iter(self._estimate_checks([r.estimate for r in known if r.estimate is not None], dim))
         previous = stamp - self.settings.time_step
+        max_age, horizon = self.settings.neighbour_max_age, self.horizon
+        out = []
         for report in known:
+            state_stamp, state = report.state_stamp, report.state
+            if state is not None:
+                if state_stamp is not None and not 0.0 <= stamp - state_stamp <= max_age:
+                    count("reports", "stale_state")
+                    state = None
+                else:
+                    state = _finite_floats(state, (STATE_SIZE,))
+                    if state is None:
+                        count("reports", "malformed_state")
+            estimate = report.estimate
+            if estimate is not None:
+                estimate = self._neighbour_estimate(stamp, estimate, dim, next(checks))
+            sequence = report.sequence
+            if sequence is not None:
+                sequence = _finite_floats(sequence, (horizon, 2))
+                if sequence is None:
+                    count("reports", "malformed_sequence")
+            direction, claim = report.orbit_direction, report.orbit_claim_time
+            if direction in (-1, 0, 1) and (
+                    claim is None or (isinstance(claim, (int, float)) and math.isfinite(claim) and claim >= 0.0)):
+                direction = int(direction)
+                if direction == 0:
+                    claim = None
+            else:
+                count("reports", "malformed_direction")
+                direction, claim = 0, None
             # Both stamps explicit (the defaults t_k and t_{k-1} written out): a clean report can
             # be held as it is for later decisions (_neighbour_paths).
-            state_stamp, sequence_stamp = report.state_stamp, report.sequence_stamp
-            clean = NeighbourReport(report.uav_id, state_stamp=stamp if state_stamp is None else state_stamp,
-                                    sequence_stamp=previous if sequence_stamp is None else sequence_stamp)
-            if report.state is not None and report.state_stamp is not None and not (
-                    0.0 <= stamp - report.state_stamp <= self.settings.neighbour_max_age):
-                self.rejected.count("reports", "stale_state")
-            elif report.state is not None:
-                state = _as_floats(report.state)
-                if state is not None and state.shape == (STATE_SIZE,) and all_finite(state):
-                    clean.state = state
-                else:
-                    self.rejected.count("reports", "malformed_state")
-            if report.estimate is not None:
-                clean.estimate = self._neighbour_estimate(stamp, report.estimate, dim, next(checks))
-            if report.sequence is not None:
-                sequence = _as_floats(report.sequence)
-                if sequence is not None and sequence.shape == (self.horizon, 2) and all_finite(sequence):
-                    clean.sequence = sequence
-                else:
-                    self.rejected.count("reports", "malformed_sequence")
-            claim = report.orbit_claim_time
-            if report.orbit_direction in (-1, 0, 1) and (
-                    claim is None or (isinstance(claim, (int, float)) and math.isfinite(claim) and claim >= 0.0)):
-                clean.orbit_direction = int(report.orbit_direction)
-                clean.orbit_claim_time = None if clean.orbit_direction == 0 else claim
-            else:
-                self.rejected.count("reports", "malformed_direction")
-            out.append(clean)
+            sequence_stamp = report.sequence_stamp
+            out.append(NeighbourReport(report.uav_id, state, estimate, sequence, direction, claim,
+                                       stamp if state_stamp is None else state_stamp,
+                                       previous if sequence_stamp is None else sequence_stamp))
         unique = {r.uav_id: r for r in out}       # a repeated id counts once (the last report)
         if len(unique) < len(out):
             self.rejected.count("reports", "duplicate_uav")
@@ -749,6 +753,12 @@ def _usable_detections(array: np.ndarray) -> np.ndarray:
 
 def stamp_of(stamp, default):
     return default if stamp is None else stamp
+
+
+def _finite_floats(value, shape: tuple) -> np.ndarray | None:
+    """``value`` as a float array of ``shape`` with every entry finite, or None."""
+    array = _as_floats(value)
+    return array if array is not None and array.shape == shape and all_finite(array) else None
 
 
 def _as_floats(value) -> np.ndarray | None:
