@@ -221,6 +221,19 @@ def test_the_entries_pick_what_the_index_arrays_pick_as_views(model):
     assert np.array_equal(block, covariance[model.position_block]) and np.shares_memory(block, covariance)
 
 
+def test_a_model_whose_positions_no_slice_takes_picks_them_with_index_arrays():
+    class Reversed(ConstantVelocity):          # [x, vx, y, vy] with y read first: descending entries
+        @property
+        def position_index(self):
+            return (2, 0)
+
+    model = Reversed()
+    covariance = np.arange(16.0).reshape(4, 4)
+    assert not isinstance(model.position_entries, slice)
+    assert list(np.arange(4.0)[model.position_entries]) == [2.0, 0.0]
+    assert np.array_equal(covariance[model.position_block_entries], [[10.0, 8.0], [2.0, 0.0]])
+
+
 def test_pair_entries_keeps_the_order_of_an_index_no_slice_can_take():
     from uav_tracking.core.motion_models import pair_entries
 

@@ -10,7 +10,7 @@ from uav_tracking.core.kinematics import UavLimits
 from uav_tracking.core.motion_models import ConstantVelocity
 from uav_tracking.core.planner import (ObservationPlanner, PlannerSettings, PlanningProblem,
                                        initial_sequence, shift_sequence)
-from uav_tracking.core import compiled
+from uav_tracking.core import compiled, planner as planner_module
 from uav_tracking.core.observability import standoff_terms
 from uav_tracking.core.radar import RadarNoise
 
@@ -294,6 +294,58 @@ def test_an_extension_built_from_an_older_source_counts_as_not_built():
         "uav_tracking.core._kernel was built from an older source (it has no plan)")
 
 
+def test_at_import_an_extension_built_from_an_older_source_is_not_used():
+    """A fresh interpreter whose _kernel lacks plan and whose _estimation lacks nearest_update
+    (copies of the built modules without them, in sys.modules before compiled.py imports): neither
+    is used, MISSING and ESTIMATION_MISSING name what they lack, and a planner warns and runs numpy."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent("""
+        import importlib, json, logging, sys, types
+        logging.basicConfig(level=logging.WARNING, stream=sys.stdout, format="%(message)s")
+        for name, dropped in (("_kernel", "plan"), ("_estimation", "nearest_update")):
+            built = importlib.import_module("uav_tracking.core." + name)
+            stale = types.ModuleType(built.__name__)
+            stale.__dict__.update({k: v for k, v in vars(built).items() if k not in (dropped, "__name__")})
+            sys.modules[built.__name__] = stale
+            setattr(sys.modules["uav_tracking.core"], name, stale)
+        from uav_tracking.core import compiled
+        from uav_tracking.core.kinematics import UavLimits
+        from uav_tracking.core.planner import ObservationPlanner, PlannerSettings
+        from uav_tracking.core.radar import RadarNoise
+        planner = ObservationPlanner(UavLimits(), RadarNoise(60.0, 0.0175), PlannerSettings(), 0.5, 500.0)
+        print(json.dumps([compiled.AVAILABLE, compiled.estimation is None, compiled.MISSING,
+                          compiled.ESTIMATION_MISSING, planner.compiled]))
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert len(out.stdout.strip().splitlines()) >= 2, out.stdout
+    warning, report = out.stdout.strip().splitlines()[-2:]
+    import json
+
+    available, estimation_off, missing, estimation_missing, planner_compiled = json.loads(report)
+    assert not available and estimation_off and not planner_compiled
+    assert missing == "uav_tracking.core._kernel was built from an older source (it has no plan)"
+    assert estimation_missing == "uav_tracking.core._estimation was built from an older source (it has no nearest_update)"
+    assert "using the numpy kernel" in warning and "it has no plan" in warning
+
+
+def test_the_separation_layers_held_rows_follow_each_sequence_length():
+    """steps_for holds each sequence's last command up to the look-ahead, whatever its length."""
+    from uav_tracking.core.safety import SafetySettings, SeparationLayer
+
+    layer = SeparationLayer(LIMITS, SafetySettings(look_ahead=10.0), TS, 9)
+    for length in (9, 3, 9, 1, 3):
+        sequence = np.arange(2.0 * length).reshape(length, 2)
+        held = layer.steps_for(sequence)
+        assert held.shape == (layer.steps, 2)
+        assert np.array_equal(held, sequence[np.minimum(np.arange(layer.steps), length - 1)])
+        held[0, 0] = -1.0                       # the rows are the caller's own
+        assert sequence[0, 0] == 0.0
+
+
 def test_without_the_extension_auto_uses_numpy_with_one_warning_and_compiled_says_how_to_build(
         monkeypatch, caplog):
     from uav_tracking.core import planner as planner_module
@@ -365,10 +417,13 @@ def test_compiled_neighbour_terms_give_the_numbers_of_the_numpy_broadcast(monkey
 
 
 @settings(max_examples=150, deadline=None)
-@given(st.integers(0, 2 ** 32 - 1), st.integers(0, 5), st.booleans(), st.floats(0.0, 12.0))
-def test_the_compiled_plan_is_build_then_solve_then_the_clip_bit_for_bit(seed, neighbours, normalised, spread):
+@given(st.integers(0, 2 ** 32 - 1), st.integers(0, 5), st.booleans(), st.floats(0.0, 12.0), st.booleans(),
+       st.sampled_from([None, math.nan, math.inf, -math.inf, 0.0]))
+def test_the_compiled_plan_is_build_then_solve_then_the_clip_bit_for_bit(seed, neighbours, normalised, spread,
+                                                                         held_information, special):
     """ObservationPlanner.plan's one call: PlanningProblem.build's sums, the solve and the projection
-    onto the box, the numbers of those calls; a warm start far outside the box is clipped the same."""
+    onto the box, the numbers of those calls; a warm start far outside the box is clipped the same,
+    and a NaN, an infinity or a neighbour on the target gives what the calls give."""
     rng = np.random.default_rng(seed)
     plan = planner(gradient_normalization=normalised)
     state = np.array([*rng.uniform(-1500, 1500, 2), rng.uniform(-3, 3), rng.uniform(15, 25), rng.uniform(-0.5, 0.5)])
@@ -378,12 +433,54 @@ def test_the_compiled_plan_is_build_then_solve_then_the_clip_bit_for_bit(seed, n
     paths = 1e3 * rng.standard_normal((neighbours, 10, 2))
     noises = [RadarNoise(rng.uniform(5.0, 100.0), rng.uniform(1e-3, 0.05)) for _ in range(neighbours)]
     warm = initial_sequence(LIMITS, 9) + rng.normal(0, [spread, spread / 20], (9, 2))
+    if special is not None:          # one entry of one input: a NaN, an infinity, or a neighbour on the target
+        if special == 0.0 and neighbours:
+            paths[0, rng.integers(10)] = targets[rng.integers(10)]
+        elif special != 0.0:
+            chosen = [state, warm, targets] + ([paths] if neighbours else [])
+            where = chosen[rng.integers(len(chosen))]
+            where.flat[rng.integers(where.size)] = special
+    information = planner_module.radar_information(noises) if held_information else None
     assert compiled.plan_kernel is not None and plan.compiled, compiled.MISSING
-    sequence, iterations = plan.plan(state, warm, targets, paths, noises)
-    expected, expected_iterations = plan.plan_by_calls(state, warm, targets, paths, noises)
+    outcomes = []
+    for way in (plan.plan, plan.plan_by_calls):
+        try:
+            with np.errstate(all="ignore"):
+                outcomes.append(way(state, warm, targets, paths, noises, information))
+        except ZeroDivisionError as error:
+            outcomes.append(type(error))
+    if outcomes[1] is ZeroDivisionError:
+        assert outcomes[0] is ZeroDivisionError
+        return
+    (sequence, iterations), (expected, expected_iterations) = outcomes
     assert iterations == expected_iterations and type(iterations) is int
     assert sequence.shape == expected.shape and sequence.tobytes() == expected.tobytes()
-    assert LIMITS.within(sequence)
+    if special is None:
+        assert LIMITS.within(sequence)
+
+
+def test_an_input_the_plan_kernel_refuses_takes_the_calls(monkeypatch):
+    """Where the compiled plan refuses its input (NOT_COMPILED), plan makes the calls it stands for."""
+    refused = []
+
+    def refusing(*args):
+        refused.append(len(args))
+        raise TypeError("not float64")
+
+    problem_target = make_problem().target_positions
+    paths = [np.array([-100.0, 0.0]) + np.outer(np.arange(10), [10.0, 0.0])]
+    state, warm = CASES["outside"][0], initial_sequence(LIMITS, 9)
+    expected = planner().plan(state, warm, problem_target, paths, [NOISE])
+    monkeypatch.setattr(compiled, "plan_kernel", refusing)
+    got = planner().plan(state, warm, problem_target, paths, [NOISE])
+    assert refused and got[1] == expected[1] and got[0].tobytes() == expected[0].tobytes()
+
+
+def test_plan_is_the_paper_objectives():
+    """The standoff-geometry objective plans with the standoff radius and its second pass."""
+    with pytest.raises(ValueError, match="standoff_geometry"):
+        planner(objective="standoff_geometry").plan(CASES["outside"][0], initial_sequence(LIMITS, 9),
+                                                    make_problem().target_positions, [], [])
 
 
 def test_the_compiled_plan_raises_where_the_solve_raises():

@@ -211,7 +211,9 @@ def _fast(instance):
 
 
 def per_uav_scaling(config_for, sizes, duration, progress=None) -> dict:
-    """Median time of the planning step (neighbour and target extrapolation + solve) per UAV."""
+    """Median time of the planning step per UAV as the agent runs it on captured instances
+    (:meth:`~.core.planner.ObservationPlanner.plan`: the neighbours' FIM sums, the solve, the
+    projection; the extrapolated positions are the captured ones)."""
     from .sim.scenario import load_scenario
 
     out = {}
@@ -221,8 +223,8 @@ def per_uav_scaling(config_for, sizes, duration, progress=None) -> dict:
         times = []
         for ins in instances:
             started = time.perf_counter()
-            PlanningProblem.build(ins.problem.target_positions, ins.neighbour_positions, ins.neighbour_noises)
-            ins.planner.solve(ins.state, ins.warm_start, ins.problem)
+            ins.planner.plan(ins.state, ins.warm_start, ins.problem.target_positions, ins.neighbour_positions,
+                             ins.neighbour_noises)
             times.append(time.perf_counter() - started)
         out[str(size)] = float(1e3 * np.median(times))
         if progress:

@@ -341,12 +341,16 @@ class ObservationPlanner:
         """(sequence, iterations) of :meth:`solve` on :meth:`PlanningProblem.build`'s problem under
         the paper's objective: one decision's plan. Where the kernel runs and the airframe's box
         is the compiled clip's, build's sums, the solve and the projection are one compiled call
-        (the same numbers: test_planner.py); else those calls."""
+        (the same numbers: test_planner.py); else those calls. The standoff-geometry objective
+        plans otherwise (build with the standoff radius, :meth:`solve`, :meth:`geometry_pass`):
+        ValueError."""
+        if self.settings.objective == "standoff_geometry":
+            raise ValueError("plan is the paper objective's; standoff_geometry builds with the standoff radius, "
+                             "solves and runs geometry_pass")
         positions = np.asarray(neighbour_positions, dtype=float).reshape(len(neighbour_positions),
                                                                          len(target_positions), 2)
         box = self.limits._compiled_box
-        if self.compiled and compiled.plan_kernel is not None and box is not None \
-                and self.settings.objective != "standoff_geometry":
+        if self.compiled and compiled.plan_kernel is not None and box is not None:
             try:
                 sequence, iterations = compiled.plan_kernel(
                     np.asarray(state, dtype=float), np.asarray(warm_start, dtype=float),
@@ -360,7 +364,8 @@ class ObservationPlanner:
 
     def plan_by_calls(self, state, warm_start, target_positions, neighbour_positions, neighbour_noises,
                       information: tuple | None = None) -> tuple[np.ndarray, int]:
-        """:meth:`plan` as the calls it stands for: :meth:`PlanningProblem.build`, then :meth:`solve`."""
+        """:meth:`plan` as the calls it stands for: :meth:`PlanningProblem.build`, then :meth:`solve`
+        (the paper's objective)."""
         result = self.solve(state, warm_start, PlanningProblem.build(target_positions, neighbour_positions,
                                                                      neighbour_noises, None, information))
         return result.sequence, result.iterations

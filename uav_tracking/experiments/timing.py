@@ -30,14 +30,16 @@ def experiment_timing(out: Path, quick=False):
             t1 = time.perf_counter()
             for positions in ins.neighbour_positions:
                 rollout(np.r_[positions[0], 0.0, 20.0, 0.0], ins.warm_start, planner.limits, scenario.time_step)
+            rolled = time.perf_counter()
             PlanningProblem.build(ins.problem.target_positions, ins.neighbour_positions, ins.neighbour_noises)
             t2 = time.perf_counter()
             split = _timed_solve(planner, ins)
             parts += np.array([t1 - t0, t2 - t1, *split])
             totals.append(t2 - t0 + sum(split))
-            t3 = time.perf_counter()
-            planner.solve(ins.state, ins.warm_start, ins.problem)
-            compiled_totals.append(time.perf_counter() - t3 + (t2 - t0))
+            t3 = time.perf_counter()          # the default kernel as the agent runs it: the sums, solve and clip in one
+            planner.plan(ins.state, ins.warm_start, ins.problem.target_positions, ins.neighbour_positions,
+                         ins.neighbour_noises)
+            compiled_totals.append(time.perf_counter() - t3 + (rolled - t0))
         mean_parts = 1e3 * parts / len(instances)
         result["ms"][str(n)] = {"target_extrapolation": mean_parts[0], "uav_extrapolation": mean_parts[1],
                                 "gradient": mean_parts[2], "performance_function": mean_parts[3],
