@@ -332,6 +332,27 @@ def test_at_import_an_extension_built_from_an_older_source_is_not_used():
     assert "using the numpy kernel" in warning and "it has no plan" in warning
 
 
+def test_an_agent_says_once_why_the_estimator_runs_numpy(monkeypatch, caplog, paper_config):
+    from uav_tracking.core.agent import UavAgent
+    from uav_tracking.sim.scenario import load_scenario
+
+    scenario = load_scenario(paper_config)
+    monkeypatch.setattr(compiled, "ESTIMATION_MISSING",
+                        "uav_tracking.core._estimation was built from an older source (it has no gate)")
+    monkeypatch.setattr(compiled, "_warned_estimation", False)
+    with caplog.at_level("WARNING", logger=compiled.__name__):
+        for uav in scenario.uavs:
+            UavAgent(uav.profile, scenario.team, scenario.agent)
+    messages = [r.getMessage() for r in caplog.records if r.name == compiled.__name__]
+    assert len(messages) == 1 and "it has no gate" in messages[0] and "make venv" in messages[0]
+    monkeypatch.setattr(compiled, "ESTIMATION_MISSING", "")           # in use: nothing to say
+    monkeypatch.setattr(compiled, "_warned_estimation", False)
+    caplog.clear()
+    with caplog.at_level("WARNING", logger=compiled.__name__):
+        UavAgent(scenario.uavs[0].profile, scenario.team, scenario.agent)
+    assert not [r for r in caplog.records if r.name == compiled.__name__]
+
+
 def test_the_separation_layers_held_rows_follow_each_sequence_length():
     """steps_for holds each sequence's last command up to the look-ahead, whatever its length."""
     from uav_tracking.core.safety import SafetySettings, SeparationLayer

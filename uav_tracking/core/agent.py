@@ -150,6 +150,7 @@ class UavAgent:
     def __init__(self, profile: UavProfile, team: list[UavProfile], settings: AgentSettings):
         if settings.method not in ("mpc", "lvfg"):
             raise ValueError(f"method must be mpc or lvfg, not {settings.method!r}")
+        compiled.warn_if_estimation_missing()
         self.profile = profile
         self.settings = settings
         self.team = {member.uav_id: member for member in team}

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import ctypes
 import glob
+import logging
 import os
 
 import numpy as np
@@ -172,6 +173,19 @@ def numpy_trigonometry_is_libm(count: int = 1000) -> bool:
 
 
 estimation, ESTIMATION_MISSING = bind_numpy_blas()
+_warned_estimation = False
+
+
+def warn_if_estimation_missing() -> None:
+    """Log once per process why the estimator runs its numpy code in place of :data:`estimation`
+    (not built, built from an older source, or numpy without its own OpenBLAS): same numbers,
+    slower. The agent calls it; the planner warns for the kernel likewise."""
+    global _warned_estimation
+    if ESTIMATION_MISSING and not _warned_estimation:
+        _warned_estimation = True
+        hint = f"; {BUILD_HINT}" if " built" in ESTIMATION_MISSING else ""
+        logging.getLogger(__name__).warning("estimator: %s; using its numpy code (same numbers, slower)%s",
+                                            ESTIMATION_MISSING, hint)
 # The compiled gate and bearing turn wrap bearings with libm where the numpy code wraps them with
 # numpy: only where the two agree.
 LIBM_TRIGONOMETRY = AVAILABLE and numpy_trigonometry_is_libm()
