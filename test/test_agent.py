@@ -9,6 +9,8 @@ from uav_tracking.core.agent import NeighbourReport, UavAgent
 from uav_tracking.core.estimation import TargetEstimate
 from uav_tracking.sim.scenario import load_scenario
 
+from conftest import CONFIG
+
 
 @pytest.fixture
 def scenario(paper_config):
@@ -327,3 +329,66 @@ def test_neighbour_paths_compiled_and_in_numpy_are_the_airframe_rollout_to_the_b
     assert np.array_equal(got, expected, equal_nan=True)
     assert np.array_equal(numpy_paths, expected, equal_nan=True)
     assert compiled.extrapolated_positions_kernel is not None
+
+
+def _report_part(kind, value, rng):
+    """A state (5,) or sequence (9, 2) as a neighbour might send it, from clean to hostile."""
+    shape = (5,) if kind == "state" else (9, 2)
+    clean = rng.uniform(-100.0, 100.0, shape)
+    if value == "nan":
+        clean.flat[rng.integers(clean.size)] = math.nan
+    return {"none": None, "clean": clean, "nan": clean, "list": clean.tolist(), "float32": clean.astype(np.float32),
+            "short": clean[:-1], "text": "x", "strided": np.repeat(clean, 2, axis=-1)[..., ::2],
+            "big-endian": clean.astype(">f8"), "read-only": np.frombuffer(clean.tobytes()).reshape(shape)}[value]
+
+
+PARTS = ["none", "clean", "clean", "nan", "list", "float32", "short", "text", "strided", "big-endian", "read-only"]
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.integers(0, 2 ** 32 - 1),
+       st.lists(st.tuples(st.sampled_from([2, 3, 4, 5, 3, 9]), st.sampled_from(PARTS), st.sampled_from(PARTS),
+                          st.sampled_from([None, 100.0, 99.5, 100, -1.0, math.nan, 50.0]),
+                          st.sampled_from([-1, 0, 1, 1, 2, True, 1.0, np.int64(1), "x"]),
+                          st.sampled_from([None, 3.0, 0.0, -1.0, math.nan, math.inf, 4, True]),
+                          st.booleans()), max_size=6))
+def test_the_compiled_report_checks_keep_what_the_checks_keep_and_count_the_same(seed, parts):
+    """valid_reports with its compiled pass (clean_reports) and without: the same reports, the
+    same arrays (the very objects kept), the same counts in the same order, for clean and hostile
+    parts (lists, other dtypes, strides, NaN, stale or odd stamps, odd directions and claims)."""
+    from uav_tracking.core import compiled
+
+    assert compiled.clean_reports_kernel is not None, compiled.MISSING
+    rng = np.random.default_rng(seed)
+    scenario = load_scenario(CONFIG / "paper_5uav.yaml")
+    reports = []
+    for uav_id, state, sequence, state_stamp, direction, claim, estimated in parts:
+        estimate = TargetEstimate(100.0, np.array([2000.0, 4.0, 400.0, 3.0]), np.diag([900.0, 4.0, 900.0, 4.0])) \
+            if estimated else None
+        reports.append(NeighbourReport(uav_id, _report_part("state", state, rng), estimate,
+                                       _report_part("sequence", sequence, rng), direction, claim,
+                                       state_stamp=state_stamp))
+    outcomes = []
+    for kernel in (compiled.clean_reports_kernel, None):
+        agent = UavAgent(scenario.uavs[0].profile, scenario.team, scenario.agent)
+        held = compiled.clean_reports_kernel
+        compiled.clean_reports_kernel = kernel
+        try:
+            kept = agent.valid_reports(100.0, reports)
+        finally:
+            compiled.clean_reports_kernel = held
+        outcomes.append((kept, list(agent.rejected.by_reason.items()), agent.rejected.reports))
+    (fast, fast_counts, fast_total), (slow, slow_counts, slow_total) = outcomes
+    assert fast_counts == slow_counts and fast_total == slow_total
+    assert [r.uav_id for r in fast] == [r.uav_id for r in slow]
+    sent = {r.uav_id: r for r in reports}           # the last report of each id is the one kept
+    for a, b in zip(fast, slow):
+        assert (a.orbit_direction, a.orbit_claim_time, a.state_stamp, a.sequence_stamp) == \
+            (b.orbit_direction, b.orbit_claim_time, b.state_stamp, b.sequence_stamp)
+        assert type(a.orbit_direction) is type(b.orbit_direction) is int
+        for part in ("state", "sequence"):
+            x, y, given = getattr(a, part), getattr(b, part), getattr(sent[a.uav_id], part)
+            assert (x is None) == (y is None) and (x is given) == (y is given)
+            if x is not None:
+                assert x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes()
+        assert (a.estimate is None) == (b.estimate is None)

@@ -626,6 +626,72 @@ def all_finite(values):
     raise ValueError("all_finite: one or two dimensions")
 
 
+_ndarray = np.ndarray
+_float64 = np.dtype(np.float64)
+
+
+cdef bint _finite_floats(object value, Py_ssize_t rows, Py_ssize_t columns) except -1:
+    """``value`` is a float64 ndarray (that very type) of shape (rows,) (columns 0) or (rows,
+    columns), every entry finite: what agent._finite_floats keeps as it is."""
+    cdef const double[:] row
+    cdef const double[:, :] table
+    cdef Py_ssize_t i, j
+    if type(value) is not _ndarray or value.dtype != _float64:
+        return False
+    if columns == 0:
+        if value.ndim != 1 or value.shape[0] != rows:
+            return False
+        row = value
+        for i in range(rows):
+            if not isfinite(row[i]):
+                return False
+        return True
+    if value.ndim != 2 or value.shape[0] != rows or value.shape[1] != columns:
+        return False
+    table = value
+    for i in range(rows):
+        for j in range(columns):
+            if not isfinite(table[i, j]):
+                return False
+    return True
+
+
+def clean_reports(list reports, double stamp, double max_age, Py_ssize_t state_size, Py_ssize_t horizon):
+    """UavAgent.valid_reports' checks of each report's state (fresh, a finite (state_size,)
+    float64 array), sequence (a finite (horizon, 2) one) and orbit direction (-1, 0 or 1, an int,
+    with no claim or a finite claim time >= 0, a float), for the reports that pass them as they
+    are: (state, sequence, direction, claim: None for direction 0), a missing part None. None for
+    a report with anything else (a part to drop, a list, another dtype, an int stamp): the
+    caller checks that one in Python, and counts what it drops."""
+    cdef list out = []
+    cdef double age
+    for report in reports:
+        state, state_stamp = report.state, report.state_stamp
+        if state is not None:
+            if state_stamp is not None:
+                if type(state_stamp) is not float:
+                    out.append(None)
+                    continue
+                age = stamp - <double> state_stamp
+                if not (0.0 <= age <= max_age):
+                    out.append(None)
+                    continue
+            if not _finite_floats(state, state_size, 0):
+                out.append(None)
+                continue
+        sequence = report.sequence
+        if sequence is not None and not _finite_floats(sequence, horizon, 2):
+            out.append(None)
+            continue
+        direction, claim = report.orbit_direction, report.orbit_claim_time
+        if type(direction) is not int or not -1 <= direction <= 1 or (
+                claim is not None and (type(claim) is not float or not isfinite(<double> claim) or not claim >= 0.0)):
+            out.append(None)
+            continue
+        out.append((state, sequence, direction, None if direction == 0 else claim))
+    return out
+
+
 def usable_detections(const double[:, :] detections):
     """The detections (m, 2) with a finite range and bearing and a positive range, as a bool
     array: np.all(np.isfinite(d), axis=1) & (d[:, 0] > 0.0)."""

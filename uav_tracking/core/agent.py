@@ -336,11 +336,10 @@ class UavAgent:
     def valid_reports(self, stamp: float, reports) -> list[NeighbourReport]:
         """Reports with their invalid parts removed (each removal counted)."""
         dim = self.settings.estimator.model.dim
-        count = self.rejected.count
         known = []
         for report in reports:
             if report.uav_id not in self.team or report.uav_id == self.uav_id:
-                count("reports", "unknown_uav")
+                self.rejected.count("reports", "unknown_uav")
             else:
                 known.append(report)
         # Every estimate checked at once; the answers in the reports' order.
@@ -348,36 +347,15 @@ class UavAgent:
         previous = stamp - self.settings.time_step
         max_age, horizon = self.settings.neighbour_max_age, self.horizon
         out = []
-        for report in known:
-            state_stamp, state = report.state_stamp, report.state
-            if state is not None:
-                if state_stamp is not None and not 0.0 <= stamp - state_stamp <= max_age:
-                    count("reports", "stale_state")
-                    state = None
-                else:
-                    state = _finite_floats(state, (STATE_SIZE,))
-                    if state is None:
-                        count("reports", "malformed_state")
-            estimate = report.estimate
-            if estimate is not None:
-                estimate = self._neighbour_estimate(stamp, estimate, dim, next(checks))
-            sequence = report.sequence
-            if sequence is not None:
-                sequence = _finite_floats(sequence, (horizon, 2))
-                if sequence is None:
-                    count("reports", "malformed_sequence")
-            direction, claim = report.orbit_direction, report.orbit_claim_time
-            if direction in (-1, 0, 1) and (
-                    claim is None or (isinstance(claim, (int, float)) and math.isfinite(claim) and claim >= 0.0)):
-                direction = int(direction)
-                if direction == 0:
-                    claim = None
-            else:
-                count("reports", "malformed_direction")
-                direction, claim = 0, None
+        for report, clean in zip(known, self._clean_reports(known, stamp, max_age, horizon)):
+            if clean is None:
+                state, estimate, sequence, direction, claim = self._report_parts(stamp, report, dim, checks)
+            else:                               # every other part as it is (the compiled pass): nothing to count
+                state, sequence, direction, claim = clean
+                estimate = self._report_estimate(stamp, report, dim, checks)
             # Both stamps explicit (the defaults t_k and t_{k-1} written out): a clean report can
             # be held as it is for later decisions (_neighbour_paths).
-            sequence_stamp = report.sequence_stamp
+            state_stamp, sequence_stamp = report.state_stamp, report.sequence_stamp
             out.append(NeighbourReport(report.uav_id, state, estimate, sequence, direction, claim,
                                        stamp if state_stamp is None else state_stamp,
                                        previous if sequence_stamp is None else sequence_stamp))
@@ -385,6 +363,54 @@ class UavAgent:
         if len(unique) < len(out):
             self.rejected.count("reports", "duplicate_uav")
         return sorted(unique.values(), key=lambda r: r.uav_id)
+
+    def _report_parts(self, stamp, report, dim, checks) -> tuple:
+        """(state, estimate, sequence, direction, claim) of one report, each part that fails its
+        check dropped (None; direction 0) and counted, in this order."""
+        count = self.rejected.count
+        state, state_stamp = report.state, report.state_stamp
+        if state is not None:
+            if state_stamp is not None and not 0.0 <= stamp - state_stamp <= self.settings.neighbour_max_age:
+                count("reports", "stale_state")
+                state = None
+            else:
+                state = _finite_floats(state, (STATE_SIZE,))
+                if state is None:
+                    count("reports", "malformed_state")
+        estimate = self._report_estimate(stamp, report, dim, checks)
+        sequence = report.sequence
+        if sequence is not None:
+            sequence = _finite_floats(sequence, (self.horizon, 2))
+            if sequence is None:
+                count("reports", "malformed_sequence")
+        direction, claim = report.orbit_direction, report.orbit_claim_time
+        if direction in (-1, 0, 1) and (
+                claim is None or (isinstance(claim, (int, float)) and math.isfinite(claim) and claim >= 0.0)):
+            direction = int(direction)
+            if direction == 0:
+                claim = None
+        else:
+            count("reports", "malformed_direction")
+            direction, claim = 0, None
+        return state, estimate, sequence, direction, claim
+
+    def _report_estimate(self, stamp, report, dim, checks):
+        """The report's estimate brought to ``stamp`` (:meth:`_neighbour_estimate`, its check the
+        next of ``checks``), or None."""
+        estimate = report.estimate
+        return None if estimate is None else self._neighbour_estimate(stamp, estimate, dim, next(checks))
+
+    @staticmethod
+    def _clean_reports(reports, stamp, max_age, horizon) -> list:
+        """For each report, (state, sequence, direction, claim) if its state, sequence and
+        direction pass valid_reports' checks as they are (one compiled pass:
+        test_agent.py holds it to the checks), else None (those are checked one by one)."""
+        if reports and compiled.clean_reports_kernel is not None:
+            try:
+                return compiled.clean_reports_kernel(reports, stamp, max_age, STATE_SIZE, horizon)
+            except compiled.NOT_COMPILED:
+                pass
+        return [None] * len(reports)
 
     def _neighbour_estimate(self, stamp, estimate, dim, check=None):
         """A neighbour's estimate brought to ``stamp``, or None (counted) if unusable: malformed,

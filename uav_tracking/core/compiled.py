@@ -25,7 +25,7 @@ import numpy as np
 # missing function halfway through a mission.
 KERNEL_FUNCTIONS = ("solve", "geometry_solve", "plan", "rollout", "rollout_positions", "closest_approach",
                     "extrapolated_positions", "may_conflict", "neighbour_fim_terms", "all_finite",
-                    "usable_detections", "libm_hypot", "turned", "clip_commands")
+                    "usable_detections", "libm_hypot", "turned", "clip_commands", "clean_reports")
 ESTIMATION_FUNCTIONS = ("bind", "predict", "kalman_update", "fuse", "position_agreement", "fuse_if_all_agree",
                         "VarianceFloor", "is_valid_arrays", "estimate_checks", "extrapolate",
                         "innovation_covariance", "mahalanobis_squared", "ekf_update", "gate", "nearest_update")
@@ -63,6 +63,7 @@ may_conflict_kernel = _kernel.may_conflict if AVAILABLE else None
 usable_detections_kernel = _kernel.usable_detections if AVAILABLE else None
 clip_commands_kernel = _kernel.clip_commands if AVAILABLE else None
 plan_kernel = _kernel.plan if AVAILABLE else None           # build + solve + clip in one call
+clean_reports_kernel = _kernel.clean_reports if AVAILABLE else None
 hypot = _kernel.libm_hypot if AVAILABLE else (lambda x, y: float(np.hypot(x, y)))   # np.hypot's numbers
 _all_finite_kernel = _kernel.all_finite if AVAILABLE else None
 
