@@ -339,10 +339,16 @@ def _report_part(kind, value, rng):
         clean.flat[rng.integers(clean.size)] = math.nan
     return {"none": None, "clean": clean, "nan": clean, "list": clean.tolist(), "float32": clean.astype(np.float32),
             "short": clean[:-1], "text": "x", "strided": np.repeat(clean, 2, axis=-1)[..., ::2],
-            "big-endian": clean.astype(">f8"), "read-only": np.frombuffer(clean.tobytes()).reshape(shape)}[value]
+            "big-endian": clean.astype(">f8"), "read-only": np.frombuffer(clean.tobytes()).reshape(shape),
+            "metadata": clean.astype(np.dtype(np.float64, metadata={"unit": "m"}))}[value]
 
 
-PARTS = ["none", "clean", "clean", "nan", "list", "float32", "short", "text", "strided", "big-endian", "read-only"]
+PARTS = ["none", "clean", "clean", "nan", "list", "float32", "short", "text", "strided", "big-endian", "read-only",
+         "metadata"]
+
+
+class _ReportOfItsOwn(NeighbourReport):
+    """A report type of a caller's own (its parts could be computed): always the checks one by one."""
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -351,8 +357,9 @@ PARTS = ["none", "clean", "clean", "nan", "list", "float32", "short", "text", "s
                           st.sampled_from([None, 100.0, 99.5, 100, -1.0, math.nan, 50.0]),
                           st.sampled_from([-1, 0, 1, 1, 2, True, 1.0, np.int64(1), "x"]),
                           st.sampled_from([None, 3.0, 0.0, -1.0, math.nan, math.inf, 4, True]),
-                          st.booleans()), max_size=6))
-def test_the_compiled_report_checks_keep_what_the_checks_keep_and_count_the_same(seed, parts):
+                          st.booleans(), st.booleans()), max_size=6),
+       st.sampled_from([100.0, 100, np.nextafter(np.longdouble(100.0), np.longdouble(0.0)), np.float64(100.0)]))
+def test_the_compiled_report_checks_keep_what_the_checks_keep_and_count_the_same(seed, parts, stamp):
     """valid_reports with its compiled pass (clean_reports) and without: the same reports, the
     same arrays (the very objects kept), the same counts in the same order, for clean and hostile
     parts (lists, other dtypes, strides, NaN, stale or odd stamps, odd directions and claims)."""
@@ -362,19 +369,19 @@ def test_the_compiled_report_checks_keep_what_the_checks_keep_and_count_the_same
     rng = np.random.default_rng(seed)
     scenario = load_scenario(CONFIG / "paper_5uav.yaml")
     reports = []
-    for uav_id, state, sequence, state_stamp, direction, claim, estimated in parts:
+    for uav_id, state, sequence, state_stamp, direction, claim, estimated, own_type in parts:
         estimate = TargetEstimate(100.0, np.array([2000.0, 4.0, 400.0, 3.0]), np.diag([900.0, 4.0, 900.0, 4.0])) \
             if estimated else None
-        reports.append(NeighbourReport(uav_id, _report_part("state", state, rng), estimate,
-                                       _report_part("sequence", sequence, rng), direction, claim,
-                                       state_stamp=state_stamp))
+        kind = _ReportOfItsOwn if own_type else NeighbourReport
+        reports.append(kind(uav_id, _report_part("state", state, rng), estimate,
+                            _report_part("sequence", sequence, rng), direction, claim, state_stamp=state_stamp))
     outcomes = []
     for kernel in (compiled.clean_reports_kernel, None):
         agent = UavAgent(scenario.uavs[0].profile, scenario.team, scenario.agent)
         held = compiled.clean_reports_kernel
         compiled.clean_reports_kernel = kernel
         try:
-            kept = agent.valid_reports(100.0, reports)
+            kept = agent.valid_reports(stamp, reports)
         finally:
             compiled.clean_reports_kernel = held
         outcomes.append((kept, list(agent.rejected.by_reason.items()), agent.rejected.reports))
@@ -392,3 +399,71 @@ def test_the_compiled_report_checks_keep_what_the_checks_keep_and_count_the_same
             if x is not None:
                 assert x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes()
         assert (a.estimate is None) == (b.estimate is None)
+
+
+def test_a_report_the_compiled_pass_cannot_read_raises_where_the_checks_raise(scenario):
+    """An object without every part after a stale report: the stale state is counted, then the
+    checks raise, as they did before the compiled pass (which gives every report back to them)."""
+    from types import SimpleNamespace
+
+    from uav_tracking.core import compiled
+
+    lacking = SimpleNamespace(uav_id=2, state=np.arange(5.0), estimate=None, sequence=np.ones((9, 2)),
+                              orbit_direction=1, state_stamp=99.0)            # no orbit_claim_time
+    five = load_scenario(CONFIG / "paper_5uav.yaml")
+    outcomes = []
+    for kernel in (compiled.clean_reports_kernel, None):
+        agent = UavAgent(five.uavs[0].profile, five.team, five.agent)
+        held, compiled.clean_reports_kernel = compiled.clean_reports_kernel, kernel
+        try:
+            with pytest.raises(AttributeError, match="orbit_claim_time"):
+                agent.valid_reports(100.0, [NeighbourReport(3, np.arange(5.0), state_stamp=50.0), lacking])
+        finally:
+            compiled.clean_reports_kernel = held
+        outcomes.append(dict(agent.rejected.by_reason))
+    assert outcomes[0] == outcomes[1] == {"stale_state": 1}
+
+
+@pytest.mark.parametrize("case", ["extended-precision stamp", "dtype with metadata", "report of its own type"])
+def test_what_the_compiled_report_pass_cannot_judge_is_left_to_the_checks(case):
+    """Three reports the compiled pass would misjudge if it took them: a stamp of more precision
+    than a double (just before 100 s, so a state of 100 s is from the future: stale), an array
+    whose dtype carries metadata (the checks keep a view of it, not it), a report of a type of
+    its own (its parts may be computed). Each gives what the checks give."""
+    from uav_tracking.core import compiled
+
+    stamp, state = 100.0, np.arange(5.0)
+    kind = NeighbourReport
+    if case == "extended-precision stamp":
+        stamp = np.nextafter(np.longdouble(100.0), np.longdouble(0.0))
+    elif case == "dtype with metadata":
+        state = state.astype(np.dtype(np.float64, metadata={"unit": "m"}))
+    else:
+        class Computed(NeighbourReport):
+            reads = 0
+
+            @property
+            def orbit_claim_time(self):          # an int: the pass would read it, refuse it, and the checks read it again
+                Computed.reads += 1
+                return 4
+
+            @orbit_claim_time.setter
+            def orbit_claim_time(self, value):
+                pass
+
+        kind = Computed
+    report = kind(2, state, None, np.ones((9, 2)), 1, 3.0, state_stamp=100.0)
+    five = load_scenario(CONFIG / "paper_5uav.yaml")
+    outcomes = []
+    for kernel in (compiled.clean_reports_kernel, None):
+        if kind is not NeighbourReport:
+            kind.reads = 0
+        agent = UavAgent(five.uavs[0].profile, five.team, five.agent)
+        held, compiled.clean_reports_kernel = compiled.clean_reports_kernel, kernel
+        try:
+            kept = agent.valid_reports(stamp, [report])[0]
+        finally:
+            compiled.clean_reports_kernel = held
+        outcomes.append((kept.state is None, kept.state is state, dict(agent.rejected.by_reason),
+                         getattr(kind, "reads", 0)))
+    assert outcomes[0] == outcomes[1]

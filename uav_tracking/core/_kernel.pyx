@@ -636,8 +636,8 @@ cdef bint _finite_floats(object value, Py_ssize_t rows, Py_ssize_t columns) exce
     cdef const double[:] row
     cdef const double[:, :] table
     cdef Py_ssize_t i, j
-    if type(value) is not _ndarray or value.dtype != _float64:
-        return False
+    if type(value) is not _ndarray or value.dtype != _float64 or value.dtype.metadata is not None:
+        return False                  # (np.asarray(value, dtype=float) would not give it back as it is)
     if columns == 0:
         if value.ndim != 1 or value.shape[0] != rows:
             return False
@@ -656,16 +656,21 @@ cdef bint _finite_floats(object value, Py_ssize_t rows, Py_ssize_t columns) exce
     return True
 
 
-def clean_reports(list reports, double stamp, double max_age, Py_ssize_t state_size, Py_ssize_t horizon):
+def clean_reports(list reports, double stamp, double max_age, Py_ssize_t state_size, Py_ssize_t horizon,
+                  report_type):
     """UavAgent.valid_reports' checks of each report's state (fresh, a finite (state_size,)
     float64 array), sequence (a finite (horizon, 2) one) and orbit direction (-1, 0 or 1, an int,
     with no claim or a finite claim time >= 0, a float), for the reports that pass them as they
     are: (state, sequence, direction, claim: None for direction 0), a missing part None. None for
     a report with anything else (a part to drop, a list, another dtype, an int stamp): the
-    caller checks that one in Python, and counts what it drops."""
+    caller checks that one in Python, and counts what it drops. Only reports of ``report_type``
+    itself (a subclass may compute its parts)."""
     cdef list out = []
     cdef double age
     for report in reports:
+        if type(report) is not report_type:
+            out.append(None)
+            continue
         state, state_stamp = report.state, report.state_stamp
         if state is not None:
             if state_stamp is not None:

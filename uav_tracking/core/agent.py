@@ -404,11 +404,14 @@ class UavAgent:
     def _clean_reports(reports, stamp, max_age, horizon) -> list:
         """For each report, (state, sequence, direction, claim) if its state, sequence and
         direction pass valid_reports' checks as they are (one compiled pass:
-        test_agent.py holds it to the checks), else None (those are checked one by one)."""
-        if reports and compiled.clean_reports_kernel is not None:
+        test_agent.py holds it to the checks), else None (those are checked one by one). A
+        stamp that is no float, or anything the pass raises, leaves every report to the checks,
+        which then count and raise as they would have."""
+        if reports and compiled.clean_reports_kernel is not None and type(stamp) is float \
+                and type(max_age) is float:
             try:
-                return compiled.clean_reports_kernel(reports, stamp, max_age, STATE_SIZE, horizon)
-            except compiled.NOT_COMPILED:
+                return compiled.clean_reports_kernel(reports, stamp, max_age, STATE_SIZE, horizon, NeighbourReport)
+            except Exception:               # noqa: BLE001 - the checks one by one say what is wrong, in order
                 pass
         return [None] * len(reports)
 
