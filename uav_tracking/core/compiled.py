@@ -174,6 +174,14 @@ def numpy_trigonometry_is_libm(count: int = 1000) -> bool:
 
 
 estimation, ESTIMATION_MISSING = bind_numpy_blas()
+# The compiled gate and bearing turn wrap bearings with libm where the numpy code wraps them with
+# numpy: only where the two agree.
+LIBM_TRIGONOMETRY = AVAILABLE and numpy_trigonometry_is_libm()
+gate = estimation.gate if estimation is not None and LIBM_TRIGONOMETRY else None
+nearest_update = estimation.nearest_update if gate is not None else None   # the gate's, then ekf_update's
+turned_kernel = _kernel.turned if LIBM_TRIGONOMETRY else None
+
+
 _warned_estimation = False
 
 
@@ -187,9 +195,3 @@ def warn_if_estimation_missing() -> None:
         hint = f"; {BUILD_HINT}" if " built" in ESTIMATION_MISSING else ""
         logging.getLogger(__name__).warning("estimator: %s; using its numpy code (same numbers, slower)%s",
                                             ESTIMATION_MISSING, hint)
-# The compiled gate and bearing turn wrap bearings with libm where the numpy code wraps them with
-# numpy: only where the two agree.
-LIBM_TRIGONOMETRY = AVAILABLE and numpy_trigonometry_is_libm()
-gate = estimation.gate if estimation is not None and LIBM_TRIGONOMETRY else None
-nearest_update = estimation.nearest_update if gate is not None else None   # the gate's, then ekf_update's
-turned_kernel = _kernel.turned if LIBM_TRIGONOMETRY else None
