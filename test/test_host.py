@@ -137,3 +137,73 @@ def test_a_hosted_node_whose_arguments_rcl_refuses_fails_the_process_with_one_li
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("host: error: ") and "Traceback" not in result.stderr, lines
+
+
+STUCK_SCRIPT = '''
+import sys, time
+from rclpy.node import Node
+from std_msgs.msg import String
+from uav_tracking.ros import common, host, qos, topics
+
+common.STUCK_EXIT_S = 1.0
+host.END_GRACE_S = 0.5
+WHERE = sys.argv[1]
+
+
+class Stuck(Node):           # hears the end of the mission, then hangs where it is told
+    def __init__(self, **kwargs):
+        super().__init__("stuck", **kwargs)
+        common.exit_on_mission_end(self)
+        self.end = self.create_publisher(String, topics.MISSION_END, qos.MISSION_END)
+        self.create_timer(0.1, self.tick)
+
+    def tick(self):
+        if not self.finished:
+            self.end.publish(String(data="test over"))
+
+    def close(self):
+        sys.stderr.write("closed\\n")
+        sys.stderr.flush()
+
+    def destroy_node(self):
+        if WHERE == "teardown":
+            time.sleep(1000)                  # a shutdown that never ends
+        super().destroy_node()
+
+
+class Sleeper(Node):         # not finished: the loop spins on, and this callback never returns
+    def __init__(self, **kwargs):
+        super().__init__("sleeper", **kwargs)
+        self.create_timer(0.05, self.tick)
+
+    def tick(self):
+        if stuck[0].finished:
+            time.sleep(1000)
+
+
+stuck = []
+specs = [(lambda **kwargs: stuck.append(Stuck(**kwargs)) or stuck[0], None)]
+sys.exit(host.run_nodes(specs + ([(Sleeper, None)] if WHERE == "spin" else []), ["stuck_test"]))
+'''
+
+
+@pytest.mark.parametrize("where", ["spin", "teardown", "nowhere"])
+def test_a_process_stuck_after_the_mission_end_exits_1_and_says_where(tmp_path, where):
+    """A node that heard the end and hangs (in a callback, or in rclpy's teardown after every close
+    ran) exits 1 within its deadline with every thread's traceback on stderr, instead of running
+    on until something kills it; one that is not stuck exits 0 as before."""
+    script = tmp_path / "stuck.py"
+    script.write_text(STUCK_SCRIPT)
+    started = time.monotonic()
+    result = subprocess.run([sys.executable, str(script), where], capture_output=True, text=True, cwd=ROOT,
+                            timeout=60, env=dict(os.environ, ROS_DOMAIN_ID="52"))
+    took = time.monotonic() - started
+    if where == "nowhere":
+        assert result.returncode == 0 and "Timeout" not in result.stderr, result.stderr[-3000:]
+        return
+    assert result.returncode == 1, result.stderr[-3000:]
+    assert took < 30, took
+    assert "Timeout (0:00:0" in result.stderr and "most recent call first" in result.stderr, result.stderr[-3000:]
+    hung_in = {"spin": "in tick", "teardown": "in destroy_node"}[where]          # the script's frame
+    assert hung_in in result.stderr, result.stderr[-3000:]
+    assert ("closed" in result.stderr) == (where == "teardown"), result.stderr[-3000:]

@@ -209,8 +209,10 @@ def test_nodes_run_by_hand_in_lockstep_exit_0_when_the_mission_ends(tmp_path, si
     finally:
         graph.stop(timeout=5)
         claim.release()
-    assert {name: process.returncode for name, process in graph.processes.items()} == {
-        name: 0 for name in ("target_sim", "radar_node", "vehicle1", "vehicle2", "uav1", "uav2", "orchestrator")}
+    codes = {name: process.returncode for name, process in graph.processes.items()}
+    failed = {name: (tmp_path / "logs" / f"{name}.log").read_text()[-3000:] for name, code in codes.items() if code}
+    assert codes == {name: 0 for name in ("target_sim", "radar_node", "vehicle1", "vehicle2", "uav1", "uav2",
+                                          "orchestrator")}, failed        # a stuck node's log: where it hung
     for name in ("target_sim", "radar_node", "uav1", "uav2"):
         log = (tmp_path / "logs" / f"{name}.log").read_text()
         assert "the orchestrator ended the mission (mission paper_2uav complete: 20 steps)" in log, log

@@ -19,6 +19,7 @@ arguments after that node's ``--ros-args`` (``system`` adds each node's ``name``
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import importlib
 import json
 import os
@@ -39,6 +40,8 @@ from rclpy.task import Future
 
 from ..sim.processes import forget_interrupt
 from ..sim.scenario import ConfigError
+from . import common
+from .common import exit_if_stuck
 from .system import NODES
 
 
@@ -289,6 +292,7 @@ def run_nodes(specs, args=None) -> int:
             print(f"{program}: error: {path}: {type(error).__name__}: {error}".splitlines()[0], file=sys.stderr)
             return 2
     stop = StopRequest()
+    common._watchdog = True          # this process is the nodes': it may end itself if stuck
     try:
         with _stderr_held() as release:
             rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -344,12 +348,14 @@ def run_nodes(specs, args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         forget_interrupt()                  # exit 0 as a stopped node does, not by SIGINT
     finally:
+        faulthandler.cancel_dump_traceback_later()    # a close (a bag of any size) has no deadline
         # Every close() before any destroy, the last node built first: the orchestrator (its bag)
         # closes before the stop deadline however many nodes share the process.
         for node in reversed(nodes):
             closer = getattr(node, "close", None)
             if closer is not None:
                 closer()
+        exit_if_stuck()                               # what is left: destroy, shutdown, the exit
         for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
