@@ -151,14 +151,19 @@ def startup(repeats=5) -> dict:
     return {"median_s": statistics.median(walls), "runs": walls}
 
 
-CALLGRIND_ENV = {"OPENBLAS_NUM_THREADS": "1", "PYTHONHASHSEED": "0"}
+# One BLAS thread, a fixed hash seed, and no progress bar: tqdm redraws by wall time, so under
+# callgrind (fifty times slower) a loaded machine counts more of its work. count_instructions of
+# `simulate --config config/paper_2uav.yaml --seed 1 --duration 120` at load 20, twice each:
+# 1367.8 / 1366.2 M with the bar, 1346.7 / 1346.1 M with TQDM_DISABLE=1 (fifteenth speed sitting).
+CALLGRIND_ENV = {"OPENBLAS_NUM_THREADS": "1", "PYTHONHASHSEED": "0", "TQDM_DISABLE": "1"}
 
 
 def count_instructions(command, env=None) -> int:
     """Instructions executed by ``command`` and its children, counted by valgrind's callgrind
     (the sum of every process's ``totals:``), with one BLAS thread (an idle OpenBLAS thread's
-    spinning is counted too) and a fixed hash seed: the same count run after run, give or take a
-    few ten thousand instructions (seen: 40-70 thousand, on 34 million and on 1.5 billion).
+    spinning is counted too), a fixed hash seed and tqdm's bars off (:data:`CALLGRIND_ENV`): the
+    same count run after run, give or take a few ten thousand instructions (seen: 40-70 thousand,
+    on 34 million and on 1.5 billion).
     Raises FileNotFoundError without valgrind, CalledProcessError if the command fails."""
     valgrind = shutil.which("valgrind")
     if valgrind is None:
