@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import time
 import os
+import signal
 import subprocess
 import sys
 
@@ -140,14 +141,17 @@ def test_a_hosted_node_whose_arguments_rcl_refuses_fails_the_process_with_one_li
 
 
 STUCK_SCRIPT = '''
-import sys, time
+import ctypes, sys, time
 from rclpy.node import Node
 from std_msgs.msg import String
-from uav_tracking.ros import common, host, qos, topics
+from uav_tracking.ros import common, host, qos, topics, watchdog
 
-common.STUCK_EXIT_S = 1.0
-host.END_GRACE_S = 0.5
+watchdog.STUCK_EXIT_S = 5.0
+host.END_GRACE_S = 2.0
 WHERE = sys.argv[1]
+if WHERE == "exit":                       # a C exit handler that never returns (as Fast DDS's might)
+    libc = ctypes.CDLL(None)
+    libc.__cxa_atexit(libc.pause, None, None)
 
 
 class Stuck(Node):           # hears the end of the mission, then hangs where it is told
@@ -162,6 +166,8 @@ class Stuck(Node):           # hears the end of the mission, then hangs where it
             self.end.publish(String(data="test over"))
 
     def close(self):
+        if WHERE == "long_close":
+            time.sleep(host.END_GRACE_S + watchdog.STUCK_EXIT_S + 2.0)    # longer than any deadline
         sys.stderr.write("closed\\n")
         sys.stderr.flush()
 
@@ -187,22 +193,28 @@ sys.exit(host.run_nodes(specs + ([(Sleeper, None)] if WHERE == "spin" else []), 
 '''
 
 
-@pytest.mark.parametrize("where", ["spin", "teardown", "nowhere"])
-def test_a_process_stuck_after_the_mission_end_exits_1_and_says_where(tmp_path, where):
-    """A node that heard the end and hangs (in a callback, or in rclpy's teardown after every close
-    ran) exits 1 within its deadline with every thread's traceback on stderr, instead of running
-    on until something kills it; one that is not stuck exits 0 as before."""
+@pytest.mark.parametrize("where", ["spin", "teardown", "exit", "nowhere", "long_close"])
+def test_a_process_stuck_after_the_mission_end_is_ended_and_says_where(tmp_path, where):
+    """A node process that heard the end and hangs (in a callback; in rclpy's teardown after
+    every close ran; in a C exit handler, where faulthandler no longer runs) writes its threads'
+    tracebacks (but at the C exit) and is ended by SIGALRM, instead of running on until something
+    kills it. One that is not stuck exits 0 as before, and so does one whose close takes longer
+    than every deadline: a close is never cut short."""
     script = tmp_path / "stuck.py"
     script.write_text(STUCK_SCRIPT)
     started = time.monotonic()
     result = subprocess.run([sys.executable, str(script), where], capture_output=True, text=True, cwd=ROOT,
-                            timeout=60, env=dict(os.environ, ROS_DOMAIN_ID="52"))
+                            timeout=60, env=dict(os.environ, ROS_DOMAIN_ID="52", FASTDDS_BUILTIN_TRANSPORTS="UDPv4"))
     took = time.monotonic() - started
-    if where == "nowhere":
+    if where in ("nowhere", "long_close"):
         assert result.returncode == 0 and "Timeout" not in result.stderr, result.stderr[-3000:]
+        assert "closed" in result.stderr
         return
-    assert result.returncode == 1, result.stderr[-3000:]
-    assert took < 30, took
+    assert result.returncode == -signal.SIGALRM, (result.returncode, result.stderr[-3000:])
+    assert took < 40, took
+    if where == "exit":                   # after the interpreter's own exit: no traceback, but an end
+        assert "closed" in result.stderr and "Timeout" not in result.stderr, result.stderr[-3000:]
+        return
     assert "Timeout (0:00:0" in result.stderr and "most recent call first" in result.stderr, result.stderr[-3000:]
     hung_in = {"spin": "in tick", "teardown": "in destroy_node"}[where]          # the script's frame
     assert hung_in in result.stderr, result.stderr[-3000:]

@@ -272,6 +272,56 @@ def test_the_supervisor_forgives_a_lost_uav_its_sigkill_and_nothing_else(tmp_pat
     assert graph.failed_early(killed={"uav2", "uav3"}) == ("uav3", 1)
 
 
+def test_a_node_still_running_after_the_mission_is_named_and_writes_where_it_was(tmp_path, capsys):
+    """system warns of a node that has not exited 5 s after the mission's end, and has it write
+    its threads' tracebacks to its log (SIGUSR1, which every node process registers) before
+    stopping it; before, it was stopped without a word."""
+    from uav_tracking.ros.system import Graph
+    from uav_tracking.ros.watchdog import wait_or_report_stuck
+
+    graph = Graph(tmp_path, dict(os.environ))
+    stuck = ("import sys, time\nfrom uav_tracking.ros import watchdog\nwatchdog.enable()\n"
+             "print('up', flush=True)\ndef hung_here():\n    time.sleep(1000)\nhung_here()\n")
+    graph.start_command("vehicle1", [sys.executable, "-c", stuck])
+    graph.start_command("uav1", [sys.executable, "-c", "pass"])
+    deadline = time.monotonic() + 30
+    while "up" not in (tmp_path / "vehicle1.log").read_text():
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    graph.processes["uav1"].wait(30)
+    try:
+        wait_or_report_stuck(graph, 5.0)
+    finally:
+        graph.stop(timeout=5)
+    warning = capsys.readouterr().err
+    assert "warning: vehicle1 still running 5 s after the mission's end: stopping it" in warning, warning
+    assert str(tmp_path / "vehicle1.log") in warning and "uav1" not in warning, warning
+    log = (tmp_path / "vehicle1.log").read_text()
+    assert "most recent call first" in log and "in hung_here" in log, log
+
+
+@pytest.mark.parametrize("closed", [True, False])
+def test_an_orchestrator_ended_by_its_deadline_after_closing_the_bag_is_a_warning_not_a_failure(
+        tmp_path, capsys, closed):
+    """Killed by its stuck-exit deadline (SIGALRM) once its bag was whole, the orchestrator has
+    done its work: system warns and goes on to the report. Before its close, it is a failure."""
+    from uav_tracking.ros.system import Graph, _supervise
+    from uav_tracking.ros.watchdog import BAG_CLOSED
+    from uav_tracking.sim.scenario import load_scenario
+
+    graph = Graph(tmp_path, dict(os.environ))
+    said = f"print({BAG_CLOSED!r} + ' 12 messages in bag', flush=True); " if closed else ""
+    graph.start_command("orchestrator", [sys.executable, "-c", f"import os, signal; {said}"
+                                         "os.kill(os.getpid(), signal.SIGALRM)"])
+    scenario = load_scenario(CONFIG / "paper_2uav.yaml")
+    if closed:
+        _supervise(graph, scenario)
+        assert "orchestrator closed the bag, then did not exit: ended by its deadline" in capsys.readouterr().err
+    else:
+        with pytest.raises(RuntimeError, match=f"orchestrator exited with status {-signal.SIGALRM}"):
+            _supervise(graph, scenario)
+
+
 def test_a_signal_ignored_on_entry_stays_ignored_and_the_others_raise():
     """Under nohup (SIGHUP ignored) a hangup must not stop a mission: signals_raise leaves an
     ignored signal as it is, and still turns SIGTERM into Terminated."""

@@ -316,31 +316,10 @@ class ReadyAnnouncer:
             self.timer.cancel()
 
 
-STUCK_EXIT_S = 30.0   # s a process may take to exit once it has nothing left to do (:func:`exit_if_stuck`)
-_watchdog = False     # set by :func:`.host.run_nodes`: the process is the nodes' own
-
-
-def exit_if_stuck(seconds: float | None = None) -> None:
-    """From now on, a process still running ``seconds`` later (default :data:`STUCK_EXIT_S`)
-    writes every thread's Python traceback to stderr (the node's log) and exits with status 1.
-
-    faulthandler's watchdog is a C thread: it fires even while a C++ call holds the GIL or waits
-    on a lock. It is armed once a node has nothing left to do but exit: when it hears the end of
-    the mission, and again once every node's ``close`` has run (:func:`.host.run_nodes`; a bag's
-    close is never cut short). A vehicle_sim run by hand once logged the end and never exited
-    (one test in six full runs, not reproduced in 100 runs since): such a hang now ends, and
-    says where it was. A later call replaces the earlier deadline. Only in a process that
-    :func:`.host.run_nodes` runs: nodes built in another program (a test's executor) never end it."""
-    import faulthandler
-
-    if _watchdog:
-        faulthandler.dump_traceback_later(STUCK_EXIT_S if seconds is None else seconds, exit=True)
-
-
 def exit_on_mission_end(node, team: str = "") -> None:
     """Subscribe ``node`` to the orchestrator's latched /mission/end: on it the node logs the
     announcement and sets ``finished``, so :func:`run_node` ends and the process exits 0 (or, if
-    it is stuck, 1: :func:`exit_if_stuck`)."""
+    it cannot, is ended with its tracebacks: :mod:`.watchdog`)."""
     from std_msgs.msg import String
 
     from . import qos, topics
@@ -348,9 +327,10 @@ def exit_on_mission_end(node, team: str = "") -> None:
     def on_end(msg):
         if not getattr(node, "finished", False):
             node.get_logger().info(f"the orchestrator ended the mission ({msg.data}); exiting")
+            from . import watchdog
             from .host import END_GRACE_S
 
-            exit_if_stuck(END_GRACE_S + STUCK_EXIT_S)     # the other nodes of its process may take the grace
+            watchdog.arm(END_GRACE_S + watchdog.STUCK_EXIT_S)    # its process's other nodes may take the grace
         node.finished = True
 
     node.finished = getattr(node, "finished", False)

@@ -19,7 +19,6 @@ arguments after that node's ``--ros-args`` (``system`` adds each node's ``name``
 from __future__ import annotations
 
 import contextlib
-import faulthandler
 import importlib
 import json
 import os
@@ -40,8 +39,7 @@ from rclpy.task import Future
 
 from ..sim.processes import forget_interrupt
 from ..sim.scenario import ConfigError
-from . import common
-from .common import exit_if_stuck
+from . import watchdog
 from .system import NODES
 
 
@@ -175,30 +173,6 @@ def _rcl_error_line(error) -> str:
     return f"invalid ROS arguments: {text.split(', at ')[0]}"
 
 
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-STOP_DEADLINE_S = 4          # after a stop signal, SIGALRM ends a node that has not exited by then
-
-
-class StopRequest:
-    """SIGINT, SIGTERM and SIGHUP set ``requested`` (the spin loop then ends and the node closes
-    in order); a node still running ``STOP_DEADLINE_S`` later is ended by SIGALRM."""
-
-    def __init__(self):
-        self.requested = None
-        self.previous = {s: signal.signal(s, self.handle) for s in STOP_SIGNALS}
-
-    def handle(self, signum, _frame):
-        if self.requested is None:
-            self.requested = signum
-            signal.alarm(STOP_DEADLINE_S)
-
-    def restore(self):
-        """Put the previous handlers back and cancel the deadline (the node has closed)."""
-        signal.alarm(0)
-        for s, old in self.previous.items():
-            signal.signal(s, old)
-
-
 def _program() -> str:
     return Path(sys.argv[0]).stem if sys.argv and sys.argv[0] else "node"
 
@@ -278,7 +252,8 @@ def run_nodes(specs, args=None) -> int:
     stderr, as a bad scenario or parameter does). The loop ends on SIGINT, SIGTERM or SIGHUP,
     or once every node is ``finished`` (at most :data:`END_GRACE_S` after the first); every node
     is then closed and destroyed, in order. The status is the first node's non-zero
-    ``exit_code``, else 0. A node that raises :class:`NodeLost` (:func:`lose`) is destroyed at once."""
+    ``exit_code``, else 0. A node that raises :class:`NodeLost` (:func:`lose`) is destroyed at once.
+    A process stuck once only its exit is left is ended, with its tracebacks (:mod:`.watchdog`)."""
     program = _program()
     argv = sys.argv if args is None else args
     for path in [path for factory, node_args in specs
@@ -291,8 +266,7 @@ def run_nodes(specs, args=None) -> int:
         except Exception as error:     # whatever a reader lets through: still one line naming the file
             print(f"{program}: error: {path}: {type(error).__name__}: {error}".splitlines()[0], file=sys.stderr)
             return 2
-    stop = StopRequest()
-    common._watchdog = True          # this process is the nodes': it may end itself if stuck
+    stop = watchdog.StopRequest()
     try:
         with _stderr_held() as release:
             rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -303,6 +277,7 @@ def run_nodes(specs, args=None) -> int:
         return 2
     nodes = []
     code = 0
+    watchdog.enable()                # a process stuck with nothing left but its exit is ended
     try:
         if stop.requested is None:
             executor = EventsExecutor()      # rclpy 7's C++-driven executor: half the CPU of the single-threaded one
@@ -348,18 +323,20 @@ def run_nodes(specs, args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         forget_interrupt()                  # exit 0 as a stopped node does, not by SIGINT
     finally:
-        faulthandler.cancel_dump_traceback_later()    # a close (a bag of any size) has no deadline
+        if stop.requested is None:
+            watchdog.disarm()                         # a close (a bag of any size) has no deadline
         # Every close() before any destroy, the last node built first: the orchestrator (its bag)
         # closes before the stop deadline however many nodes share the process.
         for node in reversed(nodes):
             closer = getattr(node, "close", None)
             if closer is not None:
                 closer()
-        exit_if_stuck()                               # what is left: destroy, shutdown, the exit
+        watchdog.arm()                                # what is left: destroy, shutdown, the exit
         for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
         stop.restore()
+        watchdog.disable()                            # (armed again at the interpreter's exit)
     return code
 
 

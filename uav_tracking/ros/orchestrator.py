@@ -62,6 +62,7 @@ from .bag import BagRecorder
 from .bag_options import COMPRESSIONS, DEFAULT_COMPRESSION, DEFAULT_VISUALISATION_PERIOD, VISUALISATION_ONLY
 from .common import Diagnostics, DropCounter, FloodGuard, ready_identity, sequence_size_limit
 from .host import run_node
+from .watchdog import BAG_CLOSED
 from .params import declare_mission, declare_tunable, mission_origin
 
 VISUAL_TOPICS = ("predicted_path", "markers", "step_report")
@@ -373,8 +374,12 @@ class OrchestratorNode(Node):
 
     # -- the end --------------------------------------------------------------------------------
     def finish(self, reason: str) -> None:
-        """End the mission: announce it on /mission/end (once) and let run_node close the node."""
+        """End the mission: announce it on /mission/end (once) and let run_node close the node.
+        What is recorded reaches the disk now (the timer's flushes stop here): a process that
+        cannot get to the close loses none of it (:mod:`.watchdog`)."""
         self.announce_end(reason)
+        if not self.finished:
+            self.recorder.flush()
         self.finished = True
 
     def announce_end(self, reason: str) -> None:
@@ -395,7 +400,7 @@ class OrchestratorNode(Node):
         self.pub_end.wait_for_all_acked(Duration(seconds=1.0))
         undelivered = {i: n for i, n in self.barrier.undelivered.items() if n}
         skipped = {i: n for i, n in self.barrier.timeouts.items() if n}
-        self.get_logger().info(f"bag closed: {self.recorder.count} messages in {self.recorder.path}"
+        self.get_logger().info(f"{BAG_CLOSED} {self.recorder.count} messages in {self.recorder.path}"
                                + (f"; steps without a control sequence per UAV: {undelivered}"
                                   if undelivered else "")
                                + (f"; barrier timeouts per UAV: {skipped}" if skipped else "")

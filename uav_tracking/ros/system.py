@@ -32,7 +32,7 @@ import time
 
 from ..sim.processes import parent_death_preexec, signals_raise, stops_held
 from ..sim.rcl_yaml import dump_parameters, rcl_text
-from . import topics
+from . import topics, watchdog
 
 PROCESS_LAYOUTS = ("one", "per-node")     # every node in one process (the default), or each in its own
 CONTAINER = "mission"                     # the one process's name (its log: <bag>.logs/mission.log)
@@ -360,7 +360,7 @@ def run_system(config, method=None, seed=None, duration=None, bag=None, progress
                 else:
                     graph.start(nodes)
                 _supervise(graph, scenario)
-                graph.wait_for_exit(5.0)    # the nodes exit by themselves on /mission/end
+                watchdog.wait_or_report_stuck(graph, 5.0)    # the nodes exit by themselves on /mission/end
             finally:
                 graph.stop()                # Ctrl-C, SIGTERM, SIGHUP land here too: the orchestrator closes the bag
         finally:
@@ -395,6 +395,6 @@ def _supervise(graph: Graph, scenario) -> None:
         if failure is not None:
             raise RuntimeError(f"{failure[0]} exited with status {failure[1]}:\n{graph.log_tail(failure[0])}")
         time.sleep(0.1)
-    if orchestrator.returncode != 0:
+    if orchestrator.returncode != 0 and not watchdog.ended_after_its_work(graph, name):
         where = " (its error is on stderr above)" if name == CONTAINER else ""
         raise RuntimeError(f"{name} exited with status {orchestrator.returncode}{where}:\n{graph.log_tail(name)}")
