@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import time
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -141,12 +142,13 @@ def test_a_hosted_node_whose_arguments_rcl_refuses_fails_the_process_with_one_li
 
 
 STUCK_SCRIPT = '''
-import ctypes, sys, time
+import ctypes, os, signal, sys, time
 from rclpy.node import Node
 from std_msgs.msg import String
 from uav_tracking.ros import common, host, qos, topics, watchdog
 
 watchdog.STUCK_EXIT_S = 5.0
+watchdog.EXIT_DEADLINE_S = 3.0
 host.END_GRACE_S = 2.0
 WHERE = sys.argv[1]
 if WHERE == "exit":                       # a C exit handler that never returns (as Fast DDS's might)
@@ -168,6 +170,9 @@ class Stuck(Node):           # hears the end of the mission, then hangs where it
     def close(self):
         if WHERE == "long_close":
             time.sleep(host.END_GRACE_S + watchdog.STUCK_EXIT_S + 2.0)    # longer than any deadline
+        if WHERE == "stop_in_close":      # a stop signal while it closes: its deadline holds
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(1000)
         sys.stderr.write("closed\\n")
         sys.stderr.flush()
 
@@ -193,18 +198,19 @@ sys.exit(host.run_nodes(specs + ([(Sleeper, None)] if WHERE == "spin" else []), 
 '''
 
 
-@pytest.mark.parametrize("where", ["spin", "teardown", "exit", "nowhere", "long_close"])
+@pytest.mark.parametrize("where", ["spin", "teardown", "exit", "stop_in_close", "nowhere", "long_close"])
 def test_a_process_stuck_after_the_mission_end_is_ended_and_says_where(tmp_path, where):
     """A node process that heard the end and hangs (in a callback; in rclpy's teardown after
-    every close ran; in a C exit handler, where faulthandler no longer runs) writes its threads'
-    tracebacks (but at the C exit) and is ended by SIGALRM, instead of running on until something
-    kills it. One that is not stuck exits 0 as before, and so does one whose close takes longer
-    than every deadline: a close is never cut short."""
+    every close ran; in a C exit handler, where faulthandler no longer runs; in a close after a
+    stop signal) writes its threads' tracebacks (but at the C exit) and is ended by SIGALRM,
+    instead of running on until something kills it. One that is not stuck exits 0 as before,
+    and so does one whose close takes longer than every deadline: a close is never cut short
+    but by a stop signal's deadline."""
     script = tmp_path / "stuck.py"
     script.write_text(STUCK_SCRIPT)
     started = time.monotonic()
     result = subprocess.run([sys.executable, str(script), where], capture_output=True, text=True, cwd=ROOT,
-                            timeout=60, env=dict(os.environ, ROS_DOMAIN_ID="52", FASTDDS_BUILTIN_TRANSPORTS="UDPv4"))
+                            timeout=60, env=dict(os.environ, ROS_DOMAIN_ID="38", FASTDDS_BUILTIN_TRANSPORTS="UDPv4"))
     took = time.monotonic() - started
     if where in ("nowhere", "long_close"):
         assert result.returncode == 0 and "Timeout" not in result.stderr, result.stderr[-3000:]
@@ -216,6 +222,23 @@ def test_a_process_stuck_after_the_mission_end_is_ended_and_says_where(tmp_path,
         assert "closed" in result.stderr and "Timeout" not in result.stderr, result.stderr[-3000:]
         return
     assert "Timeout (0:00:0" in result.stderr and "most recent call first" in result.stderr, result.stderr[-3000:]
-    hung_in = {"spin": "in tick", "teardown": "in destroy_node"}[where]          # the script's frame
-    assert hung_in in result.stderr, result.stderr[-3000:]
+    hung_in = {"spin": "in tick", "teardown": "in destroy_node", "stop_in_close": "in close"}[where]
+    assert hung_in in result.stderr, result.stderr[-3000:]                        # the script's frame
     assert ("closed" in result.stderr) == (where == "teardown"), result.stderr[-3000:]
+    if where == "stop_in_close":          # its 4 s, not the stuck deadlines' 5 s and more
+        assert re.search(r"Timeout \(0:00:0[34]", result.stderr) and took < 10, (took, result.stderr[-3000:])
+
+
+def test_the_soonest_deadline_holds_to_the_fraction_of_a_second():
+    """A later arm() never moves the deadline (nor its tracebacks) later, and a deadline is kept
+    to the fraction of a second (alarm()'s whole seconds slid a stop's deadline by one at each
+    new arm: review)."""
+    code = ("import time\nfrom uav_tracking.ros import watchdog\nwatchdog.enable()\nwatchdog.arm(1.5)\n"
+            "time.sleep(0.9)\nwatchdog.arm(1.5)\ndef waiting():\n    time.sleep(100)\nwaiting()\n")
+    started = time.monotonic()
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    took = time.monotonic() - started
+    assert result.returncode == -signal.SIGALRM, result.stderr
+    # The second arm() found the first's deadline 0.6 s away and kept it (not 1.5 s more).
+    assert re.search(r"Timeout \(0:00:00\.[2-6]", result.stderr) and "in waiting" in result.stderr, result.stderr
+    assert took < 1.5 + 1.0 + 1.5, took          # its deadline and the second to SIGALRM, plus start-up

@@ -272,54 +272,25 @@ def test_the_supervisor_forgives_a_lost_uav_its_sigkill_and_nothing_else(tmp_pat
     assert graph.failed_early(killed={"uav2", "uav3"}) == ("uav3", 1)
 
 
-def test_a_node_still_running_after_the_mission_is_named_and_writes_where_it_was(tmp_path, capsys):
-    """system warns of a node that has not exited 5 s after the mission's end, and has it write
-    its threads' tracebacks to its log (SIGUSR1, which every node process registers) before
-    stopping it; before, it was stopped without a word."""
+def test_a_child_its_deadline_ended_is_named_with_where_its_tracebacks_are_and_fails_no_run(tmp_path, capsys):
+    """A node process ended by its own deadline (SIGALRM: stuck after the mission's end, or after
+    a stop signal) does not fail the run while the orchestrator goes on, and once the graph is
+    stopped, system names it and where it wrote its tracebacks; the others it does not name."""
+    from uav_tracking.ros import watchdog
     from uav_tracking.ros.system import Graph
-    from uav_tracking.ros.watchdog import wait_or_report_stuck
 
     graph = Graph(tmp_path, dict(os.environ))
-    stuck = ("import sys, time\nfrom uav_tracking.ros import watchdog\nwatchdog.enable()\n"
-             "print('up', flush=True)\ndef hung_here():\n    time.sleep(1000)\nhung_here()\n")
-    graph.start_command("vehicle1", [sys.executable, "-c", stuck])
+    graph.start_command("vehicle1", [sys.executable, "-c", "import os, signal; os.kill(os.getpid(), signal.SIGALRM)"])
+    graph.start_command("orchestrator", [sys.executable, "-c", "import os, signal; os.kill(os.getpid(), signal.SIGALRM)"])
     graph.start_command("uav1", [sys.executable, "-c", "pass"])
-    deadline = time.monotonic() + 30
-    while "up" not in (tmp_path / "vehicle1.log").read_text():
-        assert time.monotonic() < deadline
-        time.sleep(0.05)
-    graph.processes["uav1"].wait(30)
-    try:
-        wait_or_report_stuck(graph, 5.0)
-    finally:
-        graph.stop(timeout=5)
+    assert graph.wait_for_exit(30)
+    assert graph.failed_early() is None
+    watchdog.report_deadline_ends(graph, on_terminal=("orchestrator",))
     warning = capsys.readouterr().err
-    assert "warning: vehicle1 still running 5 s after the mission's end: stopping it" in warning, warning
-    assert str(tmp_path / "vehicle1.log") in warning and "uav1" not in warning, warning
-    log = (tmp_path / "vehicle1.log").read_text()
-    assert "most recent call first" in log and "in hung_here" in log, log
-
-
-@pytest.mark.parametrize("closed", [True, False])
-def test_an_orchestrator_ended_by_its_deadline_after_closing_the_bag_is_a_warning_not_a_failure(
-        tmp_path, capsys, closed):
-    """Killed by its stuck-exit deadline (SIGALRM) once its bag was whole, the orchestrator has
-    done its work: system warns and goes on to the report. Before its close, it is a failure."""
-    from uav_tracking.ros.system import Graph, _supervise
-    from uav_tracking.ros.watchdog import BAG_CLOSED
-    from uav_tracking.sim.scenario import load_scenario
-
-    graph = Graph(tmp_path, dict(os.environ))
-    said = f"print({BAG_CLOSED!r} + ' 12 messages in bag', flush=True); " if closed else ""
-    graph.start_command("orchestrator", [sys.executable, "-c", f"import os, signal; {said}"
-                                         "os.kill(os.getpid(), signal.SIGALRM)"])
-    scenario = load_scenario(CONFIG / "paper_2uav.yaml")
-    if closed:
-        _supervise(graph, scenario)
-        assert "orchestrator closed the bag, then did not exit: ended by its deadline" in capsys.readouterr().err
-    else:
-        with pytest.raises(RuntimeError, match=f"orchestrator exited with status {-signal.SIGALRM}"):
-            _supervise(graph, scenario)
+    assert f"vehicle1 did not exit in time and was ended by its deadline (where it was: its threads' " \
+           f"tracebacks in {tmp_path / 'vehicle1.log'}" in warning, warning
+    assert "orchestrator did not exit in time" in warning and "tracebacks on stderr above" in warning, warning
+    assert "uav1" not in warning
 
 
 def test_a_signal_ignored_on_entry_stays_ignored_and_the_others_raise():

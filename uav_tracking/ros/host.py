@@ -323,8 +323,7 @@ def run_nodes(specs, args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         forget_interrupt()                  # exit 0 as a stopped node does, not by SIGINT
     finally:
-        if stop.requested is None:
-            watchdog.disarm()                         # a close (a bag of any size) has no deadline
+        watchdog.disarm()          # a close (a bag of any size) has no deadline but a stop signal's
         # Every close() before any destroy, the last node built first: the orchestrator (its bag)
         # closes before the stop deadline however many nodes share the process.
         for node in reversed(nodes):
@@ -332,11 +331,13 @@ def run_nodes(specs, args=None) -> int:
             if closer is not None:
                 closer()
         watchdog.arm()                                # what is left: destroy, shutdown, the exit
-        for node in reversed(nodes):
-            node.destroy_node()
-        rclpy.try_shutdown()
-        stop.restore()
-        watchdog.disable()                            # (armed again at the interpreter's exit)
+        try:
+            for node in reversed(nodes):
+                node.destroy_node()
+            rclpy.try_shutdown()
+        finally:
+            stop.restore()
+            watchdog.disable()                        # (armed again at the interpreter's exit)
     return code
 
 

@@ -62,7 +62,6 @@ from .bag import BagRecorder
 from .bag_options import COMPRESSIONS, DEFAULT_COMPRESSION, DEFAULT_VISUALISATION_PERIOD, VISUALISATION_ONLY
 from .common import Diagnostics, DropCounter, FloodGuard, ready_identity, sequence_size_limit
 from .host import run_node
-from .watchdog import BAG_CLOSED
 from .params import declare_mission, declare_tunable, mission_origin
 
 VISUAL_TOPICS = ("predicted_path", "markers", "step_report")
@@ -400,7 +399,7 @@ class OrchestratorNode(Node):
         self.pub_end.wait_for_all_acked(Duration(seconds=1.0))
         undelivered = {i: n for i, n in self.barrier.undelivered.items() if n}
         skipped = {i: n for i, n in self.barrier.timeouts.items() if n}
-        self.get_logger().info(f"{BAG_CLOSED} {self.recorder.count} messages in {self.recorder.path}"
+        self.get_logger().info(f"bag closed: {self.recorder.count} messages in {self.recorder.path}"
                                + (f"; steps without a control sequence per UAV: {undelivered}"
                                   if undelivered else "")
                                + (f"; barrier timeouts per UAV: {skipped}" if skipped else "")

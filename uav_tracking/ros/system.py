@@ -15,6 +15,9 @@ bag), and a SIGTERM or SIGHUP to the launcher stops the graph as Ctrl-C does.
 The ROS domain is chosen so that no other ``system`` of this machine uses it: each run holds an
 exclusive lock (``flock``) on ``DOMAIN_LOCK_DIR/<id>.lock`` for its life (the children inherit
 it, so it is released when the last process of the run ends, however it ends).
+
+Over 400 lines because starting the graph, supervising it and ending it (the children, their
+logs, the domain and the bag's name) are one job, which the launcher does from start to end.
 """
 from __future__ import annotations
 
@@ -254,8 +257,8 @@ class Graph:
         """(name, code) of a child that exited with an error, if any (a child of ``killed`` may end
         by SIGKILL: a lost UAV kills itself so; any other error of it is a failure)."""
         for name, process in self.processes.items():
-            code = process.poll()
-            if code not in (None, 0) and not (name in killed and code == -signal.SIGKILL):
+            code = process.poll()           # (a deadline's end, -SIGALRM, is after the end or a stop)
+            if code not in (None, 0, -signal.SIGALRM) and not (name in killed and code == -signal.SIGKILL):
                 return name, code
         return None
 
@@ -360,9 +363,10 @@ def run_system(config, method=None, seed=None, duration=None, bag=None, progress
                 else:
                     graph.start(nodes)
                 _supervise(graph, scenario)
-                watchdog.wait_or_report_stuck(graph, 5.0)    # the nodes exit by themselves on /mission/end
+                graph.wait_for_exit(5.0)    # the nodes exit by themselves on /mission/end
             finally:
                 graph.stop()                # Ctrl-C, SIGTERM, SIGHUP land here too: the orchestrator closes the bag
+                watchdog.report_deadline_ends(graph, on_terminal=("orchestrator", CONTAINER))
         finally:
             claim.release()
     return bag
@@ -395,6 +399,6 @@ def _supervise(graph: Graph, scenario) -> None:
         if failure is not None:
             raise RuntimeError(f"{failure[0]} exited with status {failure[1]}:\n{graph.log_tail(failure[0])}")
         time.sleep(0.1)
-    if orchestrator.returncode != 0 and not watchdog.ended_after_its_work(graph, name):
+    if orchestrator.returncode != 0:
         where = " (its error is on stderr above)" if name == CONTAINER else ""
         raise RuntimeError(f"{name} exited with status {orchestrator.returncode}{where}:\n{graph.log_tail(name)}")
