@@ -210,7 +210,7 @@ def test_a_process_stuck_after_the_mission_end_is_ended_and_says_where(tmp_path,
     script.write_text(STUCK_SCRIPT)
     started = time.monotonic()
     result = subprocess.run([sys.executable, str(script), where], capture_output=True, text=True, cwd=ROOT,
-                            timeout=60, env=dict(os.environ, ROS_DOMAIN_ID="38", FASTDDS_BUILTIN_TRANSPORTS="UDPv4"))
+                            timeout=60, env=dict(os.environ, ROS_DOMAIN_ID="39", FASTDDS_BUILTIN_TRANSPORTS="UDPv4"))
     took = time.monotonic() - started
     if where in ("nowhere", "long_close"):
         assert result.returncode == 0 and "Timeout" not in result.stderr, result.stderr[-3000:]
@@ -233,12 +233,37 @@ def test_the_soonest_deadline_holds_to_the_fraction_of_a_second():
     """A later arm() never moves the deadline (nor its tracebacks) later, and a deadline is kept
     to the fraction of a second (alarm()'s whole seconds slid a stop's deadline by one at each
     new arm: review)."""
-    code = ("import time\nfrom uav_tracking.ros import watchdog\nwatchdog.enable()\nwatchdog.arm(1.5)\n"
-            "time.sleep(0.9)\nwatchdog.arm(1.5)\ndef waiting():\n    time.sleep(100)\nwaiting()\n")
-    started = time.monotonic()
+    code = ("import time\nfrom uav_tracking.ros import watchdog\nwatchdog.enable()\n"
+            "print(time.monotonic(), flush=True)\nwatchdog.arm(1.5)\n"
+            "time.sleep(0.9)\nwatchdog.arm(3.0)\ndef waiting():\n    time.sleep(100)\nwaiting()\n")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
-    took = time.monotonic() - started
+    ended = time.monotonic()
     assert result.returncode == -signal.SIGALRM, result.stderr
-    # The second arm() found the first's deadline 0.6 s away and kept it (not 1.5 s more).
-    assert re.search(r"Timeout \(0:00:00\.[2-6]", result.stderr) and "in waiting" in result.stderr, result.stderr
-    assert took < 1.5 + 1.0 + 1.5, took          # its deadline and the second to SIGALRM, plus start-up
+    assert "Timeout (0:00:00." in result.stderr and "in waiting" in result.stderr, result.stderr   # the first's
+    took = ended - float(result.stdout.split()[0])   # from the first arm(): 1.5 s and the second to SIGALRM
+    assert 2.5 <= took < 3.5, took                   # (the second arm()'s would be 0.9 + 3.0 + 1.0)
+
+
+def test_a_stop_signal_inside_a_reprogramming_keeps_its_deadline():
+    """The stop signal's handler runs between two bytecodes of the main thread, so it may land in
+    the middle of disarm()'s reprogramming, which then wrote its earlier choice over the stop's
+    deadline (review's reproduction: no timer left at all)."""
+    code = '''
+import faulthandler, os, signal
+from uav_tracking.ros import watchdog
+watchdog.enable()
+stop = watchdog.StopRequest()
+watchdog.arm(35.0)
+cancel = faulthandler.cancel_dump_traceback_later
+def cancel_then_stop():
+    cancel()
+    faulthandler.cancel_dump_traceback_later = cancel
+    os.kill(os.getpid(), signal.SIGTERM)       # its handler runs before the timer is written
+faulthandler.cancel_dump_traceback_later = cancel_then_stop
+watchdog.arm(35.0)
+watchdog.disarm()
+print(stop.requested == signal.SIGTERM, round(signal.getitimer(signal.ITIMER_REAL)[0]))
+signal.setitimer(signal.ITIMER_REAL, 0.0)
+'''
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert result.stdout.split() == ["True", "5"], (result.stdout, result.stderr)   # the stop's 4 s, then 1

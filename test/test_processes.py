@@ -272,25 +272,34 @@ def test_the_supervisor_forgives_a_lost_uav_its_sigkill_and_nothing_else(tmp_pat
     assert graph.failed_early(killed={"uav2", "uav3"}) == ("uav3", 1)
 
 
-def test_a_child_its_deadline_ended_is_named_with_where_its_tracebacks_are_and_fails_no_run(tmp_path, capsys):
-    """A node process ended by its own deadline (SIGALRM: stuck after the mission's end, or after
-    a stop signal) does not fail the run while the orchestrator goes on, and once the graph is
-    stopped, system names it and where it wrote its tracebacks; the others it does not name."""
+def test_a_child_its_deadline_ended_after_the_end_is_named_and_fails_no_run_but_others_do(tmp_path, capsys):
+    """A node process ended by its own deadline (SIGALRM) once it heard the mission's end does not
+    fail the run, and once the graph is stopped system names it and where it wrote its tracebacks.
+    One so ended without having heard the end (it failed, then hung at its exit), and a stuck
+    orchestrator, are failures."""
     from uav_tracking.ros import watchdog
-    from uav_tracking.ros.system import Graph
+    from uav_tracking.ros.system import Graph, _supervise
+    from uav_tracking.sim.scenario import load_scenario
 
+    alarm = "import os, signal; os.kill(os.getpid(), signal.SIGALRM)"
     graph = Graph(tmp_path, dict(os.environ))
-    graph.start_command("vehicle1", [sys.executable, "-c", "import os, signal; os.kill(os.getpid(), signal.SIGALRM)"])
-    graph.start_command("orchestrator", [sys.executable, "-c", "import os, signal; os.kill(os.getpid(), signal.SIGALRM)"])
+    graph.start_command("vehicle1", [sys.executable, "-c", f"print({watchdog.END_HEARD!r}, flush=True); {alarm}"])
     graph.start_command("uav1", [sys.executable, "-c", "pass"])
     assert graph.wait_for_exit(30)
     assert graph.failed_early() is None
-    watchdog.report_deadline_ends(graph, on_terminal=("orchestrator",))
+    graph.start_command("vehicle2", [sys.executable, "-c", alarm])
+    assert graph.wait_for_exit(30)
+    assert graph.failed_early() == ("vehicle2", -signal.SIGALRM)
+    watchdog.report_deadline_ends(graph, on_terminal=("vehicle2",))
     warning = capsys.readouterr().err
     assert f"vehicle1 did not exit in time and was ended by its deadline (where it was: its threads' " \
            f"tracebacks in {tmp_path / 'vehicle1.log'}" in warning, warning
-    assert "orchestrator did not exit in time" in warning and "tracebacks on stderr above" in warning, warning
+    assert "vehicle2 did not exit in time" in warning and "tracebacks on stderr above" in warning, warning
     assert "uav1" not in warning
+    stuck = Graph(tmp_path / "stuck", dict(os.environ))
+    stuck.start_command("orchestrator", [sys.executable, "-c", f"print('bag closed: 3 messages', flush=True); {alarm}"])
+    with pytest.raises(RuntimeError, match=f"orchestrator exited with status {-signal.SIGALRM}"):
+        _supervise(stuck, load_scenario(CONFIG / "paper_2uav.yaml"))
 
 
 def test_a_signal_ignored_on_entry_stays_ignored_and_the_others_raise():

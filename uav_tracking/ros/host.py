@@ -323,15 +323,15 @@ def run_nodes(specs, args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         forget_interrupt()                  # exit 0 as a stopped node does, not by SIGINT
     finally:
-        watchdog.disarm()          # a close (a bag of any size) has no deadline but a stop signal's
-        # Every close() before any destroy, the last node built first: the orchestrator (its bag)
-        # closes before the stop deadline however many nodes share the process.
-        for node in reversed(nodes):
-            closer = getattr(node, "close", None)
-            if closer is not None:
-                closer()
-        watchdog.arm()                                # what is left: destroy, shutdown, the exit
         try:
+            watchdog.disarm()      # a close (a bag of any size) has no deadline but a stop signal's
+            # Every close() before any destroy, the last node built first: the orchestrator (its
+            # bag) closes before the stop deadline however many nodes share the process.
+            for node in reversed(nodes):
+                closer = getattr(node, "close", None)
+                if closer is not None:
+                    closer()
+            watchdog.arm()                            # what is left: destroy, shutdown, the exit
             for node in reversed(nodes):
                 node.destroy_node()
             rclpy.try_shutdown()

@@ -257,8 +257,10 @@ class Graph:
         """(name, code) of a child that exited with an error, if any (a child of ``killed`` may end
         by SIGKILL: a lost UAV kills itself so; any other error of it is a failure)."""
         for name, process in self.processes.items():
-            code = process.poll()           # (a deadline's end, -SIGALRM, is after the end or a stop)
-            if code not in (None, 0, -signal.SIGALRM) and not (name in killed and code == -signal.SIGKILL):
+            code = process.poll()           # a deadline's end after the end heard: not a failure
+            if code == -signal.SIGALRM and watchdog.END_HEARD in self.log_tail(name, 10_000):
+                continue
+            if code not in (None, 0) and not (name in killed and code == -signal.SIGKILL):
                 return name, code
         return None
 

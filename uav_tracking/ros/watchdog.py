@@ -17,7 +17,7 @@ only its exit is left:
 - :data:`STUCK_EXIT_S` once every close has run (destroying the nodes, rclpy's shutdown);
 - at the interpreter's exit (the executor's and Fast DDS's teardown, a one-process host of 50
   UAVs spent about 15 s in Fast DDS's exit handler under load): :data:`EXIT_DEADLINE_S`, or
-  :data:`STOP_DEADLINE_S` after a stop signal.
+  what is left of a stop signal's :data:`STOP_DEADLINE_S`, counted from the signal.
 
 The soonest deadline holds. At it, faulthandler writes every thread's Python traceback to
 stderr (a node's log; the terminal for ``system``'s one-process host and its orchestrator): its
@@ -36,14 +36,16 @@ import time
 
 from ..sim.processes import STOP_SIGNALS      # SIGINT, SIGTERM, SIGHUP
 
-STOP_DEADLINE_S = 4.0   # s after a stop signal: SIGALRM ends a node that has not exited by then
+STOP_DEADLINE_S = 4.0   # s after a stop signal: a node that has not exited by then is ended
 STUCK_EXIT_S = 30.0     # s a node process may take to exit once it has nothing else to do
 EXIT_DEADLINE_S = 120.0  # s for the interpreter's exit (rclpy's and Fast DDS's teardown)
 KILL_AFTER_S = 1.0      # s from a deadline's tracebacks to SIGALRM
+END_HEARD = "the orchestrator ended the mission"      # a node's log line when it hears the end
 _due: dict = {}         # "stop", "stuck": the time.monotonic() of the deadline
 _enabled = False        # arm() arms (run_nodes is running)
 _registered = False     # the interpreter's exit has its deadline
-_stopped = False        # a stop signal came (the exit's deadline is then the stop's)
+_stop_due = None        # a stop signal's deadline, kept for the interpreter's exit
+_changes = 0            # _program() calls: a stop signal's handler may run inside one
 
 
 class StopRequest:
@@ -55,24 +57,25 @@ class StopRequest:
         self.previous = {s: signal.signal(s, self.handle) for s in STOP_SIGNALS}
 
     def handle(self, signum, _frame):
-        global _stopped
+        global _stop_due
         if self.requested is None:
             self.requested = signum
-            _stopped = True
             _set("stop", STOP_DEADLINE_S)
+            _stop_due = _due["stop"]
 
     def restore(self):
-        """Put the previous handlers back and cancel the deadline (the node has closed)."""
-        _due.pop("stop", None)
-        _program()
+        """Put the previous handlers back, then cancel the deadline (the node has closed; the
+        interpreter's exit keeps it)."""
         for s, old in self.previous.items():
             signal.signal(s, old)
+        _due.pop("stop", None)
+        _program()
 
 
 def enable() -> None:
     """This process is the nodes' own (:func:`.host.run_nodes`): :func:`arm` may end it, and its
     interpreter's exit has a deadline (from then on, for good: a program that calls run_nodes
-    and goes on has :data:`EXIT_DEADLINE_S` for its own exit)."""
+    and goes on has :data:`EXIT_DEADLINE_S` for its own exit, or a stop signal's, if one came)."""
     global _enabled, _registered
     if not _registered:
         atexit.register(_at_exit)
@@ -101,7 +104,10 @@ def disarm() -> None:
 
 
 def _at_exit() -> None:
-    _set("stuck", STOP_DEADLINE_S if _stopped else EXIT_DEADLINE_S)
+    _set("stuck", EXIT_DEADLINE_S)
+    if _stop_due is not None:                 # the stop's deadline, counted from its signal
+        _due["stop"] = _stop_due
+        _program()
 
 
 def _set(reason: str, seconds: float) -> None:
@@ -113,13 +119,18 @@ def _set(reason: str, seconds: float) -> None:
 def _program() -> None:
     """faulthandler's tracebacks at the soonest deadline, SIGALRM :data:`KILL_AFTER_S` later (a
     real-time interval timer: exact, where alarm() counts whole seconds); neither without one."""
+    global _changes
+    _changes += 1
+    mine = _changes
     if not _due:
         faulthandler.cancel_dump_traceback_later()
         signal.setitimer(signal.ITIMER_REAL, 0.0)
-        return
-    left = max(min(_due.values()) - time.monotonic(), 1e-3)
-    faulthandler.dump_traceback_later(left)
-    signal.setitimer(signal.ITIMER_REAL, left + KILL_AFTER_S)
+    else:
+        left = max(min(_due.values()) - time.monotonic(), 1e-3)
+        faulthandler.dump_traceback_later(left)
+        signal.setitimer(signal.ITIMER_REAL, left + KILL_AFTER_S)
+    if _changes != mine:          # a stop signal's handler ran in between: its deadline holds
+        _program()
 
 
 # -- the launcher's side (``system``) ---------------------------------------------------------
