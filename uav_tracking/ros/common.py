@@ -330,7 +330,6 @@ def exit_on_mission_end(node, team: str = "") -> None:
             from .host import END_GRACE_S
 
             node.get_logger().info(f"{watchdog.END_HEARD} ({msg.data}); exiting")
-
             watchdog.arm(END_GRACE_S + watchdog.STUCK_EXIT_S)    # its process's other nodes may take the grace
         node.finished = True
 

@@ -241,7 +241,7 @@ class Graph:
         self.start_command(name, [sys.executable, "-m", "uav_tracking.ros.host", str(listing)])
 
     def start_command(self, name, command):
-        log = open(self.log_dir / f"{name}.log", "w")
+        log = open(self.log_path(name), "w")
         env = dict(self.env)
         if name in ("orchestrator", CONTAINER):    # logs to its file, the progress bar to the terminal
             env["RCUTILS_LOGGING_USE_STDOUT"] = "1"
@@ -264,8 +264,11 @@ class Graph:
                 return name, code
         return None
 
+    def log_path(self, name) -> Path:
+        return self.log_dir / f"{name}.log"
+
     def log_tail(self, name, lines=15) -> str:
-        path = self.log_dir / f"{name}.log"
+        path = self.log_path(name)
         return "\n".join(path.read_text().splitlines()[-lines:]) if path.exists() else ""
 
     def wait_for_exit(self, timeout: float) -> bool:

@@ -139,6 +139,6 @@ def report_deadline_ends(graph, on_terminal=()) -> None:
     -SIGALRM), and where its tracebacks are: its log, or the terminal for ``on_terminal``."""
     for name, process in graph.processes.items():
         if process.returncode == -signal.SIGALRM:
-            where = "on stderr above" if name in on_terminal else f"in {graph.log_dir / f'{name}.log'}"
+            where = "on stderr above" if name in on_terminal else f"in {graph.log_path(name)}"
             print(f"uav-tracking: warning: {name} did not exit in time and was ended by its deadline "
                   f"(where it was: its threads' tracebacks {where}, unless it was past Python)", file=sys.stderr)
